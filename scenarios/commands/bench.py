@@ -1,0 +1,70 @@
+"""Run one benchmark from tools/bench/ and print its table.
+
+Benchmarks live in tools/bench/<name>.py, each with
+``run(quick: bool) -> dict`` returning {"title": str, "columns": [...], "rows": [[...]], ...figures}.
+Figures are measured in this process, so ratios between rows are meaningful; absolute numbers
+depend on the machine, which the table header names.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import platform
+from pathlib import Path
+
+from scenarios.errors import UsageError
+
+BENCH_DIR = Path(__file__).resolve().parents[2] / "tools" / "bench"
+
+
+def available() -> list[str]:
+    if not BENCH_DIR.is_dir():
+        return []
+    return sorted(p.stem for p in BENCH_DIR.glob("*.py") if not p.stem.startswith("_"))
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("name", help=f"benchmark to run: {', '.join(available()) or '(none found)'}")
+    p.add_argument("--json", type=Path, metavar="FILE", help="also write the figures as JSON")
+    p.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
+
+
+def machine_description() -> str:
+    import os
+
+    return f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} cpus, Python {platform.python_version()}".replace("  ", " ")
+
+
+def format_table(columns: list[str], rows: list[list[object]]) -> str:
+    def cell(v: object) -> str:
+        return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+    text = [[cell(c) for c in columns]] + [[cell(v) for v in r] for r in rows]
+    widths = [max(len(r[i]) for r in text) for i in range(len(columns))]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in text]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def main(args: argparse.Namespace) -> int:
+    path = BENCH_DIR / f"{args.name}.py"
+    if not path.is_file():
+        raise UsageError(
+            f"unknown benchmark {args.name!r}; available: {', '.join(available()) or 'none'} "
+            f"(benchmarks need a source checkout: {BENCH_DIR})"
+        )
+    spec = importlib.util.spec_from_file_location(f"toast_bench_{args.name}", path)
+    assert spec and spec.loader
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    result = module.run(quick=args.quick)
+    result.setdefault("machine", machine_description())
+    print(f"{result.get('title', args.name)}  [{result['machine']}]")
+    print(format_table(result["columns"], result["rows"]))
+    for note in result.get("notes", []):
+        print(f"  {note}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
+    return 0
