@@ -14,6 +14,25 @@ if [ ${#missing[@]} -gt 0 ]; then
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}" >/dev/null
 fi
 
+# --- vcan VM runner (tools/vcan_vm.py): a Debian kernel with vcan.ko booted by virtme-ng under
+# qemu, for the CAN-level tests on hosts whose kernel has no SocketCAN. About 400 MB; a developer
+# without the need sets TOAST_SKIP_VCAN_VM=1 (the vcan tests then skip, saying why). CI=true
+# always installs it: CI runs those tests.
+if [ "${TOAST_SKIP_VCAN_VM:-0}" != "1" ] || [ "${CI:-}" = "true" ]; then
+  VCAN_APT=(qemu-system-x86 linux-image-amd64 busybox-static iproute2 can-utils)
+  vcan_missing=()
+  for p in "${VCAN_APT[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || vcan_missing+=("$p"); done
+  if [ ${#vcan_missing[@]} -gt 0 ]; then
+    SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+    echo "install.sh: apt-get install ${vcan_missing[*]} (vcan VM runner)"
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends \
+      "${vcan_missing[@]}" >/dev/null
+  fi
+  ${PYTHON:-python3} -m pip install -q --disable-pip-version-check "virtme-ng>=1.30"
+fi
+# --- end vcan VM runner
+
 PY=${PYTHON:-python3}
 echo "install.sh: pip install -e .[test,bench]"
 $PY -m pip install -q --disable-pip-version-check -e ".[test,bench]"
