@@ -1,0 +1,341 @@
+"""SMPPI: Smooth Model Predictive Path Integral control (Kim et al., RA-L 2022), batched in torch.
+
+SMPPI lifts the sampled variable one derivative up: it samples the *control* ``U`` (a rate of the
+action) and integrates it into the *action* ``A`` that is applied, so the action sequence stays
+smooth without a filter. One ``command(x0)`` (``notes/smppi_toast.md``), with K samples, horizon T:
+
+1. ``eps[k,t] ~ N(mu, Sigma)``; ``v[k,t] = clip(U[t] + eps[k,t], control_min, control_max)``
+   (a fraction of the samples are pure noise: ``v = clip(eps)``, without ``U``).
+2. ``a[k,t] = clip(A[t] + v[k,t] * dt_a, action_min, action_max)`` (element-wise per t).
+3. Effective noise after both clips: ``eps~[k,t] = (a[k,t] - A[t]) / dt_a - U[t]``.
+4. Rollout ``x[k,t+1] = F(x[k,t], a[k,t])``: one batched dynamics call per horizon step.
+5. ``S_k = phi(x_T) + sum_t q(x_{t+1}, a_t) + gamma sum_t U_t^T Sigma^-1 eps~_t
+   + sum_{t<T-1} (a_{t+1} - a_t)^T W (a_{t+1} - a_t)``.
+6. ``w = softmax(-(S - min S) / lambda)``.
+7. ``U += sum_k w_k eps~_k``; ``A += U dt_a``; apply ``A[0]``.
+8. Before the next command: ``U`` shifts left with ``U[T-1] = 0``, ``A`` with ``A[T-1] = A[T-2]``.
+
+Implementation choices (why): buffers are preallocated in a [T, K, m] layout so each horizon step
+reads a contiguous action slab; one noise draw per command from the caller's ``torch.Generator``;
+the running cost is evaluated once on all T*K predicted states after the rollout (so it must be
+time-invariant); nothing in ``command`` reads a tensor value on the host, so on CUDA the whole
+command is queued without synchronisation. ``torch.inference_mode`` skips autograd bookkeeping;
+tensors handed out (the action, the sequences) are clones usable with autograd.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from toast_controller.dynamics import BatchedDynamics
+
+RunningCost = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+TerminalCost = Callable[[torch.Tensor], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class SMPPIConfig:
+    """SMPPI parameters. Defaults: the pendulum swing-up tuned for the analytic/learned pendulum
+    at a model step dt = dt1 = 0.1 s (see docs/benchmarks.md "SMPPI" and the acceptance test).
+
+    Per-dimension values are tuples of length ``action_dim``; ``noise_sigma`` is the covariance of
+    the control noise: a tuple of variances (diagonal) or a tuple of rows (full, positive definite).
+    """
+
+    num_samples: int = 1000  # K
+    horizon: int = 15  # T, in model steps
+    action_min: tuple[float, ...] = (-2.0,)  # a_min (pendulum: max torque 2 N m)
+    action_max: tuple[float, ...] = (2.0,)  # a_max
+    control_min: tuple[float, ...] = (-8.0,)  # u_min, bound of the lifted control (action rate)
+    control_max: tuple[float, ...] = (8.0,)  # u_max
+    noise_sigma: tuple = (0.25,)  # Sigma (covariance of eps; std 0.5 N m per step at dt_a = 1)
+    noise_mu: tuple[float, ...] | None = None  # mu (None: zero mean)
+    temperature: float = 0.3  # lambda
+    perturbation_weight: float = 0.1  # gamma
+    smoothness_weight: tuple[float, ...] = (0.03,)  # diagonal of W
+    action_dt: float = 1.0  # dt_a, the action-integration step (official code: 1)
+    pure_noise_fraction: float = 0.01  # share of samples drawn around zero control (official: 1 %)
+    shift_nominal: bool = True  # shift U and A by one step before each command but the first
+
+    def __post_init__(self) -> None:
+        for name in ("num_samples", "horizon"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"SMPPIConfig.{name} must be an integer >= 1, got {v!r}")
+        for name in ("temperature", "action_dt"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"SMPPIConfig.{name} must be a finite positive number, got {v!r}")
+        g = self.perturbation_weight
+        if not isinstance(g, (int, float)) or not math.isfinite(g) or g < 0:
+            raise ValueError(f"SMPPIConfig.perturbation_weight must be finite and >= 0, got {g!r}")
+        f = self.pure_noise_fraction
+        if not isinstance(f, (int, float)) or not 0.0 <= f < 1.0:
+            raise ValueError(f"SMPPIConfig.pure_noise_fraction must be in [0, 1), got {f!r}")
+        m = len(self.action_min)
+        for name in ("action_max", "control_min", "control_max", "smoothness_weight", "noise_sigma"):
+            if len(getattr(self, name)) != m:
+                raise ValueError(
+                    f"SMPPIConfig.{name} has {len(getattr(self, name))} entries, action_min has {m}"
+                )
+        if self.noise_mu is not None and len(self.noise_mu) != m:
+            raise ValueError(f"SMPPIConfig.noise_mu has {len(self.noise_mu)} entries, expected {m}")
+        for lo_name, hi_name in (("action_min", "action_max"), ("control_min", "control_max")):
+            for i, (lo, hi) in enumerate(zip(getattr(self, lo_name), getattr(self, hi_name))):
+                if math.isnan(lo) or math.isnan(hi) or not lo < hi:
+                    raise ValueError(
+                        f"SMPPIConfig: {lo_name}[{i}] = {lo!r} must be below {hi_name}[{i}] = {hi!r}"
+                    )
+        for i, w in enumerate(self.smoothness_weight):
+            if not math.isfinite(w) or w < 0:
+                raise ValueError(f"SMPPIConfig.smoothness_weight[{i}] must be finite and >= 0, got {w!r}")
+        self.noise_covariance()  # validates noise_sigma
+
+    @property
+    def action_dim(self) -> int:
+        return len(self.action_min)
+
+    @property
+    def num_pure_noise(self) -> int:
+        """How many of the K samples are pure noise (never all of them)."""
+        return min(int(round(self.pure_noise_fraction * self.num_samples)), self.num_samples - 1)
+
+    def noise_covariance(self) -> np.ndarray:
+        """Sigma as an [m, m] float64 array; raises if it is not a valid covariance."""
+        m = self.action_dim
+        rows = list(self.noise_sigma)
+        if all(isinstance(r, (int, float)) for r in rows):
+            cov = np.diag(np.asarray(rows, dtype=np.float64))
+        elif all(isinstance(r, (tuple, list)) and len(r) == m for r in rows):
+            cov = np.asarray(rows, dtype=np.float64)
+        else:
+            raise ValueError(
+                f"SMPPIConfig.noise_sigma must be {m} variances or {m} rows of {m}, got {self.noise_sigma!r}"
+            )
+        if not np.all(np.isfinite(cov)) or not np.allclose(cov, cov.T):
+            raise ValueError(f"SMPPIConfig.noise_sigma must be finite and symmetric, got {cov.tolist()}")
+        try:
+            np.linalg.cholesky(cov)
+        except np.linalg.LinAlgError:
+            raise ValueError(f"SMPPIConfig.noise_sigma must be positive definite, got {cov.tolist()}") from None
+        return cov
+
+    @classmethod
+    def for_cartpole(cls, **overrides: object) -> "SMPPIConfig":
+        """The official SMPPI cart-pole example's values (force +-10 N, control +-1, Sigma 5,
+        lambda 10) at the paper's horizon of 15 steps; override any field by keyword."""
+        values: dict = dict(
+            action_min=(-10.0,), action_max=(10.0,), control_min=(-1.0,), control_max=(1.0,),
+            noise_sigma=(5.0,), temperature=10.0,
+        )
+        values.update(overrides)
+        return cls(**values)
+
+
+class SMPPI:
+    """Batched SMPPI controller over any ``BatchedDynamics`` and running/terminal costs.
+
+    ``running_cost(x_next[N, n], a[N, m]) -> [N]`` (time-invariant; N = T*K in one call) and the
+    optional ``terminal_cost(x_T[K, n]) -> [K]`` must be batched torch functions. All random draws
+    come from ``generator`` (a seeded ``torch.Generator`` on ``device``), so the same seed gives
+    bit-identical commands on the same machine.
+    """
+
+    def __init__(
+        self,
+        dynamics: BatchedDynamics,
+        running_cost: RunningCost,
+        terminal_cost: TerminalCost | None = None,
+        config: SMPPIConfig | None = None,
+        device: str | torch.device = "cpu",
+        dtype: torch.dtype = torch.float32,
+        *,
+        generator: torch.Generator,
+    ) -> None:
+        self.config = cfg = config if config is not None else SMPPIConfig()
+        self.device = torch.device(device)
+        if dtype not in (torch.float32, torch.float64):
+            raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
+        self.dtype = dtype
+        if not isinstance(generator, torch.Generator):
+            raise TypeError(f"generator must be a torch.Generator, got {type(generator).__name__}")
+        if torch.device(generator.device).type != self.device.type:
+            raise ValueError(f"generator is on {generator.device}, the controller on {self.device}")
+        self.generator = generator
+        for name in ("state_dim", "action_dim", "dt"):
+            if not hasattr(dynamics, name):
+                raise TypeError(f"dynamics {type(dynamics).__name__} lacks the attribute {name!r}")
+        if dynamics.action_dim != cfg.action_dim:
+            raise ValueError(
+                f"dynamics.action_dim = {dynamics.action_dim} but the config bounds have {cfg.action_dim} entries"
+            )
+        if not callable(running_cost) or (terminal_cost is not None and not callable(terminal_cost)):
+            raise TypeError("running_cost and terminal_cost must be callables")
+        self.dynamics = dynamics
+        self.running_cost = running_cost
+        self.terminal_cost = terminal_cost
+        self.state_dim = int(dynamics.state_dim)
+        self.action_dim = m = cfg.action_dim
+        K, T = cfg.num_samples, cfg.horizon
+
+        opts = dict(device=self.device, dtype=dtype)
+        vec = lambda v: torch.tensor(v, **opts)  # noqa: E731
+        with torch.inference_mode():
+            self._a_min, self._a_max = vec(cfg.action_min), vec(cfg.action_max)
+            self._u_min, self._u_max = vec(cfg.control_min), vec(cfg.control_max)
+            cov = cfg.noise_covariance()
+            self._diagonal = bool(np.count_nonzero(cov - np.diag(np.diag(cov))) == 0)
+            self._noise_std = vec(np.sqrt(np.diag(cov)))
+            self._noise_chol_t = vec(np.linalg.cholesky(cov).T)
+            self._sigma_inv = vec(np.linalg.inv(cov))
+            self._noise_mu = vec(cfg.noise_mu) if cfg.noise_mu is not None else None
+            self._w_smooth = vec(cfg.smoothness_weight)
+            # Preallocated per-command work buffers, [T, K, m] / [T, K, n].
+            self._eps = torch.empty(T, K, m, **opts)
+            self._actions = torch.empty(T, K, m, **opts)
+            self._states = torch.empty(T, K, self.state_dim, **opts)
+            self._x0 = torch.zeros(self.state_dim, **opts)
+            self._U = torch.zeros(T, m, **opts)
+            self._A = torch.zeros(T, m, **opts)
+            self._costs = torch.zeros(K, **opts)
+            self._weights = torch.full((K,), 1.0 / K, **opts)
+        self._n_guided = K - cfg.num_pure_noise
+        self._shift_pending = False
+        self._commands = 0
+
+    # ----------------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the nominal sequences (U = A = 0), e.g. at the start of a new episode."""
+        with torch.inference_mode():
+            self._U.zero_()
+            self._A.zero_()
+        self._shift_pending = False
+        self._commands = 0
+
+    def shift(self) -> None:
+        """Advance the nominal sequences by one model step: U[T-1] = 0, A[T-1] = A[T-2].
+
+        ``command`` does this itself before each command but the first when
+        ``config.shift_nominal`` is set; call it by hand only with ``shift_nominal=False``.
+        """
+        with torch.inference_mode():
+            if self.config.horizon > 1:
+                self._U[:-1] = self._U[1:].clone()
+                self._A[:-1] = self._A[1:].clone()
+            self._U[-1].zero_()
+        self._shift_pending = False
+
+    def command(self, x0: torch.Tensor | np.ndarray | Sequence[float]) -> torch.Tensor:
+        """Optimise from state ``x0`` ([state_dim]) and return the action to apply now ([action_dim])."""
+        x0 = self._check_state(x0)
+        if self._shift_pending and self.config.shift_nominal:
+            self.shift()
+        cfg = self.config
+        dt_a = float(cfg.action_dt)
+        with torch.inference_mode():
+            self._x0.copy_(x0, non_blocking=True)
+            U, A = self._U, self._A
+            eps, act, states = self._eps, self._actions, self._states
+            # 1. one fused noise draw, coloured; v = clip(U + eps) for the guided samples
+            torch.randn(eps.shape, generator=self.generator, out=eps)
+            if self._diagonal:
+                eps.mul_(self._noise_std)
+            else:
+                eps.copy_(eps @ self._noise_chol_t)
+            if self._noise_mu is not None:
+                eps.add_(self._noise_mu)
+            eps[:, : self._n_guided].add_(U.unsqueeze(1))
+            v = eps.clamp_(self._u_min, self._u_max)
+            # 2. integrate once per horizon index, clip to the action bounds
+            torch.add(A.unsqueeze(1), v, alpha=dt_a, out=act)
+            act.clamp_(self._a_min, self._a_max)
+            # 3. effective noise after both clips (eps buffer reused)
+            torch.sub(act, A.unsqueeze(1), out=eps)
+            eps_eff = eps.div_(dt_a).sub_(U.unsqueeze(1))
+            # 4. rollout, one batched dynamics call per step
+            x = self._x0.expand(cfg.num_samples, self.state_dim)
+            for t in range(cfg.horizon):
+                x = self.dynamics(x, act[t])
+                states[t].copy_(x)
+            # 5. costs
+            T, K, n = states.shape
+            S = self.running_cost(states.view(T * K, n), act.view(T * K, self.action_dim)).view(T, K).sum(0)
+            if self.terminal_cost is not None:
+                S = S + self.terminal_cost(states[-1])
+            if cfg.perturbation_weight != 0.0:
+                S = S + torch.einsum("tkm,tm->k", eps_eff, U @ self._sigma_inv).mul_(cfg.perturbation_weight)
+            if T > 1:
+                d = act[1:] - act[:-1]
+                S = S + torch.einsum("tkm,m->k", d.square_(), self._w_smooth)
+            big = torch.finfo(self.dtype).max / 4  # a blown-up rollout gets zero weight, never NaN
+            S = S.nan_to_num_(nan=big, posinf=big, neginf=big)
+            self._costs.copy_(S)
+            # 6.-7. weights and update
+            torch.softmax(S.mul(-1.0 / cfg.temperature), dim=0, out=self._weights)
+            U.add_(torch.einsum("k,tkm->tm", self._weights, eps_eff))
+            A.add_(U, alpha=dt_a).clamp_(self._a_min, self._a_max)
+        self._shift_pending = True
+        self._commands += 1
+        return A[0].clone()
+
+    # ---- what the controller unit logs or reuses --------------------------------------------
+    @property
+    def action_sequence(self) -> torch.Tensor:
+        """The nominal action sequence A ([T, m]) planned by the last command (A[0] was returned)."""
+        return self._A.clone()
+
+    @property
+    def control_sequence(self) -> torch.Tensor:
+        """The nominal lifted control sequence U ([T, m]) of the last command."""
+        return self._U.clone()
+
+    @property
+    def rollout_states(self) -> torch.Tensor:
+        """Predicted states of every sample of the last command, [T, K, n] (x_1..x_T)."""
+        return self._states.clone()
+
+    @property
+    def rollout_actions(self) -> torch.Tensor:
+        """Sampled actions of the last command, [T, K, m]."""
+        return self._actions.clone()
+
+    @property
+    def sample_costs(self) -> torch.Tensor:
+        """S_k of the last command, [K]."""
+        return self._costs.clone()
+
+    @property
+    def sample_weights(self) -> torch.Tensor:
+        """Importance weights w_k of the last command, [K]."""
+        return self._weights.clone()
+
+    def cost_stats(self) -> dict[str, float]:
+        """min / mean of S_k and the effective sample size of the last command (synchronises)."""
+        with torch.inference_mode():
+            ess = 1.0 / torch.sum(self._weights * self._weights)
+            vals = torch.stack([self._costs.min(), self._costs.mean(), ess]).tolist()
+        return {"cost_min": vals[0], "cost_mean": vals[1], "effective_samples": vals[2]}
+
+    def predicted_next_state(self) -> torch.Tensor:
+        """x1* = F(x0, A[0]) for the last command's x0 ([state_dim]); one single-row model call."""
+        if self._commands == 0:
+            raise RuntimeError("predicted_next_state() needs a command() first")
+        with torch.inference_mode():
+            x1 = self.dynamics(self._x0.unsqueeze(0), self._A[:1])
+        return x1[0].clone()
+
+    # ----------------------------------------------------------------------------------------
+    def _check_state(self, x0: torch.Tensor | np.ndarray | Sequence[float]) -> torch.Tensor:
+        if isinstance(x0, torch.Tensor):
+            t = x0.detach()
+        else:
+            t = torch.as_tensor(np.asarray(x0, dtype=np.float64))
+        if t.dim() != 1 or t.shape[0] != self.state_dim:
+            raise ValueError(f"SMPPI.command: x0 must have shape [{self.state_dim}], got {tuple(t.shape)}")
+        if t.device.type == "cpu" and not bool(torch.isfinite(t).all()):
+            raise ValueError(f"SMPPI.command: x0 has non-finite entries: {t.tolist()}")
+        return t.to(dtype=self.dtype)
