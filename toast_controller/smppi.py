@@ -259,8 +259,8 @@ class SMPPI:
             # 4. rollout, one batched dynamics call per step
             x = self._x0.expand(cfg.num_samples, self.state_dim)
             for t in range(cfg.horizon):
-                x = self.dynamics(x, act[t])
-                states[t].copy_(x)
+                states[t].copy_(self.dynamics(x, act[t]))
+                x = states[t]  # the model may reuse its output buffer at the next call
             # 5. costs
             T, K, n = states.shape
             S = self.running_cost(states.view(T * K, n), act.view(T * K, self.action_dim)).view(T, K).sum(0)
