@@ -1,0 +1,141 @@
+"""Build the controller FMU: pythonfmu3 around slave.py, the model file and the controller package.
+
+Checks before writing: the model file loads and fits the plant (state and action names, dt = the
+MPC period), the configuration maps onto the FMU's parameters, and the written FMU passes fmpy's
+``validate_fmu`` with no problem.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from toast_controller.export.interface import (fixed_fields, parameter_names, parameters_from_config,
+                                               plant_interface)
+
+PACKAGE_DIR = Path(__file__).resolve().parent.parent  # toast_controller/
+SLAVE_SCRIPT = Path(__file__).resolve().parent / "slave.py"
+CONFIG_FILE = "toast_controller_fmu.json"
+MODEL_IDENTIFIER = "ToastController"
+
+
+class ExportError(ValueError):
+    """The controller cannot be exported as asked (model file, plant, configuration)."""
+
+
+def default_config(plant: str) -> Any:
+    """The controller configuration an exported FMU starts with (every field is a parameter or fixed)."""
+    from toast_controller.smppi import SMPPIConfig
+    from toast_controller.unit import ControllerConfig
+
+    if plant == "pendulum":
+        return ControllerConfig()
+    if plant == "cartpole":  # Q = the task's state cost weights, as for the pendulum
+        return ControllerConfig(Q=(50.0, 10.0, 10.0, 1.0), R=(0.01,), angle_states=(2,),
+                                smppi=SMPPIConfig.for_cartpole())
+    if plant == "vehicle":
+        return ControllerConfig(Q=(1.0,) * 6, R=(1.0, 1.0), angle_states=(5,),
+                                smppi=SMPPIConfig(action_min=(-0.5, 0.0), action_max=(0.5, 30.0),
+                                                  control_min=(-1.0, -5.0), control_max=(1.0, 5.0),
+                                                  noise_sigma=(0.05, 1.0), smoothness_weight=(0.03, 0.03)))
+    raise ExportError(f"unknown plant {plant!r}")
+
+
+def _outputs(iface) -> list[tuple[str, str]]:
+    out = [(a, f"action {a} for [t, t + h) (the command sent to the plant)") for a in iface.outputs]
+    out += [(f"feedback_term_{a}", f"feedback term -K (x - x_ref) of {a}") for a in iface.outputs]
+    out += [(f"u0_star_{a}", f"SMPPI feed-forward action u0* of {a}") for a in iface.outputs]
+    out += [(f"reference_{s}", f"interpolated reference x~*(t) of {s}") for s in iface.inputs]
+    out += [("gain_norm", "Frobenius norm of the feedback gain K of this MPC period"),
+            ("mpc_updated", "1 when SMPPI ran in this step, else 0"),
+            ("mpc_cost_min", "lowest SMPPI sample cost of the last MPC update"),
+            ("mpc_cost_mean", "mean SMPPI sample cost of the last MPC update"),
+            ("riccati_fallback_count", "MPC periods whose Riccati gain fell back (no stabilising solution)")]
+    return out
+
+
+def fmu_spec(plant: str, model_name: str, config: Any, target: str = "up") -> dict[str, Any]:
+    """The content of the FMU's ``toast_controller_fmu.json``."""
+    iface = plant_interface(plant)
+    try:
+        params = parameters_from_config(iface, config, target)
+    except ValueError as exc:
+        raise ExportError(str(exc)) from exc
+    outputs = _outputs(iface)
+    return {
+        "format": "toast-controller-fmu", "version": 1, "plant": plant, "model_file": model_name,
+        "inputs": list(iface.inputs), "outputs": list(iface.outputs),
+        "output_names": [n for n, _ in outputs], "output_descriptions": [d for _, d in outputs],
+        "fixed": fixed_fields(config), "parameters": params,
+        "parameter_table": [list(p) for p in parameter_names(iface)],
+    }
+
+
+def _check_model(model: Path, plant: str, config: Any) -> None:
+    from toast_controller.model_file import ModelExpectation, ModelFileError, load_model
+
+    iface = plant_interface(plant)
+    try:
+        load_model(model, ModelExpectation(state_names=iface.model_states, action_names=iface.model_actions,
+                                           dt=config.dt_mpc))
+    except ModelFileError as exc:
+        raise ExportError(str(exc)) from exc
+
+
+def _module_name(spec: dict[str, Any], model: Path) -> str:
+    """A module name unique to this build (pythonfmu3 FMUs in one process share sys.modules)."""
+    h = hashlib.sha256(json.dumps(spec, sort_keys=True).encode())
+    h.update(model.read_bytes())
+    h.update(SLAVE_SCRIPT.read_bytes())
+    return f"toast_controller_fmu_{spec['plant']}_{h.hexdigest()[:12]}"
+
+
+def build_controller_fmu(model: str | Path, plant: str, out: str | Path, config: Any | None = None,
+                         target: str = "up") -> Path:
+    """Write the controller FMU for ``plant`` with ``model`` inside to ``out``; returns ``out``."""
+    from pythonfmu3.builder import FmuBuilder
+
+    model, out = Path(model), Path(out)
+    try:
+        iface = plant_interface(plant)
+    except ValueError as exc:
+        raise ExportError(str(exc)) from exc
+    from toast_controller import costs
+
+    if not hasattr(costs, iface.cost):
+        raise ExportError(f"plant {plant!r}: toast_controller.costs has no {iface.cost} yet, so no controller "
+                          "can be built for it")
+    if out.suffix != ".fmu":
+        raise ExportError(f"--out {out}: the FMU file name must end in .fmu")
+    config = config if config is not None else default_config(plant)
+    _check_model(model, plant, config)
+    spec = fmu_spec(plant, model.name, config, target)
+    with tempfile.TemporaryDirectory(prefix="toast_fmu_") as tmp:
+        tmp_dir = Path(tmp)
+        src = tmp_dir / "src"
+        src.mkdir()
+        script = src / f"{_module_name(spec, model)}.py"
+        shutil.copy2(SLAVE_SCRIPT, script)
+        (src / CONFIG_FILE).write_text(json.dumps(spec, indent=1, sort_keys=True) + "\n")
+        shutil.copy2(model, src / model.name)
+        pkg = src / "toast_controller"
+        shutil.copytree(PACKAGE_DIR, pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        built = FmuBuilder.build_FMU(script, dest=tmp_dir / "dist",
+                                     project_files=[src / CONFIG_FILE, src / model.name, pkg])
+        out.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(built), out)
+    from fmpy.validation import validate_fmu
+
+    problems = validate_fmu(str(out))
+    if problems:
+        raise ExportError(f"{out}: the built FMU fails validation: {problems}")
+    return out
+
+
+def config_summary(config: Any) -> dict[str, Any]:
+    """The configuration as plain data (for the command's report)."""
+    return dataclasses.asdict(config)
