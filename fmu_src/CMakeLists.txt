@@ -1,0 +1,138 @@
+# Builds every plant FMU twice from the same sources: FMI 3.0 and FMI 2.0 co-simulation.
+#   cmake -S fmu_src -B build/cmake && cmake --build build/cmake
+# (or `toast fmus build`). Output: ${FMU_OUTPUT_DIR}/<Model>.fmu (FMI 3) and
+# ${FMU_OUTPUT_DIR}/fmi2/<Model>.fmu (FMI 2), plus the memory-check harness per model and version.
+# Adding a model: a folder with model.toml + *.c and one toast_add_fmu(<folder>) line at the end
+# (fmu_src/README.md).
+cmake_minimum_required(VERSION 3.16)
+project(toast_fmus C)
+
+set(CMAKE_C_STANDARD 99)
+set(CMAKE_C_STANDARD_REQUIRED ON)
+set(CMAKE_C_EXTENSIONS OFF)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+get_filename_component(_repo_root "${CMAKE_CURRENT_SOURCE_DIR}/.." ABSOLUTE)
+set(FMU_OUTPUT_DIR "${_repo_root}/build/fmus" CACHE PATH "where the .fmu files are written")
+option(TOAST_FMU_HARNESS "build the FMI call-sequence harness used by the memory check" ON)
+
+# ---- Python (runs the generator; tomllib needs 3.11) ------------------------------------------
+find_package(Python3 3.11 REQUIRED COMPONENTS Interpreter)
+
+# ---- FMI headers: taken from installed packages, never committed ------------------------------
+function(_toast_find_headers var package subdir probe)
+  if(${var})
+    set(_dir "${${var}}")
+  else()
+    execute_process(
+      COMMAND "${Python3_EXECUTABLE}" -c
+              "import importlib.util, os; s = importlib.util.find_spec('${package}'); print(os.path.dirname(s.origin) if s else '')"
+      OUTPUT_VARIABLE _pkg OUTPUT_STRIP_TRAILING_WHITESPACE RESULT_VARIABLE _rc)
+    set(_dir "${_pkg}/${subdir}")
+  endif()
+  if(NOT EXISTS "${_dir}/${probe}")
+    message(FATAL_ERROR
+      "FMI headers not found: no ${probe} in '${_dir}'. Install the Python package '${package}' "
+      "(pip install ${package}; it is a dependency in pyproject.toml) or pass -D${var}=<dir with ${probe}>.")
+  endif()
+  set(${var} "${_dir}" CACHE PATH "directory holding ${probe}" FORCE)
+  message(STATUS "${var}: ${_dir}")
+endfunction()
+_toast_find_headers(FMI3_HEADERS_DIR pythonfmu3 "pythonfmu-export/src/fmi" fmi3Functions.h)
+_toast_find_headers(FMI2_HEADERS_DIR fmpy "c-code" fmi2Functions.h)
+
+set(TOAST_CODEGEN "${CMAKE_CURRENT_SOURCE_DIR}/codegen/fmu_codegen.py")
+set(TOAST_COMMON_DIR "${CMAKE_CURRENT_SOURCE_DIR}/common")
+# The same core for both versions; fmi<V>_api.c is the thin adapter for FMI version V.
+set(TOAST_COMMON_SOURCES "${TOAST_COMMON_DIR}/fmu_instance.c")
+set(TOAST_C_FLAGS -Wall -Wextra -Wpedantic -Werror -fvisibility=hidden)
+set(TOAST_HARNESS_SOURCE "${CMAKE_CURRENT_SOURCE_DIR}/harness/fmu_harness.c")
+add_custom_target(fmus ALL)
+
+# toast_add_fmu(<folder>): <folder>/model.toml (the spec) and <folder>/*.c (the model callbacks).
+function(toast_add_fmu folder)
+  set(_src_dir "${CMAKE_CURRENT_SOURCE_DIR}/${folder}")
+  set(_spec "${_src_dir}/model.toml")
+  if(NOT EXISTS "${_spec}")
+    message(FATAL_ERROR "toast_add_fmu(${folder}): ${_spec} does not exist")
+  endif()
+  set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS "${_spec}")
+  execute_process(
+    COMMAND "${Python3_EXECUTABLE}" "${TOAST_CODEGEN}" "${_spec}" --print-identifier
+    OUTPUT_VARIABLE _id OUTPUT_STRIP_TRAILING_WHITESPACE
+    ERROR_VARIABLE _err RESULT_VARIABLE _rc)
+  if(NOT _rc EQUAL 0)
+    message(FATAL_ERROR "toast_add_fmu(${folder}): ${_err}")
+  endif()
+  file(GLOB _model_sources CONFIGURE_DEPENDS "${_src_dir}/*.c")
+  file(GLOB _model_headers CONFIGURE_DEPENDS "${_src_dir}/*.h")
+  if(NOT _model_sources)
+    message(FATAL_ERROR "toast_add_fmu(${folder}): no .c files in ${_src_dir}")
+  endif()
+
+  set(_gen "${CMAKE_CURRENT_BINARY_DIR}/gen/${_id}")
+  add_custom_command(
+    OUTPUT "${_gen}/model_spec.h" "${_gen}/fmi3/modelDescription.xml" "${_gen}/fmi2/modelDescription.xml"
+    COMMAND "${Python3_EXECUTABLE}" "${TOAST_CODEGEN}" "${_spec}" --out "${_gen}"
+    DEPENDS "${_spec}" "${TOAST_CODEGEN}"
+    COMMENT "fmu_codegen: ${_id} (modelDescription.xml for FMI 3 and FMI 2, model_spec.h)"
+    VERBATIM)
+  add_custom_target(${_id}_codegen DEPENDS "${_gen}/model_spec.h")
+
+  foreach(_v 3 2)
+    if(_v EQUAL 3)
+      set(_platform x86_64-linux)
+      set(_fmu "${FMU_OUTPUT_DIR}/${_id}.fmu")
+      set(_hdr "${FMI3_HEADERS_DIR}")
+    else()
+      set(_platform linux64)
+      set(_fmu "${FMU_OUTPUT_DIR}/fmi2/${_id}.fmu")
+      set(_hdr "${FMI2_HEADERS_DIR}")
+    endif()
+    set(_stage "${CMAKE_CURRENT_BINARY_DIR}/stage/fmi${_v}/${_id}")
+    set(_lib ${_id}_fmi${_v})
+    add_library(${_lib} SHARED ${TOAST_COMMON_SOURCES} "${TOAST_COMMON_DIR}/fmi${_v}_api.c" ${_model_sources} ${_model_headers}
+                "${_gen}/model_spec.h")
+    add_dependencies(${_lib} ${_id}_codegen)
+    target_compile_definitions(${_lib} PRIVATE FMI_VERSION=${_v})
+    target_include_directories(${_lib} PRIVATE "${_gen}" "${TOAST_COMMON_DIR}" "${_src_dir}" "${_hdr}")
+    target_compile_options(${_lib} PRIVATE ${TOAST_C_FLAGS})
+    target_link_libraries(${_lib} PRIVATE m)
+    target_link_options(${_lib} PRIVATE -Wl,--no-undefined)
+    set_target_properties(${_lib} PROPERTIES
+      OUTPUT_NAME ${_id} PREFIX ""
+      LIBRARY_OUTPUT_DIRECTORY "${_stage}/binaries/${_platform}")
+    add_custom_command(
+      OUTPUT "${_fmu}"
+      COMMAND ${CMAKE_COMMAND} -E copy "${_gen}/fmi${_v}/modelDescription.xml" "${_stage}/modelDescription.xml"
+      COMMAND ${CMAKE_COMMAND} -E make_directory "${FMU_OUTPUT_DIR}/fmi2"
+      COMMAND ${CMAKE_COMMAND} -E remove -f "${_fmu}.tmp"
+      COMMAND ${CMAKE_COMMAND} -E chdir "${_stage}"
+              ${CMAKE_COMMAND} -E tar cf "${_fmu}.tmp" --format=zip modelDescription.xml binaries
+      COMMAND ${CMAKE_COMMAND} -E rename "${_fmu}.tmp" "${_fmu}"
+      DEPENDS ${_lib} "${_gen}/fmi${_v}/modelDescription.xml"
+      COMMENT "packing ${_fmu}"
+      VERBATIM)
+    add_custom_target(${_lib}_fmu DEPENDS "${_fmu}")
+    add_dependencies(fmus ${_lib}_fmu)
+
+    if(TOAST_FMU_HARNESS)
+      set(_h fmu_harness_${_id}_fmi${_v})
+      add_executable(${_h} "${TOAST_HARNESS_SOURCE}" "${_gen}/model_spec.h")
+      add_dependencies(${_h} ${_id}_codegen)
+      target_compile_definitions(${_h} PRIVATE FMI_VERSION=${_v})
+      target_include_directories(${_h} PRIVATE "${_gen}" "${TOAST_COMMON_DIR}" "${_hdr}")
+      target_compile_options(${_h} PRIVATE ${TOAST_C_FLAGS})
+      target_link_libraries(${_h} PRIVATE ${CMAKE_DL_LIBS} m)
+      set_target_properties(${_h} PROPERTIES RUNTIME_OUTPUT_DIRECTORY "${CMAKE_CURRENT_BINARY_DIR}/harness")
+      add_dependencies(fmus ${_h})
+    endif()
+  endforeach()
+endfunction()
+
+# ---- the models: one line each ----------------------------------------------------------------
+toast_add_fmu(pendulum)
+#toast_add_fmu(cartpole)

@@ -1,0 +1,585 @@
+/* Version-independent core of one FMU instance (see fmu_instance.h). */
+#include "fmu_instance.h"
+
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define LOG_BUFFER_SIZE 1024
+/* doStep accepts a communication point within this relative tolerance of the FMU's own time. */
+#define TIME_REL_TOL 1e-9
+#define SNAPSHOT_MAGIC 0x534e4150u /* "SNAP" */
+
+typedef struct {
+    uint32_t magic;
+    uint32_t size;
+    FmuDynamicState s;
+} FmuSnapshot;
+
+/* ---------------------------------------------------------------------------------------------
+ * Logging */
+
+void fmu_log(const FmuInstance *inst, FmuStatus status, const char *fmt, ...)
+{
+    char message[LOG_BUFFER_SIZE];
+    va_list args;
+    const char *category;
+    if (inst == NULL || inst->sink == NULL) return;
+    if (status == FMU_OK && !inst->logging_on) return;
+    va_start(args, fmt);
+    vsnprintf(message, sizeof message, fmt, args);
+    va_end(args);
+    category = status >= FMU_ERROR ? "logStatusError"
+               : status >= FMU_WARNING ? "logStatusWarning"
+                                       : "logEvents";
+    inst->sink(inst, status, category, message);
+}
+
+static const char *mode_name(FmuMode mode)
+{
+    switch (mode) {
+    case FMU_MODE_INSTANTIATED: return "Instantiated";
+    case FMU_MODE_INITIALIZATION: return "Initialization";
+    case FMU_MODE_STEP: return "Step";
+    case FMU_MODE_TERMINATED: return "Terminated";
+    case FMU_MODE_ERROR: return "Error";
+    }
+    return "unknown";
+}
+
+bool fmu_check_mode(FmuInstance *inst, const char *func, unsigned allowed)
+{
+    if (inst == NULL || inst->magic != FMU_INSTANCE_MAGIC) return false; /* nobody to log to */
+    if (((unsigned)inst->s.mode & allowed) == 0) {
+        fmu_log(inst, FMU_ERROR, "%s: not allowed in %s mode", func, mode_name(inst->s.mode));
+        return false;
+    }
+    return true;
+}
+
+bool fmu_check_arg(const FmuInstance *inst, const char *func, bool ok, const char *what)
+{
+    if (!ok) fmu_log(inst, FMU_ERROR, "%s: %s", func, what);
+    return ok;
+}
+
+/* ---------------------------------------------------------------------------------------------
+ * Life cycle */
+
+static void set_start(FmuInstance *inst)
+{
+    memset(&inst->s, 0, sizeof inst->s);
+    inst->s.mode = FMU_MODE_INSTANTIATED;
+    inst->s.outputs_valid = false;
+    model_set_start_values(&inst->s.v);
+}
+
+FmuInstance *fmu_instance_new(const char *name, FmuLogSink sink, void *environment,
+                              bool logging_on)
+{
+    size_t len = strlen(name);
+    FmuInstance *inst = (FmuInstance *)calloc(1, sizeof *inst);
+    if (inst == NULL) return NULL;
+    inst->name = (char *)malloc(len + 1);
+    if (inst->name == NULL) {
+        free(inst);
+        return NULL;
+    }
+    memcpy(inst->name, name, len + 1);
+    inst->magic = FMU_INSTANCE_MAGIC;
+    inst->sink = sink;
+    inst->environment = environment;
+    inst->logging_on = logging_on;
+    set_start(inst);
+    return inst;
+}
+
+void fmu_instance_free(FmuInstance *inst)
+{
+    if (inst == NULL || inst->magic != FMU_INSTANCE_MAGIC) return;
+    inst->magic = 0;
+    free(inst->name);
+    free(inst->callbacks);
+    free(inst);
+}
+
+void fmu_instance_reset(FmuInstance *inst) { set_start(inst); }
+
+FmuStatus fmu_enter_initialization(FmuInstance *inst, double start_time, bool stop_time_defined,
+                                   double stop_time)
+{
+    const char *func = "enterInitializationMode";
+    if (!isfinite(start_time)) {
+        fmu_log(inst, FMU_ERROR, "%s: startTime %.17g is not finite", func, start_time);
+        return FMU_ERROR;
+    }
+    if (stop_time_defined && !(isfinite(stop_time) && stop_time >= start_time)) {
+        fmu_log(inst, FMU_ERROR, "%s: stopTime %.17g must be finite and >= startTime %.17g", func,
+                stop_time, start_time);
+        return FMU_ERROR;
+    }
+    inst->s.start_time = start_time;
+    inst->s.stop_time_defined = stop_time_defined;
+    inst->s.stop_time = stop_time;
+    inst->s.v.time = start_time;
+    inst->s.mode = FMU_MODE_INITIALIZATION;
+    inst->s.outputs_valid = false;
+    fmu_log(inst, FMU_OK, "%s: startTime %.17g", func, start_time);
+    return FMU_OK;
+}
+
+/* Outputs must never carry a NaN silently: check every Float64 output/local after computing. */
+static FmuStatus check_outputs_finite(FmuInstance *inst, const char *func)
+{
+    size_t i, k;
+    for (i = 0; i < MODEL_N_VARIABLES; ++i) {
+        const FmuVariable *var = &MODEL_VARIABLES[i];
+        const double *p;
+        if (var->type != FMU_TYPE_FLOAT64) continue;
+        if (var->causality != FMU_CAUSALITY_OUTPUT && var->causality != FMU_CAUSALITY_LOCAL) continue;
+        p = (const double *)((const char *)&inst->s.v + var->offset);
+        for (k = 0; k < var->count; ++k) {
+            if (!isfinite(p[k])) {
+                fmu_log(inst, FMU_ERROR, "%s: output '%s'%s value %.17g is not finite at t=%.17g",
+                        func, var->name, var->count > 1 ? " (an element)" : "", p[k],
+                        inst->s.v.time);
+                return FMU_ERROR;
+            }
+        }
+    }
+    return FMU_OK;
+}
+
+static FmuStatus check_states_finite(FmuInstance *inst, const char *func, const double x[], double t)
+{
+    int i;
+    for (i = 0; i < MODEL_N_STATES; ++i) {
+        if (!isfinite(x[i])) {
+            fmu_log(inst, FMU_ERROR, "%s: state '%s' is %.17g at t=%.17g", func,
+                    MODEL_STATE_NAMES[i], x[i], t);
+            return FMU_ERROR;
+        }
+    }
+    return FMU_OK;
+}
+
+/* Brings outputs up to date with (time, x, inputs). In initialization mode the states come from
+ * the start-value parameters. */
+static FmuStatus update_outputs(FmuInstance *inst, const char *func)
+{
+    FmuStatus status;
+    if (inst->s.outputs_valid || inst->s.mode == FMU_MODE_ERROR) return FMU_OK;
+    if (inst->s.mode == FMU_MODE_INITIALIZATION) {
+        status = model_initialize(inst, &inst->s.v, inst->s.x);
+        if (status > FMU_WARNING) return status;
+        if (check_states_finite(inst, func, inst->s.x, inst->s.v.time) != FMU_OK) return FMU_ERROR;
+    }
+    model_outputs(inst, &inst->s.v, inst->s.v.time, inst->s.x);
+    if (check_outputs_finite(inst, func) != FMU_OK) return FMU_ERROR;
+    inst->s.outputs_valid = true;
+    return FMU_OK;
+}
+
+FmuStatus fmu_exit_initialization(FmuInstance *inst)
+{
+    FmuStatus status;
+    inst->s.outputs_valid = false;
+    status = update_outputs(inst, "exitInitializationMode");
+    if (status > FMU_WARNING) return status; /* stays in initialization mode: fix and retry */
+    inst->s.mode = FMU_MODE_STEP;
+    fmu_log(inst, FMU_OK, "exitInitializationMode: step mode at t=%.17g", inst->s.v.time);
+    return status;
+}
+
+/* ---------------------------------------------------------------------------------------------
+ * The communication step: fixed-step RK4, inputs held over the step. */
+
+static bool rk4_step(FmuInstance *inst, double t, double dt, double x[])
+{
+    double k1[FMU_STATE_COUNT], k2[FMU_STATE_COUNT], k3[FMU_STATE_COUNT], k4[FMU_STATE_COUNT];
+    double xt[FMU_STATE_COUNT];
+    const ModelVariables *v = &inst->s.v;
+    int i;
+    if (!model_derivatives(inst, v, t, x, k1)) return false;
+    for (i = 0; i < MODEL_N_STATES; ++i) xt[i] = x[i] + 0.5 * dt * k1[i];
+    if (!model_derivatives(inst, v, t + 0.5 * dt, xt, k2)) return false;
+    for (i = 0; i < MODEL_N_STATES; ++i) xt[i] = x[i] + 0.5 * dt * k2[i];
+    if (!model_derivatives(inst, v, t + 0.5 * dt, xt, k3)) return false;
+    for (i = 0; i < MODEL_N_STATES; ++i) xt[i] = x[i] + dt * k3[i];
+    if (!model_derivatives(inst, v, t + dt, xt, k4)) return false;
+    for (i = 0; i < MODEL_N_STATES; ++i) x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    return true;
+}
+
+FmuStatus fmu_do_step(FmuInstance *inst, double t, double h)
+{
+    const char *func = "doStep";
+    double now = inst->s.v.time;
+    double tol = TIME_REL_TOL * fmax(1.0, fabs(now));
+    double x_saved[FMU_STATE_COUNT];
+    double n_real, dt;
+    unsigned long n, k;
+
+    if (!(isfinite(h) && h > 0.0)) {
+        fmu_log(inst, FMU_ERROR, "%s: communicationStepSize %.17g must be positive and finite", func, h);
+        return FMU_ERROR;
+    }
+    if (!isfinite(t) || fabs(t - now) > tol) {
+        fmu_log(inst, FMU_ERROR,
+                "%s: currentCommunicationPoint %.17g differs from the FMU's time %.17g "
+                "(the master must pass t = k*h)", func, t, now);
+        return FMU_ERROR;
+    }
+    if (inst->s.stop_time_defined && t + h > inst->s.stop_time + tol) {
+        fmu_log(inst, FMU_ERROR, "%s: step to %.17g goes past stopTime %.17g", func, t + h,
+                inst->s.stop_time);
+        return FMU_ERROR;
+    }
+    n_real = ceil(h / inst->s.v.internal_step - 1e-9);
+    if (n_real < 1.0) n_real = 1.0;
+    if (n_real > 1e9) {
+        fmu_log(inst, FMU_ERROR, "%s: communicationStepSize %.17g needs %.3g sub-steps of "
+                "internal_step %.17g (limit 1e9)", func, h, n_real, inst->s.v.internal_step);
+        return FMU_ERROR;
+    }
+    n = (unsigned long)n_real;
+    dt = h / (double)n;
+    memcpy(x_saved, inst->s.x, sizeof x_saved);
+    for (k = 0; k < n; ++k) {
+        double tk = t + (double)k * dt;
+        if (!rk4_step(inst, tk, dt, inst->s.x) ||
+            check_states_finite(inst, func, inst->s.x, tk + dt) != FMU_OK) {
+            memcpy(inst->s.x, x_saved, sizeof x_saved);
+            inst->s.mode = FMU_MODE_ERROR;
+            return FMU_ERROR;
+        }
+    }
+    inst->s.v.time = t + h;
+    inst->s.outputs_valid = false;
+    if (update_outputs(inst, func) != FMU_OK) {
+        inst->s.mode = FMU_MODE_ERROR;
+        return FMU_ERROR;
+    }
+    fmu_log(inst, FMU_OK, "%s: t=%.17g h=%.17g in %lu RK4 sub-steps", func, t, h, n);
+    return FMU_OK;
+}
+
+/* ---------------------------------------------------------------------------------------------
+ * Value access */
+
+static const char *type_name(FmuType type)
+{
+    switch (type) {
+    case FMU_TYPE_FLOAT64: return "Float64";
+    case FMU_TYPE_INT32: return "Int32";
+    case FMU_TYPE_BOOLEAN: return "Boolean";
+    }
+    return "unknown";
+}
+
+static size_t type_size(FmuType type)
+{
+    switch (type) {
+    case FMU_TYPE_FLOAT64: return sizeof(double);
+    case FMU_TYPE_INT32: return sizeof(int32_t);
+    case FMU_TYPE_BOOLEAN: return sizeof(bool);
+    }
+    return 0;
+}
+
+/* Looks up all VRs, checks their type and the total element count. */
+static FmuStatus lookup(FmuInstance *inst, const char *func, const unsigned vr[], size_t nvr,
+                        size_t n_values, const void *values, FmuType type)
+{
+    size_t i, total = 0;
+    if (nvr == 0) return FMU_OK;
+    if (vr == NULL || values == NULL) {
+        fmu_log(inst, FMU_ERROR, "%s: valueReferences or values is NULL with %lu references", func,
+                (unsigned long)nvr);
+        return FMU_ERROR;
+    }
+    for (i = 0; i < nvr; ++i) {
+        if (vr[i] >= MODEL_N_VARIABLES) {
+            fmu_log(inst, FMU_ERROR, "%s: unknown valueReference %u", func, vr[i]);
+            return FMU_ERROR;
+        }
+        if (MODEL_VARIABLES[vr[i]].type != type) {
+            fmu_log(inst, FMU_ERROR, "%s: variable '%s' (valueReference %u) is %s, not %s", func,
+                    MODEL_VARIABLES[vr[i]].name, vr[i], type_name(MODEL_VARIABLES[vr[i]].type),
+                    type_name(type));
+            return FMU_ERROR;
+        }
+        total += MODEL_VARIABLES[vr[i]].count;
+    }
+    if (total != n_values) {
+        fmu_log(inst, FMU_ERROR, "%s: nValues is %lu but the value references hold %lu values", func,
+                (unsigned long)n_values, (unsigned long)total);
+        return FMU_ERROR;
+    }
+    return FMU_OK;
+}
+
+static FmuStatus get_values(FmuInstance *inst, const char *func, const unsigned vr[], size_t nvr,
+                            void *values, size_t n_values, FmuType type)
+{
+    size_t i, pos = 0, sz = type_size(type);
+    FmuStatus status;
+    if (!fmu_check_mode(inst, func, FMU_MODE_INITIALIZATION | FMU_MODE_STEP | FMU_MODE_TERMINATED |
+                                        FMU_MODE_ERROR))
+        return FMU_ERROR;
+    status = lookup(inst, func, vr, nvr, n_values, values, type);
+    if (status != FMU_OK) return status;
+    if (nvr == 0) return FMU_OK;
+    status = update_outputs(inst, func);
+    if (status > FMU_WARNING) return status;
+    for (i = 0; i < nvr; ++i) {
+        const FmuVariable *var = &MODEL_VARIABLES[vr[i]];
+        memcpy((char *)values + pos * sz, (const char *)&inst->s.v + var->offset, var->count * sz);
+        pos += var->count;
+    }
+    return FMU_OK;
+}
+
+static bool settable(FmuInstance *inst, const char *func, const FmuVariable *var)
+{
+    FmuMode mode = inst->s.mode;
+    bool ok;
+    switch (var->causality) {
+    case FMU_CAUSALITY_INPUT: ok = true; break;
+    case FMU_CAUSALITY_PARAMETER:
+        ok = mode != FMU_MODE_STEP || var->variability == FMU_VARIABILITY_TUNABLE;
+        break;
+    default: ok = false; break;
+    }
+    if (!ok) {
+        fmu_log(inst, FMU_ERROR, "%s: variable '%s' (valueReference %u, %s) cannot be set in %s mode",
+                func, var->name, var->vr,
+                var->causality == FMU_CAUSALITY_PARAMETER ? "fixed parameter"
+                : var->causality == FMU_CAUSALITY_OUTPUT  ? "output"
+                : var->causality == FMU_CAUSALITY_LOCAL   ? "local"
+                                                          : "independent",
+                mode_name(mode));
+    }
+    return ok;
+}
+
+static bool check_float64(FmuInstance *inst, const char *func, const FmuVariable *var, size_t k,
+                          double value)
+{
+    char elem[32] = "";
+    const char *problem = NULL;
+    char bound[64] = "";
+    if (var->count > 1) snprintf(elem, sizeof elem, "[%lu]", (unsigned long)k);
+    if (!isfinite(value)) {
+        problem = "is not finite";
+    } else if (var->positive && !(value > 0.0)) {
+        problem = "must be positive";
+    } else if (var->has_min && value < var->min) {
+        snprintf(bound, sizeof bound, "is below the minimum %.17g", var->min);
+        problem = bound;
+    } else if (var->has_max && value > var->max) {
+        snprintf(bound, sizeof bound, "is above the maximum %.17g", var->max);
+        problem = bound;
+    }
+    if (problem != NULL) {
+        fmu_log(inst, FMU_ERROR, "%s: variable '%s%s' (valueReference %u): value %.17g %s", func,
+                var->name, elem, var->vr, value, problem);
+        return false;
+    }
+    return true;
+}
+
+static FmuStatus set_values(FmuInstance *inst, const char *func, const unsigned vr[], size_t nvr,
+                            const void *values, size_t n_values, FmuType type)
+{
+    size_t i, k, pos = 0, sz = type_size(type);
+    FmuStatus status;
+    if (!fmu_check_mode(inst, func, FMU_MODE_INSTANTIATED | FMU_MODE_INITIALIZATION | FMU_MODE_STEP))
+        return FMU_ERROR;
+    status = lookup(inst, func, vr, nvr, n_values, values, type);
+    if (status != FMU_OK || nvr == 0) return status;
+    /* Check everything first: a rejected call changes nothing. */
+    for (i = 0; i < nvr; ++i) {
+        const FmuVariable *var = &MODEL_VARIABLES[vr[i]];
+        if (!settable(inst, func, var)) return FMU_ERROR;
+        if (type == FMU_TYPE_FLOAT64) {
+            for (k = 0; k < var->count; ++k)
+                if (!check_float64(inst, func, var, k, ((const double *)values)[pos + k]))
+                    return FMU_ERROR;
+        }
+        pos += var->count;
+    }
+    pos = 0;
+    for (i = 0; i < nvr; ++i) {
+        const FmuVariable *var = &MODEL_VARIABLES[vr[i]];
+        memcpy((char *)&inst->s.v + var->offset, (const char *)values + pos * sz, var->count * sz);
+        pos += var->count;
+    }
+    inst->s.outputs_valid = false;
+    return FMU_OK;
+}
+
+FmuStatus fmu_get_float64(FmuInstance *inst, const char *func, const unsigned vr[], size_t nvr,
+                          double values[], size_t n_values)
+{
+    return get_values(inst, func, vr, nvr, values, n_values, FMU_TYPE_FLOAT64);
+}
+FmuStatus fmu_set_float64(FmuInstance *inst, const char *func, const unsigned vr[], size_t nvr,
+                          const double values[], size_t n_values)
+{
+    return set_values(inst, func, vr, nvr, values, n_values, FMU_TYPE_FLOAT64);
+}
+FmuStatus fmu_get_int32(FmuInstance *inst, const char *func, const unsigned vr[], size_t nvr,
+                        int32_t values[], size_t n_values)
+{
+    return get_values(inst, func, vr, nvr, values, n_values, FMU_TYPE_INT32);
+}
+FmuStatus fmu_set_int32(FmuInstance *inst, const char *func, const unsigned vr[], size_t nvr,
+                        const int32_t values[], size_t n_values)
+{
+    return set_values(inst, func, vr, nvr, values, n_values, FMU_TYPE_INT32);
+}
+FmuStatus fmu_get_boolean(FmuInstance *inst, const char *func, const unsigned vr[], size_t nvr,
+                          bool values[], size_t n_values)
+{
+    return get_values(inst, func, vr, nvr, values, n_values, FMU_TYPE_BOOLEAN);
+}
+FmuStatus fmu_set_boolean(FmuInstance *inst, const char *func, const unsigned vr[], size_t nvr,
+                          const bool values[], size_t n_values)
+{
+    return set_values(inst, func, vr, nvr, values, n_values, FMU_TYPE_BOOLEAN);
+}
+
+FmuStatus fmu_no_variables_of_type(FmuInstance *inst, const char *func, const unsigned vr[],
+                                   size_t nvr, const char *type)
+{
+    if (!fmu_check_mode(inst, func, FMU_MODE_ANY)) return FMU_ERROR;
+    if (nvr == 0) return FMU_OK;
+    if (vr == NULL) {
+        fmu_log(inst, FMU_ERROR, "%s: valueReferences is NULL", func);
+        return FMU_ERROR;
+    }
+    fmu_log(inst, FMU_ERROR, "%s: valueReference %u is not a %s variable (this model has none)",
+            func, vr[0], type);
+    return FMU_ERROR;
+}
+
+FmuStatus fmu_unsupported(FmuInstance *inst, const char *func, const char *why)
+{
+    if (!fmu_check_mode(inst, func, FMU_MODE_ANY)) return FMU_ERROR;
+    fmu_log(inst, FMU_ERROR, "%s: not supported by this FMU (%s)", func, why);
+    return FMU_ERROR;
+}
+
+/* ---------------------------------------------------------------------------------------------
+ * FMU-state snapshots */
+
+static bool valid_snapshot(const FmuSnapshot *snap)
+{
+    if (snap == NULL || snap->magic != SNAPSHOT_MAGIC || snap->size != sizeof(FmuSnapshot)) return false;
+    switch (snap->s.mode) {
+    case FMU_MODE_INSTANTIATED:
+    case FMU_MODE_INITIALIZATION:
+    case FMU_MODE_STEP:
+    case FMU_MODE_TERMINATED:
+    case FMU_MODE_ERROR: return true;
+    }
+    return false;
+}
+
+FmuStatus fmu_get_state(FmuInstance *inst, const char *func, void **state)
+{
+    FmuSnapshot *snap;
+    if (!fmu_check_mode(inst, func, FMU_MODE_ANY)) return FMU_ERROR;
+    if (!fmu_check_arg(inst, func, state != NULL, "FMUState pointer is NULL")) return FMU_ERROR;
+    snap = (FmuSnapshot *)*state;
+    if (snap == NULL) {
+        snap = (FmuSnapshot *)calloc(1, sizeof *snap);
+        if (snap == NULL) {
+            fmu_log(inst, FMU_ERROR, "%s: out of memory", func);
+            return FMU_ERROR;
+        }
+    } else if (!valid_snapshot(snap)) {
+        fmu_log(inst, FMU_ERROR, "%s: *FMUState is not a state returned by this FMU", func);
+        return FMU_ERROR;
+    }
+    snap->magic = SNAPSHOT_MAGIC;
+    snap->size = (uint32_t)sizeof *snap;
+    snap->s = inst->s;
+    *state = snap;
+    return FMU_OK;
+}
+
+FmuStatus fmu_set_state(FmuInstance *inst, const char *func, const void *state)
+{
+    const FmuSnapshot *snap = (const FmuSnapshot *)state;
+    if (!fmu_check_mode(inst, func, FMU_MODE_ANY)) return FMU_ERROR;
+    if (!fmu_check_arg(inst, func, valid_snapshot(snap), "FMUState is NULL or not a state returned by this FMU"))
+        return FMU_ERROR;
+    inst->s = snap->s;
+    return FMU_OK;
+}
+
+FmuStatus fmu_free_state(FmuInstance *inst, const char *func, void **state)
+{
+    FmuSnapshot *snap;
+    if (!fmu_check_mode(inst, func, FMU_MODE_ANY)) return FMU_ERROR;
+    if (state == NULL || *state == NULL) return FMU_OK;
+    snap = (FmuSnapshot *)*state;
+    if (!fmu_check_arg(inst, func, valid_snapshot(snap), "FMUState is not a state returned by this FMU"))
+        return FMU_ERROR;
+    snap->magic = 0;
+    free(snap);
+    *state = NULL;
+    return FMU_OK;
+}
+
+size_t fmu_serialized_size(void) { return sizeof(FmuSnapshot); }
+
+FmuStatus fmu_serialize_state(FmuInstance *inst, const char *func, const void *state,
+                              unsigned char *buffer, size_t size)
+{
+    if (!fmu_check_mode(inst, func, FMU_MODE_ANY)) return FMU_ERROR;
+    if (!fmu_check_arg(inst, func, valid_snapshot((const FmuSnapshot *)state),
+                       "FMUState is NULL or not a state returned by this FMU"))
+        return FMU_ERROR;
+    if (buffer == NULL || size != sizeof(FmuSnapshot)) {
+        fmu_log(inst, FMU_ERROR, "%s: buffer is NULL or its size %lu is not %lu", func,
+                (unsigned long)size, (unsigned long)sizeof(FmuSnapshot));
+        return FMU_ERROR;
+    }
+    memcpy(buffer, state, sizeof(FmuSnapshot));
+    return FMU_OK;
+}
+
+FmuStatus fmu_deserialize_state(FmuInstance *inst, const char *func, const unsigned char *buffer,
+                                size_t size, void **state)
+{
+    FmuSnapshot tmp;
+    if (!fmu_check_mode(inst, func, FMU_MODE_ANY)) return FMU_ERROR;
+    if (buffer == NULL || state == NULL || size != sizeof(FmuSnapshot)) {
+        fmu_log(inst, FMU_ERROR, "%s: buffer or FMUState is NULL, or size %lu is not %lu", func,
+                (unsigned long)size, (unsigned long)sizeof(FmuSnapshot));
+        return FMU_ERROR;
+    }
+    memcpy(&tmp, buffer, sizeof tmp);
+    if (!valid_snapshot(&tmp)) {
+        fmu_log(inst, FMU_ERROR, "%s: the bytes are not a serialized state of this FMU", func);
+        return FMU_ERROR;
+    }
+    if (*state != NULL && !valid_snapshot((const FmuSnapshot *)*state)) {
+        fmu_log(inst, FMU_ERROR, "%s: *FMUState is not a state returned by this FMU", func);
+        return FMU_ERROR;
+    }
+    if (*state == NULL) {
+        *state = malloc(sizeof(FmuSnapshot));
+        if (*state == NULL) {
+            fmu_log(inst, FMU_ERROR, "%s: out of memory", func);
+            return FMU_ERROR;
+        }
+    }
+    memcpy(*state, &tmp, sizeof tmp);
+    return FMU_OK;
+}

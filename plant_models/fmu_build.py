@@ -1,0 +1,163 @@
+"""Where the plant FMUs are, and building them with CMake when they are missing or stale.
+
+The C sources live in ``fmu_src/`` (one folder per model with its ``model.toml`` spec); CMake builds
+``build/fmus/<Model>.fmu`` (FMI 3.0) and ``build/fmus/fmi2/<Model>.fmu`` (FMI 2.0). A build is
+needed when an FMU is missing or older than any file under ``fmu_src/``; CMake then rebuilds only
+what changed. Concurrent callers (several test processes) serialise on a lock file.
+"""
+from __future__ import annotations
+
+import fcntl
+import os
+import shutil
+import subprocess
+import sys
+import tomllib
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+FMU_SRC = REPO_ROOT / "fmu_src"
+BUILD_DIR = REPO_ROOT / "build"
+CMAKE_BUILD_DIR = BUILD_DIR / "cmake"
+FMU_DIR = BUILD_DIR / "fmus"
+FMI_VERSIONS = (3, 2)
+PLATFORM_DIRS = {3: "x86_64-linux", 2: "linux64"}
+
+
+class FmuBuildError(RuntimeError):
+    """The FMUs could not be configured or built; the message carries CMake's output tail."""
+
+
+def model_specs() -> dict[str, Path]:
+    """Model identifier -> its model.toml, for every model folder that has a spec."""
+    specs: dict[str, Path] = {}
+    for spec in sorted(FMU_SRC.glob("*/model.toml")):
+        with spec.open("rb") as f:
+            ident = tomllib.load(f).get("model", {}).get("identifier")
+        if isinstance(ident, str):
+            specs[ident] = spec
+    return specs
+
+
+def models() -> list[str]:
+    """Identifiers of the models that have a spec in fmu_src/ (Pendulum, Cartpole, ...)."""
+    return sorted(model_specs())
+
+
+def fmu_path(model: str, fmi_version: int = 3) -> Path:
+    """Where the FMU of `model` for FMI `fmi_version` is (whether or not it is built)."""
+    _check(model, fmi_version)
+    return FMU_DIR / f"{model}.fmu" if fmi_version == 3 else FMU_DIR / "fmi2" / f"{model}.fmu"
+
+
+def binary_path(model: str, fmi_version: int = 3) -> Path:
+    """The FMU's shared library in the CMake staging folder (what the harness loads)."""
+    _check(model, fmi_version)
+    return (CMAKE_BUILD_DIR / "stage" / f"fmi{fmi_version}" / model / "binaries"
+            / PLATFORM_DIRS[fmi_version] / f"{model}.so")
+
+
+def harness_path(model: str, fmi_version: int = 3) -> Path:
+    """The FMI call-sequence harness built for `model` and `fmi_version` (fmu_src/harness)."""
+    _check(model, fmi_version)
+    return CMAKE_BUILD_DIR / "harness" / f"fmu_harness_{model}_fmi{fmi_version}"
+
+
+def _check(model: str, fmi_version: int) -> None:
+    if fmi_version not in FMI_VERSIONS:
+        raise ValueError(f"fmi_version {fmi_version!r}: expected 3 or 2")
+    known = models()
+    if model not in known:
+        raise ValueError(f"unknown model {model!r}; models with a spec in {FMU_SRC}: {', '.join(known)}")
+
+
+# Shared inputs of every model's build (besides the model's own folder).
+SHARED_SOURCES = ("common", "codegen", "harness", "CMakeLists.txt")
+
+
+def _newest_mtime(paths: list[Path]) -> float:
+    newest = 0.0
+    for path in paths:
+        if path.is_file():
+            newest = max(newest, path.stat().st_mtime)
+        for root, _dirs, files in os.walk(path):
+            for name in files:
+                newest = max(newest, (Path(root) / name).stat().st_mtime)
+    return newest
+
+
+def is_stale(model: str, fmi_version: int = 3) -> bool:
+    """True when the FMU is missing or older than its model folder or the shared layer."""
+    path = fmu_path(model, fmi_version)
+    if not path.exists():
+        return True
+    sources = [model_specs()[model].parent] + [FMU_SRC / s for s in SHARED_SOURCES]
+    return path.stat().st_mtime < _newest_mtime(sources)
+
+
+def model_targets(model: str) -> list[str]:
+    """CMake targets of one model: both FMUs and both harnesses."""
+    return [t for v in FMI_VERSIONS for t in (f"{model}_fmi{v}_fmu", f"fmu_harness_{model}_fmi{v}")]
+
+
+@contextmanager
+def _build_lock() -> Iterator[None]:
+    BUILD_DIR.mkdir(parents=True, exist_ok=True)
+    with open(BUILD_DIR / ".fmu_build.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _run(cmd: list[str], quiet: bool) -> None:
+    proc = subprocess.run(cmd, cwd=REPO_ROOT, capture_output=quiet, text=True)
+    if proc.returncode != 0:
+        tail = ((proc.stdout or "") + (proc.stderr or ""))[-4000:] if quiet else ""
+        raise FmuBuildError(f"command failed (exit {proc.returncode}): {' '.join(cmd)}\n{tail}")
+
+
+def build_fmus(only: list[str] | None = None, quiet: bool = True, jobs: int = 2) -> list[Path]:
+    """Configure (first time) and build FMUs and harnesses with CMake; return the FMU paths.
+
+    `only`: model identifiers to build (default: every model). Needs cmake and a C compiler.
+    """
+    cmake = shutil.which("cmake")
+    if cmake is None:
+        raise FmuBuildError("cmake not found on PATH (tools/install.sh installs it)")
+    names = models() if only is None else list(only)
+    for name in names:
+        _check(name, 3)
+    with _build_lock():
+        cache = CMAKE_BUILD_DIR / "CMakeCache.txt"
+        if not cache.exists() or f"Python3_EXECUTABLE:FILEPATH={sys.executable}\n" not in cache.read_text():
+            _run([cmake, "-S", str(FMU_SRC), "-B", str(CMAKE_BUILD_DIR),
+                  "-DCMAKE_BUILD_TYPE=Release", f"-DPython3_EXECUTABLE={sys.executable}",
+                  f"-DFMU_OUTPUT_DIR={FMU_DIR}"], quiet)
+        cmd = [cmake, "--build", str(CMAKE_BUILD_DIR), "-j", str(jobs)]
+        if only is not None:
+            for name in names:
+                cmd += ["--target", *model_targets(name)]
+        _run(cmd, quiet)
+    built = [fmu_path(m, v) for m in names for v in FMI_VERSIONS]
+    missing = [p for p in built if not p.exists()]
+    if missing:
+        raise FmuBuildError(
+            f"not produced by the build: {', '.join(map(str, missing))}; is toast_add_fmu(<folder>) "
+            f"for the model in {FMU_SRC / 'CMakeLists.txt'}?")
+    # CMake leaves an FMU untouched when a change did not alter it (a comment in a spec); mark it
+    # checked so the mtime test does not call CMake every time.
+    for p in built:
+        p.touch()
+    return built
+
+
+def ensure_fmu(model: str, fmi_version: int = 3) -> Path:
+    """Path of the built FMU of `model` (FMI 3 or 2), building everything when missing or stale."""
+    path = fmu_path(model, fmi_version)
+    if is_stale(model, fmi_version):
+        build_fmus([model])
+    return path
