@@ -1,0 +1,81 @@
+"""CAN adapters: map a unit's variables to DBC signals and back, generic over the DBC.
+
+A transmit adapter turns unit outputs into one protected frame (values clamped to the signal's
+DBC range, alive counter, profile 2 CRC); a receive adapter decodes a frame and writes the signals
+into a unit's inputs. Which variable maps to which signal comes from the scenario's [can.signals]
+table; E2E checks and timeouts live in supervision.py, not here.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from scenarios import e2e
+from scenarios.can_database import MODE_NORMAL, MODE_SIGNAL, MessageSpec
+
+
+@dataclass
+class TxAdapter:
+    """Encodes one message from a unit's output vector."""
+
+    spec: MessageSpec
+    sources: list[tuple[str, int]]  # (signal, index into the unit's output vector)
+    counter: int = field(default=-1)  # last counter sent; the first frame carries 0
+
+    def __post_init__(self) -> None:
+        mapped = {s for s, _ in self.sources}
+        missing = set(self.spec.signals) - mapped
+        if missing:
+            raise ValueError(f"message {self.spec.name}: signals {sorted(missing)} have no unit variable mapped")
+        self._ranges = [(s, i, self.spec.signals[s].minimum, self.spec.signals[s].maximum) for s, i in self.sources]
+
+    def signals(self, outputs: np.ndarray) -> tuple[dict[str, float], list[str]]:
+        """Physical signal values from the unit outputs, clamped to the DBC range.
+
+        Returns the values and the names of the signals that had to be clamped (or were NaN,
+        which is sent as the range's nearest bound to 0 and reported).
+        """
+        values: dict[str, float] = {}
+        clamped: list[str] = []
+        for name, index, lo, hi in self._ranges:
+            v = float(outputs[index])
+            if not lo <= v <= hi:  # also catches NaN
+                clamped.append(name)
+                v = min(max(v, lo), hi) if v == v else min(max(0.0, lo), hi)
+            values[name] = v
+        return values, clamped
+
+    def encode(self, values: dict[str, float], mode: int = MODE_NORMAL, freeze_counter: bool = False) -> bytearray:
+        """One protected payload; the counter advances unless frozen (a fault)."""
+        if not freeze_counter or self.counter < 0:
+            self.counter = e2e.next_counter(self.counter) if self.counter >= 0 else 0
+        data = dict(values)
+        data["CRC"] = 0
+        data["Counter"] = self.counter
+        if self.spec.has_mode:
+            data[MODE_SIGNAL] = mode
+        # strict=False: values are clamped above, so cantools' range check would only cost time;
+        # a fault override may deliberately send a value outside the DBC range (raw range still holds).
+        payload = self.spec.message.encode(data, scaling=True, padding=False, strict=False)
+        return e2e.protect(payload, self.spec.data_id)
+
+
+@dataclass
+class RxAdapter:
+    """Writes the signals of one received message into a unit's input vector."""
+
+    spec: MessageSpec
+    targets: list[tuple[str, int]]  # (signal, index into the unit's input vector)
+
+    def __post_init__(self) -> None:
+        unknown = [s for s, _ in self.targets if s not in self.spec.signals]
+        if unknown:
+            raise ValueError(f"message {self.spec.name}: no signals {unknown} in the DBC")
+
+    def decode(self, payload: bytes | bytearray) -> dict[str, float]:
+        return self.spec.message.decode(bytes(payload), decode_choices=False, scaling=True)
+
+    def write(self, decoded: dict[str, float], inputs: np.ndarray) -> None:
+        for signal, index in self.targets:
+            inputs[index] = decoded[signal]

@@ -1,0 +1,101 @@
+"""The testbed's one DBC, loaded once, with the per-message facts the engine needs.
+
+Cycle times come from ``GenMsgCycleTime``, E2E data ids from ``E2EDataID``, senders from the DBC's
+transmitter nodes (PLANT, CONTROLLER). Nothing about a frame is defined anywhere else.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import cantools
+from cantools.database.can import Message
+
+DEFAULT_DBC = Path(__file__).resolve().parent / "dbc" / "toast.dbc"
+E2E_SIGNALS = ("CRC", "Counter")
+MODE_SIGNAL = "Mode"
+MODE_NORMAL, MODE_HOLD, MODE_SAFE = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class SignalSpec:
+    name: str
+    minimum: float
+    maximum: float
+    unit: str
+
+
+@dataclass(frozen=True)
+class MessageSpec:
+    """One DBC message as the engine uses it."""
+
+    name: str
+    frame_id: int
+    length: int
+    cycle_s: float
+    data_id: int
+    sender: str  # DBC node name
+    signals: dict[str, SignalSpec]  # payload signals (without CRC/Counter)
+    has_mode: bool
+    message: Message  # the cantools message, for encode/decode
+
+
+class CanDatabase:
+    """The DBC with lookups by name and frame id; rejects a DBC the engine cannot supervise."""
+
+    def __init__(self, path: Path = DEFAULT_DBC):
+        self.path = Path(path)
+        self.text = self.path.read_text()
+        self.db = cantools.database.load_file(str(self.path), strict=True)
+        self.by_name: dict[str, MessageSpec] = {}
+        self.by_id: dict[int, MessageSpec] = {}
+        for msg in self.db.messages:
+            spec = self._spec(msg)
+            self.by_name[spec.name] = spec
+            self.by_id[spec.frame_id] = spec
+
+    def _spec(self, msg: Message) -> MessageSpec:
+        where = f"{self.path}: message {msg.name}"
+        names = [s.name for s in msg.signals]
+        for required in E2E_SIGNALS:
+            if required not in names:
+                raise ValueError(f"{where}: missing E2E signal {required!r}")
+        if not msg.cycle_time:
+            raise ValueError(f"{where}: no GenMsgCycleTime")
+        attrs = msg.dbc.attributes if msg.dbc else {}
+        if "E2EDataID" not in attrs:
+            raise ValueError(f"{where}: no E2EDataID attribute")
+        if len(msg.senders) != 1:
+            raise ValueError(f"{where}: needs exactly one sender node, has {msg.senders}")
+        signals = {
+            s.name: SignalSpec(s.name, float(s.minimum), float(s.maximum), s.unit or "")
+            for s in msg.signals
+            if s.name not in E2E_SIGNALS and s.name != MODE_SIGNAL
+        }
+        for s in signals.values():
+            if s.minimum is None or s.maximum is None:
+                raise ValueError(f"{where}: signal {s.name} needs a [min|max] range")
+        return MessageSpec(
+            name=msg.name,
+            frame_id=msg.frame_id,
+            length=msg.length,
+            cycle_s=msg.cycle_time / 1000.0,
+            data_id=int(attrs["E2EDataID"].value),
+            sender=msg.senders[0],
+            signals=signals,
+            has_mode=MODE_SIGNAL in names,
+            message=msg,
+        )
+
+    def message(self, name: str) -> MessageSpec:
+        try:
+            return self.by_name[name]
+        except KeyError:
+            raise KeyError(f"no message {name!r} in {self.path.name} (messages: {', '.join(sorted(self.by_name))})") from None
+
+
+@lru_cache(maxsize=8)
+def load(path: str | None = None) -> CanDatabase:
+    """The (cached) database for a DBC path; the testbed's own DBC by default."""
+    return CanDatabase(Path(path) if path else DEFAULT_DBC)

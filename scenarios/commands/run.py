@@ -1,0 +1,60 @@
+"""Run a SIL scenario: plant FMU + controller unit over CAN, recorded to DIR.
+
+Writes DIR/run.mcap (open it in Foxglove), DIR/can.log (candump), DIR/summary.json and
+DIR/plot.png. SCENARIO is a library name (see --list) or a path to a TOML file.
+Exit status: 0 when the scenario's pass criteria hold, 1 when they do not or a unit failed,
+2 for a bad scenario file or argument.
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+CONTROLLER_CHOICES = ("none", "low_gain", "high_gain", "toast", "constant", "pd")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", nargs="?", help="library scenario name or path to a .toml file")
+    p.add_argument("--controller", choices=CONTROLLER_CHOICES,
+                   help="override the scenario's controller (feedback kind, or the constant / pd units)")
+    p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--out", type=Path, help="output folder (default runs/<scenario>)")
+    p.add_argument("--duration", type=float, help="override the scenario's duration (s)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--list", action="store_true", help="list the library scenarios and exit")
+
+
+def main(args: argparse.Namespace) -> int:
+    import json
+
+    from scenarios import scenario_file
+    from scenarios.errors import UsageError
+
+    if args.list:
+        for name in scenario_file.library():
+            print(name)
+        return 0
+    if not args.scenario:
+        raise UsageError("missing SCENARIO (a library name or a .toml path; --list shows the library)")
+    if args.seed is not None and args.seed < 0:
+        raise UsageError(f"--seed: must be >= 0, got {args.seed}")
+    from scenarios.engine import EngineError, run_scenario
+
+    name = Path(args.scenario).stem
+    out = args.out or Path("runs") / name
+    overrides = {"duration": args.duration} if args.duration is not None else None
+    try:
+        result = run_scenario(args.scenario, controller=args.controller, seed=args.seed, out_dir=out,
+                              progress=not args.quiet, overrides=overrides)
+    except EngineError as exc:
+        print(f"toast run: run failed: {exc} (recording and summary in {out})")
+        return 1
+    s = result.summary
+    print(json.dumps({k: s[k] for k in ("scenario", "controller", "seed", "sim_time_s", "real_time_factor",
+                                         "state_cost_mean", "derivative_action_mean", "tracking_error_rms",
+                                         "success")}))
+    print(f"can: {s['can']['frames']} frames, {s['can']['counter_errors']} counter errors, "
+          f"{s['can']['crc_errors']} CRC errors, {s['can']['timeouts']} timeouts; events: "
+          f"{', '.join(f'{k} {v}' for k, v in s['events'].items()) or 'none'}")
+    print(f"wrote {out}/run.mcap, can.log, summary.json, plot.png")
+    return 0 if s["success"] else 1

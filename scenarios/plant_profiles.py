@@ -1,0 +1,81 @@
+"""What the engine knows about each plant: its FMU, controller state/action order, default CAN
+wiring, task targets and state costs (the paper's, section III).
+
+The FMU variables themselves come from the FMU's modelDescription.xml; this table only names
+which of them form the controller's state vector (toast_controller's order) and action.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+TASKS = ("swing_up", "swing_down")
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Angle wrapped to (-pi, pi]."""
+    return math.pi - np.remainder(math.pi - np.asarray(a), 2 * math.pi)
+
+
+@dataclass(frozen=True)
+class PlantProfile:
+    name: str
+    fmu_model: str  # plant_models.ensure_fmu identifier
+    states: tuple[str, ...]  # controller state vector, FMU output names
+    actions: tuple[str, ...]  # controller action vector, FMU input names
+    angle_states: tuple[int, ...]  # indices of angles (wrapped for costs and errors)
+    cost_weights: tuple[float, ...]  # diagonal state cost, per state
+    default_signals: dict[str, str]  # "<unit>.<variable>" -> "<Message>.<signal>"
+    action_bounds: tuple[tuple[float, float], ...]
+    default_tolerance: dict[str, float]  # pass criterion: |state - target| in the final window
+    scene_length: float = 1.0  # m, pole length drawn
+
+    def target(self, task: str) -> np.ndarray:
+        x = np.zeros(len(self.states))
+        if task == "swing_down":
+            for i in self.angle_states:
+                x[i] = math.pi
+        return x
+
+    def state_error(self, x: np.ndarray, task: str) -> np.ndarray:
+        """x - target with angles wrapped, for arrays of states [..., n]."""
+        e = np.asarray(x, dtype=float) - self.target(task)
+        for i in self.angle_states:
+            e[..., i] = wrap_angle(e[..., i])
+        return e
+
+    def state_cost(self, x: np.ndarray, task: str) -> np.ndarray:
+        """The paper's state cost (pendulum th^2 + 0.1 th_dot^2, cart-pole 50x^2+10xd^2+10th^2+thd^2),
+        measured from the task's target posture."""
+        e = self.state_error(x, task)
+        return (e * e) @ np.asarray(self.cost_weights)
+
+
+PROFILES: dict[str, PlantProfile] = {
+    "pendulum": PlantProfile(
+        name="pendulum", fmu_model="Pendulum", states=("theta", "theta_dot"), actions=("u",),
+        angle_states=(0,), cost_weights=(1.0, 0.1),
+        default_signals={
+            "plant.theta": "PendulumState.theta", "plant.theta_dot": "PendulumState.theta_dot",
+            "controller.theta": "PendulumState.theta", "controller.theta_dot": "PendulumState.theta_dot",
+            "controller.u": "PendulumCmd.u", "plant.u": "PendulumCmd.u",
+        },
+        action_bounds=((-2.0, 2.0),),
+        default_tolerance={"theta": 0.3, "theta_dot": 1.5},
+    ),
+    "cartpole": PlantProfile(
+        name="cartpole", fmu_model="Cartpole", states=("x", "x_dot", "theta", "theta_dot"), actions=("force",),
+        angle_states=(2,), cost_weights=(50.0, 10.0, 10.0, 1.0),
+        default_signals={
+            "plant.x": "CartpoleCart.x", "plant.x_dot": "CartpoleCart.x_dot",
+            "plant.theta": "CartpolePole.theta", "plant.theta_dot": "CartpolePole.theta_dot",
+            "controller.x": "CartpoleCart.x", "controller.x_dot": "CartpoleCart.x_dot",
+            "controller.theta": "CartpolePole.theta", "controller.theta_dot": "CartpolePole.theta_dot",
+            "controller.force": "CartpoleCmd.force", "plant.force": "CartpoleCmd.force",
+        },
+        action_bounds=((-10.0, 10.0),),
+        default_tolerance={"x": 1.0, "x_dot": 2.0, "theta": 0.3, "theta_dot": 2.0},
+    ),
+}

@@ -1,0 +1,54 @@
+"""plot.png: states, actions, wind, tracking error and events of one run in one figure."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from scenarios.events import ERROR, WARNING
+from scenarios.metrics import tracking_errors
+from scenarios.plant_profiles import PlantProfile
+
+
+def plot_run(result, profile: PlantProfile, path: Path, title: str = "") -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = result.times
+    fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True, constrained_layout=True)
+    ax = axes[0]
+    for i, name in enumerate(profile.states):
+        ax.plot(t, result.states[:, i], label=name, lw=1.2)
+        if np.isfinite(result.references[:, i]).any():
+            ax.plot(t, result.references[:, i], "--", lw=0.8, label=f"{name} ref")
+    ax.set_ylabel("state")
+    ax.legend(loc="upper right", fontsize=7, ncol=2)
+    ax = axes[1]
+    for i, name in enumerate(profile.actions):
+        ax.step(t, result.actions[:, i], where="post", label=f"{name} (applied)", lw=1.0)
+    ax2 = ax.twinx()
+    ax2.plot(t, result.wind, color="0.6", lw=0.8, label="wind speed")
+    ax2.set_ylabel("wind (m/s)", color="0.4")
+    ax.set_ylabel("action")
+    ax.legend(loc="upper left", fontsize=7)
+    ax = axes[2]
+    if len(t):
+        ax.plot(t, tracking_errors(profile, result.states, result.references), lw=1.0, color="tab:red")
+    ax.set_ylabel("tracking error")
+    ax = axes[3]
+    kinds = sorted({e.kind for e in result.events})
+    for row, kind in enumerate(kinds):
+        evs = [e for e in result.events if e.kind == kind]
+        color = "tab:red" if evs[0].level >= ERROR else ("tab:orange" if evs[0].level == WARNING else "tab:green")
+        ax.scatter([e.t for e in evs], [row] * len(evs), s=12, color=color)
+    ax.set_yticks(range(len(kinds)), kinds, fontsize=7)
+    ax.set_ylim(-0.5, max(len(kinds), 1) - 0.5)
+    ax.set_ylabel("events")
+    ax.set_xlabel("simulated time (s)")
+    if len(t):
+        ax.set_xlim(t[0], t[-1] + (t[1] - t[0] if len(t) > 1 else 0.01))
+    fig.suptitle(title)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

@@ -1,0 +1,421 @@
+"""Scenario files (TOML): one file holds every parameter of a run, validated with clear errors.
+
+Every mistake is reported as ``<file>: <key>: <problem>`` (a UsageError: one line, exit 2).
+Unknown keys are errors (a typo must not silently fall back to a default). The format is
+documented key by key in docs/engine.md; scenarios/library/ holds worked examples.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from plant_models.wind import PROFILES as WIND_PROFILES
+from plant_models.wind import WindConfig
+from scenarios.can_bus import INTERFACES
+from scenarios.can_database import DEFAULT_DBC, CanDatabase
+from scenarios.errors import UsageError
+from scenarios.faults import KINDS as FAULT_KINDS
+from scenarios.faults import FaultSpec
+from scenarios.plant_profiles import PROFILES, TASKS, PlantProfile
+
+LIBRARY = Path(__file__).resolve().parent / "library"
+SMPPI_CONTROLLERS = ("none", "low_gain", "high_gain", "toast")
+PYTHON_CONTROLLERS = ("constant", "pd")
+CONTROLLERS = SMPPI_CONTROLLERS + PYTHON_CONTROLLERS
+COUPLINGS = ("can", "direct")
+_REQUIRED = object()
+
+
+@dataclass(frozen=True)
+class PlantSection:
+    model: str
+    profile: PlantProfile
+    fmi_version: int = 3
+    parameters: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ControllerSection:
+    kind: str
+    model: Path | None = None
+    parameters: dict[str, Any] = field(default_factory=dict)  # ControllerConfig fields (+ smppi table)
+    value: tuple[float, ...] = ()  # constant: the command
+    kp: tuple[float, ...] = ()  # pd: u = -kp . e - kd . e_dot (per state: gains on the state error)
+
+
+@dataclass(frozen=True)
+class CanSection:
+    interface: str = "virtual"
+    channel: str | None = None
+    coupling: str = "can"  # can: through frames; direct: values copied (the no-quantisation reference)
+    realtime: bool = False
+    signals: dict[str, str] = field(default_factory=dict)  # "<unit>.<variable>" -> "<Message>.<signal>"
+
+
+@dataclass(frozen=True)
+class SupervisionSection:
+    timeout_cycles: int = 10
+    max_delta_counter: int = 3
+    hold_s: float | None = None  # None: the timeout (timeout_cycles x the input's cycle time)
+    safe_action: tuple[float, ...] | None = None  # None: zeros
+
+
+@dataclass(frozen=True)
+class PassSection:
+    final_window: float = 1.0
+    tolerance: dict[str, float] = field(default_factory=dict)
+    max_state_cost_mean: float | None = None
+    max_can_errors: int | None = None
+
+
+@dataclass(frozen=True)
+class RecorderSection:
+    chunk_size: int = 131072
+    scene_period: float = 0.05
+
+
+@dataclass(frozen=True)
+class Scenario:
+    path: Path
+    text: str
+    name: str
+    description: str
+    plant: PlantSection
+    task: str
+    duration: float
+    step: float
+    seed: int
+    initial: dict[str, float]
+    controller: ControllerSection
+    wind: WindConfig
+    can: CanSection
+    supervision: SupervisionSection
+    faults: tuple[FaultSpec, ...]
+    pass_criteria: PassSection
+    recorder: RecorderSection
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / self.step))
+
+    @property
+    def profile(self) -> PlantProfile:
+        return self.plant.profile
+
+
+class _Table:
+    """Reads one TOML table, remembering which keys were used, so leftovers are reported."""
+
+    def __init__(self, file: Path, data: dict, prefix: str = ""):
+        self.file, self.data, self.prefix, self.used = file, data, prefix, set()
+
+    def error(self, key: str, problem: str) -> UsageError:
+        return UsageError(f"{self.file}: {self.prefix}{key}: {problem}")
+
+    def get(self, key: str, kind: str, default: Any = _REQUIRED) -> Any:
+        self.used.add(key)
+        if key not in self.data:
+            if default is _REQUIRED:
+                raise self.error(key, "missing (required)")
+            return default
+        return _convert(self, key, self.data[key], kind)
+
+    def table(self, key: str) -> "_Table":
+        self.used.add(key)
+        value = self.data.get(key, {})
+        if not isinstance(value, dict):
+            raise self.error(key, f"must be a table, got {_type(value)}")
+        return _Table(self.file, value, f"{self.prefix}{key}.")
+
+    def finish(self) -> None:
+        unknown = [k for k in self.data if k not in self.used]
+        if unknown:
+            raise self.error(unknown[0], "unknown key" + (f" (known: {', '.join(sorted(self.used))})" if self.used else ""))
+
+
+def _type(v: Any) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "an array",
+            dict: "a table"}.get(type(v), type(v).__name__)
+
+
+def _convert(t: _Table, key: str, v: Any, kind: str) -> Any:
+    if kind == "str":
+        if not isinstance(v, str):
+            raise t.error(key, f"must be a string, got {_type(v)}")
+        return v
+    if kind == "bool":
+        if not isinstance(v, bool):
+            raise t.error(key, f"must be true or false, got {_type(v)}")
+        return v
+    if kind == "int":
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise t.error(key, f"must be an integer, got {_type(v)}")
+        return v
+    if kind == "float":
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise t.error(key, f"must be a finite number, got {v!r}" if isinstance(v, float) else f"must be a number, got {_type(v)}")
+        return float(v)
+    if kind == "floats":
+        if not isinstance(v, list):
+            raise t.error(key, f"must be an array of numbers, got {_type(v)}")
+        return tuple(_convert(t, f"{key}[{i}]", x, "float") for i, x in enumerate(v))
+    if kind == "any":
+        return v
+    raise AssertionError(kind)
+
+
+def _positive(t: _Table, key: str, v: float) -> float:
+    if v <= 0:
+        raise t.error(key, f"must be > 0, got {v:g}")
+    return v
+
+
+def resolve(name_or_path: str | Path) -> Path:
+    """A scenario name from the library (with or without .toml) or a path to a TOML file."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists() or "/" in str(name_or_path):
+        if not p.is_file():
+            raise UsageError(f"{p}: no such scenario file")
+        return p
+    candidate = LIBRARY / f"{name_or_path}.toml"
+    if not candidate.is_file():
+        known = ", ".join(sorted(q.stem for q in LIBRARY.glob("*.toml")))
+        raise UsageError(f"{name_or_path}: no such scenario (library: {known or 'empty'}; or give a .toml path)")
+    return candidate
+
+
+def library() -> list[str]:
+    return sorted(q.stem for q in LIBRARY.glob("*.toml"))
+
+
+def load(name_or_path: str | Path, db: CanDatabase | None = None) -> Scenario:
+    path = resolve(name_or_path)
+    text = path.read_text()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"{path}: not valid TOML: {exc}") from None
+    return parse(path, text, data, db or CanDatabase(DEFAULT_DBC))
+
+
+def parse(path: Path, text: str, data: dict, db: CanDatabase) -> Scenario:
+    top = _Table(path, data)
+    name = top.get("name", "str", path.stem)
+    description = top.get("description", "str", "")
+
+    # -- plant ----------------------------------------------------------------------------------
+    pt = top.table("plant")
+    model = pt.get("model", "str")
+    if model not in PROFILES:
+        raise pt.error("model", f"unknown plant {model!r} (known: {', '.join(PROFILES)})")
+    profile = PROFILES[model]
+    fmi_version = pt.get("fmi_version", "int", 3)
+    if fmi_version not in (2, 3):
+        raise pt.error("fmi_version", f"must be 2 or 3, got {fmi_version}")
+    params_t = pt.table("parameters")
+    parameters = {k: params_t.get(k, "float") for k in list(params_t.data)}
+    pt.finish()
+    plant = PlantSection(model, profile, fmi_version, parameters)
+
+    task = top.get("task", "str")
+    if task not in TASKS:
+        raise top.error("task", f"unknown task {task!r} (known: {', '.join(TASKS)})")
+    duration = _positive(top, "duration", top.get("duration", "float"))
+    step = _positive(top, "step", top.get("step", "float", 0.01))
+    if abs(duration / step - round(duration / step)) > 1e-6:
+        raise top.error("duration", f"must be a whole number of steps of {step:g} s, got {duration:g}")
+    seed = top.get("seed", "int", 0)
+    if seed < 0:
+        raise top.error("seed", f"must be >= 0, got {seed}")
+
+    it = top.table("initial")
+    initial = {}
+    for k in list(it.data):
+        if k not in profile.states:
+            raise it.error(k, f"not a state of the {model} (states: {', '.join(profile.states)})")
+        initial[k] = it.get(k, "float")
+    it.finish()
+
+    # -- controller ---------------------------------------------------------------------------
+    ct = top.table("controller")
+    kind = ct.get("kind", "str")
+    if kind not in CONTROLLERS:
+        raise ct.error("kind", f"unknown controller {kind!r} (known: {', '.join(CONTROLLERS)})")
+    model_file = ct.get("model", "str", None)
+    model_path = None
+    if model_file is not None:
+        model_path = (path.parent / model_file).resolve()
+        if not model_path.is_file():
+            raise ct.error("model", f"model file {model_file!r} not found (looked for {model_path})")
+    elif kind in SMPPI_CONTROLLERS:
+        raise ct.error("model", f"missing: controller {kind!r} needs a trained model file")
+    cparams = ct.table("parameters")
+    controller_parameters = {k: cparams.get(k, "any") for k in list(cparams.data)}
+    value = ct.get("value", "floats", ())
+    kp = ct.get("kp", "floats", ())
+    ct.finish()
+    if kind == "constant" and value and len(value) != len(profile.actions):
+        raise ct.error("value", f"needs {len(profile.actions)} number(s) ({', '.join(profile.actions)}), got {len(value)}")
+    if kind == "pd" and len(kp) != len(profile.states):
+        raise ct.error("kp", f"needs {len(profile.states)} gains ({', '.join(profile.states)}), got {len(kp)}")
+    controller = ControllerSection(kind, model_path, controller_parameters, value, kp)
+
+    # -- wind -------------------------------------------------------------------------------
+    wt = top.table("wind")
+    profile_name = wt.get("profile", "str", "none")
+    if profile_name not in WIND_PROFILES:
+        raise wt.error("profile", f"unknown wind profile {profile_name!r} (known: {', '.join(WIND_PROFILES)})")
+    wkw: dict[str, Any] = {"profile": profile_name}
+    for f in fields(WindConfig):
+        if f.name == "profile" or f.name not in wt.data:
+            continue
+        if f.name == "band":
+            band = wt.get("band", "floats")
+            if len(band) != 2 or not 0 <= band[0] < band[1]:
+                raise wt.error("band", f"must be [low_hz, high_hz] with 0 <= low < high, got {list(band)}")
+            wkw["band"] = band
+        elif f.name in ("components", "severity"):
+            wkw[f.name] = wt.get(f.name, "int")
+        else:
+            wkw[f.name] = wt.get(f.name, "float")
+    wt.finish()
+    if not 1 <= wkw.get("severity", 3) <= 7:
+        raise wt.error("severity", f"must be 1..7, got {wkw['severity']}")
+    if wkw.get("components", 1) < 1:
+        raise wt.error("components", "must be >= 1")
+    wind = WindConfig(**wkw)
+
+    # -- CAN ----------------------------------------------------------------------------------
+    cant = top.table("can")
+    interface = cant.get("interface", "str", "virtual")
+    if interface not in INTERFACES:
+        raise cant.error("interface", f"unknown CAN interface {interface!r} (known: {', '.join(INTERFACES)})")
+    channel = cant.get("channel", "str", None)
+    coupling = cant.get("coupling", "str", "can")
+    if coupling not in COUPLINGS:
+        raise cant.error("coupling", f"must be one of {', '.join(COUPLINGS)}, got {coupling!r}")
+    realtime = cant.get("realtime", "bool", False)
+    st = cant.table("signals")
+    signals = dict(profile.default_signals)
+    if st.data:
+        signals = {}
+        for k in list(st.data):
+            signals[k] = st.get(k, "str")
+    _check_signals(st, signals, profile, db)
+    cant.finish()
+    can = CanSection(interface, channel, coupling, realtime, signals)
+
+    sv = top.table("supervision")
+    timeout_cycles = sv.get("timeout_cycles", "int", 10)
+    if timeout_cycles < 1:
+        raise sv.error("timeout_cycles", f"must be >= 1, got {timeout_cycles}")
+    max_delta = sv.get("max_delta_counter", "int", 3)
+    if not 1 <= max_delta <= 14:
+        raise sv.error("max_delta_counter", f"must be 1..14, got {max_delta}")
+    hold_s = sv.get("hold_s", "float", None)
+    if hold_s is not None and hold_s < 0:
+        raise sv.error("hold_s", f"must be >= 0, got {hold_s:g}")
+    safe = sv.get("safe_action", "floats", None)
+    if safe is not None and len(safe) != len(profile.actions):
+        raise sv.error("safe_action", f"needs {len(profile.actions)} number(s) ({', '.join(profile.actions)}), got {len(safe)}")
+    sv.finish()
+    supervision = SupervisionSection(timeout_cycles, max_delta, hold_s, safe)
+
+    # -- faults ----------------------------------------------------------------------------
+    top.used.add("faults")
+    raw_faults = data.get("faults", [])
+    if not isinstance(raw_faults, list):
+        raise top.error("faults", f"must be an array of tables ([[faults]]), got {_type(raw_faults)}")
+    faults = tuple(_fault(_Table(path, f, f"faults[{i}].") if isinstance(f, dict) else None, i, path, db, duration)
+                   for i, f in enumerate(raw_faults))
+
+    # -- pass criteria, recorder ----------------------------------------------------------------
+    ps = top.table("pass")
+    final_window = _positive(ps, "final_window", ps.get("final_window", "float", 1.0))
+    if final_window > duration:
+        raise ps.error("final_window", f"{final_window:g} s is longer than the run ({duration:g} s)")
+    tt = ps.table("tolerance")
+    tolerance = dict(profile.default_tolerance)
+    for k in list(tt.data):
+        if k not in profile.states:
+            raise tt.error(k, f"not a state of the {model} (states: {', '.join(profile.states)})")
+        tolerance[k] = _positive(tt, k, tt.get(k, "float"))
+    max_cost = ps.get("max_state_cost_mean", "float", None)
+    max_can = ps.get("max_can_errors", "int", None)
+    ps.finish()
+    pass_criteria = PassSection(final_window, tolerance, max_cost, max_can)
+
+    rt = top.table("recorder")
+    chunk_size = rt.get("chunk_size", "int", 131072)
+    if chunk_size < 1024:
+        raise rt.error("chunk_size", f"must be >= 1024 bytes, got {chunk_size}")
+    scene_period = _positive(rt, "scene_period", rt.get("scene_period", "float", 0.05))
+    if abs(scene_period / step - round(scene_period / step)) > 1e-6:
+        raise rt.error("scene_period", f"must be a whole number of steps of {step:g} s, got {scene_period:g}")
+    rt.finish()
+    top.finish()
+    return Scenario(path, text, name, description, plant, task, duration, step, seed, initial, controller, wind,
+                    can, supervision, faults, pass_criteria, RecorderSection(chunk_size, scene_period))
+
+
+def _check_signals(t: _Table, signals: dict[str, str], profile: PlantProfile, db: CanDatabase) -> None:
+    for var, target in signals.items():
+        unit, _, variable = var.partition(".")
+        if unit not in ("plant", "controller") or not variable:
+            raise t.error(var, "must be '<unit>.<variable>' with unit plant or controller")
+        msg_name, _, sig_name = target.partition(".")
+        if msg_name not in db.by_name:
+            raise t.error(var, f"no message {msg_name!r} in {db.path.name}")
+        spec = db.by_name[msg_name]
+        if sig_name not in spec.signals:
+            raise t.error(var, f"message {msg_name} has no signal {sig_name!r} (signals: {', '.join(spec.signals)})")
+        if unit == "controller" and variable not in profile.states + profile.actions:
+            raise t.error(var, f"the controller has no variable {variable!r} "
+                               f"(inputs {', '.join(profile.states)}; outputs {', '.join(profile.actions)})")
+    for v in profile.states:
+        if f"controller.{v}" not in signals:
+            raise t.error(f"controller.{v}", "missing: every controller input needs a signal")
+    for v in profile.actions:
+        if f"controller.{v}" not in signals:
+            raise t.error(f"controller.{v}", "missing: every controller output needs a signal")
+
+
+def _fault(t: _Table | None, i: int, path: Path, db: CanDatabase, duration: float) -> FaultSpec:
+    if t is None:
+        raise UsageError(f"{path}: faults[{i}]: must be a table")
+    kind = t.get("kind", "str")
+    if kind not in FAULT_KINDS:
+        raise t.error("kind", f"unknown fault {kind!r} (known: {', '.join(FAULT_KINDS)})")
+    start = t.get("start", "float", 0.0)
+    end = t.get("end", "float", math.inf)
+    if start < 0 or end <= start:
+        raise t.error("end", f"window must satisfy 0 <= start < end, got [{start:g}, {end:g})")
+    kw: dict[str, Any] = {"kind": kind, "start": start, "end": end}
+    if kind == "silence":
+        sender = t.get("sender", "str")
+        if sender not in ("plant", "controller"):
+            raise t.error("sender", f"must be plant or controller, got {sender!r}")
+        kw["sender"] = sender
+    else:
+        message = t.get("message", "str")
+        if message not in db.by_name:
+            raise t.error("message", f"no message {message!r} in {db.path.name} (messages: {', '.join(sorted(db.by_name))})")
+        kw["message"] = message
+    if kind == "drop":
+        rate = t.get("rate", "float", 1.0)
+        if not 0 < rate <= 1:
+            raise t.error("rate", f"must be in (0, 1], got {rate:g}")
+        kw["rate"] = rate
+    if kind == "delay":
+        kw["delay"] = _positive(t, "delay", t.get("delay", "float"))
+    if kind == "override":
+        signal = t.get("signal", "str")
+        if signal not in db.by_name[kw["message"]].signals:
+            raise t.error("signal", f"message {kw['message']} has no signal {signal!r}")
+        kw["signal"] = signal
+        kw["value"] = t.get("value", "float")
+    t.finish()
+    return FaultSpec(**kw)

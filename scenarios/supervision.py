@@ -1,0 +1,132 @@
+"""Receiver-side CAN supervision: E2E (CRC, alive counter), timeouts, deadlines, value ranges.
+
+Conventions (AUTOSAR E2E profile 2 state machine, opendbc practice):
+- a frame with a wrong CRC, a repeated counter, a counter jump beyond `max_delta_counter`, or a
+  signal outside its DBC range is rejected (its data is not used) and reported;
+- a counter jump of 2..max_delta_counter is reported but the data is used (frames were lost);
+- a frame overdue by more than half a cycle is a `deadline_miss` (once per gap);
+- no valid frame for `timeout_cycles` cycles is a `timeout` (once); the first valid frame after it
+  re-synchronises the counter and reports `recovered`.
+Detection only; how a receiver reacts is fallback.py.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from scenarios import e2e
+from scenarios.can_database import MessageSpec
+from scenarios.events import Event, EventSink
+
+EPS = 1e-9
+
+
+@dataclass(frozen=True)
+class SupervisionConfig:
+    timeout_cycles: int = 10
+    max_delta_counter: int = 3
+    deadline_factor: float = 1.5  # a frame is overdue after this many cycles without one
+
+
+@dataclass
+class _Track:
+    spec: MessageSpec
+    last_valid_t: float
+    last_counter: int | None = None
+    timed_out: bool = False
+    overdue: bool = False
+    received: int = 0
+    rejected: int = 0
+
+
+@dataclass
+class SupervisionCounts:
+    frames: int = 0
+    crc_errors: int = 0
+    counter_errors: int = 0
+    out_of_range: int = 0
+    timeouts: int = 0
+    deadline_misses: int = 0
+    unknown: int = 0
+
+
+class Supervisor:
+    """Supervises the messages one node receives."""
+
+    def __init__(self, node: str, specs: list[MessageSpec], config: SupervisionConfig, emit: EventSink, t0: float = 0.0):
+        self.node = node
+        self.config = config
+        self.emit = emit
+        self.tracks = {s.frame_id: _Track(s, last_valid_t=t0) for s in specs}
+        self.counts = SupervisionCounts()
+
+    def receive(self, t: float, frame_id: int, payload: bytes | bytearray) -> dict[str, float] | None:
+        """Check one frame; the decoded signals when it is valid, None when it is rejected."""
+        track = self.tracks.get(frame_id)
+        self.counts.frames += 1
+        if track is None:
+            self.counts.unknown += 1
+            self.emit(Event(t, "unknown_frame", self.node, f"0x{frame_id:X}"))
+            return None
+        spec = track.spec
+        track.received += 1
+        if len(payload) != spec.length or not e2e.crc_ok(payload, spec.data_id):
+            self.counts.crc_errors += 1
+            track.rejected += 1
+            detail = f"length {len(payload)} != {spec.length}" if len(payload) != spec.length else (
+                f"crc 0x{payload[0]:02X} != 0x{e2e.expected_crc(payload, spec.data_id):02X}")
+            self.emit(Event(t, "crc_error", self.node, spec.name, detail))
+            return None
+        counter = e2e.counter_of(payload)
+        if track.last_counter is not None and not track.timed_out:
+            delta = e2e.counter_delta(track.last_counter, counter)
+            if delta == 0:
+                self.counts.counter_errors += 1
+                track.rejected += 1
+                self.emit(Event(t, "counter_repeat", self.node, spec.name, f"counter {counter} repeated"))
+                return None
+            if delta > self.config.max_delta_counter:
+                self.counts.counter_errors += 1
+                track.rejected += 1
+                track.last_counter = counter  # re-synchronise on the newest frame
+                self.emit(Event(t, "counter_wrong_sequence", self.node, spec.name,
+                                f"counter {counter} after {(counter - delta) % e2e.COUNTER_MODULO} (delta {delta})"))
+                return None
+            if delta > 1:
+                self.counts.counter_errors += 1
+                self.emit(Event(t, "counter_jump", self.node, spec.name, f"{delta - 1} frame(s) lost"))
+        decoded = spec.message.decode(bytes(payload), decode_choices=False, scaling=True)
+        for name, sig in spec.signals.items():
+            v = decoded[name]
+            if not sig.minimum - EPS <= v <= sig.maximum + EPS:
+                self.counts.out_of_range += 1
+                track.rejected += 1
+                track.last_counter = counter
+                self.emit(Event(t, "out_of_range", self.node, spec.name,
+                                f"{name} = {v:g} outside [{sig.minimum:g}, {sig.maximum:g}]"))
+                return None
+        track.last_counter = counter
+        track.last_valid_t = t
+        track.overdue = False
+        if track.timed_out:
+            track.timed_out = False
+            self.emit(Event(t, "recovered", self.node, spec.name))
+        return decoded
+
+    def check(self, t: float) -> None:
+        """Deadline and timeout checks, after this step's frames were received."""
+        cfg = self.config
+        for track in self.tracks.values():
+            age = t - track.last_valid_t
+            cycle = track.spec.cycle_s
+            if not track.overdue and age > cfg.deadline_factor * cycle + EPS:
+                track.overdue = True
+                self.counts.deadline_misses += 1
+                self.emit(Event(t, "deadline_miss", self.node, track.spec.name, f"no valid frame for {age * 1000:.0f} ms"))
+            if not track.timed_out and age >= cfg.timeout_cycles * cycle - EPS:
+                track.timed_out = True
+                self.counts.timeouts += 1
+                self.emit(Event(t, "timeout", self.node, track.spec.name,
+                                f"no valid frame for {cfg.timeout_cycles} cycles ({age * 1000:.0f} ms)"))
+
+    def timed_out(self, frame_id: int) -> bool:
+        return self.tracks[frame_id].timed_out

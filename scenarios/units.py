@@ -1,0 +1,248 @@
+"""Co-simulation units behind one interface: plant FMUs (fmpy) and Python controller units.
+
+A unit has named inputs and outputs held in two float vectors (`u`, `y`), `setup(t0, t_stop)`,
+`do_step(t, h)` and `terminate()`. The master (engine.py) moves values between them.
+Timing convention: an FMU's `do_step(t, h)` integrates over [t, t+h] with inputs held, and its
+outputs afterwards are at t+h; a Python controller unit is sampled with direct feedthrough, so its
+`do_step(t, h)` reads inputs measured at t and sets the output held over [t, t+h).
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import shutil
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+
+class UnitError(RuntimeError):
+    """A unit failed: names the unit, the call or variable, and the simulated time."""
+
+    def __init__(self, unit: str, what: str, t: float | None, cause: str):
+        self.unit, self.what, self.t, self.cause = unit, what, t, cause
+        at = f" at t = {t:.3f} s" if t is not None else ""
+        super().__init__(f"{unit}: {what}{at}: {cause}")
+
+
+class Unit(Protocol):
+    name: str
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    u: np.ndarray
+    y: np.ndarray
+
+    def setup(self, t0: float, t_stop: float) -> None: ...
+    def do_step(self, t: float, h: float) -> None: ...
+    def internals(self) -> dict[str, Any]: ...
+    def terminate(self) -> None: ...
+
+
+# ---------------------------------------------------------------------------------------------
+class FmuUnit:
+    """A co-simulation FMU (FMI 3 by default, FMI 2 as an option) stepped through fmpy.
+
+    `inputs`/`outputs` are the FMU variables the engine exchanges; parameters and start values
+    are set before initialisation. Values go through pre-built ctypes arrays (fmpy's own wrappers
+    build them on every call, which costs more than the model step).
+    """
+
+    def __init__(self, name: str, fmu_path: Path, inputs: tuple[str, ...], outputs: tuple[str, ...],
+                 parameters: dict[str, float] | None = None, fmi_version: int = 3):
+        from fmpy import extract, read_model_description
+
+        self.name = name
+        self.path = Path(fmu_path)
+        self.md = read_model_description(str(self.path))
+        if self.md.coSimulation is None:
+            raise UnitError(name, f"FMU {self.path.name}", None, "no co-simulation interface")
+        self.fmi_version = fmi_version
+        self.variables = {v.name: v for v in self.md.modelVariables}
+        for role, names in (("input", inputs), ("output", outputs)):
+            for n in names:
+                v = self.variables.get(n)
+                if v is None:
+                    raise UnitError(name, f"variable {n!r}", None, f"not in {self.path.name} "
+                                    f"(variables: {', '.join(sorted(self.variables))})")
+                if v.causality != role:
+                    raise UnitError(name, f"variable {n!r}", None, f"is {v.causality}, expected {role}")
+        self.parameters = dict(parameters or {})
+        for n, value in self.parameters.items():
+            v = self.variables.get(n)
+            if v is None or v.causality not in ("parameter", "input"):
+                known = sorted(k for k, var in self.variables.items() if var.causality == "parameter")
+                raise UnitError(name, f"parameter {n!r}", None, f"not a parameter of {self.path.name} (parameters: {', '.join(known)})")
+            if not math.isfinite(value):
+                raise UnitError(name, f"parameter {n!r}", None, f"must be finite, got {value}")
+        self.inputs, self.outputs = tuple(inputs), tuple(outputs)
+        self.u = np.zeros(len(inputs))
+        self.y = np.zeros(len(outputs))
+        for i, n in enumerate(inputs):
+            start = self.variables[n].start
+            self.u[i] = float(start) if start is not None else 0.0
+        self._unzip = extract(str(self.path))
+        self._fmu: Any = None
+        self._t = 0.0
+
+    def _call(self, what: str, t: float | None, fn, *args):
+        try:
+            return fn(*args)
+        except Exception as exc:  # fmpy raises FMICallException with the FMI status
+            raise UnitError(self.name, what, t, f"{type(exc).__name__}: {exc}") from exc
+
+    def setup(self, t0: float, t_stop: float) -> None:
+        from fmpy.fmi2 import FMU2Slave, fmi2Real, fmi2ValueReference
+        from fmpy.fmi3 import FMU3Slave, fmi3Float64, fmi3ValueReference
+
+        md = self.md
+        kw = dict(guid=md.guid, unzipDirectory=self._unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                  instanceName=self.name)
+        fmu = self._fmu = FMU3Slave(**kw) if self.fmi_version == 3 else FMU2Slave(**kw)
+        self._call("instantiate", t0, fmu.instantiate)
+        if self.fmi_version == 2:
+            self._call("setupExperiment", t0, fmu.setupExperiment, None, t0, t_stop)
+        for n, value in self.parameters.items():
+            v = self.variables[n]
+            if v.type == "Boolean":
+                setter = fmu.setBoolean
+                value = bool(value)
+            elif self.fmi_version == 3:
+                setter = fmu.setFloat64
+            else:
+                setter = fmu.setReal
+            self._call(f"set parameter {n} = {value}", t0, setter, [v.valueReference], [value])
+        if self.fmi_version == 3:
+            self._call("enterInitializationMode", t0, fmu.enterInitializationMode, None, t0, t_stop)
+        else:
+            self._call("enterInitializationMode", t0, fmu.enterInitializationMode)
+        self._call("exitInitializationMode", t0, fmu.exitInitializationMode)
+        VR, F64 = (fmi3ValueReference, fmi3Float64) if self.fmi_version == 3 else (fmi2ValueReference, fmi2Real)
+        self._in_vr = (VR * len(self.inputs))(*[self.variables[n].valueReference for n in self.inputs])
+        self._out_vr = (VR * len(self.outputs))(*[self.variables[n].valueReference for n in self.outputs])
+        self._in_buf = (F64 * len(self.inputs))()
+        self._out_buf = (F64 * len(self.outputs))()
+        if self.fmi_version == 3:
+            self._get_raw = lambda: fmu.fmi3GetFloat64(fmu.component, self._out_vr, len(self.outputs), self._out_buf, len(self.outputs))
+            self._set_raw = lambda: fmu.fmi3SetFloat64(fmu.component, self._in_vr, len(self.inputs), self._in_buf, len(self.inputs))
+        else:
+            self._get_raw = lambda: fmu.fmi2GetReal(fmu.component, self._out_vr, len(self.outputs), self._out_buf)
+            self._set_raw = lambda: fmu.fmi2SetReal(fmu.component, self._in_vr, len(self.inputs), self._in_buf)
+        self._read(t0)
+
+    def _read(self, t: float) -> None:
+        self._call("get outputs " + ", ".join(self.outputs), t, self._get_raw)
+        self.y[:] = self._out_buf
+
+    def do_step(self, t: float, h: float) -> None:
+        u = self.u
+        if not np.all(np.isfinite(u)):
+            bad = [f"{n} = {u[i]}" for i, n in enumerate(self.inputs) if not math.isfinite(u[i])]
+            raise UnitError(self.name, f"input {', '.join(bad)}", t, "not a finite number; the FMU was not stepped")
+        self._in_buf[:] = u.tolist()
+        self._call("set inputs " + ", ".join(self.inputs), t, self._set_raw)
+        result = self._call("doStep", t, self._fmu.doStep, t, h)
+        if self.fmi_version == 3 and result is not None and result[1]:
+            raise UnitError(self.name, "doStep", t, "the FMU asked to terminate the simulation")
+        self._read(t + h)
+        if not np.all(np.isfinite(self.y)):
+            bad = [f"{n} = {self.y[i]}" for i, n in enumerate(self.outputs) if not math.isfinite(self.y[i])]
+            raise UnitError(self.name, f"output {', '.join(bad)}", t + h, "not a finite number")
+
+    def internals(self) -> dict[str, Any]:
+        return {}
+
+    def terminate(self) -> None:
+        if self._fmu is not None:
+            fmu, self._fmu = self._fmu, None
+            try:
+                fmu.terminate()
+            except Exception:
+                pass  # terminating after an error may be refused; the instance is freed anyway
+            try:
+                fmu.freeInstance()
+            except Exception:
+                pass
+        shutil.rmtree(self._unzip, ignore_errors=True)
+
+
+# ---------------------------------------------------------------------------------------------
+class ControllerAdapter:
+    """A Python controller (``reset(t0, x0)``, ``step(t, x) -> u``, ``internals()``) as a unit.
+
+    The TOAST ControllerUnit (toast_controller.unit) has this shape, and so do the constant and PD
+    units below. The controller is reset on its first step, with the first state it receives.
+    """
+
+    def __init__(self, name: str, controller: Any, states: tuple[str, ...], actions: tuple[str, ...]):
+        self.name = name
+        self.controller = controller
+        self.inputs, self.outputs = tuple(states), tuple(actions)
+        self.u = np.zeros(len(states))
+        self.y = np.zeros(len(actions))
+        self._started = False
+
+    def setup(self, t0: float, t_stop: float) -> None:
+        self._started = False
+
+    def do_step(self, t: float, h: float) -> None:
+        x = self.u.copy()
+        try:
+            if not self._started:
+                self.controller.reset(t, x)
+                self._started = True
+            out = np.asarray(self.controller.step(t, x), dtype=float).reshape(-1)
+        except Exception as exc:
+            raise UnitError(self.name, "step", t, f"{type(exc).__name__}: {exc}") from exc
+        if out.shape != self.y.shape or not np.all(np.isfinite(out)):
+            raise UnitError(self.name, "step", t, f"returned {out.tolist()}, expected {len(self.y)} finite action(s)")
+        self.y[:] = out
+
+    def internals(self) -> dict[str, Any]:
+        return self.controller.internals()
+
+    def terminate(self) -> None:
+        pass
+
+
+class ConstantController:
+    """Commands a constant action: the benchmark's engine-only controller (no computation)."""
+
+    def __init__(self, value: np.ndarray):
+        self.value = np.asarray(value, dtype=float)
+
+    def reset(self, t0: float, x0: np.ndarray) -> None:
+        pass
+
+    def step(self, t: float, x: np.ndarray) -> np.ndarray:
+        return self.value
+
+    def internals(self) -> dict[str, Any]:
+        return {"u": self.value.tolist()}
+
+
+class PDController:
+    """u = clip(-kp . (x - target)) with angles wrapped: a state-feedback regulator around the
+    task's target posture (stabilises the pendulum near upright; it cannot swing up)."""
+
+    def __init__(self, kp: np.ndarray, target: np.ndarray, angle_states: tuple[int, ...], low: np.ndarray, high: np.ndarray):
+        self.kp = np.atleast_2d(np.asarray(kp, dtype=float))
+        self.target = np.asarray(target, dtype=float)
+        self.angle_states = angle_states
+        self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+        self._u = np.zeros(len(self.low))
+        self._e = np.zeros(len(self.target))
+
+    def reset(self, t0: float, x0: np.ndarray) -> None:
+        pass
+
+    def step(self, t: float, x: np.ndarray) -> np.ndarray:
+        e = np.asarray(x, dtype=float) - self.target
+        for i in self.angle_states:
+            e[i] = math.pi - (math.pi - e[i]) % (2 * math.pi)
+        self._e = e
+        self._u = np.clip(-(self.kp @ e), self.low, self.high)
+        return self._u
+
+    def internals(self) -> dict[str, Any]:
+        return {"u": self._u.tolist(), "reference": self.target.tolist(), "error": self._e.tolist()}
