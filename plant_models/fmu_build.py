@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -31,9 +32,14 @@ class FmuBuildError(RuntimeError):
 
 
 def model_specs() -> dict[str, Path]:
-    """Model identifier -> its model.toml, for every model folder that has a spec."""
+    """Model identifier -> its model.toml, for every model registered in fmu_src/CMakeLists.txt
+    (a ``toast_add_fmu(<folder>)`` line: the one place that says which models are built)."""
     specs: dict[str, Path] = {}
-    for spec in sorted(FMU_SRC.glob("*/model.toml")):
+    cmake_lists = (FMU_SRC / "CMakeLists.txt").read_text()
+    for folder in re.findall(r"^\s*toast_add_fmu\(\s*([A-Za-z0-9_\-]+)\s*\)", cmake_lists, re.M):
+        spec = FMU_SRC / folder / "model.toml"
+        if not spec.is_file():
+            continue  # CMake reports the missing spec when it configures
         with spec.open("rb") as f:
             ident = tomllib.load(f).get("model", {}).get("identifier")
         if isinstance(ident, str):
