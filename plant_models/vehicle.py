@@ -19,7 +19,7 @@ import numpy as np
 REPO_ROOT = pathlib.Path(__file__).resolve().parent.parent
 VEHICLE_SRC = REPO_ROOT / "fmu_src" / "vehicle"
 TEST_LIB_DIR = REPO_ROOT / "build" / "vehicle_test"
-TEST_LIB_SOURCES = ("vehicle_mb.c", "vehicle_test_entry.c")
+TEST_LIB_SOURCES = ("vehicle_mb.c", "test_entry/vehicle_test_entry.c")
 TEST_LIB_HEADERS = ("vehicle_mb.h",)
 
 N_STATES = 29
@@ -144,6 +144,48 @@ XC90 = {
 }
 
 
+# What each parameter is (CommonRoad vehicle-model documentation, Tab. 6 and 7; PAC2002 names).
+MEANING = {
+    "m": "total vehicle mass", "m_s": "sprung mass", "m_uf": "front unsprung mass (axle)",
+    "m_ur": "rear unsprung mass (axle)", "a": "sprung-mass CG to front axle", "b": "sprung-mass CG to rear axle",
+    "I_Phi_s": "sprung-mass roll inertia", "I_y_s": "sprung-mass pitch inertia", "I_z": "yaw inertia",
+    "I_xz_s": "sprung-mass roll-yaw product of inertia", "K_sf": "front suspension spring rate (per wheel)",
+    "K_sdf": "front suspension damping rate (per wheel)", "K_sr": "rear suspension spring rate (per wheel)",
+    "K_sdr": "rear suspension damping rate (per wheel)", "T_f": "front track width", "T_r": "rear track width",
+    "K_ras": "lateral spring rate of the compliant joint sprung/unsprung",
+    "K_tsf": "front auxiliary torsion roll stiffness (normally negative)",
+    "K_tsr": "rear auxiliary torsion roll stiffness (normally negative)",
+    "K_rad": "damping rate of the compliant joint", "K_zt": "tyre vertical spring rate",
+    "h_cg": "CG height of the total mass", "h_raf": "front roll-axis height", "h_rar": "rear roll-axis height",
+    "h_s": "sprung-mass CG height", "I_uf": "front unsprung roll inertia", "I_ur": "rear unsprung roll inertia",
+    "I_y_w": "wheel spin inertia", "K_lt": "lateral compliance of tyre, wheel and suspension (per tyre)",
+    "R_w": "effective wheel radius", "T_sb": "front share of brake torque", "T_se": "front share of drive torque",
+    "D_f": "front camber change per suspension travel", "D_r": "rear camber change per suspension travel",
+    "E_f": "front camber change, quadratic term", "E_r": "rear camber change, quadratic term",
+    "p_cx1": "PAC2002 longitudinal shape factor C_x", "p_dx1": "PAC2002 longitudinal peak friction mu_x (scaled by road mu)",
+    "p_dx3": "PAC2002 camber dependence of mu_x", "p_ex1": "PAC2002 longitudinal curvature E_x",
+    "p_kx1": "PAC2002 longitudinal slip stiffness / F_z", "p_hx1": "PAC2002 longitudinal horizontal shift",
+    "p_vx1": "PAC2002 longitudinal vertical shift / F_z", "r_bx1": "PAC2002 combined-slip x: B factor",
+    "r_bx2": "PAC2002 combined-slip x: B variation with slip", "r_cx1": "PAC2002 combined-slip x: shape factor",
+    "r_ex1": "PAC2002 combined-slip x: curvature", "r_hx1": "PAC2002 combined-slip x: horizontal shift",
+    "p_cy1": "PAC2002 lateral shape factor C_y", "p_dy1": "PAC2002 lateral peak friction mu_y (scaled by road mu)",
+    "p_dy3": "PAC2002 camber dependence of mu_y", "p_ey1": "PAC2002 lateral curvature E_y",
+    "p_ky1": "PAC2002 cornering stiffness / F_z", "p_hy1": "PAC2002 lateral horizontal shift",
+    "p_hy3": "PAC2002 camber dependence of the horizontal shift", "p_vy1": "PAC2002 lateral vertical shift / F_z",
+    "p_vy3": "PAC2002 camber dependence of the vertical shift", "r_by1": "PAC2002 combined-slip y: B factor",
+    "r_by2": "PAC2002 combined-slip y: B variation with slip angle", "r_by3": "PAC2002 combined-slip y: slip-angle shift",
+    "r_cy1": "PAC2002 combined-slip y: shape factor", "r_ey1": "PAC2002 combined-slip y: curvature",
+    "r_hy1": "PAC2002 combined-slip y: horizontal shift", "r_vy1": "PAC2002 slip-induced side force / mu_y F_z",
+    "r_vy3": "PAC2002 slip-induced side force, camber term", "r_vy4": "PAC2002 slip-induced side force, slip-angle term",
+    "r_vy5": "PAC2002 slip-induced side force, shape", "r_vy6": "PAC2002 slip-induced side force, slip term",
+    "steer_min": "road-wheel steering angle lower limit", "steer_max": "road-wheel steering angle upper limit",
+    "steer_rate_min": "steering-rate lower limit", "steer_rate_max": "steering-rate upper limit",
+    "a_max": "acceleration limit of the reference's input constraint",
+    "v_switch": "speed above which the reference's acceleration limit falls as 1/v",
+    "v_min": "reference's lower speed limit", "v_max": "reference's upper speed limit",
+}
+
+
 def xc90_values() -> dict[str, float]:
     """The XC90-like parameter set as plain floats, by C parameter name."""
     return {name: p.value for name, p in XC90.items()}
@@ -211,7 +253,7 @@ def build_test_library(out_dir: pathlib.Path = TEST_LIB_DIR) -> pathlib.Path:
 
 
 class TestLibrary:
-    """ctypes wrapper of the C model's test entry point (fmu_src/vehicle/vehicle_test_entry.c)."""
+    """ctypes wrapper of the C model's test entry point (fmu_src/vehicle/test_entry/vehicle_test_entry.c)."""
 
     __test__ = False  # not a pytest class
 
@@ -249,9 +291,13 @@ class TestLibrary:
             raise FloatingPointError(f"vmb_test_reference_derivative returned {rc}")
         return f
 
+    MODES = {"reference": 0, "plant": 1, "plant_reference_tyre": 2}
+
     def derivative(self, values: dict[str, float], x, steer_rate: float, wheel_torque, mu,
-                   plant_mode: bool = True, v_eps: float = 1.0, accel: float = 0.0):
-        """Either formulation with explicit wheel torques and friction; returns (f, aux dict)."""
+                   mode: str = "plant", v_eps: float = 1.0, accel: float = 0.0):
+        """A formulation (MODES) with explicit wheel torques and friction; returns (f, aux dict)."""
+        if mode not in self.MODES:
+            raise ValueError(f"derivative: mode {mode!r} is not one of {sorted(self.MODES)}")
         p = self._params(values)
         xa = np.ascontiguousarray(x, dtype=np.float64)
         ta = np.ascontiguousarray(wheel_torque, dtype=np.float64)
@@ -260,7 +306,7 @@ class TestLibrary:
             raise ValueError("derivative: x needs 29, wheel_torque 4 and mu 4 entries")
         f = np.zeros(N_STATES)
         aux = np.zeros(20)
-        rc = self._lib.vmb_test_derivative(self._ptr(p), 1 if plant_mode else 0, float(v_eps), self._ptr(xa),
+        rc = self._lib.vmb_test_derivative(self._ptr(p), self.MODES[mode], float(v_eps), self._ptr(xa),
                                            float(steer_rate), self._ptr(ta), float(accel), self._ptr(ma),
                                            self._ptr(f), self._ptr(aux))
         if rc != 0:

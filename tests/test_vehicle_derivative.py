@@ -169,8 +169,8 @@ def test_plant_mode_differs_from_reference_only_by_documented_tyre_fixes():
     lib = vehicle.test_library()
     values, x = _xc90_state(15.0, omega_factor=0.97, yaw_rate=0.2, beta=0.02)
     x[2] = 0.05
-    _, plant = lib.derivative(values, x, 0.0, np.zeros(4), np.ones(4), plant_mode=True)
-    _, ref = lib.derivative(values, x, 0.0, np.zeros(4), np.ones(4), plant_mode=False)
+    _, plant = lib.derivative(values, x, 0.0, np.zeros(4), np.ones(4), mode="plant")
+    _, ref = lib.derivative(values, x, 0.0, np.zeros(4), np.ones(4), mode="reference")
     np.testing.assert_allclose(plant["slip"], ref["slip"], rtol=1e-12)
     np.testing.assert_allclose(plant["alpha"], ref["alpha"], rtol=1e-9, atol=1e-12)
     fz = np.abs(ref["F_z"])
@@ -180,3 +180,51 @@ def test_plant_mode_differs_from_reference_only_by_documented_tyre_fixes():
     assert np.any(np.abs(plant["F_x"] - ref["F_x"]) > 0.1 * bound_x)   # the fix is in effect
     bound_y = 2.0 * abs(values["r_vy1"]) * values["p_dy1"] * 1.1 * fz  # 2 |S_vy,kappa| upper bound
     assert np.all(np.abs(plant["F_y"] - ref["F_y"]) <= bound_y)
+
+
+def test_plant_mode_with_reference_tyre_equals_reference_above_v_eps():
+    """The FMU's formulation with reference_tyre = true is the reference's equations wherever
+    the low-speed guards are inactive (all wheel speeds above v_eps, loaded tyres): the
+    FMU-vs-scipy trajectory test then isolates integration and actuation."""
+    lib = vehicle.test_library()
+    values = vehicle.xc90_values()
+    p = vehicle.commonroad_parameter_object(values)
+    rng = np.random.default_rng(99)
+    checked = 0
+    for _ in range(100):
+        x = _random_state(rng, p, vx_range=(6.0, 30.0))
+        accel = rng.uniform(-8.0, 3.0)
+        steer_rate = rng.uniform(-0.5, 0.5)
+        f_ref = lib.reference_derivative(values, x, [steer_rate, accel])
+        T = p.m * p.R_w * accel
+        share = (p.T_se if accel > 0 else p.T_sb)
+        torque = [0.5 * share * T, 0.5 * share * T, 0.5 * (1 - share) * T, 0.5 * (1 - share) * T]
+        a_c = float(np.clip(accel, -p.longitudinal.a_max, p.longitudinal.a_max * p.longitudinal.v_switch / x[3]))
+        _, ref_aux = lib.derivative(values, x, steer_rate, torque, np.ones(4), mode="reference", accel=accel)
+        if a_c != accel or np.any(ref_aux["F_z"] <= 0.0):
+            continue  # input constraint active, or a tyre in tension (the plant clamps F_z >= 0)
+        checked += 1
+        f, _ = lib.derivative(values, x, steer_rate, torque, np.ones(4), mode="plant_reference_tyre", v_eps=3.0)
+        np.testing.assert_allclose(f, f_ref, rtol=1e-9, atol=1e-9)
+    assert checked >= 30
+
+
+def test_plant_lateral_force_is_continuous_when_camber_crosses_zero():
+    """The reference switches p_vy1 F_z with sign(camber); the plant mirrors it per side."""
+    lib = vehicle.test_library()
+    values, x = _xc90_state(15.0)
+    # settled suspension (zero deflection): camber = roll angle on every wheel
+    x[11] = (values["b"] * x[16] + values["a"] * x[21]) / (values["a"] + values["b"])
+    x[8] = (x[21] - x[16]) / (values["a"] + values["b"])
+    fy = {}
+    for mode in ("plant", "reference"):
+        out = []
+        for roll in (-1e-6, 1e-6):
+            xs = x.copy()
+            xs[6] = xs[13] = xs[18] = roll
+            _, aux = lib.derivative(values, xs, 0.0, np.zeros(4), np.ones(4), mode=mode)
+            out.append(aux["F_y"].sum())
+        fy[mode] = out
+    fz = 4 * 5000.0
+    assert abs(fy["plant"][1] - fy["plant"][0]) < 1e-3 * fz
+    assert abs(fy["reference"][1] - fy["reference"][0]) > 0.03 * fz  # the jump we avoid

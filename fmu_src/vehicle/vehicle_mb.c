@@ -52,15 +52,15 @@ static double tyre_fx_pure(const vmb_params *p, vmb_mode mode, double slip, doub
     return D_x * sin(ang) + S_vx;
 }
 
-/* Pure lateral force; also returns the lateral friction coefficient mu_y. The camber shifts
- * keep the reference's sign(gamma) form; mu and shift_w as for tyre_fx_pure. */
+/* Pure lateral force; also returns the lateral friction coefficient mu_y. side: 0 = the
+ * reference's sign(gamma) form of the constant shifts, -1 / +1 = mirrored for left / right
+ * tyres. mu and shift_w as for tyre_fx_pure. */
 static double tyre_fy_pure(const vmb_params *p, double alpha, double gamma, double Fz,
-                           double mu, double shift_w, double *mu_y_out)
+                           double mu, double shift_w, double side, double *mu_y_out)
 {
-    const double sg = sign_of(gamma);
-    const double ag = fabs(gamma);
-    const double S_hy = sg * (p->p_hy1 + p->p_hy3 * ag) * shift_w;
-    const double S_vy = sg * Fz * (p->p_vy1 + p->p_vy3 * ag) * mu * shift_w;
+    const double sg = (side == 0.0) ? sign_of(gamma) : side;
+    const double S_hy = (sg * p->p_hy1 + p->p_hy3 * gamma) * shift_w;
+    const double S_vy = Fz * (sg * p->p_vy1 + p->p_vy3 * gamma) * mu * shift_w;
     const double alpha_y = alpha + S_hy;
     const double mu_y = mu * p->p_dy1 * (1.0 - p->p_dy3 * gamma * gamma);
     const double C_y = p->p_cy1;
@@ -105,6 +105,8 @@ int vmb_derivative(const vmb_params *p, const vmb_options *opt, const double x[V
 {
     const double g = VMB_GRAVITY;
     const int ref = (opt->mode == VMB_MODE_REFERENCE);
+    const int ref_tyre = ref || opt->reference_tyre;
+    const vmb_mode tyre_mode = ref_tyre ? VMB_MODE_REFERENCE : VMB_MODE_PLANT;
     const double v_eps = opt->v_eps;
     const double delta = x[VMB_DELTA], vx = x[VMB_VX], r = x[VMB_R], vy = x[VMB_VY];
     const double phi = x[VMB_ROLL], phi_f = x[VMB_ROLL_F], phi_r = x[VMB_ROLL_R];
@@ -190,10 +192,11 @@ int vmb_derivative(const vmb_params *p, const vmb_options *opt, const double x[V
     for (i = 0; i < 4; i++) {
         /* the reference feeds braking-positive slip to the combined terms; PAC2002 uses
          * driving-positive slip there as in the pure formula */
-        const double kappa_comb = ref ? slip[i] : -slip[i];
+        const double kappa_comb = ref_tyre ? slip[i] : -slip[i];
+        const double side = ref_tyre ? 0.0 : ((i == 0 || i == 2) ? -1.0 : 1.0);
         double mu_y;
-        const double F0x = tyre_fx_pure(p, opt->mode, slip[i], gam[i], Fz[i], mu[i], shift_w[i]);
-        const double F0y = tyre_fy_pure(p, alpha[i], gam[i], Fz[i], mu[i], shift_w[i], &mu_y);
+        const double F0x = tyre_fx_pure(p, tyre_mode, slip[i], gam[i], Fz[i], mu[i], shift_w[i]);
+        const double F0y = tyre_fy_pure(p, alpha[i], gam[i], Fz[i], mu[i], shift_w[i], side, &mu_y);
         if (!ref && Fz[i] <= 0.0) { Fx[i] = 0.0; Fy[i] = 0.0; continue; }
         Fx[i] = tyre_fx_comb(p, kappa_comb, alpha[i], F0x);
         Fy[i] = tyre_fy_comb(p, kappa_comb, alpha[i], gam[i], mu_y, Fz[i], F0y);
@@ -333,7 +336,7 @@ int vmb_derivative(const vmb_params *p, const vmb_options *opt, const double x[V
 int vmb_reference_derivative(const vmb_params *p, const double x[VMB_NX], const double u[2],
                              double f[VMB_NX])
 {
-    const vmb_options opt = {VMB_MODE_REFERENCE, 0.0};
+    const vmb_options opt = {VMB_MODE_REFERENCE, 0.0, 1};
     const double mu[4] = {1.0, 1.0, 1.0, 1.0};
     const double steer_rate = vmb_steering_constraint(p, x[VMB_DELTA], u[0]);
     const double accel = vmb_acceleration_constraint(p, x[VMB_VX], u[1]);

@@ -12,8 +12,12 @@
  *    terms). Only used through the test entry point, to prove equation equivalence.
  *  - VMB_MODE_PLANT is what the FMU integrates: guarded slip denominators, tyre forces
  *    from wheel-frame slip velocities (so they vanish at standstill), vertical tyre forces
- *    clamped at zero (a lifted wheel carries no load), S_vx added outside the sine and the
- *    driving-positive slip convention of PAC2002 in the combined-slip terms.
+ *    clamped at zero (a lifted wheel carries no load), and three tyre corrections: S_vx added
+ *    outside the sine; the driving-positive slip convention of PAC2002 in the combined-slip
+ *    terms; the constant lateral shifts p_hy1, p_vy1 mirrored per vehicle side (left -, right +,
+ *    the reference's signs at its static state) instead of switching with sign(camber), which
+ *    flips 0.037 F_z per tyre whenever the camber crosses zero. With reference_tyre = 1 the
+ *    plant mode keeps the reference's tyre formulas (used to compare integrations).
  */
 #ifndef VEHICLE_MB_H
 #define VEHICLE_MB_H
@@ -58,7 +62,8 @@ typedef enum { VMB_MODE_REFERENCE = 0, VMB_MODE_PLANT = 1 } vmb_mode;
 
 typedef struct {
     vmb_mode mode;
-    double v_eps;   /* slip-denominator guard [m/s] (plant mode only) */
+    double v_eps;        /* slip-denominator guard [m/s] (plant mode only) */
+    int reference_tyre;  /* plant mode: 1 = the reference's tyre formulas (for comparisons) */
 } vmb_options;
 
 /* Per-wheel quantities, order LF, RF, LR, RR; filled by vmb_derivative when non-NULL. */

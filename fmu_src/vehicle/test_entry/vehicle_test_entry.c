@@ -2,7 +2,7 @@
  * that exposes the C model's state derivative to Python through ctypes, so that tests can
  * compare it with the reference implementation on the reference's own inputs. Not part of
  * the FMU. */
-#include "vehicle_mb.h"
+#include "../vehicle_mb.h"
 
 #include <stddef.h>
 
@@ -42,7 +42,8 @@ VMB_EXPORT int vmb_test_reference_derivative(const double *params, const double 
     return vmb_reference_derivative(&p, x, u, f);
 }
 
-/* Either formulation with explicit wheel torques and per-wheel friction; aux_out (may be
+/* mode 0: reference, 1: plant, 2: plant with the reference's tyre formulas. Explicit wheel
+ * torques and per-wheel friction; aux_out (may be
  * NULL) receives F_z[4], F_x[4], F_y[4], slip[4], alpha[4]. */
 VMB_EXPORT int vmb_test_derivative(const double *params, int mode, double v_eps, const double *x,
                                    double steer_rate, const double *wheel_torque, double accel,
@@ -56,6 +57,7 @@ VMB_EXPORT int vmb_test_derivative(const double *params, int mode, double v_eps,
     unpack(params, &p);
     opt.mode = (mode == 0) ? VMB_MODE_REFERENCE : VMB_MODE_PLANT;
     opt.v_eps = v_eps;
+    opt.reference_tyre = (mode == 2);
     rc = vmb_derivative(&p, &opt, x, steer_rate, wheel_torque, accel, mu, f, &aux);
     if (aux_out != NULL)
         for (i = 0; i < 4; i++) {
