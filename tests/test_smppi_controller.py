@@ -55,6 +55,11 @@ def reference_command(cfg: SMPPIConfig, U, A, x0, eps_raw, dynamics, cost, termi
     return U_new, A_new, S
 
 
+def draw(gen, T, m, K):
+    """The controller's noise draw (one randn of shape [T, m, K]) as a [T, K, m] array."""
+    return torch.randn((T, m, K), generator=gen, dtype=torch.float64).transpose(1, 2).numpy()
+
+
 def shifted(U, A):
     U2 = np.concatenate([U[1:], np.zeros_like(U[:1])])
     A2 = np.concatenate([A[1:], A[-1:]])
@@ -80,7 +85,7 @@ def test_batched_command_equals_per_sample_reference(terminal):
     for i in range(3):  # three commands: the first without shift, then shifted warm starts
         if i > 0:
             U, A = shifted(U, A)
-        eps_raw = torch.randn((cfg.horizon, cfg.num_samples, 1), generator=ref_gen, dtype=torch.float64).numpy()
+        eps_raw = draw(ref_gen, cfg.horizon, 1, cfg.num_samples)
         U, A, S = reference_command(cfg, U, A, x0, eps_raw, dyn, cost, terminal)
         action = ctl.command(torch.tensor(x0))
         np.testing.assert_allclose(ctl.sample_costs.numpy(), S, rtol=1e-10, atol=1e-10)
@@ -107,7 +112,7 @@ def test_full_covariance_two_actions_equals_reference():
         smoothness_weight=(0.2, 0.05), pure_noise_fraction=0.0,
     )
     ctl = SMPPI(Integrator2D(), cost, None, cfg, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
-    eps_raw = torch.randn((5, 40, 2), generator=torch.Generator().manual_seed(2), dtype=torch.float64).numpy()
+    eps_raw = draw(torch.Generator().manual_seed(2), 5, 2, 40)
     U, A, S = reference_command(cfg, np.zeros((5, 2)), np.zeros((5, 2)), np.zeros(2), eps_raw, Integrator2D(), cost, None)
     ctl.command(torch.zeros(2))
     np.testing.assert_allclose(ctl.sample_costs.numpy(), S, rtol=1e-10, atol=1e-12)
@@ -120,13 +125,13 @@ def test_agrees_with_pytorch_mppi_smppi_on_the_same_noise():
     cfg = SMPPIConfig(num_samples=64, horizon=8, pure_noise_fraction=0.0, noise_sigma=(1.0,), temperature=2.0,
                       perturbation_weight=2.0, smoothness_weight=(1.0,))  # their gamma is their lambda
     ours = SMPPI(dyn, cost, None, cfg, dtype=torch.float64, generator=torch.Generator().manual_seed(4))
-    noise = torch.randn((8, 64, 1), generator=torch.Generator().manual_seed(4), dtype=torch.float64)
+    noise = torch.randn((8, 1, 64), generator=torch.Generator().manual_seed(4), dtype=torch.float64)
     theirs = pm.SMPPI(
         dyn, lambda x, a: cost(x), 2, torch.eye(1, dtype=torch.float64), num_samples=64, horizon=8,
         lambda_=2.0, u_min=torch.tensor([-8.0]), u_max=torch.tensor([8.0]), action_min=torch.tensor([-2.0]),
         action_max=torch.tensor([2.0]), w_action_seq_cost=1.0, delta_t=1.0,
     )
-    theirs._sample_noise = lambda shape: noise.permute(1, 0, 2).clone()  # the same draw, their [K, T] layout
+    theirs._sample_noise = lambda shape: noise.permute(2, 0, 1).clone()  # the same draw, their [K, T, m] layout
     x0 = torch.tensor([math.pi, 0.0], dtype=torch.float64)
     a_ours = ours.command(x0)
     a_theirs = theirs.command(x0, shift_nominal_trajectory=False)

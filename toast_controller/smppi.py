@@ -15,8 +15,10 @@ smooth without a filter. One ``command(x0)`` (``notes/smppi_toast.md``), with K 
 7. ``U += sum_k w_k eps~_k``; ``A += U dt_a``; apply ``A[0]``.
 8. Before the next command: ``U`` shifts left with ``U[T-1] = 0``, ``A`` with ``A[T-1] = A[T-2]``.
 
-Implementation choices (why): buffers are preallocated in a [T, K, m] layout so each horizon step
-reads a contiguous action slab; one noise draw per command from the caller's ``torch.Generator``;
+Implementation choices (why): buffers are preallocated; noise and actions are stored
+sample-minor, [T, m, K], so every per-dimension clip runs over contiguous memory and the sums over
+samples (perturbation cost, smoothness cost, update) are matrix-vector products; the dynamics sees
+each step's actions as a [K, m] view. One noise draw per command from the caller's ``torch.Generator``;
 the running cost is evaluated once on all T*K predicted states after the rollout (so it must be
 time-invariant); nothing in ``command`` reads a tensor value on the host, so on CUDA the whole
 command is queued without synchronisation. ``torch.inference_mode`` skips autograd bookkeeping;
@@ -185,18 +187,18 @@ class SMPPI:
         opts = dict(device=self.device, dtype=dtype)
         vec = lambda v: torch.tensor(v, **opts)  # noqa: E731
         with torch.inference_mode():
-            self._a_min, self._a_max = vec(cfg.action_min), vec(cfg.action_max)
-            self._u_min, self._u_max = vec(cfg.control_min), vec(cfg.control_max)
             cov = cfg.noise_covariance()
             self._diagonal = bool(np.count_nonzero(cov - np.diag(np.diag(cov))) == 0)
-            self._noise_std = vec(np.sqrt(np.diag(cov)))
-            self._noise_chol_t = vec(np.linalg.cholesky(cov).T)
+            self._noise_std = [float(v) for v in np.sqrt(np.diag(cov))]  # host floats: no sync
+            self._noise_chol = vec(np.linalg.cholesky(cov))
             self._sigma_inv = vec(np.linalg.inv(cov))
             self._noise_mu = vec(cfg.noise_mu) if cfg.noise_mu is not None else None
-            self._w_smooth = vec(cfg.smoothness_weight)
-            # Preallocated per-command work buffers, [T, K, m] / [T, K, n].
-            self._eps = torch.empty(T, K, m, **opts)
-            self._actions = torch.empty(T, K, m, **opts)
+            self._w_smooth_rep = vec(list(cfg.smoothness_weight) * max(T - 1, 1))
+            # Preallocated per-command work buffers: noise and actions sample-minor [T, m, K] (each
+            # per-dimension op runs over contiguous K, reductions over samples are matrix-vector
+            # products), predicted states [T, K, n] as the dynamics returns them.
+            self._eps = torch.empty(T, m, K, **opts)
+            self._actions = torch.empty(T, m, K, **opts)
             self._states = torch.empty(T, K, self.state_dim, **opts)
             self._x0 = torch.zeros(self.state_dim, **opts)
             self._U = torch.zeros(T, m, **opts)
@@ -239,45 +241,55 @@ class SMPPI:
         with torch.inference_mode():
             self._x0.copy_(x0, non_blocking=True)
             U, A = self._U, self._A
-            eps, act, states = self._eps, self._actions, self._states
+            eps, act, states = self._eps, self._actions, self._states  # [T, m, K], [T, m, K], [T, K, n]
+            T, m, K = eps.shape
             # 1. one fused noise draw, coloured; v = clip(U + eps) for the guided samples
             torch.randn(eps.shape, generator=self.generator, out=eps)
             if self._diagonal:
-                eps.mul_(self._noise_std)
+                for j, std in enumerate(self._noise_std):
+                    eps[:, j].mul_(std)
             else:
-                eps.copy_(eps @ self._noise_chol_t)
+                eps.copy_(torch.matmul(self._noise_chol, eps))
             if self._noise_mu is not None:
-                eps.add_(self._noise_mu)
-            eps[:, : self._n_guided].add_(U.unsqueeze(1))
-            v = eps.clamp_(self._u_min, self._u_max)
+                eps.add_(self._noise_mu.view(1, m, 1))
+            eps[:, :, : self._n_guided].add_(U.unsqueeze(2))
+            for j, (lo, hi) in enumerate(zip(cfg.control_min, cfg.control_max)):
+                eps[:, j].clamp_(lo, hi)
             # 2. integrate once per horizon index, clip to the action bounds
-            torch.add(A.unsqueeze(1), v, alpha=dt_a, out=act)
-            act.clamp_(self._a_min, self._a_max)
+            torch.add(A.unsqueeze(2), eps, alpha=dt_a, out=act)
+            for j, (lo, hi) in enumerate(zip(cfg.action_min, cfg.action_max)):
+                act[:, j].clamp_(lo, hi)
             # 3. effective noise after both clips (eps buffer reused)
-            torch.sub(act, A.unsqueeze(1), out=eps)
-            eps_eff = eps.div_(dt_a).sub_(U.unsqueeze(1))
-            # 4. rollout, one batched dynamics call per step
-            x = self._x0.expand(cfg.num_samples, self.state_dim)
-            for t in range(cfg.horizon):
-                states[t].copy_(self.dynamics(x, act[t]))
+            eps_eff = torch.sub(act, A.unsqueeze(2), out=eps)
+            if dt_a != 1.0:
+                eps_eff.div_(dt_a)
+            eps_eff.sub_(U.unsqueeze(2))
+            # 4. rollout, one batched dynamics call per step (actions as [K, m] views)
+            x = self._x0.expand(K, self.state_dim)
+            for t in range(T):
+                states[t].copy_(self.dynamics(x, act[t].T))
                 x = states[t]  # the model may reuse its output buffer at the next call
             # 5. costs
-            T, K, n = states.shape
-            S = self.running_cost(states.view(T * K, n), act.view(T * K, self.action_dim)).view(T, K).sum(0)
+            n = self.state_dim
+            a_flat = act.transpose(1, 2).reshape(T * K, m)
+            S = self.running_cost(states.view(T * K, n), a_flat).view(T, K).sum(0)
             if self.terminal_cost is not None:
                 S = S + self.terminal_cost(states[-1])
             if cfg.perturbation_weight != 0.0:
-                S = S + torch.einsum("tkm,tm->k", eps_eff, U @ self._sigma_inv).mul_(cfg.perturbation_weight)
+                g = (U @ self._sigma_inv).mul_(cfg.perturbation_weight).view(T * m)
+                S = S.addmv_(eps_eff.view(T * m, K).T, g)
             if T > 1:
-                d = act[1:] - act[:-1]
-                S = S + torch.einsum("tkm,m->k", d.square_(), self._w_smooth)
+                d = torch.sub(act[1:], act[:-1]).square_()
+                S = S.addmv_(d.view((T - 1) * m, K).T, self._w_smooth_rep)
             big = torch.finfo(self.dtype).max / 4  # a blown-up rollout gets zero weight, never NaN
             S = S.nan_to_num_(nan=big, posinf=big, neginf=big)
             self._costs.copy_(S)
             # 6.-7. weights and update
-            torch.softmax(S.mul(-1.0 / cfg.temperature), dim=0, out=self._weights)
-            U.add_(torch.einsum("k,tkm->tm", self._weights, eps_eff))
-            A.add_(U, alpha=dt_a).clamp_(self._a_min, self._a_max)
+            torch.softmax(S.mul_(-1.0 / cfg.temperature), dim=0, out=self._weights)
+            U.add_((eps_eff.view(T * m, K) @ self._weights).view(T, m))
+            A.add_(U, alpha=dt_a)
+            for j, (lo, hi) in enumerate(zip(cfg.action_min, cfg.action_max)):
+                A[:, j].clamp_(lo, hi)
         self._shift_pending = True
         self._commands += 1
         return A[0].clone()
@@ -301,7 +313,7 @@ class SMPPI:
     @property
     def rollout_actions(self) -> torch.Tensor:
         """Sampled actions of the last command, [T, K, m]."""
-        return self._actions.clone()
+        return self._actions.transpose(1, 2).clone()
 
     @property
     def sample_costs(self) -> torch.Tensor:

@@ -7,7 +7,7 @@ tests can treat an analytic model and a neural network the same way:
   ``[K, action_dim]`` (same dtype and device), returning a new tensor ``[K, state_dim]``. One call
   advances every row by one model step ``dt`` seconds; rows are independent samples. The action is
   the value requested by the controller; any actuator saturation is the model's business.
-  The model must not modify its inputs; it may return a buffer of its own that it overwrites at
+  ``a`` may be a non-contiguous view (use ``reshape``, not ``view``). The model must not modify its inputs; it may return a buffer of its own that it overwrites at
   its next call (SMPPI copies each result out at once), so fast models can preallocate.
 - attributes ``state_dim``, ``action_dim`` (ints) and ``dt`` (float, seconds).
 - It must not synchronise with the host (no ``.item()``, no data-dependent Python branches), so that

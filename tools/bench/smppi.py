@@ -111,9 +111,51 @@ class VehicleHistoryNet:
         return torch.cat((x[:, :nx] + dx, z[:, : self.state_dim - nx]), dim=1)
 
 
+class FusedVehicleHistoryNet:
+    """``VehicleHistoryNet`` computed without concatenations: the first layer's weight is split
+    into the columns that multiply the augmented state and those that multiply the action, and the
+    shifted window is written into a preallocated output (returned; overwritten next call)."""
+
+    action_dim, dt = 2, 0.1
+
+    def __init__(self, weights, history: int = 4, nx: int = 3) -> None:
+        self.H, self.nx = history, nx
+        self.state_dim = nx + (history - 1) * (nx + 2)
+        w1, b1 = weights[0]
+        # input order [x_t, a_t, rest]; state order [x_t, rest]
+        self.w1x = torch.cat((w1[:, :nx], w1[:, nx + 2 :]), dim=1).t().contiguous()
+        self.w1a = w1[:, nx : nx + 2].t().contiguous()
+        self.b1 = b1.clone()
+        self.rest = FusedMLP(weights[1:])
+        self._buf: tuple[torch.Tensor, torch.Tensor] | None = None
+
+    def __call__(self, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        K, nx = x.shape[0], self.nx
+        if self._buf is None or self._buf[0].shape[0] != K:
+            self._buf = (torch.empty(K, self.w1x.shape[1]), torch.empty(K, self.state_dim))
+        h, out = self._buf
+        torch.addmm(self.b1, x, self.w1x, out=h)
+        h.addmm_(a, self.w1a).tanh_()
+        dx = self.rest(h)
+        torch.add(x[:, :nx], dx, out=out[:, :nx])
+        out[:, nx : 2 * nx].copy_(x[:, :nx])
+        out[:, 2 * nx : 2 * nx + 2].copy_(a)
+        out[:, 2 * nx + 2 :].copy_(x[:, nx : self.state_dim - nx - 2])
+        return out
+
+
 def vehicle_cost(x: torch.Tensor, a: torch.Tensor | None = None) -> torch.Tensor:
     """Speed tracking at 11 m/s with small lateral motion (a representative running cost)."""
     return (x[:, 0] - 11.0).square() + 10.0 * x[:, 1].square() + x[:, 2].square()
+
+
+def _check_same_function(fast, plain) -> None:
+    """Both implementations must be the same model, or the comparison means nothing."""
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(64, fast.state_dim, generator=g)
+    a = torch.randn(64, fast.action_dim, generator=g)
+    with torch.inference_mode():
+        torch.testing.assert_close(fast(x, a).clone(), plain(x, a), rtol=1e-5, atol=1e-6)
 
 
 def _matmul_peak(weights, rows: int, steps: int, reps: int) -> float:
@@ -198,6 +240,7 @@ def run(quick: bool) -> dict:
                          PendulumCost(), pend_cfg, x_pend, reps))
 
     pw = _weights([4, 32, 32, 2], seed=1)
+    _check_same_function(PendulumNet(FusedMLP(pw)), PendulumNet(_sequential(pw)))
     pmacs = _macs(pw)
     rows.append(_compare("pendulum network 2x32", 1000, 15, PendulumNet(FusedMLP(pw)),
                          PendulumNet(_sequential(pw)), PendulumCost(), pend_cfg, x_pend, reps, pmacs))
@@ -210,9 +253,9 @@ def run(quick: bool) -> dict:
         control_min=(-0.5, -5.0), control_max=(0.5, 5.0), noise_sigma=(0.01, 1.0), temperature=1.0,
         smoothness_weight=(1.0, 1.0), pure_noise_fraction=0.0,
     )
-    dyn_f, dyn_p = VehicleHistoryNet(FusedMLP(vw)), VehicleHistoryNet(_sequential(vw))
+    dyn_f, dyn_p = FusedVehicleHistoryNet(vw), VehicleHistoryNet(_sequential(vw))
+    _check_same_function(dyn_f, dyn_p)
     x_veh = torch.zeros(dyn_f.state_dim)
-    x_veh[0::1] = 0.0
     x_veh[0] = 10.0
     rows.append(_compare("vehicle network H=4, 4x64", 10000, 35, dyn_f, dyn_p, vehicle_cost, veh_cfg, x_veh,
                          max(4, reps // 4), vmacs))
