@@ -136,3 +136,4 @@ endfunction()
 # ---- the models: one line each ----------------------------------------------------------------
 toast_add_fmu(pendulum)
 toast_add_fmu(cartpole)
+toast_add_fmu(vehicle)
