@@ -130,7 +130,7 @@ def recover(src: Path, dst: Path, chunk_size: int = 131072) -> CheckReport:
         elif isinstance(record, (Message, Attachment, Metadata)):
             items.append(record)
     with open(dst, "wb") as f:
-        writer = Writer(f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        writer = Writer(f, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_data_crcs=True)
         writer.start(profile="", library="toast-sil recorder (recovered)")
         schema_ids: dict[int, int] = {}
         channel_ids: dict[int, int] = {}

@@ -91,7 +91,8 @@ class Recorder:
         self.can_log_path = out_dir / "can.log"
         self.db = db
         self._file = open(self.mcap_path, "wb")
-        self.writer = Writer(_FlushingStream(self._file), chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self.writer = Writer(_FlushingStream(self._file), chunk_size=chunk_size, compression=CompressionType.ZSTD,
+                             enable_data_crcs=True)
         self.writer.start(profile="", library="toast-sil recorder")
         self._can_log = can.CanutilsLogWriter(str(self.can_log_path), channel=CAN_LOG_CHANNEL)
         self.closed = False

@@ -1,0 +1,113 @@
+"""Scenario files: the library validates; malformed files give one line naming file and key, exit 2."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from scenarios import scenario_file
+from scenarios.errors import UsageError
+
+GOOD = """
+name = "t"
+task = "swing_up"
+duration = 2.0
+[plant]
+model = "pendulum"
+[initial]
+theta = 0.2
+[controller]
+kind = "pd"
+kp = [20.0, 4.0]
+[wind]
+profile = "sinusoidal"
+amplitude = 2.0
+"""
+
+
+def write(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(textwrap.dedent(text))
+    return p
+
+
+@pytest.mark.parametrize("name", scenario_file.library())
+def test_library_scenarios_validate(name):
+    path = scenario_file.LIBRARY / f"{name}.toml"
+    try:
+        sc = scenario_file.load(name)
+    except UsageError as exc:
+        if "model file" in str(exc) and "not found" in str(exc):
+            pytest.skip(f"trained model not committed yet: {exc}")
+        raise
+    assert sc.name == name and sc.path == path
+    assert sc.controller.kind == "toast" and sc.controller.model.is_file()
+    assert sc.wind.profile in ("random", "sinusoidal")
+
+
+def test_library_covers_plants_tasks_and_winds():
+    names = set(scenario_file.library())
+    for plant in ("pendulum", "cartpole"):
+        for task in ("swingup", "swingdown"):
+            for wind in ("random", "sine"):
+                assert f"{plant}_{task}_{wind}_wind" in names
+
+
+def test_good_file_parses_with_defaults(tmp_path):
+    sc = scenario_file.load(write(tmp_path, GOOD))
+    assert sc.steps == 200 and sc.step == 0.01 and sc.seed == 0
+    assert sc.can.interface == "virtual" and sc.can.coupling == "can"
+    assert sc.can.signals["controller.theta"] == "PendulumState.theta"
+    assert sc.supervision.timeout_cycles == 10 and sc.faults == ()
+
+
+@pytest.mark.parametrize("edit, key, problem", [
+    (("[wind]", "[wind]\ngust = 3.0"), "wind.gust", "unknown key"),
+    (('duration = 2.0', 'duration = "long"'), "duration", "must be a number"),
+    (('model = "pendulum"', 'model = "unicycle"'), "plant.model", "unknown plant 'unicycle'"),
+    (('kind = "pd"', 'kind = "toast"\nmodel = "missing.pt"'), "controller.model", "not found"),
+    (('kind = "pd"', 'kind = "toast"'), "controller.model", "needs a trained model file"),
+    (('theta = 0.2', 'phi = 0.2'), "initial.phi", "not a state"),
+    (('task = "swing_up"', 'task = "juggle"'), "task", "unknown task"),
+    (('kp = [20.0, 4.0]', 'kp = [20.0]'), "controller.kp", "needs 2 gains"),
+    (('amplitude = 2.0', 'amplitude = 2.0\n[[faults]]\nkind = "drop"\nmessage = "NoSuchFrame"'), "faults[0].message", "no message"),
+    (('amplitude = 2.0', 'amplitude = 2.0\n[[faults]]\nkind = "drop"\nmessage = "PendulumState"\nstart = 1.0\nend = 0.5'), "faults[0].end", "window"),
+    (('amplitude = 2.0', 'amplitude = 2.0\n[can.signals]\n"controller.theta" = "PendulumState.nope"'), 'can.signals.controller.theta', "no signal"),
+    (('amplitude = 2.0', 'amplitude = 2.0\n[supervision]\ntimeout_cycles = 0'), "supervision.timeout_cycles", "must be >= 1"),
+    (('duration = 2.0', 'duration = 2.005'), "duration", "whole number of steps"),
+])
+def test_malformed_file_names_file_key_and_problem(tmp_path, edit, key, problem):
+    text = textwrap.dedent(GOOD).replace(*edit)
+    path = write(tmp_path, text)
+    with pytest.raises(UsageError) as exc:
+        scenario_file.load(path)
+    msg = str(exc.value)
+    assert msg.startswith(f"{path}: {key}: "), msg
+    assert problem in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize("edit, key", [
+    (("[wind]", "[wind]\ngust = 3.0"), "wind.gust"),
+    (('duration = 2.0', 'duration = [2.0]'), "duration"),
+    (('kind = "pd"', 'kind = "toast"\nmodel = "missing.pt"'), "controller.model"),
+    (('model = "pendulum"', 'model = "unicycle"'), "plant.model"),
+])
+def test_toast_run_reports_bad_scenarios_in_one_line_with_exit_2(tmp_path, edit, key):
+    path = write(tmp_path, textwrap.dedent(GOOD).replace(*edit))
+    proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "run", str(path), "--out", str(tmp_path / "out"), "--quiet"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert str(path) in lines[0] and f": {key}: " in lines[0]
+
+
+def test_invalid_toml_and_unknown_scenario_name(tmp_path):
+    path = write(tmp_path, "duration = = 1")
+    with pytest.raises(UsageError, match=f"{path}: not valid TOML"):
+        scenario_file.load(path)
+    with pytest.raises(UsageError, match="no such scenario"):
+        scenario_file.load("no_such_scenario_name")
