@@ -1,0 +1,173 @@
+"""Train a neural dynamics model and write it as a model file (+ a readable .json sidecar).
+
+Online (the paper's protocol, data from the analytic plant model):
+  toast train pendulum --seed 0 --out scenarios/library/models/pendulum_mlp.pt
+Offline from a dataset (.npz with arrays x [N, n], u [N, m], x_next [N, n], optional past [N, H-1, n+m]):
+  toast train vehicle --data drives.npz --seed 0 --out vehicle.pt
+"""
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from scenarios.errors import UsageError
+
+SYSTEMS = ("pendulum", "cartpole", "vehicle")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("system", choices=SYSTEMS, help="which model: pendulum, cartpole (online or --data), vehicle (--data)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
+    p.add_argument("--out", type=Path, required=True, help="model file to write (.pt; a .pt.json sidecar is written beside it)")
+    p.add_argument("--data", type=Path, help="train offline from this .npz dataset instead of the online protocol")
+    p.add_argument("--dt", type=float, default=0.1, help="model step = MPC period dt1 in s (default 0.1)")
+    p.add_argument("--hidden", type=str, default=None,
+                   help="hidden widths, comma-separated (default: 32,32; vehicle 64,64,64,64)")
+    p.add_argument("--history", type=int, default=None, help="history length H (vehicle only; default 4)")
+    p.add_argument("--epochs", type=int, default=None, help="epochs of the final (or offline) fit")
+    p.add_argument("--max-steps", type=int, default=3000, help="online: MPC steps before giving up (default 3000)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads (default 1; results are bit-identical for the same thread count)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _positive_widths(text: str) -> tuple[int, ...]:
+    try:
+        widths = tuple(int(w) for w in text.split(","))
+    except ValueError:
+        raise UsageError(f"--hidden: expected comma-separated integers, got {text!r}") from None
+    if not widths or any(w < 1 for w in widths):
+        raise UsageError(f"--hidden: widths must be positive integers, got {text!r}")
+    return widths
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The canonical `toast train` line that reproduces this run (stored in the model file)."""
+    parts = ["toast", "train", args.system, "--seed", str(args.seed), "--out", str(args.out)]
+    if args.data is not None:
+        parts += ["--data", str(args.data)]
+    if args.dt != 0.1:
+        parts += ["--dt", repr(args.dt)]
+    if args.hidden is not None:
+        parts += ["--hidden", args.hidden]
+    if args.history is not None:
+        parts += ["--history", str(args.history)]
+    if args.epochs is not None:
+        parts += ["--epochs", str(args.epochs)]
+    if args.max_steps != 3000:
+        parts += ["--max-steps", str(args.max_steps)]
+    if args.threads != 1:
+        parts += ["--threads", str(args.threads)]
+    return " ".join(parts)
+
+
+def main(args: argparse.Namespace) -> int:
+    import platform
+
+    import torch
+
+    from toast_controller import training
+    from toast_controller.dynamics import neural
+    from toast_controller.model_file import dataset_sha256, save_model
+
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
+    if not (math.isfinite(args.dt) and args.dt > 0):
+        raise UsageError(f"--dt must be a positive number of seconds, got {args.dt}")
+    if args.threads < 1:
+        raise UsageError(f"--threads must be >= 1, got {args.threads}")
+    if args.epochs is not None and args.epochs < 1:
+        raise UsageError(f"--epochs must be >= 1, got {args.epochs}")
+    if args.max_steps < 1:
+        raise UsageError(f"--max-steps must be >= 1, got {args.max_steps}")
+    if args.history is not None and (args.system != "vehicle" or args.history < 1):
+        raise UsageError("--history: only the vehicle model takes a history, and H must be >= 1")
+    if args.out.suffix != ".pt":
+        raise UsageError(f"--out: model files end in .pt, got {args.out}")
+    torch.set_num_threads(args.threads)
+    hidden = _positive_widths(args.hidden) if args.hidden is not None else None
+    progress = not args.quiet
+    metadata: dict = {"command": command_line(args), "seed": args.seed, "system": args.system,
+                      "torch": str(torch.__version__), "python": platform.python_version(),
+                      "data_source": None}
+
+    if args.data is None:
+        if args.system == "vehicle":
+            raise UsageError("vehicle: there is no online protocol; pass --data FILE.npz (offline training)")
+        task = training.TASKS[args.system](dt=args.dt, hidden=hidden or (32, 32))
+        online = training.OnlineConfig(max_steps=args.max_steps)
+        if args.epochs is not None:
+            online = training.OnlineConfig(max_steps=args.max_steps,
+                                           final_fit=training.FitConfig(epochs=args.epochs, patience=100))
+        result = training.train_online(task, online, args.seed, progress=progress)
+        for line in result.log:
+            print(line)
+        if not result.balanced:
+            print(f"warning: the pole was not balanced within {args.max_steps} MPC steps; the model is "
+                  "written anyway (check its held-out RMSE)")
+        model, data = result.model, result.data
+        heldout = training.heldout_transitions(task, args.seed)
+        rmse = training.one_step_rmse(model, heldout)
+        metadata.update(
+            data_source="online protocol on the analytic plant model (toast_controller.dynamics.analytic)",
+            balanced=result.balanced, mpc_steps=result.mpc_steps, retrains=result.retrains,
+            samples=len(data), test_rmse=result.final_fit.test_rmse, heldout_rmse=rmse,
+            heldout="2000 transitions, state and action uniform in the task box, seed + 1000")
+    else:
+        spec_factory = {"pendulum": neural.pendulum_spec, "cartpole": neural.cartpole_spec,
+                        "vehicle": neural.vehicle_spec}[args.system]
+        kwargs: dict = {"dt": args.dt}
+        if hidden is not None:
+            kwargs["hidden"] = hidden
+        if args.history is not None:
+            kwargs["history"] = args.history
+        spec = spec_factory(**kwargs)
+        data = _load_dataset(args.data, spec)
+        torch.manual_seed(args.seed)
+        model = neural.NeuralDynamics(spec)
+        fit_cfg = training.FitConfig(epochs=args.epochs or 300)
+        r = training.fit(model, data, fit_cfg, torch.Generator().manual_seed(args.seed + 1), progress=progress,
+                         desc=f"{args.system} offline")
+        print(f"offline fit: {len(data)} samples, {r.epochs_run} epochs (best {r.best_epoch}), test rmse {r.test_rmse}")
+        metadata.update(data_source=f"offline dataset {args.data.name}", samples=len(data), test_rmse=r.test_rmse)
+    metadata["training_data_sha256"] = dataset_sha256(*data.arrays())
+    metadata["state_names"] = list(model.spec.state_names)
+    save_model(args.out, model, metadata)
+    print(f"wrote {args.out} (+ {args.out.name}.json)")
+    return 0
+
+
+def _load_dataset(path: Path, spec) -> "object":
+    import numpy as np
+    import torch
+
+    from toast_controller.training import Transitions
+
+    if not path.is_file():
+        raise UsageError(f"--data: {path}: file not found")
+    try:
+        npz = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"--data: {path}: not a readable .npz file ({exc})") from None
+    for key in ("x", "u", "x_next"):
+        if key not in npz:
+            raise UsageError(f"--data: {path}: missing array {key!r} (need x, u, x_next[, past])")
+    n, m = spec.state_dim, spec.action_dim
+    x, u, xn = (torch.as_tensor(npz[k], dtype=torch.float64) for k in ("x", "u", "x_next"))
+    if x.ndim != 2 or x.shape[1] != n:
+        raise UsageError(f"--data: {path}: x: expected shape [N, {n}] ({', '.join(spec.state_names)}), got {tuple(x.shape)}")
+    if u.ndim != 2 or u.shape[1] != m:
+        raise UsageError(f"--data: {path}: u: expected shape [N, {m}] ({', '.join(spec.action_names)}), got {tuple(u.shape)}")
+    past = None
+    if spec.history > 1:
+        if "past" not in npz:
+            raise UsageError(f"--data: {path}: the model has a history of H={spec.history}: array 'past' "
+                             f"[N, {spec.history - 1}, {n + m}] is missing")
+        past = torch.as_tensor(npz["past"], dtype=torch.float64)
+        if past.shape[1:] != (spec.history - 1, n + m):
+            raise UsageError(f"--data: {path}: past: expected shape [N, {spec.history - 1}, {n + m}], got {tuple(past.shape)}")
+    try:
+        return Transitions(x, u, xn, past)
+    except ValueError as exc:
+        raise UsageError(f"--data: {path}: {exc}") from None

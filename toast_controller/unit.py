@@ -1,0 +1,254 @@
+"""The controller unit the SIL engine steps every feedback period: SMPPI every dt1, feedback every dt2.
+
+Schedule (paper Algorithm 1): ``step(t, x)`` is called every ``dt_feedback`` (dt2, default 10 ms).
+When an MPC period is due (every ``dt_mpc`` = dt1, default 100 ms, the first at ``reset``'s t0) the
+unit runs SMPPI from ``x0* = x`` and gets ``u0*``; the feedback then fixes ``x1* = F(x0*, u0*)`` and
+the gain ``K`` for the period. Every call returns ``u = clip(u0* - K (x - x~*(t)))`` with the
+interpolated reference ``x~*(t)``; ``u0*`` is held between MPC updates. ``internals()`` exposes what
+the engine logs.
+
+History models (H > 1): the unit records one (state, action) pair per MPC period -- the state at
+the period's start and the mean action actually applied during it -- and hands the last H-1 pairs
+to SMPPI (as the augmented rollout state) and to the feedback (for the Jacobians). At reset the
+history repeats (x0, midpoint of the action bounds).
+
+The unit never imports the engine; the engine builds it with :func:`build_controller` or directly.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from toast_controller.feedback import FEEDBACK_KINDS, Feedback, FeedbackOutput, FeedbackPlan, make_feedback
+from toast_controller.smppi import SMPPI, SMPPIConfig
+
+Matrix = tuple[tuple[float, ...], ...]
+
+
+def _matrix(name: str, value: Sequence[float] | Sequence[Sequence[float]], size: int) -> np.ndarray:
+    """A diagonal (``size`` numbers) or a full ``size x size`` matrix from configuration."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 1 and arr.size == size:
+        arr = np.diag(arr)
+    if arr.shape != (size, size) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"ControllerConfig.{name} must be {size} diagonal entries or a {size}x{size} matrix, "
+                         f"got {np.asarray(value).tolist()}")
+    return arr
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Controller parameters. Defaults: the paper's pendulum (Q, R, dt1 = 0.1 s, dt2 = 0.01 s)."""
+
+    feedback: str = "toast"  # none | low_gain | high_gain | toast
+    dt_mpc: float = 0.1  # dt1: SMPPI period, must equal the model step
+    dt_feedback: float = 0.01  # dt2: feedback period = the engine's step
+    Q: tuple = (1.0, 0.1)  # TOAST state weight: diagonal or full matrix (paper pendulum)
+    R: tuple = (0.001,)  # TOAST action weight: diagonal or full matrix
+    low_gain: Matrix | None = None  # fixed K (actions x states) for feedback "low_gain"
+    high_gain: Matrix | None = None  # fixed K for "high_gain"
+    gain_flip_angle: int | None = None  # cart-pole baselines: flip gain columns when cos(x[i]) < 0
+    gain_flip_columns: tuple[int, ...] = ()
+    angle_states: tuple[int, ...] = (0,)  # state indices wrapped to (-pi, pi] in x - x~*
+    smppi: SMPPIConfig = field(default_factory=SMPPIConfig)  # also gives the action bounds
+    seed: int = 0  # seeds SMPPI's noise generator
+    dtype: str = "float32"  # SMPPI / model precision: float32 | float64
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        if self.feedback not in FEEDBACK_KINDS:
+            raise ValueError(f"ControllerConfig.feedback must be one of {', '.join(FEEDBACK_KINDS)}, got {self.feedback!r}")
+        for name in ("dt_mpc", "dt_feedback"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"ControllerConfig.{name} must be a positive number of seconds, got {v!r}")
+        ratio = self.dt_mpc / self.dt_feedback
+        if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError(f"ControllerConfig: dt_mpc ({self.dt_mpc} s) must be an integer multiple of "
+                             f"dt_feedback ({self.dt_feedback} s)")
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"ControllerConfig.dtype must be float32 or float64, got {self.dtype!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"ControllerConfig.seed must be a non-negative integer, got {self.seed!r}")
+        if self.feedback in ("low_gain", "high_gain") and getattr(self, self.feedback) is None:
+            raise ValueError(f"ControllerConfig: feedback {self.feedback!r} needs the matrix {self.feedback} "
+                             "(actions x states)")
+
+    @property
+    def mpc_every(self) -> int:
+        """Feedback steps per MPC period."""
+        return int(round(self.dt_mpc / self.dt_feedback))
+
+    @property
+    def torch_dtype(self) -> torch.dtype:
+        return torch.float32 if self.dtype == "float32" else torch.float64
+
+
+#: The keys of :meth:`ControllerUnit.internals` (the same for every feedback kind).
+INTERNALS_KEYS = (
+    "t_mpc", "mpc_updated", "interp_s", "x0_star", "u0_star", "x1_star", "K", "reference", "error",
+    "feedback_term", "u", "mpc_cost_min", "mpc_cost_mean", "mpc_effective_samples", "riccati_fallback",
+    "riccati_fallback_count",
+)
+
+
+class ControllerUnit:
+    """TOAST controller unit (see module docstring). ``dynamics`` is the model SMPPI and the feedback
+    share (a :class:`~toast_controller.dynamics.neural.NeuralDynamics` or an analytic model);
+    ``running_cost`` / ``terminal_cost`` are SMPPI's costs (:mod:`toast_controller.costs`)."""
+
+    def __init__(self, config: ControllerConfig, dynamics: object,
+                 running_cost: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+                 terminal_cost: Callable[[torch.Tensor], torch.Tensor] | None = None) -> None:
+        self.config = cfg = config
+        model_dt = float(getattr(dynamics, "dt"))
+        if not math.isclose(model_dt, cfg.dt_mpc, rel_tol=1e-9):
+            raise ValueError(f"model step dt = {model_dt} s differs from ControllerConfig.dt_mpc = {cfg.dt_mpc} s; "
+                             "the model must predict one MPC period")
+        if isinstance(dynamics, torch.nn.Module):
+            dynamics = dynamics.to(device=cfg.device, dtype=cfg.torch_dtype).eval()
+        self.dynamics = dynamics
+        self.n = int(getattr(dynamics, "physical_state_dim", getattr(dynamics, "state_dim")))
+        self.m = int(getattr(dynamics, "action_dim"))
+        self.history = int(getattr(dynamics, "history", 1))
+        if cfg.smppi.action_dim != self.m:
+            raise ValueError(f"SMPPI config has {cfg.smppi.action_dim} action bounds, the model {self.m} actions")
+        for i in cfg.angle_states:
+            if not 0 <= i < self.n:
+                raise ValueError(f"ControllerConfig.angle_states: index {i} outside the {self.n} states")
+        self.action_low = np.asarray(cfg.smppi.action_min, dtype=np.float64)
+        self.action_high = np.asarray(cfg.smppi.action_max, dtype=np.float64)
+        Q = _matrix("Q", cfg.Q, self.n) if cfg.feedback == "toast" else None
+        R = _matrix("R", cfg.R, self.m) if cfg.feedback == "toast" else None
+        self.feedback: Feedback = make_feedback(
+            cfg.feedback, dynamics, action_low=self.action_low, action_high=self.action_high,
+            dt_mpc=cfg.dt_mpc, dt_feedback=cfg.dt_feedback, angle_indices=cfg.angle_states, Q=Q, R=R,
+            low_gain=None if cfg.low_gain is None else np.asarray(cfg.low_gain, dtype=np.float64),
+            high_gain=None if cfg.high_gain is None else np.asarray(cfg.high_gain, dtype=np.float64),
+            flip_angle=cfg.gain_flip_angle, flip_columns=cfg.gain_flip_columns)
+        self.generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed)
+        self.smppi = SMPPI(dynamics, running_cost, terminal_cost, config=cfg.smppi, device=cfg.device,
+                           dtype=cfg.torch_dtype, generator=self.generator)
+        self._plan: FeedbackPlan | None = None
+        self._out: FeedbackOutput | None = None
+        self._t_next = math.nan
+        self._steps_in_period = 0
+        self._mpc_updated = False
+        self._cost_stats = {"cost_min": math.nan, "cost_mean": math.nan, "effective_samples": math.nan}
+        self._past: np.ndarray | None = None
+        self._applied_sum = np.zeros(self.m)
+        self._applied_count = 0
+        self._fallback_count = 0
+        self._t_last = -math.inf
+
+    # ------------------------------------------------------------------------------------------
+    def reset(self, t0: float, x0: np.ndarray) -> None:
+        """Start a new episode at time ``t0`` from state ``x0``: the first step runs SMPPI."""
+        x0 = self._check_state(x0, "reset")
+        self.generator.manual_seed(self.config.seed)
+        self.smppi.reset()
+        if hasattr(self.feedback, "reset"):
+            self.feedback.reset()  # type: ignore[attr-defined]
+        self._plan, self._out = None, None
+        self._t_next = float(t0)
+        self._t_last = -math.inf
+        self._mpc_updated = False
+        self._fallback_count = 0
+        self._applied_sum[:] = 0.0
+        self._applied_count = 0
+        if self.history > 1:
+            pair = np.concatenate([x0, 0.5 * (self.action_low + self.action_high)])
+            self._past = np.tile(pair, (self.history - 1, 1))
+
+    def step(self, t: float, x: np.ndarray) -> np.ndarray:
+        """Action for time ``t`` given the measured state ``x`` (call every ``dt_feedback``)."""
+        x = self._check_state(x, "step")
+        if not math.isfinite(t):
+            raise ValueError(f"ControllerUnit.step: time must be finite, got {t!r}")
+        if math.isnan(self._t_next):
+            raise RuntimeError("ControllerUnit.step called before reset(t0, x0)")
+        if t < self._t_last:
+            raise ValueError(f"ControllerUnit.step: time went backwards ({t} after {self._t_last})")
+        self._t_last = t
+        tol = 1e-6 * self.config.dt_feedback
+        self._mpc_updated = False
+        if t >= self._t_next - tol:
+            self._run_mpc(t, x)
+            while self._t_next <= t + tol:
+                self._t_next += self.config.dt_mpc
+        assert self._plan is not None
+        self._out = self.feedback.command(self._plan, t, x)
+        self._applied_sum += self._out.u
+        self._applied_count += 1
+        return self._out.u.copy()
+
+    def _run_mpc(self, t: float, x: np.ndarray) -> None:
+        if self.history > 1 and self._plan is not None:
+            assert self._past is not None
+            applied = self._applied_sum / max(self._applied_count, 1)
+            pair = np.concatenate([self._plan.x0_star, applied])
+            self._past = np.vstack([pair[None, :], self._past[:-1]])
+        self._applied_sum[:] = 0.0
+        self._applied_count = 0
+        x0_rollout = x if self.history == 1 else np.concatenate([x, self._past.reshape(-1)])  # type: ignore[union-attr]
+        u0 = self.smppi.command(torch.as_tensor(x0_rollout, dtype=torch.float64)).to(torch.float64).cpu().numpy()
+        self._cost_stats = self.smppi.cost_stats()
+        self._plan = self.feedback.plan(t, x, u0, self._past if self.history > 1 else None)
+        if self._plan.fallback:
+            self._fallback_count += 1
+        self._mpc_updated = True
+
+    def _check_state(self, x: np.ndarray, where: str) -> np.ndarray:
+        arr = np.asarray(x, dtype=np.float64).reshape(-1)
+        if arr.size != self.n:
+            raise ValueError(f"ControllerUnit.{where}: state must have {self.n} entries, got {arr.size}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"ControllerUnit.{where}: state has non-finite entries {arr.tolist()}")
+        return arr
+
+    # ------------------------------------------------------------------------------------------
+    def internals(self) -> dict[str, float | list[float]]:
+        """Values of the last step for logging; keys :data:`INTERNALS_KEYS` (K is row-major, m x n)."""
+        nan_n, nan_m = [math.nan] * self.n, [math.nan] * self.m
+        plan, out = self._plan, self._out
+        s = math.nan
+        if plan is not None:
+            s = min(max((self._t_last - plan.t0) / self.config.dt_mpc, 0.0), 1.0)
+        return {
+            "t_mpc": plan.t0 if plan else math.nan,
+            "mpc_updated": 1.0 if self._mpc_updated else 0.0,
+            "interp_s": s,
+            "x0_star": plan.x0_star.tolist() if plan else nan_n,
+            "u0_star": plan.u0_star.tolist() if plan else nan_m,
+            "x1_star": plan.x1_star.tolist() if plan else nan_n,
+            "K": plan.K.reshape(-1).tolist() if plan else [math.nan] * (self.n * self.m),
+            "reference": out.reference.tolist() if out else nan_n,
+            "error": out.error.tolist() if out else nan_n,
+            "feedback_term": out.feedback_term.tolist() if out else nan_m,
+            "u": out.u.tolist() if out else nan_m,
+            "mpc_cost_min": float(self._cost_stats["cost_min"]),
+            "mpc_cost_mean": float(self._cost_stats["cost_mean"]),
+            "mpc_effective_samples": float(self._cost_stats["effective_samples"]),
+            "riccati_fallback": 1.0 if (plan is not None and plan.fallback) else 0.0,
+            "riccati_fallback_count": float(self._fallback_count),
+        }
+
+
+# ----------------------------------------------------------------------------------------------
+def build_pendulum_controller(model_path: str | Path, config: ControllerConfig | None = None,
+                              target: str = "up") -> ControllerUnit:
+    """The pendulum controller on a trained model file (the shipped scenarios use
+    ``scenarios/library/models/pendulum_mlp.pt``; the engine passes the path)."""
+    from toast_controller.costs import PendulumCost
+    from toast_controller.model_file import ModelExpectation, load_model
+
+    config = config if config is not None else ControllerConfig()
+    model = load_model(model_path,
+                       ModelExpectation(state_names=("theta", "theta_dot"), action_names=("u",), dt=config.dt_mpc,
+                                        history=1), dtype=config.torch_dtype)
+    return ControllerUnit(config, model, PendulumCost(target))
