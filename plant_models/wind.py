@@ -65,6 +65,9 @@ class WindProfile:
             self._freq = rng.uniform(lo, hi, c.components)
             self._phase = rng.uniform(0.0, 2 * math.pi, c.components)
             self._amp = c.std * math.sqrt(2.0 / c.components)  # each sinusoid has variance amp^2 / 2
+            steps = int(math.ceil(duration / dt)) + 2
+            t = np.arange(steps)[:, None] * dt  # on the step grid: one vectorised evaluation
+            self._series = c.mean + self._amp * np.sin(2 * math.pi * self._freq[None, :] * t + self._phase[None, :]).sum(axis=1)
         elif c.profile == "dryden":
             self._series = dryden_series(seed, int(math.ceil(duration / dt)) + 2, dt, c.windspeed_20ft, c.severity)
             self._series = c.mean + c.scale * self._series
@@ -78,9 +81,12 @@ class WindProfile:
             return c.mean
         if p == "sinusoidal":
             return c.mean + c.amplitude * math.sin(2 * math.pi * c.frequency * t + c.phase)
-        if p == "random":
-            return c.mean + self._amp * float(np.sin(2 * math.pi * self._freq * t + self._phase).sum())
         series = self._series
+        if p == "random":
+            k = t / self.dt
+            if abs(k - round(k)) < 1e-9 and 0 <= round(k) < len(series):
+                return float(series[int(round(k))])
+            return c.mean + self._amp * float(np.sin(2 * math.pi * self._freq * t + self._phase).sum())
         assert series is not None
         k = min(int(round(t / self.dt)), len(series) - 1)
         return float(series[k])

@@ -54,6 +54,13 @@ class CanDatabase:
             spec = self._spec(msg)
             self.by_name[spec.name] = spec
             self.by_id[spec.frame_id] = spec
+        by_id = self.by_id
+
+        @lru_cache(maxsize=256)
+        def _decode(frame_id: int, payload: bytes) -> dict[str, float]:
+            return by_id[frame_id].message.decode(payload, decode_choices=False, scaling=True)
+
+        self._decode = _decode
 
     def _spec(self, msg: Message) -> MessageSpec:
         where = f"{self.path}: message {msg.name}"
@@ -87,6 +94,11 @@ class CanDatabase:
             has_mode=MODE_SIGNAL in names,
             message=msg,
         )
+
+    def decode(self, frame_id: int, payload: bytes) -> dict[str, float]:
+        """Physical signal values of a payload (memoised: receiver and recorder tap decode the
+        same bytes in one step). The returned dict is shared: copy it before changing it."""
+        return self._decode(frame_id, payload)
 
     def message(self, name: str) -> MessageSpec:
         try:

@@ -7,7 +7,7 @@ One step k at simulated time t = k * h (never accumulated):
      (normal / hold / safe); in normal mode the controller unit steps on the decoded state;
   4. the controller's adapter sends the command frame, the plant's adapter receives and
      supervises it and writes the command into the plant's inputs (or holds / goes safe);
-  5. the recorder logs every frame (from its own tap on the bus), the plant truth, the
+  5. the recorder logs every frame as it goes on the bus (after fault injection), the plant truth, the
      controller internals, events and (every scene period) the scene;
   6. the plant FMU does its step [t, t + h].
 With `coupling = "direct"` steps 2-4 copy values without CAN (the reference for quantisation).
@@ -255,6 +255,7 @@ class Engine:
         recorder: Recorder | None = None
         scene = Scene(profile)
         scene_every = int(round(sc.recorder.scene_period / h))
+        flush_every = int(round(sc.recorder.flush_period / h))
         cycles = CycleStats()
         names = {s.frame_id: s.name for s in self.db.by_name.values()}
 
@@ -280,11 +281,11 @@ class Engine:
                 rec.event(ev)
 
             if not direct:
-                nodes = open_nodes(BusConfig(sc.can.interface, sc.can.channel), ["plant", "controller", "recorder"])
+                nodes = open_nodes(BusConfig(sc.can.interface, sc.can.channel), ["plant", "controller"])
                 for name, link in links.items():
                     link.node = nodes[name]
                     specs = [a.spec for a in link.rx.values()]
-                    link.supervisor = Supervisor(name, specs, sup_cfg, emit)
+                    link.supervisor = Supervisor(name, specs, sup_cfg, emit, db=self.db)
                     hold = sc.supervision.hold_s
                     if hold is None:
                         hold = sup_cfg.timeout_cycles * max((s.cycle_s for s in specs), default=h)
@@ -298,7 +299,7 @@ class Engine:
                 pbar = tqdm(total=round(sc.duration, 6), unit="sim s", desc=f"{sc.name} [{self.kind}]",
                             bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]")
             realtime = sc.can.realtime
-            tap = nodes.get("recorder")
+            sent: list = []  # frames put on the bus this phase, for the recorder
             plant_link, ctrl_link = links["plant"], links["controller"]
             last_cmd = np.zeros(len(profile.actions))
             perf = time.perf_counter
@@ -324,8 +325,10 @@ class Engine:
                     tm["controller"] += t2 - t1
                     t3 = perf()
                 else:
-                    self._transmit(t, plant_link, plant.y, MODE_NORMAL, emit)
-                    self._record_bus(t, tap, recorder, cycles)
+                    self._transmit(t, plant_link, plant.y, MODE_NORMAL, emit, sent)
+                    ta = perf()
+                    self._record_bus(t, sent, recorder, cycles)
+                    tb = perf()
                     self._receive(t, ctrl_link, ctrl.u)
                     mode = ctrl_link.fallback.update(t, len(ctrl_link.fresh) == len(ctrl_link.rx))
                     t1 = perf()
@@ -335,8 +338,10 @@ class Engine:
                     elif mode == MODE_SAFE:
                         last_cmd = safe.copy()
                     t2 = perf()
-                    self._transmit(t, ctrl_link, last_cmd, mode, emit)
-                    self._record_bus(t, tap, recorder, cycles)
+                    self._transmit(t, ctrl_link, last_cmd, mode, emit, sent)
+                    tc = perf()
+                    self._record_bus(t, sent, recorder, cycles)
+                    td = perf()
                     received = plant.u.copy()
                     self._receive(t, plant_link, received)
                     pmode = plant_link.fallback.update(t, len(plant_link.fresh) == len(plant_link.rx))
@@ -345,7 +350,9 @@ class Engine:
                     elif pmode == MODE_SAFE:
                         plant.u[:i_wind] = safe
                     t3 = perf()
-                    tm["can"] += (t1 - t0) + (t3 - t2)
+                    tap_s = (tb - ta) + (td - tc)
+                    tm["can"] += (t1 - t0) + (t3 - t2) - tap_s
+                    tm["recorder"] += tap_s
                     tm["controller"] += t2 - t1
                 states[k] = x_true
                 actions[k] = plant.u[:i_wind]
@@ -366,6 +373,8 @@ class Engine:
                 if k % scene_every == 0:
                     recorder.scene(t, scene.update(t) if k % (scene_every * 20) == 0 else None,
                                    scene.transforms(t, x_true))
+                if k % flush_every == flush_every - 1:
+                    recorder.flush()
                 t4 = perf()
                 tm["recorder"] += t4 - t3
                 plant.do_step(t, h)
@@ -402,11 +411,11 @@ class Engine:
         return result
 
     # -- CAN steps ----------------------------------------------------------------------------
-    def _transmit(self, t: float, link: _Link, outputs: np.ndarray, mode: int, emit) -> None:
+    def _transmit(self, t: float, link: _Link, outputs: np.ndarray, mode: int, emit, sent: list) -> None:
         faults, node = link.faults, link.node
         faults.begin_step(t)
         for frame_id, payload in faults.release(t):
-            node.send(frame_id, payload, t)
+            sent.append(node.send(frame_id, payload, t))
         for adapter in link.tx:
             name = adapter.spec.name
             values, clamped = adapter.signals(outputs)
@@ -417,7 +426,7 @@ class Engine:
                 values.update(overrides)
             payload = adapter.encode(values, mode, faults.freeze_counter(name))
             for frame_id, data in faults.transmit(t, name, adapter.spec.frame_id, payload):
-                node.send(frame_id, data, t)
+                sent.append(node.send(frame_id, data, t))
 
     def _receive(self, t: float, link: _Link, inputs: np.ndarray) -> None:
         link.fresh.clear()
@@ -431,20 +440,22 @@ class Engine:
                     link.fresh.add(msg.arbitration_id)
         sup.check(t)
 
-    def _record_bus(self, t: float, tap: BusNode | None, recorder: Recorder, cycles: CycleStats) -> None:
+    def _record_bus(self, t: float, sent: list, recorder: Recorder, cycles: CycleStats) -> None:
+        """Record the frames just put on the bus (after fault injection: what the bus carried)."""
         from scenarios import e2e
 
-        for msg in tap.drain():
+        for msg in sent:
             spec: MessageSpec | None = self.db.by_id.get(msg.arbitration_id)
             cycles.on_frame(t, msg.arbitration_id)
             decoded, ok = None, False
             if spec is not None:
                 ok = len(msg.data) == spec.length and e2e.crc_ok(msg.data, spec.data_id)
                 try:
-                    decoded = spec.message.decode(bytes(msg.data), decode_choices=False, scaling=True)
-                except Exception:
+                    decoded = self.db.decode(msg.arbitration_id, bytes(msg.data))
+                except Exception:  # a payload the DBC cannot decode is still recorded raw
                     decoded = None
             recorder.frame(t, msg, spec, decoded, ok)
+        sent.clear()
 
     # -- summary ---------------------------------------------------------------------------
     def _metadata(self, steps: int, scene_every: int) -> dict[str, dict[str, str]]:

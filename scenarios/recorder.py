@@ -9,18 +9,21 @@ Topics (schemas in docs/engine.md):
   /scene                   foxglove.SceneUpdate (protobuf): the plant drawn in 3D
   /tf                      foxglove.FrameTransform (protobuf): the plant's moving frames
 Every log and publish time is simulated time (ns), so the file is reproducible byte for byte;
-wall-clock figures go to summary.json only. Chunks are written (and the file flushed) whenever a
-chunk fills, so a crash loses at most the chunk in progress.
+wall-clock figures go to summary.json only. A chunk is written out whenever it fills (chunk_size)
+and at every flush period of simulated time (the engine calls flush()), so a crash loses at most
+the chunk in progress.
 """
 from __future__ import annotations
 
-import json
+import math
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 import can
+import foxglove
+import foxglove.channels as fc
 import foxglove.messages as fg
-from mcap.writer import CompressionType, Writer
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 from scenarios.can_database import CanDatabase, MessageSpec
 from scenarios.events import Event
@@ -40,7 +43,7 @@ CAN_FRAME_SCHEMA = {
     },
     "required": ["id", "dlc", "data"],
 }
-OPEN_OBJECT = {"type": "object", "additionalProperties": {"type": ["number", "array", "string", "boolean"]}}
+OPEN_OBJECT = {"type": "object", "additionalProperties": {"type": ["number", "array", "string", "boolean", "null"]}}
 _LEVEL = {1: fg.LogLevel.Debug, 2: fg.LogLevel.Info, 3: fg.LogLevel.Warning, 4: fg.LogLevel.Error, 5: fg.LogLevel.Fatal}
 
 
@@ -54,23 +57,20 @@ def _timestamp(t: float) -> fg.Timestamp:
 
 
 def _dumps(obj: Any) -> bytes:
-    return json.dumps(obj, separators=(",", ":"), allow_nan=True).encode()
+    import json
+
+    return json.dumps(obj, separators=(",", ":")).encode()
 
 
-class _FlushingStream:
-    """File wrapper that flushes after every write: the Writer writes only whole records
-    (header, chunks, summary), so each completed chunk reaches the disk at once."""
-
-    def __init__(self, f: BinaryIO):
-        self.f = f
-
-    def write(self, data: bytes) -> int:
-        n = self.f.write(data)
-        self.f.flush()
-        return n
-
-    def tell(self) -> int:
-        return self.f.tell()
+def json_safe(value: Any) -> Any:
+    """NaN/inf become null (JSON has no NaN; Foxglove would reject the message)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    return value
 
 
 def decoded_schema(spec: MessageSpec) -> dict:
@@ -83,6 +83,9 @@ def decoded_schema(spec: MessageSpec) -> dict:
 
 
 class Recorder:
+    """Writes one run. Uses foxglove-sdk's MCAP writer (Rust: about 1 us per message, a tenth of
+    the pure-Python mcap writer), in a private foxglove Context so runs in one process never mix."""
+
     def __init__(self, out_dir: Path, db: CanDatabase, *, chunk_size: int = 131072,
                  metadata: dict[str, dict[str, str]] | None = None,
                  attachments: list[tuple[str, str, bytes]] = ()):
@@ -90,87 +93,76 @@ class Recorder:
         self.mcap_path = out_dir / "run.mcap"
         self.can_log_path = out_dir / "can.log"
         self.db = db
-        self._file = open(self.mcap_path, "wb")
-        self.writer = Writer(_FlushingStream(self._file), chunk_size=chunk_size, compression=CompressionType.ZSTD,
-                             enable_data_crcs=True)
-        self.writer.start(profile="", library="toast-sil recorder")
+        self.ctx = foxglove.Context()
+        options = MCAPWriteOptions(chunk_size=chunk_size, compression=MCAPCompression.Zstd, profile="")
+        self.writer = foxglove.open_mcap(str(self.mcap_path), allow_overwrite=True, context=self.ctx,
+                                         writer_options=options)
         self._can_log = can.CanutilsLogWriter(str(self.can_log_path), channel=CAN_LOG_CHANNEL)
         self.closed = False
         self.counts: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
-        self._schemas: dict[str, int] = {}
-        self._seq: dict[int, int] = {}
-        for name, (media, data) in [(a[0], (a[1], a[2])) for a in attachments]:
-            self.writer.add_attachment(create_time=0, log_time=0, name=name, media_type=media, data=data)
+        for name, media, data in attachments:
+            self.writer.attach(log_time=0, create_time=0, name=name, media_type=media, data=data)
         for name, values in (metadata or {}).items():
-            self.writer.add_metadata(name, {k: str(v) for k, v in values.items()})
-        self.ch_frames = self._channel("/can/frames", "toast.CanFrame", "jsonschema", _dumps(CAN_FRAME_SCHEMA), "json")
-        self.ch_decoded = {
-            spec.frame_id: self._channel(f"/can/decoded/{spec.name}", f"toast.can.{spec.name}", "jsonschema",
-                                         _dumps(decoded_schema(spec)), "json")
-            for spec in db.by_name.values()
-        }
-        self.ch_truth = self._channel("/plant/truth", "toast.PlantTruth", "jsonschema",
-                                      _dumps({"title": "toast.PlantTruth", **OPEN_OBJECT}), "json")
-        self.ch_internals = self._channel("/controller/internals", "toast.ControllerInternals", "jsonschema",
-                                          _dumps({"title": "toast.ControllerInternals", **OPEN_OBJECT}), "json")
-        self.ch_events = self._fg_channel("/events", fg.Log)
-        self.ch_scene = self._fg_channel("/scene", fg.SceneUpdate)
-        self.ch_tf = self._fg_channel("/tf", fg.FrameTransform)
+            self.writer.write_metadata(name, {k: str(v) for k, v in values.items()})
+        self.ch_frames = self._json_channel("/can/frames", CAN_FRAME_SCHEMA)
+        self.ch_decoded = {spec.frame_id: self._json_channel(f"/can/decoded/{spec.name}", decoded_schema(spec))
+                           for spec in db.by_name.values()}
+        self.ch_truth = self._json_channel("/plant/truth", {"title": "toast.PlantTruth", **OPEN_OBJECT})
+        self.ch_internals = self._json_channel("/controller/internals", {"title": "toast.ControllerInternals", **OPEN_OBJECT})
+        self.ch_events = fc.LogChannel("/events", context=self.ctx)
+        self.ch_scene = fc.SceneUpdateChannel("/scene", context=self.ctx)
+        self.ch_tf = fc.FrameTransformChannel("/tf", context=self.ctx)
+        for topic in ("/events", "/scene", "/tf"):
+            self.counts[topic] = 0
 
-    # -- registration -------------------------------------------------------------------------
-    def _channel(self, topic: str, schema_name: str, schema_encoding: str, schema: bytes, encoding: str) -> int:
-        if schema_name not in self._schemas:
-            self._schemas[schema_name] = self.writer.register_schema(schema_name, schema_encoding, schema)
-        cid = self.writer.register_channel(topic, encoding, self._schemas[schema_name])
-        self._channels[topic] = cid
+    def _json_channel(self, topic: str, schema: dict) -> foxglove.Channel:
         self.counts[topic] = 0
-        self._seq[cid] = 0
-        return cid
-
-    def _fg_channel(self, topic: str, cls: Any) -> int:
-        s = cls.get_schema()
-        return self._channel(topic, s.name, s.encoding, s.data, s.encoding)
-
-    def _add(self, cid: int, topic: str, t: float, data: bytes) -> None:
-        n = ns(t)
-        seq = self._seq[cid]
-        self._seq[cid] = seq + 1
-        self.writer.add_message(channel_id=cid, log_time=n, data=data, publish_time=n, sequence=seq)
-        self.counts[topic] += 1
+        return foxglove.Channel(topic, schema=foxglove.Schema(name=schema["title"], encoding="jsonschema", data=_dumps(schema)),
+                                message_encoding="json", context=self.ctx)
 
     # -- data ---------------------------------------------------------------------------------
     def frame(self, t: float, msg: can.Message, spec: MessageSpec | None, decoded: dict | None, crc_ok: bool) -> None:
         """A frame seen on the bus: raw, decoded (if its id is in the DBC) and in can.log."""
-        data = bytes(msg.data)
-        self._add(self.ch_frames, "/can/frames", t, _dumps({
-            "id": msg.arbitration_id, "name": spec.name if spec else "", "sender": spec.sender if spec else "",
-            "dlc": msg.dlc, "data": data.hex().upper()}))
+        n = ns(t)
+        self.ch_frames.log({"id": msg.arbitration_id, "name": spec.name if spec else "",
+                            "sender": spec.sender if spec else "", "dlc": msg.dlc, "data": msg.data.hex().upper()},
+                           log_time=n)
+        self.counts["/can/frames"] += 1
         if spec is not None and decoded is not None:
             body = dict(decoded)
             body.pop("CRC", None)
             body["crc_ok"] = crc_ok
-            self._add(self.ch_decoded[spec.frame_id], f"/can/decoded/{spec.name}", t, _dumps(body))
+            self.ch_decoded[spec.frame_id].log(body, log_time=n)
+            self.counts[f"/can/decoded/{spec.name}"] += 1
         msg.channel = None  # can.log gets the stable CAN_LOG_CHANNEL, not the private virtual channel
         msg.timestamp = t
         self._can_log(msg)
 
     def truth(self, t: float, values: dict[str, float]) -> None:
-        self._add(self.ch_truth, "/plant/truth", t, _dumps(values))
+        self.ch_truth.log(values, log_time=ns(t))
+        self.counts["/plant/truth"] += 1
 
     def internals(self, t: float, values: dict[str, Any]) -> None:
-        self._add(self.ch_internals, "/controller/internals", t, _dumps(values))
+        self.ch_internals.log(json_safe(values), log_time=ns(t))
+        self.counts["/controller/internals"] += 1
 
     def event(self, ev: Event) -> None:
-        log = fg.Log(timestamp=_timestamp(ev.t), level=_LEVEL[ev.level], message=ev.text(), name=ev.node,
-                     file=ev.message, line=0)
-        self._add(self.ch_events, "/events", ev.t, log.encode())
+        self.ch_events.log(fg.Log(timestamp=_timestamp(ev.t), level=_LEVEL[ev.level], message=ev.text(),
+                                  name=ev.node, file=ev.message, line=0), log_time=ns(ev.t))
+        self.counts["/events"] += 1
 
     def scene(self, t: float, update: fg.SceneUpdate | None, transforms: list[fg.FrameTransform]) -> None:
+        n = ns(t)
         if update is not None:
-            self._add(self.ch_scene, "/scene", t, update.encode())
+            self.ch_scene.log(update, log_time=n)
+            self.counts["/scene"] += 1
         for tf in transforms:
-            self._add(self.ch_tf, "/tf", t, tf.encode())
+            self.ch_tf.log(tf, log_time=n)
+            self.counts["/tf"] += 1
+
+    def flush(self) -> None:
+        """End the chunk in progress and write it out (bounds what a crash can lose)."""
+        self.writer.flush()
 
     def close(self) -> None:
         """Finish both files (idempotent; called on errors too, so the recording stays readable)."""
@@ -178,7 +170,6 @@ class Recorder:
             return
         self.closed = True
         try:
-            self.writer.finish()
+            self.writer.close()
         finally:
-            self._file.close()
             self._can_log.stop()

@@ -75,6 +75,7 @@ class PassSection:
 class RecorderSection:
     chunk_size: int = 131072
     scene_period: float = 0.05
+    flush_period: float = 1.0  # s of simulated time between forced chunk ends
 
 
 @dataclass(frozen=True)
@@ -355,10 +356,13 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase) -> Scenario:
     scene_period = _positive(rt, "scene_period", rt.get("scene_period", "float", 0.05))
     if abs(scene_period / step - round(scene_period / step)) > 1e-6:
         raise rt.error("scene_period", f"must be a whole number of steps of {step:g} s, got {scene_period:g}")
+    flush_period = _positive(rt, "flush_period", rt.get("flush_period", "float", 1.0))
+    if abs(flush_period / step - round(flush_period / step)) > 1e-6:
+        raise rt.error("flush_period", f"must be a whole number of steps of {step:g} s, got {flush_period:g}")
     rt.finish()
     top.finish()
     return Scenario(path, text, name, description, plant, task, duration, step, seed, initial, controller, wind,
-                    can, supervision, faults, pass_criteria, RecorderSection(chunk_size, scene_period))
+                    can, supervision, faults, pass_criteria, RecorderSection(chunk_size, scene_period, flush_period))
 
 
 def _check_signals(t: _Table, signals: dict[str, str], profile: PlantProfile, db: CanDatabase) -> None:

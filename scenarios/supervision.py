@@ -52,8 +52,10 @@ class SupervisionCounts:
 class Supervisor:
     """Supervises the messages one node receives."""
 
-    def __init__(self, node: str, specs: list[MessageSpec], config: SupervisionConfig, emit: EventSink, t0: float = 0.0):
+    def __init__(self, node: str, specs: list[MessageSpec], config: SupervisionConfig, emit: EventSink, t0: float = 0.0,
+                 db=None):
         self.node = node
+        self.db = db  # a CanDatabase, for its memoised decoder
         self.config = config
         self.emit = emit
         self.tracks = {s.frame_id: _Track(s, last_valid_t=t0) for s in specs}
@@ -94,7 +96,8 @@ class Supervisor:
             if delta > 1:
                 self.counts.counter_errors += 1
                 self.emit(Event(t, "counter_jump", self.node, spec.name, f"{delta - 1} frame(s) lost"))
-        decoded = spec.message.decode(bytes(payload), decode_choices=False, scaling=True)
+        decoded = spec.message.decode(bytes(payload), decode_choices=False, scaling=True) if self.db is None \
+            else self.db.decode(spec.frame_id, bytes(payload))
         for name, sig in spec.signals.items():
             v = decoded[name]
             if not sig.minimum - EPS <= v <= sig.maximum + EPS:

@@ -8,7 +8,6 @@ outputs afterwards are at t+h; a Python controller unit is sampled with direct f
 """
 from __future__ import annotations
 
-import ctypes
 import math
 import shutil
 from pathlib import Path
@@ -136,16 +135,17 @@ class FmuUnit:
 
     def do_step(self, t: float, h: float) -> None:
         u = self.u
-        if not np.all(np.isfinite(u)):
+        values = u.tolist()
+        if not all(map(math.isfinite, values)):
             bad = [f"{n} = {u[i]}" for i, n in enumerate(self.inputs) if not math.isfinite(u[i])]
             raise UnitError(self.name, f"input {', '.join(bad)}", t, "not a finite number; the FMU was not stepped")
-        self._in_buf[:] = u.tolist()
+        self._in_buf[:] = values
         self._call("set inputs " + ", ".join(self.inputs), t, self._set_raw)
         result = self._call("doStep", t, self._fmu.doStep, t, h)
         if self.fmi_version == 3 and result is not None and result[1]:
             raise UnitError(self.name, "doStep", t, "the FMU asked to terminate the simulation")
         self._read(t + h)
-        if not np.all(np.isfinite(self.y)):
+        if not all(map(math.isfinite, self._out_buf)):
             bad = [f"{n} = {self.y[i]}" for i, n in enumerate(self.outputs) if not math.isfinite(self.y[i])]
             raise UnitError(self.name, f"output {', '.join(bad)}", t + h, "not a finite number")
 

@@ -113,7 +113,7 @@ def test_mcap_reads_back_with_crcs_and_counts_match_the_steps(clean_run):
         reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()
         schemas = {s.name: s.encoding for s in summary.schemas.values()}
-        assert schemas["foxglove.Log"] == "protobuf" and schemas["foxglove.SceneUpdate"] == "protobuf"
+        assert schemas["foxglove.SceneUpdate"] == "protobuf"
         assert schemas["foxglove.FrameTransform"] == "protobuf" and schemas["toast.CanFrame"] == "jsonschema"
         first = next(reader.iter_messages(topics=["/plant/truth"]))
         assert first[2].log_time == 0 and set(json.loads(first[2].data)) >= {"theta", "theta_dot", "u", "wind_speed"}
@@ -235,6 +235,11 @@ def test_each_injected_fault_shows_its_event_at_the_right_time(tmp_path, pd_file
     assert r.actions[k(0.81), 0] != 0.0
     report = mcap_tools.check(r.mcap)
     assert report.ok and report.counts["/events"] == len(r.events)
+    with open(r.mcap, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        assert {s.name: s.encoding for s in reader.get_summary().schemas.values()}["foxglove.Log"] == "protobuf"
+        logs = [m for _, _, m in reader.iter_messages(topics=["/events"])]
+    assert logs[0].log_time == round(r.events[0].t * 1e9)
     s = r.summary["can"]
     assert s["crc_errors"] >= 1 and s["timeouts"] == 2 and s["counter_errors"] >= 2 and s["out_of_range"] == 1
 
