@@ -118,3 +118,15 @@ def test_bad_input_is_rejected_with_a_clear_message():
         CartpoleDynamics(substeps=0)
     with pytest.raises(ValueError, match="max_force"):
         CartpoleDynamics(max_force=float("nan"))
+
+
+def test_default_substeps_are_close_to_the_fine_step_physics():
+    """The SMPPI defaults (pendulum h = 50 ms, cart-pole h = 20 ms) stay within 1e-4 of the
+    1 ms-step physics the FMUs integrate, over one 0.1 s model step from lively states."""
+    rng = np.random.default_rng(9)
+    for coarse, fine in ((PendulumDynamics(), PendulumDynamics(substeps=100)),
+                         (CartpoleDynamics(), CartpoleDynamics(substeps=100))):
+        x = torch.tensor(rng.uniform(-3.0, 3.0, size=(64, coarse.state_dim)))
+        a = torch.tensor(rng.uniform(-12.0, 12.0, size=(64, 1)))
+        err = (coarse(x, a) - fine(x, a)).abs().max()
+        assert err < 1e-4, f"{type(coarse).__name__}: {float(err):.2e}"
