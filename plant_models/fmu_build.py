@@ -52,6 +52,30 @@ def models() -> list[str]:
     return sorted(model_specs())
 
 
+def spec_variables(model: str) -> list[dict]:
+    """The [[variable]] tables of a model's spec, as written (name, causality, start, unit, ...),
+    plus the shared layer's `internal_step` parameter."""
+    _check(model, 3)
+    with model_specs()[model].open("rb") as f:
+        spec = tomllib.load(f)
+    variables = [dict(v) for v in spec.get("variable", [])]
+    variables.append({"name": "internal_step", "causality": "parameter", "unit": "s",
+                      "start": float(spec["model"].get("internal_step", 1e-3)),
+                      "description": "fixed RK4 step inside each communication step"})
+    return variables
+
+
+def start_values(model: str) -> dict[str, object]:
+    """Default (start) values of every parameter and input of `model`, from its spec."""
+    return {v["name"]: v["start"] for v in spec_variables(model)
+            if v.get("causality") in ("parameter", "input")}
+
+
+def variable_names(model: str, causality: str) -> tuple[str, ...]:
+    """Names of `model`'s variables of one causality (input, output, parameter, local), spec order."""
+    return tuple(v["name"] for v in spec_variables(model) if v.get("causality") == causality)
+
+
 def fmu_path(model: str, fmi_version: int = 3) -> Path:
     """Where the FMU of `model` for FMI `fmi_version` is (whether or not it is built)."""
     _check(model, fmi_version)

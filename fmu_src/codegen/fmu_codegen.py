@@ -166,13 +166,13 @@ def load_spec(path: Path) -> Spec:
         where = f"variable[{i}]"
         if not isinstance(rv, dict):
             raise _err(path, where, "expected a table")
-        for key in rv:
-            if key not in known_var:
-                raise _err(path, f"{where}.{key}", f"unknown key; expected one of {sorted(known_var)}")
         name = rv.get("name")
         if not isinstance(name, str) or not NAME_RE.match(name):
             raise _err(path, f"{where}.name", f"must be a C identifier, got {name!r}")
         where = f"variable '{name}'"
+        for key in rv:
+            if key not in known_var:
+                raise _err(path, f"{where}.{key}", f"unknown key; expected one of {sorted(known_var)}")
         if name in names or name in LAYER_PARAMETERS:
             raise _err(path, where, "duplicate or reserved name (time and internal_step come from the shared layer)")
         names.add(name)
@@ -363,8 +363,8 @@ def model_description_fmi2(spec: Spec) -> str:
     index = 0
     indices: dict[int, int] = {}
     type2 = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean"}
-    out.append('    <ScalarVariable name="time" valueReference="0" causality="independent" variability="continuous" description="simulation time">\n      <Real unit="s"/>\n    </ScalarVariable>\n')
-    index += 1
+    # No "time" variable in FMI 2 (optional there; FMI Library, libcosim's loader, rejects an
+    # independent variable without a start value). The C table still answers value reference 0.
     for v in spec.variables:
         for name, vr, start in _fmi2_elements(v):
             index += 1

@@ -94,14 +94,14 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
 fmi2Status fmi2EnterInitializationMode(fmi2Component c)
 {
     if (!fmu_check_mode(INST, "fmi2EnterInitializationMode", FMU_MODE_INSTANTIATED)) return fmi2Error;
-    return ST(fmu_enter_initialization(INST, INST->s.start_time, INST->s.stop_time_defined,
+    return ST(fmu_enter_initialization(INST, "fmi2EnterInitializationMode", INST->s.start_time, INST->s.stop_time_defined,
                                        INST->s.stop_time));
 }
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c)
 {
     if (!fmu_check_mode(INST, "fmi2ExitInitializationMode", FMU_MODE_INITIALIZATION)) return fmi2Error;
-    return ST(fmu_exit_initialization(INST));
+    return ST(fmu_exit_initialization(INST, "fmi2ExitInitializationMode"));
 }
 
 fmi2Status fmi2Terminate(fmi2Component c)
@@ -246,7 +246,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
 {
     (void)noSetFMUStatePriorToCurrentPoint;
     if (!fmu_check_mode(INST, "fmi2DoStep", FMU_MODE_STEP)) return fmi2Error;
-    return ST(fmu_do_step(INST, currentCommunicationPoint, communicationStepSize));
+    return ST(fmu_do_step(INST, "fmi2DoStep", currentCommunicationPoint, communicationStepSize));
 }
 
 fmi2Status fmi2CancelStep(fmi2Component c)

@@ -117,13 +117,13 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean tolera
 {
     (void)toleranceDefined; (void)tolerance; /* fixed-step integrator: tolerance has no meaning */
     if (!fmu_check_mode(INST, "fmi3EnterInitializationMode", FMU_MODE_INSTANTIATED)) return fmi3Error;
-    return ST(fmu_enter_initialization(INST, startTime, stopTimeDefined, stopTime));
+    return ST(fmu_enter_initialization(INST, "fmi3EnterInitializationMode", startTime, stopTimeDefined, stopTime));
 }
 
 fmi3Status fmi3ExitInitializationMode(fmi3Instance instance)
 {
     if (!fmu_check_mode(INST, "fmi3ExitInitializationMode", FMU_MODE_INITIALIZATION)) return fmi3Error;
-    return ST(fmu_exit_initialization(INST));
+    return ST(fmu_exit_initialization(INST, "fmi3ExitInitializationMode"));
 }
 
 fmi3Status fmi3EnterEventMode(fmi3Instance instance)
@@ -464,7 +464,7 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
                            lastSuccessfulTime != NULL,
                        "an output argument pointer is NULL"))
         return fmi3Error;
-    status = fmu_do_step(INST, currentCommunicationPoint, communicationStepSize);
+    status = fmu_do_step(INST, "fmi3DoStep", currentCommunicationPoint, communicationStepSize);
     *eventHandlingNeeded = fmi3False;
     *terminateSimulation = fmi3False;
     *earlyReturn = fmi3False;

@@ -107,10 +107,9 @@ void fmu_instance_free(FmuInstance *inst)
 
 void fmu_instance_reset(FmuInstance *inst) { set_start(inst); }
 
-FmuStatus fmu_enter_initialization(FmuInstance *inst, double start_time, bool stop_time_defined,
-                                   double stop_time)
+FmuStatus fmu_enter_initialization(FmuInstance *inst, const char *func, double start_time,
+                                   bool stop_time_defined, double stop_time)
 {
-    const char *func = "enterInitializationMode";
     if (!isfinite(start_time)) {
         fmu_log(inst, FMU_ERROR, "%s: startTime %.17g is not finite", func, start_time);
         return FMU_ERROR;
@@ -182,14 +181,14 @@ static FmuStatus update_outputs(FmuInstance *inst, const char *func)
     return FMU_OK;
 }
 
-FmuStatus fmu_exit_initialization(FmuInstance *inst)
+FmuStatus fmu_exit_initialization(FmuInstance *inst, const char *func)
 {
     FmuStatus status;
     inst->s.outputs_valid = false;
-    status = update_outputs(inst, "exitInitializationMode");
+    status = update_outputs(inst, func);
     if (status > FMU_WARNING) return status; /* stays in initialization mode: fix and retry */
     inst->s.mode = FMU_MODE_STEP;
-    fmu_log(inst, FMU_OK, "exitInitializationMode: step mode at t=%.17g", inst->s.v.time);
+    fmu_log(inst, FMU_OK, "%s: step mode at t=%.17g", func, inst->s.v.time);
     return status;
 }
 
@@ -213,9 +212,8 @@ static bool rk4_step(FmuInstance *inst, double t, double dt, double x[])
     return true;
 }
 
-FmuStatus fmu_do_step(FmuInstance *inst, double t, double h)
+FmuStatus fmu_do_step(FmuInstance *inst, const char *func, double t, double h)
 {
-    const char *func = "doStep";
     double now = inst->s.v.time;
     double tol = TIME_REL_TOL * fmax(1.0, fabs(now));
     double x_saved[FMU_STATE_COUNT];

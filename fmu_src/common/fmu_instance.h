@@ -64,10 +64,10 @@ bool fmu_check_mode(FmuInstance *inst, const char *func, unsigned allowed);
 /* Argument check helper: logs "<func>: <what>" and returns false when `ok` is false. */
 bool fmu_check_arg(const FmuInstance *inst, const char *func, bool ok, const char *what);
 
-FmuStatus fmu_enter_initialization(FmuInstance *inst, double start_time, bool stop_time_defined,
+FmuStatus fmu_enter_initialization(FmuInstance *inst, const char *func, double start_time, bool stop_time_defined,
                                    double stop_time);
-FmuStatus fmu_exit_initialization(FmuInstance *inst);
-FmuStatus fmu_do_step(FmuInstance *inst, double t, double h);
+FmuStatus fmu_exit_initialization(FmuInstance *inst, const char *func);
+FmuStatus fmu_do_step(FmuInstance *inst, const char *func, double t, double h);
 
 /* Value access. `n_values` is the caller's element count (FMI 3 nValues; FMI 2: = nvr). */
 FmuStatus fmu_get_float64(FmuInstance *inst, const char *func, const unsigned vr[], size_t nvr,
