@@ -21,6 +21,20 @@ typedef struct {
 /* ---------------------------------------------------------------------------------------------
  * Logging */
 
+/* Shortest of %.15g / %.17g that reads back as the same double ("0.03", not
+ * "0.029999999999999999"), for messages that quote values. */
+typedef struct {
+    char s[32];
+} Num;
+
+static Num num(double value)
+{
+    Num n;
+    snprintf(n.s, sizeof n.s, "%.15g", value);
+    if (isfinite(value) && strtod(n.s, NULL) != value) snprintf(n.s, sizeof n.s, "%.17g", value);
+    return n;
+}
+
 void fmu_log(const FmuInstance *inst, FmuStatus status, const char *fmt, ...)
 {
     char message[LOG_BUFFER_SIZE];
@@ -111,12 +125,12 @@ FmuStatus fmu_enter_initialization(FmuInstance *inst, const char *func, double s
                                    bool stop_time_defined, double stop_time)
 {
     if (!isfinite(start_time)) {
-        fmu_log(inst, FMU_ERROR, "%s: startTime %.17g is not finite", func, start_time);
+        fmu_log(inst, FMU_ERROR, "%s: startTime %s is not finite", func, num(start_time).s);
         return FMU_ERROR;
     }
     if (stop_time_defined && !(isfinite(stop_time) && stop_time >= start_time)) {
-        fmu_log(inst, FMU_ERROR, "%s: stopTime %.17g must be finite and >= startTime %.17g", func,
-                stop_time, start_time);
+        fmu_log(inst, FMU_ERROR, "%s: stopTime %s must be finite and >= startTime %s", func,
+                num(stop_time).s, num(start_time).s);
         return FMU_ERROR;
     }
     inst->s.start_time = start_time;
@@ -141,9 +155,9 @@ static FmuStatus check_outputs_finite(FmuInstance *inst, const char *func)
         p = (const double *)((const char *)&inst->s.v + var->offset);
         for (k = 0; k < var->count; ++k) {
             if (!isfinite(p[k])) {
-                fmu_log(inst, FMU_ERROR, "%s: output '%s'%s value %.17g is not finite at t=%.17g",
-                        func, var->name, var->count > 1 ? " (an element)" : "", p[k],
-                        inst->s.v.time);
+                fmu_log(inst, FMU_ERROR, "%s: output '%s'%s value %s is not finite at t=%s",
+                        func, var->name, var->count > 1 ? " (an element)" : "", num(p[k]).s,
+                        num(inst->s.v.time).s);
                 return FMU_ERROR;
             }
         }
@@ -156,8 +170,8 @@ static FmuStatus check_states_finite(FmuInstance *inst, const char *func, const 
     int i;
     for (i = 0; i < MODEL_N_STATES; ++i) {
         if (!isfinite(x[i])) {
-            fmu_log(inst, FMU_ERROR, "%s: state '%s' is %.17g at t=%.17g", func,
-                    MODEL_STATE_NAMES[i], x[i], t);
+            fmu_log(inst, FMU_ERROR, "%s: state '%s' is %s at t=%s", func, MODEL_STATE_NAMES[i],
+                    num(x[i]).s, num(t).s);
             return FMU_ERROR;
         }
     }
@@ -221,25 +235,25 @@ FmuStatus fmu_do_step(FmuInstance *inst, const char *func, double t, double h)
     unsigned long n, k;
 
     if (!(isfinite(h) && h > 0.0)) {
-        fmu_log(inst, FMU_ERROR, "%s: communicationStepSize %.17g must be positive and finite", func, h);
+        fmu_log(inst, FMU_ERROR, "%s: communicationStepSize %s must be positive and finite", func, num(h).s);
         return FMU_ERROR;
     }
     if (!isfinite(t) || fabs(t - now) > tol) {
         fmu_log(inst, FMU_ERROR,
-                "%s: currentCommunicationPoint %.17g differs from the FMU's time %.17g "
-                "(the master must pass t = k*h)", func, t, now);
+                "%s: currentCommunicationPoint %s differs from the FMU's time %s "
+                "(the master must pass t = k*h)", func, num(t).s, num(now).s);
         return FMU_ERROR;
     }
     if (inst->s.stop_time_defined && t + h > inst->s.stop_time + tol) {
-        fmu_log(inst, FMU_ERROR, "%s: step to %.17g goes past stopTime %.17g", func, t + h,
-                inst->s.stop_time);
+        fmu_log(inst, FMU_ERROR, "%s: step to %s goes past stopTime %s", func, num(t + h).s,
+                num(inst->s.stop_time).s);
         return FMU_ERROR;
     }
     n_real = ceil(h / inst->s.v.internal_step - 1e-9);
     if (n_real < 1.0) n_real = 1.0;
     if (n_real > 1e9) {
-        fmu_log(inst, FMU_ERROR, "%s: communicationStepSize %.17g needs %.3g sub-steps of "
-                "internal_step %.17g (limit 1e9)", func, h, n_real, inst->s.v.internal_step);
+        fmu_log(inst, FMU_ERROR, "%s: communicationStepSize %s needs %.3g sub-steps of "
+                "internal_step %s (limit 1e9)", func, num(h).s, n_real, num(inst->s.v.internal_step).s);
         return FMU_ERROR;
     }
     n = (unsigned long)n_real;
@@ -260,7 +274,7 @@ FmuStatus fmu_do_step(FmuInstance *inst, const char *func, double t, double h)
         inst->s.mode = FMU_MODE_ERROR;
         return FMU_ERROR;
     }
-    fmu_log(inst, FMU_OK, "%s: t=%.17g h=%.17g in %lu RK4 sub-steps", func, t, h, n);
+    fmu_log(inst, FMU_OK, "%s: t=%s h=%s in %lu RK4 sub-steps", func, num(t).s, num(h).s, n);
     return FMU_OK;
 }
 
@@ -375,15 +389,15 @@ static bool check_float64(FmuInstance *inst, const char *func, const FmuVariable
     } else if (var->positive && !(value > 0.0)) {
         problem = "must be positive";
     } else if (var->has_min && value < var->min) {
-        snprintf(bound, sizeof bound, "is below the minimum %.17g", var->min);
+        snprintf(bound, sizeof bound, "is below the minimum %s", num(var->min).s);
         problem = bound;
     } else if (var->has_max && value > var->max) {
-        snprintf(bound, sizeof bound, "is above the maximum %.17g", var->max);
+        snprintf(bound, sizeof bound, "is above the maximum %s", num(var->max).s);
         problem = bound;
     }
     if (problem != NULL) {
-        fmu_log(inst, FMU_ERROR, "%s: variable '%s%s' (valueReference %u): value %.17g %s", func,
-                var->name, elem, var->vr, value, problem);
+        fmu_log(inst, FMU_ERROR, "%s: variable '%s%s' (valueReference %u): value %s %s", func,
+                var->name, elem, var->vr, num(value).s, problem);
         return false;
     }
     return true;
