@@ -1,0 +1,71 @@
+"""SIL engine throughput: simulated seconds per wall second, and where a step's time goes.
+
+Rows (same process, same machine; best of `repeats` runs):
+- engine alone: the pendulum scenario with the constant controller (no computation), full
+  recording (MCAP + can.log), CAN with E2E and supervision: the testbed's own overhead;
+- engine, direct coupling: the same without CAN (values copied), i.e. what CAN costs;
+- TOAST pendulum: the library's pendulum_swingup_random_wind under TOAST (SMPPI on the trained
+  network every 100 ms, TOAST feedback every 10 ms).
+The per-step split (microseconds per 10 ms step) comes from the engine's own timers: FMU (set
+inputs, doStep, get outputs), CAN (encode, E2E, send, receive, supervision, fallback), controller
+(the unit's step), recorder (frames, signals, truth, internals, scene, can.log).
+Torch runs single-threaded (torch.set_num_threads(1)): on the 2-core machine that was faster than
+two threads for these small networks.
+"""
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+SCENARIO = "pendulum_swingup_random_wind"
+
+
+def _best(label: str, repeats: int, duration: float, **kw) -> dict:
+    from scenarios.engine import run_scenario
+
+    best = None
+    for i in range(repeats):
+        with tempfile.TemporaryDirectory() as d:
+            r = run_scenario(SCENARIO, out_dir=Path(d) / "run", overrides={"duration": duration, **kw.get("overrides", {})},
+                             controller=kw.get("controller"))
+        s = r.summary
+        if best is None or s["real_time_factor"] > best["real_time_factor"]:
+            best = s
+    assert best is not None
+    return {"label": label, "rtf": best["real_time_factor"], "sim_s": best["sim_time_s"], "wall_s": best["wall_time_s"],
+            "split": best["step_cost_us"], "success": best["success"], "frames": best["can"]["frames"]}
+
+
+def run(quick: bool = False) -> dict:
+    import torch
+
+    torch.set_num_threads(1)
+    repeats = 1 if quick else 3
+    engine_s = 5.0 if quick else 30.0
+    toast_s = 4.0 if quick else 12.0
+    const = {"controller": {"kind": "constant", "value": [0.0], "model": "models/pendulum_mlp.pt"}}
+    rows = [
+        _best("engine alone (constant controller, CAN + full recording)", repeats, engine_s, controller="constant",
+              overrides=const),
+        _best("engine, direct coupling (no CAN), full recording", repeats, engine_s, controller="constant",
+              overrides={**const, "can": {"coupling": "direct"}}),
+        _best("TOAST pendulum swing-up, random wind", 1 if quick else 2, toast_s, controller="toast"),
+    ]
+    table = []
+    for r in rows:
+        sp = r["split"]
+        table.append([r["label"], r["sim_s"], r["rtf"], round(sum(sp.values()), 1), sp["fmu"], sp["can"],
+                      sp["controller"], sp["recorder"], r["frames"]])
+    return {
+        "title": "SIL engine: simulated s per wall s, per-step cost split (us per 10 ms step)",
+        "columns": ["run", "sim s", "x real time", "us/step", "FMU", "CAN", "controller", "recorder", "frames"],
+        "rows": table,
+        "notes": ["x real time = simulated seconds per wall second (best of the repeats); goals: engine alone >= 200x, "
+                  "TOAST pendulum >= 20x on two cores",
+                  "split from the engine's timers; the remainder of a step (loop, wind, metrics arrays) is not listed"],
+        "engine_alone_rtf": rows[0]["rtf"],
+        "engine_direct_rtf": rows[1]["rtf"],
+        "toast_pendulum_rtf": rows[2]["rtf"],
+        "toast_pendulum_success": rows[2]["success"],
+        "split_us": {r["label"]: r["split"] for r in rows},
+    }
