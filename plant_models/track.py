@@ -292,7 +292,7 @@ class ZoneTable:
         for i, z in enumerate(self.zones):
             if not (0 <= z.s_start <= L and 0 <= z.s_end <= L) or z.s_start == z.s_end:
                 raise ValueError(f"ZoneTable: zone {i} [{z.s_start}, {z.s_end}] must lie in [0, {L:.3f}] with nonzero length")
-            lz = (z.s_end - z.s_start) % L
+            lz = _zone_length(z, L)
             if lz < self.blend:
                 raise ValueError(f"ZoneTable: zone {i} is {lz:.3f} m long, shorter than blend {self.blend}")
             if i > 0:
@@ -309,7 +309,7 @@ class ZoneTable:
         s = np.asarray(s, dtype=float)
         mu = np.full(s.shape, self.mu_default)
         for z in self.zones:
-            lz = (z.s_end - z.s_start) % track_length or track_length
+            lz = _zone_length(z, track_length)
             sig = np.mod(s - z.s_start + self.blend, track_length) - self.blend
             if self.blend > 0:
                 w = np.clip(sig / self.blend + 0.5, 0, 1) * np.clip((lz - sig) / self.blend + 0.5, 0, 1)
@@ -317,6 +317,10 @@ class ZoneTable:
                 w = ((sig >= 0) & (sig < lz)).astype(float)
             mu = mu + w * (z.mu - self.mu_default)
         return mu
+
+
+def _zone_length(z: FrictionZone, track_length: float) -> float:
+    return z.s_end - z.s_start if z.s_end > z.s_start else z.s_end - z.s_start + track_length
 
 
 # The paper's friction sets (Sec. V-B): corner numbers 1..6 in the clockwise order.

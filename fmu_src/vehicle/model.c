@@ -117,6 +117,7 @@ static int evaluate(const ModelVariables *v, const double x[], double dx[], actu
     opt.mode = VMB_MODE_PLANT;
     opt.v_eps = v->v_eps;
     opt.reference_tyre = v->reference_tyre ? 1 : 0;
+    opt.abs_slip = v->abs_slip;
     wheel_friction(v, x, mu);
     actuate(v, &p, x, act);
     dx[STATE_speed_error_integral] = act->dint;
@@ -257,7 +258,12 @@ bool model_derivatives(const FmuInstance *inst, const ModelVariables *v, double 
 {
     actuation act;
     double mu[4];
-    (void)t;
+    if (fabs(x[STATE_roll]) > v->roll_limit) {
+        fmu_log(inst, FMU_ERROR,
+                "vehicle rolled over at t = %g: roll = %g rad beyond roll_limit = %g rad (the MB model has no bump stops and is not valid there)",
+                t, x[STATE_roll], v->roll_limit);
+        return false;
+    }
     if (evaluate(v, x, dx, &act, mu, NULL) != 0) {
         fmu_log(inst, FMU_ERROR, "vehicle derivative is not finite at t = %g (vx = %g, vy = %g, yaw_rate = %g)",
                 t, x[STATE_vx], x[STATE_vy], x[STATE_yaw_rate]);
@@ -308,5 +314,5 @@ void model_outputs(const FmuInstance *inst, ModelVariables *v, double t, const d
     }
     v->accel_cmd = act.accel;
     v->drive_torque = act.drive;
-    v->brake_torque = act.brake;
+    v->brake_torque = act.brake > 0.0 ? -(aux.torque[0] + aux.torque[1] + aux.torque[2] + aux.torque[3]) : 0.0;
 }

@@ -82,9 +82,11 @@ static double tyre_fx_comb(const vmb_params *p, double kappa, double alpha, doub
     return D * cos(mf_angle(B, C, E, alpha_s));
 }
 
-/* Combined slip, lateral: weighting by the longitudinal slip plus the slip-induced S_vy. */
+/* Combined slip, lateral: weighting by the longitudinal slip plus the slip-induced S_vy.
+ * side: 0 = the reference (r_vy1 as given on every tyre), -1 / +1 = r_vy1 mirrored for left /
+ * right tyres like p_vy1, so that braking straight induces no net side force. */
 static double tyre_fy_comb(const vmb_params *p, double kappa, double alpha, double gamma,
-                           double mu_y, double Fz, double F0y)
+                           double mu_y, double Fz, double F0y, double side)
 {
     const double S_h = p->r_hy1;
     const double kappa_s = kappa + S_h;
@@ -94,7 +96,8 @@ static double tyre_fy_comb(const vmb_params *p, double kappa, double alpha, doub
     const double E = p->r_ey1;
     const double D = F0y / cos(mf_angle(B, C, E, S_h));
     const double va = p->r_vy4 * alpha;
-    const double D_vy = mu_y * Fz * (p->r_vy1 + p->r_vy3 * gamma) / sqrt(1.0 + va * va);
+    const double r_vy1 = (side == 0.0) ? p->r_vy1 : side * p->r_vy1;
+    const double D_vy = mu_y * Fz * (r_vy1 + p->r_vy3 * gamma) / sqrt(1.0 + va * va);
     const double S_vy = D_vy * sin(p->r_vy5 * atan(p->r_vy6 * kappa));
     return D * cos(mf_angle(B, C, E, kappa_s)) + S_vy;
 }
@@ -199,7 +202,7 @@ int vmb_derivative(const vmb_params *p, const vmb_options *opt, const double x[V
         const double F0y = tyre_fy_pure(p, alpha[i], gam[i], Fz[i], mu[i], shift_w[i], side, &mu_y);
         if (!ref && Fz[i] <= 0.0) { Fx[i] = 0.0; Fy[i] = 0.0; continue; }
         Fx[i] = tyre_fx_comb(p, kappa_comb, alpha[i], F0x);
-        Fy[i] = tyre_fy_comb(p, kappa_comb, alpha[i], gam[i], mu_y, Fz[i], F0y);
+        Fy[i] = tyre_fy_comb(p, kappa_comb, alpha[i], gam[i], mu_y, Fz[i], F0y, side);
     }
 
     {
@@ -310,11 +313,25 @@ int vmb_derivative(const vmb_params *p, const vmb_options *opt, const double x[V
         f[VMB_VZ_R] = g - sumZ_ur / p->m_ur;
 
         for (i = 0; i < 4; i++) {
-            double dw = (-p->R_w * Fx[i] + wheel_torque[i]) / p->I_y_w;
+            double torque = wheel_torque[i];
+            if (!ref && opt->abs_slip > 0.0 && torque < 0.0) {
+                const double s_hi = opt->abs_slip * mu[i];
+                const double den = (fabs(uw[i]) > v_eps) ? fabs(uw[i]) : v_eps;
+                double band = 0.5 * s_hi;
+                const double band_rate = -torque * p->R_w / (VMB_ABS_RATE * p->I_y_w * den);
+                double gain;
+                if (band_rate > band) band = band_rate;
+                gain = (s_hi - slip[i]) / band;
+                torque *= (gain < 0.0) ? 0.0 : ((gain > 1.0) ? 1.0 : gain);
+            }
+            if (aux != NULL) aux->torque[i] = torque;
+            {
+            double dw = (-p->R_w * Fx[i] + torque) / p->I_y_w;
             /* negative wheel spin forbidden */
             if (ref) { if (x[VMB_OMEGA_LF + i] < 0.0) dw = 0.0; }
             else if (x[VMB_OMEGA_LF + i] <= 0.0 && dw < 0.0) dw = 0.0;
             f[VMB_OMEGA_LF + i] = dw;
+            }
         }
         f[VMB_DY_F] = ddy_f;
         f[VMB_DY_R] = ddy_r;
@@ -336,7 +353,7 @@ int vmb_derivative(const vmb_params *p, const vmb_options *opt, const double x[V
 int vmb_reference_derivative(const vmb_params *p, const double x[VMB_NX], const double u[2],
                              double f[VMB_NX])
 {
-    const vmb_options opt = {VMB_MODE_REFERENCE, 0.0, 1};
+    const vmb_options opt = {VMB_MODE_REFERENCE, 0.0, 1, 0.0};
     const double mu[4] = {1.0, 1.0, 1.0, 1.0};
     const double steer_rate = vmb_steering_constraint(p, x[VMB_DELTA], u[0]);
     const double accel = vmb_acceleration_constraint(p, x[VMB_VX], u[1]);

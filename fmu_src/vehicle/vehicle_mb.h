@@ -14,7 +14,7 @@
  *    from wheel-frame slip velocities (so they vanish at standstill), vertical tyre forces
  *    clamped at zero (a lifted wheel carries no load), and three tyre corrections: S_vx added
  *    outside the sine; the driving-positive slip convention of PAC2002 in the combined-slip
- *    terms; the constant lateral shifts p_hy1, p_vy1 mirrored per vehicle side (left -, right +,
+ *    terms; the constant lateral shifts p_hy1, p_vy1, r_vy1 mirrored per vehicle side (left -, right +,
  *    the reference's signs at its static state) instead of switching with sign(camber), which
  *    flips 0.037 F_z per tyre whenever the camber crosses zero. With reference_tyre = 1 the
  *    plant mode keeps the reference's tyre formulas (used to compare integrations).
@@ -64,7 +64,15 @@ typedef struct {
     vmb_mode mode;
     double v_eps;        /* slip-denominator guard [m/s] (plant mode only) */
     int reference_tyre;  /* plant mode: 1 = the reference's tyre formulas (for comparisons) */
+    double abs_slip;     /* plant mode: ABS brake-release slip at mu = 1 (0 = no ABS) */
 } vmb_options;
+
+/* ABS abstraction (plant mode, abs_slip > 0): each wheel's brake torque is scaled by
+ * clamp((s_hi - slip) / band, 0, 1) with s_hi = abs_slip * mu (the tyre's peak slip scales with
+ * mu because its stiffness is kept) and band = max(abs_slip * mu / 2, T_b R_w / (VMB_ABS_RATE
+ * I_y_w u)): the band widens at low speed so that the release gain never makes the wheel mode
+ * faster than VMB_ABS_RATE (RK4 at 1 ms stays stable). */
+#define VMB_ABS_RATE 1500.0
 
 /* Per-wheel quantities, order LF, RF, LR, RR; filled by vmb_derivative when non-NULL. */
 typedef struct {
@@ -72,6 +80,7 @@ typedef struct {
     double slip[4];                 /* longitudinal slip, braking positive (1 - R w / u) [-] */
     double alpha[4];                /* slip angle [rad] */
     double sum_fx_body, sum_fy_body; /* tyre forces summed in the body frame [N] */
+    double torque[4];               /* wheel torque applied (after the ABS) [N m] */
 } vmb_aux;
 
 #define VMB_GRAVITY 9.81
