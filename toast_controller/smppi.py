@@ -41,8 +41,18 @@ TerminalCost = Callable[[torch.Tensor], torch.Tensor]
 
 @dataclass(frozen=True)
 class SMPPIConfig:
-    """SMPPI parameters. Defaults: the pendulum swing-up tuned for the analytic/learned pendulum
-    at a model step dt = dt1 = 0.1 s (see docs/benchmarks.md "SMPPI" and the acceptance test).
+    """SMPPI parameters. Defaults: the pendulum swing-up (K=1000, T=15) at a model step
+    dt = dt1 = 0.1 s, the command held for dt1 (TOAST's MPC period), cost th^2 + 0.1 th_dot^2.
+
+    Why these values (tuned on the analytic pendulum, 16 seeds, tests/test_smppi_controller.py):
+    a 1.5 s horizon on the unstable upright pendulum amplifies early action noise about 300-fold,
+    so the official example's Sigma = 1, lambda = 10 (made for a 50 ms step, 0.75 s horizon)
+    gives a noisy command: it swings up but wobbles 0.1-0.3 rad. A small control noise
+    (Sigma = 0.01, std 0.1 N m per command) keeps the rollouts near-linear and the weighted
+    update precise (|theta| < 0.06 rad held); the lifted control U still accumulates across
+    commands, so the swing-up (about 4.2 s from hanging) keeps its pumping. lambda = 0.3 with
+    gamma = 0.1 and W = 0.03 balance selection against the smoothness term; dt_a = 1 as in the
+    official code (dt_a only rescales U and its bounds). See docs/benchmarks.md "SMPPI".
 
     Per-dimension values are tuples of length ``action_dim``; ``noise_sigma`` is the covariance of
     the control noise: a tuple of variances (diagonal) or a tuple of rows (full, positive definite).
@@ -54,7 +64,7 @@ class SMPPIConfig:
     action_max: tuple[float, ...] = (2.0,)  # a_max
     control_min: tuple[float, ...] = (-8.0,)  # u_min, bound of the lifted control (action rate)
     control_max: tuple[float, ...] = (8.0,)  # u_max
-    noise_sigma: tuple = (0.25,)  # Sigma (covariance of eps; std 0.5 N m per step at dt_a = 1)
+    noise_sigma: tuple = (0.01,)  # Sigma (covariance of eps; std 0.1 N m per command at dt_a = 1)
     noise_mu: tuple[float, ...] | None = None  # mu (None: zero mean)
     temperature: float = 0.3  # lambda
     perturbation_weight: float = 0.1  # gamma
