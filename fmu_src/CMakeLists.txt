@@ -18,6 +18,8 @@ endif()
 get_filename_component(_repo_root "${CMAKE_CURRENT_SOURCE_DIR}/.." ABSOLUTE)
 set(FMU_OUTPUT_DIR "${_repo_root}/build/fmus" CACHE PATH "where the .fmu files are written")
 option(TOAST_FMU_HARNESS "build the FMI call-sequence harness used by the memory check" ON)
+set(TOAST_FMU_EXTRA_MODELS "" CACHE STRING
+    "extra model folders (absolute paths, ;-separated) built like the ones below, e.g. the null model of toast bench fmus")
 
 # ---- Python (runs the generator; tomllib needs 3.11) ------------------------------------------
 find_package(Python3 3.11 REQUIRED COMPONENTS Interpreter)
@@ -52,9 +54,14 @@ set(TOAST_C_FLAGS -Wall -Wextra -Wpedantic -Werror -fvisibility=hidden)
 set(TOAST_HARNESS_SOURCE "${CMAKE_CURRENT_SOURCE_DIR}/harness/fmu_harness.c")
 add_custom_target(fmus ALL)
 
-# toast_add_fmu(<folder>): <folder>/model.toml (the spec) and <folder>/*.c (the model callbacks).
+# toast_add_fmu(<folder>): <folder>/model.toml (the spec) and <folder>/*.c (the model callbacks);
+# <folder> relative to fmu_src/ or absolute.
 function(toast_add_fmu folder)
-  set(_src_dir "${CMAKE_CURRENT_SOURCE_DIR}/${folder}")
+  if(IS_ABSOLUTE "${folder}")
+    set(_src_dir "${folder}")
+  else()
+    set(_src_dir "${CMAKE_CURRENT_SOURCE_DIR}/${folder}")
+  endif()
   set(_spec "${_src_dir}/model.toml")
   if(NOT EXISTS "${_spec}")
     message(FATAL_ERROR "toast_add_fmu(${folder}): ${_spec} does not exist")
@@ -132,6 +139,11 @@ function(toast_add_fmu folder)
     endif()
   endforeach()
 endfunction()
+
+# extra folders given on the command line (not part of `toast fmus build`)
+foreach(_extra IN LISTS TOAST_FMU_EXTRA_MODELS)
+  toast_add_fmu("${_extra}")
+endforeach()
 
 # ---- the models: one line each ----------------------------------------------------------------
 toast_add_fmu(pendulum)

@@ -1,0 +1,154 @@
+"""Cost of one 10 ms doStep of each plant FMU from fmpy, against an empty FMU's step.
+
+Rows: Pendulum and Cartpole (4 and 2 states... RK4 at the default 1 ms internal step, so 10
+sub-steps and 40 derivative calls per doStep), and Null (tools/bench/null_fmu: no states, one
+sub-step, built through the same shared layer), each as FMI 3 and FMI 2 binaries. Columns:
+- fmpy doStep: `FMU3Slave.doStep(t, h)` / `FMU2Slave.doStep`, fmpy's Python wrapper included;
+- raw ctypes doStep: the same C function called through ctypes with pre-built arguments,
+  which leaves out fmpy's wrapper (status check, argument conversion);
+- master step: set the inputs + doStep + get the outputs through fmpy, one SIL plant step;
+- model share: fmpy doStep of the plant minus fmpy doStep of Null (same FMI version), i.e. the
+  RK4 integration of the plant itself.
+Each figure is the median over repeats of the mean over N consecutive steps at t = k*h.
+"""
+from __future__ import annotations
+
+import math
+import statistics
+import subprocess
+import sys
+import time
+from ctypes import byref, c_bool, c_double, c_int
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from plant_models import fmu_build  # noqa: E402
+from plant_models.fmu_sim import FmuRunner  # noqa: E402
+
+H = 0.01
+NULL_DIR = Path(__file__).resolve().parent / "null_fmu"
+BENCH_BUILD = fmu_build.BUILD_DIR / "bench"
+PLANTS = {
+    "Pendulum": ({"u": "u"}, ["theta", "theta_dot"], {"theta0": 0.1}),
+    "Cartpole": ({"u": "force"}, ["x", "x_dot", "theta", "theta_dot"], {"theta0": 0.1}),
+    "Null": ({"u": "u"}, ["y"], {}),
+}
+
+
+def null_fmu(fmi_version: int) -> Path:
+    """Build the Null FMU in build/bench/ (a separate CMake tree: the main build stays as is)."""
+    out = BENCH_BUILD / "fmus"
+    path = out / "Null.fmu" if fmi_version == 3 else out / "fmi2" / "Null.fmu"
+    cmake_dir = BENCH_BUILD / "cmake"
+    if not (cmake_dir / "CMakeCache.txt").exists():
+        subprocess.run(["cmake", "-S", str(fmu_build.FMU_SRC), "-B", str(cmake_dir), "-DCMAKE_BUILD_TYPE=Release",
+                        f"-DPython3_EXECUTABLE={sys.executable}", f"-DTOAST_FMU_EXTRA_MODELS={NULL_DIR}",
+                        f"-DFMU_OUTPUT_DIR={out}", "-DTOAST_FMU_HARNESS=OFF"],
+                       check=True, capture_output=True)
+    subprocess.run(["cmake", "--build", str(cmake_dir), "--target", "Null_fmi3_fmu", "Null_fmi2_fmu"],
+                   check=True, capture_output=True)
+    return path
+
+
+def _per_step_us(fn, n: int, repeats: int) -> float:
+    means = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn(n)
+        means.append((time.perf_counter() - t0) / n * 1e6)
+    return statistics.median(means)
+
+
+def measure(model: str, fmi_version: int, n: int, repeats: int) -> dict[str, float]:
+    inputs, outputs, params = PLANTS[model]
+    path = null_fmu(fmi_version) if model == "Null" else fmu_build.ensure_fmu(model, fmi_version)
+    result: dict[str, float] = {}
+    # each measurement on a fresh instance so the FMU's time starts at 0 (t = k*h)
+    with FmuRunner(model, fmi_version, path=path) as fmu:
+        fmu.initialize(params)
+
+        def fmpy_steps(count: int, _k=[0]) -> None:
+            step, k0 = fmu.fmu.doStep, _k[0]
+            for k in range(k0, k0 + count):
+                step(k * H, H)
+            _k[0] = k0 + count
+
+        fmpy_steps(100)  # warm-up
+        result["fmpy_dostep_us"] = _per_step_us(fmpy_steps, n, repeats)
+
+    with FmuRunner(model, fmi_version, path=path) as fmu:
+        fmu.initialize(params)
+        raw = fmu.fmu._functions[f"fmi{fmi_version}DoStep"]
+        comp = fmu.fmu.component
+        if fmi_version == 3:
+            ev, term, early, last = c_bool(), c_bool(), c_bool(), c_double()
+            extra = (c_bool(True), byref(ev), byref(term), byref(early), byref(last))
+        else:
+            extra = (c_int(1),)
+
+        def raw_steps(count: int, _k=[0]) -> None:
+            k0 = _k[0]
+            for k in range(k0, k0 + count):
+                if raw(comp, k * H, H, *extra) != 0:
+                    raise RuntimeError(f"{model} FMI {fmi_version}: doStep failed at step {k}")
+            _k[0] = k0 + count
+
+        raw_steps(100)
+        result["raw_ctypes_dostep_us"] = _per_step_us(raw_steps, n, repeats)
+
+    with FmuRunner(model, fmi_version, path=path) as fmu:
+        fmu.initialize(params)
+        in_name = inputs["u"]
+        vr_in = [fmu.vr[in_name]]
+        vr_out = [fmu.vr[o] for o in outputs]
+        setter = fmu.fmu.setFloat64 if fmi_version == 3 else fmu.fmu.setReal
+        getter = fmu.fmu.getFloat64 if fmi_version == 3 else fmu.fmu.getReal
+
+        def master_steps(count: int, _k=[0]) -> None:
+            step, k0 = fmu.fmu.doStep, _k[0]
+            for k in range(k0, k0 + count):
+                setter(vr_in, [math.sin(0.01 * k)])
+                step(k * H, H)
+                getter(vr_out)
+            _k[0] = k0 + count
+
+        master_steps(100)
+        result["master_step_us"] = _per_step_us(master_steps, n, repeats)
+    return result
+
+
+def run(quick: bool) -> dict:
+    n, repeats = (2000, 3) if quick else (20000, 5)
+    figures: dict[str, float] = {}
+    rows = []
+    for version in (3, 2):
+        null = measure("Null", version, n, repeats)
+        for model in ("Pendulum", "Cartpole", "Null"):
+            m = null if model == "Null" else measure(model, version, n, repeats)
+            share = m["fmpy_dostep_us"] - null["fmpy_dostep_us"]
+            rows.append([model, f"FMI {version}", m["fmpy_dostep_us"], m["raw_ctypes_dostep_us"],
+                         m["master_step_us"], share, 1e6 / m["master_step_us"]])
+            for key, value in m.items():
+                figures[f"{model}_fmi{version}_{key}"] = value
+            figures[f"{model}_fmi{version}_model_share_us"] = share
+    return {
+        "title": f"FMU doStep cost from fmpy, h = 10 ms, internal RK4 step 1 ms ({n} steps x {repeats})",
+        "columns": ["FMU", "FMI", "fmpy doStep [us]", "raw ctypes doStep [us]", "set+doStep+get [us]",
+                    "model share [us]", "master steps/s"],
+        "rows": rows,
+        "notes": [
+            "Null: no states, one sub-step, same shared layer: fmpy's call overhead plus the layer's fixed cost",
+            "model share = fmpy doStep of the plant - fmpy doStep of Null (same FMI version)",
+            "raw ctypes: the FMU's C doStep through ctypes with pre-built arguments (no fmpy wrapper)",
+        ],
+        **figures,
+    }
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps(run(quick="--quick" in sys.argv), indent=2))
