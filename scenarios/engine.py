@@ -29,7 +29,7 @@ import numpy as np
 
 from scenarios import can_database
 from scenarios.can_adapter import RxAdapter, TxAdapter
-from scenarios.can_bus import BusConfig, BusNode, open_nodes
+from scenarios.can_bus import BusConfig, BusNode, CanBusError, open_nodes
 from scenarios.can_database import MODE_NORMAL, MODE_SAFE, CanDatabase, MessageSpec
 from scenarios.errors import UsageError
 from scenarios.events import Event
@@ -281,7 +281,12 @@ class Engine:
                 rec.event(ev)
 
             if not direct:
-                nodes = open_nodes(BusConfig(sc.can.interface, sc.can.channel), ["plant", "controller"])
+                try:
+                    nodes = open_nodes(BusConfig(sc.can.interface, sc.can.channel), ["plant", "controller"])
+                except CanBusError as exc:
+                    raise UsageError(f"{sc.path}: can.interface: {exc}" + (
+                        " (this kernel has no SocketCAN: use interface = \"virtual\", or tools/vcan_vm.py)"
+                        if "Address family" in str(exc) else "")) from None
                 for name, link in links.items():
                     link.node = nodes[name]
                     specs = [a.spec for a in link.rx.values()]

@@ -20,6 +20,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--out", type=Path, help="output folder (default runs/<scenario>)")
     p.add_argument("--duration", type=float, help="override the scenario's duration (s)")
+    p.add_argument("--interface", choices=("virtual", "socketcan"),
+                   help="override the scenario's CAN interface (socketcan: a kernel bus such as vcan0)")
+    p.add_argument("--channel", help="override the scenario's CAN channel (e.g. vcan0)")
+    p.add_argument("--realtime", action="store_true",
+                   help="pace the loop to wall-clock time (for kernel buses with nodes in other processes)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list the library scenarios and exit")
 
@@ -42,10 +47,17 @@ def main(args: argparse.Namespace) -> int:
 
     name = Path(args.scenario).stem
     out = args.out or Path("runs") / name
-    overrides = {"duration": args.duration} if args.duration is not None else None
+    overrides: dict = {}
+    if args.duration is not None:
+        overrides["duration"] = args.duration
+    can = {k: v for k, v in (("interface", args.interface), ("channel", args.channel)) if v is not None}
+    if args.realtime:
+        can["realtime"] = True
+    if can:
+        overrides["can"] = can
     try:
         result = run_scenario(args.scenario, controller=args.controller, seed=args.seed, out_dir=out,
-                              progress=not args.quiet, overrides=overrides)
+                              progress=not args.quiet, overrides=overrides or None)
     except EngineError as exc:
         print(f"toast run: run failed: {exc} (recording and summary in {out})")
         return 1
