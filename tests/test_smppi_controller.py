@@ -166,6 +166,21 @@ def test_swings_the_pendulum_up_and_holds_it(seed):
     assert actions.abs().max() <= 2.0
 
 
+def test_swings_the_cartpole_up_with_the_official_example_values():
+    model, plant = CartpoleDynamics(dt=0.1), CartpoleDynamics(dt=0.01, substeps=1)
+    ctl = SMPPI(model, CartpoleCost(), None, SMPPIConfig.for_cartpole(), generator=torch.Generator().manual_seed(0))
+    x = torch.tensor([[0.0, 0.0, math.pi, 0.0]])
+    thetas, positions = [], []
+    for _ in range(120):  # 12 s; it is up after about 4.7 s
+        a = ctl.command(x[0])
+        assert abs(float(a)) <= 10.0
+        for _ in range(10):
+            x = plant(x, a.view(1, 1))
+            thetas.append(float(wrap_angle(x[0, 2])))
+            positions.append(float(x[0, 0]))
+    assert np.abs(thetas[800:]).max() < 0.1 and np.abs(positions[800:]).max() < 0.5  # from 8 s on
+
+
 def test_same_seed_same_commands_bit_for_bit():
     a1 = run_swing_up(7, seconds=2.0)[1]
     a2 = run_swing_up(7, seconds=2.0)[1]
