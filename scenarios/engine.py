@@ -176,8 +176,9 @@ class _Link:
 class Engine:
     def __init__(self, scenario: Scenario, *, controller: str | None = None, seed: int | None = None,
                  out_dir: Path | str = "runs/latest", progress: bool = False, db: CanDatabase | None = None,
-                 fmu_path: Path | None = None):
+                 fmu_path: Path | None = None, overrides: dict | None = None):
         self.scenario = scenario
+        self.overrides = overrides or {}
         self.kind = controller or scenario.controller.kind
         self.seed = scenario.seed if seed is None else seed
         self.out_dir = Path(out_dir)
@@ -396,6 +397,7 @@ class Engine:
                 recorder.event(ev)
         finally:
             if pbar is not None:
+                pbar.update(round(k_done * h - pbar.n, 6))
                 pbar.close()
             if recorder is not None:
                 recorder.close()
@@ -472,6 +474,8 @@ class Engine:
                     "scene_every_steps": str(scene_every), "coupling": sc.can.coupling,
                     "can_interface": sc.can.interface, "commit": _git_commit()},
             "versions": _versions(),
+            # keys the run replaced in the attached scenario file (command-line or test overrides)
+            "overrides": {"json": json.dumps(self.overrides, sort_keys=True, default=str)},
         }
 
     def _summary(self, result: RunResult, wall: float, cycles: CycleStats, names: dict[int, str],
@@ -542,7 +546,8 @@ def run_scenario(name_or_path: str | Path, *, controller: str | None = None, see
         scenario = scenario_file.load(name_or_path, can_database.load())
     if controller is not None and controller not in scenario_file.CONTROLLERS:
         raise UsageError(f"--controller: unknown controller {controller!r} (known: {', '.join(scenario_file.CONTROLLERS)})")
-    return Engine(scenario, controller=controller, seed=seed, out_dir=out_dir, progress=progress).run()
+    return Engine(scenario, controller=controller, seed=seed, out_dir=out_dir, progress=progress,
+                  overrides=overrides).run()
 
 
 def _merge(base: dict, over: dict) -> dict:

@@ -141,7 +141,11 @@ class FmuUnit:
             raise UnitError(self.name, f"input {', '.join(bad)}", t, "not a finite number; the FMU was not stepped")
         self._in_buf[:] = values
         self._call("set inputs " + ", ".join(self.inputs), t, self._set_raw)
-        result = self._call("doStep", t, self._fmu.doStep, t, h)
+        try:
+            result = self._fmu.doStep(t, h)
+        except Exception as exc:
+            inputs = ", ".join(f"{n} = {v:.6g}" for n, v in zip(self.inputs, values))
+            raise UnitError(self.name, f"doStep(t, h = {h:g}) with inputs {inputs}", t, f"{type(exc).__name__}: {exc}") from exc
         if self.fmi_version == 3 and result is not None and result[1]:
             raise UnitError(self.name, "doStep", t, "the FMU asked to terminate the simulation")
         self._read(t + h)
