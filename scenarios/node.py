@@ -1,0 +1,387 @@
+"""Real-time CAN nodes: the plant FMU or the controller as a separate process on a kernel CAN bus.
+
+Why: on vcan0/can0 the two sides of the bus are separate ECUs with their own clocks, so each runs
+in its own process and paces itself at the scenario's step (10 ms) against the wall clock. Each
+node reuses the engine's parts unchanged: the DBC, the CAN adapters (counters, CRC), supervision
+and fallback, the plant FMU unit, the controller builder and the recorder.
+
+Step k of a node, due at wall time ``start + k h``:
+  plant      send the sensor frames (outputs at t_k), wait until period start + ``rx_wait_s`` for this cycle's
+             command frame, supervise it, apply it (or hold / go safe), ``doStep(t_k, h)``;
+  controller wait until period start + ``rx_wait_s`` for the sensor frames, supervise, step the controller on the
+             decoded state in normal mode (hold / safe action otherwise), send the command frame.
+Supervision runs on the node's elapsed wall time (a real bus has no shared simulated time), and
+so do the recorded frames: ``run.mcap`` and ``can.log`` of a node hold what it sent and received.
+A late step is not skipped: the node catches up (counted in the summary as overruns).
+
+SIGINT / SIGTERM end the loop after the current step; the recording is closed and
+``summary.json`` written either way.
+"""
+from __future__ import annotations
+
+import json
+import math
+import signal
+import time
+import types
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from scenarios import can_database, e2e
+from scenarios.can_bus import BusConfig, BusNode
+from scenarios.can_database import MODE_NORMAL, MODE_SAFE, CanDatabase
+from scenarios.errors import UsageError
+from scenarios.events import Event
+from scenarios.fallback import Fallback
+from scenarios.recorder import Recorder
+from scenarios.supervision import SupervisionConfig, Supervisor
+
+ROLES = ("plant", "controller")
+
+
+@dataclass(frozen=True)
+class NodeOptions:
+    role: str
+    scenario: str  # library name or path
+    interface: str = "socketcan"
+    channel: str = "vcan0"
+    out_dir: Path = Path("runs/node")
+    duration: float | None = None  # s of wall time; None: the scenario's duration; 0: until signalled
+    controller: str | None = None  # controller kind (default: the scenario's)
+    seed: int | None = None
+    light: Path | None = None  # controller only: playback file (toast_controller.export.playback)
+    rx_wait_s: float = 0.006  # a step waits for its input frames until period start + this
+
+
+class _Stop:
+    """SIGINT / SIGTERM set a flag; the loop ends after the current step."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> "_Stop":
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        self.signal = signum
+
+    def __exit__(self, *exc: Any) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+    def __bool__(self) -> bool:
+        return self.signal is not None
+
+
+def _links(scenario: Any, db: CanDatabase) -> dict:
+    """The engine's CAN wiring (scenario [can.signals] -> adapters) for both sides; a node uses one.
+    Stand-ins give the absent unit's variable names (the plant FMU's, as the engine uses them)."""
+    from scenarios.engine import Engine
+
+    profile = scenario.profile
+    plant = types.SimpleNamespace(inputs=profile.actions + ("wind_speed",), outputs=profile.states)
+    ctrl = types.SimpleNamespace(inputs=profile.states, outputs=profile.actions)
+    return Engine(scenario, db=db)._links(plant, ctrl)  # type: ignore[arg-type]
+
+
+class Node:
+    """One real-time node (module docstring)."""
+
+    def __init__(self, options: NodeOptions, db: CanDatabase | None = None):
+        from scenarios import scenario_file
+
+        if options.role not in ROLES:
+            raise UsageError(f"node role: unknown role {options.role!r} (expected {' or '.join(ROLES)})")
+        if options.interface not in ("socketcan", "virtual"):
+            raise UsageError(f"--interface: unknown CAN interface {options.interface!r} (expected socketcan or virtual)")
+        if not 0 < options.rx_wait_s < 1:
+            raise UsageError(f"--rx-wait: must be between 0 and 1 s, got {options.rx_wait_s}")
+        if options.duration is not None and (not math.isfinite(options.duration) or options.duration < 0):
+            raise UsageError(f"--duration: must be >= 0 s, got {options.duration}")
+        if options.light is not None and options.role != "controller":
+            raise UsageError("--light: only the controller node has a light mode")
+        self.o = options
+        self.db = db or can_database.load()
+        self.sc = scenario_file.load(options.scenario, self.db)
+        self.h = self.sc.step
+        self.events: list[Event] = []
+        self.recorder: Recorder | None = None
+        self.link = _links(self.sc, self.db)[options.role]
+        self.overruns = 0  # steps that started a period or more late
+        self.skipped = 0  # periods skipped to get back on the wall-clock schedule
+        self.cycles = 0  # steps executed
+        self.busy_s = 0.0  # wall time spent in steps (not sleeping)
+        self.cpu_s = 0.0
+        self.max_late_s = 0.0
+        self.sent = 0
+        self.steps = 0
+        self.stopped_by: str | None = None
+
+    # -- units ------------------------------------------------------------------------------
+    def _seeds(self) -> tuple[int, int]:
+        """Wind and controller seeds, drawn exactly as the engine draws them from the run seed."""
+        seed = self.sc.seed if self.o.seed is None else self.o.seed
+        seeds = np.random.SeedSequence(seed).spawn(3)
+        return int(seeds[0].generate_state(1)[0]), int(seeds[2].generate_state(1)[0])
+
+    def _plant(self) -> Any:
+        import plant_models
+        from scenarios.units import FmuUnit, UnitError
+
+        profile = self.sc.profile
+        path = plant_models.ensure_fmu(profile.fmu_model, self.sc.plant.fmi_version)
+        start = {f"{k}0": v for k, v in self.sc.initial.items()}
+        try:
+            return FmuUnit("plant", path, inputs=profile.actions + ("wind_speed",), outputs=profile.states,
+                           parameters={**self.sc.plant.parameters, **start}, fmi_version=self.sc.plant.fmi_version)
+        except UnitError as exc:
+            raise UsageError(f"{self.sc.path}: plant: {exc}") from None
+
+    def _controller(self, controller_seed: int) -> Any:
+        from scenarios.units import ControllerAdapter
+
+        profile = self.sc.profile
+        if self.o.light is not None:
+            from toast_controller.export.playback import PlaybackController, PlaybackError, load_playback
+
+            try:
+                pb = load_playback(self.o.light, profile.states, profile.actions)
+            except PlaybackError as exc:
+                raise UsageError(f"--light: {exc}") from None
+            controller = PlaybackController(pb)
+        else:
+            from scenarios.engine import build_controller
+
+            controller = build_controller(self.sc, self.o.controller or self.sc.controller.kind, controller_seed)
+        return ControllerAdapter("controller", controller, profile.states, profile.actions)
+
+    # -- run --------------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        o, sc, h, link = self.o, self.sc, self.h, self.link
+        wind_seed, controller_seed = self._seeds()
+        unit = self._plant() if o.role == "plant" else self._controller(controller_seed)
+        wind = None
+        if o.role == "plant":
+            from plant_models.wind import WindProfile
+
+            wind = WindProfile(sc.wind, wind_seed, max(sc.duration, o.duration or 0.0), h)
+        duration = sc.duration if o.duration is None else o.duration
+        steps = int(round(duration / h)) if duration > 0 else None
+        safe = np.array(sc.supervision.safe_action if sc.supervision.safe_action is not None
+                        else [0.0] * len(sc.profile.actions))
+        specs = [a.spec for a in link.rx.values()]
+        sup_cfg = SupervisionConfig(sc.supervision.timeout_cycles, sc.supervision.max_delta_counter)
+        hold = sc.supervision.hold_s
+        if hold is None:
+            hold = sup_cfg.timeout_cycles * max((s.cycle_s for s in specs), default=h)
+        out = Path(o.out_dir)
+        self.recorder = rec = Recorder(out, self.db, metadata={"node": {
+            "role": o.role, "scenario": sc.name, "interface": o.interface, "channel": o.channel,
+            "light": str(o.light or ""), "step_s": repr(h), "hold_s": repr(hold)}},
+            attachments=[(self.db.path.name, "text/x-dbc", self.db.text.encode())])
+
+        def emit(ev: Event) -> None:
+            self.events.append(ev)
+            rec.event(ev)
+            print(f"[{o.role} t={ev.t:.3f}] {ev.text()}", flush=True)
+
+        bus = BusNode(BusConfig(o.interface, o.channel, rx_wait_s=o.rx_wait_s), o.channel, o.role)
+        link.node = bus
+        link.supervisor = sup = Supervisor(o.role, specs, sup_cfg, emit)
+        link.fallback = fallback = Fallback(o.role, hold, safe, emit)
+        error: str | None = None
+        mode = MODE_NORMAL
+        command = np.zeros(len(sc.profile.actions))
+        perf = time.perf_counter
+        try:
+            unit.setup(0.0, duration if duration > 0 else 1e9)
+            print(f"[{o.role}] running on {o.interface}:{o.channel}, step {h * 1000:g} ms"
+                  + (f", {duration:g} s" if steps else ", until signalled"), flush=True)
+            with _Stop() as stop:
+                wall0 = perf()
+                k = 0
+                cpu0 = time.process_time()
+                while not stop and (steps is None or k < steps):
+                    t = k * h
+                    late = perf() - (wall0 + t)
+                    if late < 0:
+                        time.sleep(-late)
+                    else:
+                        self.max_late_s = max(self.max_late_s, late)
+                        if late >= h:  # a missed period is skipped, not sent late in a burst
+                            skip = int(late / h)
+                            self.overruns += 1
+                            self.skipped += skip
+                            if o.role == "plant":  # the physics still runs through the skipped periods
+                                for j in range(skip):
+                                    unit.do_step((k + j) * h, h)
+                            k += skip
+                            t = k * h
+                    tw = perf()
+                    if o.role == "plant":
+                        unit.u[len(sc.profile.actions)] = wind.speed(t)
+                        self._send(perf() - wall0, unit.y, MODE_NORMAL, emit)
+                        received = unit.u.copy()
+                        self._receive(t, wall0, received)
+                        pmode = fallback.update(perf() - wall0, len(link.fresh) == len(link.rx))
+                        n_act = len(sc.profile.actions)
+                        if pmode == MODE_NORMAL:
+                            unit.u[:n_act] = received[:n_act]
+                        elif pmode == MODE_SAFE:
+                            unit.u[:n_act] = safe
+                        rec.truth(perf() - wall0, {**{n: float(v) for n, v in zip(unit.outputs, unit.y)},
+                                                   **{n: float(v) for n, v in zip(unit.inputs, unit.u)},
+                                                   "mode": pmode, "t_sim": t})
+                        unit.do_step(t, h)
+                    else:
+                        self._receive(t, wall0, unit.u)
+                        mode = fallback.update(perf() - wall0, len(link.fresh) == len(link.rx))
+                        if mode == MODE_NORMAL:
+                            unit.do_step(t, h)
+                            command = unit.y.copy()
+                        elif mode == MODE_SAFE:
+                            command = safe.copy()
+                        self._send(perf() - wall0, command, mode, emit)
+                        internals = unit.internals() if mode == MODE_NORMAL else {}
+                        rec.internals(perf() - wall0, {"command": command.tolist(), "mode": int(mode),
+                                                       "t_sim": t, **internals})
+                    self.busy_s += perf() - tw
+                    k += 1
+                    self.steps = k
+                    self.cycles += 1
+                self.cpu_s = time.process_time() - cpu0
+                if stop:
+                    self.stopped_by = signal.Signals(stop.signal).name
+        except Exception as exc:  # recorded, the recording still closed below
+            error = f"{type(exc).__name__}: {exc}"
+            emit(Event(self.steps * h, "run_error", o.role, "", error))
+        finally:
+            rec.close()
+            bus.close()
+            unit.terminate()
+        summary = self._summary(sup, error)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+        print(f"[{o.role}] stopped after {self.steps} steps"
+              + (f" by {self.stopped_by}" if self.stopped_by else "") + (f": {error}" if error else ""), flush=True)
+        return summary
+
+    def _send(self, t: float, outputs: np.ndarray, mode: int, emit) -> None:
+        for adapter in self.link.tx:
+            values, clamped = adapter.signals(outputs)
+            if clamped:
+                emit(Event(t, "tx_clamped", self.o.role, adapter.spec.name, ", ".join(clamped)))
+            payload = adapter.encode(values, mode)
+            msg = self.link.node.send(adapter.spec.frame_id, payload, t)
+            self.sent += 1
+            decoded = adapter.spec.message.decode(bytes(payload), decode_choices=False, scaling=True)
+            self.recorder.frame(t, msg, adapter.spec, decoded, True)
+
+    def _collect(self, deadline: float) -> list:
+        """Every frame waiting, then more until one of each expected id came or the step's
+        receive deadline (period start + rx_wait_s) passed."""
+        bus = self.link.node.bus
+        out, ids = [], set()
+        msg = bus.recv(0.0)
+        while msg is not None:
+            out.append(msg)
+            ids.add(msg.arbitration_id)
+            msg = bus.recv(0.0)
+        expected = set(self.link.rx)
+        while not expected <= ids:
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0:
+                break
+            msg = bus.recv(remaining)
+            if msg is not None:
+                out.append(msg)
+                ids.add(msg.arbitration_id)
+        return out
+
+    def _receive(self, t: float, wall0: float, inputs: np.ndarray) -> None:
+        link = self.link
+        deadline = wall0 + t + self.o.rx_wait_s
+        link.fresh.clear()
+        for msg in self._collect(deadline):
+            t_rx = time.perf_counter() - wall0
+            decoded = link.supervisor.receive(t_rx, msg.arbitration_id, msg.data)
+            spec = self.db.by_id.get(msg.arbitration_id)
+            ok = spec is not None and len(msg.data) == spec.length and e2e.crc_ok(msg.data, spec.data_id)
+            self.recorder.frame(t_rx, msg, spec, decoded, ok)
+            if decoded is not None:
+                adapter = link.rx.get(msg.arbitration_id)
+                if adapter is not None:
+                    adapter.write(decoded, inputs)
+                    link.fresh.add(msg.arbitration_id)
+        link.supervisor.check(time.perf_counter() - wall0)
+
+    def _summary(self, sup: Supervisor, error: str | None) -> dict[str, Any]:
+        c = sup.counts
+        kinds: dict[str, int] = {}
+        for ev in self.events:
+            kinds[ev.kind] = kinds.get(ev.kind, 0) + 1
+        first = {}
+        for ev in self.events:
+            first.setdefault(ev.kind, round(ev.t, 6))
+        return {"role": self.o.role, "scenario": self.sc.name, "interface": self.o.interface,
+                "channel": self.o.channel, "light": str(self.o.light or ""), "steps": self.steps,
+                "step_s": self.h, "frames_sent": self.sent, "frames_received": c.frames,
+                "crc_errors": c.crc_errors, "counter_errors": c.counter_errors, "timeouts": c.timeouts,
+                "deadline_misses": c.deadline_misses, "out_of_range": c.out_of_range, "unknown_frames": c.unknown,
+                "overruns": self.overruns, "skipped_periods": self.skipped, "cycles": self.cycles,
+                "max_late_ms": round(self.max_late_s * 1000, 3),
+                "busy_ms_per_cycle": round(1000 * self.busy_s / max(self.cycles, 1), 3),
+                "cpu_ms_per_cycle": round(1000 * self.cpu_s / max(self.cycles, 1), 3),
+                "events": dict(sorted(kinds.items())), "first_event_t": first,
+                "stopped_by": self.stopped_by, "error": error,
+                "files": {"mcap": "run.mcap", "can_log": "can.log"}}
+
+
+def run_node(options: NodeOptions) -> dict[str, Any]:
+    return Node(options).run()
+
+
+def record_light(scenario: str | Path, out: str | Path, gain: list[float], controller: str | None = None,
+                 seed: int | None = None, duration: float | None = None) -> Path:
+    """Record a light-mode playback file: run the scenario in process (simulated time, virtual
+    bus) and keep the controller's feed-forward ``u0_star`` and reference per step from the run's
+    ``/controller/internals`` topic; ``gain`` is the fixed K (row-major, actions x states)."""
+    import tempfile
+
+    from mcap.reader import make_reader
+
+    from scenarios import scenario_file
+    from scenarios.engine import run_scenario
+    from toast_controller.export.playback import playback_from_internals, save_playback
+
+    sc = scenario_file.load(scenario)
+    profile = sc.profile
+    n, m = len(profile.states), len(profile.actions)
+    if len(gain) != n * m or not all(math.isfinite(g) for g in gain):
+        raise UsageError(f"--gain: needs {m * n} finite numbers ({m} action(s) x {n} states: "
+                         f"{', '.join(profile.states)}), got {gain}")
+    overrides = {"can": {"interface": "virtual", "realtime": False}}
+    if duration is not None:
+        overrides["duration"] = duration
+    with tempfile.TemporaryDirectory(prefix="toast_record_light_") as tmp:
+        run_scenario(sc.path, controller=controller, seed=seed, out_dir=tmp, overrides=overrides)
+        times, records = [], []
+        with open(Path(tmp) / "run.mcap", "rb") as f:
+            for _, _, msg in make_reader(f).iter_messages(topics=["/controller/internals"]):
+                rec = json.loads(msg.data)
+                if "u0_star" not in rec or "reference" not in rec:
+                    raise UsageError(f"{sc.path}: controller {controller or sc.controller.kind!r} logs no feed-forward "
+                                     "(u0_star, reference): record a TOAST-family controller")
+                times.append(msg.log_time / 1e9)
+                records.append(rec)
+    pb = playback_from_internals(times, records, np.asarray(gain).reshape(m, n), profile.states, profile.actions,
+                                 [b[0] for b in profile.action_bounds], [b[1] for b in profile.action_bounds],
+                                 profile.angle_states,
+                                 source=f"toast node record-light --scenario {scenario} --seed {seed} "
+                                        f"--controller {controller or sc.controller.kind}")
+    return save_playback(out, pb)
