@@ -34,7 +34,7 @@ class FmuRunner:
         self.vr = {name: v.valueReference for name, v in self.variables.items()}
         self._unzip = extract(str(self.path), unzipdir=tempfile.mkdtemp(prefix=f"{model}_fmi{fmi_version}_"))
         self.messages: list[tuple[int, str, str]] = []
-        ident = (self.description.coSimulation.modelIdentifier)
+        ident = self.description.coSimulation.modelIdentifier
         if fmi_version == 3:
             from fmpy.fmi3 import FMU3Slave
 

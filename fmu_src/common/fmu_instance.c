@@ -274,7 +274,8 @@ FmuStatus fmu_do_step(FmuInstance *inst, const char *func, double t, double h)
         inst->s.mode = FMU_MODE_ERROR;
         return FMU_ERROR;
     }
-    fmu_log(inst, FMU_OK, "%s: t=%s h=%s in %lu RK4 sub-steps", func, num(t).s, num(h).s, n);
+    if (inst->logging_on) /* the arguments cost more than the check */
+        fmu_log(inst, FMU_OK, "%s: t=%s h=%s in %lu RK4 sub-steps", func, num(t).s, num(h).s, n);
     return FMU_OK;
 }
 

@@ -3,15 +3,19 @@
  * (tests/test_fmu_memcheck.py) it proves the FMU clean of memory errors and leaks on these paths.
  *
  *   fmu_harness_<Model>_fmi<V> <path to binaries/.../<Model>.so>
+ *   fmu_harness_<Model>_fmi<V> --time N <path>   (ns per 10 ms doStep, best of 7 runs of N steps:
+ *                                                 the FMU's own cost for toast bench fmus)
  *
  * Built per model and FMI version against the generated model_spec.h, so it knows every variable
  * (name, value reference, type, causality) without parsing XML. Exit status 0: every expectation
  * held; 1: a check failed (printed); 2: the binary could not be loaded. */
+#define _POSIX_C_SOURCE 200809L /* clock_gettime */
 #include <dlfcn.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #if FMI_VERSION == 3
 #include "fmi3FunctionTypes.h"
@@ -169,6 +173,40 @@ static int n_float64_values(fmi3ValueReference *vrs, size_t *nvr)
         n += (int)MODEL_VARIABLES[i].count;
     }
     return n;
+}
+
+static double now_ns(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec * 1e9 + (double)ts.tv_nsec;
+}
+
+/* Best-of-7 mean cost of one doStep(k*h, h) over n steps on a fresh instance each run. */
+static double time_fmi3(void *lib, long n)
+{
+    double best = 1e300, h = 0.01;
+    int r;
+    long k;
+    fmi3Boolean ev, term, early;
+    double last;
+    LOAD(fmi3InstantiateCoSimulation); LOAD(fmi3FreeInstance); LOAD(fmi3EnterInitializationMode);
+    LOAD(fmi3ExitInitializationMode); LOAD(fmi3DoStep);
+    for (r = 0; r < 7; ++r) {
+        fmi3Instance inst = fmi3InstantiateCoSimulation("timing", MODEL_INSTANTIATION_TOKEN, "", fmi3False, fmi3False,
+                                                        fmi3False, fmi3False, NULL, 0, NULL, logger3, NULL);
+        double t0;
+        if (inst == NULL) return -1.0;
+        fmi3EnterInitializationMode(inst, fmi3False, 0.0, 0.0, fmi3False, 0.0);
+        fmi3ExitInitializationMode(inst);
+        t0 = now_ns();
+        for (k = 0; k < n; ++k)
+            if (fmi3DoStep(inst, (double)k * h, h, fmi3True, &ev, &term, &early, &last) != fmi3OK) return -1.0;
+        t0 = (now_ns() - t0) / (double)n;
+        if (t0 < best) best = t0;
+        fmi3FreeInstance(inst);
+    }
+    return best;
 }
 
 static void run_fmi3(void *lib)
@@ -332,6 +370,41 @@ F(fmi2SetDebugLogging);
     } while (0)
 #define EXPECT_OK(call) EXPECT((call) == fmi2OK)
 
+static double now_ns(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec * 1e9 + (double)ts.tv_nsec;
+}
+
+static double time_fmi2(void *lib, long n)
+{
+    double best = 1e300, h = 0.01;
+    int r;
+    long k;
+    fmi2CallbackFunctions cb;
+    LOAD(fmi2Instantiate); LOAD(fmi2FreeInstance); LOAD(fmi2SetupExperiment);
+    LOAD(fmi2EnterInitializationMode); LOAD(fmi2ExitInitializationMode); LOAD(fmi2DoStep);
+    memset(&cb, 0, sizeof cb);
+    cb.logger = logger2;
+    for (r = 0; r < 7; ++r) {
+        fmi2Component c = fmi2Instantiate("timing", fmi2CoSimulation, MODEL_INSTANTIATION_TOKEN, "", &cb,
+                                          fmi2False, fmi2False);
+        double t0;
+        if (c == NULL) return -1.0;
+        fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0);
+        fmi2EnterInitializationMode(c);
+        fmi2ExitInitializationMode(c);
+        t0 = now_ns();
+        for (k = 0; k < n; ++k)
+            if (fmi2DoStep(c, (double)k * h, h, fmi2True) != fmi2OK) return -1.0;
+        t0 = (now_ns() - t0) / (double)n;
+        if (t0 < best) best = t0;
+        fmi2FreeInstance(c);
+    }
+    return best;
+}
+
 static void run_fmi2(void *lib)
 {
     fmi2CallbackFunctions cb;
@@ -429,14 +502,39 @@ static void run_fmi2(void *lib)
 int main(int argc, char **argv)
 {
     void *lib;
-    if (argc != 2) {
-        fprintf(stderr, "usage: %s <FMU shared library>\n", argv[0]);
+    const char *path;
+    long n_time = 0;
+    if (argc == 4 && strcmp(argv[1], "--time") == 0) {
+        n_time = atol(argv[2]);
+        path = argv[3];
+        if (n_time < 1) {
+            fprintf(stderr, "harness: --time N needs N >= 1, got %s\n", argv[2]);
+            return 2;
+        }
+    } else if (argc == 2) {
+        path = argv[1];
+    } else {
+        fprintf(stderr, "usage: %s [--time N] <FMU shared library>\n", argv[0]);
         return 2;
     }
-    lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
+    lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
     if (lib == NULL) {
-        fprintf(stderr, "harness: dlopen %s: %s\n", argv[1], dlerror());
+        fprintf(stderr, "harness: dlopen %s: %s\n", path, dlerror());
         return 2;
+    }
+    if (n_time > 0) {
+#if FMI_VERSION == 3
+        double ns = time_fmi3(lib, n_time);
+#else
+        double ns = time_fmi2(lib, n_time);
+#endif
+        dlclose(lib);
+        if (ns < 0) {
+            fprintf(stderr, "harness: timing run failed\n");
+            return 1;
+        }
+        printf("ns_per_step %.1f\n", ns);
+        return 0;
     }
     model_set_start_values(&defaults);
     printf("harness: %s FMI %d, %d settable Float64 variables\n", MODEL_IDENTIFIER, FMI_VERSION,

@@ -6,15 +6,16 @@ sub-step, built through the same shared layer), each as FMI 3 and FMI 2 binaries
 - fmpy doStep: `FMU3Slave.doStep(t, h)` / `FMU2Slave.doStep`, fmpy's Python wrapper included;
 - raw ctypes doStep: the same C function called through ctypes with pre-built arguments,
   which leaves out fmpy's wrapper (status check, argument conversion);
+- C doStep: the same step timed inside C by the call-sequence harness (`--time`), no Python;
 - master step: set the inputs + doStep + get the outputs through fmpy, one SIL plant step;
-- model share: fmpy doStep of the plant minus fmpy doStep of Null (same FMI version), i.e. the
-  RK4 integration of the plant itself.
-Each figure is the median over repeats of the mean over N consecutive steps at t = k*h.
+- model share: C doStep of the plant minus C doStep of Null (same FMI version), i.e. the RK4
+  integration of the plant itself; fmpy overhead: fmpy doStep minus C doStep.
+Each figure is the best (minimum) over repeats of the mean over N consecutive steps at t = k*h:
+on a shared machine the minimum is the figure least disturbed by other processes.
 """
 from __future__ import annotations
 
 import math
-import statistics
 import subprocess
 import sys
 import time
@@ -46,11 +47,25 @@ def null_fmu(fmi_version: int) -> Path:
     if not (cmake_dir / "CMakeCache.txt").exists():
         subprocess.run(["cmake", "-S", str(fmu_build.FMU_SRC), "-B", str(cmake_dir), "-DCMAKE_BUILD_TYPE=Release",
                         f"-DPython3_EXECUTABLE={sys.executable}", f"-DTOAST_FMU_EXTRA_MODELS={NULL_DIR}",
-                        f"-DFMU_OUTPUT_DIR={out}", "-DTOAST_FMU_HARNESS=OFF"],
+                        f"-DFMU_OUTPUT_DIR={out}", "-DTOAST_FMU_HARNESS=ON"],
                        check=True, capture_output=True)
-    subprocess.run(["cmake", "--build", str(cmake_dir), "--target", "Null_fmi3_fmu", "Null_fmi2_fmu"],
-                   check=True, capture_output=True)
+    subprocess.run(["cmake", "--build", str(cmake_dir), "--target", "Null_fmi3_fmu", "Null_fmi2_fmu",
+                    "fmu_harness_Null_fmi3", "fmu_harness_Null_fmi2"], check=True, capture_output=True)
     return path
+
+
+def c_dostep_us(model: str, fmi_version: int, n: int) -> float:
+    """The harness's own timing loop (best of 7 runs of n steps), in microseconds."""
+    if model == "Null":
+        cmake_dir = BENCH_BUILD / "cmake"
+        harness = cmake_dir / "harness" / f"fmu_harness_Null_fmi{fmi_version}"
+        binary = (cmake_dir / "stage" / f"fmi{fmi_version}" / "Null" / "binaries"
+                  / fmu_build.PLATFORM_DIRS[fmi_version] / "Null.so")
+    else:
+        harness, binary = fmu_build.harness_path(model, fmi_version), fmu_build.binary_path(model, fmi_version)
+    out = subprocess.run([str(harness), "--time", str(n), str(binary)], check=True, capture_output=True,
+                         text=True).stdout
+    return float(out.split()[1]) / 1000.0
 
 
 def _per_step_us(fn, n: int, repeats: int) -> float:
@@ -59,13 +74,13 @@ def _per_step_us(fn, n: int, repeats: int) -> float:
         t0 = time.perf_counter()
         fn(n)
         means.append((time.perf_counter() - t0) / n * 1e6)
-    return statistics.median(means)
+    return min(means)
 
 
 def measure(model: str, fmi_version: int, n: int, repeats: int) -> dict[str, float]:
     inputs, outputs, params = PLANTS[model]
     path = null_fmu(fmi_version) if model == "Null" else fmu_build.ensure_fmu(model, fmi_version)
-    result: dict[str, float] = {}
+    result: dict[str, float] = {"c_dostep_us": c_dostep_us(model, fmi_version, n)}
     # each measurement on a fresh instance so the FMU's time starts at 0 (t = k*h)
     with FmuRunner(model, fmi_version, path=path) as fmu:
         fmu.initialize(params)
@@ -121,28 +136,32 @@ def measure(model: str, fmi_version: int, n: int, repeats: int) -> dict[str, flo
 
 
 def run(quick: bool) -> dict:
-    n, repeats = (2000, 3) if quick else (20000, 5)
+    n, repeats = (1000, 3) if quick else (2000, 25)
     figures: dict[str, float] = {}
     rows = []
     for version in (3, 2):
         null = measure("Null", version, n, repeats)
         for model in ("Pendulum", "Cartpole", "Null"):
             m = null if model == "Null" else measure(model, version, n, repeats)
-            share = m["fmpy_dostep_us"] - null["fmpy_dostep_us"]
-            rows.append([model, f"FMI {version}", m["fmpy_dostep_us"], m["raw_ctypes_dostep_us"],
-                         m["master_step_us"], share, 1e6 / m["master_step_us"]])
+            share = m["c_dostep_us"] - null["c_dostep_us"]
+            overhead = m["fmpy_dostep_us"] - m["c_dostep_us"]
+            rows.append([model, f"FMI {version}", m["fmpy_dostep_us"], m["raw_ctypes_dostep_us"], m["c_dostep_us"],
+                         m["master_step_us"], share, overhead])
             for key, value in m.items():
                 figures[f"{model}_fmi{version}_{key}"] = value
             figures[f"{model}_fmi{version}_model_share_us"] = share
+            figures[f"{model}_fmi{version}_fmpy_overhead_us"] = overhead
     return {
         "title": f"FMU doStep cost from fmpy, h = 10 ms, internal RK4 step 1 ms ({n} steps x {repeats})",
-        "columns": ["FMU", "FMI", "fmpy doStep [us]", "raw ctypes doStep [us]", "set+doStep+get [us]",
-                    "model share [us]", "master steps/s"],
+        "columns": ["FMU", "FMI", "fmpy doStep [us]", "raw ctypes doStep [us]", "C doStep [us]",
+                    "set+doStep+get [us]", "model share [us]", "fmpy overhead [us]"],
         "rows": rows,
         "notes": [
             "Null: no states, one sub-step, same shared layer: fmpy's call overhead plus the layer's fixed cost",
-            "model share = fmpy doStep of the plant - fmpy doStep of Null (same FMI version)",
-            "raw ctypes: the FMU's C doStep through ctypes with pre-built arguments (no fmpy wrapper)",
+            "model share = C doStep of the plant - C doStep of Null (same FMI version); "
+            "fmpy overhead = fmpy doStep - C doStep",
+            "raw ctypes: the FMU's C doStep through ctypes with pre-built arguments (no fmpy wrapper); "
+            "C doStep: timed in C by fmu_src/harness (--time)",
         ],
         **figures,
     }
