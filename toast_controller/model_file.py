@@ -20,7 +20,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -94,10 +93,9 @@ def read_payload(path: str | Path) -> dict[str, Any]:
         raise ModelFileError(f"{path}: model file not found")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except (zipfile.BadZipFile, RuntimeError, EOFError, OSError, ValueError) as exc:
-        raise ModelFileError(f"{path}: not a readable model file ({type(exc).__name__}: {exc})") from exc
-    except Exception as exc:  # weights_only unpickler refuses foreign objects with pickle.UnpicklingError
-        raise ModelFileError(f"{path}: not a {FORMAT} file ({type(exc).__name__}: {exc})") from exc
+    except Exception as exc:  # noqa: BLE001 - torch raises many types (zip, pickle, legacy format)
+        first_line = (str(exc).strip().splitlines() or [""])[0][:200]
+        raise ModelFileError(f"{path}: not a readable {FORMAT} model file ({type(exc).__name__}: {first_line})") from exc
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise ModelFileError(f"{path}: format is {found!r}, expected {FORMAT!r}")

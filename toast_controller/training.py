@@ -325,6 +325,17 @@ def train_online(task: OnlineTask, config: OnlineConfig, seed: int, *, progress:
                         final_fit=final, log=log)
 
 
+#: SMPPI settings of the online protocol, written out (not SMPPIConfig's defaults) so that a later
+#: retuning of those defaults does not silently change what `toast train` reproduces.
+PENDULUM_TRAINING_SMPPI: dict = dict(
+    num_samples=1000, horizon=15, action_min=(-2.0,), action_max=(2.0,), control_min=(-8.0,), control_max=(8.0,),
+    noise_sigma=(0.01,), temperature=0.3, perturbation_weight=0.1, smoothness_weight=(0.03,), action_dt=1.0,
+    pure_noise_fraction=0.01)
+CARTPOLE_TRAINING_SMPPI: dict = dict(
+    num_samples=1000, horizon=15, action_min=(-10.0,), action_max=(10.0,), control_min=(-1.0,), control_max=(1.0,),
+    noise_sigma=(5.0,), temperature=10.0, perturbation_weight=0.1, smoothness_weight=(0.03,), action_dt=1.0,
+    pure_noise_fraction=0.01)
+
 def pendulum_task(dt: float = 0.1, smppi_config: object | None = None, hidden: Sequence[int] = (32, 32)) -> OnlineTask:
     """The paper's pendulum swing-up: Gymnasium physics, cost th^2 + 0.1 th_dot^2, torque +-2."""
     from toast_controller.costs import PendulumCost
@@ -337,7 +348,7 @@ def pendulum_task(dt: float = 0.1, smppi_config: object | None = None, hidden: S
         plant=PendulumDynamics(dt=dt, substeps=max(1, int(round(dt / 0.01)))),
         state_low=(-math.pi, -8.0), state_high=(math.pi, 8.0), action_low=(-2.0,), action_high=(2.0,),
         start_state=(math.pi, 0.0), start_noise=(0.3, 0.3), running_cost=PendulumCost("up"),
-        smppi_config=smppi_config if smppi_config is not None else SMPPIConfig(),
+        smppi_config=smppi_config if smppi_config is not None else SMPPIConfig(**PENDULUM_TRAINING_SMPPI),
         balance_angle=0, balance_rate=1)
 
 
@@ -354,7 +365,7 @@ def cartpole_task(dt: float = 0.1, smppi_config: object | None = None, hidden: S
         state_low=(-2.0, -4.0, -math.pi, -10.0), state_high=(2.0, 4.0, math.pi, 10.0),
         action_low=(-10.0,), action_high=(10.0,),
         start_state=(0.0, 0.0, math.pi, 0.0), start_noise=(0.2, 0.2, 0.3, 0.3), running_cost=CartpoleCost("up"),
-        smppi_config=smppi_config if smppi_config is not None else SMPPIConfig.for_cartpole(),
+        smppi_config=smppi_config if smppi_config is not None else SMPPIConfig(**CARTPOLE_TRAINING_SMPPI),
         balance_angle=2, balance_rate=3)
 
 
