@@ -45,7 +45,7 @@ def test_library_scenarios_validate(name):
         raise
     assert sc.name == name and sc.path == path
     assert sc.controller.kind == "toast" and sc.controller.model.is_file()
-    assert sc.wind.profile in ("random", "sinusoidal")
+    assert sc.wind.profile in ("random", "sinusoidal", "dryden")
 
 
 def test_library_covers_plants_tasks_and_winds():

@@ -64,3 +64,16 @@ def test_controller_internals_are_recorded(runs):
         msgs = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/controller/internals"])]
     assert {"u0_star", "K", "reference", "x1_star", "mode", "command"} <= set(msgs[0])
     assert sum(m["mpc_updated"] for m in msgs) == 120  # SMPPI every 100 ms
+
+
+def test_toast_run_is_reproducible_byte_for_byte(tmp_path):
+    """The controller's random draws come from the scenario seed: two runs, identical files."""
+    import torch
+
+    from scenarios.engine import run_scenario
+
+    torch.set_num_threads(1)
+    a = run_scenario(SCENARIO, controller="toast", out_dir=tmp_path / "a", overrides={"duration": 2.0})
+    b = run_scenario(SCENARIO, controller="toast", out_dir=tmp_path / "b", overrides={"duration": 2.0})
+    assert a.mcap.read_bytes() == b.mcap.read_bytes()
+    assert a.can_log.read_bytes() == b.can_log.read_bytes()
