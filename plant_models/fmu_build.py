@@ -163,9 +163,11 @@ def build_fmus(only: list[str] | None = None, quiet: bool = True, jobs: int = 2)
         _check(name, 3)
     with _build_lock():
         cache = CMAKE_BUILD_DIR / "CMakeCache.txt"
-        if not cache.exists() or f"Python3_EXECUTABLE:FILEPATH={sys.executable}\n" not in cache.read_text():
+        configured = cache.exists() and re.search(
+            rf"^Python3_EXECUTABLE:[A-Z]+={re.escape(sys.executable)}$", cache.read_text(), re.M)
+        if not configured:  # first build, or another Python than the one that configured it
             _run([cmake, "-S", str(FMU_SRC), "-B", str(CMAKE_BUILD_DIR),
-                  "-DCMAKE_BUILD_TYPE=Release", f"-DPython3_EXECUTABLE={sys.executable}",
+                  "-DCMAKE_BUILD_TYPE=Release", f"-DPython3_EXECUTABLE:FILEPATH={sys.executable}",
                   f"-DFMU_OUTPUT_DIR={FMU_DIR}"], quiet)
         cmd = [cmake, "--build", str(CMAKE_BUILD_DIR), "-j", str(jobs)]
         if only is not None:
