@@ -271,3 +271,20 @@ def test_fmi2_build_runs_the_same_loop(tmp_path, pd_file, clean_run):
     r2 = run_scenario(pd_file, out_dir=tmp_path / "fmi2", overrides={"plant": {"model": "pendulum", "fmi_version": 2}})
     assert r2.success
     assert np.abs(r2.states - clean_run.states).max() < 1e-9  # same C model behind both interfaces
+
+
+def test_run_fixture_of_the_pytest_plugin(run, pd_file):
+    r = run(pd_file, controller="pd", duration=1.0, seed=3)
+    assert r.success and r.summary["seed"] == 3 and r.summary["sim_time_s"] == 1.0
+    assert r.mcap.is_file() and r.can_log.is_file() and (r.out_dir / "summary.json").is_file()
+
+
+def test_toast_run_cli_writes_the_four_files_with_progress(tmp_path, pd_file):
+    out = tmp_path / "cli"
+    proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "run", str(pd_file), "--out", str(out), "--seed", "2",
+                           "--duration", "1.0"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert {p.name for p in out.iterdir()} >= {"run.mcap", "can.log", "summary.json", "plot.png"}
+    assert "sim s" in proc.stderr  # the progress bar
+    s = json.loads((out / "summary.json").read_text())
+    assert s["seed"] == 2 and s["success"] is True
