@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from plant_models.track import Track, ZoneTable, fmu_parameters
+from plant_models.vehicle import VehicleSimulation
 
 GRAVITY = 9.81
 
@@ -131,81 +132,6 @@ class ReferenceDriver:
 
 LOG_OUTPUTS = ("x", "y", "yaw", "vx", "vy", "yaw_rate", "ax", "ay", "steer", "s_track", "d_track",
                "mu_lf", "mu_rf", "mu_lr", "mu_rr", "slip_angle_lf", "slip_angle_lr", "roll")
-
-
-class VehicleSimulation:
-    """The Vehicle FMU under fmpy (FMI 3 or FMI 2), with array parameters set by name."""
-
-    def __init__(self, fmu_path: str | Path, fmi_version: int = 3, instance_name: str = "vehicle"):
-        from fmpy import extract, read_model_description
-
-        self.fmi_version = fmi_version
-        self.md = read_model_description(str(fmu_path))
-        self._vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self._dir = extract(str(fmu_path))
-        if fmi_version == 3:
-            from fmpy.fmi3 import FMU3Slave
-            self.fmu = FMU3Slave(guid=self.md.guid, unzipDirectory=self._dir,
-                                 modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance_name)
-        elif fmi_version == 2:
-            from fmpy.fmi2 import FMU2Slave
-            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._dir,
-                                 modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance_name)
-        else:
-            raise ValueError(f"VehicleSimulation: fmi_version {fmi_version} must be 2 or 3")
-        self.t = 0.0
-        self._k = 0
-
-    def vr(self, name: str) -> list[int]:
-        """Value references of a variable (FMI 2 arrays: one per element)."""
-        if name in self._vr:
-            return [self._vr[name]]
-        elems = [vr for n, vr in self._vr.items() if n.startswith(name + "[")]
-        if not elems:
-            raise KeyError(f"Vehicle FMU has no variable {name!r}")
-        return sorted(elems)
-
-    def set(self, name: str, value) -> None:
-        if isinstance(value, bool):
-            (self.fmu.setBoolean if self.fmi_version == 3 else self.fmu.setBoolean)(self.vr(name), [value])
-        elif isinstance(value, int):
-            (self.fmu.setInt32 if self.fmi_version == 3 else self.fmu.setInteger)(self.vr(name), [value])
-        elif isinstance(value, (list, tuple, np.ndarray)):
-            vals = [float(v) for v in value]
-            if self.fmi_version == 3:
-                self.fmu.setFloat64(self.vr(name), vals)
-            else:
-                vrs = self.vr(name)
-                if len(vrs) != len(vals):
-                    raise ValueError(f"{name}: {len(vals)} values for an array of {len(vrs)}")
-                self.fmu.setReal(vrs, vals)
-        else:
-            (self.fmu.setFloat64 if self.fmi_version == 3 else self.fmu.setReal)(self.vr(name), [float(value)])
-
-    def get(self, names) -> list[float]:
-        vrs = [self._vr[n] for n in names]
-        return list(self.fmu.getFloat64(vrs) if self.fmi_version == 3 else self.fmu.getReal(vrs))
-
-    def start(self, parameters: dict[str, object]) -> None:
-        self.fmu.instantiate()
-        if self.fmi_version == 3:
-            self.fmu.enterInitializationMode(startTime=0.0)
-        else:
-            self.fmu.setupExperiment(startTime=0.0)
-            self.fmu.enterInitializationMode()
-        for name, value in parameters.items():
-            self.set(name, value)
-        self.fmu.exitInitializationMode()
-        self.t, self._k = 0.0, 0
-
-    def step(self, h: float) -> None:
-        self.fmu.doStep(self._k * h, h)
-        self._k += 1
-        self.t = self._k * h
-
-    def close(self) -> None:
-        self.fmu.terminate()
-        self.fmu.freeInstance()
 
 
 def start_parameters(track: Track, zones: ZoneTable, direction: int, speed: float,

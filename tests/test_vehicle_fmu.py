@@ -16,7 +16,7 @@ from fmpy.validation import validate_fmu
 from plant_models import ensure_fmu
 from plant_models import track as T
 from plant_models import vehicle
-from plant_models.driver import VehicleSimulation
+from plant_models.vehicle import VehicleSimulation
 from plant_models.fmu_build import start_values
 
 H = 0.01

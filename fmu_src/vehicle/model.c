@@ -60,11 +60,12 @@ static void wheel_friction(const ModelVariables *v, const double x[], double mu[
         const double c = cos(x[STATE_yaw]), s = sin(x[STATE_yaw]);
         const double lx[4] = {v->a, v->a, -v->b, -v->b};
         const double ly[4] = {0.5 * v->T_f, -0.5 * v->T_f, 0.5 * v->T_r, -0.5 * v->T_r};
+        int seg = -1;
         for (i = 0; i < 4; i++) {
             const double px = x[STATE_x] + c * lx[i] - s * ly[i];
             const double py = x[STATE_y] + s * lx[i] + c * ly[i];
             double sw, dw;
-            vtrack_project(&t, px, py, &sw, &dw);
+            seg = vtrack_project(&t, px, py, seg, &sw, &dw); /* previous wheel's segment first */
             mu[i] = vzones_mu(&z, sw);
         }
     }
@@ -307,7 +308,7 @@ void model_outputs(const FmuInstance *inst, ModelVariables *v, double t, const d
     v->fz_lf = aux.F_z[0]; v->fz_rf = aux.F_z[1]; v->fz_lr = aux.F_z[2]; v->fz_rr = aux.F_z[3];
     if (v->track_segment_count > 0) {
         const vtrack tr = track_of(v);
-        vtrack_project(&tr, x[STATE_x], x[STATE_y], &v->s_track, &v->d_track);
+        vtrack_project(&tr, x[STATE_x], x[STATE_y], -1, &v->s_track, &v->d_track);
     } else {
         v->s_track = 0.0;
         v->d_track = 0.0;

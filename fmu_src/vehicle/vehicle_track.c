@@ -6,6 +6,9 @@
 
 #define VT_PI 3.14159265358979323846
 
+/* sqrt(x^2 + y^2) without hypot's overflow care (track coordinates are small) */
+static double vt_norm(double x, double y) { return sqrt(x * x + y * y); }
+
 static double wrap_pi(double a)
 {
     while (a > VT_PI) a -= 2.0 * VT_PI;
@@ -42,53 +45,99 @@ double vtrack_prepare(int n, const double *len, const double *curv, double x0, d
     }
     *total = cs;
     *heading_gap = wrap_pi(cp - psi0);
-    return hypot(cx - x0, cy - y0);
+    return vt_norm(cx - x0, cy - y0);
 }
 
-int vtrack_project(const vtrack *t, double px, double py, double *s_out, double *d_out)
+/* Distance from (px, py) to segment i if it can beat `best` (else INFINITY), with the lateral
+ * offset. A lower bound (perpendicular distance for a straight, distance to the full circle for
+ * an arc) is checked first; arcs use cross products for the sector test, so the search needs no
+ * trigonometry. *u_out (arc length along the segment) is set for straights only; arcs leave it
+ * to segment_arc_length, called for the winner. */
+static double segment_distance(const vtrack *t, int i, double px, double py, double best,
+                               double *u_out, double *d_out)
 {
-    double best = INFINITY, best_s = 0.0, best_d = 0.0;
-    int best_i = 0, i;
-    for (i = 0; i < t->n; i++) {
-        const double c = t->cpsi[i], sn = t->spsi[i];
-        const double rx = px - t->x[i], ry = py - t->y[i];
-        const double k = t->curv[i], L = t->len[i];
-        double u, dist, d;
-        if (fabs(k) < 1e-12) {
-            const double along = rx * c + ry * sn;
-            d = -rx * sn + ry * c;
-            u = along < 0.0 ? 0.0 : (along > L ? L : along);
-            dist = hypot(along - u, d);
-        } else {
-            /* centre of the arc to the left (k > 0) or right (k < 0) of the start */
-            const double R = 1.0 / fabs(k);
-            const double side = (k > 0.0) ? 1.0 : -1.0;
-            const double ax = -side * (-sn) * R, ay = -side * c * R; /* start point minus centre */
-            const double wx = rx + ax, wy = ry + ay;                  /* point minus centre */
-            const double phi = atan2(ax * wy - ay * wx, ax * wx + ay * wy) * side; /* swept angle */
-            const double r = hypot(wx, wy);
-            const double sweep = L / R;
-            double ph = phi;
+    const double c = t->cpsi[i], sn = t->spsi[i];
+    const double rx = px - t->x[i], ry = py - t->y[i];
+    const double k = t->curv[i], L = t->len[i];
+    if (fabs(k) < 1e-12) {
+        const double along = rx * c + ry * sn;
+        const double d = -rx * sn + ry * c;
+        double u;
+        if (fabs(d) >= best) return INFINITY;
+        u = along < 0.0 ? 0.0 : (along > L ? L : along);
+        *u_out = u;
+        *d_out = d;
+        return (u == along) ? fabs(d) : vt_norm(along - u, d);
+    } else {
+        const double R = 1.0 / fabs(k);
+        const double side = (k > 0.0) ? 1.0 : -1.0;
+        const double ax = side * sn * R, ay = -side * c * R; /* start point minus centre */
+        const double wx = rx + ax, wy = ry + ay;             /* point minus centre */
+        const double r = vt_norm(wx, wy);
+        const double sweep = L / R;
+        if (fabs(R - r) >= best) return INFINITY;
+        *d_out = side * (R - r); /* left of the centreline is positive */
+        if (sweep < VT_PI) {
+            /* end point (the next segment's start) minus centre */
+            const int nx = (i + 1 < t->n) ? i + 1 : 0;
+            const double bx = t->x[nx] - t->x[i] + ax, by = t->y[nx] - t->y[i] + ay;
+            const double c1 = (ax * wy - ay * wx) * side, c2 = (wx * by - wy * bx) * side;
+            if (c1 >= 0.0 && c2 >= 0.0) return fabs(R - r);
+            {
+                const double da = vt_norm(wx - ax, wy - ay), db = vt_norm(wx - bx, wy - by);
+                return da < db ? da : db;
+            }
+        }
+        {
+            /* long arcs: by angle */
+            double phi = atan2(ax * wy - ay * wx, ax * wx + ay * wy) * side, ph = phi;
             if (ph < 0.0 && ph < -(2.0 * VT_PI - sweep) * 0.5) ph += 2.0 * VT_PI;
             if (ph < 0.0) ph = 0.0;
             if (ph > sweep) ph = sweep;
-            u = ph * R;
-            d = side * (R - r); /* left of the centreline is positive */
-            if (ph == phi) dist = fabs(R - r);
-            else {
-                /* distance to the clamped end point C + Rot(side ph) (A - C) */
+            if (ph == phi) return fabs(R - r);
+            {
                 const double th = side * ph, ct = cos(th), st = sin(th);
                 const double qx = ax * ct - ay * st, qy = ax * st + ay * ct;
-                dist = hypot(wx - qx, wy - qy);
+                return vt_norm(wx - qx, wy - qy);
             }
         }
+    }
+}
+
+/* Arc length along arc segment i of the nearest point to (px, py). */
+static double segment_arc_length(const vtrack *t, int i, double px, double py)
+{
+    const double c = t->cpsi[i], sn = t->spsi[i], k = t->curv[i];
+    const double R = 1.0 / fabs(k);
+    const double side = (k > 0.0) ? 1.0 : -1.0;
+    const double ax = side * sn * R, ay = -side * c * R;
+    const double wx = px - t->x[i] + ax, wy = py - t->y[i] + ay;
+    const double sweep = t->len[i] / R;
+    double ph = atan2(ax * wy - ay * wx, ax * wx + ay * wy) * side;
+    if (ph < 0.0 && ph < -(2.0 * VT_PI - sweep) * 0.5) ph += 2.0 * VT_PI;
+    if (ph < 0.0) ph = 0.0;
+    if (ph > sweep) ph = sweep;
+    return ph * R;
+}
+
+int vtrack_project(const vtrack *t, double px, double py, int hint, double *s_out, double *d_out)
+{
+    double best = INFINITY, best_u = 0.0, best_d = 0.0, best_s;
+    int best_i = 0, j;
+    for (j = -1; j < t->n; j++) {
+        const int i = (j < 0) ? hint : j;
+        double u = 0.0, d = 0.0, dist;
+        if (i < 0 || i >= t->n || (j >= 0 && i == hint)) continue;
+        dist = segment_distance(t, i, px, py, best, &u, &d);
         if (dist < best) {
             best = dist;
             best_i = i;
-            best_s = t->s[i] + u;
+            best_u = u;
             best_d = d;
         }
     }
+    if (t->n > 0 && fabs(t->curv[best_i]) >= 1e-12) best_u = segment_arc_length(t, best_i, px, py);
+    best_s = t->s[best_i] + best_u;
     if (best_s >= t->total) best_s -= t->total;
     *s_out = best_s;
     *d_out = best_d;
@@ -100,6 +149,7 @@ static double ramp(double v) { return v < 0.0 ? 0.0 : (v > 1.0 ? 1.0 : v); }
 static double wrap_len(double v, double total)
 {
     if (total <= 0.0) return v;
+    if (v >= 0.0 && v < total) return v; /* the usual case: no division */
     v = fmod(v, total);
     return v < 0.0 ? v + total : v;
 }

@@ -22,8 +22,10 @@ double vtrack_prepare(int n, const double *len, const double *curv, double x0, d
                       double *total, double *heading_gap);
 
 /* Nearest centreline point of (px, py): arc length *s in [0, total), signed lateral offset *d
- * (left positive). Returns the segment index. */
-int vtrack_project(const vtrack *t, double px, double py, double *s, double *d);
+ * (left positive). Returns the segment index. `hint` (or -1) is a segment tried first, e.g.
+ * a neighbouring point's: it only changes the speed (and which of two exactly equidistant
+ * segments wins). */
+int vtrack_project(const vtrack *t, double px, double py, int hint, double *s, double *d);
 
 /* Friction zones: zone k covers arc length [s0[k], s1[k]] (s1 < s0 wraps past the start) with
  * friction mu[k]; elsewhere mu_default. Each boundary is a linear ramp of width `blend`
