@@ -40,6 +40,7 @@ from scenarios.recorder import Recorder
 from scenarios.supervision import SupervisionConfig, Supervisor
 
 ROLES = ("plant", "controller")
+FLUSH_EVERY = 100  # steps between recording flushes
 
 
 @dataclass(frozen=True)
@@ -252,6 +253,8 @@ class Node:
                         rec.internals(perf() - wall0, {"command": command.tolist(), "mode": int(mode),
                                                        "t_sim": t, **internals})
                     self.busy_s += perf() - tw
+                    if k % FLUSH_EVERY == 0:
+                        rec.flush()  # a crash loses at most the last second of recording
                     k += 1
                     self.steps = k
                     self.cycles += 1

@@ -1,0 +1,183 @@
+"""CAN-level integration on a real kernel vcan0: controller and plant nodes as separate processes.
+
+One session (tests/vcan_session.py) runs on a kernel vcan0 -- directly where the host has one,
+else inside the virtme-ng VM (tools/vcan_vm.py) -- and the tests below check what it left:
+candump's capture with kernel timestamps, each node's recording and summary. The controller node
+runs in its light mode (recorded TOAST feed-forward + fixed gain, no torch): the VM is emulated
+(no KVM) and cannot run torch in real time. What that covers: docs/integration.md.
+
+Tolerances (justified in docs/integration.md, "Cycle times"): the nodes sleep to absolute
+deadlines ``start + k h``, so the typical interval is the DBC cycle and the schedule cannot drift;
+what the emulated VM adds is scheduling stalls (a late node skips the missed periods rather than
+bursting). So the median interval must be within 10 % of GenMsgCycleTime, and every stall long
+enough to be a timeout must have been reported as one by the receiving node's supervision.
+"""
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+import vcan_vm  # noqa: E402
+
+from scenarios import can_database, e2e  # noqa: E402
+from scenarios.can_database import MODE_SAFE  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+PROBE = vcan_vm.probe()
+pytestmark = [pytest.mark.vcan, pytest.mark.skipif(PROBE.mode is None, reason=f"no vcan0: {PROBE.reason}")]
+
+GAIN = (2.0, 0.3)  # the light mode's fixed K [u / theta, u / theta_dot]
+STATE_ID, CMD_ID = 0x100, 0x080  # PendulumState, PendulumCmd (scenarios/dbc/toast.dbc)
+LINE = re.compile(r"^\((\d+\.\d+)\) (\S+) ([0-9A-Fa-f]+)#([0-9A-Fa-f]*)$")
+
+
+def _scenario(out: Path, model: Path) -> Path:
+    path = out / "scenario.toml"
+    path.write_text(textwrap.dedent(f"""
+        # CAN-level session of tests/test_vcan_nodes.py: pendulum swing-up, no wind.
+        name = "vcan_nodes"
+        task = "swing_up"
+        duration = 4.0
+        seed = 3
+        [plant]
+        model = "pendulum"
+        [initial]
+        theta = 3.14159
+        [controller]
+        kind = "toast"
+        model = "{model}"
+        [wind]
+        profile = "none"
+    """))
+    return path
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    import plant_models
+    from scenarios.node import record_light
+
+    out = tmp_path_factory.mktemp("vcan_session")
+    plant_models.ensure_fmu("Pendulum")  # built here: the VM sees the repository read-only
+    model = REPO / "scenarios" / "library" / "models" / "pendulum_mlp.pt"
+    _scenario(out, model)
+    record_light(out / "scenario.toml", out / "playback.json", gain=list(GAIN))
+    result = vcan_vm.run([sys.executable, "tests/vcan_session.py", str(out)], out, timeout=1200)
+    print(f"vcan session: mode {result.mode}, {result.seconds:.0f} s, exit {result.returncode}")
+    (out / "runner.log").write_text(result.stdout)
+    assert result.returncode == 0, result.stdout[-6000:]
+    frames: dict[int, list[tuple[float, bytes]]] = {}
+    for line in (out / "candump.log").read_text().splitlines():
+        m = LINE.match(line.strip())
+        assert m, f"candump -L line not understood: {line!r}"
+        frames.setdefault(int(m[3], 16), []).append((float(m[1]), bytes.fromhex(m[4])))
+    return {"out": out, "result": result, "frames": frames,
+            "marks": json.loads((out / "session.json").read_text())["marks"],
+            "plant": json.loads((out / "plant" / "summary.json").read_text()),
+            "controller": json.loads((out / "controller" / "summary.json").read_text())}
+
+
+def _window(session, frame_id: int) -> np.ndarray:
+    """Kernel timestamps of a frame id while both nodes ran (after a settling second)."""
+    m = session["marks"]
+    ts = np.array([t for t, _ in session["frames"].get(frame_id, [])])
+    return ts[(ts > m["both_running"] + 1.0) & (ts < m["plant_sigterm"])]
+
+
+def test_both_nodes_exchange_frames_on_vcan0(session):
+    plant, ctrl = session["plant"], session["controller"]
+    assert plant["interface"] == "socketcan" and plant["channel"] == "vcan0"
+    assert len(_window(session, STATE_ID)) > 50 and len(_window(session, CMD_ID)) > 50
+    assert plant["frames_sent"] > 50 and ctrl["frames_received"] >= 0.9 * plant["frames_sent"]
+    assert plant["frames_received"] > 50
+    assert plant["error"] is None and ctrl["error"] is None
+
+
+def test_candump_capture_decodes_with_cantools(session):
+    db = can_database.DEFAULT_DBC
+    log = (session["out"] / "candump.log").read_text()
+    proc = subprocess.run([sys.executable, "-m", "cantools", "decode", str(db)], input=log, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.count("PendulumState(") == len(session["frames"][STATE_ID])
+    assert proc.stdout.count("PendulumCmd(") == len(session["frames"][CMD_ID])
+    assert re.search(r"theta: -?\d", proc.stdout) and re.search(r"Mode: (normal|hold|safe)", proc.stdout)
+
+
+def test_cycle_times_from_kernel_timestamps(session):
+    db = can_database.load()
+    report = {}
+    for frame_id in (STATE_ID, CMD_ID):
+        gaps = np.diff(_window(session, frame_id))
+        cycle = db.by_id[frame_id].cycle_s
+        report[db.by_id[frame_id].name] = (float(np.median(gaps)) * 1e3, float(gaps.mean()) * 1e3,
+                                           float(gaps.max()) * 1e3)
+        assert abs(np.median(gaps) - cycle) <= 0.1 * cycle, report
+    print("cycle ms (median, mean, max):", report)
+
+
+def test_every_stall_the_length_of_a_timeout_was_reported(session):
+    """Supervision checked against the kernel's view: each gap of the sensor frame of at least the
+    timeout (10 cycles) while both ran shows up as a controller timeout event."""
+    db = can_database.load()
+    limit = 10 * db.by_id[STATE_ID].cycle_s
+    gaps = np.diff(_window(session, STATE_ID))
+    long_gaps = int((gaps >= limit + 0.02).sum())  # 20 ms margin: the two sides' clocks sample differently
+    timeouts = session["controller"]["events"].get("timeout", 0)
+    assert timeouts >= long_gaps + 1, (long_gaps, session["controller"]["events"])  # +1: the plant stop
+
+
+def test_counters_and_crc_are_clean(session):
+    db = can_database.load()
+    for frame_id, frames in session["frames"].items():
+        spec = db.by_id[frame_id]
+        counters = []
+        for t, payload in frames:
+            assert e2e.crc_ok(payload, spec.data_id), f"{spec.name}: CRC error at {t}"
+            counters.append(e2e.counter_of(payload))
+        deltas = [(b - a) % 16 for a, b in zip(counters, counters[1:])]
+        assert set(deltas) == {1}, f"{spec.name}: counter deltas {sorted(set(deltas))}"
+    for node in ("plant", "controller"):
+        s = session[node]
+        assert s["crc_errors"] == 0 and s["counter_errors"] == 0 and s["unknown_frames"] == 0, s
+
+
+def test_plant_stop_makes_controller_time_out_and_command_the_safe_action(session):
+    db = can_database.load()
+    m = session["marks"]
+    cmd = db.by_id[CMD_ID]
+    last_state = max(t for t, _ in session["frames"][STATE_ID] if t < m["plant_exited"])
+    after = [(t, cmd.message.decode(p, decode_choices=False)) for t, p in session["frames"][CMD_ID]
+             if t > last_state]
+    safe = [(t, d) for t, d in after if d["Mode"] == MODE_SAFE]
+    assert safe, "no safe-mode command after the plant stopped"
+    t_safe = safe[0][0]
+    timeout = 10 * db.by_id[STATE_ID].cycle_s  # timeout_cycles x GenMsgCycleTime = the hold time
+    cycle = cmd.cycle_s
+    # no earlier than the hold time allows (one cycle of sampling), no later than it plus 3 cycles
+    assert timeout - cycle <= t_safe - last_state <= timeout + 3 * cycle, (t_safe - last_state)
+    assert all(d["u"] == 0.0 for _, d in safe), "the safe action is zero torque"
+    assert all(d["Mode"] == MODE_SAFE for t, d in after if t >= t_safe), "left safe mode without sensor frames"
+    assert session["controller"]["events"].get("safe_action", 0) >= 1
+
+
+def test_nodes_stop_cleanly_on_sigterm_with_recordings_closed(session):
+    from mcap.reader import make_reader
+
+    for node in ("plant", "controller"):
+        s = session[node]
+        assert s["stopped_by"] == "SIGTERM", s
+        with open(session["out"] / node / "run.mcap", "rb") as f:
+            reader = make_reader(f, validate_crcs=True)
+            summary = reader.get_summary()
+            assert summary is not None and summary.statistics.message_count > 0, node
+            n_frames = sum(1 for _ in reader.iter_messages(topics=["/can/frames"]))
+        assert n_frames == s["frames_sent"] + s["frames_received"]
