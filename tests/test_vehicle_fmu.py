@@ -396,3 +396,30 @@ def test_rollover_stops_with_an_error(fmu3, capfd):
             sim.set("steer_cmd", 0.2)
             sim.step(H)
     assert "rolled over" in capfd.readouterr().out
+
+
+# ---- memory safety ------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("version", [3, 2])
+def test_vehicle_harness_clean_under_valgrind(version):
+    """The shared layer's call-sequence harness (every FMI call and error path) on the Vehicle
+    binary: no invalid access, no uninitialised read, no leak."""
+    import shutil
+    import subprocess
+
+    from plant_models import fmu_build
+
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        pytest.skip("valgrind not installed (tools/install.sh installs it)")
+    ensure_fmu("Vehicle", version)
+    harness, binary = fmu_build.harness_path("Vehicle", version), fmu_build.binary_path("Vehicle", version)
+    if not harness.exists():
+        fmu_build.build_fmus(["Vehicle"])
+    proc = subprocess.run([valgrind, "--tool=memcheck", "--leak-check=full", "--errors-for-leak-kinds=all",
+                           "--error-exitcode=99", str(harness), str(binary)],
+                          capture_output=True, text=True, timeout=300)
+    report = proc.stdout[-2000:] + proc.stderr[-4000:]
+    assert proc.returncode == 0, report
+    assert "ERROR SUMMARY: 0 errors" in proc.stderr and "All heap blocks were freed" in proc.stderr, report
+    assert "0 failed expectations" in proc.stdout, report
