@@ -163,3 +163,15 @@ def test_unknown_model_is_named() -> None:
         ensure_fmu("Nope")
     with pytest.raises(ValueError, match="fmi_version 4"):
         ensure_fmu("Pendulum", 4)
+
+
+def test_toast_fmus_build_command(capsys: pytest.CaptureFixture[str]) -> None:
+    """`toast fmus build --model Pendulum` prints the two FMU paths; an unknown model is a usage
+    error naming it (exit 2)."""
+    from scenarios.cli import main
+
+    assert main(["fmus", "build", "--model", "Pendulum"]) == 0
+    out = capsys.readouterr().out.split()
+    assert out == [str(fmu_build.fmu_path("Pendulum", 3)), str(fmu_build.fmu_path("Pendulum", 2))]
+    assert main(["fmus", "build", "--model", "Pendel"]) == 2
+    assert "--model Pendel: unknown model" in capsys.readouterr().err
