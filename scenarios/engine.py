@@ -364,7 +364,10 @@ class Engine:
                 actions[k] = plant.u[:i_wind]
                 winds[k] = w
                 modes[k] = mode
+                ti = perf()
                 internals = ctrl.internals() if mode == MODE_NORMAL else {}
+                t3 += perf() - ti  # the unit's own logging cost counts as controller time
+                tm["controller"] += perf() - ti
                 ref = internals.get("reference")
                 if ref is not None:
                     refs[k] = ref

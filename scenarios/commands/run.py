@@ -30,6 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from scenarios.math_threads import limit_math_threads
+
+    limit_math_threads()  # before numpy / torch load
     import json
 
     from scenarios import scenario_file

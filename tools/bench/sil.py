@@ -9,8 +9,7 @@ Rows (same process, same machine; best of `repeats` runs):
 The per-step split (microseconds per 10 ms step) comes from the engine's own timers: FMU (set
 inputs, doStep, get outputs), CAN (encode, E2E, send, receive, supervision, fallback), controller
 (the unit's step), recorder (frames, signals, truth, internals, scene, can.log).
-Torch runs single-threaded (torch.set_num_threads(1)): on the 2-core machine that was faster than
-two threads for these small networks.
+Math libraries run with one thread, as in `toast run` (scenarios/math_threads.py).
 """
 from __future__ import annotations
 
@@ -37,9 +36,9 @@ def _best(label: str, repeats: int, duration: float, **kw) -> dict:
 
 
 def run(quick: bool = False) -> dict:
-    import torch
+    from scenarios.math_threads import limit_math_threads
 
-    torch.set_num_threads(1)
+    threads = limit_math_threads()  # as `toast run` does
     repeats = 1 if quick else 3
     engine_s = 5.0 if quick else 30.0
     toast_s = 4.0 if quick else 12.0
@@ -62,7 +61,8 @@ def run(quick: bool = False) -> dict:
         "rows": table,
         "notes": ["x real time = simulated seconds per wall second (best of the repeats); goals: engine alone >= 200x, "
                   "TOAST pendulum >= 20x on two cores",
-                  "split from the engine's timers; the remainder of a step (loop, wind, metrics arrays) is not listed"],
+                  "split from the engine's timers; the remainder of a step (loop, wind, metrics arrays) is not listed",
+                  f"math library threads: {threads}"],
         "engine_alone_rtf": rows[0]["rtf"],
         "engine_direct_rtf": rows[1]["rtf"],
         "toast_pendulum_rtf": rows[2]["rtf"],
