@@ -84,12 +84,12 @@ def run_loop(feedback: str, disturbance: float, duration: float = 10.0, seed: in
 
 
 def test_swing_up_with_the_learned_model() -> None:
-    """From hanging down, no disturbance: TOAST (the default controller) keeps |theta| < 0.1 rad from
-    10 s on; SMPPI alone (no feedback) swings up too and stays within 0.2 rad."""
+    """From hanging down, no disturbance: SMPPI on the learned model alone (no feedback) and with
+    TOAST both keep |theta| < 0.1 rad from 10 s on (measured: upright from about 4 s, max 0.02-0.03)."""
     toast = run_loop("toast", 0.0, duration=15.0)
     assert np.max(np.abs(toast.theta[1000:])) < 0.1
     mpc_only = run_loop("none", 0.0, duration=15.0)
-    assert np.max(np.abs(mpc_only.theta[1000:])) < 0.2
+    assert np.max(np.abs(mpc_only.theta[1000:])) < 0.1
     assert np.max(np.abs(mpc_only.theta[:100])) > 3.0  # it did start hanging down
 
 
@@ -181,7 +181,32 @@ def test_unit_rejects_bad_input() -> None:
         build_pendulum_controller(MODEL, ControllerConfig(dt_mpc=0.05, dt_feedback=0.01))
     model = load_model(MODEL, ModelExpectation(dt=0.1))
     with pytest.raises(ValueError, match="Q must be 2 diagonal entries"):
-        ControllerUnit(ControllerConfig(Q=(1.0, 2.0, 3.0)), model, PendulumCost())
+        ControllerUnit(ControllerConfig(Q=(1.0, 2.0, 3.0), R=(0.001,)), model, PendulumCost())
+    with pytest.raises(ValueError, match="needs Q and R"):
+        ControllerUnit(ControllerConfig(), model, PendulumCost())
+
+
+def test_unit_runs_a_history_model_on_the_augmented_state() -> None:
+    """Vehicle-shaped model (H = 4, kinematics): SMPPI sees the augmented rollout state, the feedback
+    the physical one; the recorded history advances once per MPC period."""
+    from toast_controller.dynamics.neural import NeuralDynamics, vehicle_spec
+
+    torch.manual_seed(0)
+    model = NeuralDynamics(vehicle_spec(hidden=(16, 16, 16, 16)))
+    smppi = SMPPIConfig(num_samples=64, horizon=5, action_min=(-0.5, 0.0), action_max=(0.5, 15.0),
+                        control_min=(-0.2, -2.0), control_max=(0.2, 2.0), noise_sigma=(0.01, 0.5),
+                        smoothness_weight=(0.1, 0.1))
+    cfg = ControllerConfig(feedback="toast", Q=(5, 5, 0.01, 0.05, 0.05, 0.025), R=(0.4, 0.1), smppi=smppi)
+    unit = ControllerUnit(cfg, model, lambda x, a: (x[:, 0] - 10.0) ** 2 + x[:, 4] ** 2)
+    assert unit.smppi.state_dim == 6 + 3 * 8 and unit.angle_states == (5,)
+    x = np.array([9.0, 0.1, 0.02, 0.0, 0.5, 0.1])
+    unit.reset(0.0, x)
+    for k in range(21):
+        u = unit.step(k * DT, x)
+        assert u.shape == (2,) and np.all(u >= [-0.5, 0.0]) and np.all(u <= [0.5, 15.0])
+    it = unit.internals()
+    assert len(it["K"]) == 12 and np.all(np.isfinite(it["K"])) and it["riccati_fallback"] == 0.0
+    assert unit._past is not None and np.allclose(unit._past[0, :6], x)  # last period's start state
 
 
 @pytest.mark.slow

@@ -17,7 +17,7 @@ The unit never imports the engine; the engine builds it with :func:`build_contro
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -43,18 +43,19 @@ def _matrix(name: str, value: Sequence[float] | Sequence[Sequence[float]], size:
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """Controller parameters. Defaults: the paper's pendulum (Q, R, dt1 = 0.1 s, dt2 = 0.01 s)."""
+    """Controller parameters. Defaults: the paper's periods dt1 = 0.1 s, dt2 = 0.01 s; SMPPI's own
+    defaults (the pendulum); Q and R from :data:`PAPER_WEIGHTS` when built by a ``build_*_controller``."""
 
     feedback: str = "toast"  # none | low_gain | high_gain | toast
     dt_mpc: float = 0.1  # dt1: SMPPI period, must equal the model step
     dt_feedback: float = 0.01  # dt2: feedback period = the engine's step
-    Q: tuple = (1.0, 0.1)  # TOAST state weight: diagonal or full matrix (paper pendulum)
-    R: tuple = (0.001,)  # TOAST action weight: diagonal or full matrix
+    Q: tuple | None = None  # TOAST state weight: diagonal or full matrix; None: PAPER_WEIGHTS of the plant
+    R: tuple | None = None  # TOAST action weight: diagonal or full matrix; None: PAPER_WEIGHTS of the plant
     low_gain: Matrix | None = None  # fixed K (actions x states) for feedback "low_gain"
     high_gain: Matrix | None = None  # fixed K for "high_gain"
     gain_flip_angle: int | None = None  # cart-pole baselines: flip gain columns when cos(x[i]) < 0
     gain_flip_columns: tuple[int, ...] = ()
-    angle_states: tuple[int, ...] = (0,)  # state indices wrapped to (-pi, pi] in x - x~*
+    angle_states: tuple[int, ...] | None = None  # indices wrapped to (-pi, pi] in x - x~*; None: from the model
     smppi: SMPPIConfig = field(default_factory=SMPPIConfig)  # also gives the action bounds
     seed: int = 0  # seeds SMPPI's noise generator
     dtype: str = "float32"  # SMPPI / model precision: float32 | float64
@@ -89,6 +90,14 @@ class ControllerConfig:
         return torch.float32 if self.dtype == "float32" else torch.float64
 
 
+#: The paper's TOAST weights (diagonals of Q and R) per plant (Sec. III); the vehicle's state order is
+#: (vx, vy, r, px, py, yaw) and its actions (steer, v_des), as in the paper's text.
+PAPER_WEIGHTS: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {
+    "pendulum": ((1.0, 0.1), (0.001,)),
+    "cartpole": ((1.0, 1.0, 10.0, 10.0), (0.001,)),
+    "vehicle": ((5.0, 5.0, 0.01, 0.05, 0.05, 0.025), (0.4, 0.1)),
+}
+
 #: The keys of :meth:`ControllerUnit.internals` (the same for every feedback kind).
 INTERNALS_KEYS = (
     "t_mpc", "mpc_updated", "interp_s", "x0_star", "u0_star", "x1_star", "K", "reference", "error",
@@ -118,16 +127,21 @@ class ControllerUnit:
         self.history = int(getattr(dynamics, "history", 1))
         if cfg.smppi.action_dim != self.m:
             raise ValueError(f"SMPPI config has {cfg.smppi.action_dim} action bounds, the model {self.m} actions")
-        for i in cfg.angle_states:
+        self.angle_states = self._angle_states(cfg, dynamics)
+        for i in self.angle_states:
             if not 0 <= i < self.n:
                 raise ValueError(f"ControllerConfig.angle_states: index {i} outside the {self.n} states")
         self.action_low = np.asarray(cfg.smppi.action_min, dtype=np.float64)
         self.action_high = np.asarray(cfg.smppi.action_max, dtype=np.float64)
-        Q = _matrix("Q", cfg.Q, self.n) if cfg.feedback == "toast" else None
-        R = _matrix("R", cfg.R, self.m) if cfg.feedback == "toast" else None
+        Q = R = None
+        if cfg.feedback == "toast":
+            if cfg.Q is None or cfg.R is None:
+                raise ValueError("ControllerConfig: feedback 'toast' needs Q and R (the paper's values per plant are "
+                                 "in toast_controller.unit.PAPER_WEIGHTS; build_*_controller fills them in)")
+            Q, R = _matrix("Q", cfg.Q, self.n), _matrix("R", cfg.R, self.m)
         self.feedback: Feedback = make_feedback(
             cfg.feedback, dynamics, action_low=self.action_low, action_high=self.action_high,
-            dt_mpc=cfg.dt_mpc, dt_feedback=cfg.dt_feedback, angle_indices=cfg.angle_states, Q=Q, R=R,
+            dt_mpc=cfg.dt_mpc, dt_feedback=cfg.dt_feedback, angle_indices=self.angle_states, Q=Q, R=R,
             low_gain=None if cfg.low_gain is None else np.asarray(cfg.low_gain, dtype=np.float64),
             high_gain=None if cfg.high_gain is None else np.asarray(cfg.high_gain, dtype=np.float64),
             flip_angle=cfg.gain_flip_angle, flip_columns=cfg.gain_flip_columns)
@@ -145,6 +159,16 @@ class ControllerUnit:
         self._applied_count = 0
         self._fallback_count = 0
         self._t_last = -math.inf
+
+    @staticmethod
+    def _angle_states(cfg: ControllerConfig, dynamics: object) -> tuple[int, ...]:
+        """Configured angle indices, else the model's (neural: its spec; analytic: theta/yaw names)."""
+        if cfg.angle_states is not None:
+            return tuple(int(i) for i in cfg.angle_states)
+        if hasattr(dynamics, "angle_indices"):
+            return tuple(int(i) for i in dynamics.angle_indices)  # type: ignore[attr-defined]
+        names = list(getattr(dynamics, "state_names", ()))
+        return tuple(i for i, name in enumerate(names) if name in ("theta", "yaw"))
 
     # ------------------------------------------------------------------------------------------
     def reset(self, t0: float, x0: np.ndarray) -> None:
@@ -240,15 +264,36 @@ class ControllerUnit:
 
 
 # ----------------------------------------------------------------------------------------------
+def _with_paper_weights(config: ControllerConfig, plant: str) -> ControllerConfig:
+    Q, R = PAPER_WEIGHTS[plant]
+    return replace(config, Q=Q if config.Q is None else config.Q, R=R if config.R is None else config.R)
+
+
 def build_pendulum_controller(model_path: str | Path, config: ControllerConfig | None = None,
                               target: str = "up") -> ControllerUnit:
     """The pendulum controller on a trained model file (the shipped scenarios use
-    ``scenarios/library/models/pendulum_mlp.pt``; the engine passes the path)."""
+    ``scenarios/library/models/pendulum_mlp.pt``; the engine passes the path). Q, R default to the
+    paper's pendulum values; ``target`` picks the swing-up or swing-down cost."""
     from toast_controller.costs import PendulumCost
     from toast_controller.model_file import ModelExpectation, load_model
 
-    config = config if config is not None else ControllerConfig()
-    model = load_model(model_path,
-                       ModelExpectation(state_names=("theta", "theta_dot"), action_names=("u",), dt=config.dt_mpc,
-                                        history=1), dtype=config.torch_dtype)
+    config = _with_paper_weights(config if config is not None else ControllerConfig(), "pendulum")
+    model = load_model(model_path, ModelExpectation(state_names=("theta", "theta_dot"), action_names=("u",),
+                                                    dt=config.dt_mpc, history=1), dtype=config.torch_dtype)
     return ControllerUnit(config, model, PendulumCost(target))
+
+
+def build_cartpole_controller(model_path: str | Path, config: ControllerConfig | None = None,
+                              target: str = "up") -> ControllerUnit:
+    """The cart-pole controller on a trained model file; Q, R default to the paper's cart-pole values.
+    Without an explicit SMPPI table the official cart-pole SMPPI settings are used."""
+    from toast_controller.costs import CartpoleCost
+    from toast_controller.model_file import ModelExpectation, load_model
+
+    config = _with_paper_weights(config if config is not None else ControllerConfig(), "cartpole")
+    if config.smppi == SMPPIConfig():  # the pendulum defaults cannot drive a cart: use the cart-pole ones
+        config = replace(config, smppi=SMPPIConfig.for_cartpole())
+    model = load_model(model_path, ModelExpectation(state_names=("x", "x_dot", "theta", "theta_dot"),
+                                                    action_names=("force",), dt=config.dt_mpc, history=1),
+                       dtype=config.torch_dtype)
+    return ControllerUnit(config, model, CartpoleCost(target))
