@@ -288,3 +288,30 @@ def test_toast_run_cli_writes_the_four_files_with_progress(tmp_path, pd_file):
     assert "sim s" in proc.stderr  # the progress bar
     s = json.loads((out / "summary.json").read_text())
     assert s["seed"] == 2 and s["success"] is True
+
+
+def test_a_killed_run_leaves_flushed_chunks_that_recover(tmp_path, pd_file):
+    """Crash safety: chunks reach the disk during the run, so SIGKILL loses only the last one."""
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "scenarios.cli", "run", str(pd_file), "--out", str(out), "--quiet",
+                             "--duration", "600"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    mcap_path = out / "run.mcap"
+    deadline = time.monotonic() + 120
+    try:
+        while time.monotonic() < deadline and (not mcap_path.exists() or mcap_path.stat().st_size < 25000):
+            time.sleep(0.05)
+        time.sleep(2.0)  # a few more flush periods
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    assert mcap_path.stat().st_size >= 25000, "the run wrote no chunks while running"
+    assert not mcap_tools.check(mcap_path).ok  # unfinished: no summary
+    report = mcap_tools.recover(mcap_path, tmp_path / "recovered.mcap")
+    assert report.has_summary and report.counts["/plant/truth"] >= 100  # at least a flush period of steps
+    with open(tmp_path / "recovered.mcap", "rb") as f:
+        times = [m.log_time for _, _, m in make_reader(f, validate_crcs=True).iter_messages(topics=["/plant/truth"])]
+    assert times == [k * 10_000_000 for k in range(len(times))]  # contiguous from t = 0

@@ -77,3 +77,17 @@ def test_toast_run_is_reproducible_byte_for_byte(tmp_path):
     b = run_scenario(SCENARIO, controller="toast", out_dir=tmp_path / "b", overrides={"duration": 2.0})
     assert a.mcap.read_bytes() == b.mcap.read_bytes()
     assert a.can_log.read_bytes() == b.can_log.read_bytes()
+
+
+def test_can_quantisation_does_not_degrade_toast(runs, tmp_path):
+    """The same TOAST run with the signals copied directly (no DBC quantisation) ends up with the
+    same state cost to 1 % and a trajectory within a few milliradians."""
+    import numpy as np
+
+    from scenarios.engine import run_scenario
+
+    direct = run_scenario(SCENARIO, controller="toast", out_dir=tmp_path / "direct", overrides={"can": {"coupling": "direct"}})
+    can = runs["toast"]
+    assert direct.success == can.success
+    assert abs(direct.summary["state_cost_mean"] - can.summary["state_cost_mean"]) <= 0.01 * direct.summary["state_cost_mean"]
+    assert np.abs(direct.states[:, 0] - can.states[:, 0]).max() < 0.01
