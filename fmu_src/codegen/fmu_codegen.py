@@ -436,6 +436,10 @@ def c_header(spec: Spec) -> str:
     out.append("    STATE_COUNT_ = " + str(len(spec.states)) + "\n};\n")
     names = ", ".join(_c_string(st["name"]) for st in spec.states) or '""'
     out.append(f"static const char *const MODEL_STATE_NAMES[] = {{{names}}};\n\n")
+    cats = ", ".join(_c_string(c) for c, _d in LOG_CATEGORIES)
+    out.append("/* Log categories as in modelDescription.xml, in this order: errors, warnings, events. */\n")
+    out.append(f"static const char *const MODEL_LOG_CATEGORIES[] = {{{cats}}};\n")
+    out.append(f"#define MODEL_N_LOG_CATEGORIES {len(LOG_CATEGORIES)}\n\n")
 
     out.append("static inline void model_set_start_values(ModelVariables *v)\n{\n")
     out.append("    v->time = 0.0;\n")

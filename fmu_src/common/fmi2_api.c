@@ -35,13 +35,7 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
                                const fmi2String categories[])
 {
     if (!fmu_check_mode(INST, "fmi2SetDebugLogging", FMU_MODE_ANY)) return fmi2Error;
-    if (nCategories > 0 && categories == NULL) {
-        fmu_log(INST, FMU_ERROR, "fmi2SetDebugLogging: categories is NULL with nCategories %lu",
-                (unsigned long)nCategories);
-        return fmi2Error;
-    }
-    INST->logging_on = loggingOn != fmi2False;
-    return fmi2OK;
+    return ST(fmu_set_debug_logging(INST, "fmi2SetDebugLogging", loggingOn != fmi2False, nCategories, categories));
 }
 
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
@@ -60,7 +54,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                   " (modelDescription.xml and binary from different builds?)";
     if (problem != NULL) {
         functions->logger(functions->componentEnvironment, instanceName != NULL ? instanceName : "?",
-                          fmi2Error, "logStatusError", "fmi2Instantiate: %s", problem);
+                          fmi2Error, MODEL_LOG_CATEGORIES[0], "fmi2Instantiate: %s", problem);
         return NULL;
     }
     copy = (fmi2CallbackFunctions *)malloc(sizeof *copy);
@@ -69,7 +63,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                         : NULL;
     if (inst == NULL) {
         free(copy);
-        functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError",
+        functions->logger(functions->componentEnvironment, instanceName, fmi2Error, MODEL_LOG_CATEGORIES[0],
                           "fmi2Instantiate: out of memory");
         return NULL;
     }

@@ -30,13 +30,7 @@ fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn, siz
                                const fmi3String categories[])
 {
     if (!fmu_check_mode(INST, "fmi3SetDebugLogging", FMU_MODE_ANY)) return fmi3Error;
-    if (nCategories > 0 && categories == NULL) {
-        fmu_log(INST, FMU_ERROR, "fmi3SetDebugLogging: categories is NULL with nCategories %lu",
-                (unsigned long)nCategories);
-        return fmi3Error;
-    }
-    INST->logging_on = loggingOn;
-    return fmi3OK;
+    return ST(fmu_set_debug_logging(INST, "fmi3SetDebugLogging", loggingOn, nCategories, categories));
 }
 
 fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken,
@@ -46,7 +40,7 @@ fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String in
 {
     (void)instantiationToken; (void)resourcePath; (void)visible; (void)loggingOn;
     if (logMessage != NULL)
-        logMessage(instanceEnvironment, fmi3Error, "logStatusError",
+        logMessage(instanceEnvironment, fmi3Error, MODEL_LOG_CATEGORIES[0],
                    MODEL_IDENTIFIER ": fmi3InstantiateModelExchange: this FMU supports co-simulation only");
     (void)instanceName;
     return NULL;
@@ -76,7 +70,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
         if (logMessage != NULL) {
             char buffer[512];
             snprintf(buffer, sizeof buffer, "%s: fmi3InstantiateCoSimulation: %s", MODEL_IDENTIFIER, problem);
-            logMessage(instanceEnvironment, fmi3Error, "logStatusError", buffer);
+            logMessage(instanceEnvironment, fmi3Error, MODEL_LOG_CATEGORIES[0], buffer);
         }
         return NULL;
     }
@@ -84,7 +78,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
                             loggingOn);
     if (inst == NULL) {
         if (logMessage != NULL)
-            logMessage(instanceEnvironment, fmi3Error, "logStatusError",
+            logMessage(instanceEnvironment, fmi3Error, MODEL_LOG_CATEGORIES[0],
                        MODEL_IDENTIFIER ": fmi3InstantiateCoSimulation: out of memory");
         return NULL;
     }
@@ -104,7 +98,7 @@ fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3Stri
     (void)instanceName; (void)instantiationToken; (void)resourcePath; (void)visible; (void)loggingOn;
     (void)clockUpdate; (void)lockPreemption; (void)unlockPreemption;
     if (logMessage != NULL)
-        logMessage(instanceEnvironment, fmi3Error, "logStatusError",
+        logMessage(instanceEnvironment, fmi3Error, MODEL_LOG_CATEGORIES[0],
                    MODEL_IDENTIFIER ": fmi3InstantiateScheduledExecution: this FMU supports co-simulation only");
     return NULL;
 }

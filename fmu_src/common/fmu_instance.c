@@ -45,9 +45,7 @@ void fmu_log(const FmuInstance *inst, FmuStatus status, const char *fmt, ...)
     va_start(args, fmt);
     vsnprintf(message, sizeof message, fmt, args);
     va_end(args);
-    category = status >= FMU_ERROR ? "logStatusError"
-               : status >= FMU_WARNING ? "logStatusWarning"
-                                       : "logEvents";
+    category = MODEL_LOG_CATEGORIES[status >= FMU_ERROR ? 0 : status >= FMU_WARNING ? 1 : 2];
     inst->sink(inst, status, category, message);
 }
 
@@ -71,6 +69,28 @@ bool fmu_check_mode(FmuInstance *inst, const char *func, unsigned allowed)
         return false;
     }
     return true;
+}
+
+FmuStatus fmu_set_debug_logging(FmuInstance *inst, const char *func, bool on, size_t n,
+                                const char *const categories[])
+{
+    size_t i, j;
+    if (n > 0 && categories == NULL) {
+        fmu_log(inst, FMU_ERROR, "%s: categories is NULL with nCategories %lu", func, (unsigned long)n);
+        return FMU_ERROR;
+    }
+    for (i = 0; i < n; ++i) {
+        bool found = false;
+        for (j = 0; j < MODEL_N_LOG_CATEGORIES; ++j)
+            if (categories[i] != NULL && strcmp(categories[i], MODEL_LOG_CATEGORIES[j]) == 0) found = true;
+        if (!found) {
+            fmu_log(inst, FMU_ERROR, "%s: unknown log category '%s' (see LogCategories in "
+                    "modelDescription.xml)", func, categories[i] != NULL ? categories[i] : "(null)");
+            return FMU_ERROR;
+        }
+    }
+    inst->logging_on = on; /* categories only filter debug messages; all of ours are logEvents */
+    return FMU_OK;
 }
 
 bool fmu_check_arg(const FmuInstance *inst, const char *func, bool ok, const char *what)

@@ -61,6 +61,10 @@ void fmu_instance_reset(FmuInstance *inst);
  * otherwise. `func` names the FMI function for the message. */
 bool fmu_check_mode(FmuInstance *inst, const char *func, unsigned allowed);
 
+/* fmiXSetDebugLogging: every category must be one the modelDescription lists. */
+FmuStatus fmu_set_debug_logging(FmuInstance *inst, const char *func, bool on, size_t n,
+                                const char *const categories[]);
+
 /* Argument check helper: logs "<func>: <what>" and returns false when `ok` is false. */
 bool fmu_check_arg(const FmuInstance *inst, const char *func, bool ok, const char *what);
 

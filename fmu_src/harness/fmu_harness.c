@@ -242,6 +242,12 @@ static void run_fmi3(void *lib)
     EXPECT(inst != NULL);
     if (inst == NULL) return;
     EXPECT_OK(fmi3SetDebugLogging(inst, fmi3True, 0, NULL));
+    {
+        const char *cats[2] = {"logEvents", "logNoSuchThing"};
+        EXPECT_OK(fmi3SetDebugLogging(inst, fmi3True, 1, cats));
+        EXPECT_ERR(fmi3SetDebugLogging(inst, fmi3True, 2, cats));
+        EXPECT_ERR(fmi3SetDebugLogging(inst, fmi3True, 1, NULL));
+    }
     /* wrong state */
     EXPECT_ERR(fmi3DoStep(inst, 0.0, h, fmi3True, &ev, &term, &early, &last));
     EXPECT_ERR(fmi3ExitInitializationMode(inst));
@@ -440,6 +446,11 @@ static void run_fmi2(void *lib)
     EXPECT(c != NULL);
     if (c == NULL) return;
     EXPECT_OK(fmi2SetDebugLogging(c, fmi2True, 0, NULL));
+    {
+        const char *cats[2] = {"logStatusError", "bogus"};
+        EXPECT_OK(fmi2SetDebugLogging(c, fmi2True, 1, cats));
+        EXPECT_ERR(fmi2SetDebugLogging(c, fmi2True, 2, cats));
+    }
     EXPECT_ERR(fmi2DoStep(c, 0.0, h, fmi2True));
     EXPECT_ERR(fmi2GetReal(c, all_vr, n, vals));
     for (i = 0; i < MODEL_N_VARIABLES; ++i) {
