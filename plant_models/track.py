@@ -546,3 +546,15 @@ def plot_track(track: Track, zones: ZoneTable | None = None, path: str | Path | 
         fig.savefig(path, dpi=120, bbox_inches="tight")
         plt.close(fig)
     return ax
+
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(description="Plot the race track and a friction preset (top-down).")
+    parser.add_argument("out", type=Path, help="image file to write (PNG)")
+    parser.add_argument("--preset", default="evaluation", help="validation | evaluation | uniform:<mu>")
+    args = parser.parse_args()
+    race = build_race_track()
+    plot_track(race, preset_zones(args.preset, race), args.out)
+    print(f"{args.out}: track {race.length:.1f} m, preset {args.preset}")

@@ -7,11 +7,13 @@ the 13 centreline segments), as FMI 3 and FMI 2 binaries; the Pendulum FMU (2 st
 shared layer and step) as the baseline measured in the same process. Columns:
 - fmpy doStep: `doStep(t, h)` through fmpy's wrapper;
 - raw ctypes doStep: the C function through ctypes with pre-built arguments (the FMU alone);
-- real-time factor: 10 ms / raw doStep (simulated seconds per wall second, one core);
+- real-time factor: 10 ms / raw doStep (simulated seconds per second of one core);
 - per derivative: raw doStep / 40 (the layer's RK4 overhead included);
 - x Pendulum: raw doStep / the Pendulum's raw doStep.
-Each figure is the median over repeats of the mean over N consecutive steps at t = k*h, with
-the vehicle cruising at 40 km/h and a sinusoidal steering input.
+Each figure is the median over repeats of the mean CPU time (time.process_time) over N
+consecutive steps at t = k*h, with the vehicle at 40 km/h and a small constant steering input;
+CPU time rather than wall time because the project machine is shared (wall time also counts
+other processes); on an idle core the two agree.
 """
 from __future__ import annotations
 
@@ -134,7 +136,7 @@ def run(quick: bool) -> dict:
                     "per derivative [us]", "x Pendulum"],
         "rows": rows,
         "notes": [
-            "real-time factor = simulated seconds per wall second of the FMU alone (raw ctypes doStep), one core",
+            "real-time factor = 10 ms / CPU time of one raw ctypes doStep: simulated seconds per second of one core, FMU alone",
             f"goal: at least 200x real time; lowest measured here: {worst:.0f}x",
             "per derivative = raw doStep / 40 (10 RK4 sub-steps x 4 stages), the shared layer's step overhead included",
         ],
