@@ -72,3 +72,12 @@ def test_driver_config_is_checked(track):
     with pytest.raises(ValueError, match="steer_noise needs an rng"):
         from plant_models.driver import ReferenceDriver
         ReferenceDriver(track, T.ZoneTable(1.0), DriverConfig(steer_noise=0.01))
+
+
+def test_fmi2_and_fmi3_builds_drive_identically(track):
+    zones = T.preset_zones("evaluation", track)
+    runs = [drive(ensure_fmu("Vehicle", v), track, zones, DriverConfig(), duration=20.0, laps=None, fmi_version=v)
+            for v in (3, 2)]
+    for key in ("x", "y", "vx", "mu_lf", "steer_cmd"):
+        assert np.array_equal(runs[0][key], runs[1][key]), key
+    assert runs[0]["mu_lf"].min() == pytest.approx(0.75)  # drove through corners #6 and #5

@@ -354,6 +354,8 @@ def _three_zones():
     (lambda p: p.update(zone_count=7), "zone 7 of zone_count = 7 is not set"),
     (lambda p: p["zone_s_end"].__setitem__(6, 300.0), "zone_s_end[7] = 300 is set beyond zone_count = 6"),
     (lambda p: p["zone_s_start"].__setitem__(1, 10.0), "zones must be sorted"),
+    (lambda p: p["zone_s_end"].__setitem__(1, 30.0), "only the last zone may wrap past the start line"),
+    (lambda p: p["zone_s_end"].__setitem__(0, 150.0), "must not overlap"),
     (lambda p: p["track_length"].__setitem__(0, 60.0), "track is not closed"),
     (lambda p: p.update(track_segment_count=0), "track_length[1] = 50 is set beyond track_segment_count = 0"),
 ])

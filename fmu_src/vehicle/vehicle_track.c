@@ -188,7 +188,8 @@ const char *vzones_check(const vzones *z, int *bad)
             const double lz = (z->s1[k] > z->s0[k]) ? z->s1[k] - z->s0[k] : z->s1[k] - z->s0[k] + z->total;
             if (lz < z->blend) return "zone is shorter than zone_blend";
         }
-        if (k > 0 && z->s0[k] < z->s1[k - 1] && z->s1[k - 1] > z->s0[k - 1])
+        if (k > 0 && z->s1[k - 1] < z->s0[k - 1]) { *bad = k - 1; return "only the last zone may wrap past the start line"; }
+        if (k > 0 && z->s0[k] < z->s1[k - 1])
             return "zones must be sorted by zone_s_start and must not overlap";
         if (k > 0 && z->s0[k] < z->s0[k - 1])
             return "zones must be sorted by zone_s_start";
