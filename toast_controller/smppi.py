@@ -211,6 +211,7 @@ class SMPPI:
             self._actions = torch.empty(T, m, K, **opts)
             self._states = torch.empty(T, K, self.state_dim, **opts)
             self._x0 = torch.zeros(self.state_dim, **opts)
+            self._x0_rows = torch.zeros(K, self.state_dim, **opts)
             self._U = torch.zeros(T, m, **opts)
             self._A = torch.zeros(T, m, **opts)
             self._costs = torch.zeros(K, **opts)
@@ -275,7 +276,8 @@ class SMPPI:
                 eps_eff.div_(dt_a)
             eps_eff.sub_(U.unsqueeze(2))
             # 4. rollout, one batched dynamics call per step (actions as [K, m] views)
-            x = self._x0.expand(K, self.state_dim)
+            x = self._x0_rows
+            x.copy_(self._x0.expand(K, self.state_dim))  # contiguous like every later step's input
             for t in range(T):
                 states[t].copy_(self.dynamics(x, act[t].T))
                 x = states[t]  # the model may reuse its output buffer at the next call

@@ -11,10 +11,14 @@ history window kept in place). ``speedup_vs_pytorch_mppi`` = pytorch_mppi's ms w
 module / our ms with ours; the "same callable" column gives pytorch_mppi the fused model too, which
 isolates the controller's own overhead. GMAC/s counts the network's multiply-accumulates per
 command; the matmul peak runs the same addmm shapes without the rest (the practical ceiling).
+The full run (not ``--quick``) adds the analytic pendulum with the model step compiled by
+``torch.compile`` on both sides (ours: ``CompiledDynamics``; pytorch_mppi: its ``compile()``).
+``TOAST_BENCH_THREADS=N`` sets torch's thread count (default: torch's, i.e. all cores).
 """
 from __future__ import annotations
 
 import math
+import os
 import statistics
 import time
 
@@ -184,10 +188,27 @@ def _time_commands(command, x0, n: int) -> list[float]:
     return out
 
 
-def _compare(name, K, T, dyn_ours, dyn_plain, cost, cfg, x0, reps, macs_per_step=None):
+class CompiledDynamics:
+    """A model's step through ``torch.compile`` (inductor: the pointwise RK4 ops fuse into one
+    C++ loop). Same attributes; compiled kernels are deterministic run to run."""
+
+    def __init__(self, dynamics) -> None:
+        self.state_dim, self.action_dim, self.dt = dynamics.state_dim, dynamics.action_dim, dynamics.dt
+        self._step = torch.compile(dynamics.__call__, dynamic=False)
+
+    def __call__(self, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        return self._step(x, a)
+
+
+def _compare(name, K, T, dyn_ours, dyn_plain, cost, cfg, x0, reps, macs_per_step=None, compiled=False):
     from pytorch_mppi import SMPPI as TheirSMPPI  # benchmark-only dependency
 
-    m = cfg.action_dim
+    if compiled:  # both sides compile dynamics (ours: the model step; theirs: their .compile())
+        import torch._dynamo as dynamo
+
+        # both sides trace the same model code with different strides: room for all variants
+        dynamo.config.cache_size_limit = max(dynamo.config.cache_size_limit, 64)
+        dyn_ours = CompiledDynamics(dyn_ours)  # dyn_plain stays eager: their compile() wraps it
     ours = SMPPI(dyn_ours, cost, None, cfg, generator=torch.Generator().manual_seed(0))
 
     def theirs_for(dyn):
@@ -198,10 +219,12 @@ def _compare(name, K, T, dyn_ours, dyn_plain, cost, cfg, x0, reps, macs_per_step
             action_max=torch.tensor(cfg.action_max), w_action_seq_cost=cfg.smoothness_weight[0],
             delta_t=cfg.action_dt,
         )
+        if compiled:
+            ctl.compile(dynamic=False)
         return lambda x: ctl.command(x)
 
     theirs_plain = theirs_for(dyn_plain)
-    theirs_same = theirs_for(dyn_ours) if dyn_plain is not dyn_ours else theirs_plain
+    theirs_same = theirs_for(dyn_ours) if dyn_plain is not dyn_ours and not compiled else theirs_plain
     timings = {"ours": [], "theirs": [], "theirs_same": []}
     fns = {"ours": ours.command, "theirs": theirs_plain, "theirs_same": theirs_same}
     with torch.inference_mode():
@@ -229,6 +252,8 @@ def _compare(name, K, T, dyn_ours, dyn_plain, cost, cfg, x0, reps, macs_per_step
 
 
 def run(quick: bool) -> dict:
+    if os.environ.get("TOAST_BENCH_THREADS"):
+        torch.set_num_threads(int(os.environ["TOAST_BENCH_THREADS"]))
     threads = torch.get_num_threads()
     reps = 8 if quick else 40
     rows = []
@@ -238,6 +263,10 @@ def run(quick: bool) -> dict:
     analytic = PendulumDynamics(dt=0.1)
     rows.append(_compare("pendulum analytic (RK4, 2 substeps)", 1000, 15, analytic, analytic,
                          PendulumCost(), pend_cfg, x_pend, reps))
+
+    if not quick:  # compiling takes about a minute per controller on 2 cores
+        rows.append(_compare("pendulum analytic, torch.compile", 1000, 15, analytic, analytic,
+                             PendulumCost(), pend_cfg, x_pend, reps, compiled=True))
 
     pw = _weights([4, 32, 32, 2], seed=1)
     _check_same_function(PendulumNet(FusedMLP(pw)), PendulumNet(_sequential(pw)))
