@@ -198,7 +198,7 @@ def commonroad_values(vehicle_id: int) -> dict[str, float]:
 
     p = setup_vehicle_parameters(vehicle_id=vehicle_id)
     out: dict[str, float] = {}
-    for name in test_library().param_names:
+    for name in c_model_library().param_names:
         if name in _COMMONROAD_ALIASES:
             group, attr = _COMMONROAD_ALIASES[name]
             out[name] = float(getattr(getattr(p, group), attr))
@@ -253,10 +253,8 @@ def build_test_library(out_dir: pathlib.Path = TEST_LIB_DIR) -> pathlib.Path:
     return target
 
 
-class TestLibrary:
+class CModelLibrary:
     """ctypes wrapper of the C model's test entry point (fmu_src/vehicle/test_entry/vehicle_test_entry.c)."""
-
-    __test__ = False  # not a pytest class
 
     def __init__(self, path: pathlib.Path):
         self._lib = ctypes.CDLL(str(path))
@@ -316,18 +314,16 @@ class TestLibrary:
         return f, {n: aux[4 * i:4 * i + 4].copy() for i, n in enumerate(names)}
 
 
-_TEST_LIBRARY: TestLibrary | None = None
+_C_MODEL_LIBRARY: CModelLibrary | None = None
 
 
-def test_library() -> TestLibrary:
+def c_model_library() -> CModelLibrary:
     """The C model's test entry point, built on first use."""
-    global _TEST_LIBRARY
-    if _TEST_LIBRARY is None:
-        _TEST_LIBRARY = TestLibrary(build_test_library())
-    return _TEST_LIBRARY
+    global _C_MODEL_LIBRARY
+    if _C_MODEL_LIBRARY is None:
+        _C_MODEL_LIBRARY = CModelLibrary(build_test_library())
+    return _C_MODEL_LIBRARY
 
-
-test_library.__test__ = False  # type: ignore[attr-defined]
 
 
 # ---- the FMU under fmpy -----------------------------------------------------------------------

@@ -48,7 +48,7 @@ def _golden_mb_vectors():
 
 def test_golden_vector_of_the_reference_unit_test():
     x, u, f_gt = _golden_mb_vectors()
-    lib = vehicle.test_library()
+    lib = vehicle.c_model_library()
     f = lib.reference_derivative(vehicle.commonroad_values(2), x, u)
     np.testing.assert_allclose(f, f_gt, rtol=RTOL, atol=ATOL)
     # and the installed reference still produces its own golden vector
@@ -83,7 +83,7 @@ def test_random_states_match_reference(vehicle_id):
     else:
         values = vehicle.commonroad_values(vehicle_id)
         p = setup_vehicle_parameters(vehicle_id)
-    lib = vehicle.test_library()
+    lib = vehicle.c_model_library()
     worst = 0.0
     for _ in range(200):
         x = _random_state(rng, p)
@@ -98,7 +98,7 @@ def test_random_states_match_reference(vehicle_id):
 def test_kinematic_branch_and_negative_wheel_spin_match_reference():
     p = setup_vehicle_parameters(2)
     values = vehicle.commonroad_values(2)
-    lib = vehicle.test_library()
+    lib = vehicle.c_model_library()
     rng = np.random.default_rng(7)
     for k in range(50):
         x = _random_state(rng, p, vx_range=(0.01, 0.09) if k % 2 == 0 else (2.0, 10.0))
@@ -120,7 +120,7 @@ def _xc90_state(vel: float, omega_factor: float = 1.0, beta: float = 0.0, yaw_ra
 
 def test_plant_mode_friction_scales_peak_and_keeps_stiffness():
     """mu scales p_dx1/p_dy1 (the peak) while the cornering stiffness B C D stays (LMUY)."""
-    lib = vehicle.test_library()
+    lib = vehicle.c_model_library()
     values, x = _xc90_state(15.0)
     zero_t = np.zeros(4)
 
@@ -142,7 +142,7 @@ def test_plant_mode_friction_scales_peak_and_keeps_stiffness():
 
 
 def test_plant_mode_standstill_has_no_tyre_forces_and_stays_finite():
-    lib = vehicle.test_library()
+    lib = vehicle.c_model_library()
     values, x = _xc90_state(0.0)
     x[2] = 0.3  # steered, at rest
     f, aux = lib.derivative(values, x, 0.0, np.zeros(4), np.ones(4), v_eps=1.0)
@@ -155,7 +155,7 @@ def test_plant_mode_standstill_has_no_tyre_forces_and_stays_finite():
 
 
 def test_plant_mode_lifted_wheel_carries_no_force():
-    lib = vehicle.test_library()
+    lib = vehicle.c_model_library()
     values, x = _xc90_state(10.0, omega_factor=0.8)  # braking slip
     x[16] -= 0.5  # front axle lifted far above its static height
     f, aux = lib.derivative(values, x, 0.0, np.zeros(4), np.ones(4))
@@ -166,7 +166,7 @@ def test_plant_mode_lifted_wheel_carries_no_force():
 def test_plant_mode_differs_from_reference_only_by_documented_tyre_fixes():
     """Same slips; forces differ only by the S_vx placement (the reference puts p_vx1 F_z, in
     newtons, inside the sine as an angle) and the slip sign of the combined-slip S_vy term."""
-    lib = vehicle.test_library()
+    lib = vehicle.c_model_library()
     values, x = _xc90_state(15.0, omega_factor=0.97, yaw_rate=0.2, beta=0.02)
     x[2] = 0.05
     _, plant = lib.derivative(values, x, 0.0, np.zeros(4), np.ones(4), mode="plant")
@@ -186,7 +186,7 @@ def test_plant_mode_with_reference_tyre_equals_reference_above_v_eps():
     """The FMU's formulation with reference_tyre = true is the reference's equations wherever
     the low-speed guards are inactive (all wheel speeds above v_eps, loaded tyres): the
     FMU-vs-scipy trajectory test then isolates integration and actuation."""
-    lib = vehicle.test_library()
+    lib = vehicle.c_model_library()
     values = vehicle.xc90_values()
     p = vehicle.commonroad_parameter_object(values)
     rng = np.random.default_rng(99)
@@ -211,7 +211,7 @@ def test_plant_mode_with_reference_tyre_equals_reference_above_v_eps():
 
 def test_plant_lateral_force_is_continuous_when_camber_crosses_zero():
     """The reference switches p_vy1 F_z with sign(camber); the plant mirrors it per side."""
-    lib = vehicle.test_library()
+    lib = vehicle.c_model_library()
     values, x = _xc90_state(15.0)
     # settled suspension (zero deflection): camber = roll angle on every wheel
     x[11] = (values["b"] * x[16] + values["a"] * x[21]) / (values["a"] + values["b"])

@@ -11,10 +11,15 @@
 #define VEH_MAX_ZONES 24
 #define VEH_MAX_SEGMENTS 32
 
-/* The MB state block occupies x[0..28] in the MB model's order. */
-#if STATE_x != VMB_X || STATE_omega_lf != VMB_OMEGA_LF || STATE_dy_r != VMB_DY_R
-#error "model.toml state order must follow the MB model's state order"
-#endif
+/* The MB state block occupies x[0..28] in the MB model's order (a compile-time check: the
+ * array size is negative if model.toml's [[state]] order differs). */
+#define VEH_SAME(a, b) ((int)(a) == (int)(b))
+typedef char vehicle_state_order_matches_mb[(VEH_SAME(STATE_x, VMB_X) && VEH_SAME(STATE_steer, VMB_DELTA) &&
+                                             VEH_SAME(STATE_vx, VMB_VX) && VEH_SAME(STATE_vy, VMB_VY) &&
+                                             VEH_SAME(STATE_omega_lf, VMB_OMEGA_LF) && VEH_SAME(STATE_dy_r, VMB_DY_R) &&
+                                             VEH_SAME(STATE_speed_error_integral, VMB_NX))
+                                                ? 1 : -1];
+#undef VEH_SAME
 
 static void mb_params(const ModelVariables *v, vmb_params *p)
 {
