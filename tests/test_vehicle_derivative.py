@@ -228,3 +228,32 @@ def test_plant_lateral_force_is_continuous_when_camber_crosses_zero():
     fz = 4 * 5000.0
     assert abs(fy["plant"][1] - fy["plant"][0]) < 1e-3 * fz
     assert abs(fy["reference"][1] - fy["reference"][0]) > 0.03 * fz  # the jump we avoid
+
+
+def test_friction_factor_is_the_reference_with_scaled_peaks():
+    """mu on a wheel = the reference tyre with p_dx1, p_dy1 and the vertical shifts (p_vx1,
+    p_vy1, p_vy3) scaled by mu: PAC2002's lambda_mu convention, stiffness kept."""
+    lib = vehicle.c_model_library()
+    values = vehicle.xc90_values()
+    rng = np.random.default_rng(21)
+    p = vehicle.commonroad_parameter_object(values)
+    checked = 0
+    for mu in (0.45, 0.8):
+        scaled = dict(values)
+        for name in ("p_dx1", "p_dy1", "p_vx1", "p_vy1", "p_vy3"):
+            scaled[name] = values[name] * mu
+        p_scaled = vehicle.commonroad_parameter_object(scaled)
+        for _ in range(40):
+            x = _random_state(rng, p, vx_range=(6.0, 25.0))
+            _, aux = lib.derivative(values, x, 0.0, np.zeros(4), np.ones(4), mode="reference")
+            if np.any(aux["F_z"] <= 0):
+                continue
+            accel = rng.uniform(-6.0, 2.0)
+            T = p.m * p.R_w * accel
+            share = p.T_se if accel > 0 else p.T_sb
+            torque = [0.5 * share * T] * 2 + [0.5 * (1 - share) * T] * 2
+            f, _ = lib.derivative(values, x, 0.1, torque, np.full(4, mu), mode="plant_reference_tyre", v_eps=3.0)
+            f_ref = np.array(vehicle_dynamics_mb(list(x), [0.1, accel], p_scaled))
+            np.testing.assert_allclose(f, f_ref, rtol=1e-9, atol=1e-9)
+            checked += 1
+    assert checked >= 20
