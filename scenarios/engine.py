@@ -16,6 +16,7 @@ cleanly, and the summary says what failed where and when.
 """
 from __future__ import annotations
 
+import functools
 import json
 import math
 import platform
@@ -27,7 +28,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from scenarios import can_database
+from scenarios import can_database, e2e
 from scenarios.can_adapter import RxAdapter, TxAdapter
 from scenarios.can_bus import BusConfig, BusNode, CanBusError, open_nodes
 from scenarios.can_database import MODE_NORMAL, MODE_SAFE, CanDatabase, MessageSpec
@@ -77,7 +78,9 @@ class EngineError(RuntimeError):
     """The run could not complete (unit failure); the recording and summary were still written."""
 
 
+@functools.lru_cache(maxsize=1)
 def _git_commit() -> str:
+    """The checkout's commit, read once per process (all runs of a process record the same one)."""
     try:
         root = Path(__file__).resolve().parents[1]
         out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
@@ -452,8 +455,6 @@ class Engine:
 
     def _record_bus(self, t: float, sent: list, recorder: Recorder, cycles: CycleStats) -> None:
         """Record the frames just put on the bus (after fault injection: what the bus carried)."""
-        from scenarios import e2e
-
         for msg in sent:
             spec: MessageSpec | None = self.db.by_id.get(msg.arbitration_id)
             cycles.on_frame(t, msg.arbitration_id)
