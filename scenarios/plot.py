@@ -20,9 +20,10 @@ def plot_run(result, profile: PlantProfile, path: Path, title: str = "") -> None
     fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True, constrained_layout=True)
     ax = axes[0]
     for i, name in enumerate(profile.states):
-        ax.plot(t, result.states[:, i], label=name, lw=1.2)
+        ax.plot(t, result.states[:, i], color=f"C{i}", label=name, lw=1.4)
         if np.isfinite(result.references[:, i]).any():
-            ax.plot(t, result.references[:, i], "--", lw=0.8, label=f"{name} ref")
+            ax.plot(t, result.references[:, i], ":", color="k", lw=0.9, alpha=0.7,
+                    label="reference x~*" if i == 0 else None)
     ax.set_ylabel("state")
     ax.legend(loc="upper right", fontsize=7, ncol=2)
     ax = axes[1]
@@ -44,6 +45,8 @@ def plot_run(result, profile: PlantProfile, path: Path, title: str = "") -> None
         color = "tab:red" if evs[0].level >= ERROR else ("tab:orange" if evs[0].level == WARNING else "tab:green")
         ax.scatter([e.t for e in evs], [row] * len(evs), s=12, color=color)
     ax.set_yticks(range(len(kinds)), kinds, fontsize=7)
+    if not kinds:
+        ax.text(0.5, 0.5, "no events", transform=ax.transAxes, ha="center", va="center", color="0.5")
     ax.set_ylim(-0.5, max(len(kinds), 1) - 0.5)
     ax.set_ylabel("events")
     ax.set_xlabel("simulated time (s)")
