@@ -159,6 +159,17 @@ def test_unit_schedule_and_internals() -> None:
     assert unit.internals()["x0_star"] == pytest.approx(list(x + 0.2))
 
 
+def test_unit_keeps_the_mpc_grid_when_steps_are_skipped() -> None:
+    unit = build_pendulum_controller(MODEL, ControllerConfig(feedback="none", smppi=replace(SMPPI, num_samples=50)))
+    unit.reset(0.0, np.zeros(2))
+    ran = []
+    for t in (0.0, 0.01, 0.35, 0.36, 0.39, 0.4, 0.41, 1.0 - 1e-12):
+        unit.step(t, np.zeros(2))
+        ran.append(unit.internals()["mpc_updated"])
+    # 0.35 is late for the 0.1/0.2/0.3 periods: one MPC then, the grid continues at 0.4; 1.0 - 1e-12 is 1.0.
+    assert ran == [1.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0]
+
+
 def test_unit_rejects_bad_input() -> None:
     unit = build_pendulum_controller(MODEL, ControllerConfig(feedback="none", smppi=SMPPIConfig(num_samples=50)))
     with pytest.raises(RuntimeError, match="before reset"):

@@ -30,7 +30,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from toast_controller.jacobians import linearise
+from toast_controller.jacobians import linearise, model_dtype
 from toast_controller.riccati import lqr_gain
 
 log = logging.getLogger(__name__)
@@ -127,9 +127,7 @@ class Feedback:
         """x1* = F(x0*, u0*): one forward pass of the model (no gradient)."""
         from toast_controller.dynamics.neural import NeuralDynamics
 
-        dtype = torch.float64
-        if isinstance(self.dynamics, torch.nn.Module):
-            dtype = next(iter(self.dynamics.parameters())).dtype
+        dtype = model_dtype(self.dynamics)
         x = torch.as_tensor(np.asarray(x0, dtype=np.float64)).to(dtype)
         u = torch.as_tensor(np.asarray(u0, dtype=np.float64)).to(dtype)
         with torch.no_grad():

@@ -31,7 +31,8 @@ class Linearisation:
     B: np.ndarray
 
 
-def _model_dtype(dynamics: object) -> torch.dtype:
+def model_dtype(dynamics: object) -> torch.dtype:
+    """The precision a model computes in (its parameters'; float64 for parameter-free models)."""
     if isinstance(dynamics, torch.nn.Module):
         for p in dynamics.parameters():
             return p.dtype
@@ -58,7 +59,7 @@ def linearise(dynamics: object, x0: np.ndarray | torch.Tensor, u0: np.ndarray | 
     ``dynamics`` is a :class:`NeuralDynamics` (``past`` = its H-1 previous pairs when H > 1) or any
     batched model ``F(x[K, n], u[K, m])`` written in torch ops (e.g. the analytic models).
     """
-    dtype = _model_dtype(dynamics)
+    dtype = model_dtype(dynamics)
     x = torch.as_tensor(np.asarray(x0, dtype=np.float64) if not isinstance(x0, torch.Tensor) else x0).to(dtype).reshape(-1)
     u = torch.as_tensor(np.asarray(u0, dtype=np.float64) if not isinstance(u0, torch.Tensor) else u0).to(dtype).reshape(-1)
     p = None if past is None else torch.as_tensor(np.asarray(past) if not isinstance(past, torch.Tensor) else past).to(dtype)

@@ -150,8 +150,8 @@ class ControllerUnit:
                            dtype=cfg.torch_dtype, generator=self.generator)
         self._plan: FeedbackPlan | None = None
         self._out: FeedbackOutput | None = None
-        self._t_next = math.nan
-        self._steps_in_period = 0
+        self._t0 = math.nan
+        self._mpc_count = 0  # MPC periods since reset: the next is due at t0 + count * dt_mpc (no drift)
         self._mpc_updated = False
         self._cost_stats = {"cost_min": math.nan, "cost_mean": math.nan, "effective_samples": math.nan}
         self._past: np.ndarray | None = None
@@ -179,7 +179,10 @@ class ControllerUnit:
         if hasattr(self.feedback, "reset"):
             self.feedback.reset()  # type: ignore[attr-defined]
         self._plan, self._out = None, None
-        self._t_next = float(t0)
+        if not math.isfinite(t0):
+            raise ValueError(f"ControllerUnit.reset: t0 must be finite, got {t0!r}")
+        self._t0 = float(t0)
+        self._mpc_count = 0
         self._t_last = -math.inf
         self._mpc_updated = False
         self._fallback_count = 0
@@ -194,17 +197,18 @@ class ControllerUnit:
         x = self._check_state(x, "step")
         if not math.isfinite(t):
             raise ValueError(f"ControllerUnit.step: time must be finite, got {t!r}")
-        if math.isnan(self._t_next):
+        if math.isnan(self._t0):
             raise RuntimeError("ControllerUnit.step called before reset(t0, x0)")
         if t < self._t_last:
             raise ValueError(f"ControllerUnit.step: time went backwards ({t} after {self._t_last})")
         self._t_last = t
         tol = 1e-6 * self.config.dt_feedback
         self._mpc_updated = False
-        if t >= self._t_next - tol:
+        dt1 = self.config.dt_mpc
+        if t >= self._t0 + self._mpc_count * dt1 - tol:
             self._run_mpc(t, x)
-            while self._t_next <= t + tol:
-                self._t_next += self.config.dt_mpc
+            while self._t0 + self._mpc_count * dt1 <= t + tol:  # skip periods the caller skipped
+                self._mpc_count += 1
         assert self._plan is not None
         self._out = self.feedback.command(self._plan, t, x)
         self._applied_sum += self._out.u
