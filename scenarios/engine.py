@@ -235,6 +235,8 @@ class Engine:
 
         from plant_models.wind import WindProfile
 
+        ctrl = ControllerAdapter("controller", build_controller(sc, self.kind, controller_seed), profile.states,
+                                 profile.actions)
         wind = WindProfile(sc.wind, wind_seed, sc.duration, h)
         fmu_path = self.fmu_path
         if fmu_path is None:
@@ -248,10 +250,12 @@ class Engine:
                             fmi_version=sc.plant.fmi_version)
         except UnitError as exc:
             raise UsageError(f"{sc.path}: plant: {exc}") from None
-        ctrl = ControllerAdapter("controller", build_controller(sc, self.kind, controller_seed), profile.states,
-                                 profile.actions)
         i_wind = len(profile.actions)
-        links = self._links(plant, ctrl)
+        try:
+            links = self._links(plant, ctrl)
+        except Exception:
+            plant.terminate()  # removes the unpacked FMU
+            raise
         direct = sc.can.coupling == "direct"
         safe = np.array(sc.supervision.safe_action if sc.supervision.safe_action is not None else [0.0] * len(profile.actions))
         sup_cfg = SupervisionConfig(sc.supervision.timeout_cycles, sc.supervision.max_delta_counter)

@@ -111,3 +111,25 @@ def test_invalid_toml_and_unknown_scenario_name(tmp_path):
         scenario_file.load(path)
     with pytest.raises(UsageError, match="no such scenario"):
         scenario_file.load("no_such_scenario_name")
+
+
+def test_a_model_file_that_does_not_fit_the_plant_is_a_usage_error(tmp_path):
+    """A cart-pole scenario pointing at the pendulum model: named file, key and mismatch, exit 2."""
+    model = scenario_file.LIBRARY / "models" / "pendulum_mlp.pt"
+    if not model.is_file():
+        pytest.skip("trained pendulum model not present")
+    path = write(tmp_path, f"""
+        task = "swing_up"
+        duration = 1.0
+        [plant]
+        model = "cartpole"
+        [controller]
+        kind = "toast"
+        model = "{model}"
+    """)
+    proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "run", str(path), "--out", str(tmp_path / "o"), "--quiet"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    line = proc.stderr.strip()
+    assert "\n" not in line and "Traceback" not in line
+    assert f"{path}: controller.model: " in line and "pendulum_mlp.pt" in line
