@@ -385,6 +385,11 @@ def _check_signals(t: _Table, signals: dict[str, str], profile: PlantProfile, db
     for v in profile.actions:
         if f"controller.{v}" not in signals:
             raise t.error(f"controller.{v}", "missing: every controller output needs a signal")
+        if f"plant.{v}" not in signals:
+            raise t.error(f"plant.{v}", "missing: every plant actuator input needs a signal")
+    for v in profile.states:
+        if f"plant.{v}" not in signals:
+            raise t.error(f"plant.{v}", "missing: every plant state output the controller reads needs a signal")
 
 
 def _fault(t: _Table | None, i: int, path: Path, db: CanDatabase, duration: float) -> FaultSpec:
