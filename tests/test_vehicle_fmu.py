@@ -47,7 +47,7 @@ def test_spec_defaults_are_the_documented_xc90_derivation():
 
 # ---- equivalence with the reference, integrated by scipy -------------------------------------
 
-# The reference has no ABS: these comparisons switch ours off (abs_slip = 0).
+# The reference has no ABS: these comparisons switch ours off (slip_control = 0).
 BRAKE_LIMIT = {"step_steer": 9.0, "brake": 9.0, "brake_moderate": 5.0}
 
 
@@ -78,7 +78,8 @@ def _reference_trajectory(kind: str) -> np.ndarray:
         steer_rate = (target - x[2]) / spec["steer_tau"]
         err = speed(t) - x[3]
         a_pi = spec["speed_kp"] * err + spec["speed_ki"] * x[29]
-        t_lim = min(spec["drive_torque_max"], spec["drive_power_max"] * p.R_w / max(abs(x[3]), 1.0))
+        w_drive = p.T_se * 0.5 * (x[23] + x[24]) + (1 - p.T_se) * 0.5 * (x[25] + x[26])
+        t_lim = min(spec["drive_torque_max"], spec["drive_power_max"] / max(w_drive, 1.0 / p.R_w))
         hi, lo = t_lim / (p.m * p.R_w), -BRAKE_LIMIT[kind]
         if a_pi > hi:
             return steer_rate, hi, (0.0 if err > 0 else err)
@@ -104,7 +105,7 @@ def _reference_trajectory(kind: str) -> np.ndarray:
 def _fmu_trajectory(path, kind: str, version: int = 3, **params) -> np.ndarray:
     v0, t_end, steer, speed = _scenario(kind)
     sim = VehicleSimulation(path, version)
-    sim.start({"vx0": v0, "abs_slip": 0.0, "brake_decel_max": BRAKE_LIMIT[kind], **params})
+    sim.start({"vx0": v0, "slip_control": 0.0, "brake_decel_max": BRAKE_LIMIT[kind], **params})
     out = [sim.get(STATE_OUTPUTS)]
     for k in range(int(round(t_end / H))):
         sim.set("steer_cmd", steer(k * H))
@@ -160,9 +161,9 @@ def test_internal_step_above_1ms_is_refused(fmu3, capfd):
 def test_abs_keeps_hard_braking_stable(fmu3):
     """9 m/s2 brake demand from 60 km/h: without ABS the rear wheels lock (slip -> 1); with the
     ABS abstraction every slip stays near the tyre's peak and the car stops straight."""
-    def run(abs_slip):
+    def run(slip_control):
         sim = VehicleSimulation(fmu3, 3)
-        sim.start({"vx0": 60 / 3.6, "abs_slip": abs_slip})
+        sim.start({"vx0": 60 / 3.6, "slip_control": slip_control})
         names = ["slip_ratio_lf", "slip_ratio_lr", "yaw_rate", "vx", "ax"]
         log = []
         for _ in range(int(1.5 / H)):
@@ -176,6 +177,25 @@ def test_abs_keeps_hard_braking_stable(fmu3):
     assert with_abs[:, :2].max() < 0.25
     assert np.abs(with_abs[:, 2]).max() < 1e-3
     assert with_abs[-1, 3] < 60 / 3.6 - 1.5 * 7.0  # still decelerates at > 7 m/s2 on average
+
+
+def test_traction_control_limits_wheel_spin(fmu3):
+    """Full drive demand from 5 m/s on mu = 0.45: without traction control the driven wheels
+    spin far beyond the tyre's peak slip; with it the driving slip stays near the peak."""
+    def run(slip_control):
+        sim = VehicleSimulation(fmu3, 3)
+        sim.start({"vx0": 5.0, "mu_default": 0.45, "slip_control": slip_control})
+        log = []
+        for _ in range(int(2.0 / H)):
+            sim.set("speed_cmd", 25.0)
+            sim.step(H)
+            log.append(sim.get(["slip_ratio_lf", "slip_ratio_lr", "vx"]))
+        sim.close()
+        return np.array(log)
+    free, controlled = run(0.0), run(0.2)
+    assert free[:, :2].min() < -0.5
+    assert controlled[:, :2].min() > -0.2 * 0.45 - 0.02
+    assert controlled[-1, 2] > 5.0 + 2.0 * 0.35 * 9.81 * 0.8  # still accelerates near mu g
 
 
 # ---- friction -----------------------------------------------------------------------------------
@@ -425,3 +445,34 @@ def test_vehicle_harness_clean_under_valgrind(version):
     assert proc.returncode == 0, report
     assert "ERROR SUMMARY: 0 errors" in proc.stderr and "All heap blocks were freed" in proc.stderr, report
     assert "0 failed expectations" in proc.stdout, report
+
+
+def test_random_commands_on_the_track_stay_finite_and_physical(fmu3):
+    """Seeded random steering and speed jumps on the validation friction set for 30 s: every
+    output finite, wheels never backwards, no wheel runaway, the car never leaves its envelope."""
+    track = T.build_race_track()
+    zones = T.preset_zones("validation", track)
+    rng = np.random.default_rng(1)
+    names = ["vx", "vy", "yaw_rate", "roll", "omega_lf", "omega_rf", "omega_lr", "omega_rr", "ay", "ax"]
+    for _ in range(2):
+        sim = VehicleSimulation(fmu3, 3)
+        params = T.fmu_parameters(track, zones)
+        params["vx0"] = float(rng.uniform(0.0, 20.0))
+        sim.start(params)
+        log = []
+        steer = speed = 0.0
+        for k in range(3000):
+            if k % 50 == 0:
+                speed = float(rng.uniform(0.0, 25.0))
+                steer = float(rng.uniform(-0.5, 0.5)) * (0.3 if speed > 10 else 1.0)
+            sim.set("steer_cmd", steer)
+            sim.set("speed_cmd", speed)
+            sim.step(H)
+            log.append(sim.get(names))
+        sim.close()
+        log = np.array(log)
+        assert np.all(np.isfinite(log))
+        assert np.all(log[:, 4:8] >= 0.0)
+        surface = log[:, 4:8] * vehicle.xc90_values()["R_w"]
+        assert np.all(surface <= np.hypot(log[:, 0], log[:, 1])[:, None] * 1.5 + 3.0)  # no runaway spin
+        assert np.abs(log[:, 8]).max() < 1.3 * 9.81 and np.abs(log[:, 3]).max() < 0.35

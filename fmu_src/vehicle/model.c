@@ -93,7 +93,15 @@ static void actuate(const ModelVariables *v, const vmb_params *p, const double x
 
     err = v->speed_cmd - vx;
     a_pi = v->speed_kp * err + v->speed_ki * x[STATE_speed_error_integral];
-    t_lim = v->drive_power_max * p->R_w / (fabs(vx) > 1.0 ? fabs(vx) : 1.0);
+    {
+        /* power limit at the driven wheels' speed (drive-split weighted), as an engine through a
+         * gearbox: bounds the torque on a spinning wheel; equals P R_w / vx when rolling */
+        const double w_f = 0.5 * (x[STATE_omega_lf] + x[STATE_omega_rf]);
+        const double w_r = 0.5 * (x[STATE_omega_lr] + x[STATE_omega_rr]);
+        const double w_drive = p->T_se * w_f + (1.0 - p->T_se) * w_r;
+        const double w_min = 1.0 / p->R_w;
+        t_lim = v->drive_power_max / (w_drive > w_min ? w_drive : w_min);
+    }
     if (t_lim > v->drive_torque_max) t_lim = v->drive_torque_max;
     a_hi = t_lim / (p->m * p->R_w);
     a_lo = -v->brake_decel_max;
@@ -123,7 +131,7 @@ static int evaluate(const ModelVariables *v, const double x[], double dx[], actu
     opt.mode = VMB_MODE_PLANT;
     opt.v_eps = v->v_eps;
     opt.reference_tyre = v->reference_tyre ? 1 : 0;
-    opt.abs_slip = v->abs_slip;
+    opt.slip_control = v->slip_control;
     wheel_friction(v, x, mu);
     actuate(v, &p, x, act);
     dx[STATE_speed_error_integral] = act->dint;
@@ -319,6 +327,9 @@ void model_outputs(const FmuInstance *inst, ModelVariables *v, double t, const d
         v->d_track = 0.0;
     }
     v->accel_cmd = act.accel;
-    v->drive_torque = act.drive;
-    v->brake_torque = act.brake > 0.0 ? -(aux.torque[0] + aux.torque[1] + aux.torque[2] + aux.torque[3]) : 0.0;
+    {
+        const double applied = aux.torque[0] + aux.torque[1] + aux.torque[2] + aux.torque[3];
+        v->drive_torque = act.drive > 0.0 ? applied : 0.0;
+        v->brake_torque = act.brake > 0.0 ? -applied : 0.0;
+    }
 }

@@ -314,14 +314,17 @@ int vmb_derivative(const vmb_params *p, const vmb_options *opt, const double x[V
 
         for (i = 0; i < 4; i++) {
             double torque = wheel_torque[i];
-            if (!ref && opt->abs_slip > 0.0 && torque < 0.0) {
-                const double s_hi = opt->abs_slip * mu[i];
+            if (!ref && opt->slip_control > 0.0 && torque != 0.0) {
+                /* ABS on brake torque (braking slip > 0), traction control on drive torque
+                 * (driving slip < 0): the same release law on the slip in the torque's sense */
+                const double s_hi = opt->slip_control * mu[i];
+                const double s_dir = (torque < 0.0) ? slip[i] : -slip[i];
                 const double den = (fabs(uw[i]) > v_eps) ? fabs(uw[i]) : v_eps;
                 double band = 0.5 * s_hi;
-                const double band_rate = -torque * p->R_w / (VMB_ABS_RATE * p->I_y_w * den);
+                const double band_rate = fabs(torque) * p->R_w / (VMB_SLIP_CONTROL_RATE * p->I_y_w * den);
                 double gain;
                 if (band_rate > band) band = band_rate;
-                gain = (s_hi - slip[i]) / band;
+                gain = (s_hi - s_dir) / band;
                 torque *= (gain < 0.0) ? 0.0 : ((gain > 1.0) ? 1.0 : gain);
             }
             if (aux != NULL) aux->torque[i] = torque;

@@ -64,15 +64,16 @@ typedef struct {
     vmb_mode mode;
     double v_eps;        /* slip-denominator guard [m/s] (plant mode only) */
     int reference_tyre;  /* plant mode: 1 = the reference's tyre formulas (for comparisons) */
-    double abs_slip;     /* plant mode: ABS brake-release slip at mu = 1 (0 = no ABS) */
+    double slip_control; /* plant mode: ABS / traction-control release slip at mu = 1 (0 = off) */
 } vmb_options;
 
-/* ABS abstraction (plant mode, abs_slip > 0): each wheel's brake torque is scaled by
- * clamp((s_hi - slip) / band, 0, 1) with s_hi = abs_slip * mu (the tyre's peak slip scales with
- * mu because its stiffness is kept) and band = max(abs_slip * mu / 2, T_b R_w / (VMB_ABS_RATE
- * I_y_w u)): the band widens at low speed so that the release gain never makes the wheel mode
- * faster than VMB_ABS_RATE (RK4 at 1 ms stays stable). */
-#define VMB_ABS_RATE 1500.0
+/* ABS and traction-control abstraction (plant mode, slip_control > 0): each wheel's brake
+ * torque (drive torque) is scaled by clamp((s_hi - s) / band, 0, 1), s the braking (driving)
+ * slip, s_hi = slip_control * mu (the tyre's peak slip scales with mu because its stiffness is
+ * kept) and band = max(s_hi / 2, |T| R_w / (VMB_SLIP_CONTROL_RATE I_y_w u)): the band widens at
+ * low speed so that the release gain never makes the wheel mode faster than
+ * VMB_SLIP_CONTROL_RATE (RK4 at 1 ms stays stable). */
+#define VMB_SLIP_CONTROL_RATE 1500.0
 
 /* Per-wheel quantities, order LF, RF, LR, RR; filled by vmb_derivative when non-NULL. */
 typedef struct {
@@ -80,7 +81,7 @@ typedef struct {
     double slip[4];                 /* longitudinal slip, braking positive (1 - R w / u) [-] */
     double alpha[4];                /* slip angle [rad] */
     double sum_fx_body, sum_fy_body; /* tyre forces summed in the body frame [N] */
-    double torque[4];               /* wheel torque applied (after the ABS) [N m] */
+    double torque[4];               /* wheel torque applied (after ABS / traction control) [N m] */
 } vmb_aux;
 
 #define VMB_GRAVITY 9.81

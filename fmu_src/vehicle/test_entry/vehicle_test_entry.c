@@ -58,7 +58,7 @@ VMB_EXPORT int vmb_test_derivative(const double *params, int mode, double v_eps,
     opt.mode = (mode == 0) ? VMB_MODE_REFERENCE : VMB_MODE_PLANT;
     opt.v_eps = v_eps;
     opt.reference_tyre = (mode == 2);
-    opt.abs_slip = 0.0;
+    opt.slip_control = 0.0;
     rc = vmb_derivative(&p, &opt, x, steer_rate, wheel_torque, accel, mu, f, &aux);
     if (aux_out != NULL)
         for (i = 0; i < 4; i++) {
