@@ -276,6 +276,7 @@ class Engine:
         error: str | None = None
         k_done = 0
         wall0 = time.perf_counter()
+        cpu0 = time.process_time()
         pbar = None
         try:
             recorder = Recorder(self.out_dir, self.db, chunk_size=sc.recorder.chunk_size,
@@ -416,6 +417,7 @@ class Engine:
             plant.terminate()
             ctrl.terminate()
         wall = time.perf_counter() - wall0
+        self.cpu_time_s = time.process_time() - cpu0
         n = k_done
         result = RunResult({}, self.out_dir, self.events, times[:n], states[:n], actions[:n], refs[:n], winds[:n])
         result.summary = self._summary(result, wall, cycles, names, links, error, modes[:n])
@@ -522,6 +524,7 @@ class Engine:
             "steps": n,
             "sim_time_s": round(sim, 9),
             "wall_time_s": round(wall, 4),
+            "cpu_time_s": round(self.cpu_time_s, 4),  # this process's CPU time over the same span
             "real_time_factor": round(sim / wall, 3) if wall > 0 else math.inf,
             "state_cost_mean": state_cost_mean,
             "derivative_action_mean": derivative_action_mean(result.actions) if n else math.nan,

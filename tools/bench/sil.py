@@ -32,6 +32,7 @@ def _best(label: str, repeats: int, duration: float, **kw) -> dict:
             best = s
     assert best is not None
     return {"label": label, "rtf": best["real_time_factor"], "sim_s": best["sim_time_s"], "wall_s": best["wall_time_s"],
+            "rtf_cpu": round(best["sim_time_s"] / best["cpu_time_s"], 3) if best["cpu_time_s"] > 0 else float("inf"),
             "split": best["step_cost_us"], "success": best["success"], "frames": best["can"]["frames"]}
 
 
@@ -53,17 +54,20 @@ def run(quick: bool = False) -> dict:
     table = []
     for r in rows:
         sp = r["split"]
-        table.append([r["label"], r["sim_s"], r["rtf"], round(sum(sp.values()), 1), sp["fmu"], sp["can"],
+        table.append([r["label"], r["sim_s"], r["rtf"], r["rtf_cpu"], round(sum(sp.values()), 1), sp["fmu"], sp["can"],
                       sp["controller"], sp["recorder"], r["frames"]])
     return {
         "title": "SIL engine: simulated s per wall s, per-step cost split (us per 10 ms step)",
-        "columns": ["run", "sim s", "x real time", "us/step", "FMU", "CAN", "controller", "recorder", "frames"],
+        "columns": ["run", "sim s", "x real time", "x real time (CPU)", "us/step", "FMU", "CAN", "controller", "recorder", "frames"],
         "rows": table,
-        "notes": ["x real time = simulated seconds per wall second (best of the repeats); goals: engine alone >= 200x, "
+        "notes": ["x real time = simulated seconds per wall second (best of the repeats); x real time (CPU) = per "
+                  "second of this process's CPU time (robust to other jobs on the machine); goals: engine alone >= 200x, "
                   "TOAST pendulum >= 20x on two cores",
                   "split from the engine's timers; the remainder of a step (loop, wind, metrics arrays) is not listed",
                   f"math library threads: {threads}"],
         "engine_alone_rtf": rows[0]["rtf"],
+        "engine_alone_rtf_cpu": rows[0]["rtf_cpu"],
+        "toast_pendulum_rtf_cpu": rows[2]["rtf_cpu"],
         "engine_direct_rtf": rows[1]["rtf"],
         "toast_pendulum_rtf": rows[2]["rtf"],
         "toast_pendulum_success": rows[2]["success"],
