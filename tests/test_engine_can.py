@@ -2,9 +2,7 @@
 real python-can virtual bus."""
 from __future__ import annotations
 
-import math
 
-import can
 import crccheck
 import numpy as np
 import pytest
