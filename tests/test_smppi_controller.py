@@ -291,3 +291,17 @@ def test_bad_input_is_rejected_with_a_clear_message():
         ctl.command([float("nan"), 0.0])
     with pytest.raises(RuntimeError, match="needs a command"):
         ctl.predicted_next_state()
+
+    class OneRow:
+        state_dim, action_dim, dt = 2, 1, 0.1
+
+        def __call__(self, x, a):
+            return x[:1] + 1.0  # would silently broadcast into every sample
+
+    with pytest.raises(ValueError, match=r"dynamics returned shape \(1, 2\), expected \(10, 2\)"):
+        SMPPI(OneRow(), cost, None, SMPPIConfig(num_samples=10), generator=gen).command([0.0, 0.0])
+    per_sample = lambda x, a: x[:, 0]  # noqa: E731
+    with pytest.raises(ValueError, match=r"running_cost returned shape \(150, 2\), expected \(150,\)"):
+        SMPPI(dyn, lambda x, a: x, None, SMPPIConfig(num_samples=10), generator=gen).command([0.0, 0.0])
+    with pytest.raises(ValueError, match=r"terminal_cost returned shape \(1\), expected \(10,\)"):
+        SMPPI(dyn, per_sample, lambda x: x[:1, 0], SMPPIConfig(num_samples=10), generator=gen).command([0.0, 0.0])

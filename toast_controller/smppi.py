@@ -27,7 +27,7 @@ tensors handed out (the action, the sequences) are clones usable with autograd.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
@@ -279,14 +279,23 @@ class SMPPI:
             x = self._x0_rows
             x.copy_(self._x0.expand(K, self.state_dim))  # contiguous like every later step's input
             for t in range(T):
-                states[t].copy_(self.dynamics(x, act[t].T))
+                x_next = self.dynamics(x, act[t].T)
+                if x_next.shape != x.shape:
+                    raise ValueError(f"dynamics returned shape {tuple(x_next.shape)}, expected {tuple(x.shape)}")
+                states[t].copy_(x_next)
                 x = states[t]  # the model may reuse its output buffer at the next call
             # 5. costs
             n = self.state_dim
             a_flat = act.transpose(1, 2).reshape(T * K, m)
-            S = self.running_cost(states.view(T * K, n), a_flat).view(T, K).sum(0)
+            q = self.running_cost(states.view(T * K, n), a_flat)
+            if q.shape != (T * K,):
+                raise ValueError(f"running_cost returned shape {tuple(q.shape)}, expected ({T * K},) (one per row)")
+            S = q.view(T, K).sum(0)
             if self.terminal_cost is not None:
-                S = S + self.terminal_cost(states[-1])
+                phi = self.terminal_cost(states[-1])
+                if phi.shape != (K,):
+                    raise ValueError(f"terminal_cost returned shape {tuple(phi.shape)}, expected ({K},)")
+                S = S + phi
             if cfg.perturbation_weight != 0.0:
                 g = (U @ self._sigma_inv).mul_(cfg.perturbation_weight).view(T * m)
                 S = S.addmv_(eps_eff.view(T * m, K).T, g)
