@@ -303,5 +303,5 @@ def test_bad_input_is_rejected_with_a_clear_message():
     per_sample = lambda x, a: x[:, 0]  # noqa: E731
     with pytest.raises(ValueError, match=r"running_cost returned shape \(150, 2\), expected \(150,\)"):
         SMPPI(dyn, lambda x, a: x, None, SMPPIConfig(num_samples=10), generator=gen).command([0.0, 0.0])
-    with pytest.raises(ValueError, match=r"terminal_cost returned shape \(1\), expected \(10,\)"):
+    with pytest.raises(ValueError, match=r"terminal_cost returned shape \(1,\), expected \(10,\)"):
         SMPPI(dyn, per_sample, lambda x: x[:1, 0], SMPPIConfig(num_samples=10), generator=gen).command([0.0, 0.0])
