@@ -179,8 +179,10 @@ class _Link:
 class Engine:
     def __init__(self, scenario: Scenario, *, controller: str | None = None, seed: int | None = None,
                  out_dir: Path | str = "runs/latest", progress: bool = False, db: CanDatabase | None = None,
-                 fmu_path: Path | None = None, overrides: dict | None = None):
+                 fmu_path: Path | None = None, overrides: dict | None = None,
+                 controller_factory: Callable[[Scenario, str, int], Any] | None = None):
         self.scenario = scenario
+        self.controller_factory = controller_factory or build_controller  # e.g. scenarios.controller_fmu
         self.overrides = overrides or {}
         self.kind = controller or scenario.controller.kind
         self.seed = scenario.seed if seed is None else seed
@@ -235,7 +237,7 @@ class Engine:
 
         from plant_models.wind import WindProfile
 
-        ctrl = ControllerAdapter("controller", build_controller(sc, self.kind, controller_seed), profile.states,
+        ctrl = ControllerAdapter("controller", self.controller_factory(sc, self.kind, controller_seed), profile.states,
                                  profile.actions)
         wind = WindProfile(sc.wind, wind_seed, sc.duration, h)
         fmu_path = self.fmu_path
@@ -542,7 +544,8 @@ class Engine:
 
 
 def run_scenario(name_or_path: str | Path, *, controller: str | None = None, seed: int | None = None,
-                 out_dir: Path | str = "runs/latest", progress: bool = False, overrides: dict | None = None) -> RunResult:
+                 out_dir: Path | str = "runs/latest", progress: bool = False, overrides: dict | None = None,
+                 controller_factory: Callable[[Scenario, str, int], Any] | None = None) -> RunResult:
     """Load a scenario (library name or path), optionally override top-level keys, and run it."""
     from scenarios import scenario_file
 
@@ -558,7 +561,7 @@ def run_scenario(name_or_path: str | Path, *, controller: str | None = None, see
     if controller is not None and controller not in scenario_file.CONTROLLERS:
         raise UsageError(f"--controller: unknown controller {controller!r} (known: {', '.join(scenario_file.CONTROLLERS)})")
     return Engine(scenario, controller=controller, seed=seed, out_dir=out_dir, progress=progress,
-                  overrides=overrides).run()
+                  overrides=overrides, controller_factory=controller_factory).run()
 
 
 def _merge(base: dict, over: dict) -> dict:

@@ -54,6 +54,7 @@ class NodeOptions:
     controller: str | None = None  # controller kind (default: the scenario's)
     seed: int | None = None
     light: Path | None = None  # controller only: playback file (toast_controller.export.playback)
+    fmu: Path | None = None  # plant only: this FMU instead of plant_models.ensure_fmu's (no build)
     rx_wait_s: float = 0.006  # a step waits for its input frames until period start + this
 
 
@@ -105,6 +106,8 @@ class Node:
             raise UsageError(f"--rx-wait: must be between 0 and 1 s, got {options.rx_wait_s}")
         if options.duration is not None and (not math.isfinite(options.duration) or options.duration < 0):
             raise UsageError(f"--duration: must be >= 0 s, got {options.duration}")
+        if options.fmu is not None and options.role != "plant":
+            raise UsageError("--fmu: only the plant node runs an FMU")
         if options.light is not None and options.role != "controller":
             raise UsageError("--light: only the controller node has a light mode")
         self.o = options
@@ -136,7 +139,9 @@ class Node:
         from scenarios.units import FmuUnit, UnitError
 
         profile = self.sc.profile
-        path = plant_models.ensure_fmu(profile.fmu_model, self.sc.plant.fmi_version)
+        path = self.o.fmu or plant_models.ensure_fmu(profile.fmu_model, self.sc.plant.fmi_version)
+        if not Path(path).is_file():
+            raise UsageError(f"--fmu: {path}: no such FMU file")
         start = {f"{k}0": v for k, v in self.sc.initial.items()}
         try:
             return FmuUnit("plant", path, inputs=profile.actions + ("wind_speed",), outputs=profile.states,

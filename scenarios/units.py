@@ -206,7 +206,9 @@ class ControllerAdapter:
         return self.controller.internals()
 
     def terminate(self) -> None:
-        pass
+        close = getattr(self.controller, "close", None)  # e.g. a controller FMU frees its instance
+        if close is not None:
+            close()
 
 
 class ConstantController:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -61,12 +62,18 @@ def _scenario(out: Path, model: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def session(tmp_path_factory):
+def session():
     import plant_models
     from scenarios.node import record_light
 
-    out = tmp_path_factory.mktemp("vcan_session")
-    plant_models.ensure_fmu("Pendulum")  # built here: the VM sees the repository read-only
+    # build/ rather than pytest's tmp folders: a long session must not be cleaned away by another
+    # pytest run's tmp rotation, and it is kept for inspection after a failure
+    out = REPO / "build" / "vcan_session"
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir(parents=True)
+    # built here and copied: the VM sees the repository read-only, and a rebuild on the host
+    # during the session must not swap the plant's FMU
+    shutil.copy2(plant_models.ensure_fmu("Pendulum"), out / "Pendulum.fmu")
     model = REPO / "scenarios" / "library" / "models" / "pendulum_mlp.pt"
     _scenario(out, model)
     record_light(out / "scenario.toml", out / "playback.json", gain=list(GAIN))

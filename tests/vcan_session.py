@@ -1,7 +1,7 @@
 """One CAN-level session on a kernel vcan0, run by tests/test_vcan_nodes.py (on the host when it has
 vcan, else inside the virtme-ng VM through tools/vcan_vm.py). Not a test module itself.
 
-  python3 tests/vcan_session.py OUT      # OUT holds scenario.toml and playback.json
+  python3 tests/vcan_session.py OUT      # OUT holds scenario.toml, playback.json, Pendulum.fmu
 
 Starts `candump -L vcan0`, the controller node (light mode) and the plant node as separate
 processes, lets them run together for RUN_S seconds once both are up, stops the plant node
@@ -47,7 +47,7 @@ def main(out: Path) -> int:
     candump = subprocess.Popen(["candump", "-L", "vcan0"], stdout=open(out / "candump.log", "w"),
                                stderr=subprocess.PIPE)
     controller, c_log = _node("controller", out, ["--light", str(out / "playback.json")])
-    plant, p_log = _node("plant", out, [])
+    plant, p_log = _node("plant", out, ["--fmu", str(out / "Pendulum.fmu")])
     codes: dict[str, int | None] = {}
     try:
         _wait_running([c_log, p_log], [controller, plant])

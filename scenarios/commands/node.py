@@ -37,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help="seconds to run (default: the scenario's duration; 0: until SIGINT/SIGTERM)")
         p.add_argument("--rx-wait", type=float, default=0.006, dest="rx_wait",
                        help="a step waits for its input frames until period start + this many seconds (default: %(default)s)")
+        if role == "plant":
+            p.add_argument("--fmu", type=Path, default=None,
+                           help="plant FMU file (default: build/fmus/<Model>.fmu, built when missing or stale)")
         if role == "controller":
             p.add_argument("--controller", default=None, help="controller kind (default: the scenario's)")
             p.add_argument("--light", type=Path, default=None,
@@ -65,6 +68,7 @@ def main(args: argparse.Namespace) -> int:
     options = NodeOptions(role=args.role, scenario=args.scenario, interface=args.interface, channel=args.channel,
                           out_dir=args.out, duration=args.duration, seed=args.seed,
                           controller=getattr(args, "controller", None), light=getattr(args, "light", None),
+                          fmu=getattr(args, "fmu", None),
                           rx_wait_s=args.rx_wait)
     summary = run_node(options)
     return 1 if summary["error"] else 0

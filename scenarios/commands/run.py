@@ -25,6 +25,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--channel", help="override the scenario's CAN channel (e.g. vcan0)")
     p.add_argument("--realtime", action="store_true",
                    help="pace the loop to wall-clock time (for kernel buses with nodes in other processes)")
+    p.add_argument("--controller-fmu", type=Path, dest="controller_fmu",
+                   help="drive this controller FMU (toast fmus export-controller) through fmpy instead of the "
+                        "in-process controller")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list the library scenarios and exit")
 
@@ -58,9 +61,14 @@ def main(args: argparse.Namespace) -> int:
         can["realtime"] = True
     if can:
         overrides["can"] = can
+    factory = None
+    if args.controller_fmu is not None:
+        from scenarios.controller_fmu import controller_fmu_factory
+
+        factory = controller_fmu_factory(args.controller_fmu)
     try:
         result = run_scenario(args.scenario, controller=args.controller, seed=args.seed, out_dir=out,
-                              progress=not args.quiet, overrides=overrides or None)
+                              progress=not args.quiet, overrides=overrides or None, controller_factory=factory)
     except EngineError as exc:
         print(f"toast run: run failed: {exc} (recording and summary in {out})")
         return 1

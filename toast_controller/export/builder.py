@@ -28,21 +28,21 @@ class ExportError(ValueError):
 
 
 def default_config(plant: str) -> Any:
-    """The controller configuration an exported FMU starts with (every field is a parameter or fixed)."""
-    from toast_controller.smppi import SMPPIConfig
-    from toast_controller.unit import ControllerConfig
+    """The controller configuration an exported FMU starts with: the unit's defaults with the
+    paper's Q, R for the plant (toast_controller.unit.PAPER_WEIGHTS) and, for the cart-pole, the
+    cart-pole SMPPI settings -- what ``build_<plant>_controller`` uses in process."""
+    import dataclasses as dc
 
-    if plant == "pendulum":
-        return ControllerConfig()
-    if plant == "cartpole":  # Q = the task's state cost weights, as for the pendulum
-        return ControllerConfig(Q=(50.0, 10.0, 10.0, 1.0), R=(0.01,), angle_states=(2,),
-                                smppi=SMPPIConfig.for_cartpole())
-    if plant == "vehicle":
-        return ControllerConfig(Q=(1.0,) * 6, R=(1.0, 1.0), angle_states=(5,),
-                                smppi=SMPPIConfig(action_min=(-0.5, 0.0), action_max=(0.5, 30.0),
-                                                  control_min=(-1.0, -5.0), control_max=(1.0, 5.0),
-                                                  noise_sigma=(0.05, 1.0), smoothness_weight=(0.03, 0.03)))
-    raise ExportError(f"unknown plant {plant!r}")
+    from toast_controller.smppi import SMPPIConfig
+    from toast_controller.unit import PAPER_WEIGHTS, ControllerConfig
+
+    if plant not in PAPER_WEIGHTS:
+        raise ExportError(f"unknown plant {plant!r}")
+    Q, R = PAPER_WEIGHTS[plant]
+    config = dc.replace(ControllerConfig(), Q=Q, R=R)
+    if plant == "cartpole":
+        config = dc.replace(config, smppi=SMPPIConfig.for_cartpole())
+    return config
 
 
 def _outputs(iface) -> list[tuple[str, str]]:
@@ -104,14 +104,20 @@ def build_controller_fmu(model: str | Path, plant: str, out: str | Path, config:
         iface = plant_interface(plant)
     except ValueError as exc:
         raise ExportError(str(exc)) from exc
-    from toast_controller import costs
+    from toast_controller import unit
 
-    if not hasattr(costs, iface.cost):
-        raise ExportError(f"plant {plant!r}: toast_controller.costs has no {iface.cost} yet, so no controller "
-                          "can be built for it")
+    if not hasattr(unit, f"build_{plant}_controller"):
+        raise ExportError(f"plant {plant!r}: toast_controller.unit has no build_{plant}_controller yet, so no "
+                          "controller can be built for it")
     if out.suffix != ".fmu":
         raise ExportError(f"--out {out}: the FMU file name must end in .fmu")
     config = config if config is not None else default_config(plant)
+    if config.Q is None or config.R is None:
+        from toast_controller.unit import PAPER_WEIGHTS
+
+        Q, R = PAPER_WEIGHTS[plant]
+        config = dataclasses.replace(config, Q=Q if config.Q is None else config.Q,
+                                     R=R if config.R is None else config.R)
     _check_model(model, plant, config)
     spec = fmu_spec(plant, model.name, config, target)
     with tempfile.TemporaryDirectory(prefix="toast_fmu_") as tmp:

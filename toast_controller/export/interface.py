@@ -168,8 +168,9 @@ def config_kwargs_from_parameters(iface: PlantInterface, values: dict[str, Any],
 
 def fixed_fields(config: Any) -> dict[str, Any]:
     """ControllerConfig fields baked into the FMU (not parameters): periods and angle indices."""
+    angles = None if config.angle_states is None else [int(i) for i in config.angle_states]
     return {"dt_mpc": float(config.dt_mpc), "dt_feedback": float(config.dt_feedback),
-            "angle_states": list(config.angle_states), "device": "cpu"}
+            "angle_states": angles, "device": "cpu"}
 
 
 def config_from_json(text: str, base: Any) -> Any:

@@ -12,28 +12,26 @@ from toast_controller.export.interface import config_kwargs_from_parameters, pla
 
 
 def build_unit(spec: dict[str, Any], parameters: dict[str, Any], model_path: Path):
-    """The ControllerUnit the FMU runs: its ControllerConfig from ``parameters`` (the FMU's), the
-    model file from the FMU's resources, the plant's running cost with the ``target`` parameter."""
+    """The ControllerUnit the FMU runs: its ControllerConfig from ``parameters`` (the FMU's), built
+    by the same ``toast_controller.unit.build_<plant>_controller`` the in-process engine uses, on
+    the model file in the FMU's resources, with the ``target`` parameter's running cost."""
     import torch
 
-    from toast_controller import costs
-    from toast_controller.model_file import ModelExpectation, load_model
+    from toast_controller import unit
     from toast_controller.smppi import SMPPIConfig
-    from toast_controller.unit import ControllerConfig, ControllerUnit
 
     iface = plant_interface(spec["plant"])
     fixed = dict(spec["fixed"])
-    fixed["angle_states"] = tuple(fixed["angle_states"])
+    if fixed.get("angle_states") is not None:
+        fixed["angle_states"] = tuple(fixed["angle_states"])
     ctrl, smppi = config_kwargs_from_parameters(iface, parameters, fixed)
     threads = int(parameters.get("torch_threads", 0))
     if threads < 0:
         raise ValueError(f"parameter torch_threads = {threads}, expected >= 0")
     if threads:
         torch.set_num_threads(threads)
-    config = ControllerConfig(smppi=SMPPIConfig(**smppi), **ctrl)
-    model = load_model(model_path, ModelExpectation(state_names=iface.model_states, action_names=iface.model_actions,
-                                                    dt=config.dt_mpc), dtype=config.torch_dtype)
-    cost_cls = getattr(costs, iface.cost, None)
-    if cost_cls is None:
-        raise ValueError(f"toast_controller.costs has no {iface.cost} for the {iface.plant}")
-    return ControllerUnit(config, model, cost_cls(parameters["target"]))
+    config = unit.ControllerConfig(smppi=SMPPIConfig(**smppi), **ctrl)
+    builder = getattr(unit, f"build_{iface.plant}_controller", None)
+    if builder is None:
+        raise ValueError(f"toast_controller.unit has no build_{iface.plant}_controller")
+    return builder(model_path, config, target=parameters["target"])
