@@ -209,6 +209,8 @@ class SMPPI:
             # products), predicted states [T, K, n] as the dynamics returns them.
             self._eps = torch.empty(T, m, K, **opts)
             self._actions = torch.empty(T, m, K, **opts)
+            self._actions_tkm = torch.empty(T, K, m, **opts)
+            self._diff = torch.empty(max(T - 1, 0), m, K, **opts)
             self._states = torch.empty(T, K, self.state_dim, **opts)
             self._x0 = torch.zeros(self.state_dim, **opts)
             self._x0_rows = torch.zeros(K, self.state_dim, **opts)
@@ -286,7 +288,7 @@ class SMPPI:
                 x = states[t]  # the model may reuse its output buffer at the next call
             # 5. costs
             n = self.state_dim
-            a_flat = act.transpose(1, 2).reshape(T * K, m)
+            a_flat = self._actions_tkm.copy_(act.transpose(1, 2)).view(T * K, m)  # the cost's layout
             q = self.running_cost(states.view(T * K, n), a_flat)
             if q.shape != (T * K,):
                 raise ValueError(f"running_cost returned shape {tuple(q.shape)}, expected ({T * K},) (one per row)")
@@ -300,7 +302,7 @@ class SMPPI:
                 g = (U @ self._sigma_inv).mul_(cfg.perturbation_weight).view(T * m)
                 S = S.addmv_(eps_eff.view(T * m, K).T, g)
             if T > 1:
-                d = torch.sub(act[1:], act[:-1]).square_()
+                d = torch.sub(act[1:], act[:-1], out=self._diff).square_()
                 S = S.addmv_(d.view((T - 1) * m, K).T, self._w_smooth_rep)
             big = torch.finfo(self.dtype).max / 4  # a blown-up rollout gets zero weight, never NaN
             S = S.nan_to_num_(nan=big, posinf=big, neginf=big)

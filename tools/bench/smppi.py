@@ -148,9 +148,23 @@ class FusedVehicleHistoryNet:
         return out
 
 
+class HoldDynamics:
+    """x_{t+1} = x_t: a model that costs nothing, so a row with it times the controller alone."""
+
+    action_dim, dt = 2, 0.1
+
+    def __init__(self, state_dim: int) -> None:
+        self.state_dim = state_dim
+
+    def __call__(self, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        return x
+
+
 def vehicle_cost(x: torch.Tensor, a: torch.Tensor | None = None) -> torch.Tensor:
     """Speed tracking at 11 m/s with small lateral motion (a representative running cost)."""
-    return (x[:, 0] - 11.0).square() + 10.0 * x[:, 1].square() + x[:, 2].square()
+    c = (x[:, 0] - 11.0).square_()
+    c.addcmul_(x[:, 1], x[:, 1], value=10.0)
+    return c.addcmul_(x[:, 2], x[:, 2])
 
 
 def _check_same_function(fast, plain) -> None:
@@ -289,6 +303,9 @@ def run(quick: bool) -> dict:
     rows.append(_compare("vehicle network H=4, 4x64", 10000, 35, dyn_f, dyn_p, vehicle_cost, veh_cfg, x_veh,
                          max(4, reps // 4), vmacs))
     rows[-1]["matmul_peak_gmacs"] = _matmul_peak(vw, 10000, 35, max(3, reps // 8))
+    hold = HoldDynamics(dyn_f.state_dim)
+    rows.append(_compare("K=10000, T=35, zero-cost model (controller only)", 10000, 35, hold, hold,
+                         vehicle_cost, veh_cfg, x_veh, max(4, reps // 4)))
 
     columns = ["case", "K", "T", "ours_ms", "pytorch_mppi_ms", "speedup_vs_pytorch_mppi",
                "pytorch_mppi_same_callable_ms", "speedup_same_callable", "ours_gmacs", "matmul_peak_gmacs"]
