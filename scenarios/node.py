@@ -225,8 +225,7 @@ class Node:
                             self.overruns += 1
                             self.skipped += skip
                             if o.role == "plant":  # the physics still runs through the skipped periods
-                                for j in range(skip):
-                                    unit.do_step((k + j) * h, h)
+                                unit.do_step(k * h, skip * h)  # one call: a late node must not get later
                             k += skip
                             t = k * h
                     tw = perf()

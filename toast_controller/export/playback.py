@@ -126,30 +126,37 @@ class PlaybackController:
 
     def __init__(self, playback: Playback):
         self.pb = playback
+        # plain Python lists: on an emulated CPU each small numpy call costs more than this loop
+        self._u_ff = playback.u_ff.tolist()
+        self._x_ref = playback.x_ref.tolist()
+        self._K = playback.K.tolist()
+        self._lo, self._hi = playback.action_min.tolist(), playback.action_max.tolist()
+        self._angles = set(playback.angle_states)
+        self._n = len(playback.states)
         self._k = 0
-        self._e = np.zeros(len(playback.states))
-        self._fb = np.zeros(len(playback.actions))
-        self._u = np.zeros(len(playback.actions))
+        self._e = [0.0] * self._n
+        self._fb = [0.0] * len(playback.actions)
+        self._u = [0.0] * len(playback.actions)
 
     def reset(self, t0: float, x0: np.ndarray) -> None:
         self._k = 0
 
     def step(self, t: float, x: np.ndarray) -> np.ndarray:
         pb = self.pb
-        x = np.asarray(x, dtype=float).reshape(-1)
-        if x.size != len(pb.states) or not np.all(np.isfinite(x)):
-            raise ValueError(f"PlaybackController.step: state must be {len(pb.states)} finite numbers, got {x.tolist()}")
-        k = min(max(int(round((t - pb.t0) / pb.dt)), 0), len(pb.u_ff) - 1)
-        e = x - pb.x_ref[k]
-        for i in pb.angle_states:
+        xs = [float(v) for v in np.asarray(x).reshape(-1)]
+        if len(xs) != self._n or not all(math.isfinite(v) for v in xs):
+            raise ValueError(f"PlaybackController.step: state must be {self._n} finite numbers, got {xs}")
+        k = min(max(int(round((t - pb.t0) / pb.dt)), 0), len(self._u_ff) - 1)
+        ref = self._x_ref[k]
+        e = [xi - ri for xi, ri in zip(xs, ref)]
+        for i in self._angles:
             e[i] = math.pi - (math.pi - e[i]) % (2 * math.pi)
-        fb = -pb.K @ e
-        self._k, self._e, self._fb = k, e, fb
-        self._u = np.clip(pb.u_ff[k] + fb, pb.action_min, pb.action_max)
-        return self._u.copy()
+        fb = [-sum(kij * ej for kij, ej in zip(row, e)) for row in self._K]
+        u = [min(max(ff + f, lo), hi) for ff, f, lo, hi in zip(self._u_ff[k], fb, self._lo, self._hi)]
+        self._k, self._e, self._fb, self._u = k, e, fb, u
+        return np.array(u)
 
     def internals(self) -> dict[str, float | list[float]]:
-        pb = self.pb
-        return {"playback_index": float(self._k), "u0_star": pb.u_ff[self._k].tolist(),
-                "reference": pb.x_ref[self._k].tolist(), "error": self._e.tolist(),
-                "feedback_term": self._fb.tolist(), "K": pb.K.reshape(-1).tolist(), "u": self._u.tolist()}
+        return {"playback_index": float(self._k), "u0_star": list(self._u_ff[self._k]),
+                "reference": list(self._x_ref[self._k]), "error": list(self._e),
+                "feedback_term": list(self._fb), "K": [v for row in self._K for v in row], "u": list(self._u)}

@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 
 from pythonfmu3 import Fmi3Causality, Fmi3Initial, Fmi3Slave, Fmi3Status, Fmi3Variability
-from pythonfmu3 import Boolean, Float64, Int32, String
+from pythonfmu3 import Boolean, DefaultExperiment, Float64, Int32, String
 from pythonfmu3.fmi3slave import Fmi3StepResult
 
 CONFIG_FILE = "toast_controller_fmu.json"
@@ -39,6 +39,8 @@ class ToastController(Fmi3Slave):
         self.author = "toast-sil"
         self.description = (f"TOAST controller for the {spec['plant']} (model {spec['model_file']}, "
                             f"dt_feedback {spec['fixed']['dt_feedback']} s, dt_mpc {spec['fixed']['dt_mpc']} s)")
+        # fmpy's simulate_fmu and other tools take their step from here: the feedback period
+        self.default_experiment = DefaultExperiment(start_time=0.0, step_size=spec["fixed"]["dt_feedback"])
         self.time = 0.0
         self._x = {name: 0.0 for name in spec["inputs"]}
         self._out = {name: 0.0 for name in spec["output_names"]}
