@@ -305,3 +305,22 @@ def test_bad_input_is_rejected_with_a_clear_message():
         SMPPI(dyn, lambda x, a: x, None, SMPPIConfig(num_samples=10), generator=gen).command([0.0, 0.0])
     with pytest.raises(ValueError, match=r"terminal_cost returned shape \(1,\), expected \(10,\)"):
         SMPPI(dyn, per_sample, lambda x: x[:1, 0], SMPPIConfig(num_samples=10), generator=gen).command([0.0, 0.0])
+
+
+@pytest.mark.slow
+def test_compiled_rollout_matches_eager_and_repeats_bit_for_bit():
+    """compile_rollout traces the horizon loop with torch.compile (a C++ build: slow)."""
+    cfg = SMPPIConfig(num_samples=64, horizon=5)
+    x0 = torch.tensor([2.0, 0.5])
+
+    def commands(compile_rollout):
+        ctl = SMPPI(PendulumDynamics(), PendulumCost(), None, cfg, generator=torch.Generator().manual_seed(3),
+                    compile_rollout=compile_rollout)
+        return torch.stack([ctl.command(x0) for _ in range(3)]), ctl.rollout_states
+
+    eager_a, eager_x = commands(False)
+    comp_a, comp_x = commands(True)
+    torch.testing.assert_close(comp_x, eager_x, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(comp_a, eager_a, rtol=1e-4, atol=1e-4)
+    again_a, _ = commands(True)
+    assert torch.equal(again_a, comp_a)

@@ -154,7 +154,8 @@ class SMPPI:
     ``running_cost(x_next[N, n], a[N, m]) -> [N]`` (time-invariant; N = T*K in one call) and the
     optional ``terminal_cost(x_T[K, n]) -> [K]`` must be batched torch functions. All random draws
     come from ``generator`` (a seeded ``torch.Generator`` on ``device``), so the same seed gives
-    bit-identical commands on the same machine.
+    bit-identical commands on the same machine. ``compile_rollout=True`` runs the horizon loop
+    through ``torch.compile`` (see ``docs/benchmarks.md`` "SMPPI" for when that pays).
     """
 
     def __init__(
@@ -167,6 +168,7 @@ class SMPPI:
         dtype: torch.dtype = torch.float32,
         *,
         generator: torch.Generator,
+        compile_rollout: bool = False,
     ) -> None:
         self.config = cfg = config if config is not None else SMPPIConfig()
         self.device = torch.device(device)
@@ -219,6 +221,10 @@ class SMPPI:
             self._costs = torch.zeros(K, **opts)
             self._weights = torch.full((K,), 1.0 / K, **opts)
         self._n_guided = K - cfg.num_pure_noise
+        # Opt-in: the whole horizon loop (T model calls) traced into one graph by torch.compile.
+        # Results differ from eager by rounding only and repeat bit for bit; compiling takes
+        # seconds to minutes at the first command, so it is off by default.
+        self._compiled_rollout = torch.compile(self._rollout, dynamic=False) if compile_rollout else None
         self._shift_pending = False
         self._commands = 0
 
@@ -280,12 +286,12 @@ class SMPPI:
             # 4. rollout, one batched dynamics call per step (actions as [K, m] views)
             x = self._x0_rows
             x.copy_(self._x0.expand(K, self.state_dim))  # contiguous like every later step's input
-            for t in range(T):
-                x_next = self.dynamics(x, act[t].T)
-                if x_next.shape != x.shape:
-                    raise ValueError(f"dynamics returned shape {tuple(x_next.shape)}, expected {tuple(x.shape)}")
-                states[t].copy_(x_next)
-                x = states[t]  # the model may reuse its output buffer at the next call
+            if self._compiled_rollout is not None:
+                states.copy_(self._compiled_rollout(x, act))
+            else:
+                for t in range(T):
+                    states[t].copy_(self._step(x, act[t].T))
+                    x = states[t]  # the model may reuse its output buffer at the next call
             # 5. costs
             n = self.state_dim
             a_flat = self._actions_tkm.copy_(act.transpose(1, 2)).view(T * K, m)  # the cost's layout
@@ -316,6 +322,20 @@ class SMPPI:
         self._shift_pending = True
         self._commands += 1
         return A[0].clone()
+
+    def _step(self, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        x_next = self.dynamics(x, a)
+        if x_next.shape != x.shape:
+            raise ValueError(f"dynamics returned shape {tuple(x_next.shape)}, expected {tuple(x.shape)}")
+        return x_next
+
+    def _rollout(self, x: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """The horizon loop as one pure function (what ``compile_rollout`` hands to torch.compile)."""
+        xs = []
+        for t in range(act.shape[0]):
+            x = self._step(x, act[t].T).clone()  # clone: the model may reuse its output buffer
+            xs.append(x)
+        return torch.stack(xs)
 
     # ---- what the controller unit logs or reuses --------------------------------------------
     @property

@@ -11,8 +11,9 @@ history window kept in place). ``speedup_vs_pytorch_mppi`` = pytorch_mppi's ms w
 module / our ms with ours; the "same callable" column gives pytorch_mppi the fused model too, which
 isolates the controller's own overhead. GMAC/s counts the network's multiply-accumulates per
 command; the matmul peak runs the same addmm shapes without the rest (the practical ceiling).
-The full run (not ``--quick``) adds the analytic pendulum with the model step compiled by
-``torch.compile`` on both sides (ours: ``CompiledDynamics``; pytorch_mppi: its ``compile()``).
+The full run (not ``--quick``) adds the analytic pendulum with ``torch.compile`` on both sides
+(ours: ``SMPPI(..., compile_rollout=True)``, the whole horizon loop; pytorch_mppi: its
+``compile()``, the per-step dynamics and cost).
 ``TOAST_BENCH_THREADS=N`` sets torch's thread count (default: torch's, i.e. all cores).
 """
 from __future__ import annotations
@@ -202,28 +203,15 @@ def _time_commands(command, x0, n: int) -> list[float]:
     return out
 
 
-class CompiledDynamics:
-    """A model's step through ``torch.compile`` (inductor: the pointwise RK4 ops fuse into one
-    C++ loop). Same attributes; compiled kernels are deterministic run to run."""
-
-    def __init__(self, dynamics) -> None:
-        self.state_dim, self.action_dim, self.dt = dynamics.state_dim, dynamics.action_dim, dynamics.dt
-        self._step = torch.compile(dynamics.__call__, dynamic=False)
-
-    def __call__(self, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        return self._step(x, a)
-
-
 def _compare(name, K, T, dyn_ours, dyn_plain, cost, cfg, x0, reps, macs_per_step=None, compiled=False):
     from pytorch_mppi import SMPPI as TheirSMPPI  # benchmark-only dependency
 
-    if compiled:  # both sides compile dynamics (ours: the model step; theirs: their .compile())
+    if compiled:  # both sides use torch.compile: ours on the horizon loop, theirs its compile()
         import torch._dynamo as dynamo
 
         # both sides trace the same model code with different strides: room for all variants
         dynamo.config.cache_size_limit = max(dynamo.config.cache_size_limit, 64)
-        dyn_ours = CompiledDynamics(dyn_ours)  # dyn_plain stays eager: their compile() wraps it
-    ours = SMPPI(dyn_ours, cost, None, cfg, generator=torch.Generator().manual_seed(0))
+    ours = SMPPI(dyn_ours, cost, None, cfg, generator=torch.Generator().manual_seed(0), compile_rollout=compiled)
 
     def theirs_for(dyn):
         ctl = TheirSMPPI(
@@ -279,7 +267,7 @@ def run(quick: bool) -> dict:
                          PendulumCost(), pend_cfg, x_pend, reps))
 
     if not quick:  # compiling takes about a minute per controller on 2 cores
-        rows.append(_compare("pendulum analytic, torch.compile", 1000, 15, analytic, analytic,
+        rows.append(_compare("pendulum analytic, torch.compile both", 1000, 15, analytic, analytic,
                              PendulumCost(), pend_cfg, x_pend, reps, compiled=True))
 
     pw = _weights([4, 32, 32, 2], seed=1)
