@@ -250,6 +250,17 @@ def test_blown_up_rollouts_get_zero_weight():
     assert torch.isfinite(a).all() and torch.isfinite(ctl.sample_weights).all()
     assert float(ctl.sample_weights.sum()) == pytest.approx(1.0)
 
+    class AlwaysNaN(SometimesNaN):
+        def __call__(self, x, a):
+            return x * torch.nan
+
+    for temperature in (1e-3, 1.0):  # a tiny lambda must not overflow into NaN weights either
+        ctl = SMPPI(AlwaysNaN(), cost, None, SMPPIConfig(num_samples=50, horizon=3, temperature=temperature),
+                    generator=torch.Generator().manual_seed(0))
+        a = ctl.command(torch.tensor([0.5]))
+        assert torch.isfinite(a).all()
+        torch.testing.assert_close(ctl.sample_weights, torch.full((50,), 1 / 50))
+
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device on this machine")
 def test_cuda_command_runs_on_device():

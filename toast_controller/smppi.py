@@ -47,7 +47,7 @@ class SMPPIConfig:
     Why these values (tuned on the analytic pendulum, 16 seeds, tests/test_smppi_controller.py):
     a 1.5 s horizon on the unstable upright pendulum amplifies early action noise about 300-fold,
     so the official example's Sigma = 1, lambda = 10 (made for a 50 ms step, 0.75 s horizon)
-    gives a noisy command: it swings up but wobbles 0.1-0.3 rad. A small control noise
+    gives a noisy command: it swings up but wobbles 0.17-0.37 rad. A small control noise
     (Sigma = 0.01, std 0.1 N m per command) keeps the rollouts near-linear and the weighted
     update precise (|theta| < 0.06 rad held); the lifted control U still accumulates across
     commands, so the swing-up (about 4.2 s from hanging) keeps its pumping. lambda = 0.3 with
@@ -314,7 +314,9 @@ class SMPPI:
             S = S.nan_to_num_(nan=big, posinf=big, neginf=big)
             self._costs.copy_(S)
             # 6.-7. weights and update
-            torch.softmax(S.mul_(-1.0 / cfg.temperature), dim=0, out=self._weights)
+            # beta = min S first: the best sample gets exp(0), so even all-blown-up rollouts give
+            # finite weights (uniform), never NaN; -inf from a huge (S - beta) / lambda weighs 0
+            torch.softmax(S.sub_(S.min()).mul_(-1.0 / cfg.temperature), dim=0, out=self._weights)
             U.add_((eps_eff.view(T * m, K) @ self._weights).view(T, m))
             A.add_(U, alpha=dt_a)
             for j, (lo, hi) in enumerate(zip(cfg.action_min, cfg.action_max)):
