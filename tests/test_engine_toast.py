@@ -91,3 +91,18 @@ def test_can_quantisation_does_not_degrade_toast(runs, tmp_path):
     assert direct.success == can.success
     assert abs(direct.summary["state_cost_mean"] - can.summary["state_cost_mean"]) <= 0.01 * direct.summary["state_cost_mean"]
     assert np.abs(direct.states[:, 0] - can.states[:, 0]).max() < 0.01
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (LIBRARY / "models" / "cartpole_mlp.pt").is_file(), reason="trained cart-pole model not present")
+@pytest.mark.parametrize("scenario", ["cartpole_swingup_random_wind", "cartpole_swingup_sine_wind"])
+def test_toast_swings_up_the_cartpole_and_beats_no_feedback(scenario, tmp_path):
+    from scenarios.engine import run_scenario
+    from scenarios.math_threads import limit_math_threads
+
+    limit_math_threads()
+    toast = run_scenario(scenario, controller="toast", out_dir=tmp_path / "toast")
+    none = run_scenario(scenario, controller="none", out_dir=tmp_path / "none")
+    assert toast.success, toast.summary["pass"]
+    assert none.summary["state_cost_mean"] > toast.summary["state_cost_mean"]
+    assert_e2e_continuity(CanRecording.load(toast.mcap))
