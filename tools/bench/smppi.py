@@ -295,12 +295,13 @@ def run(quick: bool) -> dict:
     rows.append(_compare("K=10000, T=35, zero-cost model (controller only)", 10000, 35, hold, hold,
                          vehicle_cost, veh_cfg, x_veh, max(4, reps // 4)))
 
-    columns = ["case", "K", "T", "ours_ms", "pytorch_mppi_ms", "speedup_vs_pytorch_mppi",
-               "pytorch_mppi_same_callable_ms", "speedup_same_callable", "ours_gmacs", "matmul_peak_gmacs"]
-    table = [[r.get(c, "-") for c in columns] for r in rows]
     for r in rows:
         if "ours_gmacs" in r:
             r["fraction_of_matmul_peak"] = r["ours_gmacs"] / r["matmul_peak_gmacs"]
+    columns = ["case", "K", "T", "ours_ms", "pytorch_mppi_ms", "speedup_vs_pytorch_mppi",
+               "pytorch_mppi_same_callable_ms", "speedup_same_callable", "ours_gmacs", "matmul_peak_gmacs",
+               "fraction_of_matmul_peak"]
+    table = [[r.get(c, "-") for c in columns] for r in rows]
     return {
         "title": f"SMPPI ms per command, float32 CPU, torch {torch.__version__}, {threads} threads",
         "columns": columns,
