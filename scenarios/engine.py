@@ -124,10 +124,14 @@ def build_controller(scenario: Scenario, kind: str, seed: int) -> Any:
     builder: Callable | None = getattr(toast_unit, f"build_{profile.name}_controller", None)
     if builder is None:
         raise UsageError(f"{scenario.path}: plant.model: the controller package has no {profile.name} controller yet")
+    from toast_controller.model_file import ModelFileError
+
     try:
         return builder(section.model, config, target=target)
-    except (ValueError, OSError) as exc:
+    except (ModelFileError, OSError) as exc:
         raise UsageError(f"{scenario.path}: controller.model: {exc}") from None
+    except (ValueError, TypeError) as exc:  # a parameter the controller rejects
+        raise UsageError(f"{scenario.path}: controller.parameters: {exc}") from None
 
 
 def _controller_config(scenario: Scenario, kind: str, seed: int) -> Any:

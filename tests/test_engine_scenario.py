@@ -133,3 +133,30 @@ def test_a_model_file_that_does_not_fit_the_plant_is_a_usage_error(tmp_path):
     line = proc.stderr.strip()
     assert "\n" not in line and "Traceback" not in line
     assert f"{path}: controller.model: " in line and "pendulum_mlp.pt" in line
+
+
+@pytest.mark.parametrize("params, key", [
+    ("foo = 1.0", "controller.parameters.foo"),
+    ("[controller.parameters.smppi]\nsamples = 10", "controller.parameters.smppi.samples"),
+    ('Q = "big"', "controller.parameters"),
+])
+def test_bad_controller_parameters_are_named(tmp_path, params, key):
+    model = scenario_file.LIBRARY / "models" / "pendulum_mlp.pt"
+    if not model.is_file():
+        pytest.skip("trained pendulum model not present")
+    text = textwrap.dedent(f"""
+        task = "swing_up"
+        duration = 1.0
+        [plant]
+        model = "pendulum"
+        [controller]
+        kind = "toast"
+        model = "{model}"
+        [controller.parameters]
+    """) + params + "\n"
+    path = write(tmp_path, text)
+    proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "run", str(path), "--out", str(tmp_path / "o"), "--quiet"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    line = proc.stderr.strip()
+    assert "\n" not in line and f"{path}: {key}" in line, line
