@@ -102,6 +102,8 @@ def check(path: Path) -> CheckReport:
                 report.problems.append(f"index holds {n_indexed} messages, data section {sum(counts.values())}")
         except Exception as exc:
             report.problems.append(f"indexed read failed: {type(exc).__name__}: {exc}")
+    if report.has_summary:
+        report.problems += _attachment_crc_problems(path)
     run = report.metadata.get("run", {})
     if "steps" in run and not report.problems:
         steps = int(run["steps"])
@@ -109,6 +111,27 @@ def check(path: Path) -> CheckReport:
             if report.counts.get(topic, 0) != steps:
                 report.problems.append(f"{topic}: {report.counts.get(topic, 0)} messages for {steps} steps")
     return report
+
+
+def _attachment_crc_problems(path: Path) -> list[str]:
+    """The mcap reader skips attachment CRCs; check them from the raw records via the index
+    (CRC-32 over the record body after opcode and length, stored in its last 4 bytes)."""
+    import struct
+    import zlib
+
+    problems = []
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+            for idx in (summary.attachment_indexes if summary else []):
+                f.seek(idx.offset)
+                raw = f.read(idx.length)
+                stored = struct.unpack("<I", raw[-4:])[0]
+                if stored != 0 and stored != zlib.crc32(raw[9:-4]):
+                    problems.append(f"attachment {idx.name}: CRC mismatch")
+    except Exception as exc:
+        problems.append(f"attachments unreadable: {type(exc).__name__}: {exc}")
+    return problems
 
 
 def recover(src: Path, dst: Path, chunk_size: int = 131072) -> CheckReport:
