@@ -183,27 +183,37 @@ def test_counters_and_crc_are_clean(session):
 
 
 def test_plant_stop_makes_controller_time_out_and_command_the_safe_action(session):
+    """After the plant stops, the controller holds for the hold time (timeout_cycles x
+    GenMsgCycleTime = 100 ms, the DBC's timeout) and then commands the safe action, from its
+    first step after the hold expired.
+
+    From the kernel timestamps: the hold timer starts when the controller took the last sensor
+    frame in, which is after the kernel stamped it and no later than the controller's next command
+    frame (it receives, then sends, in one step). So no safe frame before last_state + 100 ms, and
+    no hold frame after first_command_after + 100 ms + one cycle (the time from the decision to
+    the send within a step). Where the controller kept up, the whole reaction also fits the DBC
+    bound 100 ms + 3 cycles (one cycle each: receive, next step, its lateness)."""
     db = can_database.load()
     m = session["marks"]
     cmd = db.by_id[CMD_ID]
+    hold = 10 * db.by_id[STATE_ID].cycle_s
+    cycle = cmd.cycle_s
     last_state = max(t for t, _ in session["frames"][STATE_ID] if t < m["plant_exited"])
     after = [(t, cmd.message.decode(p, decode_choices=False)) for t, p in session["frames"][CMD_ID]
              if t > last_state]
     safe = [(t, d) for t, d in after if d["Mode"] == MODE_SAFE]
     assert safe, "no safe-mode command after the plant stopped"
     t_safe = safe[0][0]
-    timeout = 10 * db.by_id[STATE_ID].cycle_s  # timeout_cycles x GenMsgCycleTime = the hold time
-    cycle = cmd.cycle_s
-    # The hold timer starts when the controller took the last frame in (up to one of its periods
-    # after the kernel stamped it), expires 100 ms later, and the controller acts at its next step
-    # (up to one period, and that step up to one period late before it would be skipped): no
-    # earlier than the hold time less one cycle, no later than it plus three of the controller's
-    # own periods (the DBC cycle where it keeps up; its measured effective period where it cannot).
-    period = max(cycle, _effective_period(session["controller"]))
-    assert timeout - cycle <= t_safe - last_state <= timeout + 3 * period, (t_safe - last_state, period)
+    assert t_safe >= last_state + hold - 0.001, f"safe {1e3 * (t_safe - last_state):.1f} ms after the last frame"
+    late_hold = [t - last_state for t, d in after if d["Mode"] != MODE_SAFE and t > after[0][0] + hold + cycle]
+    assert not late_hold, f"still holding {late_hold} s after the last sensor frame"
     assert all(d["u"] == 0.0 for _, d in safe), "the safe action is zero torque"
     assert all(d["Mode"] == MODE_SAFE for t, d in after if t >= t_safe), "left safe mode without sensor frames"
-    assert session["controller"]["events"].get("safe_action", 0) >= 1
+    ctrl = session["controller"]
+    assert ctrl["events"].get("timeout", 0) >= 1 and ctrl["events"].get("safe_action", 0) >= 1
+    print(f"safe action {1e3 * (t_safe - last_state):.1f} ms after the last sensor frame")
+    if ctrl["overruns"] < 0.25 * ctrl["cycles"]:
+        assert t_safe - last_state <= hold + 3 * cycle, t_safe - last_state
 
 
 def test_nodes_stop_cleanly_on_sigterm_with_recordings_closed(session):
