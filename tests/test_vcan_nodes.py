@@ -189,9 +189,9 @@ def test_plant_stop_makes_controller_time_out_and_command_the_safe_action(sessio
 
     From the kernel timestamps: the hold timer starts when the controller took the last sensor
     frame in, which is after the kernel stamped it and no later than the controller's next command
-    frame (it receives, then sends, in one step). So no safe frame before last_state + 100 ms, and
-    no hold frame after first_command_after + 100 ms + one cycle (the time from the decision to
-    the send within a step). Where the controller kept up, the whole reaction also fits the DBC
+    frame but one (it receives, then sends, in one step; a frame arriving between the two is taken
+    in by the next step). So no safe frame before last_state + 100 ms, and no hold frame after the
+    second command frame after it + 100 ms + one cycle (the time from the decision to the send). Where the controller kept up, the whole reaction also fits the DBC
     bound 100 ms + 3 cycles (one cycle each: receive, next step, its lateness)."""
     db = can_database.load()
     m = session["marks"]
@@ -205,7 +205,9 @@ def test_plant_stop_makes_controller_time_out_and_command_the_safe_action(sessio
     assert safe, "no safe-mode command after the plant stopped"
     t_safe = safe[0][0]
     assert t_safe >= last_state + hold - 0.001, f"safe {1e3 * (t_safe - last_state):.1f} ms after the last frame"
-    late_hold = [t - last_state for t, d in after if d["Mode"] != MODE_SAFE and t > after[0][0] + hold + cycle]
+    # the frame may arrive between a step's receive and its send: then the next step takes it in
+    taken_in_by = after[min(1, len(after) - 1)][0]
+    late_hold = [t - last_state for t, d in after if d["Mode"] != MODE_SAFE and t > taken_in_by + hold + cycle]
     assert not late_hold, f"still holding {late_hold} s after the last sensor frame"
     assert all(d["u"] == 0.0 for _, d in safe), "the safe action is zero torque"
     assert all(d["Mode"] == MODE_SAFE for t, d in after if t >= t_safe), "left safe mode without sensor frames"
