@@ -50,13 +50,16 @@ def controller_fmu(pendulum_model, tmp_path_factory) -> Path:
 class Slave:
     """The FMU through fmpy's FMI 3 API, with variables by name."""
 
-    def __init__(self, fmu: Path, name: str = "controller"):
+    def __init__(self, fmu: Path, name: str = "controller", log=None):
         self.md = read_model_description(str(fmu))
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.dir = extract(str(fmu))
         self.fmu = FMU3Slave(guid=self.md.guid, unzipDirectory=self.dir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
-        self.fmu.instantiate()
+        if log is None:
+            self.fmu.instantiate()
+        else:
+            self.fmu.instantiate(loggingOn=True, logMessage=log)
 
     def vr(self, name: str) -> int:
         return self.vars[name].valueReference
@@ -152,13 +155,64 @@ def test_fmu_parameters_reach_the_controller(controller_fmu, pendulum_model):
     assert np.max(np.abs(u_other - u_fmu)) > 1e-6
 
 
-def test_bad_parameter_fails_initialisation_naming_it(controller_fmu):
-    slave = Slave(controller_fmu)
+def test_bad_parameter_is_an_fmi_error_naming_it(controller_fmu):
+    """A bad parameter is logged at initialisation naming it, and the first doStep returns
+    fmi3Error -- reported by status, never by an exception through pythonfmu3 (see below)."""
+    messages = []
+    slave = Slave(controller_fmu, log=lambda env, status, category, message: messages.append(message.decode()))
     slave.set(feedback="bogus")
     slave.fmu.enterInitializationMode(startTime=0.0, stopTime=1.0)
+    slave.fmu.exitInitializationMode()
+    assert any("parameter feedback = 'bogus'" in m for m in messages), messages
     with pytest.raises(FMICallException):
-        slave.fmu.exitInitializationMode()
+        slave.fmu.doStep(0.0, H)
     slave.fmu.freeInstance()
+
+
+def test_failed_instances_do_not_corrupt_the_host(controller_fmu):
+    """pythonfmu3 0.3.4 frees the slave's class, instance and log queue twice when an exception
+    escapes a slave callback (once in its exception handler, once in fmi3FreeInstance); the host
+    then crashes later, in the garbage collector or at exit. Our slave reports failures by status
+    instead. Guard, in a fresh interpreter: failing instances (bad parameter, NaN input) freed and
+    garbage-collected, new instances, a full simulation, validation, a clean exit."""
+    script = textwrap.dedent(f"""
+        import gc, math
+        import fmpy
+        from fmpy import extract, read_model_description
+        from fmpy.fmi3 import FMU3Slave
+        from fmpy.validation import validate_fmu
+        path = {str(controller_fmu)!r}
+        md = read_model_description(path)
+        vr = {{v.name: v.valueReference for v in md.modelVariables}}
+        d = extract(path)
+        failures = 0
+        for rep in range(4):
+            s = FMU3Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier,
+                          instanceName=f"c{{rep}}")
+            s.instantiate()
+            if rep % 2 == 0:
+                s.setString([vr["feedback"]], ["bogus"])
+            s.setInt32([vr["smppi_num_samples"]], [32])
+            s.enterInitializationMode(startTime=0.0)
+            s.exitInitializationMode()
+            s.setFloat64([vr["theta"]], [math.nan if rep % 2 else 0.0])
+            try:
+                s.doStep(0.0, 0.01)
+            except Exception:
+                failures += 1
+            s.terminate()
+            s.freeInstance()
+            gc.collect()
+        print("failures", failures)
+        r = fmpy.simulate_fmu(path, stop_time=0.2, start_values={{"smppi_num_samples": 32}}, output=["u"])
+        gc.collect()
+        print("steps", len(r), "problems", validate_fmu(path))
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out
+    assert "failures 4" in out and "problems []" in out, out
+    assert "Fatal py exception" not in out, out
 
 
 def test_export_rejects_a_model_of_another_plant(tmp_path):

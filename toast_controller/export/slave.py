@@ -8,10 +8,10 @@ torch.
 
 Timing: ``doStep(t, h)`` reads the inputs (the measured state at ``t``) and sets the outputs to the
 controller's action for ``[t, t + h)`` (sample-and-hold, no computation delay): the same as
-``ControllerUnit.step(t, x)`` in process. The unit is built at ``exitInitializationMode`` (so bad
-parameters fail there, naming the parameter) and reset at the first ``doStep`` with that step's
-time and inputs. ``terminate`` drops every torch object the FMU holds, so nothing of it outlives
-the instance in the host (see docs/integration.md, "pythonfmu3 findings").
+``ControllerUnit.step(t, x)`` in process. The unit is built at ``exitInitializationMode`` (a bad
+parameter is logged there as an error naming it, and the first ``doStep`` returns fmi3Error) and
+reset at the first ``doStep`` with that step's time and inputs. ``terminate`` drops every torch object the FMU holds. No callback lets an exception
+escape into pythonfmu3 (see exit_initialization_mode; docs/integration.md, "pythonfmu3 findings").
 """
 from __future__ import annotations
 
@@ -46,6 +46,7 @@ class ToastController(Fmi3Slave):
         self._out = {name: 0.0 for name in spec["output_names"]}
         self._par = dict(spec["parameters"])
         self._unit = None
+        self._error = None
         self._needs_reset = True
 
         self.register_variable(Float64("time", causality=Fmi3Causality.independent,
@@ -77,16 +78,32 @@ class ToastController(Fmi3Slave):
         return set_value
 
     # -- FMI ---------------------------------------------------------------------------------------
+    # No callback may let an exception escape into pythonfmu3's C++ layer: its handler (0.3.4,
+    # PySlaveInstance::handle_py_exception) drops the references to the slave class, instance and
+    # log queue, and fmi3FreeInstance drops them again -- a double free that crashes the host
+    # later ("corrupted double-linked list", or a segfault in the garbage collector). Failures are
+    # logged and reported as an FMI error status instead (docs/integration.md).
     def exit_initialization_mode(self):
+        self._error = None
         try:
             self._unit = self._build_unit()
-        except Exception as exc:  # pythonfmu3 logs it and fails fmi3ExitInitializationMode
-            raise RuntimeError(f"controller FMU: cannot build the controller: {exc}") from exc
+        except Exception as exc:
+            self._unit = None
+            self._error = f"controller FMU: cannot build the controller: {exc}"
+            self.log(self._error, status=Fmi3Status.error)
         self._needs_reset = True
 
     def do_step(self, current_time, step_size):
+        try:
+            return self._do_step(current_time, step_size)
+        except Exception as exc:  # never into the C++ layer (see exit_initialization_mode)
+            self.log(f"controller FMU: doStep at t = {current_time} failed: {exc}", status=Fmi3Status.error)
+            return Fmi3StepResult(status=Fmi3Status.error)
+
+    def _do_step(self, current_time, step_size):
         if self._unit is None:
-            self.log("controller FMU: doStep before initialisation", status=Fmi3Status.error)
+            self.log(getattr(self, "_error", None) or "controller FMU: doStep before initialisation",
+                     status=Fmi3Status.error)
             return Fmi3StepResult(status=Fmi3Status.error)
         import numpy as np
 
@@ -108,7 +125,10 @@ class ToastController(Fmi3Slave):
         return True
 
     def terminate(self):
-        self._release()
+        try:
+            self._release()
+        except Exception as exc:  # never into the C++ layer
+            self.log(f"controller FMU: terminate: {exc}", status=Fmi3Status.warning)
         return Fmi3Status.ok
 
     def __del__(self):
