@@ -224,6 +224,8 @@ class Node:
                             skip = int(late / h)
                             self.overruns += 1
                             self.skipped += skip
+                            if steps is not None and k + skip >= steps:
+                                break  # the run's time is up
                             if o.role == "plant":  # the physics still runs through the skipped periods
                                 unit.do_step(k * h, skip * h)  # one call: a late node must not get later
                             k += skip
@@ -257,7 +259,7 @@ class Node:
                         rec.internals(perf() - wall0, {"command": command.tolist(), "mode": int(mode),
                                                        "t_sim": t, **internals})
                     self.busy_s += perf() - tw
-                    if k % FLUSH_EVERY == 0:
+                    if self.cycles % FLUSH_EVERY == 0:
                         rec.flush()  # a crash loses at most the last second of recording
                     k += 1
                     self.steps = k

@@ -60,12 +60,12 @@ def test_node_stops_cleanly_on_signal(tmp_path, role, sig):
     assert proc.wait(timeout=60) == 0, (tmp_path / "log.txt").read_text()
     summary = json.loads((out / "summary.json").read_text())
     assert summary["stopped_by"] == sig.name and summary["error"] is None
-    assert summary["steps"] >= 20
+    assert summary["cycles"] >= 5 and summary["steps"] >= summary["cycles"]  # steps count skipped periods too
     with open(out / "run.mcap", "rb") as f:
         reader = make_reader(f, validate_crcs=True)
         assert reader.get_summary() is not None
         n_frames = sum(1 for _ in reader.iter_messages(topics=["/can/frames"]))
-    assert n_frames == summary["frames_sent"] == summary["steps"] * (1 if role == "controller" else 1)
+    assert n_frames == summary["frames_sent"] == summary["cycles"]  # one frame per executed step, alone on the bus
     assert len((out / "can.log").read_text().splitlines()) == n_frames
     if role == "controller":  # alone on the bus: no sensor frames, so timeout and safe action
         assert summary["events"].get("timeout") == 1 and summary["events"].get("safe_action") == 1
