@@ -15,6 +15,7 @@ within 10 %), and every stall as long as a timeout must have been reported as on
 from __future__ import annotations
 
 import json
+import math
 import re
 import shutil
 import subprocess
@@ -191,8 +192,10 @@ def test_plant_stop_makes_controller_time_out_and_command_the_safe_action(sessio
     frame in, which is after the kernel stamped it and no later than the controller's next command
     frame but one (it receives, then sends, in one step; a frame arriving between the two is taken
     in by the next step). So no safe frame before last_state + 100 ms, and no hold frame after the
-    second command frame after it + 100 ms + one cycle (the time from the decision to the send). Where the controller kept up, the whole reaction also fits the DBC
-    bound 100 ms + 3 cycles (one cycle each: receive, next step, its lateness)."""
+    second command frame after it + 100 ms + one cycle (the time from the decision to the send).
+    Where the controller kept its cycle meanwhile (no interval of its frames above 1.5 cycles), the
+    whole reaction also fits the DBC bound 100 ms + 3 cycles (one cycle each: receive, next step,
+    its lateness)."""
     db = can_database.load()
     m = session["marks"]
     cmd = db.by_id[CMD_ID]
@@ -213,8 +216,12 @@ def test_plant_stop_makes_controller_time_out_and_command_the_safe_action(sessio
     assert all(d["Mode"] == MODE_SAFE for t, d in after if t >= t_safe), "left safe mode without sensor frames"
     ctrl = session["controller"]
     assert ctrl["events"].get("timeout", 0) >= 1 and ctrl["events"].get("safe_action", 0) >= 1
-    print(f"safe action {1e3 * (t_safe - last_state):.1f} ms after the last sensor frame")
-    if ctrl["overruns"] < 0.25 * ctrl["cycles"]:
+    # did the controller keep its cycle while this happened? (its own frames, kernel timestamps)
+    around = np.array([t for t, _ in session["frames"][CMD_ID] if last_state - hold <= t <= t_safe])
+    worst = float(np.diff(around).max()) if len(around) > 1 else math.inf
+    print(f"safe action {1e3 * (t_safe - last_state):.1f} ms after the last sensor frame "
+          f"(controller's longest interval meanwhile {1e3 * worst:.1f} ms)")
+    if worst <= 1.5 * cycle:
         assert t_safe - last_state <= hold + 3 * cycle, t_safe - last_state
 
 
