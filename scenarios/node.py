@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from scenarios import can_database, e2e
-from scenarios.can_bus import BusConfig, BusNode
+from scenarios.can_bus import BusConfig, BusNode, CanBusError
 from scenarios.can_database import MODE_NORMAL, MODE_SAFE, CanDatabase
 from scenarios.errors import UsageError
 from scenarios.events import Event
@@ -186,6 +186,12 @@ class Node:
         hold = sc.supervision.hold_s
         if hold is None:
             hold = sup_cfg.timeout_cycles * max((s.cycle_s for s in specs), default=h)
+        try:  # the bus first: a missing vcan0 is a usage error, before any file is written
+            bus = BusNode(BusConfig(o.interface, o.channel, rx_wait_s=o.rx_wait_s), o.channel, o.role)
+        except CanBusError as exc:
+            unit.terminate()
+            raise UsageError(f"--interface {o.interface} --channel {o.channel}: {exc} "
+                             "(no kernel CAN here? see tools/vcan_vm.py)") from None
         out = Path(o.out_dir)
         self.recorder = rec = Recorder(out, self.db, metadata={"node": {
             "role": o.role, "scenario": sc.name, "interface": o.interface, "channel": o.channel,
@@ -197,7 +203,6 @@ class Node:
             rec.event(ev)
             print(f"[{o.role} t={ev.t:.3f}] {ev.text()}", flush=True)
 
-        bus = BusNode(BusConfig(o.interface, o.channel, rx_wait_s=o.rx_wait_s), o.channel, o.role)
         link.node = bus
         link.supervisor = sup = Supervisor(o.role, specs, sup_cfg, emit)
         link.fallback = fallback = Fallback(o.role, hold, safe, emit)

@@ -69,3 +69,13 @@ def test_node_stops_cleanly_on_signal(tmp_path, role, sig):
     assert len((out / "can.log").read_text().splitlines()) == n_frames
     if role == "controller":  # alone on the bus: no sensor frames, so timeout and safe action
         assert summary["events"].get("timeout") == 1 and summary["events"].get("safe_action") == 1
+
+
+@pytest.mark.skipif(Path("/sys/class/net/vcan0").exists(), reason="this host has vcan0")
+def test_node_without_kernel_can_is_a_usage_error(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "scenarios.cli", "node", "plant", "--scenario", str(_scenario(tmp_path)),
+                          "--interface", "socketcan", "--channel", "vcan0", "--out", str(tmp_path / "out")],
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2, out.stderr
+    assert "socketcan:vcan0" in out.stderr and "tools/vcan_vm.py" in out.stderr
+    assert not (tmp_path / "out").exists()  # nothing half-written
