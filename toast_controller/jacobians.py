@@ -1,8 +1,11 @@
 """Linearisation of the dynamics at the MPC's operating point (paper Eq. 2, Algorithm 1 line 4).
 
-``A = dF/dx`` and ``B = dF/du`` at ``(x0*, u0*)`` come from ``torch.func.jacrev`` in one reverse
-pass per output row; the same call returns ``x1* = F(x0*, u0*)`` as an auxiliary output, so the
-reference for the interpolation costs no second forward pass (as the paper suggests).
+``A = dF/dx`` and ``B = dF/du`` at ``(x0*, u0*)`` come from one forward pass and the reverse
+passes for all output rows at once (``torch.autograd.grad`` with the identity as batched output
+gradients, which is what ``torch.func.jacrev`` does, bit for bit, without the first-call import of
+``torch._dynamo`` that jacrev triggers: about 2 s inside the first MPC period). The forward value is
+``x1* = F(x0*, u0*)``, so the reference for the interpolation costs no second forward pass (as the
+paper suggests).
 
 History models (H > 1): the Jacobian is taken with respect to the *current* state and action only;
 the past pairs are held fixed at their recorded values. By causality the deviations of past states
@@ -17,7 +20,6 @@ from typing import Callable
 
 import numpy as np
 import torch
-from torch.func import jacrev
 
 from toast_controller.dynamics.neural import NeuralDynamics
 
@@ -66,11 +68,12 @@ def linearise(dynamics: object, x0: np.ndarray | torch.Tensor, u0: np.ndarray | 
     if not (torch.all(torch.isfinite(x)) and torch.all(torch.isfinite(u))):
         raise ValueError(f"linearisation point must be finite, got x0={x.tolist()}, u0={u.tolist()}")
     f = _one_step_function(dynamics, p)
-
-    def with_aux(xx: torch.Tensor, uu: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        y = f(xx, uu)
-        return y, y
-
-    (A, B), x1 = jacrev(with_aux, argnums=(0, 1), has_aux=True)(x, u)
+    x = x.detach().requires_grad_(True)
+    u = u.detach().requires_grad_(True)
+    with torch.enable_grad():
+        x1 = f(x, u)
+    rows = torch.eye(x1.shape[0], dtype=x1.dtype, device=x1.device)  # one output gradient per row of A, B
+    A, B = torch.autograd.grad(x1, (x, u), grad_outputs=rows, is_grads_batched=True, allow_unused=True,
+                               materialize_grads=True)
     to_np = lambda t: t.detach().to("cpu", torch.float64).numpy().copy()  # noqa: E731
     return Linearisation(x1=to_np(x1), A=to_np(A), B=to_np(B))
