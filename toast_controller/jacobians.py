@@ -20,6 +20,10 @@ from typing import Callable
 
 import numpy as np
 import torch
+# The batched backward below (vmap over the output gradients) imports this module (and sympy) on its
+# first call: about 0.3-0.5 s. Importing it with the controller keeps that stall out of the first
+# MPC period of a run (a real-time run would miss its deadlines there).
+import torch.fx.experimental.symbolic_shapes  # noqa: F401
 
 from toast_controller.dynamics.neural import NeuralDynamics
 
