@@ -104,8 +104,12 @@ def test_both_nodes_exchange_frames_on_vcan0(session):
     plant, ctrl = session["plant"], session["controller"]
     assert plant["interface"] == "socketcan" and plant["channel"] == "vcan0"
     assert len(_window(session, STATE_ID)) > 20 and len(_window(session, CMD_ID)) > 20
-    assert plant["frames_sent"] > 50 and ctrl["frames_received"] >= 0.9 * plant["frames_sent"]
-    assert plant["frames_received"] > 50
+    assert plant["frames_sent"] > 50 and plant["frames_received"] > 50
+    # every sensor frame on the bus once the controller was up (its first command frame; the plant
+    # may start first) reached the controller, and every command frame while the plant ran the plant
+    first_cmd = min(t for t, _ in session["frames"][CMD_ID])
+    sensor_after = sum(1 for t, _ in session["frames"][STATE_ID] if t >= first_cmd)
+    assert sensor_after - 1 <= ctrl["frames_received"] <= plant["frames_sent"], (sensor_after, ctrl["frames_received"])
     assert plant["error"] is None and ctrl["error"] is None
 
 
