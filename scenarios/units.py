@@ -75,6 +75,9 @@ class FmuUnit:
             if not math.isfinite(value):
                 raise UnitError(name, f"parameter {n!r}", None, f"must be finite, got {value}")
         self.inputs, self.outputs = tuple(inputs), tuple(outputs)
+        # what a failing get/set call reports, built once rather than every step
+        self._set_what = "set inputs " + ", ".join(self.inputs)
+        self._get_what = "get outputs " + ", ".join(self.outputs)
         self.u = np.zeros(len(inputs))
         self.y = np.zeros(len(outputs))
         for i, n in enumerate(inputs):
@@ -130,7 +133,7 @@ class FmuUnit:
         self._read(t0)
 
     def _read(self, t: float) -> None:
-        self._call("get outputs " + ", ".join(self.outputs), t, self._get_raw)
+        self._call(self._get_what, t, self._get_raw)
         self.y[:] = self._out_buf
 
     def do_step(self, t: float, h: float) -> None:
@@ -140,7 +143,7 @@ class FmuUnit:
             bad = [f"{n} = {u[i]}" for i, n in enumerate(self.inputs) if not math.isfinite(u[i])]
             raise UnitError(self.name, f"input {', '.join(bad)}", t, "not a finite number; the FMU was not stepped")
         self._in_buf[:] = values
-        self._call("set inputs " + ", ".join(self.inputs), t, self._set_raw)
+        self._call(self._set_what, t, self._set_raw)
         try:
             result = self._fmu.doStep(t, h)
         except Exception as exc:
