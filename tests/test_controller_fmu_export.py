@@ -246,3 +246,33 @@ def test_plain_fmpy_simulate_then_validate_exits_cleanly(controller_fmu):
     assert "corrupted" not in out and "double free" not in out, out
     assert "problems before []" in out and "problems after []" in out, out
     assert "mpc updates 3" in out or "mpc updates 4" in out, out
+
+
+def test_cartpole_fmu_validates_and_matches_in_process(tmp_path):
+    """The same export for the cart-pole (inputs x, x_dot, theta, theta_dot; output force)."""
+    from toast_controller.unit import build_cartpole_controller
+
+    torch.manual_seed(5)
+    model = save_model(tmp_path / "cartpole.pt", NeuralDynamics(cartpole_spec()), {"seed": 5})
+    fmu = build_controller_fmu(model, "cartpole", tmp_path / "Cartpole.fmu")
+    assert validate_fmu(str(fmu)) == []
+    slave = Slave(fmu)
+    slave.set(smppi_num_samples=200)
+    slave.fmu.enterInitializationMode(startTime=0.0)
+    slave.fmu.exitInitializationMode()
+    from toast_controller.smppi import SMPPIConfig
+
+    unit = build_cartpole_controller(model, ControllerConfig(smppi=SMPPIConfig.for_cartpole(num_samples=200)))
+    x = np.array([0.1, 0.0, np.pi - 0.2, 0.0])
+    forces = []
+    for k in range(25):
+        t = k * H
+        slave.set(x=x[0], x_dot=x[1], theta=x[2], theta_dot=x[3])
+        slave.fmu.doStep(t, H)
+        if k == 0:
+            unit.reset(t, x)
+        forces.append(slave.get("force")[0])
+        assert forces[-1] == pytest.approx(float(unit.step(t, x)[0]), abs=1e-9)
+        x = x + H * np.array([x[1], 0.1, x[3], -0.5])  # any smooth state path: the controller is compared
+    slave.close()
+    assert np.ptp(forces) > 1e-3
