@@ -34,7 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
             if exc.name != f"scenarios.commands.{module_name}":
                 raise
             continue  # sub-command not implemented in this checkout
-        p = sub.add_parser(name, help=help_text, description=(module.__doc__ or help_text).strip())
+        p = sub.add_parser(name, help=help_text, description=(module.__doc__ or help_text).strip(),
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
         module.add_arguments(p)
         p.set_defaults(_main=module.main)
     return parser
