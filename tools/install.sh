@@ -4,31 +4,27 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-APT_PACKAGES=(cmake gcc make valgrind can-utils)
-missing=()
-for p in "${APT_PACKAGES[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done
-if [ ${#missing[@]} -gt 0 ]; then
-  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-  echo "install.sh: apt-get install ${missing[*]}"
+# apt_install WHY PACKAGE...: installs the packages that are not installed yet (no recommends).
+apt_install() {
+  local why=$1; shift
+  local missing=() p
+  for p in "$@"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done
+  [ ${#missing[@]} -gt 0 ] || return 0
+  local SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  echo "install.sh: apt-get install ${missing[*]} ($why)"
   $SUDO apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}" >/dev/null
-fi
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends \
+    "${missing[@]}" >/dev/null
+}
+
+apt_install "build and memcheck" cmake gcc make libc6-dev valgrind can-utils
 
 # --- vcan VM runner (tools/vcan_vm.py): a Debian kernel with vcan.ko booted by virtme-ng under
 # qemu, for the CAN-level tests on hosts whose kernel has no SocketCAN. About 400 MB; a developer
 # without the need sets TOAST_SKIP_VCAN_VM=1 (the vcan tests then skip, saying why). CI=true
 # always installs it: CI runs those tests.
 if [ "${TOAST_SKIP_VCAN_VM:-0}" != "1" ] || [ "${CI:-}" = "true" ]; then
-  VCAN_APT=(qemu-system-x86 linux-image-amd64 busybox-static iproute2 can-utils)
-  vcan_missing=()
-  for p in "${VCAN_APT[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || vcan_missing+=("$p"); done
-  if [ ${#vcan_missing[@]} -gt 0 ]; then
-    SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-    echo "install.sh: apt-get install ${vcan_missing[*]} (vcan VM runner)"
-    $SUDO apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends \
-      "${vcan_missing[@]}" >/dev/null
-  fi
+  apt_install "vcan VM runner" qemu-system-x86 linux-image-amd64 busybox-static iproute2 can-utils
   ${PYTHON:-python3} -m pip install -q --disable-pip-version-check "virtme-ng>=1.30"
 fi
 # --- end vcan VM runner
@@ -38,4 +34,4 @@ echo "install.sh: pip install -e .[test,bench]"
 $PY -m pip install -q --disable-pip-version-check -e ".[test,bench]"
 
 echo "install.sh: toast fmus build"
-toast fmus build
+$PY -m scenarios.cli fmus build
