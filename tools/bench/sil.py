@@ -5,7 +5,10 @@ Rows (same process, same machine; best of `repeats` runs):
   recording (MCAP + can.log), CAN with E2E and supervision: the testbed's own overhead;
 - engine, direct coupling: the same without CAN (values copied), i.e. what CAN costs;
 - TOAST pendulum: the library's pendulum_swingup_random_wind under TOAST (SMPPI on the trained
-  network every 100 ms, TOAST feedback every 10 ms).
+  network every 100 ms, TOAST feedback every 10 ms);
+- TOAST pendulum, first run: the first of those repeats on its own. It is the process's first TOAST
+  run, so it also pays whatever torch loads lazily on the first call inside the loop, as every
+  `toast run` does (the best-of row hides that).
 The per-step split (microseconds per 10 ms step) comes from the engine's own timers: FMU (set
 inputs, doStep, get outputs), CAN (encode, E2E, send, receive, supervision, fallback), controller
 (the unit's step), recorder (frames, signals, truth, internals, scene, can.log).
@@ -19,21 +22,27 @@ from pathlib import Path
 SCENARIO = "pendulum_swingup_random_wind"
 
 
-def _best(label: str, repeats: int, duration: float, **kw) -> dict:
+def _row(label: str, s: dict) -> dict:
+    return {"label": label, "rtf": s["real_time_factor"], "sim_s": s["sim_time_s"], "wall_s": s["wall_time_s"],
+            "rtf_cpu": round(s["sim_time_s"] / s["cpu_time_s"], 3) if s["cpu_time_s"] > 0 else float("inf"),
+            "split": s["step_cost_us"], "success": s["success"], "frames": s["can"]["frames"]}
+
+
+def _runs(repeats: int, duration: float, **kw) -> list[dict]:
+    """The summaries of `repeats` runs, in order."""
     from scenarios.engine import run_scenario
 
-    best = None
+    out = []
     for i in range(repeats):
         with tempfile.TemporaryDirectory() as d:
             r = run_scenario(SCENARIO, out_dir=Path(d) / "run", overrides={"duration": duration, **kw.get("overrides", {})},
                              controller=kw.get("controller"))
-        s = r.summary
-        if best is None or s["real_time_factor"] > best["real_time_factor"]:
-            best = s
-    assert best is not None
-    return {"label": label, "rtf": best["real_time_factor"], "sim_s": best["sim_time_s"], "wall_s": best["wall_time_s"],
-            "rtf_cpu": round(best["sim_time_s"] / best["cpu_time_s"], 3) if best["cpu_time_s"] > 0 else float("inf"),
-            "split": best["step_cost_us"], "success": best["success"], "frames": best["can"]["frames"]}
+        out.append(r.summary)
+    return out
+
+
+def _best(label: str, repeats: int, duration: float, **kw) -> dict:
+    return _row(label, max(_runs(repeats, duration, **kw), key=lambda s: s["real_time_factor"]))
 
 
 def run(quick: bool = False) -> dict:
@@ -49,8 +58,10 @@ def run(quick: bool = False) -> dict:
               overrides=const),
         _best("engine, direct coupling (no CAN), full recording", repeats, engine_s, controller="constant",
               overrides={**const, "can": {"coupling": "direct"}}),
-        _best("TOAST pendulum swing-up, random wind", 1 if quick else 2, toast_s, controller="toast"),
     ]
+    toast_runs = _runs(1 if quick else 2, toast_s, controller="toast")
+    rows += [_row("TOAST pendulum swing-up, random wind", max(toast_runs, key=lambda s: s["real_time_factor"])),
+             _row("TOAST pendulum, first run of the process (as `toast run`)", toast_runs[0])]
     table = []
     for r in rows:
         sp = r["split"]
@@ -68,6 +79,7 @@ def run(quick: bool = False) -> dict:
         "engine_alone_rtf": rows[0]["rtf"],
         "engine_alone_rtf_cpu": rows[0]["rtf_cpu"],
         "toast_pendulum_rtf_cpu": rows[2]["rtf_cpu"],
+        "toast_pendulum_first_run_rtf_cpu": rows[3]["rtf_cpu"],
         "engine_direct_rtf": rows[1]["rtf"],
         "toast_pendulum_rtf": rows[2]["rtf"],
         "toast_pendulum_success": rows[2]["success"],
