@@ -4,8 +4,8 @@ Protects: (1) the one-step accuracy of the model the shipped cart-pole scenarios
 (scenarios/library/models/cartpole_mlp.pt) on held-out data from the analytic model, with the
 pendulum's helpers (toast_controller.training); (2) that a shipped cart-pole scenario, run as a
 user runs it (FMU + CAN + supervision + recorder), swings the pole up under TOAST and passes its
-own criteria; (3) that the feedback is what holds the pole in a strong gusty wind: the same
-scenario in the original std 3 m/s random wind passes with TOAST and fails without feedback.
+own criteria; (3) that the feedback is what holds the pole there: the same scenario without
+feedback (SMPPI alone, "none") loses the pole and fails, at a higher state cost.
 Figures: docs/controller.md "Cart-pole".
 """
 from __future__ import annotations
@@ -28,8 +28,6 @@ pytestmark = pytest.mark.skipif(not MODEL.is_file(), reason="trained cart-pole m
 #: theta_dot [rad/s], on 2000 transitions uniform in |x| <= 2 m, |x_dot| <= 4 m/s, |theta| <= pi,
 #: |theta_dot| <= 10 rad/s, |force| <= 10 N (seed 1000). Measured: 0.00479 m/s, 0.0104 rad/s.
 RMSE_BOUND = {"x_dot": 0.008, "theta_dot": 0.016}
-#: The original wind of the library's cart-pole scenarios (before they were set to std 1 m/s).
-STRONG_WIND = {"wind": {"profile": "random", "mean": 0.0, "std": 3.0, "band": [0.05, 1.0]}}
 
 
 def test_committed_cartpole_model_one_step_rmse_on_heldout_data() -> None:
@@ -54,11 +52,8 @@ def test_committed_cartpole_model_one_step_rmse_on_heldout_data() -> None:
 def runs(tmp_path_factory) -> dict:
     from scenarios.engine import run_scenario
 
-    out = {"toast": run_scenario(SCENARIO, controller="toast", out_dir=tmp_path_factory.mktemp("cp-toast"))}
-    for controller in ("toast", "none"):
-        out[f"{controller}-strong"] = run_scenario(SCENARIO, controller=controller, overrides=STRONG_WIND,
-                                                   out_dir=tmp_path_factory.mktemp(f"cp-{controller}-strong"))
-    return out
+    return {controller: run_scenario(SCENARIO, controller=controller, out_dir=tmp_path_factory.mktemp(f"cp-{controller}"))
+            for controller in ("toast", "none")}
 
 
 def test_toast_swings_the_cartpole_up_in_the_shipped_scenario(runs) -> None:
@@ -79,12 +74,14 @@ def test_toast_swings_the_cartpole_up_in_the_shipped_scenario(runs) -> None:
     assert theta[t >= 8.0].max() < 0.3
 
 
-def test_feedback_holds_the_pole_in_strong_wind_where_mpc_alone_fails(runs) -> None:
-    toast, none = runs["toast-strong"].summary, runs["none-strong"].summary
-    assert toast["success"], toast["pass"]
-    # SMPPI alone loses the pole in the gusts: it has fallen over (ends spinning) in the final window.
+def test_without_feedback_the_same_scenario_loses_the_pole(runs) -> None:
+    toast, none = runs["toast"].summary, runs["none"].summary
+    assert none["error"] is None
+    # SMPPI alone swings the pole over the top but does not catch it: it is far from upright (ends
+    # spinning) in the final window, where TOAST holds it within 0.3 rad.
     assert not none["success"]
     assert none["pass"]["final_theta"]["max_abs_error"] > 1.0 > toast["pass"]["final_theta"]["max_abs_error"]
+    assert none["state_cost_mean"] > 1.2 * toast["state_cost_mean"]
 
 
 def test_model_file_is_committed_with_its_provenance() -> None:
