@@ -131,6 +131,9 @@ def main(args: argparse.Namespace) -> int:
                          desc=f"{args.system} offline")
         print(f"offline fit: {len(data)} samples, {r.epochs_run} epochs (best {r.best_epoch}), test rmse {r.test_rmse}")
         metadata.update(data_source=f"offline dataset {args.data.name}", samples=len(data), test_rmse=r.test_rmse)
+        generator = _dataset_generator(args.data)
+        if generator is not None:
+            metadata["data_command"] = generator
     metadata["training_data_sha256"] = dataset_sha256(*data.arrays())
     metadata["state_names"] = list(model.spec.state_names)
     save_model(args.out, model, metadata)
@@ -171,3 +174,11 @@ def _load_dataset(path: Path, spec) -> "object":
         return Transitions(x, u, xn, past)
     except ValueError as exc:
         raise UsageError(f"--data: {path}: {exc}") from None
+
+
+def _dataset_generator(path: Path) -> str | None:
+    """The command that wrote the dataset, when it recorded one (tools/gen_vehicle_data.py does)."""
+    import numpy as np
+
+    with np.load(path, allow_pickle=False) as npz:
+        return str(npz["generator_command"]) if "generator_command" in npz else None
