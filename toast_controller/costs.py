@@ -87,3 +87,105 @@ class CartpoleCost:
         c.addcmul_(pos, pos, value=self.x_weight)
         c.addcmul_(vel, vel, value=self.x_dot_weight)
         return c.addcmul_(rate, rate, value=self.theta_dot_weight)
+
+
+@dataclass(frozen=True, eq=False)
+class VehicleCost:
+    """Aggressive driving (paper Eq. 17): ``a1 Track + a2 Speed + a3 Slip`` plus a crash penalty.
+
+    - Track = ``0.9^t * 10000 * M(px, py)``: ``M`` is the AutoRally-style cost map (0 on the
+      centreline, 1 at the edge, > 1 outside) given as a grid; it is looked up *bilinearly*
+      between cell centres (cell (i, j) is centred at ``x_min + (j + 0.5) / ppm``,
+      ``y_min + (i + 0.5) / ppm``), ``outside`` beyond the grid. ``t`` is the horizon index of
+      the row (0 for the first predicted state), known only when ``horizon`` is given: SMPPI
+      calls the cost once on ``T*K`` rows in time-major order; with ``horizon=None`` no discount.
+    - Speed = ``(vx - v_ref)^2``, v_ref = 40 km/h.
+    - Slip = ``sigma^2 + 10000 I(|sigma| > 0.2)``, ``sigma = -atan(vy / |vx|)``.
+    - Crash = ``crash_penalty * I(M >= crash_threshold)`` -- the AutoRally crash convention (the
+      paper's Eq. 17 has no separate term; its Track term is already 10000 M).
+
+    The paper gives no values for a1..a3: all are 1 by default. The grid comes in as an array so
+    the controller does not depend on the plant packages (plant_models.track.build_cost_map
+    makes one). The state is read from the leading columns (vx, vy, r, px, py, yaw).
+    """
+
+    cost_map: object  # (rows, cols) array-like of M values
+    x_min: float
+    y_min: float
+    pixels_per_meter: float
+    v_ref: float = 40.0 / 3.6
+    track_weight: float = 1.0  # a1
+    speed_weight: float = 1.0  # a2
+    slip_weight: float = 1.0  # a3
+    track_scale: float = 10000.0
+    discount: float = 0.9
+    horizon: int | None = None
+    slip_limit: float = 0.2
+    slip_penalty: float = 10000.0
+    crash_threshold: float = 1.0
+    crash_penalty: float = 10000.0
+    outside: float = 10.0
+
+    def __post_init__(self) -> None:
+        grid = torch.as_tensor(self.cost_map, dtype=torch.float64)
+        if grid.dim() != 2 or grid.shape[0] < 2 or grid.shape[1] < 2:
+            raise ValueError(f"VehicleCost: cost_map must be a 2-D grid of at least 2x2 cells, got shape {tuple(grid.shape)}")
+        if not bool(torch.isfinite(grid).all()):
+            raise ValueError("VehicleCost: cost_map contains NaN or inf")
+        for name in ("x_min", "y_min"):
+            if not math.isfinite(float(getattr(self, name))):
+                raise ValueError(f"VehicleCost.{name} must be finite, got {getattr(self, name)!r}")
+        if not (math.isfinite(float(self.pixels_per_meter)) and self.pixels_per_meter > 0):
+            raise ValueError(f"VehicleCost.pixels_per_meter must be positive, got {self.pixels_per_meter!r}")
+        for name in ("v_ref", "track_weight", "speed_weight", "slip_weight", "track_scale", "slip_limit",
+                     "slip_penalty", "crash_penalty", "outside"):
+            _check_weight(f"VehicleCost.{name}", getattr(self, name))
+        if not 0.0 < self.discount <= 1.0:
+            raise ValueError(f"VehicleCost.discount must be in (0, 1], got {self.discount!r}")
+        if self.horizon is not None and (isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1):
+            raise ValueError(f"VehicleCost.horizon must be None or an integer >= 1, got {self.horizon!r}")
+        object.__setattr__(self, "_grid", grid)
+        object.__setattr__(self, "_cache", {})
+
+    def _grid_like(self, x: torch.Tensor) -> torch.Tensor:
+        key = (x.dtype, x.device)
+        cache = self._cache  # type: ignore[attr-defined]
+        if key not in cache:
+            cache[key] = self._grid.to(dtype=x.dtype, device=x.device)  # type: ignore[attr-defined]
+        return cache[key]
+
+    def track_value(self, px: torch.Tensor, py: torch.Tensor) -> torch.Tensor:
+        """M(px, py), bilinear between cell centres (clamped at the border cells), ``outside`` beyond."""
+        grid = self._grid_like(px)
+        rows, cols = grid.shape
+        ppm = float(self.pixels_per_meter)
+        fx = (px - self.x_min) * ppm - 0.5
+        fy = (py - self.y_min) * ppm - 0.5
+        inside = (fx >= -0.5) & (fx <= cols - 0.5) & (fy >= -0.5) & (fy <= rows - 0.5)
+        fx = fx.clamp(0.0, cols - 1.0)
+        fy = fy.clamp(0.0, rows - 1.0)
+        j0 = fx.floor().clamp(max=cols - 2)
+        i0 = fy.floor().clamp(max=rows - 2)
+        wx, wy = fx - j0, fy - i0
+        j, i = j0.long(), i0.long()
+        m00, m01 = grid[i, j], grid[i, j + 1]
+        m10, m11 = grid[i + 1, j], grid[i + 1, j + 1]
+        m = (m00 * (1 - wx) + m01 * wx) * (1 - wy) + (m10 * (1 - wx) + m11 * wx) * wy
+        return torch.where(inside, m, torch.full_like(m, self.outside))
+
+    def __call__(self, x: torch.Tensor, a: torch.Tensor | None = None) -> torch.Tensor:
+        _check_state("VehicleCost", x, 6)
+        vx, vy, px, py = x[:, 0], x[:, 1], x[:, 3], x[:, 4]
+        m = self.track_value(px, py)
+        track = m * self.track_scale
+        if self.horizon is not None and self.discount != 1.0:
+            n = x.shape[0]
+            if n % self.horizon:
+                raise ValueError(f"VehicleCost: {n} rows are not horizon ({self.horizon}) x samples")
+            t = torch.arange(n, device=x.device) // (n // self.horizon)
+            track = track * torch.pow(torch.full_like(m, self.discount), t.to(m.dtype))
+        sigma = -torch.atan2(vy, vx.abs())
+        slip = sigma.square() + self.slip_penalty * (sigma.abs() > self.slip_limit).to(x.dtype)
+        crash = self.crash_penalty * (m >= self.crash_threshold).to(x.dtype)
+        speed = (vx - self.v_ref).square()
+        return self.track_weight * track + self.speed_weight * speed + self.slip_weight * slip + crash
