@@ -113,8 +113,12 @@ class ControllerUnit:
 
     def __init__(self, config: ControllerConfig, dynamics: object,
                  running_cost: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
-                 terminal_cost: Callable[[torch.Tensor], torch.Tensor] | None = None) -> None:
+                 terminal_cost: Callable[[torch.Tensor], torch.Tensor] | None = None,
+                 initial_action: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         self.config = cfg = config
+        # reset(x0): SMPPI's nominal action sequence and the history's actions start at
+        # initial_action(x0) (None: zeros / the midpoint of the action bounds)
+        self.initial_action = initial_action
         model_dt = float(getattr(dynamics, "dt"))
         if not math.isclose(model_dt, cfg.dt_mpc, rel_tol=1e-9):
             raise ValueError(f"model step dt = {model_dt} s differs from ControllerConfig.dt_mpc = {cfg.dt_mpc} s; "
@@ -176,6 +180,14 @@ class ControllerUnit:
         x0 = self._check_state(x0, "reset")
         self.generator.manual_seed(self.config.seed)
         self.smppi.reset()
+        a0 = None
+        if self.initial_action is not None:
+            a0 = np.clip(np.asarray(self.initial_action(x0), dtype=np.float64).reshape(-1),
+                         self.action_low, self.action_high)
+            if a0.size != self.m or not np.all(np.isfinite(a0)):
+                raise ValueError(f"ControllerUnit.reset: initial_action gave {a0.tolist()}, expected {self.m} finite values")
+            with torch.inference_mode():  # SMPPI has no public setter for its nominal sequence
+                self.smppi._A.copy_(torch.as_tensor(a0, dtype=self.smppi._A.dtype).expand_as(self.smppi._A))
         if hasattr(self.feedback, "reset"):
             self.feedback.reset()  # type: ignore[attr-defined]
         self._plan, self._out = None, None
@@ -189,7 +201,7 @@ class ControllerUnit:
         self._applied_sum[:] = 0.0
         self._applied_count = 0
         if self.history > 1:
-            pair = np.concatenate([x0, 0.5 * (self.action_low + self.action_high)])
+            pair = np.concatenate([x0, 0.5 * (self.action_low + self.action_high) if a0 is None else a0])
             self._past = np.tile(pair, (self.history - 1, 1))
 
     def step(self, t: float, x: np.ndarray) -> np.ndarray:
@@ -301,3 +313,51 @@ def build_cartpole_controller(model_path: str | Path, config: ControllerConfig |
                                                     action_names=("force",), dt=config.dt_mpc, history=1),
                        dtype=config.torch_dtype)
     return ControllerUnit(config, model, CartpoleCost(target))
+
+
+#: SMPPI settings of the vehicle (paper Sec. III-C: K = 10000 samples, T = 35 steps of dt1 = 0.1 s).
+#: Action bounds: steer within the FMU's road-wheel lock +-0.53 rad; v_des in [0, 14] m/s (the
+#: training drives commanded up to about 13 m/s; v_ref = 40 km/h = 11.1 m/s). Control (action
+#: change per step, dt_a = 1) bounds: the FMU's steering rate 0.7 rad/s -> 0.07 rad per 0.1 s;
+#: 1 m/s per 0.1 s on v_des. Noise, temperature and smoothness are this project's choices (the
+#: paper does not give them): std 0.03 rad / 0.5 m/s per step, lambda = 100 for costs of order
+#: 10^3-10^4 (10000 M summed over the horizon).
+VEHICLE_SMPPI: dict = dict(
+    num_samples=10000, horizon=35, action_min=(-0.53, 0.0), action_max=(0.53, 14.0),
+    control_min=(-0.07, -1.0), control_max=(0.07, 1.0), noise_sigma=(0.03 ** 2, 0.5 ** 2), temperature=100.0,
+    perturbation_weight=0.1, smoothness_weight=(10.0, 0.1), action_dt=1.0, pure_noise_fraction=0.01)
+
+
+def build_vehicle_controller(model_path: str | Path, config: ControllerConfig | None = None,
+                             track: object | None = None, v_ref: float = 40.0 / 3.6) -> ControllerUnit:
+    """The vehicle controller on a trained model file (``scenarios/library/models/vehicle_mlp.pt``).
+
+    State (vx, vy, r, px, py, yaw), actions (steer, v_des). Q, R default to the paper's vehicle
+    values; without an explicit SMPPI table :data:`VEHICLE_SMPPI` (K = 10000, T = 35) is used.
+    ``track`` is the cost map as an object with ``cost`` (rows x cols grid of M), ``x_min``,
+    ``y_min`` and ``pixels_per_meter`` (``plant_models.track.CostMap`` has them); ``None``
+    rasterises the 1016 m race track of ``plant_models.track`` (the only import of a plant package,
+    and only then). The friction channel of a cost map is not used: friction is unknown to the
+    controller, as in the paper.
+    """
+    from toast_controller.costs import VehicleCost
+    from toast_controller.model_file import ModelExpectation, load_model
+
+    config = _with_paper_weights(config if config is not None else ControllerConfig(), "vehicle")
+    if config.smppi == SMPPIConfig():  # the pendulum defaults cannot drive a car: use the vehicle table
+        config = replace(config, smppi=SMPPIConfig(**VEHICLE_SMPPI))
+    if track is None:
+        from plant_models.track import build_cost_map, build_race_track
+
+        track = build_cost_map(build_race_track())
+    missing = [a for a in ("cost", "x_min", "y_min", "pixels_per_meter") if not hasattr(track, a)]
+    if missing:
+        raise ValueError(f"build_vehicle_controller: track must be a cost map with cost, x_min, y_min, "
+                         f"pixels_per_meter; {type(track).__name__} lacks {', '.join(missing)}")
+    model = load_model(model_path, ModelExpectation(state_names=("vx", "vy", "r", "px", "py", "yaw"),
+                                                    action_names=("steer", "v_des"), dt=config.dt_mpc),
+                       dtype=config.torch_dtype)
+    cost = VehicleCost(np.asarray(track.cost), float(track.x_min), float(track.y_min),  # type: ignore[attr-defined]
+                       float(track.pixels_per_meter), v_ref=v_ref, horizon=config.smppi.horizon)  # type: ignore[attr-defined]
+    # start from "straight ahead at the current speed", not SMPPI's zero action (v_des = 0 brakes)
+    return ControllerUnit(config, model, cost, initial_action=lambda x0: np.array([0.0, x0[0]]))
