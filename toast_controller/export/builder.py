@@ -42,7 +42,30 @@ def default_config(plant: str) -> Any:
     config = dc.replace(ControllerConfig(), Q=Q, R=R)
     if plant == "cartpole":
         config = dc.replace(config, smppi=SMPPIConfig.for_cartpole())
+    if plant == "vehicle":
+        from toast_controller.unit import VEHICLE_SMPPI
+
+        config = dc.replace(config, smppi=SMPPIConfig(**VEHICLE_SMPPI))
     return config
+
+
+COST_MAP_FILE = "vehicle_cost_map.npz"
+
+
+def _write_cost_map(track: Any | None, path: Path) -> None:
+    """The vehicle's track cost map as arrays in the FMU's resources (the FMU does not ship the
+    plant packages); ``None``: the 1016 m race track of plant_models.track."""
+    import numpy as np
+
+    if track is None:
+        from plant_models.track import build_cost_map, build_race_track
+
+        track = build_cost_map(build_race_track())
+    missing = [a for a in ("cost", "x_min", "y_min", "pixels_per_meter") if not hasattr(track, a)]
+    if missing:
+        raise ExportError(f"vehicle cost map: {type(track).__name__} lacks {', '.join(missing)}")
+    np.savez(path, cost=np.asarray(track.cost, dtype=np.float32), x_min=float(track.x_min),
+             y_min=float(track.y_min), pixels_per_meter=float(track.pixels_per_meter))
 
 
 def _outputs(iface) -> list[tuple[str, str]]:
@@ -95,8 +118,10 @@ def _module_name(spec: dict[str, Any], model: Path) -> str:
 
 
 def build_controller_fmu(model: str | Path, plant: str, out: str | Path, config: Any | None = None,
-                         target: str = "up") -> Path:
-    """Write the controller FMU for ``plant`` with ``model`` inside to ``out``; returns ``out``."""
+                         target: str = "up", track: Any | None = None) -> Path:
+    """Write the controller FMU for ``plant`` with ``model`` inside to ``out``; returns ``out``.
+    Vehicle: ``track`` is the cost map shipped in the FMU (see :func:`_write_cost_map`); ``target``
+    does not apply to it."""
     from pythonfmu3.builder import FmuBuilder
 
     model, out = Path(model), Path(out)
@@ -120,6 +145,8 @@ def build_controller_fmu(model: str | Path, plant: str, out: str | Path, config:
                                      R=R if config.R is None else config.R)
     _check_model(model, plant, config)
     spec = fmu_spec(plant, model.name, config, target)
+    if plant == "vehicle":
+        spec["cost_map_file"] = COST_MAP_FILE
     with tempfile.TemporaryDirectory(prefix="toast_fmu_") as tmp:
         tmp_dir = Path(tmp)
         src = tmp_dir / "src"
@@ -128,10 +155,14 @@ def build_controller_fmu(model: str | Path, plant: str, out: str | Path, config:
         shutil.copy2(SLAVE_SCRIPT, script)
         (src / CONFIG_FILE).write_text(json.dumps(spec, indent=1, sort_keys=True) + "\n")
         shutil.copy2(model, src / model.name)
+        extra = []
+        if plant == "vehicle":
+            _write_cost_map(track, src / COST_MAP_FILE)
+            extra.append(src / COST_MAP_FILE)
         pkg = src / "toast_controller"
         shutil.copytree(PACKAGE_DIR, pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
         built = FmuBuilder.build_FMU(script, dest=tmp_dir / "dist",
-                                     project_files=[src / CONFIG_FILE, src / model.name, pkg])
+                                     project_files=[src / CONFIG_FILE, src / model.name, *extra, pkg])
         out.parent.mkdir(parents=True, exist_ok=True)
         shutil.move(str(built), out)
     from fmpy.validation import validate_fmu

@@ -5,6 +5,7 @@ values between FMI and this function.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -34,4 +35,25 @@ def build_unit(spec: dict[str, Any], parameters: dict[str, Any], model_path: Pat
     builder = getattr(unit, f"build_{iface.plant}_controller", None)
     if builder is None:
         raise ValueError(f"toast_controller.unit has no build_{iface.plant}_controller")
+    if iface.plant == "vehicle":  # no target posture; the track cost map comes from the resources
+        return builder(model_path, config, track=load_cost_map(model_path.parent / spec["cost_map_file"]))
     return builder(model_path, config, target=parameters["target"])
+
+
+@dataclass(frozen=True)
+class CostMapArrays:
+    """The vehicle's cost map as the FMU ships it (the fields build_vehicle_controller reads)."""
+
+    cost: Any
+    x_min: float
+    y_min: float
+    pixels_per_meter: float
+
+
+def load_cost_map(path: Path) -> CostMapArrays:
+    import numpy as np
+
+    if not path.is_file():
+        raise ValueError(f"controller FMU: cost map {path.name} missing from the resources")
+    with np.load(path, allow_pickle=False) as npz:
+        return CostMapArrays(npz["cost"], float(npz["x_min"]), float(npz["y_min"]), float(npz["pixels_per_meter"]))
