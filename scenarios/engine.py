@@ -138,7 +138,7 @@ def _controller_config(scenario: Scenario, kind: str, seed: int) -> Any:
     import dataclasses
 
     from toast_controller.smppi import SMPPIConfig
-    from toast_controller.unit import ControllerConfig
+    from toast_controller.unit import ControllerConfig, default_smppi
 
     params = dict(scenario.controller.parameters)
     where = f"{scenario.path}: controller.parameters"
@@ -159,7 +159,9 @@ def _controller_config(scenario: Scenario, kind: str, seed: int) -> Any:
             raise UsageError(f"{where}.{k}: unknown or engine-owned key (known: "
                              f"{', '.join(sorted(known - {'feedback', 'seed', 'smppi', 'dt_feedback'}))})")
     try:
-        smppi = SMPPIConfig(**{k: tuples(v) for k, v in smppi_raw.items()})
+        # The table overrides single fields of the plant's own SMPPI settings.
+        smppi = dataclasses.replace(default_smppi(scenario.profile.name),
+                                    **{k: tuples(v) for k, v in smppi_raw.items()})
         return ControllerConfig(feedback=kind, seed=seed % (2**31), dt_feedback=scenario.step, smppi=smppi,
                                 **{k: tuples(v) for k, v in params.items()})
     except (TypeError, ValueError) as exc:

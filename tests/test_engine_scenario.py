@@ -160,3 +160,28 @@ def test_bad_controller_parameters_are_named(tmp_path, params, key):
     assert proc.returncode == 2, proc.stderr
     line = proc.stderr.strip()
     assert "\n" not in line and f"{path}: {key}" in line, line
+
+
+def test_a_partial_smppi_table_overrides_the_plants_own_settings(tmp_path):
+    """A cart-pole scenario that sets only the sample count keeps the cart-pole's +-10 N bounds and
+    noise, not the pendulum's +-2 N m defaults."""
+    from scenarios.engine import _controller_config
+    from toast_controller.unit import default_smppi
+
+    model = scenario_file.LIBRARY / "models" / "cartpole_mlp.pt"
+    path = write(tmp_path, f"""
+        task = "swing_up"
+        duration = 1.0
+        [plant]
+        model = "cartpole"
+        [controller]
+        kind = "toast"
+        model = "{model}"
+        [controller.parameters.smppi]
+        num_samples = 64
+    """)
+    config = _controller_config(scenario_file.load(path), "toast", seed=1)
+    base = default_smppi("cartpole")
+    assert config.smppi.num_samples == 64
+    assert config.smppi.action_max == base.action_max == (10.0,)
+    assert config.smppi.noise_sigma == base.noise_sigma

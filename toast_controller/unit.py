@@ -308,7 +308,7 @@ def build_cartpole_controller(model_path: str | Path, config: ControllerConfig |
 
     config = _with_paper_weights(config if config is not None else ControllerConfig(), "cartpole")
     if config.smppi == SMPPIConfig():  # the pendulum defaults cannot drive a cart: use the cart-pole ones
-        config = replace(config, smppi=SMPPIConfig.for_cartpole())
+        config = replace(config, smppi=default_smppi("cartpole"))
     model = load_model(model_path, ModelExpectation(state_names=("x", "x_dot", "theta", "theta_dot"),
                                                     action_names=("force",), dt=config.dt_mpc, history=1),
                        dtype=config.torch_dtype)
@@ -328,6 +328,19 @@ VEHICLE_SMPPI: dict = dict(
     perturbation_weight=0.1, smoothness_weight=(10.0, 0.1), action_dt=1.0, pure_noise_fraction=0.01)
 
 
+def default_smppi(plant: str) -> SMPPIConfig:
+    """The SMPPI settings a plant's controller starts from; a scenario's or an FMU's SMPPI
+    parameters override single fields of these (so a partial table never inherits another
+    plant's action bounds)."""
+    if plant == "pendulum":
+        return SMPPIConfig()
+    if plant == "cartpole":
+        return SMPPIConfig.for_cartpole()
+    if plant == "vehicle":
+        return SMPPIConfig(**VEHICLE_SMPPI)
+    raise ValueError(f"unknown plant {plant!r} (known: pendulum, cartpole, vehicle)")
+
+
 def build_vehicle_controller(model_path: str | Path, config: ControllerConfig | None = None,
                              track: object | None = None, v_ref: float = 40.0 / 3.6) -> ControllerUnit:
     """The vehicle controller on a trained model file (``scenarios/library/models/vehicle_mlp.pt``).
@@ -345,7 +358,7 @@ def build_vehicle_controller(model_path: str | Path, config: ControllerConfig | 
 
     config = _with_paper_weights(config if config is not None else ControllerConfig(), "vehicle")
     if config.smppi == SMPPIConfig():  # the pendulum defaults cannot drive a car: use the vehicle table
-        config = replace(config, smppi=SMPPIConfig(**VEHICLE_SMPPI))
+        config = replace(config, smppi=default_smppi("vehicle"))
     if track is None:
         from plant_models.track import build_cost_map, build_race_track
 

@@ -33,19 +33,12 @@ def default_config(plant: str) -> Any:
     cart-pole SMPPI settings -- what ``build_<plant>_controller`` uses in process."""
     import dataclasses as dc
 
-    from toast_controller.smppi import SMPPIConfig
-    from toast_controller.unit import PAPER_WEIGHTS, ControllerConfig
+    from toast_controller.unit import PAPER_WEIGHTS, ControllerConfig, default_smppi
 
     if plant not in PAPER_WEIGHTS:
         raise ExportError(f"unknown plant {plant!r}")
     Q, R = PAPER_WEIGHTS[plant]
-    config = dc.replace(ControllerConfig(), Q=Q, R=R)
-    if plant == "cartpole":
-        config = dc.replace(config, smppi=SMPPIConfig.for_cartpole())
-    if plant == "vehicle":
-        from toast_controller.unit import VEHICLE_SMPPI
-
-        config = dc.replace(config, smppi=SMPPIConfig(**VEHICLE_SMPPI))
+    config = dc.replace(ControllerConfig(), Q=Q, R=R, smppi=default_smppi(plant))
     return config
 
 
