@@ -231,11 +231,20 @@ class SMPPI:
         self._commands = 0
 
     # ----------------------------------------------------------------------------------------
-    def reset(self) -> None:
-        """Forget the nominal sequences (U = A = 0), e.g. at the start of a new episode."""
+    def reset(self, initial_action: torch.Tensor | np.ndarray | Sequence[float] | None = None) -> None:
+        """Forget the nominal sequences, e.g. at the start of a new episode: U = 0 and A = 0, or
+        A held at ``initial_action`` ([action_dim], inside the action bounds) over the horizon,
+        so that a plant that must not start from a zero action (a car at speed) is not braked."""
         with torch.inference_mode():
             self._U.zero_()
-            self._A.zero_()
+            if initial_action is None:
+                self._A.zero_()
+            else:
+                a0 = torch.as_tensor(initial_action, dtype=self._A.dtype).reshape(-1).to(self._A.device)
+                if a0.numel() != self._A.shape[1]:
+                    raise ValueError(f"SMPPI.reset: initial_action has {a0.numel()} values, "
+                                     f"expected {self._A.shape[1]}")
+                self._A.copy_(a0.expand_as(self._A))
         self._shift_pending = False
         self._commands = 0
 

@@ -179,15 +179,13 @@ class ControllerUnit:
         """Start a new episode at time ``t0`` from state ``x0``: the first step runs SMPPI."""
         x0 = self._check_state(x0, "reset")
         self.generator.manual_seed(self.config.seed)
-        self.smppi.reset()
         a0 = None
         if self.initial_action is not None:
             a0 = np.clip(np.asarray(self.initial_action(x0), dtype=np.float64).reshape(-1),
                          self.action_low, self.action_high)
             if a0.size != self.m or not np.all(np.isfinite(a0)):
                 raise ValueError(f"ControllerUnit.reset: initial_action gave {a0.tolist()}, expected {self.m} finite values")
-            with torch.inference_mode():  # SMPPI has no public setter for its nominal sequence
-                self.smppi._A.copy_(torch.as_tensor(a0, dtype=self.smppi._A.dtype).expand_as(self.smppi._A))
+        self.smppi.reset(initial_action=a0)
         if hasattr(self.feedback, "reset"):
             self.feedback.reset()  # type: ignore[attr-defined]
         self._plan, self._out = None, None
