@@ -12,7 +12,7 @@ from scenarios.errors import UsageError
 COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("run", "run", "run a SIL scenario and write run.mcap, can.log, summary.json, plot.png"),
     ("fmus", "fmus", "build the plant FMUs, or export the controller as an FMU"),
-    ("train", "train", "train a neural dynamics model (pendulum, cartpole)"),
+    ("train", "train", "train a neural dynamics model (pendulum, cartpole, vehicle)"),
     ("bench", "bench", "run a benchmark and print a table"),
     ("mcap", "mcap_tools", "check or recover an MCAP recording"),
     ("node", "node", "run the controller or a plant as a real-time CAN node"),
