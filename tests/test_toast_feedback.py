@@ -44,7 +44,8 @@ def test_rate_conversion_and_bad_periods() -> None:
     np.testing.assert_allclose(A2, [[1.1, 0.1], [0.0, 1.2]])
     np.testing.assert_allclose(B2, [[0.1], [0.2]])
     A3, B3 = rate_convert(A, B, 0.1, 0.1)  # equal periods: the model itself
-    np.testing.assert_allclose(A3, A) and np.testing.assert_allclose(B3, B)
+    np.testing.assert_allclose(A3, A)
+    np.testing.assert_allclose(B3, B)
     with pytest.raises(ValueError, match="must not exceed"):
         rate_convert(A, B, 0.2, 0.1)
 
@@ -77,7 +78,8 @@ def test_none_is_pure_feedforward_and_fixed_gain_is_constant() -> None:
     high = make_feedback("high_gain", PLANT, high_gain=np.array([[30.0, 8.0]]), **common)
     p1 = high.plan(0.0, np.array([0.1, 0.0]), np.array([0.0]))
     p2 = high.plan(0.1, np.array([2.5, 1.0]), np.array([0.0]))
-    np.testing.assert_array_equal(p1.K, [[30.0, 8.0]]) and np.testing.assert_array_equal(p2.K, p1.K)
+    np.testing.assert_array_equal(p1.K, [[30.0, 8.0]])
+    np.testing.assert_array_equal(p2.K, p1.K)
 
 
 def test_cartpole_fixed_gain_switches_sign_in_lower_half_plane() -> None:
