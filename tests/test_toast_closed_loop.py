@@ -217,7 +217,9 @@ def test_unit_runs_a_history_model_on_the_augmented_state() -> None:
         assert u.shape == (2,) and np.all(u >= [-0.5, 0.0]) and np.all(u <= [0.5, 15.0])
     it = unit.internals()
     assert len(it["K"]) == 12 and np.all(np.isfinite(it["K"])) and it["riccati_fallback"] == 0.0
-    assert unit._past is not None and np.allclose(unit._past[0, :6], x)  # last period's start state
+    past = unit.history_pairs
+    assert past is not None and past.shape == (3, 8)
+    np.testing.assert_allclose(past[0, :6], x)  # last period's start state
 
 
 @pytest.mark.slow

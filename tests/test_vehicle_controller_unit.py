@@ -56,9 +56,9 @@ def test_unit_steps_on_a_vehicle_state() -> None:
             assert u.shape == (2,) and np.all(np.isfinite(u)), u
             assert np.all(u >= lo) and np.all(u <= hi), u
             it = unit.internals()
+            assert len(it["K"]) == 2 * 6, len(it["K"])  # the plan's K, row-major (actions x states)
             K = np.asarray(it["K"]).reshape(2, 6)
             assert np.all(np.isfinite(K)) and np.any(K != 0.0)
-            assert unit._plan is not None and unit._plan.K.shape == (2, 6)
             sim.set("steer_cmd", float(u[0]))
             sim.set("speed_cmd", float(u[1]))
             sim.step(0.01)

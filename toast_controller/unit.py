@@ -178,6 +178,8 @@ class ControllerUnit:
     def reset(self, t0: float, x0: np.ndarray) -> None:
         """Start a new episode at time ``t0`` from state ``x0``: the first step runs SMPPI."""
         x0 = self._check_state(x0, "reset")
+        if not math.isfinite(t0):  # checked before anything is reset: a refused call changes nothing
+            raise ValueError(f"ControllerUnit.reset: t0 must be finite, got {t0!r}")
         self.generator.manual_seed(self.config.seed)
         a0 = None
         if self.initial_action is not None:
@@ -189,8 +191,6 @@ class ControllerUnit:
         if hasattr(self.feedback, "reset"):
             self.feedback.reset()  # type: ignore[attr-defined]
         self._plan, self._out = None, None
-        if not math.isfinite(t0):
-            raise ValueError(f"ControllerUnit.reset: t0 must be finite, got {t0!r}")
         self._t0 = float(t0)
         self._mpc_count = 0
         self._t_last = -math.inf
@@ -241,6 +241,12 @@ class ControllerUnit:
             self._fallback_count += 1
         self._mpc_updated = True
 
+    @property
+    def history_pairs(self) -> np.ndarray | None:
+        """The (state, mean applied action) pairs handed to SMPPI and the feedback, newest first,
+        ``[H-1, n+m]`` (a copy); None for a model without history (H = 1)."""
+        return None if self._past is None else self._past.copy()
+
     def _check_state(self, x: np.ndarray, where: str) -> np.ndarray:
         arr = np.asarray(x, dtype=np.float64).reshape(-1)
         if arr.size != self.n:
@@ -278,9 +284,16 @@ class ControllerUnit:
 
 
 # ----------------------------------------------------------------------------------------------
-def _with_paper_weights(config: ControllerConfig, plant: str) -> ControllerConfig:
+def _with_plant_defaults(config: ControllerConfig | None, plant: str) -> ControllerConfig:
+    """Fill what the caller left open with the plant's own values: Q, R from :data:`PAPER_WEIGHTS`,
+    and :func:`default_smppi` when ``config.smppi`` is still the (pendulum) ``SMPPIConfig()``, whose
+    action bounds cannot drive a cart or a car."""
+    config = config if config is not None else ControllerConfig()
     Q, R = PAPER_WEIGHTS[plant]
-    return replace(config, Q=Q if config.Q is None else config.Q, R=R if config.R is None else config.R)
+    config = replace(config, Q=Q if config.Q is None else config.Q, R=R if config.R is None else config.R)
+    if config.smppi == SMPPIConfig():
+        config = replace(config, smppi=default_smppi(plant))
+    return config
 
 
 def build_pendulum_controller(model_path: str | Path, config: ControllerConfig | None = None,
@@ -291,7 +304,7 @@ def build_pendulum_controller(model_path: str | Path, config: ControllerConfig |
     from toast_controller.costs import PendulumCost
     from toast_controller.model_file import ModelExpectation, load_model
 
-    config = _with_paper_weights(config if config is not None else ControllerConfig(), "pendulum")
+    config = _with_plant_defaults(config, "pendulum")
     model = load_model(model_path, ModelExpectation(state_names=("theta", "theta_dot"), action_names=("u",),
                                                     dt=config.dt_mpc, history=1), dtype=config.torch_dtype)
     return ControllerUnit(config, model, PendulumCost(target))
@@ -304,9 +317,7 @@ def build_cartpole_controller(model_path: str | Path, config: ControllerConfig |
     from toast_controller.costs import CartpoleCost
     from toast_controller.model_file import ModelExpectation, load_model
 
-    config = _with_paper_weights(config if config is not None else ControllerConfig(), "cartpole")
-    if config.smppi == SMPPIConfig():  # the pendulum defaults cannot drive a cart: use the cart-pole ones
-        config = replace(config, smppi=default_smppi("cartpole"))
+    config = _with_plant_defaults(config, "cartpole")
     model = load_model(model_path, ModelExpectation(state_names=("x", "x_dot", "theta", "theta_dot"),
                                                     action_names=("force",), dt=config.dt_mpc, history=1),
                        dtype=config.torch_dtype)
@@ -354,9 +365,7 @@ def build_vehicle_controller(model_path: str | Path, config: ControllerConfig | 
     from toast_controller.costs import VehicleCost
     from toast_controller.model_file import ModelExpectation, load_model
 
-    config = _with_paper_weights(config if config is not None else ControllerConfig(), "vehicle")
-    if config.smppi == SMPPIConfig():  # the pendulum defaults cannot drive a car: use the vehicle table
-        config = replace(config, smppi=default_smppi("vehicle"))
+    config = _with_plant_defaults(config, "vehicle")
     if track is None:
         from plant_models.track import build_cost_map, build_race_track
 
