@@ -287,6 +287,11 @@ def test_bad_input_is_rejected_with_a_clear_message():
         SMPPIConfig(control_max=(1.0, 1.0))
     with pytest.raises(ValueError, match="pure_noise_fraction"):
         SMPPIConfig(pure_noise_fraction=1.0)
+    with pytest.raises(ValueError, match="noise_mu must be finite"):
+        SMPPIConfig(noise_mu=(float("nan"),))
+    with pytest.raises(ValueError, match="action_min must have one entry per action"):
+        SMPPIConfig(action_min=(), action_max=(), control_min=(), control_max=(), smoothness_weight=(),
+                    noise_sigma=())
     with pytest.raises(ValueError, match="dynamics.action_dim = 1 but the config bounds have 2"):
         SMPPI(dyn, cost, None, SMPPIConfig(action_min=(-1, -1), action_max=(1, 1), control_min=(-1, -1),
                                            control_max=(1, 1), smoothness_weight=(1, 1), noise_sigma=(1, 1)),

@@ -89,6 +89,8 @@ class SMPPIConfig:
         if not isinstance(f, (int, float)) or not 0.0 <= f < 1.0:
             raise ValueError(f"SMPPIConfig.pure_noise_fraction must be in [0, 1), got {f!r}")
         m = len(self.action_min)
+        if m < 1:
+            raise ValueError("SMPPIConfig.action_min must have one entry per action (at least one), got ()")
         for name in ("action_max", "control_min", "control_max", "smoothness_weight", "noise_sigma"):
             if len(getattr(self, name)) != m:
                 raise ValueError(
@@ -96,6 +98,8 @@ class SMPPIConfig:
                 )
         if self.noise_mu is not None and len(self.noise_mu) != m:
             raise ValueError(f"SMPPIConfig.noise_mu has {len(self.noise_mu)} entries, expected {m}")
+        if self.noise_mu is not None and not all(math.isfinite(v) for v in self.noise_mu):
+            raise ValueError(f"SMPPIConfig.noise_mu must be finite, got {self.noise_mu!r}")
         for lo_name, hi_name in (("action_min", "action_max"), ("control_min", "control_max")):
             for i, (lo, hi) in enumerate(zip(getattr(self, lo_name), getattr(self, hi_name))):
                 if math.isnan(lo) or math.isnan(hi) or not lo < hi:
