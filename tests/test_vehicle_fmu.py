@@ -397,7 +397,7 @@ def test_zone_array_of_wrong_length_is_rejected_by_the_fmu(fmu3, capfd):
     with pytest.raises(FMICallException):
         sim.fmu.setFloat64(sim.vr("zone_mu"), [0.5] * 5)  # the array holds 24
     out = capfd.readouterr().out
-    assert "nValues is 5" in out and "24" in out, out
+    assert "nValues is 5 but the value references hold 24 values (variable 'zone_mu'" in out, out
     sim.fmu.freeInstance()
 
 
@@ -420,31 +420,7 @@ def test_rollover_stops_with_an_error(fmu3, capfd):
     assert "rolled over" in capfd.readouterr().out
 
 
-# ---- memory safety ------------------------------------------------------------------------------
-
-@pytest.mark.parametrize("version", [3, 2])
-def test_vehicle_harness_clean_under_valgrind(version):
-    """The shared layer's call-sequence harness (every FMI call and error path) on the Vehicle
-    binary: no invalid access, no uninitialised read, no leak."""
-    import shutil
-    import subprocess
-
-    from plant_models import fmu_build
-
-    valgrind = shutil.which("valgrind")
-    if valgrind is None:
-        pytest.skip("valgrind not installed (tools/install.sh installs it)")
-    ensure_fmu("Vehicle", version)
-    harness, binary = fmu_build.harness_path("Vehicle", version), fmu_build.binary_path("Vehicle", version)
-    if not harness.exists():
-        fmu_build.build_fmus(["Vehicle"])
-    proc = subprocess.run([valgrind, "--tool=memcheck", "--leak-check=full", "--errors-for-leak-kinds=all",
-                           "--error-exitcode=99", str(harness), str(binary)],
-                          capture_output=True, text=True, timeout=300)
-    report = proc.stdout[-2000:] + proc.stderr[-4000:]
-    assert proc.returncode == 0, report
-    assert "ERROR SUMMARY: 0 errors" in proc.stderr and "All heap blocks were freed" in proc.stderr, report
-    assert "0 failed expectations" in proc.stdout, report
+# Memory safety of the Vehicle binary: tests/test_fmu_memcheck.py runs the harness on it.
 
 
 def test_random_commands_on_the_track_stay_finite_and_physical(fmu3):

@@ -347,8 +347,16 @@ static FmuStatus lookup(FmuInstance *inst, const char *func, const unsigned vr[]
         total += MODEL_VARIABLES[vr[i]].count;
     }
     if (total != n_values) {
-        fmu_log(inst, FMU_ERROR, "%s: nValues is %lu but the value references hold %lu values", func,
-                (unsigned long)n_values, (unsigned long)total);
+        /* Name the variable at which the running count passes nValues (else the last one). */
+        size_t bad = nvr - 1, upto = 0;
+        for (i = 0; i < nvr; ++i) {
+            upto += MODEL_VARIABLES[vr[i]].count;
+            if (upto > n_values) { bad = i; break; }
+        }
+        fmu_log(inst, FMU_ERROR,
+                "%s: nValues is %lu but the value references hold %lu values (variable '%s', "
+                "valueReference %u, holds %lu)", func, (unsigned long)n_values, (unsigned long)total,
+                MODEL_VARIABLES[vr[bad]].name, vr[bad], (unsigned long)MODEL_VARIABLES[vr[bad]].count);
         return FMU_ERROR;
     }
     return FMU_OK;
