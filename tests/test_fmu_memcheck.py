@@ -13,7 +13,7 @@ import pytest
 
 from plant_models import fmu_build
 
-CASES = [(m, v) for m in ("Pendulum", "Cartpole") for v in (3, 2)]
+CASES = [(m, v) for m in ("Pendulum", "Cartpole", "Vehicle") for v in (3, 2)]
 
 
 @pytest.fixture(scope="module")
