@@ -1,6 +1,8 @@
 """Bad input never crashes an FMU and never lets a NaN through: each case returns an error status
 (fmpy raises FMICallException with status 3) and logs a message naming the variable or argument
-and the value. Asserted through fmpy for both models and both FMI versions."""
+and the value. Asserted through fmpy for both FMI versions: every case on Pendulum and Cartpole,
+the shared-layer cases (non-finite inputs, step size, communication point, call state) on the
+Vehicle too."""
 from __future__ import annotations
 
 import math
@@ -11,9 +13,14 @@ from fmpy.fmi1 import FMICallException
 from plant_models.fmu_sim import FmuRunner
 
 CASES = [(m, v) for m in ("Pendulum", "Cartpole") for v in (3, 2)]
-INPUTS = {"Pendulum": ("u", "wind_speed"), "Cartpole": ("force", "wind_speed")}
-POSITIVE = {"Pendulum": ("m", "l", "g"), "Cartpole": ("m_cart", "m_pole", "half_length", "g")}
-STATES = {"Pendulum": ["theta", "theta_dot"], "Cartpole": ["x", "x_dot", "theta", "theta_dot"]}
+ALL_CASES = CASES + [("Vehicle", v) for v in (3, 2)]
+INPUTS = {"Pendulum": ("u", "wind_speed"), "Cartpole": ("force", "wind_speed"),
+          "Vehicle": ("steer_cmd", "speed_cmd")}
+POSITIVE = {"Pendulum": ("m", "l", "g"), "Cartpole": ("m_cart", "m_pole", "half_length", "g"),
+            "Vehicle": ("steer_tau", "drive_torque_max")}
+STATES = {"Pendulum": ["theta", "theta_dot"], "Cartpole": ["x", "x_dot", "theta", "theta_dot"],
+          "Vehicle": ["vx", "vy", "yaw_rate", "x", "y", "yaw"]}
+MOVING_START = {"Pendulum": {"theta0": 0.2}, "Cartpole": {"theta0": 0.2}, "Vehicle": {"vx0": 10.0}}
 BAD_NUMBERS = [math.nan, math.inf, -math.inf]
 
 
@@ -33,11 +40,11 @@ def _expect_error(fmu: FmuRunner, call, *fragments: str) -> str:
     return new[-1]
 
 
-@pytest.mark.parametrize("model,version", CASES)
+@pytest.mark.parametrize("model,version", ALL_CASES)
 @pytest.mark.parametrize("value", BAD_NUMBERS, ids=["nan", "inf", "-inf"])
 def test_non_finite_input_rejected_in_step_mode(model: str, version: int, value: float) -> None:
     with FmuRunner(model, version) as fmu:
-        fmu.initialize({"theta0": 0.2})
+        fmu.initialize(MOVING_START[model])
         fmu.step(0.0, 0.01)
         good = fmu.get(STATES[model])
         for name in INPUTS[model]:
@@ -75,7 +82,7 @@ def test_negative_limits_and_drag_rejected(model: str, version: int) -> None:
         _expect_error(fmu, lambda: fmu.set({"internal_step": 0.0}), "'internal_step'", "must be positive")
 
 
-@pytest.mark.parametrize("model,version", CASES)
+@pytest.mark.parametrize("model,version", ALL_CASES)
 def test_step_at_wrong_communication_point_rejected(model: str, version: int) -> None:
     with FmuRunner(model, version) as fmu:
         fmu.initialize()
@@ -89,7 +96,7 @@ def test_step_at_wrong_communication_point_rejected(model: str, version: int) ->
         fmu.step(3 * 0.01, 0.01)
 
 
-@pytest.mark.parametrize("model,version", CASES)
+@pytest.mark.parametrize("model,version", ALL_CASES)
 @pytest.mark.parametrize("h,text", [(-0.01, "-0.01"), (0.0, "0"), (math.nan, "nan"), (math.inf, "inf")])
 def test_bad_step_size_rejected(model: str, version: int, h: float, text: str) -> None:
     with FmuRunner(model, version) as fmu:
@@ -98,7 +105,7 @@ def test_bad_step_size_rejected(model: str, version: int, h: float, text: str) -
         fmu.step(0.0, 0.01)
 
 
-@pytest.mark.parametrize("model,version", CASES)
+@pytest.mark.parametrize("model,version", ALL_CASES)
 def test_calls_in_the_wrong_state_rejected(model: str, version: int) -> None:
     with FmuRunner(model, version) as fmu:
         _expect_error(fmu, lambda: fmu.step(0.0, 0.01), "not allowed in Instantiated mode")

@@ -124,6 +124,9 @@ positive = true
 [[variable]]
 name = "y"
 causality = "output"
+[[variable]]
+name = "z"
+causality = "local"
 """
 
 
@@ -154,6 +157,10 @@ def test_codegen_accepts_the_base_spec(tmp_path: Path) -> None:
     subprocess.run([sys.executable, gen, spec, "--out", tmp_path / "gen"], check=True)
     header = (tmp_path / "gen" / "model_spec.h").read_text()
     assert "double k;" in header and "STATE_a = 0" in header
+    # a local without a start value is calculated but, unlike an output, no InitialUnknown
+    xml = (tmp_path / "gen" / "fmi3" / "modelDescription.xml").read_text()
+    assert 'name="z" valueReference="3" causality="local" variability="continuous" initial="calculated"' in xml
+    assert xml.count("<InitialUnknown ") == 1 and '<InitialUnknown valueReference="2"/>' in xml
     assert validate_fmu(str(tmp_path / "gen" / "fmi3")) == []
     assert validate_fmu(str(tmp_path / "gen" / "fmi2")) == []
 
