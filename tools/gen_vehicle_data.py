@@ -49,8 +49,8 @@ def default_maneuvers(duration: float) -> list[Maneuver]:
     return out
 
 
-def drive_maneuver(fmu_path: Path, m: Maneuver, rng: np.random.Generator, history: int,
-                   steer_noise: float, speed_offset: float, s0: float) -> dict[str, np.ndarray]:
+def drive_maneuver(fmu_path: Path, m: Maneuver, rng: np.random.Generator, steer_noise: float,
+                   speed_offset: float, s0: float) -> dict[str, np.ndarray]:
     """One maneuver: arrays of the sampled states (K+1, 6) and held actions (K, 2)."""
     from plant_models.driver import DriverConfig, ReferenceDriver, start_parameters
     from plant_models.track import ZoneTable, build_race_track
@@ -112,7 +112,7 @@ def generate(seed: int, duration: float, history: int, steer_noise: float, speed
     parts: dict[str, list[np.ndarray]] = {"x": [], "u": [], "x_next": [], "past": [], "maneuver": []}
     for i, m in enumerate(maneuvers):
         s0 = float(rng.uniform(0.0, 1016.0))
-        raw = drive_maneuver(fmu_path, m, rng, history, steer_noise, speed_offset, s0)
+        raw = drive_maneuver(fmu_path, m, rng, steer_noise, speed_offset, s0)
         tr = transitions(raw["x"], raw["u"], history)
         for k, v in tr.items():
             parts[k].append(v)
@@ -134,10 +134,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steer-noise", type=float, default=0.004, help="std of the driver's steering random walk [rad]")
     p.add_argument("--speed-offset", type=float, default=2.0, help="max |offset| on the speed command [m/s]")
     a = p.parse_args(argv)
-    if a.seed < 0 or a.history < 1 or not (a.duration > DT1 * (a.history + 1)) or a.steer_noise < 0 or a.speed_offset < 0:
+    if (a.seed < 0 or a.history < 1 or not (math.isfinite(a.duration) and a.duration > DT1 * (a.history + 1))
+            or not (math.isfinite(a.steer_noise) and a.steer_noise >= 0)
+            or not (math.isfinite(a.speed_offset) and a.speed_offset >= 0)):
         print(f"gen_vehicle_data: bad arguments: seed {a.seed} (>= 0), history {a.history} (>= 1), duration "
               f"{a.duration} (> {DT1 * (a.history + 1)} s), steer-noise {a.steer_noise} and speed-offset "
-              f"{a.speed_offset} (>= 0)", file=sys.stderr)
+              f"{a.speed_offset} (finite, >= 0)", file=sys.stderr)
         return 2
     if a.out.suffix != ".npz":
         print(f"gen_vehicle_data: --out {a.out}: must end in .npz", file=sys.stderr)
