@@ -37,12 +37,7 @@ def write(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
 @pytest.mark.parametrize("name", scenario_file.library())
 def test_library_scenarios_validate(name):
     path = scenario_file.LIBRARY / f"{name}.toml"
-    try:
-        sc = scenario_file.load(name)
-    except UsageError as exc:
-        if "model file" in str(exc) and "not found" in str(exc):
-            pytest.skip(f"trained model not committed yet: {exc}")
-        raise
+    sc = scenario_file.load(name)  # the trained models are committed: a missing one fails here
     assert sc.name == name and sc.path == path
     assert sc.controller.kind == "toast" and sc.controller.model.is_file()
     assert sc.wind.profile in ("random", "sinusoidal", "dryden")
@@ -116,8 +111,7 @@ def test_invalid_toml_and_unknown_scenario_name(tmp_path):
 def test_a_model_file_that_does_not_fit_the_plant_is_a_usage_error(tmp_path):
     """A cart-pole scenario pointing at the pendulum model: named file, key and mismatch, exit 2."""
     model = scenario_file.LIBRARY / "models" / "pendulum_mlp.pt"
-    if not model.is_file():
-        pytest.skip("trained pendulum model not present")
+    assert model.is_file()
     path = write(tmp_path, f"""
         task = "swing_up"
         duration = 1.0
@@ -142,8 +136,7 @@ def test_a_model_file_that_does_not_fit_the_plant_is_a_usage_error(tmp_path):
 ])
 def test_bad_controller_parameters_are_named(tmp_path, params, key):
     model = scenario_file.LIBRARY / "models" / "pendulum_mlp.pt"
-    if not model.is_file():
-        pytest.skip("trained pendulum model not present")
+    assert model.is_file()
     text = textwrap.dedent(f"""
         task = "swing_up"
         duration = 1.0
