@@ -147,6 +147,12 @@ def test_train_cli_rejects_dataset_with_wrong_shape(tmp_path: Path, capsys: pyte
     assert "x: expected shape [N, 2] (theta, theta_dot), got (10, 3)" in capsys.readouterr().err
 
 
+def test_train_cli_rejects_dataset_sampled_at_another_dt(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    np.savez(tmp_path / "d.npz", x=np.zeros((10, 2)), u=np.zeros((10, 1)), x_next=np.zeros((10, 2)), dt=np.asarray(0.05))
+    assert cli.main(["train", "pendulum", "--data", str(tmp_path / "d.npz"), "--out", str(tmp_path / "p.pt")]) == 2
+    assert "sampled every dt = 0.05 s, but the model step is --dt 0.1 s" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_training_the_committed_model_again_gives_the_same_weights(tmp_path: Path) -> None:
     """Bit-for-bit on this CPU type with one thread (the sidecar's command); other CPUs may differ."""

@@ -2,7 +2,8 @@
 
 Online (the paper's protocol, data from the analytic plant model):
   toast train pendulum --seed 0 --out scenarios/library/models/pendulum_mlp.pt
-Offline from a dataset (.npz with arrays x [N, n], u [N, m], x_next [N, n], optional past [N, H-1, n+m]):
+Offline from a dataset (.npz with arrays x [N, n], u [N, m], x_next [N, n], optional past [N, H-1, n+m],
+optional scalar dt, the sampling period, which must equal --dt):
   toast train vehicle --data drives.npz --seed 0 --out vehicle.pt
 """
 from __future__ import annotations
@@ -156,6 +157,11 @@ def _load_dataset(path: Path, spec) -> "object":
     for key in ("x", "u", "x_next"):
         if key not in npz:
             raise UsageError(f"--data: {path}: missing array {key!r} (need x, u, x_next[, past])")
+    if "dt" in npz:  # a dataset that records its sampling period (gen_vehicle_data does) must match --dt
+        data_dt = float(npz["dt"])
+        if not math.isclose(data_dt, spec.dt, rel_tol=1e-9):
+            raise UsageError(f"--data: {path}: sampled every dt = {data_dt} s, but the model step is "
+                             f"--dt {spec.dt} s (the model must predict one sampling period)")
     n, m = spec.state_dim, spec.action_dim
     x, u, xn = (torch.as_tensor(npz[k], dtype=torch.float64) for k in ("x", "u", "x_next"))
     if x.ndim != 2 or x.shape[1] != n:
