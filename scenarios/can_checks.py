@@ -38,18 +38,6 @@ class CanRecording:
                 rec.payloads.setdefault(frame["id"], []).append(bytes.fromhex(frame["data"]))
         return rec
 
-    def name(self, frame_id: int) -> str:
-        spec = self.db.by_id.get(frame_id)
-        return spec.name if spec else f"0x{frame_id:X}"
-
-    def cycle_stats(self) -> dict[str, dict[str, float]]:
-        out = {}
-        for fid, ts in sorted(self.times.items()):
-            gaps = [b - a for a, b in zip(ts, ts[1:])]
-            out[self.name(fid)] = {"frames": len(ts), "mean_ms": 1000 * sum(gaps) / len(gaps) if gaps else float("nan"),
-                                   "max_ms": 1000 * max(gaps) if gaps else float("nan")}
-        return out
-
 
 def assert_cycle_times(rec: CanRecording, tolerance: float = 0.01, max_factor: float | None = None) -> None:
     """Each DBC frame id's mean cycle within `tolerance` (relative) of its GenMsgCycleTime, and
