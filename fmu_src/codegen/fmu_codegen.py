@@ -279,14 +279,9 @@ def _experiment_xml(spec: Spec) -> str:
     return f"  <DefaultExperiment{_attrs(startTime=e.get('start'), stopTime=e.get('stop'), stepSize=e.get('step'))}/>\n"
 
 
-def model_description_fmi3(spec: Spec) -> str:
-    out = ['<?xml version="1.0" encoding="UTF-8"?>\n']
-    out.append(
-        f"<fmiModelDescription{_attrs(fmiVersion='3.0', modelName=spec.identifier, description=spec.description, author=spec.author, version=spec.version, instantiationToken=spec.token, generationTool=GENERATOR, variableNamingConvention='structured')}>\n"
-    )
-    out.append(
-        f"  <CoSimulation{_attrs(modelIdentifier=spec.identifier, canHandleVariableCommunicationStepSize=True, canGetAndSetFMUState=True, canSerializeFMUState=True, providesIntermediateUpdate=False, canReturnEarlyAfterIntermediateUpdate=False, hasEventMode=False)}/>\n"
-    )
+def _units_categories_experiment_xml(spec: Spec) -> str:
+    """UnitDefinitions, LogCategories and DefaultExperiment: the same elements in FMI 3 and FMI 2."""
+    out = []
     units = _units(spec)
     if units:
         out.append("  <UnitDefinitions>\n")
@@ -297,6 +292,18 @@ def model_description_fmi3(spec: Spec) -> str:
         out.append(f"    <Category{_attrs(name=cat, description=desc)}/>\n")
     out.append("  </LogCategories>\n")
     out.append(_experiment_xml(spec))
+    return "".join(out)
+
+
+def model_description_fmi3(spec: Spec) -> str:
+    out = ['<?xml version="1.0" encoding="UTF-8"?>\n']
+    out.append(
+        f"<fmiModelDescription{_attrs(fmiVersion='3.0', modelName=spec.identifier, description=spec.description, author=spec.author, version=spec.version, instantiationToken=spec.token, generationTool=GENERATOR, variableNamingConvention='structured')}>\n"
+    )
+    out.append(
+        f"  <CoSimulation{_attrs(modelIdentifier=spec.identifier, canHandleVariableCommunicationStepSize=True, canGetAndSetFMUState=True, canSerializeFMUState=True, providesIntermediateUpdate=False, canReturnEarlyAfterIntermediateUpdate=False, hasEventMode=False)}/>\n"
+    )
+    out.append(_units_categories_experiment_xml(spec))
     out.append("  <ModelVariables>\n")
     out.append('    <Float64 name="time" valueReference="0" causality="independent" variability="continuous" description="simulation time" unit="s"/>\n')
     for v in spec.variables:
@@ -349,16 +356,7 @@ def model_description_fmi2(spec: Spec) -> str:
     out.append(
         f"  <CoSimulation{_attrs(modelIdentifier=spec.identifier, canHandleVariableCommunicationStepSize=True, canGetAndSetFMUstate=True, canSerializeFMUstate=True, canNotUseMemoryManagementFunctions=True)}/>\n"
     )
-    units = _units(spec)
-    if units:
-        out.append("  <UnitDefinitions>\n")
-        out.extend(f"    <Unit{_attrs(name=u)}/>\n" for u in units)
-        out.append("  </UnitDefinitions>\n")
-    out.append("  <LogCategories>\n")
-    for cat, desc in LOG_CATEGORIES:
-        out.append(f"    <Category{_attrs(name=cat, description=desc)}/>\n")
-    out.append("  </LogCategories>\n")
-    out.append(_experiment_xml(spec))
+    out.append(_units_categories_experiment_xml(spec))
     out.append("  <ModelVariables>\n")
     index = 0
     indices: dict[int, int] = {}
