@@ -101,6 +101,10 @@ def test_misconfiguration_messages() -> None:
         make_feedback("high_gain", PLANT, **common)
     with pytest.raises(ValueError, match=r"\(1 x 2\)"):
         make_feedback("low_gain", PLANT, low_gain=np.ones((2, 2)), **common)
+    with pytest.raises(ValueError, match="flip_angle index 2 is outside the 2 states"):
+        make_feedback("low_gain", PLANT, low_gain=np.ones((1, 2)), flip_angle=2, **common)
+    with pytest.raises(ValueError, match="flip_columns index -1 is outside the 2 states"):
+        make_feedback("low_gain", PLANT, low_gain=np.ones((1, 2)), flip_angle=0, flip_columns=(-1,), **common)
     with pytest.raises(ValueError, match="Q must be 2 x 2"):
         make_feedback("toast", PLANT, Q=np.eye(3), R=np.eye(1), **common)
     with pytest.raises(ValueError, match="low < high"):

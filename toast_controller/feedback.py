@@ -181,6 +181,10 @@ class FixedGainFeedback(Feedback):
         if self.K_fixed.shape != (self.m, self.n) or not np.all(np.isfinite(self.K_fixed)):
             raise ValueError(f"{self.name}: gain must be a finite ({self.m} x {self.n}) matrix "
                              f"(actions x states), got shape {self.K_fixed.shape}")
+        self.flip_columns = tuple(int(i) for i in self.flip_columns)
+        for what, idx in [("flip_angle", self.flip_angle)] + [("flip_columns", i) for i in self.flip_columns]:
+            if idx is not None and not 0 <= idx < self.n:
+                raise ValueError(f"{self.name}: {what} index {idx} is outside the {self.n} states")
 
     def gain(self, x0: np.ndarray, u0: np.ndarray, past: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, dict]:
         K = self.K_fixed.copy()
@@ -196,7 +200,6 @@ class ToastFeedback(Feedback):
     Q: np.ndarray = field(default_factory=lambda: np.eye(1))
     R: np.ndarray = field(default_factory=lambda: np.eye(1))
     last_valid_K: np.ndarray | None = field(default=None, init=False)
-    fallback_count: int = field(default=0, init=False)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -210,7 +213,6 @@ class ToastFeedback(Feedback):
 
     def reset(self) -> None:
         self.last_valid_K = None
-        self.fallback_count = 0
 
     def gain(self, x0: np.ndarray, u0: np.ndarray, past: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, dict]:
         lin = linearise(self.dynamics, x0, u0, past)
@@ -220,7 +222,6 @@ class ToastFeedback(Feedback):
             assert res.K is not None
             self.last_valid_K = res.K
             return lin.x1, res.K, {"A": lin.A, "B": lin.B}
-        self.fallback_count += 1
         if self.last_valid_K is not None:
             K, action = self.last_valid_K.copy(), "keeping the previous gain"
         else:
