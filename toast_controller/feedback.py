@@ -30,7 +30,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from toast_controller.jacobians import linearise, model_dtype
+from toast_controller.jacobians import linearise, model_dtype, one_step_function
 from toast_controller.riccati import lqr_gain
 
 log = logging.getLogger(__name__)
@@ -124,18 +124,14 @@ class Feedback:
         return int(self.action_low.size)
 
     def predict(self, x0: np.ndarray, u0: np.ndarray, past: np.ndarray | None) -> np.ndarray:
-        """x1* = F(x0*, u0*): one forward pass of the model (no gradient)."""
-        from toast_controller.dynamics.neural import NeuralDynamics
-
+        """x1* = F(x0*, u0*): one forward pass of the model (no gradient), through the same one-step
+        map as the TOAST Jacobians (:func:`~toast_controller.jacobians.one_step_function`)."""
         dtype = model_dtype(self.dynamics)
         x = torch.as_tensor(np.asarray(x0, dtype=np.float64)).to(dtype)
         u = torch.as_tensor(np.asarray(u0, dtype=np.float64)).to(dtype)
+        p = None if past is None else torch.as_tensor(np.asarray(past, dtype=np.float64)).to(dtype)
         with torch.no_grad():
-            if isinstance(self.dynamics, NeuralDynamics):
-                p = None if past is None else torch.as_tensor(np.asarray(past, dtype=np.float64)).to(dtype)
-                y = self.dynamics.predict(x, u, p)
-            else:
-                y = self.dynamics(x[None], u[None])[0]  # type: ignore[operator]
+            y = one_step_function(self.dynamics, p)(x, u)
         return y.to(torch.float64).numpy().copy()
 
     def gain(self, x0: np.ndarray, u0: np.ndarray, past: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, dict]:

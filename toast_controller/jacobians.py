@@ -47,8 +47,9 @@ def model_dtype(dynamics: object) -> torch.dtype:
     return torch.float64
 
 
-def _one_step_function(dynamics: object, past: torch.Tensor | None) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
-    """F(x, u) for a single (unbatched) physical state and action."""
+def one_step_function(dynamics: object, past: torch.Tensor | None) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+    """F(x, u) for a single (unbatched) physical state and action: the one map both the Jacobians and
+    the feedback's reference x1* are taken of, so the two cannot disagree."""
     if isinstance(dynamics, NeuralDynamics):
         if dynamics.history > 1 and past is None:
             raise ValueError(f"model uses a history of H={dynamics.history}: linearise with its past pairs")
@@ -71,7 +72,7 @@ def linearise(dynamics: object, x0: np.ndarray | torch.Tensor, u0: np.ndarray | 
     p = None if past is None else torch.as_tensor(np.asarray(past) if not isinstance(past, torch.Tensor) else past).to(dtype)
     if not (torch.all(torch.isfinite(x)) and torch.all(torch.isfinite(u))):
         raise ValueError(f"linearisation point must be finite, got x0={x.tolist()}, u0={u.tolist()}")
-    f = _one_step_function(dynamics, p)
+    f = one_step_function(dynamics, p)
     x = x.detach().requires_grad_(True)
     u = u.detach().requires_grad_(True)
     with torch.enable_grad():
