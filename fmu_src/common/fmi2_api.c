@@ -195,11 +195,7 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 }
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size)
 {
-    (void)FMUstate;
-    if (!fmu_check_mode(INST, "fmi2SerializedFMUstateSize", FMU_MODE_ANY)) return fmi2Error;
-    if (!fmu_check_arg(INST, "fmi2SerializedFMUstateSize", size != NULL, "size is NULL")) return fmi2Error;
-    *size = fmu_serialized_size();
-    return fmi2OK;
+    return ST(fmu_serialized_size(INST, "fmi2SerializedFMUstateSize", FMUstate, size));
 }
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size)
 {

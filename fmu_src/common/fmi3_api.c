@@ -258,11 +258,7 @@ fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
 }
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState, size_t *size)
 {
-    (void)FMUState;
-    if (!fmu_check_mode(INST, "fmi3SerializedFMUStateSize", FMU_MODE_ANY)) return fmi3Error;
-    if (!fmu_check_arg(INST, "fmi3SerializedFMUStateSize", size != NULL, "size is NULL")) return fmi3Error;
-    *size = fmu_serialized_size();
-    return fmi3OK;
+    return ST(fmu_serialized_size(INST, "fmi3SerializedFMUStateSize", FMUState, size));
 }
 fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState, fmi3Byte serializedState[],
                                  size_t size)

@@ -577,7 +577,16 @@ FmuStatus fmu_free_state(FmuInstance *inst, const char *func, void **state)
     return FMU_OK;
 }
 
-size_t fmu_serialized_size(void) { return sizeof(FmuSnapshot); }
+FmuStatus fmu_serialized_size(FmuInstance *inst, const char *func, const void *state, size_t *size)
+{
+    if (!fmu_check_mode(inst, func, FMU_MODE_ANY)) return FMU_ERROR;
+    if (!fmu_check_arg(inst, func, size != NULL, "size is NULL")) return FMU_ERROR;
+    if (!fmu_check_arg(inst, func, valid_snapshot((const FmuSnapshot *)state),
+                       "FMUState is NULL or not a state returned by this FMU"))
+        return FMU_ERROR;
+    *size = sizeof(FmuSnapshot);
+    return FMU_OK;
+}
 
 FmuStatus fmu_serialize_state(FmuInstance *inst, const char *func, const void *state,
                               unsigned char *buffer, size_t size)

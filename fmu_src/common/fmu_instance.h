@@ -95,7 +95,7 @@ FmuStatus fmu_unsupported(FmuInstance *inst, const char *func, const char *why);
 FmuStatus fmu_get_state(FmuInstance *inst, const char *func, void **state);
 FmuStatus fmu_set_state(FmuInstance *inst, const char *func, const void *state);
 FmuStatus fmu_free_state(FmuInstance *inst, const char *func, void **state);
-size_t fmu_serialized_size(void);
+FmuStatus fmu_serialized_size(FmuInstance *inst, const char *func, const void *state, size_t *size);
 FmuStatus fmu_serialize_state(FmuInstance *inst, const char *func, const void *state,
                               unsigned char *buffer, size_t size);
 FmuStatus fmu_deserialize_state(FmuInstance *inst, const char *func, const unsigned char *buffer,

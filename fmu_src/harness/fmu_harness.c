@@ -288,6 +288,8 @@ static void run_fmi3(void *lib)
     EXPECT_OK(fmi3DoStep(inst, 1.0, h, fmi3True, &ev, &term, &early, &last));
     EXPECT_OK(fmi3GetFMUState(inst, &state)); /* overwrite in place */
     EXPECT_OK(fmi3SerializedFMUStateSize(inst, state, &size));
+    EXPECT_ERR(fmi3SerializedFMUStateSize(inst, NULL, &size));
+    EXPECT_ERR(fmi3SerializedFMUStateSize(inst, state, NULL));
     bytes = (unsigned char *)malloc(size);
     EXPECT_OK(fmi3SerializeFMUState(inst, state, bytes, size));
     EXPECT_ERR(fmi3SerializeFMUState(inst, state, bytes, size - 1));
@@ -492,6 +494,8 @@ static void run_fmi2(void *lib)
     EXPECT_OK(fmi2GetFMUstate(c, &state));
     EXPECT_OK(fmi2DoStep(c, 1.0, h, fmi2True));
     EXPECT_OK(fmi2SerializedFMUstateSize(c, state, &size));
+    EXPECT_ERR(fmi2SerializedFMUstateSize(c, NULL, &size));
+    EXPECT_ERR(fmi2SerializedFMUstateSize(c, state, NULL));
     bytes = (fmi2Byte *)malloc(size);
     EXPECT_OK(fmi2SerializeFMUstate(c, state, bytes, size));
     EXPECT_OK(fmi2DeSerializeFMUstate(c, bytes, size, &state2));
