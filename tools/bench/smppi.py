@@ -203,8 +203,11 @@ def _time_commands(command, x0, n: int) -> list[float]:
     return out
 
 
-def _compare(name, K, T, dyn_ours, dyn_plain, cost, cfg, x0, reps, macs_per_step=None, compiled=False):
+def _compare(name, dyn_ours, dyn_plain, cost, cfg, x0, reps, macs_per_step=None, compiled=False):
+    """One row: both controllers get K and T from ``cfg``, so they cannot be sized differently."""
     from pytorch_mppi import SMPPI as TheirSMPPI  # benchmark-only dependency
+
+    K, T = cfg.num_samples, cfg.horizon
 
     if compiled:  # both sides use torch.compile: ours on the horizon loop, theirs its compile()
         import torch._dynamo as dynamo
@@ -263,17 +266,17 @@ def run(quick: bool) -> dict:
     x_pend = torch.tensor([math.pi, 0.0])
 
     analytic = PendulumDynamics(dt=0.1)
-    rows.append(_compare("pendulum analytic (RK4, 2 substeps)", 1000, 15, analytic, analytic,
+    rows.append(_compare("pendulum analytic (RK4, 2 substeps)", analytic, analytic,
                          PendulumCost(), pend_cfg, x_pend, reps))
 
     if not quick:  # compiling takes about a minute per controller on 2 cores
-        rows.append(_compare("pendulum analytic, torch.compile both", 1000, 15, analytic, analytic,
+        rows.append(_compare("pendulum analytic, torch.compile both", analytic, analytic,
                              PendulumCost(), pend_cfg, x_pend, reps, compiled=True))
 
     pw = _weights([4, 32, 32, 2], seed=1)
     _check_same_function(PendulumNet(FusedMLP(pw)), PendulumNet(_sequential(pw)))
     pmacs = _macs(pw)
-    rows.append(_compare("pendulum network 2x32", 1000, 15, PendulumNet(FusedMLP(pw)),
+    rows.append(_compare("pendulum network 2x32", PendulumNet(FusedMLP(pw)),
                          PendulumNet(_sequential(pw)), PendulumCost(), pend_cfg, x_pend, reps, pmacs))
     rows[-1]["matmul_peak_gmacs"] = _matmul_peak(pw, 1000, 15, reps)
 
@@ -288,11 +291,11 @@ def run(quick: bool) -> dict:
     _check_same_function(dyn_f, dyn_p)
     x_veh = torch.zeros(dyn_f.state_dim)
     x_veh[0] = 10.0
-    rows.append(_compare("vehicle network H=4, 4x64", 10000, 35, dyn_f, dyn_p, vehicle_cost, veh_cfg, x_veh,
+    rows.append(_compare("vehicle network H=4, 4x64", dyn_f, dyn_p, vehicle_cost, veh_cfg, x_veh,
                          max(4, reps // 4), vmacs))
     rows[-1]["matmul_peak_gmacs"] = _matmul_peak(vw, 10000, 35, max(3, reps // 8))
     hold = HoldDynamics(dyn_f.state_dim)
-    rows.append(_compare("K=10000, T=35, zero-cost model (controller only)", 10000, 35, hold, hold,
+    rows.append(_compare("K=10000, T=35, zero-cost model (controller only)", hold, hold,
                          vehicle_cost, veh_cfg, x_veh, max(4, reps // 4)))
 
     for r in rows:
