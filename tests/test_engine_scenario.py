@@ -178,3 +178,18 @@ def test_a_partial_smppi_table_overrides_the_plants_own_settings(tmp_path):
     assert config.smppi.num_samples == 64
     assert config.smppi.action_max == base.action_max == (10.0,)
     assert config.smppi.noise_sigma == base.noise_sigma
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["--seed", "-5"], "toast run: error: --seed: must be >= 0, got -5"),
+    (["--duration", "-1"], "toast run: error: --duration: must be a finite number > 0, got -1"),
+    (["--duration", "nan"], "toast run: error: --duration: must be a finite number > 0, got nan"),
+    (["--controller-fmu", "/no/such.fmu"], "toast run: error: --controller-fmu: /no/such.fmu: no such FMU file"),
+])
+def test_bad_run_options_name_the_option(tmp_path, capsys, argv, expected):
+    """A bad command-line value is blamed on the option, not on the scenario file; exit 2, one line."""
+    from scenarios.cli import main
+
+    assert main(["run", "pendulum_swingup_random_wind", "--out", str(tmp_path / "o"), "--quiet", *argv]) == 2
+    assert capsys.readouterr().err.strip() == expected
+    assert not (tmp_path / "o").exists()

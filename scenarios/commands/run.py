@@ -37,6 +37,7 @@ def main(args: argparse.Namespace) -> int:
 
     limit_math_threads()  # before numpy / torch load
     import json
+    import math
 
     from scenarios import scenario_file
     from scenarios.errors import UsageError
@@ -49,6 +50,8 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError("missing SCENARIO (a library name or a .toml path; --list shows the library)")
     if args.seed is not None and args.seed < 0:
         raise UsageError(f"--seed: must be >= 0, got {args.seed}")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise UsageError(f"--duration: must be a finite number > 0, got {args.duration:g}")
     from scenarios.engine import EngineError, run_scenario
 
     name = Path(args.scenario).stem
