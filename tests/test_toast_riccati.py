@@ -73,7 +73,11 @@ def test_not_stabilisable_pair_is_reported() -> None:
 def test_uncontrollable_but_stable_mode_is_fine() -> None:
     A = np.diag([1.2, 0.5])
     B = np.array([[1.0], [0.0]])  # 0.5 is unreachable but stable: stabilisable
-    assert lqr_gain(A, B, np.eye(2), np.eye(1)).ok
+    res = lqr_gain(A, B, np.eye(2), np.eye(1))
+    assert res.ok, res.reason
+    closed = np.linalg.eigvals(A - B @ res.K)
+    assert np.max(np.abs(closed)) < 1.0, closed  # the gain stabilises the reachable unstable mode
+    assert np.min(np.abs(closed - 0.5)) < 1e-12, closed  # and leaves the unreachable one where it was
 
 
 def test_bad_weights_are_rejected_with_a_clear_message() -> None:
