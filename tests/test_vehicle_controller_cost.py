@@ -99,5 +99,7 @@ def test_bad_input_named(setup) -> None:
         VehicleCost(cm.cost, cm.x_min, cm.y_min, 0.0)
     with pytest.raises(ValueError, match="discount"):
         VehicleCost(cm.cost, cm.x_min, cm.y_min, 2.0, discount=1.5)
+    with pytest.raises(ValueError, match="crash_threshold must be a finite non-negative"):
+        VehicleCost(cm.cost, cm.x_min, cm.y_min, 2.0, crash_threshold=float("nan"))  # NaN: never a crash
     with pytest.raises(ValueError, match=r"shape \[K, >=6\]"):
         cost(torch.zeros(4, 3))

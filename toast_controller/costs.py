@@ -138,7 +138,7 @@ class VehicleCost:
         if not (math.isfinite(float(self.pixels_per_meter)) and self.pixels_per_meter > 0):
             raise ValueError(f"VehicleCost.pixels_per_meter must be positive, got {self.pixels_per_meter!r}")
         for name in ("v_ref", "track_weight", "speed_weight", "slip_weight", "track_scale", "slip_limit",
-                     "slip_penalty", "crash_penalty", "outside"):
+                     "slip_penalty", "crash_threshold", "crash_penalty", "outside"):
             _check_weight(f"VehicleCost.{name}", getattr(self, name))
         if not 0.0 < self.discount <= 1.0:
             raise ValueError(f"VehicleCost.discount must be in (0, 1], got {self.discount!r}")
