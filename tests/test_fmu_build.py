@@ -94,6 +94,31 @@ def test_model_description_is_the_spec(model: str, version: int) -> None:
     assert outputs == list(fmu_build.variable_names(model, "output"))
 
 
+# The FMU variable names other teams rely on (/work/shared/DESIGN.md, team brief): name -> causality.
+CONTRACT = {
+    "Pendulum": {"u": "input", "wind_speed": "input", "theta": "output", "theta_dot": "output",
+                 "wind_torque": "output", "m": "parameter", "l": "parameter", "g": "parameter",
+                 "max_torque": "parameter", "damping": "parameter", "air_density": "parameter",
+                 "drag_coefficient": "parameter", "pole_diameter": "parameter", "theta0": "parameter",
+                 "theta_dot0": "parameter"},
+    "Cartpole": {"force": "input", "wind_speed": "input", "x": "output", "x_dot": "output",
+                 "theta": "output", "theta_dot": "output"},
+    "Vehicle": {"steer_cmd": "input", "speed_cmd": "input", "vx": "output", "vy": "output",
+                "yaw_rate": "output", "x": "output", "y": "output", "yaw": "output"},
+}
+
+
+@pytest.mark.parametrize("model,version", [(m, v) for m in CONTRACT for v in VERSIONS])
+def test_contract_variable_names_and_causalities(model: str, version: int) -> None:
+    """A renamed spec variable would still pass the spec-vs-XML test above; this one pins the
+    agreed names (SI floats) that the engine, the DBC mapping and the controller use."""
+    xml = {v.name: v for v in read_model_description(str(ensure_fmu(model, version))).modelVariables}
+    for name, causality in CONTRACT[model].items():
+        assert name in xml, f"{model} FMI {version}: no variable {name!r}"
+        assert xml[name].causality == causality, (model, name, xml[name].causality)
+        assert xml[name].type in ("Float64", "Real"), (model, name, xml[name].type)
+
+
 def test_guid_pairs_binary_and_description() -> None:
     """The instantiation token comes from the spec; both FMI versions of a model share it and
     different models differ."""
