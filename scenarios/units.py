@@ -85,6 +85,7 @@ class FmuUnit:
             self.u[i] = float(start) if start is not None else 0.0
         self._unzip = extract(str(self.path))
         self._fmu: Any = None
+        self._initialized = False  # fmi*Terminate is only allowed once initialisation has finished
         self._t = 0.0
 
     def _call(self, what: str, t: float | None, fn, *args):
@@ -119,6 +120,7 @@ class FmuUnit:
         else:
             self._call("enterInitializationMode", t0, fmu.enterInitializationMode)
         self._call("exitInitializationMode", t0, fmu.exitInitializationMode)
+        self._initialized = True
         VR, F64 = (fmi3ValueReference, fmi3Float64) if self.fmi_version == 3 else (fmi2ValueReference, fmi2Real)
         self._in_vr = (VR * len(self.inputs))(*[self.variables[n].valueReference for n in self.inputs])
         self._out_vr = (VR * len(self.outputs))(*[self.variables[n].valueReference for n in self.outputs])
@@ -162,10 +164,12 @@ class FmuUnit:
     def terminate(self) -> None:
         if self._fmu is not None:
             fmu, self._fmu = self._fmu, None
-            try:
-                fmu.terminate()
-            except Exception:
-                pass  # terminating after an error may be refused; the instance is freed anyway
+            initialized, self._initialized = self._initialized, False
+            if initialized:  # a setup that failed earlier goes straight to freeInstance
+                try:
+                    fmu.terminate()
+                except Exception:
+                    pass  # terminating after an error may be refused; the instance is freed anyway
             try:
                 fmu.freeInstance()
             except Exception:

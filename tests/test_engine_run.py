@@ -247,11 +247,14 @@ def test_each_injected_fault_shows_its_event_at_the_right_time(tmp_path, pd_file
     assert s["crc_errors"] >= 1 and s["timeouts"] == 2 and s["counter_errors"] >= 2 and s["out_of_range"] == 1
 
 
-def test_fmi_error_names_unit_variable_and_time_and_closes_the_recording(tmp_path, pd_file):
+def test_fmi_error_names_unit_variable_and_time_and_closes_the_recording(tmp_path, pd_file, capfd):
     from scenarios.engine import run_scenario
 
     with pytest.raises(EngineError, match=r"plant: set parameter m = -1.0 at t = 0.000 s"):
         run_scenario(pd_file, out_dir=tmp_path / "err", overrides={"plant": {"parameters": {"m": -1.0}}})
+    log = capfd.readouterr().out
+    assert "variable 'm' (valueReference 7): value -1 must be positive" in log, log
+    assert "Terminate" not in log, log  # a unit that never initialised is freed, not terminated
     summary = json.loads((tmp_path / "err" / "summary.json").read_text())
     assert summary["success"] is False and "parameter m" in summary["error"]
     report = mcap_tools.check(tmp_path / "err" / "run.mcap")
