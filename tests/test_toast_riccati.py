@@ -114,6 +114,9 @@ def test_toast_feedback_falls_back_to_previous_gain_and_logs(caplog: pytest.LogC
     np.testing.assert_array_equal(again.K, good.K)
     warnings = [r for r in caplog.records if "Riccati fallback" in r.getMessage()]
     assert len(warnings) == 2 and "not stabilisable" in warnings[0].getMessage()
+    fb.reset()  # a new episode: no gain from the previous one to fall back to
+    after_reset = fb.plan(0.0, np.array([2.0, 0.0]), np.array([0.0]))
+    assert after_reset.fallback and np.all(after_reset.K == 0.0) and "K = 0" in after_reset.fallback_reason
 
 
 def test_fallback_is_flagged_in_unit_internals(caplog: pytest.LogCaptureFixture) -> None:

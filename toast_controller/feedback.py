@@ -115,6 +115,9 @@ class Feedback:
                              f"high={self.action_high.tolist()}")
         rate_convert(np.eye(1), np.eye(1), self.dt_feedback, self.dt_mpc)  # validates the periods
 
+    def reset(self) -> None:
+        """Forget what earlier episodes left (nothing for none / fixed gains; TOAST's last valid gain)."""
+
     @property
     def n(self) -> int:
         return int(getattr(self.dynamics, "physical_state_dim", getattr(self.dynamics, "state_dim")))
@@ -208,6 +211,7 @@ class ToastFeedback(Feedback):
             raise ValueError(f"toast: R must be {self.m} x {self.m} (actions), got {self.R.shape}")
 
     def reset(self) -> None:
+        """A new episode must not fall back to a gain from the previous one."""
         self.last_valid_K = None
 
     def gain(self, x0: np.ndarray, u0: np.ndarray, past: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, dict]:

@@ -188,8 +188,7 @@ class ControllerUnit:
             if a0.size != self.m or not np.all(np.isfinite(a0)):
                 raise ValueError(f"ControllerUnit.reset: initial_action gave {a0.tolist()}, expected {self.m} finite values")
         self.smppi.reset(initial_action=a0)
-        if hasattr(self.feedback, "reset"):
-            self.feedback.reset()  # type: ignore[attr-defined]
+        self.feedback.reset()
         self._plan, self._out = None, None
         self._t0 = float(t0)
         self._mpc_count = 0
