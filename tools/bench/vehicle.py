@@ -34,7 +34,12 @@ from plant_models.vehicle import VehicleSimulation  # noqa: E402
 
 H = 0.01
 V0 = 40 / 3.6
-DERIVATIVES_PER_STEP = 40
+
+
+def _derivatives_per_step(model: str) -> int:
+    """RK4 derivative evaluations in one 10 ms doStep at the spec's default internal_step."""
+    step = next(v["start"] for v in fmu_build.spec_variables(model) if v["name"] == "internal_step")
+    return 4 * math.ceil(H / step - 1e-9)
 
 
 def _per_step_us(fn, n: int, repeats: int) -> float:
@@ -116,18 +121,19 @@ def run(quick: bool) -> dict:
     pend = measure_pendulum(n, repeats)
     rows = []
     figures: dict[str, float] = {"pendulum_raw_dostep_us": pend}
+    per_step = {m: _derivatives_per_step(m) for m in ("Vehicle", "Pendulum")}
     for version in (3, 2):
         for with_track in (False, True):
             m = measure_vehicle(version, with_track, n, repeats)
             label = "race track + evaluation zones" if with_track else "no track (uniform mu)"
             rtf = H * 1e6 / m["raw_dostep_us"]
             rows.append([f"Vehicle, {label}", f"FMI {version}", m["fmpy_dostep_us"], m["raw_dostep_us"], rtf,
-                         m["raw_dostep_us"] / DERIVATIVES_PER_STEP, m["raw_dostep_us"] / pend])
+                         m["raw_dostep_us"] / per_step["Vehicle"], m["raw_dostep_us"] / pend])
             key = f"vehicle_fmi{version}_{'track' if with_track else 'notrack'}"
             figures[f"{key}_fmpy_dostep_us"] = m["fmpy_dostep_us"]
             figures[f"{key}_raw_dostep_us"] = m["raw_dostep_us"]
             figures[f"{key}_real_time_factor"] = rtf
-    rows.append(["Pendulum (baseline)", "FMI 3", math.nan, pend, H * 1e6 / pend, pend / DERIVATIVES_PER_STEP, 1.0])
+    rows.append(["Pendulum (baseline)", "FMI 3", math.nan, pend, H * 1e6 / pend, pend / per_step["Pendulum"], 1.0])
     worst = min(v for k, v in figures.items() if k.endswith("_real_time_factor"))
     figures["vehicle_min_real_time_factor"] = worst
     return {
@@ -138,7 +144,8 @@ def run(quick: bool) -> dict:
         "notes": [
             "real-time factor = 10 ms / CPU time of one raw ctypes doStep: simulated seconds per second of one core, FMU alone",
             f"goal: at least 200x real time; lowest measured here: {worst:.0f}x",
-            "per derivative = raw doStep / 40 (10 RK4 sub-steps x 4 stages), the shared layer's step overhead included",
+            f"per derivative = raw doStep / {per_step['Vehicle']} (RK4 sub-steps x 4 stages at the spec's internal_step), "
+            "the shared layer's step overhead included",
         ],
         **figures,
     }
