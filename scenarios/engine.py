@@ -257,7 +257,11 @@ class Engine:
                             outputs=profile.states, parameters={**sc.plant.parameters, **start_values},
                             fmi_version=sc.plant.fmi_version)
         except UnitError as exc:
-            raise UsageError(f"{sc.path}: plant: {exc}") from None
+            name = exc.what[len("parameter '"):-1] if exc.what.startswith("parameter '") else None
+            if name is None:
+                raise UsageError(f"{sc.path}: plant: {exc}") from None
+            key = f"initial.{name[:-1]}" if name in start_values else f"plant.parameters.{name}"
+            raise UsageError(f"{sc.path}: {key}: {exc.cause}") from None
         i_wind = len(profile.actions)
         try:
             links = self._links(plant, ctrl)

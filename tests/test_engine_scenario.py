@@ -193,3 +193,16 @@ def test_bad_run_options_name_the_option(tmp_path, capsys, argv, expected):
     assert main(["run", "pendulum_swingup_random_wind", "--out", str(tmp_path / "o"), "--quiet", *argv]) == 2
     assert capsys.readouterr().err.strip() == expected
     assert not (tmp_path / "o").exists()
+
+
+def test_unknown_plant_parameter_is_named_by_its_key(tmp_path, capsys):
+    """A parameter the FMU does not have: the error names file and key plant.parameters.<name> and
+    lists the FMU's parameters; exit 2 before any output is written."""
+    from scenarios.cli import main
+
+    path = write(tmp_path, GOOD + "[plant.parameters]\nmass = 1.0\n")
+    assert main(["run", str(path), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"toast run: error: {path}: plant.parameters.mass: not a parameter of Pendulum.fmu"), err
+    assert "theta0" in err and "\n" not in err
+    assert not (tmp_path / "o").exists()
