@@ -188,7 +188,8 @@ def build_fmus(only: list[str] | None = None, quiet: bool = True, jobs: int = 2)
 
 
 def ensure_fmu(model: str, fmi_version: int = 3) -> Path:
-    """Path of the built FMU of `model` (FMI 3 or 2), building everything when missing or stale."""
+    """Path of the built FMU of `model` (FMI 3 or 2), building that model's FMUs and harnesses
+    (both FMI versions) when missing or stale."""
     path = fmu_path(model, fmi_version)
     if is_stale(model, fmi_version):
         build_fmus([model])
