@@ -8,11 +8,9 @@ import pytest
 
 from scenarios import mcap_tools
 from scenarios.can_checks import CanRecording, assert_cycle_times, assert_e2e_continuity, assert_no_timeouts
-from scenarios.scenario_file import LIBRARY
 
 SCENARIO = "pendulum_swingup_random_wind"
-pytestmark = pytest.mark.skipif(not (LIBRARY / "models" / "pendulum_mlp.pt").is_file(),
-                                reason="trained pendulum model not present")
+# No skip when a trained model is missing: they are committed (DESIGN.md), so a missing one fails.
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +92,6 @@ def test_can_quantisation_does_not_degrade_toast(runs, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not (LIBRARY / "models" / "cartpole_mlp.pt").is_file(), reason="trained cart-pole model not present")
 @pytest.mark.parametrize("scenario", ["cartpole_swingup_random_wind", "cartpole_swingup_sine_wind"])
 def test_toast_swings_up_the_cartpole_and_beats_no_feedback(scenario, tmp_path):
     from scenarios.engine import run_scenario
