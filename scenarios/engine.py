@@ -41,7 +41,7 @@ from scenarios.recorder import Recorder
 from scenarios.scenario_file import SMPPI_CONTROLLERS, Scenario
 from scenarios.scene import Scene
 from scenarios.supervision import SupervisionConfig, Supervisor
-from scenarios.units import ConstantController, ControllerAdapter, FmuUnit, PDController, UnitError
+from scenarios.units import ConstantController, ControllerAdapter, FmuUnit, PDController, UnitError, scenario_plant
 
 UNIT_NODES = {"plant": "PLANT", "controller": "CONTROLLER"}
 
@@ -251,17 +251,7 @@ class Engine:
             import plant_models
 
             fmu_path = plant_models.ensure_fmu(profile.fmu_model, sc.plant.fmi_version)
-        start_values = {f"{k}0": v for k, v in sc.initial.items()}
-        try:
-            plant = FmuUnit("plant", fmu_path, inputs=profile.actions + ("wind_speed",),
-                            outputs=profile.states, parameters={**sc.plant.parameters, **start_values},
-                            fmi_version=sc.plant.fmi_version)
-        except UnitError as exc:
-            name = exc.what[len("parameter '"):-1] if exc.what.startswith("parameter '") else None
-            if name is None:
-                raise UsageError(f"{sc.path}: plant: {exc}") from None
-            key = f"initial.{name[:-1]}" if name in start_values else f"plant.parameters.{name}"
-            raise UsageError(f"{sc.path}: {key}: {exc.cause}") from None
+        plant = scenario_plant(sc, fmu_path)
         i_wind = len(profile.actions)
         try:
             links = self._links(plant, ctrl)

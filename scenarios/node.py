@@ -136,18 +136,13 @@ class Node:
 
     def _plant(self) -> Any:
         import plant_models
-        from scenarios.units import FmuUnit, UnitError
+        from scenarios.units import scenario_plant
 
         profile = self.sc.profile
         path = self.o.fmu or plant_models.ensure_fmu(profile.fmu_model, self.sc.plant.fmi_version)
         if not Path(path).is_file():
             raise UsageError(f"--fmu: {path}: no such FMU file")
-        start = {f"{k}0": v for k, v in self.sc.initial.items()}
-        try:
-            return FmuUnit("plant", path, inputs=profile.actions + ("wind_speed",), outputs=profile.states,
-                           parameters={**self.sc.plant.parameters, **start}, fmi_version=self.sc.plant.fmi_version)
-        except UnitError as exc:
-            raise UsageError(f"{self.sc.path}: plant: {exc}") from None
+        return scenario_plant(self.sc, path)
 
     def _controller(self, controller_seed: int) -> Any:
         from scenarios.units import ControllerAdapter

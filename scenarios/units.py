@@ -11,16 +11,20 @@ from __future__ import annotations
 import math
 import shutil
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from scenarios.scenario_file import Scenario
 
 
 class UnitError(RuntimeError):
     """A unit failed: names the unit, the call or variable, and the simulated time."""
 
-    def __init__(self, unit: str, what: str, t: float | None, cause: str):
+    def __init__(self, unit: str, what: str, t: float | None, cause: str, parameter: str | None = None):
         self.unit, self.what, self.t, self.cause = unit, what, t, cause
+        self.parameter = parameter  # the FMU parameter that was refused, where that is the problem
         at = f" at t = {t:.3f} s" if t is not None else ""
         super().__init__(f"{unit}: {what}{at}: {cause}")
 
@@ -71,9 +75,9 @@ class FmuUnit:
             v = self.variables.get(n)
             if v is None or v.causality not in ("parameter", "input"):
                 known = sorted(k for k, var in self.variables.items() if var.causality == "parameter")
-                raise UnitError(name, f"parameter {n!r}", None, f"not a parameter of {self.path.name} (parameters: {', '.join(known)})")
+                raise UnitError(name, f"parameter {n!r}", None, f"not a parameter of {self.path.name} (parameters: {', '.join(known)})", parameter=n)
             if not math.isfinite(value):
-                raise UnitError(name, f"parameter {n!r}", None, f"must be finite, got {value}")
+                raise UnitError(name, f"parameter {n!r}", None, f"must be finite, got {value}", parameter=n)
         self.inputs, self.outputs = tuple(inputs), tuple(outputs)
         # what a failing get/set call reports, built once rather than every step
         self._set_what = "set inputs " + ", ".join(self.inputs)
@@ -259,3 +263,21 @@ class PDController:
 
     def internals(self) -> dict[str, Any]:
         return {"u": self._u.tolist(), "reference": self.target.tolist(), "error": self._e.tolist()}
+
+
+def scenario_plant(sc: "Scenario", fmu_path: str | Path) -> FmuUnit:
+    """The scenario's plant FMU as a unit, for the engine and the plant node alike. A parameter the
+    FMU refuses is a usage error naming the scenario key it came from (``initial.<state>`` or
+    ``plant.parameters.<name>``)."""
+    from scenarios.errors import UsageError
+
+    profile = sc.profile
+    start_values = {f"{k}0": v for k, v in sc.initial.items()}
+    try:
+        return FmuUnit("plant", fmu_path, inputs=profile.actions + ("wind_speed",), outputs=profile.states,
+                       parameters={**sc.plant.parameters, **start_values}, fmi_version=sc.plant.fmi_version)
+    except UnitError as exc:
+        if exc.parameter is None:
+            raise UsageError(f"{sc.path}: plant: {exc}") from None
+        key = f"initial.{exc.parameter[:-1]}" if exc.parameter in start_values else f"plant.parameters.{exc.parameter}"
+        raise UsageError(f"{sc.path}: {key}: {exc.cause}") from None
