@@ -34,6 +34,16 @@ def write(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
     return p
 
 
+def usage_error_line(path: Path, out: Path, timeout: float = 300) -> str:
+    """`toast run FILE` as a user runs it: must exit 2 with exactly one line on stderr, no traceback."""
+    proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "run", str(path), "--out", str(out), "--quiet"],
+                          capture_output=True, text=True, timeout=timeout)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    return lines[0]
+
+
 @pytest.mark.parametrize("name", scenario_file.library())
 def test_library_scenarios_validate(name):
     path = scenario_file.LIBRARY / f"{name}.toml"
@@ -92,12 +102,8 @@ def test_malformed_file_names_file_key_and_problem(tmp_path, edit, key, problem)
 ])
 def test_toast_run_reports_bad_scenarios_in_one_line_with_exit_2(tmp_path, edit, key):
     path = write(tmp_path, textwrap.dedent(GOOD).replace(*edit))
-    proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "run", str(path), "--out", str(tmp_path / "out"), "--quiet"],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
-    assert str(path) in lines[0] and f": {key}: " in lines[0]
+    line = usage_error_line(path, tmp_path / "out", timeout=120)
+    assert str(path) in line and f": {key}: " in line
 
 
 def test_invalid_toml_and_unknown_scenario_name(tmp_path):
@@ -121,11 +127,7 @@ def test_a_model_file_that_does_not_fit_the_plant_is_a_usage_error(tmp_path):
         kind = "toast"
         model = "{model}"
     """)
-    proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "run", str(path), "--out", str(tmp_path / "o"), "--quiet"],
-                          capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 2, proc.stderr
-    line = proc.stderr.strip()
-    assert "\n" not in line and "Traceback" not in line
+    line = usage_error_line(path, tmp_path / "o")
     assert f"{path}: controller.model: " in line and "pendulum_mlp.pt" in line
 
 
@@ -148,11 +150,8 @@ def test_bad_controller_parameters_are_named(tmp_path, params, key):
         [controller.parameters]
     """) + params + "\n"
     path = write(tmp_path, text)
-    proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "run", str(path), "--out", str(tmp_path / "o"), "--quiet"],
-                          capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 2, proc.stderr
-    line = proc.stderr.strip()
-    assert "\n" not in line and f"{path}: {key}" in line, line
+    line = usage_error_line(path, tmp_path / "o")
+    assert f"{path}: {key}" in line, line
 
 
 def test_a_partial_smppi_table_overrides_the_plants_own_settings(tmp_path):
