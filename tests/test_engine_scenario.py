@@ -114,19 +114,24 @@ def test_invalid_toml_and_unknown_scenario_name(tmp_path):
         scenario_file.load("no_such_scenario_name")
 
 
-def test_a_model_file_that_does_not_fit_the_plant_is_a_usage_error(tmp_path):
-    """A cart-pole scenario pointing at the pendulum model: named file, key and mismatch, exit 2."""
-    model = scenario_file.LIBRARY / "models" / "pendulum_mlp.pt"
+def toast_scenario(tmp_path: Path, plant: str, model_file: str, extra: str = "") -> Path:
+    """A minimal 1 s swing-up scenario for `plant` under TOAST on a library model file, plus `extra` TOML."""
+    model = scenario_file.LIBRARY / "models" / model_file
     assert model.is_file()
-    path = write(tmp_path, f"""
+    return write(tmp_path, textwrap.dedent(f"""
         task = "swing_up"
         duration = 1.0
         [plant]
-        model = "cartpole"
+        model = "{plant}"
         [controller]
         kind = "toast"
         model = "{model}"
-    """)
+    """) + extra)
+
+
+def test_a_model_file_that_does_not_fit_the_plant_is_a_usage_error(tmp_path):
+    """A cart-pole scenario pointing at the pendulum model: named file, key and mismatch, exit 2."""
+    path = toast_scenario(tmp_path, "cartpole", "pendulum_mlp.pt")
     line = usage_error_line(path, tmp_path / "o")
     assert f"{path}: controller.model: " in line and "pendulum_mlp.pt" in line
 
@@ -137,19 +142,7 @@ def test_a_model_file_that_does_not_fit_the_plant_is_a_usage_error(tmp_path):
     ('Q = "big"', "controller.parameters"),
 ])
 def test_bad_controller_parameters_are_named(tmp_path, params, key):
-    model = scenario_file.LIBRARY / "models" / "pendulum_mlp.pt"
-    assert model.is_file()
-    text = textwrap.dedent(f"""
-        task = "swing_up"
-        duration = 1.0
-        [plant]
-        model = "pendulum"
-        [controller]
-        kind = "toast"
-        model = "{model}"
-        [controller.parameters]
-    """) + params + "\n"
-    path = write(tmp_path, text)
+    path = toast_scenario(tmp_path, "pendulum", "pendulum_mlp.pt", "[controller.parameters]\n" + params + "\n")
     line = usage_error_line(path, tmp_path / "o")
     assert f"{path}: {key}" in line, line
 
@@ -160,18 +153,7 @@ def test_a_partial_smppi_table_overrides_the_plants_own_settings(tmp_path):
     from scenarios.engine import _controller_config
     from toast_controller.unit import default_smppi
 
-    model = scenario_file.LIBRARY / "models" / "cartpole_mlp.pt"
-    path = write(tmp_path, f"""
-        task = "swing_up"
-        duration = 1.0
-        [plant]
-        model = "cartpole"
-        [controller]
-        kind = "toast"
-        model = "{model}"
-        [controller.parameters.smppi]
-        num_samples = 64
-    """)
+    path = toast_scenario(tmp_path, "cartpole", "cartpole_mlp.pt", "[controller.parameters.smppi]\nnum_samples = 64\n")
     config = _controller_config(scenario_file.load(path), "toast", seed=1)
     base = default_smppi("cartpole")
     assert config.smppi.num_samples == 64
