@@ -37,9 +37,10 @@ from scenarios.events import Event
 from scenarios.fallback import Fallback
 from scenarios.faults import FaultInjector
 from scenarios.metrics import CycleStats, derivative_action_mean, evaluate_pass, rms, tracking_errors
+from scenarios.race import Race
 from scenarios.recorder import Recorder
 from scenarios.scenario_file import SMPPI_CONTROLLERS, Scenario
-from scenarios.scene import Scene
+from scenarios.scene import make_scene
 from scenarios.supervision import SupervisionConfig, Supervisor
 from scenarios.units import ConstantController, ControllerAdapter, FmuUnit, PDController, UnitError, scenario_plant
 
@@ -126,8 +127,10 @@ def build_controller(scenario: Scenario, kind: str, seed: int) -> Any:
         raise UsageError(f"{scenario.path}: plant.model: the controller package has no {profile.name} controller yet")
     from toast_controller.model_file import ModelFileError
 
+    # the vehicle's cost asks for the race's v_ref; the swing tasks pick their target posture
+    extra = {"v_ref": scenario.race.v_ref} if scenario.race is not None else {"target": target}
     try:
-        return builder(section.model, config, target=target)
+        return builder(section.model, config, **extra)
     except (ModelFileError, OSError) as exc:
         raise UsageError(f"{scenario.path}: controller.model: {exc}") from None
     except (ValueError, TypeError) as exc:  # a parameter the controller rejects
@@ -252,7 +255,11 @@ class Engine:
 
             fmu_path = plant_models.ensure_fmu(profile.fmu_model, sc.plant.fmi_version)
         plant = scenario_plant(sc, fmu_path)
-        i_wind = len(profile.actions)
+        race = Race(sc.race) if sc.race is not None else None
+        self.race = race
+        i_wind = len(profile.actions)  # plant inputs: the actions, then the wind (if the plant has one)
+        has_wind = profile.wind_input is not None
+        n_x = len(profile.states)  # plant outputs: the states, then the monitored outputs
         try:
             links = self._links(plant, ctrl)
         except Exception:
@@ -263,7 +270,7 @@ class Engine:
         sup_cfg = SupervisionConfig(sc.supervision.timeout_cycles, sc.supervision.max_delta_counter)
         nodes: dict[str, BusNode] = {}
         recorder: Recorder | None = None
-        scene = Scene(profile)
+        scene = make_scene(profile, race)
         scene_every = int(round(sc.recorder.scene_period / h))
         flush_every = int(round(sc.recorder.flush_period / h))
         cycles = CycleStats()
@@ -274,6 +281,7 @@ class Engine:
         actions = np.full((steps, len(profile.actions)), np.nan)
         refs = np.full((steps, len(profile.states)), np.nan)
         winds = np.full(steps, np.nan)
+        monitors = np.full((steps, len(profile.monitor_outputs)), np.nan)
         modes = np.zeros(steps, dtype=int)
         error: str | None = None
         k_done = 0
@@ -326,9 +334,10 @@ class Engine:
                     lag = wall0 + t - perf()
                     if lag > 0:
                         time.sleep(lag)
-                w = wind.speed(t)
-                plant.u[i_wind] = w
-                x_true = plant.y.copy()
+                w = wind.speed(t) if has_wind else 0.0
+                if has_wind:
+                    plant.u[i_wind] = w
+                x_true = plant.y[:n_x].copy()
                 t0 = perf()
                 if direct:
                     ctrl.u[:] = x_true
@@ -371,6 +380,7 @@ class Engine:
                     tm["recorder"] += tap_s
                     tm["controller"] += t2 - t1
                 states[k] = x_true
+                monitors[k] = plant.y[n_x:]
                 actions[k] = plant.u[:i_wind]
                 winds[k] = w
                 modes[k] = mode
@@ -386,19 +396,28 @@ class Engine:
                 truth = {n: float(v) for n, v in zip(profile.states, x_true)}
                 for n, v in zip(plant.inputs, plant.u):
                     truth[n] = float(v)
+                for n, v in zip(profile.monitor_outputs, plant.y[n_x:]):
+                    truth[n] = float(v)
                 recorder.truth(t, truth)
                 recorder.internals(t, {"command": last_cmd.tolist() if not direct else ctrl.y.tolist(),
                                        "mode": int(mode), **internals})
+                if internals.get("mpc_updated") and hasattr(ctrl.controller, "planned_states"):
+                    scene.plan(ctrl.controller.planned_states())
                 if k % scene_every == 0:
-                    recorder.scene(t, scene.update(t) if k % (scene_every * 20) == 0 else None,
+                    recorder.scene(t, scene.update(t) if k % (scene_every * scene.full_every) == 0 else scene.partial(t),
                                    scene.transforms(t, x_true))
                 if k % flush_every == flush_every - 1:
                     recorder.flush()
                 t4 = perf()
                 tm["recorder"] += t4 - t3
-                plant.do_step(t, h)
+                if race is None:
+                    plant.do_step(t, h)
+                else:
+                    self._race_step(t, h, plant, ctrl, race, emit)
                 tm["fmu"] += perf() - t4
                 k_done = k + 1
+                if race is not None and (race.finished or self._race_over):
+                    break
                 if pbar is not None and k % 100 == 99:
                     pbar.update(100 * h)
         except UnitError as exc:
@@ -422,6 +441,7 @@ class Engine:
         self.cpu_time_s = time.process_time() - cpu0
         n = k_done
         result = RunResult({}, self.out_dir, self.events, times[:n], states[:n], actions[:n], refs[:n], winds[:n])
+        self._monitors = monitors[:n]
         result.summary = self._summary(result, wall, cycles, names, links, error, modes[:n])
         (self.out_dir / "summary.json").write_text(json.dumps(result.summary, indent=2, sort_keys=True) + "\n")
         from scenarios.plot import plot_run
@@ -430,6 +450,43 @@ class Engine:
         if error:
             raise EngineError(error)
         return result
+
+    # -- race --------------------------------------------------------------------------------
+    _race_over = False  # a departure with reset_on_departure = false ends the run
+
+    def _race_step(self, t: float, h: float, plant: FmuUnit, ctrl: ControllerAdapter, race: Race, emit) -> None:
+        """The plant's step in a race: a departure or a failed FMU step ends the lap, and the car
+        is put back on the start line (the paper's rule) with the controller reset; the run goes on."""
+        n_x = len(self.scenario.profile.states)
+        t1 = round(t + h, 9)
+        try:
+            plant.do_step(t, h)
+        except UnitError as exc:
+            if exc.unit != "plant":
+                raise
+            emit(Event(t1, "plant_error_reset", "engine", "plant", exc.cause))
+            race.fail_lap(t1, "plant_error", exc.cause)
+            self._restart(t1, plant, ctrl, race, emit)
+            return
+        s, d = float(plant.y[n_x]), float(plant.y[n_x + 1])
+        outcome = race.update(t1, s, d)
+        if outcome == "completed":
+            lap = race.laps[-1] if race.finished else race.laps[-2]
+            emit(Event(t1, "lap_completed", "engine", "plant", f"lap {lap.number} in {lap.t_end - lap.t_start:.3f} s"))
+        elif outcome == "departure":
+            emit(Event(t1, "off_track", "engine", "plant", f"|d| = {abs(d):.2f} m > {race.limit:g} m at s = {s:.1f} m"))
+            race.fail_lap(t1, "departure", f"d = {d:.3f} m at s = {s:.2f} m")
+            if not self.scenario.race.reset_on_departure:  # type: ignore[union-attr]
+                self._race_over = True
+                return
+            self._restart(t1, plant, ctrl, race, emit)
+
+    def _restart(self, t: float, plant: FmuUnit, ctrl: ControllerAdapter, race: Race, emit) -> None:
+        if race.finished:
+            return
+        plant.reset(t)  # fmi*Reset, the unit's parameters (track, start pose) set again
+        ctrl.setup(t, self.scenario.duration)  # the controller resets on its next step, from the new state
+        emit(Event(t, "lap_reset", "engine", "plant", f"lap {race.current.number} starts from the start line"))
 
     # -- CAN steps ----------------------------------------------------------------------------
     def _transmit(self, t: float, link: _Link, outputs: np.ndarray, mode: int, emit, sent: list) -> None:
@@ -496,7 +553,11 @@ class Engine:
         profile = sc.profile
         n = len(result.times)
         sim = n * sc.step
-        cost = profile.state_cost(result.states, sc.task) if n else np.array([])
+        race = getattr(self, "race", None)
+        if race is not None:  # the vehicle's state cost: the cost map's M = |d| / half width
+            cost = np.abs(self._monitors[:, 1]) / race.track.half_width if n else np.array([])
+        else:
+            cost = profile.state_cost(result.states, sc.task) if n else np.array([])
         state_cost_mean = float(cost.mean()) if n else math.nan
         errs = tracking_errors(profile, result.states, result.references) if n else np.array([])
         counts = {"counter_errors": 0, "crc_errors": 0, "timeouts": 0, "deadline_misses": 0, "out_of_range": 0}
@@ -512,6 +573,13 @@ class Engine:
         can_errors = counts["counter_errors"] + counts["crc_errors"] + counts["timeouts"] + counts["out_of_range"]
         passed = evaluate_pass(profile, sc.task, result.times, result.states, sc.pass_criteria, state_cost_mean,
                                can_errors, error)
+        race_summary = None
+        if race is not None:
+            race_summary = race.summary(result.times, result.states, result.actions, self._monitors[:, 0],
+                                        ("steer", "v_des"))
+            passed.checks["laps"] = {"ok": race_summary["laps_completed"] == race.config.laps,
+                                     "completed": race_summary["laps_completed"], "planned": race.config.laps}
+            passed.success = all(c["ok"] for c in passed.checks.values())
         kinds: dict[str, int] = {}
         for ev in self.events:
             kinds[ev.kind] = kinds.get(ev.kind, 0) + 1
@@ -540,6 +608,7 @@ class Engine:
             "fallback_steps": {"hold": int((modes == 1).sum()), "safe": int((modes == 2).sum())},
             "step_cost_us": {k: round(1e6 * v / steps_done, 3) for k, v in self.timing.items()},
             "files": {"mcap": "run.mcap", "can_log": "can.log", "plot": "plot.png"},
+            **({"race": race_summary} if race_summary is not None else {}),
         }
 
 

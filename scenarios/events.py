@@ -29,6 +29,11 @@ KINDS: dict[str, int] = {
     "fault_end": INFO,
     "fmi_error": FATAL,
     "run_error": FATAL,
+    # vehicle races (scenarios/race.py)
+    "lap_completed": INFO,  # the car crossed the start line going forwards
+    "off_track": ERROR,  # |d| beyond the departure offset: the lap failed
+    "plant_error_reset": ERROR,  # the plant FMU failed a step (e.g. rollover): the lap failed
+    "lap_reset": WARNING,  # the car was put back on the start line (fmi*Reset) for a new lap
 }
 
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-TASKS = ("swing_up", "swing_down")
+TASKS = ("swing_up", "swing_down", "race")
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
@@ -31,6 +31,9 @@ class PlantProfile:
     action_bounds: tuple[tuple[float, float], ...]
     default_tolerance: dict[str, float]  # pass criterion: |state - target| in the final window
     scene_length: float = 1.0  # m, pole length drawn
+    tasks: tuple[str, ...] = ("swing_up", "swing_down")
+    wind_input: str | None = "wind_speed"  # FMU input the wind profile drives (None: no wind)
+    monitor_outputs: tuple[str, ...] = ()  # further FMU outputs the engine reads (not sent on CAN)
 
     def target(self, task: str) -> np.ndarray:
         x = np.zeros(len(self.states))
@@ -64,6 +67,26 @@ PROFILES: dict[str, PlantProfile] = {
         },
         action_bounds=((-2.0, 2.0),),
         default_tolerance={"theta": 0.3, "theta_dot": 1.5},
+    ),
+    # The paper's vehicle (Sec. III-C): controller state (vx, vy, r, px, py, yaw) = these FMU outputs,
+    # actions (steer, v_des) = the FMU's steer_cmd, speed_cmd. No wind input; the race bookkeeping
+    # (scenarios/race.py) reads the FMU's own track projection s_track, d_track. Its state cost is
+    # the cost map's M = |d| / half width (0 on the centreline, 1 at the edge), set by the engine.
+    "vehicle": PlantProfile(
+        name="vehicle", fmu_model="Vehicle", states=("vx", "vy", "yaw_rate", "x", "y", "yaw"),
+        actions=("steer_cmd", "speed_cmd"), angle_states=(5,), cost_weights=(0.0,) * 6,
+        default_signals={
+            "plant.vx": "VehicleMotion.vx", "plant.vy": "VehicleMotion.vy", "plant.yaw_rate": "VehicleMotion.yaw_rate",
+            "plant.x": "VehiclePosition.x", "plant.y": "VehiclePosition.y", "plant.yaw": "VehicleHeading.yaw",
+            "controller.vx": "VehicleMotion.vx", "controller.vy": "VehicleMotion.vy",
+            "controller.yaw_rate": "VehicleMotion.yaw_rate", "controller.x": "VehiclePosition.x",
+            "controller.y": "VehiclePosition.y", "controller.yaw": "VehicleHeading.yaw",
+            "controller.steer_cmd": "VehicleCmd.steer_cmd", "controller.speed_cmd": "VehicleCmd.speed_cmd",
+            "plant.steer_cmd": "VehicleCmd.steer_cmd", "plant.speed_cmd": "VehicleCmd.speed_cmd",
+        },
+        action_bounds=((-0.53, 0.53), (0.0, 14.0)),
+        default_tolerance={},
+        tasks=("race",), wind_input=None, monitor_outputs=("s_track", "d_track"),
     ),
     "cartpole": PlantProfile(
         name="cartpole", fmu_model="Cartpole", states=("x", "x_dot", "theta", "theta_dot"), actions=("force",),

@@ -20,6 +20,7 @@ from scenarios.errors import UsageError
 from scenarios.faults import KINDS as FAULT_KINDS
 from scenarios.faults import FaultSpec
 from scenarios.plant_profiles import PROFILES, TASKS, PlantProfile
+from scenarios.race import RaceConfig
 
 LIBRARY = Path(__file__).resolve().parent / "library"
 SMPPI_CONTROLLERS = ("none", "low_gain", "high_gain", "toast")
@@ -97,6 +98,7 @@ class Scenario:
     faults: tuple[FaultSpec, ...]
     pass_criteria: PassSection
     recorder: RecorderSection
+    race: RaceConfig | None = None  # vehicle scenarios: laps, friction preset, reset rule
 
     @property
     def steps(self) -> int:
@@ -224,6 +226,8 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase) -> Scenario:
     task = top.get("task", "str")
     if task not in TASKS:
         raise top.error("task", f"unknown task {task!r} (known: {', '.join(TASKS)})")
+    if task not in profile.tasks:
+        raise top.error("task", f"the {model} has no task {task!r} (its tasks: {', '.join(profile.tasks)})")
     duration = _positive(top, "duration", top.get("duration", "float"))
     step = _positive(top, "step", top.get("step", "float", 0.01))
     if abs(duration / step - round(duration / step)) > 1e-6:
@@ -360,9 +364,37 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase) -> Scenario:
     if abs(flush_period / step - round(flush_period / step)) > 1e-6:
         raise rt.error("flush_period", f"must be a whole number of steps of {step:g} s, got {flush_period:g}")
     rt.finish()
+    race = _race(top, task)
+    if race is not None and wind.profile != "none":
+        raise wt.error("profile", f"the {model} has no wind input; use profile = \"none\"")
     top.finish()
     return Scenario(path, text, name, description, plant, task, duration, step, seed, initial, controller, wind,
-                    can, supervision, faults, pass_criteria, RecorderSection(chunk_size, scene_period, flush_period))
+                    can, supervision, faults, pass_criteria, RecorderSection(chunk_size, scene_period, flush_period),
+                    race)
+
+
+def _race(top: _Table, task: str) -> RaceConfig | None:
+    """The ``[race]`` table: required for the race task, refused for the others."""
+    if task != "race":
+        if "race" in top.data:
+            top.used.add("race")
+            raise top.error("race", f"only the race task has a [race] table (this scenario's task is {task!r})")
+        return None
+    rt = top.table("race")
+    kw: dict[str, Any] = {}
+    for key, kind in (("preset", "str"), ("laps", "int"), ("direction", "str"), ("v_ref_kmh", "float"),
+                      ("start_speed", "float"), ("reset_on_departure", "bool"), ("departure_offset", "float")):
+        if key in rt.data:
+            kw[key] = rt.get(key, kind)
+    rt.finish()
+    try:
+        return RaceConfig(**kw)
+    except ValueError as exc:
+        msg = str(exc)
+        key = next((k for k in kw if msg.startswith(k)), None)
+        if key is None:  # the preset check names the preset, not the key
+            key = "preset"
+        raise rt.error(key, msg) from None
 
 
 def _check_signals(t: _Table, signals: dict[str, str], profile: PlantProfile, db: CanDatabase) -> None:

@@ -70,14 +70,9 @@ class FmuUnit:
                                     f"(variables: {', '.join(sorted(self.variables))})")
                 if v.causality != role:
                     raise UnitError(name, f"variable {n!r}", None, f"is {v.causality}, expected {role}")
+        self.parameters: dict[str, Any] = {}
+        self._check_parameters(parameters or {})
         self.parameters = dict(parameters or {})
-        for n, value in self.parameters.items():
-            v = self.variables.get(n)
-            if v is None or v.causality not in ("parameter", "input"):
-                known = sorted(k for k, var in self.variables.items() if var.causality == "parameter")
-                raise UnitError(name, f"parameter {n!r}", None, f"not a parameter of {self.path.name} (parameters: {', '.join(known)})", parameter=n)
-            if not math.isfinite(value):
-                raise UnitError(name, f"parameter {n!r}", None, f"must be finite, got {value}", parameter=n)
         self.inputs, self.outputs = tuple(inputs), tuple(outputs)
         # what a failing get/set call reports, built once rather than every step
         self._set_what = "set inputs " + ", ".join(self.inputs)
@@ -91,6 +86,69 @@ class FmuUnit:
         self._fmu: Any = None
         self._initialized = False  # fmi*Terminate is only allowed once initialisation has finished
         self._t = 0.0
+
+    def _array_refs(self, n: str) -> list[int] | None:
+        """FMI 2 flattens an array parameter into scalars ``n[1]``, ``n[2]``, ...; their references."""
+        elems = [(int(k[len(n) + 1:-1]), v.valueReference) for k, v in self.variables.items()
+                 if k.startswith(n + "[") and k.endswith("]") and k[len(n) + 1:-1].isdigit()]
+        return [vr for _, vr in sorted(elems)] or None
+
+    def _check_parameters(self, parameters: dict[str, Any]) -> None:
+        """Names, finiteness and array sizes, before anything is instantiated."""
+        for n, value in parameters.items():
+            v = self.variables.get(n)
+            refs = None if v is not None else self._array_refs(n)
+            if (v is None and refs is None) or (v is not None and v.causality not in ("parameter", "input")):
+                known = sorted(k for k, var in self.variables.items() if var.causality == "parameter")
+                raise UnitError(self.name, f"parameter {n!r}", None, f"not a parameter of {self.path.name} (parameters: {', '.join(known)})", parameter=n)
+            values = list(value) if isinstance(value, (list, tuple, np.ndarray)) else [value]
+            if not all(isinstance(x, (bool, int, float, np.floating, np.integer)) and math.isfinite(x) for x in values):
+                raise UnitError(self.name, f"parameter {n!r}", None, f"must be finite, got {value}", parameter=n)
+            size = len(refs) if refs is not None else None
+            if v is not None and v.dimensions:
+                size = math.prod(int(d.start) for d in v.dimensions if d.start is not None)
+            if size is not None and len(values) != size:
+                raise UnitError(self.name, f"parameter {n!r}", None, f"needs {size} values, got {len(values)}", parameter=n)
+
+    def _set_parameters(self, t: float, parameters: dict[str, Any]) -> None:
+        fmu = self._fmu
+        for n, value in parameters.items():
+            v = self.variables.get(n)
+            values = list(value) if isinstance(value, (list, tuple, np.ndarray)) else [value]
+            refs = [v.valueReference] if v is not None else self._array_refs(n)
+            if v is not None and len(values) > 1 and self.fmi_version == 2:
+                refs = self._array_refs(n) or refs
+            kind = v.type if v is not None else self.variables[f"{n}[1]"].type
+            if kind == "Boolean":
+                setter, values = fmu.setBoolean, [bool(x) for x in values]
+            elif kind in ("Int32", "Integer"):
+                setter, values = (fmu.setInt32 if self.fmi_version == 3 else fmu.setInteger), [int(x) for x in values]
+            else:
+                setter, values = (fmu.setFloat64 if self.fmi_version == 3 else fmu.setReal), [float(x) for x in values]
+            shown = value if len(values) == 1 else f"[{len(values)} values]"
+            self._call(f"set parameter {n} = {shown}", t, setter, refs, values)
+
+    def reset(self, t: float, parameters: dict[str, Any] | None = None) -> None:
+        """fmi*Reset, then initialise again at ``t`` with the unit's parameters updated by ``parameters``
+        (for example a new start pose): a plant put back on the start line, also after an FMU error."""
+        if self._fmu is None:
+            raise UnitError(self.name, "reset", t, "the FMU is not instantiated")
+        if parameters:
+            self._check_parameters(parameters)
+            self.parameters.update(parameters)
+        fmu = self._fmu
+        self._initialized = False
+        self._call("reset", t, fmu.reset)
+        if self.fmi_version == 2:
+            self._call("setupExperiment", t, fmu.setupExperiment, None, t, None)
+        self._set_parameters(t, self.parameters)
+        if self.fmi_version == 3:
+            self._call("enterInitializationMode", t, fmu.enterInitializationMode, None, t, None)
+        else:
+            self._call("enterInitializationMode", t, fmu.enterInitializationMode)
+        self._call("exitInitializationMode", t, fmu.exitInitializationMode)
+        self._initialized = True
+        self._read(t)
 
     def _call(self, what: str, t: float | None, fn, *args):
         try:
@@ -109,16 +167,7 @@ class FmuUnit:
         self._call("instantiate", t0, fmu.instantiate)
         if self.fmi_version == 2:
             self._call("setupExperiment", t0, fmu.setupExperiment, None, t0, t_stop)
-        for n, value in self.parameters.items():
-            v = self.variables[n]
-            if v.type == "Boolean":
-                setter = fmu.setBoolean
-                value = bool(value)
-            elif self.fmi_version == 3:
-                setter = fmu.setFloat64
-            else:
-                setter = fmu.setReal
-            self._call(f"set parameter {n} = {value}", t0, setter, [v.valueReference], [value])
+        self._set_parameters(t0, self.parameters)
         if self.fmi_version == 3:
             self._call("enterInitializationMode", t0, fmu.enterInitializationMode, None, t0, t_stop)
         else:
@@ -273,9 +322,16 @@ def scenario_plant(sc: "Scenario", fmu_path: str | Path) -> FmuUnit:
 
     profile = sc.profile
     start_values = {f"{k}0": v for k, v in sc.initial.items()}
+    race_values: dict[str, Any] = {}
+    if sc.race is not None:  # the track, its friction zones and the start pose
+        from scenarios.race import Race
+
+        race_values = Race(sc.race).start_parameters()
+    wind = (profile.wind_input,) if profile.wind_input else ()
     try:
-        return FmuUnit("plant", fmu_path, inputs=profile.actions + ("wind_speed",), outputs=profile.states,
-                       parameters={**sc.plant.parameters, **start_values}, fmi_version=sc.plant.fmi_version)
+        return FmuUnit("plant", fmu_path, inputs=profile.actions + wind, outputs=profile.states + profile.monitor_outputs,
+                       parameters={**race_values, **sc.plant.parameters, **start_values},
+                       fmi_version=sc.plant.fmi_version)
     except UnitError as exc:
         if exc.parameter is None:
             raise UsageError(f"{sc.path}: plant: {exc}") from None

@@ -50,11 +50,15 @@ def test_library_scenarios_validate(name):
     sc = scenario_file.load(name)  # the trained models are committed: a missing one fails here
     assert sc.name == name and sc.path == path
     assert sc.controller.kind == "toast" and sc.controller.model.is_file()
-    assert sc.wind.profile in ("random", "sinusoidal", "dryden")
+    if sc.plant.model == "vehicle":  # no wind input; a race table with the paper's settings
+        assert sc.wind.profile == "none" and sc.race is not None and sc.race.v_ref_kmh == 40.0
+    else:
+        assert sc.wind.profile in ("random", "sinusoidal", "dryden")
 
 
 def test_library_covers_plants_tasks_and_winds():
     names = set(scenario_file.library())
+    assert {"vehicle_lap_uniform", "vehicle_race_evaluation", "vehicle_race_validation"} <= names
     for plant in ("pendulum", "cartpole"):
         for task in ("swingup", "swingdown"):
             for wind in ("random", "sine"):

@@ -30,7 +30,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from toast_controller.jacobians import linearise, model_dtype, one_step_function
+from toast_controller.jacobians import HISTORY_LINEARISATIONS, linearise, model_dtype, one_step_function
 from toast_controller.riccati import lqr_gain
 
 log = logging.getLogger(__name__)
@@ -198,6 +198,7 @@ class ToastFeedback(Feedback):
 
     Q: np.ndarray = field(default_factory=lambda: np.eye(1))
     R: np.ndarray = field(default_factory=lambda: np.eye(1))
+    history: str = "zero_past"  # how a history model's past enters A (toast_controller.jacobians)
     last_valid_K: np.ndarray | None = field(default=None, init=False)
 
     def __post_init__(self) -> None:
@@ -209,13 +210,16 @@ class ToastFeedback(Feedback):
             raise ValueError(f"toast: Q must be {self.n} x {self.n} (states), got {self.Q.shape}")
         if self.R.shape != (self.m, self.m):
             raise ValueError(f"toast: R must be {self.m} x {self.m} (actions), got {self.R.shape}")
+        if self.history not in HISTORY_LINEARISATIONS:
+            raise ValueError(f"toast: history linearisation must be one of {', '.join(HISTORY_LINEARISATIONS)}, "
+                             f"got {self.history!r}")
 
     def reset(self) -> None:
         """A new episode must not fall back to a gain from the previous one."""
         self.last_valid_K = None
 
     def gain(self, x0: np.ndarray, u0: np.ndarray, past: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, dict]:
-        lin = linearise(self.dynamics, x0, u0, past)
+        lin = linearise(self.dynamics, x0, u0, past, history=self.history)
         A_f, B_f = rate_convert(lin.A, lin.B, self.dt_feedback, self.dt_mpc)
         res = lqr_gain(A_f, B_f, self.Q, self.R)
         if res.ok:
@@ -235,7 +239,8 @@ def make_feedback(kind: str, dynamics: object, *, action_low: Sequence[float], a
                   dt_mpc: float, dt_feedback: float, angle_indices: Sequence[int] = (),
                   Q: np.ndarray | None = None, R: np.ndarray | None = None,
                   low_gain: np.ndarray | None = None, high_gain: np.ndarray | None = None,
-                  flip_angle: int | None = None, flip_columns: Sequence[int] = ()) -> Feedback:
+                  flip_angle: int | None = None, flip_columns: Sequence[int] = (),
+                  history: str = "zero_past") -> Feedback:
     """Build the feedback of ``kind`` (one of :data:`FEEDBACK_KINDS`)."""
     common = dict(dynamics=dynamics, action_low=np.asarray(action_low), action_high=np.asarray(action_high),
                   dt_mpc=dt_mpc, dt_feedback=dt_feedback, angle_indices=tuple(angle_indices))
@@ -250,5 +255,5 @@ def make_feedback(kind: str, dynamics: object, *, action_low: Sequence[float], a
     if kind == "toast":
         if Q is None or R is None:
             raise ValueError("feedback 'toast' needs Q and R")
-        return ToastFeedback(**common, Q=np.asarray(Q), R=np.asarray(R))
+        return ToastFeedback(**common, Q=np.asarray(Q), R=np.asarray(R), history=history)
     raise ValueError(f"unknown feedback kind {kind!r}; expected one of {', '.join(FEEDBACK_KINDS)}")

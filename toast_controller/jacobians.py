@@ -7,11 +7,22 @@ gradients, which is what ``torch.func.jacrev`` does, bit for bit, without the fi
 ``x1* = F(x0*, u0*)``, so the reference for the interpolation costs no second forward pass (as the
 paper suggests).
 
-History models (H > 1): the Jacobian is taken with respect to the *current* state and action only;
-the past pairs are held fixed at their recorded values. By causality the deviations of past states
-and actions from their references are zero at the time the feedback acts (paper Eq. 15-16), so
-their columns would multiply zero and are dropped. For the kinematically augmented vehicle state the
-derivative runs through the network and the explicit kinematics (Eq. 16), since both are torch ops.
+History models (H > 1), two linearisations (``history``):
+
+- ``"zero_past"`` (the paper's literal scheme, Eq. 15-16): the Jacobian is taken with respect to the
+  *current* state and action only; the past pairs are held fixed at their recorded values, since by
+  causality the deviations of past states and actions from their references are zero when the
+  feedback acts. For a network trained on smooth, noise-free drives this is a direction the data
+  never showed (the past held while the present moves) and its A can be far from the plant's
+  (docs/controller.md, "Vehicle: which linearisation").
+- ``"equal_lag"``: ``A = dF/dx_t + sum_j dF/dx_{t-j}``, the derivative along a deviation that has
+  persisted over the whole history (the zero-past Jacobian of the same map written on differences
+  ``x_{t-j} - x_t``); ``B`` is still ``dF/du_t``, the past actions were applied and stay fixed.
+  A deviation of the state from the plan is slow against the 0.3 s history, so this is the
+  direction that closed-loop deviations take.
+
+For the kinematically augmented vehicle state the derivative runs through the network and the
+explicit kinematics (Eq. 16), since both are torch ops.
 """
 from __future__ import annotations
 
@@ -47,6 +58,9 @@ def model_dtype(dynamics: object) -> torch.dtype:
     return torch.float64
 
 
+HISTORY_LINEARISATIONS = ("zero_past", "equal_lag")
+
+
 def one_step_function(dynamics: object, past: torch.Tensor | None) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
     """F(x, u) for a single (unbatched) physical state and action: the one map both the Jacobians and
     the feedback's reference x1* are taken of, so the two cannot disagree."""
@@ -60,25 +74,35 @@ def one_step_function(dynamics: object, past: torch.Tensor | None) -> Callable[[
 
 
 def linearise(dynamics: object, x0: np.ndarray | torch.Tensor, u0: np.ndarray | torch.Tensor,
-              past: np.ndarray | torch.Tensor | None = None) -> Linearisation:
+              past: np.ndarray | torch.Tensor | None = None, history: str = "zero_past") -> Linearisation:
     """Jacobians of one model step at ``(x0, u0)`` (physical state and action, unbatched).
 
     ``dynamics`` is a :class:`NeuralDynamics` (``past`` = its H-1 previous pairs when H > 1) or any
     batched model ``F(x[K, n], u[K, m])`` written in torch ops (e.g. the analytic models).
+    ``history`` picks how the past enters A (module docstring); it matters only when ``past`` is given.
     """
+    if history not in HISTORY_LINEARISATIONS:
+        raise ValueError(f"history linearisation must be one of {', '.join(HISTORY_LINEARISATIONS)}, got {history!r}")
     dtype = model_dtype(dynamics)
     x = torch.as_tensor(np.asarray(x0, dtype=np.float64) if not isinstance(x0, torch.Tensor) else x0).to(dtype).reshape(-1)
     u = torch.as_tensor(np.asarray(u0, dtype=np.float64) if not isinstance(u0, torch.Tensor) else u0).to(dtype).reshape(-1)
     p = None if past is None else torch.as_tensor(np.asarray(past) if not isinstance(past, torch.Tensor) else past).to(dtype)
     if not (torch.all(torch.isfinite(x)) and torch.all(torch.isfinite(u))):
         raise ValueError(f"linearisation point must be finite, got x0={x.tolist()}, u0={u.tolist()}")
+    equal_lag = history == "equal_lag" and p is not None
+    if equal_lag:
+        p = p.detach().requires_grad_(True)  # type: ignore[union-attr]
     f = one_step_function(dynamics, p)
     x = x.detach().requires_grad_(True)
     u = u.detach().requires_grad_(True)
     with torch.enable_grad():
         x1 = f(x, u)
     rows = torch.eye(x1.shape[0], dtype=x1.dtype, device=x1.device)  # one output gradient per row of A, B
-    A, B = torch.autograd.grad(x1, (x, u), grad_outputs=rows, is_grads_batched=True, allow_unused=True,
-                               materialize_grads=True)
+    inputs = (x, u, p) if equal_lag else (x, u)
+    grads = torch.autograd.grad(x1, inputs, grad_outputs=rows, is_grads_batched=True, allow_unused=True,
+                                materialize_grads=True)
+    A, B = grads[0], grads[1]
+    if equal_lag:  # d/dx of F(x, u, past + 1 x): the past states' columns summed over the lags
+        A = A + grads[2][:, :, : x.shape[0]].sum(dim=1)
     to_np = lambda t: t.detach().to("cpu", torch.float64).numpy().copy()  # noqa: E731
     return Linearisation(x1=to_np(x1), A=to_np(A), B=to_np(B))

@@ -55,6 +55,7 @@ class ControllerConfig:
     high_gain: Matrix | None = None  # fixed K for "high_gain"
     gain_flip_angle: int | None = None  # cart-pole baselines: flip gain columns when cos(x[i]) < 0
     gain_flip_columns: tuple[int, ...] = ()
+    history_linearisation: str = "zero_past"  # toast with a history model: zero_past (paper) | equal_lag
     angle_states: tuple[int, ...] | None = None  # indices wrapped to (-pi, pi] in x - x~*; None: from the model
     smppi: SMPPIConfig = field(default_factory=SMPPIConfig)  # also gives the action bounds
     seed: int = 0  # seeds SMPPI's noise generator
@@ -148,7 +149,7 @@ class ControllerUnit:
             dt_mpc=cfg.dt_mpc, dt_feedback=cfg.dt_feedback, angle_indices=self.angle_states, Q=Q, R=R,
             low_gain=None if cfg.low_gain is None else np.asarray(cfg.low_gain, dtype=np.float64),
             high_gain=None if cfg.high_gain is None else np.asarray(cfg.high_gain, dtype=np.float64),
-            flip_angle=cfg.gain_flip_angle, flip_columns=cfg.gain_flip_columns)
+            flip_angle=cfg.gain_flip_angle, flip_columns=cfg.gain_flip_columns, history=cfg.history_linearisation)
         self.generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed)
         self.smppi = SMPPI(dynamics, running_cost, terminal_cost, config=cfg.smppi, device=cfg.device,
                            dtype=cfg.torch_dtype, generator=self.generator)
@@ -159,6 +160,7 @@ class ControllerUnit:
         self._mpc_updated = False
         self._cost_stats = {"cost_min": math.nan, "cost_mean": math.nan, "effective_samples": math.nan}
         self._past: np.ndarray | None = None
+        self._x0_rollout: np.ndarray | None = None
         self._applied_sum = np.zeros(self.m)
         self._applied_count = 0
         self._fallback_count = 0
@@ -233,12 +235,30 @@ class ControllerUnit:
         self._applied_sum[:] = 0.0
         self._applied_count = 0
         x0_rollout = x if self.history == 1 else np.concatenate([x, self._past.reshape(-1)])  # type: ignore[union-attr]
+        self._x0_rollout = x0_rollout
         u0 = self.smppi.command(torch.as_tensor(x0_rollout, dtype=torch.float64)).to(torch.float64).cpu().numpy()
         self._cost_stats = self.smppi.cost_stats()
         self._plan = self.feedback.plan(t, x, u0, self._past if self.history > 1 else None)
         if self._plan.fallback:
             self._fallback_count += 1
         self._mpc_updated = True
+
+    def planned_states(self) -> np.ndarray:
+        """The states ``[T, n]`` the last MPC command expects: its nominal action sequence rolled out
+        through the model from the state it planned from (for displays; not used for control)."""
+        if self._plan is None:
+            return np.zeros((0, self.n))
+        from toast_controller.jacobians import model_dtype
+
+        dtype = model_dtype(self.dynamics)
+        actions = self.smppi.action_sequence.to(dtype)
+        x = torch.as_tensor(self._x0_rollout, dtype=dtype, device=actions.device).unsqueeze(0)
+        out = []
+        with torch.inference_mode():
+            for a in actions:
+                x = self.dynamics(x, a.unsqueeze(0)).clone()  # type: ignore[operator]
+                out.append(x[0, : self.n])
+        return torch.stack(out).to("cpu", torch.float64).numpy()
 
     @property
     def history_pairs(self) -> np.ndarray | None:
@@ -328,12 +348,15 @@ def build_cartpole_controller(model_path: str | Path, config: ControllerConfig |
 #: training drives commanded up to about 13 m/s; v_ref = 40 km/h = 11.1 m/s). Control (action
 #: change per step, dt_a = 1) bounds: the FMU's steering rate 0.7 rad/s -> 0.07 rad per 0.1 s;
 #: 1 m/s per 0.1 s on v_des. Noise, temperature and smoothness are this project's choices (the
-#: paper does not give them): std 0.03 rad / 0.5 m/s per step, lambda = 100 for costs of order
-#: 10^3-10^4 (10000 M summed over the horizon).
+#: paper does not give them), tuned in closed loop on the Vehicle FMU (docs/controller.md,
+#: "Vehicle: SMPPI for driving"): noise std 0.03 rad / 0.5 m/s per step; lambda = 1000 for costs of
+#: order 10^3-10^4 (10000 M summed over the horizon); a strong perturbation weight gamma = 300 and
+#: smoothness W = (1e5, 10) damp the lifted control U, which otherwise carries over between
+#: commands like momentum and drives a slow weave that leaves the track at the first corner.
 VEHICLE_SMPPI: dict = dict(
     num_samples=10000, horizon=35, action_min=(-0.53, 0.0), action_max=(0.53, 14.0),
-    control_min=(-0.07, -1.0), control_max=(0.07, 1.0), noise_sigma=(0.03 ** 2, 0.5 ** 2), temperature=100.0,
-    perturbation_weight=0.1, smoothness_weight=(10.0, 0.1), action_dt=1.0, pure_noise_fraction=0.01)
+    control_min=(-0.07, -1.0), control_max=(0.07, 1.0), noise_sigma=(0.03 ** 2, 0.5 ** 2), temperature=1000.0,
+    perturbation_weight=300.0, smoothness_weight=(1e5, 10.0), action_dt=1.0, pure_noise_fraction=0.01)
 
 
 def default_smppi(plant: str) -> SMPPIConfig:
