@@ -16,6 +16,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("bench", "bench", "run a benchmark and print a table"),
     ("mcap", "mcap_tools", "check or recover an MCAP recording"),
     ("node", "node", "run the controller or a plant as a real-time CAN node"),
+    ("report", "report", "write a report (Markdown + PNG figures) from recorded vehicle races"),
 )
 
 

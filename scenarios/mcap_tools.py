@@ -12,6 +12,7 @@ import json
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
+import numpy as np
 
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema, Statistics
@@ -188,3 +189,47 @@ def describe(report: CheckReport) -> str:
 
 def to_json(report: CheckReport) -> str:
     return json.dumps(report.as_dict(), indent=2, sort_keys=True)
+
+
+@dataclass
+class MpcPeriods:
+    """What the controller logged at its MPC instants (one row each): the state it planned from,
+    its first action, its prediction x1*, and the mean action it applied over the period."""
+
+    t: np.ndarray  # [N]
+    x0_star: np.ndarray  # [N, n]
+    u0_star: np.ndarray  # [N, m]
+    x1_star: np.ndarray  # [N, n]
+    applied: np.ndarray  # [N, m]
+    K: np.ndarray  # [N, m * n]
+
+
+def mpc_periods(path: Path) -> MpcPeriods:
+    """The MPC periods of a run from its `/controller/internals` topic (a TOAST-family controller).
+
+    A reset (a vehicle put back on the start line) starts a new episode: the periods of every
+    episode are returned in order; ``t`` tells them apart."""
+    import json
+
+    from mcap.reader import make_reader
+
+    rows: list[dict] = []
+    sums: list[np.ndarray] = []
+    counts: list[int] = []
+    with open(path, "rb") as f:
+        for _, _, msg in make_reader(f).iter_messages(topics=["/controller/internals"]):
+            v = json.loads(msg.data)
+            if "mpc_updated" not in v:
+                raise ValueError(f"{path}: /controller/internals has no MPC fields (controller without SMPPI?)")
+            if v["mpc_updated"]:
+                rows.append({"t": msg.log_time / 1e9, **{k: v[k] for k in ("x0_star", "u0_star", "x1_star", "K")}})
+                sums.append(np.zeros(len(v["u"])))
+                counts.append(0)
+            if rows and v.get("u") is not None and all(isinstance(q, (int, float)) for q in v["u"]):
+                sums[-1] += np.asarray(v["u"], dtype=float)
+                counts[-1] += 1
+    if not rows:
+        raise ValueError(f"{path}: no MPC periods recorded")
+    arr = lambda k: np.asarray([r[k] for r in rows], dtype=float)  # noqa: E731
+    applied = np.asarray([s / max(c, 1) for s, c in zip(sums, counts)])
+    return MpcPeriods(arr("t"), arr("x0_star"), arr("u0_star"), arr("x1_star"), applied, arr("K"))

@@ -202,6 +202,7 @@ class FmuUnit:
         try:
             result = self._fmu.doStep(t, h)
         except Exception as exc:
+            self._initialized = False  # after an error only fmi*Reset or fmi*FreeInstance are allowed
             inputs = ", ".join(f"{n} = {v:.6g}" for n, v in zip(self.inputs, values))
             raise UnitError(self.name, f"doStep(t, h = {h:g}) with inputs {inputs}", t, f"{type(exc).__name__}: {exc}") from exc
         if self.fmi_version == 3 and result is not None and result[1]:

@@ -170,6 +170,10 @@ class FixedGainFeedback(Feedback):
     name: str = "high_gain"
     flip_angle: int | None = None
     flip_columns: tuple[int, ...] = ()
+    #: (px, py, yaw) indices: the gain's px, py columns act on the position error in the vehicle
+    #: frame (longitudinal, lateral) rotated by yaw0* of the period, as the paper's vehicle baselines
+    #: (a fixed gain on a world-frame position error would change its meaning with the heading)
+    vehicle_frame: tuple[int, int, int] | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -181,15 +185,47 @@ class FixedGainFeedback(Feedback):
             raise ValueError(f"{self.name}: gain must be a finite ({self.m} x {self.n}) matrix "
                              f"(actions x states), got shape {self.K_fixed.shape}")
         self.flip_columns = tuple(int(i) for i in self.flip_columns)
-        for what, idx in [("flip_angle", self.flip_angle)] + [("flip_columns", i) for i in self.flip_columns]:
+        for what, idx in [("flip_angle", self.flip_angle)] + [("flip_columns", i) for i in self.flip_columns] + \
+                [("vehicle_frame", i) for i in (self.vehicle_frame or ())]:
             if idx is not None and not 0 <= idx < self.n:
                 raise ValueError(f"{self.name}: {what} index {idx} is outside the {self.n} states")
+        if self.vehicle_frame is not None:
+            self.vehicle_frame = tuple(int(i) for i in self.vehicle_frame)  # type: ignore[assignment]
+            if len(self.vehicle_frame) != 3 or len(set(self.vehicle_frame)) != 3:
+                raise ValueError(f"{self.name}: vehicle_frame must be three distinct indices (px, py, yaw), "
+                                 f"got {self.vehicle_frame}")
 
     def gain(self, x0: np.ndarray, u0: np.ndarray, past: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, dict]:
         K = self.K_fixed.copy()
         if self.flip_angle is not None and math.cos(x0[self.flip_angle]) < 0.0:
             K[:, list(self.flip_columns)] *= -1.0
+        if self.vehicle_frame is not None:
+            K = world_frame_gain(K, x0, self.vehicle_frame)
         return self.predict(x0, u0, past), K, {}
+
+
+def world_frame_gain(K_vehicle: np.ndarray, x0: np.ndarray, frame: tuple[int, int, int]) -> np.ndarray:
+    """A gain whose (px, py) columns act on the vehicle-frame position error ``R(yaw)^T e``, written
+    for the world-frame error: ``K_world[:, (px, py)] = K_vehicle[:, (px, py)] R(yaw)^T``."""
+    ipx, ipy, iyaw = frame
+    c, s = math.cos(x0[iyaw]), math.sin(x0[iyaw])
+    K = np.array(K_vehicle, dtype=np.float64)
+    kx, ky = K[:, ipx].copy(), K[:, ipy].copy()  # columns on (e_lon, e_lat)
+    K[:, ipx] = c * kx - s * ky
+    K[:, ipy] = s * kx + c * ky
+    return K
+
+
+def vehicle_frame_gain(K_world: np.ndarray, yaw: float, frame: tuple[int, int, int]) -> np.ndarray:
+    """The inverse of :func:`world_frame_gain`: a world-frame gain's position columns as gains on
+    the (longitudinal, lateral) error at heading ``yaw`` (how the paper plots TOAST's gains)."""
+    ipx, ipy, _ = frame
+    c, s = math.cos(yaw), math.sin(yaw)
+    K = np.array(K_world, dtype=np.float64)
+    gx, gy = K[:, ipx].copy(), K[:, ipy].copy()
+    K[:, ipx] = c * gx + s * gy
+    K[:, ipy] = -s * gx + c * gy
+    return K
 
 
 @dataclass
@@ -240,7 +276,7 @@ def make_feedback(kind: str, dynamics: object, *, action_low: Sequence[float], a
                   Q: np.ndarray | None = None, R: np.ndarray | None = None,
                   low_gain: np.ndarray | None = None, high_gain: np.ndarray | None = None,
                   flip_angle: int | None = None, flip_columns: Sequence[int] = (),
-                  history: str = "zero_past") -> Feedback:
+                  history: str = "zero_past", vehicle_frame: tuple[int, int, int] | None = None) -> Feedback:
     """Build the feedback of ``kind`` (one of :data:`FEEDBACK_KINDS`)."""
     common = dict(dynamics=dynamics, action_low=np.asarray(action_low), action_high=np.asarray(action_high),
                   dt_mpc=dt_mpc, dt_feedback=dt_feedback, angle_indices=tuple(angle_indices))
@@ -251,7 +287,7 @@ def make_feedback(kind: str, dynamics: object, *, action_low: Sequence[float], a
         if K is None:
             raise ValueError(f"feedback {kind!r} needs the gain matrix {kind} (actions x states) in the configuration")
         return FixedGainFeedback(**common, K_fixed=np.asarray(K), name=kind, flip_angle=flip_angle,
-                                 flip_columns=tuple(flip_columns))
+                                 flip_columns=tuple(flip_columns), vehicle_frame=vehicle_frame)
     if kind == "toast":
         if Q is None or R is None:
             raise ValueError("feedback 'toast' needs Q and R")

@@ -55,6 +55,7 @@ class ControllerConfig:
     high_gain: Matrix | None = None  # fixed K for "high_gain"
     gain_flip_angle: int | None = None  # cart-pole baselines: flip gain columns when cos(x[i]) < 0
     gain_flip_columns: tuple[int, ...] = ()
+    gain_vehicle_frame: tuple[int, int, int] | None = None  # fixed gains: (px, py, yaw) -> vehicle-frame columns
     history_linearisation: str = "zero_past"  # toast with a history model: zero_past (paper) | equal_lag
     angle_states: tuple[int, ...] | None = None  # indices wrapped to (-pi, pi] in x - x~*; None: from the model
     smppi: SMPPIConfig = field(default_factory=SMPPIConfig)  # also gives the action bounds
@@ -149,7 +150,8 @@ class ControllerUnit:
             dt_mpc=cfg.dt_mpc, dt_feedback=cfg.dt_feedback, angle_indices=self.angle_states, Q=Q, R=R,
             low_gain=None if cfg.low_gain is None else np.asarray(cfg.low_gain, dtype=np.float64),
             high_gain=None if cfg.high_gain is None else np.asarray(cfg.high_gain, dtype=np.float64),
-            flip_angle=cfg.gain_flip_angle, flip_columns=cfg.gain_flip_columns, history=cfg.history_linearisation)
+            flip_angle=cfg.gain_flip_angle, flip_columns=cfg.gain_flip_columns, history=cfg.history_linearisation,
+            vehicle_frame=cfg.gain_vehicle_frame)
         self.generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed)
         self.smppi = SMPPI(dynamics, running_cost, terminal_cost, config=cfg.smppi, device=cfg.device,
                            dtype=cfg.torch_dtype, generator=self.generator)
