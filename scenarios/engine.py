@@ -391,7 +391,7 @@ class Engine:
                 ref = internals.get("reference")
                 if ref is not None:
                     refs[k] = ref
-                elif self.kind not in SMPPI_CONTROLLERS:
+                elif self.kind not in SMPPI_CONTROLLERS and race is None:  # a race has no target posture
                     refs[k] = profile.target(sc.task)
                 truth = {n: float(v) for n, v in zip(profile.states, x_true)}
                 for n, v in zip(plant.inputs, plant.u):
@@ -446,7 +446,8 @@ class Engine:
         (self.out_dir / "summary.json").write_text(json.dumps(result.summary, indent=2, sort_keys=True) + "\n")
         from scenarios.plot import plot_run
 
-        plot_run(result, profile, self.out_dir / "plot.png", title=f"{sc.name} [{self.kind}], seed {self.seed}")
+        plot_run(result, profile, self.out_dir / "plot.png", title=f"{sc.name} [{self.kind}], seed {self.seed}",
+                 race=getattr(self, "race", None))
         if error:
             raise EngineError(error)
         return result

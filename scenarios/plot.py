@@ -1,4 +1,5 @@
-"""plot.png: states, actions, wind, tracking error and events of one run in one figure."""
+"""plot.png: states, actions, wind, tracking error and events of one run in one figure; a vehicle
+race adds the top-down track (friction zones coloured by mu) with the driven path, one colour per lap."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -10,14 +11,21 @@ from scenarios.metrics import tracking_errors
 from scenarios.plant_profiles import PlantProfile
 
 
-def plot_run(result, profile: PlantProfile, path: Path, title: str = "") -> None:
+def plot_run(result, profile: PlantProfile, path: Path, title: str = "", race=None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     t = result.times
-    fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True, constrained_layout=True)
+    if race is None:
+        fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True, constrained_layout=True)
+    else:
+        fig = plt.figure(figsize=(18, 9), constrained_layout=True)
+        grid = fig.add_gridspec(4, 2, width_ratios=(1.1, 1.0))
+        axes = [fig.add_subplot(grid[0, 1])]
+        axes += [fig.add_subplot(grid[i, 1], sharex=axes[0]) for i in range(1, 4)]
+        _track_panel(fig.add_subplot(grid[:, 0]), result, profile, race)
     ax = axes[0]
     for i, name in enumerate(profile.states):
         ax.plot(t, result.states[:, i], color=f"C{i}", label=name, lw=1.4)
@@ -29,9 +37,10 @@ def plot_run(result, profile: PlantProfile, path: Path, title: str = "") -> None
     ax = axes[1]
     for i, name in enumerate(profile.actions):
         ax.step(t, result.actions[:, i], where="post", label=f"{name} (applied)", lw=1.0)
-    ax2 = ax.twinx()
-    ax2.plot(t, result.wind, color="0.6", lw=0.8, label="wind speed")
-    ax2.set_ylabel("wind (m/s)", color="0.4")
+    if profile.wind_input is not None:
+        ax2 = ax.twinx()
+        ax2.plot(t, result.wind, color="0.6", lw=0.8, label="wind speed")
+        ax2.set_ylabel("wind (m/s)", color="0.4")
     ax.set_ylabel("action")
     ax.legend(loc="upper left", fontsize=7)
     ax = axes[2]
@@ -55,3 +64,19 @@ def plot_run(result, profile: PlantProfile, path: Path, title: str = "") -> None
     fig.suptitle(title)
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def _track_panel(ax, result, profile: PlantProfile, race) -> None:
+    """The driven path over the track, split at the resets (one line per lap)."""
+    from plant_models.track import plot_track
+
+    ix, iy = profile.states.index("x"), profile.states.index("y")
+    cuts = [0] + [int(np.searchsorted(result.times, r - 1e-9)) for r in race.resets] + [len(result.times)]
+    paths = []
+    for i, (a, b) in enumerate(zip(cuts[:-1], cuts[1:])):
+        if b > a:
+            t0, t1 = result.times[a], result.times[b - 1]
+            laps = [lap for lap in race.laps if t0 - 1e-9 <= lap.t_start <= t1]
+            label = ", ".join(f"lap {lap.number} {lap.outcome}" for lap in laps[:3]) + (" ..." if len(laps) > 3 else "")
+            paths.append((result.states[a:b, ix], result.states[a:b, iy], label or None))
+    plot_track(race.track, race.zones, trajectories=paths[:12], ax=ax)

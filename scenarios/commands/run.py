@@ -82,5 +82,11 @@ def main(args: argparse.Namespace) -> int:
     print(f"can: {s['can']['frames']} frames, {s['can']['counter_errors']} counter errors, "
           f"{s['can']['crc_errors']} CRC errors, {s['can']['timeouts']} timeouts; events: "
           f"{', '.join(f'{k} {v}' for k, v in s['events'].items()) or 'none'}")
+    race = s.get("race")
+    if race is not None:
+        corners = ", ".join(f"{k}: {c['time_mean_s']:.2f} s" if c["time_mean_s"] is not None else f"{k}: -"
+                            for k, c in race["corners"].items())
+        print(f"race: {race['laps_completed']}/{race['laps_planned']} laps completed, {race['laps_failed']} failed; "
+              f"lap times {', '.join(f'{v:.2f}' for v in race['lap_times_s']) or '-'} s; mean corner times {corners}")
     print(f"wrote {out}/run.mcap, can.log, summary.json, plot.png")
     return 0 if s["success"] else 1
