@@ -168,7 +168,7 @@ class RaceGroup:
     @property
     def title(self) -> str:
         v = f", v_ref {self.v_ref_mps * 3.6:.1f} km/h" if self.v_ref_mps is not None else ""
-        return f"preset {self.preset}, {self.direction}{v}"
+        return f"{self.preset}, {self.direction}{v}"
 
     def controller(self, name: str) -> ControllerStats | None:
         return next((s for s in self.stats if s.controller == name), None)
@@ -280,7 +280,7 @@ def detail_markdown(group: RaceGroup) -> str:
                                  for c in group.corners]
         for a in ACTIONS:
             v = st.derivative.get(a)
-            row.append(_fmt(v, ".4g"))
+            row.append(_fmt(v, "#.4g"))
             if ref:
                 r = ref.derivative.get(a)
                 row.append(_fmt(100.0 * v / r if v is not None and r else None, ".0f", " %"))
@@ -296,7 +296,7 @@ def table2_document(groups: Sequence[RaceGroup]) -> str:
     """table2.md: Table II of each group, from the summaries alone."""
     parts = []
     for g in groups:
-        parts.append(f"**Table II** ({g.title}): mean corner time [s] per controller (corners {_corner_legend(g)}; "
+        parts.append(f"**Table II** (preset {g.title}): mean corner time [s] per controller (corners {_corner_legend(g)}; "
                      f"μ: the corner's friction), laps over all runs.\n\n{table2_markdown(g)}")
     return "\n".join(parts)
 
@@ -399,13 +399,17 @@ def plot_corner_times(group: RaceGroup, path: Path) -> None:
     xs = np.arange(len(group.corners))
     for i, st in enumerate(group.stats):
         means = [st.corner_mean(c) for c in group.corners]
-        stds = [float(np.std(st.corner_times[c])) if len(st.corner_times.get(c, [])) > 1 else 0.0 for c in group.corners]
         pos = xs - 0.4 + width * (i + 0.5)
-        h = [m if m is not None else 0.0 for m in means]
-        ax.bar(pos, h, width * 0.92, yerr=stds, capsize=2, color=_colour(st.controller, i), label=st.controller)
+        ax.bar(pos, [m if m is not None else 0.0 for m in means], width * 0.92, color=_colour(st.controller, i),
+               label=st.controller)
+        spread = [(p, m, float(np.std(st.corner_times[c]))) for p, m, c in zip(pos, means, group.corners)
+                  if len(st.corner_times.get(c, [])) > 1]
+        if spread:
+            ax.errorbar([p for p, _, _ in spread], [m for _, m, _ in spread], yerr=[e for _, _, e in spread],
+                        fmt="none", ecolor="k", capsize=2, lw=0.8)
         for p, m in zip(pos, means):
-            if m is None:
-                ax.text(p, 0.0, "n/a", rotation=90, ha="center", va="bottom", fontsize=7, color="0.3")
+            ax.text(p, 0.03 if m is None else m * 0.97, "n/a" if m is None else f"{m:.2f}", rotation=90,
+                    ha="center", va="bottom" if m is None else "top", fontsize=7, color="0.2" if m is None else "w")
     ax.set_xticks(xs, [f"#{c} {group.corner_kind[c]}\nμ {_fmt(group.corner_mu[c], '.2f')}" for c in group.corners])
     ax.set_ylabel("mean corner time [s]")
     ax.set_title(f"Corner times ({group.title})")
@@ -527,7 +531,7 @@ def plot_steering_gains(run: RaceRun, trace: Trace, corners: Sequence[int], path
     s_plot = s_ref + sign * (q[on] - sec.q_start)
     k = trace.K[on, 0, :]
     k_lon, k_lat = vehicle_frame_position_gains(k[:, 3], k[:, 4], trace.yaw[on])
-    fig, axes = plt.subplots(2, 1, figsize=(9, 5.6), sharex=True, constrained_layout=True)
+    fig, axes = plt.subplots(2, 1, figsize=(11, 5.6), sharex=True, constrained_layout=True)
     axes[0].plot(s_plot, k[:, 1], label="K_steer,vy", lw=1.2)
     axes[0].plot(s_plot, k[:, 2], label="K_steer,r", lw=1.2)
     axes[1].plot(s_plot, k[:, 5], label="K_steer,yaw", lw=1.2, color="C2")
@@ -547,7 +551,7 @@ def plot_steering_gains(run: RaceRun, trace: Trace, corners: Sequence[int], path
             ax.text(0.5 * (lo + hi), 0.98, f"#{number}", transform=ax.get_xaxis_transform(),
                     ha="center", va="top", fontsize=8)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="upper right", ncol=3)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ends = sorted(s_ref + sign * (v - sec.q_start) for v in (sec.q_start, sec.q_end))
     axes[1].set_xlim(*(ends[::-1] if sign < 0 else ends))  # the car drives from left to right
     axes[1].set_xlabel("arc length s [m]" + (" (driving clockwise: decreasing s)" if sign < 0 else ""))
@@ -699,7 +703,7 @@ def write_report(runs: Sequence[RaceRun], out_dir: Path, corners: Sequence[int] 
     doc.append("## Table II\n\n" + table2)
     for gi, g in enumerate(groups):
         suffix = "" if len(groups) == 1 else f"_{gi + 1}"
-        heading = f"## {g.title}\n" if len(groups) > 1 else "## Details\n"
+        heading = f"## Preset {g.title}\n" if len(groups) > 1 else "## Details\n"
         doc.append(heading)
         doc.append(f"Minimum speed v_min [m/s] / maximum body slip angle β_max [deg] per corner, and the "
                    f"derivative action on the straights (RMS of the per-step change of each action"
