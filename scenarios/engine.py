@@ -486,7 +486,7 @@ class Engine:
         if race.finished:
             return
         plant.reset(t)  # fmi*Reset, the unit's parameters (track, start pose) set again
-        ctrl.setup(t, self.scenario.duration)  # the controller resets on its next step, from the new state
+        ctrl.restart()  # the controller resets on its next step, from the new state, its noise stream running on
         emit(Event(t, "lap_reset", "engine", "plant", f"lap {race.current.number} starts from the start line"))
 
     # -- CAN steps ----------------------------------------------------------------------------

@@ -8,6 +8,7 @@ outputs afterwards are at t+h; a Python controller unit is sampled with direct f
 """
 from __future__ import annotations
 
+import inspect
 import math
 import shutil
 from pathlib import Path
@@ -246,15 +247,26 @@ class ControllerAdapter:
         self.u = np.zeros(len(states))
         self.y = np.zeros(len(actions))
         self._started = False
+        self._reseed = True
 
     def setup(self, t0: float, t_stop: float) -> None:
         self._started = False
+        self._reseed = True
+
+    def restart(self) -> None:
+        """A new episode within the run (a race lap from the start line): the controller is reset on
+        its next step; a controller whose reset takes ``reseed`` keeps its noise stream running."""
+        self._started = False
+        self._reseed = False
 
     def do_step(self, t: float, h: float) -> None:
         x = self.u.copy()
         try:
             if not self._started:
-                self.controller.reset(t, x)
+                if not self._reseed and "reseed" in inspect.signature(self.controller.reset).parameters:
+                    self.controller.reset(t, x, reseed=False)
+                else:
+                    self.controller.reset(t, x)
                 self._started = True
             out = np.asarray(self.controller.step(t, x), dtype=float).reshape(-1)
         except Exception as exc:

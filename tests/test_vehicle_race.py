@@ -153,3 +153,22 @@ def test_fmu_error_is_a_failed_lap_not_the_end_of_the_race(tmp_path: Path) -> No
     assert [lap["outcome"] for lap in race["laps"]] == ["plant_error", "plant_error"]
     assert "fmi3DoStep" in race["laps"][0]["detail"]  # the FMU's own reason goes to the log (docs/engine.md)
     assert len(result.events_of("plant_error_reset")) == 2 and len(result.events_of("lap_reset")) == 1
+
+
+def test_a_restarted_lap_is_a_new_draw_not_a_replay() -> None:
+    """reset(reseed=False) (what the engine does for a lap restarted on the start line) keeps the
+    SMPPI noise stream running; the default reset replays the episode exactly."""
+    from toast_controller.smppi import SMPPIConfig
+    from toast_controller.unit import VEHICLE_SMPPI, ControllerConfig, build_vehicle_controller
+
+    cfg = ControllerConfig(feedback="none", smppi=SMPPIConfig(**{**VEHICLE_SMPPI, "num_samples": 64, "horizon": 10}), seed=5)
+    unit = build_vehicle_controller(MODEL, cfg)
+    x0 = np.array([11.0, 0.0, 0.0, 0.0, 0.0, math.pi])
+
+    def first_command(**kw) -> np.ndarray:
+        unit.reset(0.0, x0, **kw)
+        return unit.step(0.0, x0)
+
+    a = first_command()
+    assert np.array_equal(first_command(), a)
+    assert not np.array_equal(first_command(reseed=False), a)

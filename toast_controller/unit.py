@@ -179,12 +179,17 @@ class ControllerUnit:
         return tuple(i for i, name in enumerate(names) if name in ("theta", "yaw"))
 
     # ------------------------------------------------------------------------------------------
-    def reset(self, t0: float, x0: np.ndarray) -> None:
-        """Start a new episode at time ``t0`` from state ``x0``: the first step runs SMPPI."""
+    def reset(self, t0: float, x0: np.ndarray, reseed: bool = True) -> None:
+        """Start a new episode at time ``t0`` from state ``x0``: the first step runs SMPPI.
+
+        ``reseed`` restarts SMPPI's noise stream from ``config.seed`` (the same episode again for
+        the same inputs); ``False`` lets it run on, so a race lap restarted on the start line is a
+        new draw and not a replay of the first lap (still deterministic for the run's seed)."""
         x0 = self._check_state(x0, "reset")
         if not math.isfinite(t0):  # checked before anything is reset: a refused call changes nothing
             raise ValueError(f"ControllerUnit.reset: t0 must be finite, got {t0!r}")
-        self.generator.manual_seed(self.config.seed)
+        if reseed:
+            self.generator.manual_seed(self.config.seed)
         a0 = None
         if self.initial_action is not None:
             a0 = np.clip(np.asarray(self.initial_action(x0), dtype=np.float64).reshape(-1),
