@@ -432,7 +432,7 @@ class Engine:
                 pbar.update(round(k_done * h - pbar.n, 6))
                 pbar.close()
             if recorder is not None:
-                recorder.close()
+                recorder.close(end={"steps": str(k_done), "sim_time_s": repr(round(k_done * h, 9))})
             for node in nodes.values():
                 node.close()
             plant.terminate()

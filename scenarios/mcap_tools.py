@@ -105,7 +105,8 @@ def check(path: Path) -> CheckReport:
             report.problems.append(f"indexed read failed: {type(exc).__name__}: {exc}")
     if report.has_summary:
         report.problems += _attachment_crc_problems(path)
-    run = report.metadata.get("run", {})
+    # the steps actually run (run_end, written at close) over the planned ones (run, written at the start)
+    run = {**report.metadata.get("run", {}), **report.metadata.get("run_end", {})}
     if "steps" in run and not report.problems:
         steps = int(run["steps"])
         for topic in PER_STEP_TOPICS:

@@ -165,12 +165,16 @@ class Recorder:
         """End the chunk in progress and write it out (bounds what a crash can lose)."""
         self.writer.flush()
 
-    def close(self) -> None:
-        """Finish both files (idempotent; called on errors too, so the recording stays readable)."""
+    def close(self, end: dict[str, str] | None = None) -> None:
+        """Finish both files (idempotent; called on errors too, so the recording stays readable).
+        ``end`` becomes the metadata record ``run_end`` (e.g. the steps actually run: a race ends
+        when its laps are done, before the scenario's duration)."""
         if self.closed:
             return
         self.closed = True
         try:
+            if end:
+                self.writer.write_metadata("run_end", {k: str(v) for k, v in end.items()})
             self.writer.close()
         finally:
             self._can_log.stop()

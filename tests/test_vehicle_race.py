@@ -135,6 +135,12 @@ def test_reset_rule_puts_the_car_back_on_the_start_line(tmp_path: Path) -> None:
     assert math.hypot(result.states[k, 3] - start_x, result.states[k, 4] - start_y) < 1e-6
     assert abs(result.states[k, 0] - result.states[0, 0]) < 1e-6
     assert math.hypot(result.states[k - 1, 3] - start_x, result.states[k - 1, 4] - start_y) > 5.0
+    # the recording ends where the race ended (before the scenario's duration) and checks clean
+    from scenarios import mcap_tools
+
+    report = mcap_tools.check(result.mcap)
+    assert report.ok, report.problems
+    assert report.metadata["run_end"]["steps"] == str(len(result.times)) and len(result.times) < 2000
     # the second lap started at the reset and ran on after it
     assert race["laps"][1]["t_start"] == pytest.approx(t_reset) and race["laps"][1]["t_end"] > t_reset + 1.0
 
