@@ -96,21 +96,28 @@ class FitResult:
     epochs_run: int
     best_epoch: int
     test_rmse: list[float]  # one-step RMSE per physical state on the test split (SI units)
+    test_max_error: list[float] = field(default_factory=list)  # max |one-step error| per state on the test split
 
 
 def _inputs_targets(model: NeuralDynamics, data: Transitions) -> tuple[torch.Tensor, torch.Tensor]:
     return model.network_input(data.x, data.u, data.past), model.target_residual(data.x, data.x_next)
 
 
-def one_step_rmse(model: NeuralDynamics, data: Transitions) -> list[float]:
-    """RMSE of ``model.predict`` against ``x_next``, per physical state (angles wrapped)."""
+def one_step_errors(model: NeuralDynamics, data: Transitions) -> tuple[list[float], list[float]]:
+    """RMSE and maximum absolute error of ``model.predict`` against ``x_next``, per physical state
+    (angles wrapped) -- the paper's Table I E_RMS and E_max."""
     with torch.no_grad():
         pred = model.predict(data.x.to(model.input_mean.dtype), data.u.to(model.input_mean.dtype),
                              None if data.past is None else data.past.to(model.input_mean.dtype))
         err = pred.to(torch.float64) - data.x_next.to(torch.float64)
         for i in model.angle_indices:
             err[:, i] = wrap_angle(err[:, i])
-        return torch.sqrt(torch.mean(err * err, dim=0)).tolist()
+        return torch.sqrt(torch.mean(err * err, dim=0)).tolist(), torch.amax(torch.abs(err), dim=0).tolist()
+
+
+def one_step_rmse(model: NeuralDynamics, data: Transitions) -> list[float]:
+    """RMSE of ``model.predict`` against ``x_next``, per physical state (angles wrapped)."""
+    return one_step_errors(model, data)[0]
 
 
 def fit(model: NeuralDynamics, data: Transitions, config: FitConfig, generator: torch.Generator,
@@ -174,8 +181,9 @@ def fit(model: NeuralDynamics, data: Transitions, config: FitConfig, generator: 
         bar.close()
     model.net.load_state_dict(best_state)
     model.eval()
+    test_rmse, test_max = one_step_errors(model, test)
     return FitResult(best_test_mse=best, final_train_mse=train_mse, epochs_run=epoch, best_epoch=best_epoch,
-                     test_rmse=one_step_rmse(model, test))
+                     test_rmse=test_rmse, test_max_error=test_max)
 
 
 # ---------------------------------------------------------------------------------------------

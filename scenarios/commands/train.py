@@ -5,6 +5,9 @@ Online (the paper's protocol, data from the analytic plant model):
 Offline from a dataset (.npz with arrays x [N, n], u [N, m], x_next [N, n], optional past [N, H-1, n+m],
 optional scalar dt, the sampling period, which must equal --dt):
   toast train vehicle --data drives.npz --seed 0 --out vehicle.pt
+Offline fits report the one-step RMSE and max error per state on the 30 % test split, and with
+--validation FILE (same format, not used for fitting) also on those held-out drives (paper Table I):
+  toast train vehicle --data protocol.npz --validation protocol_validation.npz --seed 0 --out vehicle.pt
 """
 from __future__ import annotations
 
@@ -22,6 +25,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
     p.add_argument("--out", type=Path, required=True, help="model file to write (.pt; a .pt.json sidecar is written beside it)")
     p.add_argument("--data", type=Path, help="train offline from this .npz dataset instead of the online protocol")
+    p.add_argument("--validation", type=Path, default=None,
+                   help="offline: also report the one-step errors on this .npz (same format; not used for fitting)")
     p.add_argument("--dt", type=float, default=0.1, help="model step = MPC period dt1 in s (default 0.1)")
     p.add_argument("--hidden", type=str, default=None,
                    help="hidden widths, comma-separated (default: 32,32; vehicle 64,64,64,64)")
@@ -48,6 +53,8 @@ def command_line(args: argparse.Namespace) -> str:
     parts = ["toast", "train", args.system, "--seed", str(args.seed), "--out", str(args.out)]
     if args.data is not None:
         parts += ["--data", str(args.data)]
+    if getattr(args, "validation", None) is not None:
+        parts += ["--validation", str(args.validation)]
     if args.dt != 0.1:
         parts += ["--dt", repr(args.dt)]
     if args.hidden is not None:
@@ -86,6 +93,9 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError("--history: only the vehicle model takes a history, and H must be >= 1")
     if args.out.suffix != ".pt":
         raise UsageError(f"--out: model files end in .pt, got {args.out}")
+    validation_path = getattr(args, "validation", None)
+    if validation_path is not None and args.data is None:
+        raise UsageError("--validation: only an offline fit (--data FILE.npz) takes a validation set")
     torch.set_num_threads(args.threads)
     hidden = _positive_widths(args.hidden) if args.hidden is not None else None
     progress = not args.quiet
@@ -125,16 +135,30 @@ def main(args: argparse.Namespace) -> int:
             kwargs["history"] = args.history
         spec = spec_factory(**kwargs)
         data = _load_dataset(args.data, spec)
+        validation = _load_dataset(validation_path, spec, "--validation") if validation_path is not None else None
         torch.manual_seed(args.seed)
         model = neural.NeuralDynamics(spec)
         fit_cfg = training.FitConfig(epochs=args.epochs or 300)
         r = training.fit(model, data, fit_cfg, torch.Generator().manual_seed(args.seed + 1), progress=progress,
                          desc=f"{args.system} offline")
         print(f"offline fit: {len(data)} samples, {r.epochs_run} epochs (best {r.best_epoch}), test rmse {r.test_rmse}")
-        metadata.update(data_source=f"offline dataset {args.data.name}", samples=len(data), test_rmse=r.test_rmse)
+        metadata.update(data_source=f"offline dataset {args.data.name}", samples=len(data), test_rmse=r.test_rmse,
+                        test_max_error=r.test_max_error)
         generator = _dataset_generator(args.data)
         if generator is not None:
             metadata["data_command"] = generator
+        rows = [(f"test split ({max(1, int(round(fit_cfg.test_fraction * len(data))))} of {len(data)})",
+                 r.test_rmse, r.test_max_error)]
+        if validation is not None:
+            v_rmse, v_max = training.one_step_errors(model, validation)
+            rows.append((f"validation ({len(validation)}, {validation_path.name})", v_rmse, v_max))
+            metadata.update(validation_source=f"offline dataset {validation_path.name}", validation_samples=len(validation),
+                            validation_rmse=v_rmse, validation_max_error=v_max,
+                            validation_data_sha256=dataset_sha256(*validation.arrays()))
+            v_generator = _dataset_generator(validation_path)
+            if v_generator is not None:
+                metadata["validation_data_command"] = v_generator
+        print(_error_table(model.spec, rows))
     metadata["training_data_sha256"] = dataset_sha256(*data.arrays())
     metadata["state_names"] = list(model.spec.state_names)
     save_model(args.out, model, metadata)
@@ -142,44 +166,56 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_dataset(path: Path, spec) -> "object":
+def _error_table(spec, rows: list[tuple[str, list[float], list[float]]]) -> str:
+    """The one-step errors of the predicted states (paper Table I layout): RMSE / max per state."""
+    idx = [spec.state_names.index(s) for s in spec.predicted]
+    width = max(len(r[0]) for r in rows)
+    head = "one-step error over dt, E_RMS / E_max: " + ", ".join(spec.predicted)
+    lines = [head]
+    for label, rmse, mx in rows:
+        cells = "  ".join(f"{rmse[i]:.4f} / {mx[i]:.4f}" for i in idx)
+        lines.append(f"  {label:<{width}}  {cells}")
+    return "\n".join(lines)
+
+
+def _load_dataset(path: Path, spec, option: str = "--data") -> "object":
     import numpy as np
     import torch
 
     from toast_controller.training import Transitions
 
     if not path.is_file():
-        raise UsageError(f"--data: {path}: file not found")
+        raise UsageError(f"{option}: {path}: file not found")
     try:
         npz = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as exc:
-        raise UsageError(f"--data: {path}: not a readable .npz file ({exc})") from None
+        raise UsageError(f"{option}: {path}: not a readable .npz file ({exc})") from None
     for key in ("x", "u", "x_next"):
         if key not in npz:
-            raise UsageError(f"--data: {path}: missing array {key!r} (need x, u, x_next[, past])")
+            raise UsageError(f"{option}: {path}: missing array {key!r} (need x, u, x_next[, past])")
     if "dt" in npz:  # a dataset that records its sampling period (gen_vehicle_data does) must match --dt
         data_dt = float(npz["dt"])
         if not math.isclose(data_dt, spec.dt, rel_tol=1e-9):
-            raise UsageError(f"--data: {path}: sampled every dt = {data_dt} s, but the model step is "
+            raise UsageError(f"{option}: {path}: sampled every dt = {data_dt} s, but the model step is "
                              f"--dt {spec.dt} s (the model must predict one sampling period)")
     n, m = spec.state_dim, spec.action_dim
     x, u, xn = (torch.as_tensor(npz[k], dtype=torch.float64) for k in ("x", "u", "x_next"))
     if x.ndim != 2 or x.shape[1] != n:
-        raise UsageError(f"--data: {path}: x: expected shape [N, {n}] ({', '.join(spec.state_names)}), got {tuple(x.shape)}")
+        raise UsageError(f"{option}: {path}: x: expected shape [N, {n}] ({', '.join(spec.state_names)}), got {tuple(x.shape)}")
     if u.ndim != 2 or u.shape[1] != m:
-        raise UsageError(f"--data: {path}: u: expected shape [N, {m}] ({', '.join(spec.action_names)}), got {tuple(u.shape)}")
+        raise UsageError(f"{option}: {path}: u: expected shape [N, {m}] ({', '.join(spec.action_names)}), got {tuple(u.shape)}")
     past = None
     if spec.history > 1:
         if "past" not in npz:
-            raise UsageError(f"--data: {path}: the model has a history of H={spec.history}: array 'past' "
+            raise UsageError(f"{option}: {path}: the model has a history of H={spec.history}: array 'past' "
                              f"[N, {spec.history - 1}, {n + m}] is missing")
         past = torch.as_tensor(npz["past"], dtype=torch.float64)
         if past.shape[1:] != (spec.history - 1, n + m):
-            raise UsageError(f"--data: {path}: past: expected shape [N, {spec.history - 1}, {n + m}], got {tuple(past.shape)}")
+            raise UsageError(f"{option}: {path}: past: expected shape [N, {spec.history - 1}, {n + m}], got {tuple(past.shape)}")
     try:
         return Transitions(x, u, xn, past)
     except ValueError as exc:
-        raise UsageError(f"--data: {path}: {exc}") from None
+        raise UsageError(f"{option}: {path}: {exc}") from None
 
 
 def _dataset_generator(path: Path) -> str | None:
