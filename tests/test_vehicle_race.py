@@ -178,3 +178,22 @@ def test_a_restarted_lap_is_a_new_draw_not_a_replay() -> None:
     a = first_command()
     assert np.array_equal(first_command(), a)
     assert not np.array_equal(first_command(reseed=False), a)
+
+
+def test_foxglove_scene_has_track_car_and_plan(laps: dict) -> None:
+    """The /scene updates carry the track (edges + friction-coloured surface), the car and the MPC's
+    plan; /tf moves the frame `vehicle`. (Protobuf payloads: the entity ids appear as strings.)"""
+    from mcap.reader import make_reader
+
+    with open(laps["toast"].mcap, "rb") as f:
+        scene = [m.data for _, _, m in make_reader(f).iter_messages(topics=["/scene"])]
+    with open(laps["toast"].mcap, "rb") as f:
+        tf = [m.data for _, _, m in make_reader(f).iter_messages(topics=["/tf"])]
+    full = [d for d in scene if b"track" in d]
+    assert full and all(b"car" in d for d in full)  # the static entities, re-sent every 200 scene periods
+    assert len(full) == -(-len(tf) // 200)  # scene period 0.1 s: one full update per 200 periods
+    plans = [d for d in scene if b"mpc_plan" in d]
+    assert len(plans) > 0.9 * len(tf)  # the plan changes every MPC period: sent at nearly every scene period
+    plan_only = [d for d in plans if b"track" not in d]
+    assert max(len(d) for d in full) > 50_000 > max(len(d) for d in plan_only)  # the track is big, the plan small
+    assert tf and all(b"vehicle" in d and b"world" in d for d in tf[:10])
