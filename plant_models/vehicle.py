@@ -400,5 +400,15 @@ class VehicleSimulation:
         self.t = self._k * h
 
     def close(self) -> None:
-        self.fmu.terminate()
-        self.fmu.freeInstance()
+        """Terminate (refused after an FMU error: only freeing is allowed then), free, and remove the
+        unpacked FMU folder."""
+        import shutil
+
+        try:
+            self.fmu.terminate()
+        except Exception:
+            pass
+        try:
+            self.fmu.freeInstance()
+        finally:
+            shutil.rmtree(self._dir, ignore_errors=True)

@@ -86,7 +86,20 @@ class FmuUnit:
         self._unzip = extract(str(self.path))
         self._fmu: Any = None
         self._initialized = False  # fmi*Terminate is only allowed once initialisation has finished
+        self._last_error: str | None = None  # the FMU's last logged error (FMI 3 logger)
         self._t = 0.0
+
+    def _log_message(self, env, status, category, message) -> None:
+        from fmpy.fmi3 import printLogMessage
+
+        if status >= 3:  # fmi3Error, fmi3Fatal: the reason a failing call gives
+            self._last_error = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+        printLogMessage(env, status, category, message)
+
+    def _reason(self, exc: Exception) -> str:
+        """fmpy's exception text, with the FMU's own logged reason where it gave one (FMI 3)."""
+        reason, self._last_error = self._last_error, None
+        return f"{type(exc).__name__}: {exc}" + (f" The FMU logged: {reason}" if reason else "")
 
     def _array_refs(self, n: str) -> list[int] | None:
         """FMI 2 flattens an array parameter into scalars ``n[1]``, ``n[2]``, ...; their references."""
@@ -155,7 +168,7 @@ class FmuUnit:
         try:
             return fn(*args)
         except Exception as exc:  # fmpy raises FMICallException with the FMI status
-            raise UnitError(self.name, what, t, f"{type(exc).__name__}: {exc}") from exc
+            raise UnitError(self.name, what, t, self._reason(exc)) from exc
 
     def setup(self, t0: float, t_stop: float) -> None:
         from fmpy.fmi2 import FMU2Slave, fmi2Real, fmi2ValueReference
@@ -165,7 +178,10 @@ class FmuUnit:
         kw = dict(guid=md.guid, unzipDirectory=self._unzip, modelIdentifier=md.coSimulation.modelIdentifier,
                   instanceName=self.name)
         fmu = self._fmu = FMU3Slave(**kw) if self.fmi_version == 3 else FMU2Slave(**kw)
-        self._call("instantiate", t0, fmu.instantiate)
+        if self.fmi_version == 3:  # our logger keeps the FMU's last error for UnitError, and prints as fmpy does
+            self._call("instantiate", t0, lambda: fmu.instantiate(logMessage=self._log_message))
+        else:
+            self._call("instantiate", t0, fmu.instantiate)
         if self.fmi_version == 2:
             self._call("setupExperiment", t0, fmu.setupExperiment, None, t0, t_stop)
         self._set_parameters(t0, self.parameters)
@@ -205,7 +221,7 @@ class FmuUnit:
         except Exception as exc:
             self._initialized = False  # after an error only fmi*Reset or fmi*FreeInstance are allowed
             inputs = ", ".join(f"{n} = {v:.6g}" for n, v in zip(self.inputs, values))
-            raise UnitError(self.name, f"doStep(t, h = {h:g}) with inputs {inputs}", t, f"{type(exc).__name__}: {exc}") from exc
+            raise UnitError(self.name, f"doStep(t, h = {h:g}) with inputs {inputs}", t, self._reason(exc)) from exc
         if self.fmi_version == 3 and result is not None and result[1]:
             raise UnitError(self.name, "doStep", t, "the FMU asked to terminate the simulation")
         self._read(t + h)

@@ -157,7 +157,7 @@ def test_fmu_error_is_a_failed_lap_not_the_end_of_the_race(tmp_path: Path) -> No
     race = result.summary["race"]
     assert result.summary["error"] is None
     assert [lap["outcome"] for lap in race["laps"]] == ["plant_error", "plant_error"]
-    assert "fmi3DoStep" in race["laps"][0]["detail"]  # the FMU's own reason goes to the log (docs/engine.md)
+    assert "fmi3DoStep" in race["laps"][0]["detail"] and "rolled over" in race["laps"][0]["detail"]  # the FMU's reason
     assert len(result.events_of("plant_error_reset")) == 2 and len(result.events_of("lap_reset")) == 1
 
 
