@@ -150,19 +150,23 @@ class FmuUnit:
         if parameters:
             self._check_parameters(parameters)
             self.parameters.update(parameters)
-        fmu = self._fmu
         self._initialized = False
-        self._call("reset", t, fmu.reset)
-        if self.fmi_version == 2:
-            self._call("setupExperiment", t, fmu.setupExperiment, None, t, None)
-        self._set_parameters(t, self.parameters)
-        if self.fmi_version == 3:
-            self._call("enterInitializationMode", t, fmu.enterInitializationMode, None, t, None)
-        else:
-            self._call("enterInitializationMode", t, fmu.enterInitializationMode)
-        self._call("exitInitializationMode", t, fmu.exitInitializationMode)
-        self._initialized = True
+        self._call("reset", t, self._fmu.reset)
+        self._initialise(t, None)
         self._read(t)
+
+    def _initialise(self, t0: float, t_stop: float | None) -> None:
+        """Parameters, then the initialisation mode, from an instantiated (or reset) FMU."""
+        fmu = self._fmu
+        if self.fmi_version == 2:
+            self._call("setupExperiment", t0, fmu.setupExperiment, None, t0, t_stop)
+        self._set_parameters(t0, self.parameters)
+        if self.fmi_version == 3:
+            self._call("enterInitializationMode", t0, fmu.enterInitializationMode, None, t0, t_stop)
+        else:
+            self._call("enterInitializationMode", t0, fmu.enterInitializationMode)
+        self._call("exitInitializationMode", t0, fmu.exitInitializationMode)
+        self._initialized = True
 
     def _call(self, what: str, t: float | None, fn, *args):
         try:
@@ -182,15 +186,7 @@ class FmuUnit:
             self._call("instantiate", t0, lambda: fmu.instantiate(logMessage=self._log_message))
         else:
             self._call("instantiate", t0, fmu.instantiate)
-        if self.fmi_version == 2:
-            self._call("setupExperiment", t0, fmu.setupExperiment, None, t0, t_stop)
-        self._set_parameters(t0, self.parameters)
-        if self.fmi_version == 3:
-            self._call("enterInitializationMode", t0, fmu.enterInitializationMode, None, t0, t_stop)
-        else:
-            self._call("enterInitializationMode", t0, fmu.enterInitializationMode)
-        self._call("exitInitializationMode", t0, fmu.exitInitializationMode)
-        self._initialized = True
+        self._initialise(t0, t_stop)
         VR, F64 = (fmi3ValueReference, fmi3Float64) if self.fmi_version == 3 else (fmi2ValueReference, fmi2Real)
         self._in_vr = (VR * len(self.inputs))(*[self.variables[n].valueReference for n in self.inputs])
         self._out_vr = (VR * len(self.outputs))(*[self.variables[n].valueReference for n in self.outputs])
