@@ -180,6 +180,26 @@ def test_bad_run_options_name_the_option(tmp_path, capsys, argv, expected):
     assert not (tmp_path / "o").exists()
 
 
+def test_set_overrides_any_key_and_bad_ones_name_the_key(tmp_path, capsys):
+    """--set KEY=VALUE (a TOML value) replaces a scenario key; the run records it; a value of the
+    wrong type is blamed on the scenario key it replaces, a malformed item on --set."""
+    import json
+
+    from scenarios.cli import main
+
+    path = write(tmp_path, GOOD)
+    out = tmp_path / "o"
+    assert main(["run", str(path), "--out", str(out), "--quiet", "--set", "duration=1.5",
+                 "--set", "controller.kp=[10.0, 2.0]"]) in (0, 1)
+    assert json.loads((out / "summary.json").read_text())["sim_time_s"] == 1.5
+    capsys.readouterr()
+    assert main(["run", str(path), "--out", str(tmp_path / "p"), "--quiet", "--set", "duration=soon"]) == 2
+    assert capsys.readouterr().err.strip() == f"toast run: error: {path}: duration: must be a number, got a string"
+    assert main(["run", str(path), "--out", str(tmp_path / "p"), "--quiet", "--set", "duration"]) == 2
+    assert "--set 'duration': expected KEY=VALUE" in capsys.readouterr().err
+    assert not (tmp_path / "p").exists()
+
+
 def test_unknown_plant_parameter_is_named_by_its_key(tmp_path, capsys):
     """A parameter the FMU does not have: the error names file and key plant.parameters.<name> and
     lists the FMU's parameters; exit 2 before any output is written."""

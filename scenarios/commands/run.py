@@ -28,6 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller-fmu", type=Path, dest="controller_fmu",
                    help="drive this controller FMU (toast fmus export-controller) through fmpy instead of the "
                         "in-process controller")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="set",
+                   help="override any scenario key, dotted path and a TOML value, repeatable; e.g. "
+                        "--set controller.parameters.smppi.num_samples=1000 --set race.laps=3")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--list", action="store_true", help="list the library scenarios and exit")
 
@@ -59,11 +62,13 @@ def main(args: argparse.Namespace) -> int:
     overrides: dict = {}
     if args.duration is not None:
         overrides["duration"] = args.duration
+    for item in args.set:
+        _set(overrides, item)
     can = {k: v for k, v in (("interface", args.interface), ("channel", args.channel)) if v is not None}
     if args.realtime:
         can["realtime"] = True
     if can:
-        overrides["can"] = can
+        overrides.setdefault("can", {}).update(can)
     factory = None
     if args.controller_fmu is not None:
         from scenarios.controller_fmu import controller_fmu_factory
@@ -90,3 +95,27 @@ def main(args: argparse.Namespace) -> int:
               f"lap times {', '.join(f'{v:.2f}' for v in race['lap_times_s']) or '-'} s; mean corner times {corners}")
     print(f"wrote {out}/run.mcap, can.log, summary.json, plot.png")
     return 0 if s["success"] else 1
+
+
+def _set(overrides: dict, item: str) -> None:
+    """``a.b.c=VALUE`` into ``overrides`` as nested tables; VALUE is read as a TOML value (a bare word
+    that is not one is taken as a string)."""
+    import tomllib
+
+    from scenarios.errors import UsageError
+
+    key, sep, raw = item.partition("=")
+    parts = key.strip().split(".")
+    if not sep or not all(p.strip() for p in parts):
+        raise UsageError(f"--set {item!r}: expected KEY=VALUE with a dotted KEY, e.g. race.laps=3")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    table = overrides
+    for p in parts[:-1]:
+        nxt = table.setdefault(p.strip(), {})
+        if not isinstance(nxt, dict):
+            raise UsageError(f"--set {item!r}: {p.strip()} is set to a value and a table")
+        table = nxt
+    table[parts[-1].strip()] = value
