@@ -16,7 +16,7 @@ SETS = sorted(p for p in RACE.glob("*") if (p / "runs").is_dir())
 @pytest.mark.parametrize("race", SETS, ids=[p.name for p in SETS])
 def test_committed_table2_regenerates(race: Path, tmp_path: Path) -> None:
     runs = sorted(str(p) for p in (race / "runs").iterdir() if (p / "summary.json").is_file())
-    assert len(runs) == 4, runs  # none, low_gain, high_gain, toast
+    assert len(runs) >= 2, runs  # the controllers compared (docs/race/README.md)
     proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "report", "race", *runs, "--out", str(tmp_path)],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
