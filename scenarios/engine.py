@@ -200,6 +200,7 @@ class Engine:
         self.db = db or can_database.load()
         self.fmu_path = fmu_path
         self.events: list[Event] = []
+        self.race: Race | None = None  # a vehicle race's lap state (set by run)
         self.timing = {"fmu": 0.0, "can": 0.0, "controller": 0.0, "recorder": 0.0}
 
     # -- wiring -----------------------------------------------------------------------------
@@ -254,9 +255,8 @@ class Engine:
             import plant_models
 
             fmu_path = plant_models.ensure_fmu(profile.fmu_model, sc.plant.fmi_version)
-        plant = scenario_plant(sc, fmu_path)
-        race = Race(sc.race) if sc.race is not None else None
-        self.race = race
+        race = self.race = Race(sc.race) if sc.race is not None else None
+        plant = scenario_plant(sc, fmu_path, race)
         i_wind = len(profile.actions)  # plant inputs: the actions, then the wind (if the plant has one)
         has_wind = profile.wind_input is not None
         n_x = len(profile.states)  # plant outputs: the states, then the monitored outputs
@@ -441,13 +441,12 @@ class Engine:
         self.cpu_time_s = time.process_time() - cpu0
         n = k_done
         result = RunResult({}, self.out_dir, self.events, times[:n], states[:n], actions[:n], refs[:n], winds[:n])
-        self._monitors = monitors[:n]
-        result.summary = self._summary(result, wall, cycles, names, links, error, modes[:n])
+        result.summary = self._summary(result, wall, cycles, names, links, error, modes[:n], monitors[:n])
         (self.out_dir / "summary.json").write_text(json.dumps(result.summary, indent=2, sort_keys=True) + "\n")
         from scenarios.plot import plot_run
 
         plot_run(result, profile, self.out_dir / "plot.png", title=f"{sc.name} [{self.kind}], seed {self.seed}",
-                 race=getattr(self, "race", None))
+                 race=race)
         if error:
             raise EngineError(error)
         return result
@@ -549,14 +548,16 @@ class Engine:
         }
 
     def _summary(self, result: RunResult, wall: float, cycles: CycleStats, names: dict[int, str],
-                 links: dict[str, _Link], error: str | None, modes: np.ndarray) -> dict[str, Any]:
+                 links: dict[str, _Link], error: str | None, modes: np.ndarray,
+                 monitors: np.ndarray) -> dict[str, Any]:
+        """``monitors``: the plant's monitored outputs per step (profile.monitor_outputs, e.g. s_track, d_track)."""
         sc = self.scenario
         profile = sc.profile
         n = len(result.times)
         sim = n * sc.step
-        race = getattr(self, "race", None)
+        race = self.race
         if race is not None:  # the vehicle's state cost: the cost map's M = |d| / half width
-            cost = np.abs(self._monitors[:, 1]) / race.track.half_width if n else np.array([])
+            cost = np.abs(monitors[:, 1]) / race.track.half_width if n else np.array([])
         else:
             cost = profile.state_cost(result.states, sc.task) if n else np.array([])
         state_cost_mean = float(cost.mean()) if n else math.nan
@@ -576,7 +577,7 @@ class Engine:
                                can_errors, error)
         race_summary = None
         if race is not None:
-            race_summary = race.summary(result.times, result.states, result.actions, self._monitors[:, 0],
+            race_summary = race.summary(result.times, result.states, result.actions, monitors[:, 0],
                                         ("steer", "v_des"))
             passed.checks["laps"] = {"ok": race_summary["laps_completed"] == race.config.laps,
                                      "completed": race_summary["laps_completed"], "planned": race.config.laps}

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 if TYPE_CHECKING:
+    from scenarios.race import Race
     from scenarios.scenario_file import Scenario
 
 
@@ -101,38 +102,41 @@ class FmuUnit:
         reason, self._last_error = self._last_error, None
         return f"{type(exc).__name__}: {exc}" + (f" The FMU logged: {reason}" if reason else "")
 
-    def _array_refs(self, n: str) -> list[int] | None:
-        """FMI 2 flattens an array parameter into scalars ``n[1]``, ``n[2]``, ...; their references."""
-        elems = [(int(k[len(n) + 1:-1]), v.valueReference) for k, v in self.variables.items()
-                 if k.startswith(n + "[") and k.endswith("]") and k[len(n) + 1:-1].isdigit()]
-        return [vr for _, vr in sorted(elems)] or None
+    def _parameter_refs(self, n: str) -> tuple[list[int], str, int | None] | None:
+        """Value references, type and size of parameter ``n``: one variable (an FMI 3 array has one
+        reference and its dimensions), or the scalars ``n[1]``, ``n[2]``, ... FMI 2 flattens an
+        array into; None when the FMU has no such parameter."""
+        v = self.variables.get(n)
+        if v is not None:
+            if v.causality not in ("parameter", "input"):
+                return None
+            size = math.prod(int(d.start) for d in v.dimensions if d.start is not None) if v.dimensions else None
+            return [v.valueReference], v.type, size
+        elems = sorted((int(k[len(n) + 1:-1]), var) for k, var in self.variables.items()
+                       if k.startswith(n + "[") and k.endswith("]") and k[len(n) + 1:-1].isdigit())
+        if not elems:
+            return None
+        return [var.valueReference for _, var in elems], elems[0][1].type, len(elems)
 
     def _check_parameters(self, parameters: dict[str, Any]) -> None:
         """Names, finiteness and array sizes, before anything is instantiated."""
         for n, value in parameters.items():
-            v = self.variables.get(n)
-            refs = None if v is not None else self._array_refs(n)
-            if (v is None and refs is None) or (v is not None and v.causality not in ("parameter", "input")):
+            found = self._parameter_refs(n)
+            if found is None:
                 known = sorted(k for k, var in self.variables.items() if var.causality == "parameter")
                 raise UnitError(self.name, f"parameter {n!r}", None, f"not a parameter of {self.path.name} (parameters: {', '.join(known)})", parameter=n)
             values = list(value) if isinstance(value, (list, tuple, np.ndarray)) else [value]
             if not all(isinstance(x, (bool, int, float, np.floating, np.integer)) and math.isfinite(x) for x in values):
                 raise UnitError(self.name, f"parameter {n!r}", None, f"must be finite, got {value}", parameter=n)
-            size = len(refs) if refs is not None else None
-            if v is not None and v.dimensions:
-                size = math.prod(int(d.start) for d in v.dimensions if d.start is not None)
+            size = found[2]
             if size is not None and len(values) != size:
                 raise UnitError(self.name, f"parameter {n!r}", None, f"needs {size} values, got {len(values)}", parameter=n)
 
     def _set_parameters(self, t: float, parameters: dict[str, Any]) -> None:
         fmu = self._fmu
         for n, value in parameters.items():
-            v = self.variables.get(n)
+            refs, kind, _ = self._parameter_refs(n)  # type: ignore[misc]  # checked at construction
             values = list(value) if isinstance(value, (list, tuple, np.ndarray)) else [value]
-            refs = [v.valueReference] if v is not None else self._array_refs(n)
-            if v is not None and len(values) > 1 and self.fmi_version == 2:
-                refs = self._array_refs(n) or refs
-            kind = v.type if v is not None else self.variables[f"{n}[1]"].type
             if kind == "Boolean":
                 setter, values = fmu.setBoolean, [bool(x) for x in values]
             elif kind in ("Int32", "Integer"):
@@ -339,7 +343,7 @@ class PDController:
         return {"u": self._u.tolist(), "reference": self.target.tolist(), "error": self._e.tolist()}
 
 
-def scenario_plant(sc: "Scenario", fmu_path: str | Path) -> FmuUnit:
+def scenario_plant(sc: "Scenario", fmu_path: str | Path, race: "Race | None" = None) -> FmuUnit:
     """The scenario's plant FMU as a unit, for the engine and the plant node alike. A parameter the
     FMU refuses is a usage error naming the scenario key it came from (``initial.<state>`` or
     ``plant.parameters.<name>``)."""
@@ -348,10 +352,12 @@ def scenario_plant(sc: "Scenario", fmu_path: str | Path) -> FmuUnit:
     profile = sc.profile
     start_values = {f"{k}0": v for k, v in sc.initial.items()}
     race_values: dict[str, Any] = {}
-    if sc.race is not None:  # the track, its friction zones and the start pose
-        from scenarios.race import Race
+    if sc.race is not None:  # the track, its friction zones and the start pose (the caller's race, if any)
+        if race is None:
+            from scenarios.race import Race
 
-        race_values = Race(sc.race).start_parameters()
+            race = Race(sc.race)
+        race_values = race.start_parameters()
     wind = (profile.wind_input,) if profile.wind_input else ()
     try:
         return FmuUnit("plant", fmu_path, inputs=profile.actions + wind, outputs=profile.states + profile.monitor_outputs,
