@@ -350,9 +350,15 @@ def read_trace(path: Path, gains: bool = False) -> Trace:
 def vehicle_frame_position_gains(k_px: np.ndarray, k_py: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(k_lon, k_lat) = R(yaw)^T (k_px, k_py): the gains on the position error in the car's frame.
 
-    The feedback uses the world-frame error e_w = R(yaw) e_v, so k_w . e_w = (R(yaw)^T k_w) . e_v."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    return c * k_px + s * k_py, -s * k_px + c * k_py
+    The feedback uses the world-frame error e_w = R(yaw) e_v, so k_w . e_w = (R(yaw)^T k_w) . e_v
+    (toast_controller.feedback.vehicle_frame_gain, the rotation the fixed-gain baselines use)."""
+    from toast_controller.feedback import vehicle_frame_gain
+
+    yaw = np.asarray(yaw, dtype=float)
+    K = np.zeros(yaw.shape + (1, 2))  # one row, columns (px, py)
+    K[..., 0, 0], K[..., 0, 1] = k_px, k_py
+    Kv = vehicle_frame_gain(K, yaw, (0, 1, 0))[..., 0, :]  # px, py in columns 0, 1 (the yaw index is unused)
+    return Kv[..., 0], Kv[..., 1]
 
 
 def _break_at_jumps(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -216,15 +216,16 @@ def world_frame_gain(K_vehicle: np.ndarray, x0: np.ndarray, frame: tuple[int, in
     return K
 
 
-def vehicle_frame_gain(K_world: np.ndarray, yaw: float, frame: tuple[int, int, int]) -> np.ndarray:
+def vehicle_frame_gain(K_world: np.ndarray, yaw: float | np.ndarray, frame: tuple[int, int, int]) -> np.ndarray:
     """The inverse of :func:`world_frame_gain`: a world-frame gain's position columns as gains on
-    the (longitudinal, lateral) error at heading ``yaw`` (how the paper plots TOAST's gains)."""
+    the (longitudinal, lateral) error at heading ``yaw`` (how the paper plots TOAST's gains).
+    ``K_world`` may be a stack ``[..., m, n]`` with one heading per matrix in ``yaw`` ``[...]``."""
     ipx, ipy, _ = frame
-    c, s = math.cos(yaw), math.sin(yaw)
+    c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
     K = np.array(K_world, dtype=np.float64)
-    gx, gy = K[:, ipx].copy(), K[:, ipy].copy()
-    K[:, ipx] = c * gx + s * gy
-    K[:, ipy] = -s * gx + c * gy
+    gx, gy = K[..., ipx].copy(), K[..., ipy].copy()
+    K[..., ipx] = c * gx + s * gy
+    K[..., ipy] = -s * gx + c * gy
     return K
 
 
