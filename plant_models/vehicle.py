@@ -351,6 +351,7 @@ class VehicleSimulation:
             raise ValueError(f"VehicleSimulation: fmi_version {fmi_version} must be 2 or 3")
         self.t = 0.0
         self._k = 0
+        self._failed = False  # a call failed: the FMU is in its error state (no fmi*Terminate then)
 
     def vr(self, name: str) -> list[int]:
         """Value references of a variable (FMI 2 arrays: one per element)."""
@@ -383,6 +384,13 @@ class VehicleSimulation:
         return list(self.fmu.getFloat64(vrs) if self.fmi_version == 3 else self.fmu.getReal(vrs))
 
     def start(self, parameters: dict[str, object]) -> None:
+        try:
+            self._start(parameters)
+        except Exception:
+            self._failed = True
+            raise
+
+    def _start(self, parameters: dict[str, object]) -> None:
         self.fmu.instantiate()
         if self.fmi_version == 3:
             self.fmu.enterInitializationMode(startTime=0.0)
@@ -395,20 +403,24 @@ class VehicleSimulation:
         self.t, self._k = 0.0, 0
 
     def step(self, h: float) -> None:
-        self.fmu.doStep(self._k * h, h)
+        try:
+            self.fmu.doStep(self._k * h, h)
+        except Exception:
+            self._failed = True
+            raise
         self._k += 1
         self.t = self._k * h
 
     def close(self) -> None:
-        """Terminate (refused after an FMU error: only freeing is allowed then), free, and remove the
-        unpacked FMU folder."""
+        """Terminate (not after a failed call: the FMU is in its error state, only freeing is allowed),
+        free, and remove the unpacked FMU folder."""
         import shutil
 
         try:
-            self.fmu.terminate()
-        except Exception:
-            pass
-        try:
-            self.fmu.freeInstance()
+            if not self._failed:
+                self.fmu.terminate()
         finally:
-            shutil.rmtree(self._dir, ignore_errors=True)
+            try:
+                self.fmu.freeInstance()
+            finally:
+                shutil.rmtree(self._dir, ignore_errors=True)

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import shutil
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -169,14 +168,22 @@ def validation_maneuvers(duration: float = 120.0) -> list[Maneuver]:
             Maneuver(-1, v_zz, mu, ZIGZAG_WEAVE, duration, speed_offset=ZIGZAG_OFFSET, friction="validation")]
 
 
-def _close(sim, failed: bool = False) -> None:
-    """Terminate (not after a failed step: the FMU is in its error state) and free, remove the unpacked FMU."""
-    try:
-        if not failed:
-            sim.fmu.terminate()
-    finally:
-        sim.fmu.freeInstance()
-        shutil.rmtree(sim._dir, ignore_errors=True)
+@dataclass
+class _SpeedOffset:
+    """The seeded piecewise-constant offset on the driver's speed command: a new one, uniform in
+    [-limit, limit], every 1-3 s (10-30 periods)."""
+
+    rng: np.random.Generator
+    limit: float
+    offset: float = 0.0
+    hold: int = 0
+
+    def apply(self, speed: float) -> float:
+        if self.hold <= 0:
+            self.offset = float(self.rng.uniform(-self.limit, self.limit))
+            self.hold = int(self.rng.integers(10, 31))
+        self.hold -= 1
+        return max(0.0, speed + self.offset)
 
 
 def drive_maneuver(fmu_path: Path, m: Maneuver, rng: np.random.Generator, steer_noise: float,
@@ -196,17 +203,13 @@ def drive_maneuver(fmu_path: Path, m: Maneuver, rng: np.random.Generator, steer_
     n = int(round(m.duration / DT1))
     names = STATE_OUTPUTS + ("s_track",)
     xs, us = [], []
-    offset, hold = 0.0, 0
+    offset = _SpeedOffset(rng, speed_offset)
     try:
         for _ in range(n):
             out = dict(zip(names, sim.get(names)))
             xs.append([out[k] for k in STATE_OUTPUTS])
             steer, speed = driver.command(DT1, out["x"], out["y"], out["yaw"], out["vx"], out["s_track"])
-            if hold <= 0:  # a new speed offset every 1-3 s
-                offset = float(rng.uniform(-speed_offset, speed_offset))
-                hold = int(rng.integers(10, 31))
-            hold -= 1
-            speed = max(0.0, speed + offset)
+            speed = offset.apply(speed)
             us.append([steer, speed])
             sim.set("steer_cmd", steer)
             sim.set("speed_cmd", speed)
@@ -216,7 +219,6 @@ def drive_maneuver(fmu_path: Path, m: Maneuver, rng: np.random.Generator, steer_
         xs.append([out[k] for k in STATE_OUTPUTS])
     finally:
         sim.close()
-        shutil.rmtree(sim._dir, ignore_errors=True)
     x = np.asarray(xs, dtype=np.float64)
     if not np.all(np.isfinite(x)):
         raise RuntimeError(f"maneuver {m}: the FMU returned non-finite states")
@@ -348,18 +350,17 @@ class _Run:
         self.sim = VehicleSimulation(fmu_path, 3, instance_name="datagen")
         instantiate = self.sim.fmu.instantiate
         self.sim.fmu.instantiate = lambda **kw: instantiate(logMessage=self._log, **kw)
-        self.failed = False
         try:
             self.sim.start(params)
         except Exception:
-            self.close(failed=True)
+            self.close()
             raise
 
     def _log(self, env, status, category, message) -> None:
         self.messages.append(message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message))
 
-    def close(self, failed: bool = False) -> None:
-        _close(self.sim, failed)
+    def close(self) -> None:
+        self.sim.close()
 
 
 def _start(fmu_path: Path, m: Maneuver, rng: np.random.Generator, track, zones, slide: SlideConfig) -> _Run:
@@ -407,9 +408,9 @@ def drive_protocol_maneuver(fmu_path: Path, m: Maneuver, rng: np.random.Generato
         else:
             cfg = DriverConfig(v_ref=m.v_ref, direction=m.direction, weave_amplitude=m.weave, steer_noise=steer_noise)
             driver = ReferenceDriver(track, zones, cfg, rng=rng)
-            offset, hold = 0.0, 0
+            offset = _SpeedOffset(rng, offset_max)
         xs, aux, us = [], [], []
-        reason, failed = "complete", False
+        reason = "complete"
         try:
             while True:
                 out = dict(zip(names, run.sim.get(names)))
@@ -424,11 +425,7 @@ def drive_protocol_maneuver(fmu_path: Path, m: Maneuver, rng: np.random.Generato
                     steer, speed = policy.command(out["vx"])
                 else:
                     steer, speed = driver.command(DT1, out["x"], out["y"], out["yaw"], out["vx"], out["s_track"])
-                    if hold <= 0:  # a new speed offset every 1-3 s
-                        offset = float(rng.uniform(-offset_max, offset_max))
-                        hold = int(rng.integers(10, 31))
-                    hold -= 1
-                    speed = max(0.0, speed + offset)
+                    speed = offset.apply(speed)
                 us.append([steer, speed])
                 run.sim.set("steer_cmd", steer)
                 run.sim.set("speed_cmd", speed)
@@ -437,11 +434,10 @@ def drive_protocol_maneuver(fmu_path: Path, m: Maneuver, rng: np.random.Generato
                         run.sim.step(H_FMU)
                 except Exception:  # fmpy raises on an error status: cut at the last completed period
                     us.pop()
-                    failed = True
                     reason = "rollover" if any("rolled over" in msg for msg in run.messages) else "fmu_error"
                     break
         finally:
-            run.close(failed=failed)
+            run.close()
         if reason != "complete":
             cuts[reason] += 1
         if reason == "rollover":
