@@ -8,15 +8,14 @@ persistence baseline (x_next = x for the velocity states).
 """
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from tool_modules import gen_vehicle_data
 from toast_controller.model_file import ModelExpectation, load_model
 from toast_controller.training import Transitions, one_step_rmse
 
@@ -25,18 +24,9 @@ MODEL = ROOT / "scenarios/library/models/vehicle_mlp.pt"
 PAPER_TEST_RMSE = (0.0273, 0.0178, 0.0147)  # Table I, test: vx [m/s], vy [m/s], r [rad/s]
 
 
-def _gen_module():
-    spec = importlib.util.spec_from_file_location("gen_vehicle_data", ROOT / "tools/gen_vehicle_data.py")
-    mod = importlib.util.module_from_spec(spec)
-    assert spec.loader is not None
-    sys.modules["gen_vehicle_data"] = mod  # dataclasses look their module up there
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.fixture(scope="module")
 def heldout() -> Transitions:
-    g = _gen_module()
+    g = gen_vehicle_data()
     maneuvers = [g.Maneuver(1, 40 / 3.6, 0.8, 0.0, 30.0), g.Maneuver(-1, 22 / 3.6, 0.8, 1.5, 30.0),
                  g.Maneuver(1, 30 / 3.6, 0.6, 1.0, 30.0)]
     d = g.generate(seed=1, duration=30.0, history=4, steer_noise=0.004, speed_offset=2.0, maneuvers=maneuvers)

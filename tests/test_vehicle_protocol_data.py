@@ -9,7 +9,6 @@ Short maneuvers (seconds, not the protocol's 2 min) keep each test to a few seco
 """
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import sys
@@ -18,20 +17,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tool_modules import gen_vehicle_data
+
 ROOT = Path(__file__).resolve().parents[1]
 G = 9.81
 
-
-def _gen_module():
-    spec = importlib.util.spec_from_file_location("gen_vehicle_data", ROOT / "tools/gen_vehicle_data.py")
-    mod = importlib.util.module_from_spec(spec)
-    assert spec.loader is not None
-    sys.modules["gen_vehicle_data"] = mod  # dataclasses look their module up there
-    spec.loader.exec_module(mod)
-    return mod
-
-
-g = _gen_module()
+g = gen_vehicle_data()
 
 
 def _check_well_formed(d: dict, history: int = 4) -> None:
