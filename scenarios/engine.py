@@ -401,7 +401,7 @@ class Engine:
                 recorder.truth(t, truth)
                 recorder.internals(t, {"command": last_cmd.tolist() if not direct else ctrl.y.tolist(),
                                        "mode": int(mode), **internals})
-                if internals.get("mpc_updated") and hasattr(ctrl.controller, "planned_states"):
+                if scene.draws_plan and internals.get("mpc_updated") and hasattr(ctrl.controller, "planned_states"):
                     scene.plan(ctrl.controller.planned_states())
                 if k % scene_every == 0:
                     recorder.scene(t, scene.update(t) if k % (scene_every * scene.full_every) == 0 else scene.partial(t),

@@ -48,6 +48,7 @@ class Scene:
     """Pendulum / cart-pole."""
 
     full_every = 20  # scene periods between two full updates
+    draws_plan = False  # the engine rolls the MPC's plan out only for a scene that draws it
 
     def __init__(self, profile: PlantProfile, length: float = 1.0):
         self.profile = profile
@@ -107,6 +108,7 @@ def _mu_color(mu: float) -> fg.Color:
 class VehicleScene:
     """The race: track, friction zones, car and the MPC's plan."""
 
+    draws_plan = True
     full_every = 200  # the track is large (about 5000 points): every 10 s at the default 50 ms period
 
     def __init__(self, profile: PlantProfile, race: "Race", ds: float = 2.0):
