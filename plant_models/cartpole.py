@@ -89,3 +89,32 @@ def gymnasium_derivatives(state: np.ndarray, force: float, p: Mapping[str, objec
         length * (4.0 / 3.0 - mp * costheta**2 / total_mass))
     xacc = temp - polemass_length * thetaacc * costheta / total_mass
     return np.array([x_dot, xacc, theta_dot, thetaacc])
+
+
+# -- the plant's description (plant_models.registry) ---------------------------------------------
+from plant_models.registry import PlantSpec, SceneSpec  # noqa: E402  (after the FMU facts it names)
+
+PLANT = PlantSpec(
+    name="cartpole", fmu_model=MODEL, states=STATE, actions=ACTION, model_states=STATE, model_actions=ACTION,
+    angle_states=(2,), action_bounds=((-10.0, 10.0),),
+    targets={"swing_up": (0.0, 0.0, 0.0, 0.0), "swing_down": (0.0, 0.0, math.pi, 0.0)},
+    cost_weights=(50.0, 10.0, 10.0, 1.0),  # the paper's 50 x^2 + 10 x_dot^2 + 10 th^2 + th_dot^2
+    paper_Q=(1.0, 1.0, 10.0, 10.0), paper_R=(0.001,),
+    # the official SMPPI cart-pole example's values (force +-10 N, control +-1, Sigma 5, lambda 10) at
+    # the paper's horizon of 15 steps, the rest SMPPIConfig's defaults (W = 0.03, gamma = 0.1, dt_a = 1);
+    # swings the analytic cart-pole up in about 4.7 s at dt = 0.1 s
+    smppi=dict(action_min=(-10.0,), action_max=(10.0,), control_min=(-1.0,), control_max=(1.0,),
+               noise_sigma=(5.0,), temperature=10.0),
+    running_cost="toast_controller.costs:cartpole_cost",
+    model_spec="toast_controller.dynamics.neural:cartpole_spec",
+    training_task="toast_controller.training:cartpole_task",
+    default_signals={
+        "plant.x": "CartpoleCart.x", "plant.x_dot": "CartpoleCart.x_dot",
+        "plant.theta": "CartpolePole.theta", "plant.theta_dot": "CartpolePole.theta_dot",
+        "controller.x": "CartpoleCart.x", "controller.x_dot": "CartpoleCart.x_dot",
+        "controller.theta": "CartpolePole.theta", "controller.theta_dot": "CartpolePole.theta_dot",
+        "controller.force": "CartpoleCmd.force", "plant.force": "CartpoleCmd.force",
+    },
+    default_tolerance={"x": 1.0, "x_dot": 2.0, "theta": 0.3, "theta_dot": 2.0},
+    scene=SceneSpec("pole", angle_state="theta", cart_state="x", pole_length=1.0),
+)

@@ -86,3 +86,26 @@ def gymnasium_derivatives(state: np.ndarray, u: float, p: Mapping[str, object]) 
     m, L, g = float(p["m"]), float(p["l"]), float(p["g"])
     u = float(np.clip(u, -float(p["max_torque"]), float(p["max_torque"])))
     return np.array([state[1], 3.0 * g / (2.0 * L) * np.sin(state[0]) + 3.0 / (m * L**2) * u])
+
+
+# -- the plant's description (plant_models.registry) ---------------------------------------------
+from plant_models.registry import PlantSpec, SceneSpec  # noqa: E402  (after the FMU facts it names)
+
+PLANT = PlantSpec(
+    name="pendulum", fmu_model=MODEL, states=STATE, actions=ACTION, model_states=STATE, model_actions=ACTION,
+    angle_states=(0,), action_bounds=((-2.0, 2.0),),
+    targets={"swing_up": (0.0, 0.0), "swing_down": (math.pi, 0.0)},
+    cost_weights=(1.0, 0.1),  # the paper's state cost th^2 + 0.1 th_dot^2 (Sec. III-A)
+    paper_Q=(1.0, 0.1), paper_R=(0.001,),
+    smppi={},  # SMPPIConfig's own defaults are the pendulum's (the SMPPI example's values)
+    running_cost="toast_controller.costs:pendulum_cost",
+    model_spec="toast_controller.dynamics.neural:pendulum_spec",
+    training_task="toast_controller.training:pendulum_task",
+    default_signals={
+        "plant.theta": "PendulumState.theta", "plant.theta_dot": "PendulumState.theta_dot",
+        "controller.theta": "PendulumState.theta", "controller.theta_dot": "PendulumState.theta_dot",
+        "controller.u": "PendulumCmd.u", "plant.u": "PendulumCmd.u",
+    },
+    default_tolerance={"theta": 0.3, "theta_dot": 1.5},
+    scene=SceneSpec("pole", angle_state="theta", pole_length=1.0),
+)

@@ -424,3 +424,49 @@ class VehicleSimulation:
                 self.fmu.freeInstance()
             finally:
                 shutil.rmtree(self._dir, ignore_errors=True)
+
+
+# -- the plant's description (plant_models.registry) ---------------------------------------------
+from plant_models.registry import PlantSpec, SceneSpec  # noqa: E402  (after the FMU facts it names)
+
+
+# The paper's vehicle (Sec. III-C): controller state (vx, vy, r, px, py, yaw) = these FMU outputs,
+# actions (steer, v_des) = the FMU's steer_cmd, speed_cmd. No wind input; the race bookkeeping
+# (scenarios/race.py) reads the FMU's own track projection s_track, d_track. Its state cost is the
+# cost map's M = |d| / half width (0 on the centreline, 1 at the edge), computed by the engine, so
+# cost_weights are zero.
+#
+# SMPPI (paper: K = 10000 samples, T = 35 steps of dt1 = 0.1 s). Action bounds: steer within the
+# FMU's road-wheel lock +-0.53 rad; v_des in [0, 14] m/s (the training drives command up to about
+# 13 m/s; v_ref = 40 km/h = 11.1 m/s). Control (action change per step, dt_a = 1) bounds: the FMU's
+# steering rate 0.7 rad/s -> 0.07 rad per 0.1 s; 1 m/s per 0.1 s on v_des. Noise, temperature and
+# smoothness are this project's choices (the paper does not give them), tuned in closed loop on the
+# Vehicle FMU (docs/controller.md, "Vehicle: SMPPI for driving"): noise std 0.03 rad / 0.5 m/s per
+# step; lambda = 1000 for costs of order 10^3-10^4 (10000 M summed over the horizon); a strong
+# perturbation weight gamma = 300 and smoothness W = (1e5, 10) damp the lifted control U, which
+# otherwise carries over between commands like momentum and drives a slow weave that leaves the
+# track at the first corner.
+PLANT = PlantSpec(
+    name="vehicle", fmu_model="Vehicle", states=("vx", "vy", "yaw_rate", "x", "y", "yaw"),
+    actions=("steer_cmd", "speed_cmd"), model_states=("vx", "vy", "r", "px", "py", "yaw"),
+    model_actions=("steer", "v_des"), angle_states=(5,), action_bounds=((-0.53, 0.53), (0.0, 14.0)),
+    targets={"race": None}, cost_weights=(0.0,) * 6,
+    paper_Q=(5.0, 5.0, 0.01, 0.05, 0.05, 0.025), paper_R=(0.4, 0.1),
+    smppi=dict(num_samples=10000, horizon=35, action_min=(-0.53, 0.0), action_max=(0.53, 14.0),
+               control_min=(-0.07, -1.0), control_max=(0.07, 1.0), noise_sigma=(0.03 ** 2, 0.5 ** 2),
+               temperature=1000.0, perturbation_weight=300.0, smoothness_weight=(1e5, 10.0), action_dt=1.0,
+               pure_noise_fraction=0.01),
+    running_cost="toast_controller.costs:vehicle_cost",
+    model_spec="toast_controller.dynamics.neural:vehicle_spec",
+    model_history=None, initial_action="toast_controller.unit:straight_ahead",  # v_des = 0 would brake
+    default_signals={
+        "plant.vx": "VehicleMotion.vx", "plant.vy": "VehicleMotion.vy", "plant.yaw_rate": "VehicleMotion.yaw_rate",
+        "plant.x": "VehiclePosition.x", "plant.y": "VehiclePosition.y", "plant.yaw": "VehicleHeading.yaw",
+        "controller.vx": "VehicleMotion.vx", "controller.vy": "VehicleMotion.vy",
+        "controller.yaw_rate": "VehicleMotion.yaw_rate", "controller.x": "VehiclePosition.x",
+        "controller.y": "VehiclePosition.y", "controller.yaw": "VehicleHeading.yaw",
+        "controller.steer_cmd": "VehicleCmd.steer_cmd", "controller.speed_cmd": "VehicleCmd.speed_cmd",
+        "plant.steer_cmd": "VehicleCmd.steer_cmd", "plant.speed_cmd": "VehicleCmd.speed_cmd",
+    },
+    wind_input=None, monitor_outputs=("s_track", "d_track"), scene=SceneSpec("vehicle"),
+)

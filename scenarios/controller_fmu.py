@@ -122,20 +122,15 @@ def controller_fmu_factory(fmu_path: Path) -> Callable[[Any, str, int], Controll
     """A controller factory for the engine: the FMU with the scenario's controller configuration."""
 
     def build(scenario: Any, kind: str, seed: int) -> ControllerFmu:
-        import dataclasses
-
         from scenarios.engine import _controller_config
-        from toast_controller.export.interface import parameters_from_config, plant_interface
-        from toast_controller.unit import PAPER_WEIGHTS
+        from toast_controller.export.interface import parameters_from_config
+        from toast_controller.unit import with_plant_defaults
 
-        profile = scenario.profile
-        config = _controller_config(scenario, kind, seed)
-        Q, R = PAPER_WEIGHTS[profile.name]  # what build_<plant>_controller fills in
-        config = dataclasses.replace(config, Q=Q if config.Q is None else config.Q, R=R if config.R is None else config.R)
-        iface = plant_interface(profile.name)
+        profile = scenario.plant_spec
+        config = with_plant_defaults(_controller_config(scenario, kind, seed), profile)  # what build_controller does
         target = "up" if scenario.task == "swing_up" else "down"
         try:
-            params = parameters_from_config(iface, config, target)
+            params = parameters_from_config(profile, config, target)
         except ValueError as exc:
             raise UsageError(f"{scenario.path}: controller.parameters: {exc}") from None
         fmu = ControllerFmu(fmu_path, params, scenario.step, plant=profile.name)

@@ -104,7 +104,7 @@ def _versions() -> dict[str, str]:
 
 def build_controller(scenario: Scenario, kind: str, seed: int) -> Any:
     """The controller object (reset/step/internals) for a kind: TOAST ControllerUnit or a Python unit."""
-    profile = scenario.profile
+    profile = scenario.plant_spec
     section = scenario.controller
     low = np.array([b[0] for b in profile.action_bounds])
     high = np.array([b[1] for b in profile.action_bounds])
@@ -118,19 +118,15 @@ def build_controller(scenario: Scenario, kind: str, seed: int) -> Any:
         raise UsageError(f"{scenario.path}: controller.kind: unknown controller {kind!r}")
     if section.model is None:
         raise UsageError(f"{scenario.path}: controller.model: missing: controller {kind!r} needs a trained model file")
-    from toast_controller import unit as toast_unit
+    from toast_controller.model_file import ModelFileError
+    from toast_controller.unit import build_controller as build_toast
 
     config = _controller_config(scenario, kind, seed)
-    target = "up" if scenario.task == "swing_up" else "down"
-    builder: Callable | None = getattr(toast_unit, f"build_{profile.name}_controller", None)
-    if builder is None:
-        raise UsageError(f"{scenario.path}: plant.model: the controller package has no {profile.name} controller yet")
-    from toast_controller.model_file import ModelFileError
-
-    # the vehicle's cost asks for the race's v_ref; the swing tasks pick their target posture
-    extra = {"v_ref": scenario.race.v_ref} if scenario.race is not None else {"target": target}
+    # the swing tasks pick their target posture; a race's cost asks for its v_ref
+    target = {"swing_up": "up", "swing_down": "down"}.get(scenario.task)
+    v_ref = scenario.race.v_ref if scenario.race is not None else None
     try:
-        return builder(section.model, config, **extra)
+        return build_toast(profile, section.model, config, target=target, v_ref=v_ref)
     except (ModelFileError, OSError) as exc:
         raise UsageError(f"{scenario.path}: controller.model: {exc}") from None
     except (ValueError, TypeError) as exc:  # a parameter the controller rejects
@@ -141,7 +137,7 @@ def _controller_config(scenario: Scenario, kind: str, seed: int) -> Any:
     import dataclasses
 
     from toast_controller.smppi import SMPPIConfig
-    from toast_controller.unit import ControllerConfig, default_smppi
+    from toast_controller.unit import ControllerConfig, plant_smppi
 
     params = dict(scenario.controller.parameters)
     where = f"{scenario.path}: controller.parameters"
@@ -163,8 +159,7 @@ def _controller_config(scenario: Scenario, kind: str, seed: int) -> Any:
                              f"{', '.join(sorted(known - {'feedback', 'seed', 'smppi', 'dt_feedback'}))})")
     try:
         # The table overrides single fields of the plant's own SMPPI settings.
-        smppi = dataclasses.replace(default_smppi(scenario.profile.name),
-                                    **{k: tuples(v) for k, v in smppi_raw.items()})
+        smppi = plant_smppi(scenario.plant_spec, **{k: tuples(v) for k, v in smppi_raw.items()})
         return ControllerConfig(feedback=kind, seed=seed % (2**31), dt_feedback=scenario.step, smppi=smppi,
                                 **{k: tuples(v) for k, v in params.items()})
     except (TypeError, ValueError) as exc:
@@ -237,7 +232,7 @@ class Engine:
     # -- run -------------------------------------------------------------------------------
     def run(self) -> RunResult:
         sc = self.scenario
-        profile = sc.profile
+        profile = sc.plant_spec
         h, steps = sc.step, sc.steps
         seeds = np.random.SeedSequence(self.seed).spawn(3)
         wind_seed = int(seeds[0].generate_state(1)[0])
@@ -457,7 +452,7 @@ class Engine:
     def _race_step(self, t: float, h: float, plant: FmuUnit, ctrl: ControllerAdapter, race: Race, emit) -> None:
         """The plant's step in a race: a departure or a failed FMU step ends the lap, and the car
         is put back on the start line (the paper's rule) with the controller reset; the run goes on."""
-        n_x = len(self.scenario.profile.states)
+        n_x = len(self.scenario.plant_spec.states)
         t1 = round(t + h, 9)
         try:
             plant.do_step(t, h)
@@ -552,7 +547,7 @@ class Engine:
                  monitors: np.ndarray) -> dict[str, Any]:
         """``monitors``: the plant's monitored outputs per step (profile.monitor_outputs, e.g. s_track, d_track)."""
         sc = self.scenario
-        profile = sc.profile
+        profile = sc.plant_spec
         n = len(result.times)
         sim = n * sc.step
         race = self.race

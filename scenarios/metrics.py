@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from scenarios.plant_profiles import PlantProfile, wrap_angle
+from plant_models.registry import PlantSpec
+from plant_models.angles import wrap_angle
 
 
 @dataclass
@@ -57,7 +58,7 @@ def derivative_action_mean(actions: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(actions, axis=0), axis=1).mean())
 
 
-def tracking_errors(profile: PlantProfile, states: np.ndarray, references: np.ndarray) -> np.ndarray:
+def tracking_errors(profile: PlantSpec, states: np.ndarray, references: np.ndarray) -> np.ndarray:
     """||x - x_ref|| per step, angles wrapped (NaN where the reference is NaN)."""
     e = states - references
     for i in profile.angle_states:
@@ -76,7 +77,7 @@ class PassResult:
     checks: dict[str, dict]
 
 
-def evaluate_pass(profile: PlantProfile, task: str, times: np.ndarray, states: np.ndarray, criteria,
+def evaluate_pass(profile: PlantSpec, task: str, times: np.ndarray, states: np.ndarray, criteria,
                   state_cost_mean: float, can_errors: int, error: str | None) -> PassResult:
     """The scenario's pass criteria: final posture within tolerance over the final window,
     optional bounds on the mean state cost and on CAN errors, and no run error."""

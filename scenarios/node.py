@@ -86,7 +86,7 @@ def _links(scenario: Any, db: CanDatabase) -> dict:
     Stand-ins give the absent unit's variable names (the plant FMU's, as the engine uses them)."""
     from scenarios.engine import Engine
 
-    profile = scenario.profile
+    profile = scenario.plant_spec
     plant = types.SimpleNamespace(inputs=profile.actions + ("wind_speed",), outputs=profile.states)
     ctrl = types.SimpleNamespace(inputs=profile.states, outputs=profile.actions)
     return Engine(scenario, db=db)._links(plant, ctrl)  # type: ignore[arg-type]
@@ -138,7 +138,7 @@ class Node:
         import plant_models
         from scenarios.units import scenario_plant
 
-        profile = self.sc.profile
+        profile = self.sc.plant_spec
         path = self.o.fmu or plant_models.ensure_fmu(profile.fmu_model, self.sc.plant.fmi_version)
         if not Path(path).is_file():
             raise UsageError(f"--fmu: {path}: no such FMU file")
@@ -147,7 +147,7 @@ class Node:
     def _controller(self, controller_seed: int) -> Any:
         from scenarios.units import ControllerAdapter
 
-        profile = self.sc.profile
+        profile = self.sc.plant_spec
         if self.o.light is not None:
             from toast_controller.export.playback import PlaybackController, PlaybackError, load_playback
 
@@ -175,7 +175,7 @@ class Node:
         duration = sc.duration if o.duration is None else o.duration
         steps = int(round(duration / h)) if duration > 0 else None
         safe = np.array(sc.supervision.safe_action if sc.supervision.safe_action is not None
-                        else [0.0] * len(sc.profile.actions))
+                        else [0.0] * len(sc.plant_spec.actions))
         specs = [a.spec for a in link.rx.values()]
         sup_cfg = SupervisionConfig(sc.supervision.timeout_cycles, sc.supervision.max_delta_counter)
         hold = sc.supervision.hold_s
@@ -203,7 +203,7 @@ class Node:
         link.fallback = fallback = Fallback(o.role, hold, safe, emit)
         error: str | None = None
         mode = MODE_NORMAL
-        command = np.zeros(len(sc.profile.actions))
+        command = np.zeros(len(sc.plant_spec.actions))
         perf = time.perf_counter
         try:
             unit.setup(0.0, duration if duration > 0 else 1e9)
@@ -232,12 +232,12 @@ class Node:
                             t = k * h
                     tw = perf()
                     if o.role == "plant":
-                        unit.u[len(sc.profile.actions)] = wind.speed(t)
+                        unit.u[len(sc.plant_spec.actions)] = wind.speed(t)
                         self._send(perf() - wall0, unit.y, MODE_NORMAL, emit)
                         received = unit.u.copy()
                         self._receive(t, wall0, received)
                         pmode = fallback.update(perf() - wall0, len(link.fresh) == len(link.rx))
-                        n_act = len(sc.profile.actions)
+                        n_act = len(sc.plant_spec.actions)
                         if pmode == MODE_NORMAL:
                             unit.u[:n_act] = received[:n_act]
                         elif pmode == MODE_SAFE:
@@ -369,7 +369,7 @@ def record_light(scenario: str | Path, out: str | Path, gain: list[float], contr
     from toast_controller.export.playback import playback_from_internals, save_playback
 
     sc = scenario_file.load(scenario)
-    profile = sc.profile
+    profile = sc.plant_spec
     n, m = len(profile.states), len(profile.actions)
     if len(gain) != n * m or not all(math.isfinite(g) for g in gain):
         raise UsageError(f"--gain: needs {m * n} finite numbers ({m} action(s) x {n} states: "

@@ -8,10 +8,10 @@ import numpy as np
 
 from scenarios.events import ERROR, WARNING
 from scenarios.metrics import tracking_errors
-from scenarios.plant_profiles import PlantProfile
+from plant_models.registry import PlantSpec
 
 
-def plot_run(result, profile: PlantProfile, path: Path, title: str = "", race=None) -> None:
+def plot_run(result, profile: PlantSpec, path: Path, title: str = "", race=None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -66,7 +66,7 @@ def plot_run(result, profile: PlantProfile, path: Path, title: str = "", race=No
     plt.close(fig)
 
 
-def _track_panel(ax, result, profile: PlantProfile, race) -> None:
+def _track_panel(ax, result, profile: PlantSpec, race) -> None:
     """The driven path over the track, split at the resets (one line per lap)."""
     from plant_models.track import plot_track
 

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from plant_models import registry
+from plant_models.registry import PlantSpec
 from plant_models.wind import PROFILES as WIND_PROFILES
 from plant_models.wind import WindConfig
 from scenarios.can_bus import INTERFACES
@@ -19,7 +21,6 @@ from scenarios.can_database import DEFAULT_DBC, CanDatabase
 from scenarios.errors import UsageError
 from scenarios.faults import KINDS as FAULT_KINDS
 from scenarios.faults import FaultSpec
-from scenarios.plant_profiles import PROFILES, TASKS, PlantProfile
 from scenarios.race import RaceConfig
 
 LIBRARY = Path(__file__).resolve().parent / "library"
@@ -33,7 +34,7 @@ _REQUIRED = object()
 @dataclass(frozen=True)
 class PlantSection:
     model: str
-    profile: PlantProfile
+    spec: PlantSpec  # the plant's description (plant_models/<plant>.py, plant_models.registry)
     fmi_version: int = 3
     parameters: dict[str, float] = field(default_factory=dict)
 
@@ -105,8 +106,8 @@ class Scenario:
         return int(round(self.duration / self.step))
 
     @property
-    def profile(self) -> PlantProfile:
-        return self.plant.profile
+    def plant_spec(self) -> PlantSpec:
+        return self.plant.spec
 
 
 class _Table:
@@ -212,9 +213,9 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase) -> Scenario:
     # -- plant ----------------------------------------------------------------------------------
     pt = top.table("plant")
     model = pt.get("model", "str")
-    if model not in PROFILES:
-        raise pt.error("model", f"unknown plant {model!r} (known: {', '.join(PROFILES)})")
-    profile = PROFILES[model]
+    if model not in registry.plant_names():
+        raise pt.error("model", f"unknown plant {model!r} (known: {', '.join(registry.plant_names())})")
+    profile = registry.plant(model)
     fmi_version = pt.get("fmi_version", "int", 3)
     if fmi_version not in (2, 3):
         raise pt.error("fmi_version", f"must be 2 or 3, got {fmi_version}")
@@ -224,8 +225,8 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase) -> Scenario:
     plant = PlantSection(model, profile, fmi_version, parameters)
 
     task = top.get("task", "str")
-    if task not in TASKS:
-        raise top.error("task", f"unknown task {task!r} (known: {', '.join(TASKS)})")
+    if task not in registry.all_tasks():
+        raise top.error("task", f"unknown task {task!r} (known: {', '.join(registry.all_tasks())})")
     if task not in profile.tasks:
         raise top.error("task", f"the {model} has no task {task!r} (its tasks: {', '.join(profile.tasks)})")
     duration = _positive(top, "duration", top.get("duration", "float"))
@@ -397,7 +398,7 @@ def _race(top: _Table, task: str) -> RaceConfig | None:
         raise rt.error(key, msg) from None
 
 
-def _check_signals(t: _Table, signals: dict[str, str], profile: PlantProfile, db: CanDatabase) -> None:
+def _check_signals(t: _Table, signals: dict[str, str], profile: PlantSpec, db: CanDatabase) -> None:
     for var, target in signals.items():
         unit, _, variable = var.partition(".")
         if unit not in ("plant", "controller") or not variable:

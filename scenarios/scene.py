@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from scenarios.plant_profiles import PlantProfile
+from plant_models.registry import PlantSpec
 
 if TYPE_CHECKING:
     from scenarios.race import Race
@@ -45,17 +45,19 @@ def _pole_rotation(theta: float) -> fg.Quaternion:
 
 
 class Scene:
-    """Pendulum / cart-pole."""
+    """A pole on a pivot or on a cart (the pendulum, the cart-pole): the plant's ``scene`` spec names
+    the angle state, the cart position state (None: a fixed pivot) and the pole length."""
 
     full_every = 20  # scene periods between two full updates
     draws_plan = False  # the engine rolls the MPC's plan out only for a scene that draws it
 
-    def __init__(self, profile: PlantProfile, length: float = 1.0):
-        self.profile = profile
-        self.length = length
-        self.cart = profile.name == "cartpole"
-        self._i_theta = profile.states.index("theta")
-        self._i_x = profile.states.index("x") if self.cart else None
+    def __init__(self, plant: PlantSpec):
+        self.plant = plant
+        scene = plant.scene
+        self.length = scene.pole_length
+        self.cart = scene.cart_state is not None
+        self._i_theta = plant.states.index(scene.angle_state)
+        self._i_x = plant.states.index(scene.cart_state) if scene.cart_state is not None else None
 
     def update(self, t: float) -> fg.SceneUpdate:
         """The entities (drawn relative to their moving frames, so they are sent rarely)."""
@@ -111,10 +113,10 @@ class VehicleScene:
     draws_plan = True
     full_every = 200  # the track is large (about 5000 points): every 10 s at the default 50 ms period
 
-    def __init__(self, profile: PlantProfile, race: "Race", ds: float = 2.0):
-        self.profile = profile
+    def __init__(self, plant: PlantSpec, race: "Race", ds: float = 2.0):
+        self.plant = plant
         self.race = race
-        self._ix, self._iy, self._iyaw = (profile.states.index(n) for n in ("x", "y", "yaw"))
+        self._ix, self._iy, self._iyaw = (plant.states.index(n) for n in ("x", "y", "yaw"))
         track = race.track
         c = track.sample(ds)
         nx, ny = -np.sin(c["psi"]), np.cos(c["psi"])
@@ -177,8 +179,16 @@ class VehicleScene:
                                   rotation=rot)]
 
 
-def make_scene(profile: PlantProfile, race: "Race | None" = None) -> Scene | VehicleScene:
-    """The scene of a plant (a race needs its track)."""
-    if race is not None:
-        return VehicleScene(profile, race)
-    return Scene(profile)
+SCENES = ("pole", "vehicle")
+
+
+def make_scene(plant: PlantSpec, race: "Race | None" = None) -> Scene | VehicleScene:
+    """The scene the plant's description asks for (the vehicle's needs the race's track)."""
+    kind = plant.scene.kind
+    if kind == "vehicle":
+        if race is None:
+            raise ValueError(f"the {plant.name}'s vehicle scene draws a race track: the scenario needs a [race] table")
+        return VehicleScene(plant, race)
+    if kind == "pole":
+        return Scene(plant)
+    raise ValueError(f"plant {plant.name!r}: unknown scene kind {kind!r} (known: {', '.join(SCENES)})")

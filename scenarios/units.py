@@ -349,7 +349,7 @@ def scenario_plant(sc: "Scenario", fmu_path: str | Path, race: "Race | None" = N
     ``plant.parameters.<name>``)."""
     from scenarios.errors import UsageError
 
-    profile = sc.profile
+    profile = sc.plant_spec
     start_values = {f"{k}0": v for k, v in sc.initial.items()}
     race_values: dict[str, Any] = {}
     if sc.race is not None:  # the track, its friction zones and the start pose (the caller's race, if any)

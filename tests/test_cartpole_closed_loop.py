@@ -66,7 +66,7 @@ def test_toast_swings_the_cartpole_up_in_the_shipped_scenario(runs) -> None:
     # Measured in the run itself: upright (|theta| < 0.3 rad) from well before the final window on.
     import numpy as np
 
-    from scenarios.plant_profiles import wrap_angle
+    from plant_models.angles import wrap_angle
 
     t = np.asarray(r.times)
     theta = np.abs(wrap_angle(np.asarray(r.states)[:, 2]))

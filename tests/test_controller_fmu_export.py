@@ -27,7 +27,8 @@ from fmpy.validation import validate_fmu
 from toast_controller.dynamics.neural import NeuralDynamics, cartpole_spec, pendulum_spec
 from toast_controller.export.builder import ExportError, build_controller_fmu
 from toast_controller.model_file import save_model
-from toast_controller.unit import ControllerConfig, build_pendulum_controller
+from plant_models.registry import plant
+from toast_controller.unit import build_controller, ControllerConfig, plant_smppi
 
 H = 0.01
 
@@ -97,7 +98,7 @@ def run_both(fmu: Path, model: Path, config: ControllerConfig, steps: int, param
     slave.set(**(params or {}))
     slave.fmu.enterInitializationMode(startTime=0.0, stopTime=steps * H)
     slave.fmu.exitInitializationMode()
-    unit = build_pendulum_controller(model, config)
+    unit = build_controller("pendulum", model, config)
     x = np.array([np.pi, 0.0])  # hanging down: the swing-up start
     u_fmu, u_unit, internals = [], [], []
     for k in range(steps):
@@ -250,7 +251,7 @@ def test_plain_fmpy_simulate_then_validate_exits_cleanly(controller_fmu):
 
 def test_cartpole_fmu_validates_and_matches_in_process(tmp_path):
     """The same export for the cart-pole (inputs x, x_dot, theta, theta_dot; output force)."""
-    from toast_controller.unit import build_cartpole_controller
+    from toast_controller.unit import build_controller, plant_smppi
 
     torch.manual_seed(5)
     model = save_model(tmp_path / "cartpole.pt", NeuralDynamics(cartpole_spec()), {"seed": 5})
@@ -262,7 +263,7 @@ def test_cartpole_fmu_validates_and_matches_in_process(tmp_path):
     slave.fmu.exitInitializationMode()
     from toast_controller.smppi import SMPPIConfig
 
-    unit = build_cartpole_controller(model, ControllerConfig(smppi=SMPPIConfig.for_cartpole(num_samples=200)))
+    unit = build_controller("cartpole", model, ControllerConfig(smppi=plant_smppi(plant("cartpole"), num_samples=200)))
     x = np.array([0.1, 0.0, np.pi - 0.2, 0.0])
     forces = []
     for k in range(25):

@@ -155,11 +155,12 @@ def test_a_partial_smppi_table_overrides_the_plants_own_settings(tmp_path):
     """A cart-pole scenario that sets only the sample count keeps the cart-pole's +-10 N bounds and
     noise, not the pendulum's +-2 N m defaults."""
     from scenarios.engine import _controller_config
-    from toast_controller.unit import default_smppi
+    from plant_models.registry import plant
+    from toast_controller.unit import plant_smppi
 
     path = toast_scenario(tmp_path, "cartpole", "cartpole_mlp.pt", "[controller.parameters.smppi]\nnum_samples = 64\n")
     config = _controller_config(scenario_file.load(path), "toast", seed=1)
-    base = default_smppi("cartpole")
+    base = plant_smppi(plant("cartpole"))
     assert config.smppi.num_samples == 64
     assert config.smppi.action_max == base.action_max == (10.0,)
     assert config.smppi.noise_sigma == base.noise_sigma

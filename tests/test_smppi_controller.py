@@ -10,9 +10,11 @@ import numpy as np
 import pytest
 import torch
 
+from plant_models import registry
 from toast_controller.costs import CartpoleCost, PendulumCost, wrap_angle
 from toast_controller.dynamics import CartpoleDynamics, PendulumDynamics
 from toast_controller.smppi import SMPPI, SMPPIConfig
+from toast_controller.unit import plant_smppi
 
 torch.set_num_threads(1)
 
@@ -168,7 +170,7 @@ def test_swings_the_pendulum_up_and_holds_it(seed):
 
 def test_swings_the_cartpole_up_with_the_official_example_values():
     model, plant = CartpoleDynamics(dt=0.1), CartpoleDynamics(dt=0.01, substeps=1)
-    ctl = SMPPI(model, CartpoleCost(), None, SMPPIConfig.for_cartpole(), generator=torch.Generator().manual_seed(0))
+    ctl = SMPPI(model, CartpoleCost(), None, plant_smppi(registry.plant("cartpole")), generator=torch.Generator().manual_seed(0))
     x = torch.tensor([[0.0, 0.0, math.pi, 0.0]])
     thetas, positions = [], []
     for _ in range(120):  # 12 s; it is up after about 4.7 s

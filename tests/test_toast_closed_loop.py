@@ -28,7 +28,7 @@ from toast_controller.gain_tuning import observed_gain_range
 from toast_controller.model_file import ModelExpectation, load_model
 from toast_controller.smppi import SMPPIConfig
 from toast_controller.training import PENDULUM_TRAINING_SMPPI
-from toast_controller.unit import INTERNALS_KEYS, ControllerConfig, ControllerUnit, build_pendulum_controller
+from toast_controller.unit import INTERNALS_KEYS, build_controller, ControllerConfig, ControllerUnit
 
 torch.set_num_threads(1)
 MODEL = Path(__file__).resolve().parents[1] / "scenarios" / "library" / "models" / "pendulum_mlp.pt"
@@ -64,7 +64,7 @@ def run_loop(feedback: str, disturbance: float, duration: float = 10.0, seed: in
              num_samples: int = 1000) -> LoopResult:
     cfg = ControllerConfig(feedback=feedback, seed=seed, smppi=replace(SMPPI, num_samples=num_samples),
                            high_gain=None if high_gain is None else tuple(map(tuple, high_gain)))
-    unit = build_pendulum_controller(MODEL, cfg, target=target)
+    unit = build_controller("pendulum", MODEL, cfg, target=target)
     x = np.array(x0, dtype=np.float64)
     unit.reset(0.0, x)
     th, us, errs, err_t, gains = [], [], [], [], []
@@ -141,7 +141,7 @@ def test_same_seed_same_actions_bit_for_bit() -> None:
 
 
 def test_unit_schedule_and_internals() -> None:
-    unit = build_pendulum_controller(MODEL, ControllerConfig(feedback="toast", smppi=SMPPIConfig(num_samples=100)))
+    unit = build_controller("pendulum", MODEL, ControllerConfig(feedback="toast", smppi=SMPPIConfig(num_samples=100)))
     x = np.array([0.3, 0.0])
     unit.reset(2.0, x)
     updates, u0s = [], []
@@ -160,7 +160,7 @@ def test_unit_schedule_and_internals() -> None:
 
 
 def test_unit_keeps_the_mpc_grid_when_steps_are_skipped() -> None:
-    unit = build_pendulum_controller(MODEL, ControllerConfig(feedback="none", smppi=replace(SMPPI, num_samples=50)))
+    unit = build_controller("pendulum", MODEL, ControllerConfig(feedback="none", smppi=replace(SMPPI, num_samples=50)))
     unit.reset(0.0, np.zeros(2))
     ran = []
     for t in (0.0, 0.01, 0.35, 0.36, 0.39, 0.4, 0.41, 1.0 - 1e-12):
@@ -171,7 +171,7 @@ def test_unit_keeps_the_mpc_grid_when_steps_are_skipped() -> None:
 
 
 def test_unit_rejects_bad_input() -> None:
-    unit = build_pendulum_controller(MODEL, ControllerConfig(feedback="none", smppi=SMPPIConfig(num_samples=50)))
+    unit = build_controller("pendulum", MODEL, ControllerConfig(feedback="none", smppi=SMPPIConfig(num_samples=50)))
     with pytest.raises(RuntimeError, match="before reset"):
         unit.step(0.0, np.zeros(2))
     unit.reset(0.0, np.zeros(2))
@@ -189,7 +189,7 @@ def test_unit_rejects_bad_input() -> None:
     with pytest.raises(ValueError, match="feedback must be one of"):
         ControllerConfig(feedback="pid")
     with pytest.raises(Exception, match="dt is 0.1 s, expected 0.05 s"):
-        build_pendulum_controller(MODEL, ControllerConfig(dt_mpc=0.05, dt_feedback=0.01))
+        build_controller("pendulum", MODEL, ControllerConfig(dt_mpc=0.05, dt_feedback=0.01))
     model = load_model(MODEL, ModelExpectation(dt=0.1))
     with pytest.raises(ValueError, match="Q must be 2 diagonal entries"):
         ControllerUnit(ControllerConfig(Q=(1.0, 2.0, 3.0), R=(0.001,)), model, PendulumCost())

@@ -26,7 +26,8 @@ from plant_models.vehicle import VehicleSimulation
 from scenarios import cli
 from tests.test_controller_fmu_export import Slave
 from toast_controller.smppi import SMPPIConfig
-from toast_controller.unit import VEHICLE_SMPPI, ControllerConfig, build_vehicle_controller
+from plant_models.registry import plant
+from toast_controller.unit import build_controller, ControllerConfig
 
 MODEL = Path(__file__).resolve().parents[1] / "scenarios/library/models/vehicle_mlp.pt"
 H = 0.01
@@ -63,8 +64,8 @@ def test_vehicle_fmu_actions_equal_in_process_unit(vehicle_fmu) -> None:
     slave.set(smppi_num_samples=K_TEST, seed=7)
     slave.fmu.enterInitializationMode(startTime=0.0)
     slave.fmu.exitInitializationMode()
-    unit = build_vehicle_controller(MODEL, ControllerConfig(
-        seed=7, smppi=SMPPIConfig(**{**VEHICLE_SMPPI, "num_samples": K_TEST})))
+    unit = build_controller("vehicle", MODEL, ControllerConfig(
+        seed=7, smppi=SMPPIConfig(**{**plant("vehicle").smppi, "num_samples": K_TEST})))
     track = build_race_track()
     plant = VehicleSimulation(ensure_fmu("Vehicle", 3), instance_name="plant")
     plant.start(start_parameters(track, ZoneTable(1.0), 1, 10.0))

@@ -21,16 +21,17 @@ from plant_models.track import ZoneTable, build_cost_map, build_race_track
 from plant_models.vehicle import VehicleSimulation
 from toast_controller.costs import VehicleCost
 from toast_controller.smppi import SMPPIConfig
-from toast_controller.unit import PAPER_WEIGHTS, VEHICLE_SMPPI, ControllerConfig, build_vehicle_controller
+from plant_models.registry import plant
+from toast_controller.unit import build_controller, ControllerConfig
 
 MODEL = Path(__file__).resolve().parents[1] / "scenarios/library/models/vehicle_mlp.pt"
 
 
 def test_builder_defaults_are_the_papers() -> None:
     torch.set_num_threads(1)
-    unit = build_vehicle_controller(MODEL)
+    unit = build_controller("vehicle", MODEL)
     assert unit.config.smppi.num_samples == 10000 and unit.config.smppi.horizon == 35
-    assert unit.config.Q == (5.0, 5.0, 0.01, 0.05, 0.05, 0.025) == PAPER_WEIGHTS["vehicle"][0]
+    assert unit.config.Q == (5.0, 5.0, 0.01, 0.05, 0.05, 0.025) == plant("vehicle").paper_Q
     assert unit.config.R == (0.4, 0.1)
     assert isinstance(unit.smppi.running_cost, VehicleCost) and unit.smppi.running_cost.horizon == 35
     assert unit.history == 4 and unit.n == 6 and unit.m == 2
@@ -40,13 +41,13 @@ def test_builder_defaults_are_the_papers() -> None:
 def test_unit_steps_on_a_vehicle_state() -> None:
     torch.set_num_threads(1)
     track = build_race_track()
-    cfg = ControllerConfig(feedback="toast", smppi=SMPPIConfig(**{**VEHICLE_SMPPI, "num_samples": 256}), seed=3)
-    unit = build_vehicle_controller(MODEL, cfg, track=build_cost_map(track))
+    cfg = ControllerConfig(feedback="toast", smppi=SMPPIConfig(**{**plant("vehicle").smppi, "num_samples": 256}), seed=3)
+    unit = build_controller("vehicle", MODEL, cfg, cost_map=build_cost_map(track))
     zones = ZoneTable(1.0)
     sim = VehicleSimulation(ensure_fmu("Vehicle", 3), instance_name="unit_test")
     sim.start(start_parameters(track, zones, 1, 10.0))
     names = ("vx", "vy", "yaw_rate", "x", "y", "yaw")
-    lo, hi = np.array(VEHICLE_SMPPI["action_min"]), np.array(VEHICLE_SMPPI["action_max"])
+    lo, hi = np.array(plant("vehicle").smppi["action_min"]), np.array(plant("vehicle").smppi["action_max"])
     try:
         for k in range(20):  # two MPC periods at dt2 = 10 ms
             x = np.array(sim.get(names))
@@ -70,6 +71,6 @@ def test_unit_steps_on_a_vehicle_state() -> None:
 
 def test_bad_track_refused() -> None:
     with pytest.raises(ValueError, match="lacks cost"):
-        build_vehicle_controller(MODEL, track=object())
+        build_controller("vehicle", MODEL, cost_map=object())
     with pytest.raises(ValueError, match="dt"):
-        build_vehicle_controller(MODEL, replace(ControllerConfig(), dt_mpc=0.05))
+        build_controller("vehicle", MODEL, replace(ControllerConfig(), dt_mpc=0.05))

@@ -165,10 +165,11 @@ def test_a_restarted_lap_is_a_new_draw_not_a_replay() -> None:
     """reset(reseed=False) (what the engine does for a lap restarted on the start line) keeps the
     SMPPI noise stream running; the default reset replays the episode exactly."""
     from toast_controller.smppi import SMPPIConfig
-    from toast_controller.unit import VEHICLE_SMPPI, ControllerConfig, build_vehicle_controller
+    from plant_models.registry import plant
+    from toast_controller.unit import build_controller, ControllerConfig
 
-    cfg = ControllerConfig(feedback="none", smppi=SMPPIConfig(**{**VEHICLE_SMPPI, "num_samples": 64, "horizon": 10}), seed=5)
-    unit = build_vehicle_controller(MODEL, cfg)
+    cfg = ControllerConfig(feedback="none", smppi=SMPPIConfig(**{**plant("vehicle").smppi, "num_samples": 64, "horizon": 10}), seed=5)
+    unit = build_controller("vehicle", MODEL, cfg)
     x0 = np.array([11.0, 0.0, 0.0, 0.0, 0.0, math.pi])
 
     def first_command(**kw) -> np.ndarray:

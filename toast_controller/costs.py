@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 TARGETS = ("up", "down")
@@ -189,3 +190,41 @@ class VehicleCost:
         crash = self.crash_penalty * (m >= self.crash_threshold).to(x.dtype)
         speed = (vx - self.v_ref).square()
         return self.track_weight * track + self.speed_weight * speed + self.slip_weight * slip + crash
+
+
+# -- factories named by the plant descriptions (plant_models/<plant>.py, ``running_cost``) ----------
+@dataclass(frozen=True)
+class CostContext:
+    """What a plant's cost factory may use: the task's target posture (``up`` / ``down``, None for
+    a task without one), SMPPI's horizon, the race's reference speed and the track's cost map
+    (an object with ``cost``, ``x_min``, ``y_min``, ``pixels_per_meter``; None: the plant's own)."""
+
+    target: str | None = None
+    horizon: int | None = None
+    v_ref: float | None = None
+    cost_map: object | None = None
+
+
+def pendulum_cost(ctx: CostContext) -> PendulumCost:
+    return PendulumCost(ctx.target or "up")
+
+
+def cartpole_cost(ctx: CostContext) -> CartpoleCost:
+    return CartpoleCost(ctx.target or "up")
+
+
+def vehicle_cost(ctx: CostContext) -> VehicleCost:
+    """The race cost on the context's cost map; without one, the 1016 m race track of
+    ``plant_models.track`` rasterised (the only place the controller reads a plant package)."""
+    track = ctx.cost_map
+    if track is None:
+        from plant_models.track import build_cost_map, build_race_track
+
+        track = build_cost_map(build_race_track())
+    missing = [a for a in ("cost", "x_min", "y_min", "pixels_per_meter") if not hasattr(track, a)]
+    if missing:
+        raise ValueError(f"vehicle cost: the track must be a cost map with cost, x_min, y_min, "
+                         f"pixels_per_meter; {type(track).__name__} lacks {', '.join(missing)}")
+    return VehicleCost(np.asarray(track.cost), float(track.x_min), float(track.y_min),  # type: ignore[attr-defined]
+                       float(track.pixels_per_meter), v_ref=40.0 / 3.6 if ctx.v_ref is None else ctx.v_ref,  # type: ignore[attr-defined]
+                       horizon=ctx.horizon)

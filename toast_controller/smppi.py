@@ -140,19 +140,6 @@ class SMPPIConfig:
             raise ValueError(f"SMPPIConfig.noise_sigma must be positive definite, got {cov.tolist()}") from None
         return cov
 
-    @classmethod
-    def for_cartpole(cls, **overrides: object) -> "SMPPIConfig":
-        """The official SMPPI cart-pole example's values (force +-10 N, control +-1, Sigma 5,
-        lambda 10) at the paper's horizon of 15 steps, the rest as the defaults (W = 0.03,
-        gamma = 0.1, dt_a = 1); swings the analytic cart-pole up in about 4.7 s at dt = 0.1 s.
-        Override any field by keyword."""
-        values: dict = dict(
-            action_min=(-10.0,), action_max=(10.0,), control_min=(-1.0,), control_max=(1.0,),
-            noise_sigma=(5.0,), temperature=10.0,
-        )
-        values.update(overrides)
-        return cls(**values)
-
 
 class SMPPI:
     """Batched SMPPI controller over any ``BatchedDynamics`` and running/terminal costs.

@@ -376,5 +376,3 @@ def cartpole_task(dt: float = 0.1, smppi_config: object | None = None, hidden: S
         smppi_config=smppi_config if smppi_config is not None else SMPPIConfig(**CARTPOLE_TRAINING_SMPPI),
         balance_angle=2, balance_rate=3)
 
-
-TASKS: dict[str, Callable[..., OnlineTask]] = {"pendulum": pendulum_task, "cartpole": cartpole_task}

@@ -12,20 +12,24 @@ the period's start and the mean action actually applied during it -- and hands t
 to SMPPI (as the augmented rollout state) and to the feedback (for the Jacobians). At reset the
 history repeats (x0, midpoint of the action bounds).
 
-The unit never imports the engine; the engine builds it with :func:`build_controller` or directly.
+The unit never imports the engine; the engine builds it with :func:`build_controller` from the
+plant's description (plant_models.registry).
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 import torch
 
 from toast_controller.feedback import FEEDBACK_KINDS, Feedback, FeedbackOutput, FeedbackPlan, make_feedback
 from toast_controller.smppi import SMPPI, SMPPIConfig
+
+if TYPE_CHECKING:
+    from plant_models.registry import PlantSpec
 
 Matrix = tuple[tuple[float, ...], ...]
 
@@ -44,13 +48,14 @@ def _matrix(name: str, value: Sequence[float] | Sequence[Sequence[float]], size:
 @dataclass(frozen=True)
 class ControllerConfig:
     """Controller parameters. Defaults: the paper's periods dt1 = 0.1 s, dt2 = 0.01 s; SMPPI's own
-    defaults (the pendulum); Q and R from :data:`PAPER_WEIGHTS` when built by a ``build_*_controller``."""
+    Q, R and SMPPI left as None are the plant's (its description's ``paper_Q``, ``paper_R``, ``smppi``)
+    when built by :func:`build_controller`; a unit built directly runs SMPPIConfig's own defaults."""
 
     feedback: str = "toast"  # none | low_gain | high_gain | toast
     dt_mpc: float = 0.1  # dt1: SMPPI period, must equal the model step
     dt_feedback: float = 0.01  # dt2: feedback period = the engine's step
-    Q: tuple | None = None  # TOAST state weight: diagonal or full matrix; None: PAPER_WEIGHTS of the plant
-    R: tuple | None = None  # TOAST action weight: diagonal or full matrix; None: PAPER_WEIGHTS of the plant
+    Q: tuple | None = None  # TOAST state weight: diagonal or full matrix; None: the plant's paper_Q / paper_R
+    R: tuple | None = None  # TOAST action weight: diagonal or full matrix; None: the plant's paper_Q / paper_R
     low_gain: Matrix | None = None  # fixed K (actions x states) for feedback "low_gain"
     high_gain: Matrix | None = None  # fixed K for "high_gain"
     gain_flip_angle: int | None = None  # cart-pole baselines: flip gain columns when cos(x[i]) < 0
@@ -58,7 +63,7 @@ class ControllerConfig:
     gain_vehicle_frame: tuple[int, int, int] | None = None  # fixed gains: (px, py, yaw) -> vehicle-frame columns
     history_linearisation: str = "zero_past"  # toast with a history model: zero_past (paper) | equal_lag
     angle_states: tuple[int, ...] | None = None  # indices wrapped to (-pi, pi] in x - x~*; None: from the model
-    smppi: SMPPIConfig = field(default_factory=SMPPIConfig)  # also gives the action bounds
+    smppi: SMPPIConfig | None = None  # also gives the action bounds; None: the plant's (build_controller)
     seed: int = 0  # seeds SMPPI's noise generator
     dtype: str = "float32"  # SMPPI / model precision: float32 | float64
     device: str = "cpu"
@@ -83,22 +88,9 @@ class ControllerConfig:
                              "(actions x states)")
 
     @property
-    def mpc_every(self) -> int:
-        """Feedback steps per MPC period."""
-        return int(round(self.dt_mpc / self.dt_feedback))
-
-    @property
     def torch_dtype(self) -> torch.dtype:
         return torch.float32 if self.dtype == "float32" else torch.float64
 
-
-#: The paper's TOAST weights (diagonals of Q and R) per plant (Sec. III); the vehicle's state order is
-#: (vx, vy, r, px, py, yaw) and its actions (steer, v_des), as in the paper's text.
-PAPER_WEIGHTS: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {
-    "pendulum": ((1.0, 0.1), (0.001,)),
-    "cartpole": ((1.0, 1.0, 10.0, 10.0), (0.001,)),
-    "vehicle": ((5.0, 5.0, 0.01, 0.05, 0.05, 0.025), (0.4, 0.1)),
-}
 
 #: The keys of :meth:`ControllerUnit.internals` (the same for every feedback kind).
 INTERNALS_KEYS = (
@@ -117,6 +109,8 @@ class ControllerUnit:
                  running_cost: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
                  terminal_cost: Callable[[torch.Tensor], torch.Tensor] | None = None,
                  initial_action: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+        if config.smppi is None:
+            config = replace(config, smppi=SMPPIConfig())
         self.config = cfg = config
         # reset(x0): SMPPI's nominal action sequence and the history's actions start at
         # initial_action(x0) (None: zeros / the midpoint of the action bounds)
@@ -142,8 +136,8 @@ class ControllerUnit:
         Q = R = None
         if cfg.feedback == "toast":
             if cfg.Q is None or cfg.R is None:
-                raise ValueError("ControllerConfig: feedback 'toast' needs Q and R (the paper's values per plant are "
-                                 "in toast_controller.unit.PAPER_WEIGHTS; build_*_controller fills them in)")
+                raise ValueError("ControllerConfig: feedback 'toast' needs Q and R (the paper's values are in each "
+                                 "plant's description, plant_models/<plant>.py; build_controller fills them in)")
             Q, R = _matrix("Q", cfg.Q, self.n), _matrix("R", cfg.R, self.m)
         self.feedback: Feedback = make_feedback(
             cfg.feedback, dynamics, action_low=self.action_low, action_high=self.action_high,
@@ -310,103 +304,103 @@ class ControllerUnit:
 
 
 # ----------------------------------------------------------------------------------------------
-def _with_plant_defaults(config: ControllerConfig | None, plant: str) -> ControllerConfig:
-    """Fill what the caller left open with the plant's own values: Q, R from :data:`PAPER_WEIGHTS`,
-    and :func:`default_smppi` when ``config.smppi`` is still the (pendulum) ``SMPPIConfig()``, whose
-    action bounds cannot drive a cart or a car."""
+@dataclass(frozen=True)
+class ControlledPlant:
+    """What the controller needs to know of a plant: the part of its description
+    (``plant_models.registry.PlantSpec``, which has these fields) that the controller FMU carries
+    in its JSON, so the FMU builds its unit without the plant packages."""
+
+    name: str
+    states: tuple[str, ...]  # the plant FMU's output names, in the model's state order
+    actions: tuple[str, ...]  # the plant FMU's input names, in the model's action order
+    model_states: tuple[str, ...]
+    model_actions: tuple[str, ...]
+    model_history: int | None
+    paper_Q: tuple[float, ...]
+    paper_R: tuple[float, ...]
+    smppi: dict
+    running_cost: str  # "module:factory" taking a toast_controller.costs.CostContext
+    initial_action: str | None = None  # "module:function" x0 -> start actions
+
+    @property
+    def n(self) -> int:
+        return len(self.states)
+
+    @property
+    def m(self) -> int:
+        return len(self.actions)
+
+    @classmethod
+    def of(cls, plant: object) -> "ControlledPlant":
+        """From a plant description (or a ControlledPlant); the factories must be references, not
+        callables, to travel in a file."""
+        refs = {k: getattr(plant, k) for k in ("running_cost", "initial_action")}
+        for k, v in refs.items():
+            if v is not None and not isinstance(v, str):
+                raise ValueError(f"plant {getattr(plant, 'name', '?')!r}: {k} must be a 'module:attribute' reference "
+                                 "to be exported, not a callable")
+        return cls(name=plant.name, states=tuple(plant.states), actions=tuple(plant.actions),  # type: ignore[attr-defined]
+                   model_states=tuple(plant.model_states), model_actions=tuple(plant.model_actions),  # type: ignore[attr-defined]
+                   model_history=plant.model_history, paper_Q=tuple(plant.paper_Q),  # type: ignore[attr-defined]
+                   paper_R=tuple(plant.paper_R), smppi=dict(plant.smppi), **refs)  # type: ignore[attr-defined]
+
+    def to_json(self) -> dict:
+        from dataclasses import asdict
+
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict) -> "ControlledPlant":
+        smppi = {k: tuple(v) if isinstance(v, list) else v for k, v in dict(data["smppi"]).items()}
+        return cls(**{**data, "smppi": smppi, **{k: tuple(data[k]) for k in
+                     ("states", "actions", "model_states", "model_actions", "paper_Q", "paper_R")}})
+
+
+def straight_ahead(x0: np.ndarray) -> np.ndarray:
+    """Start actions (steer, v_des) of a car: straight ahead at the current speed (SMPPI's zero
+    action, v_des = 0, would brake)."""
+    return np.array([0.0, float(x0[0])])
+
+
+def with_plant_defaults(config: ControllerConfig | None, plant: "PlantSpec | ControlledPlant") -> ControllerConfig:
+    """Fill what the caller left open with the plant's own values (its description in
+    ``plant_models/<plant>.py``): Q and R the paper's, SMPPI the plant's settings."""
     config = config if config is not None else ControllerConfig()
-    Q, R = PAPER_WEIGHTS[plant]
-    config = replace(config, Q=Q if config.Q is None else config.Q, R=R if config.R is None else config.R)
-    if config.smppi == SMPPIConfig():
-        config = replace(config, smppi=default_smppi(plant))
-    return config
+    return replace(config, Q=plant.paper_Q if config.Q is None else config.Q,
+                   R=plant.paper_R if config.R is None else config.R,
+                   smppi=plant_smppi(plant) if config.smppi is None else config.smppi)
 
 
-def build_pendulum_controller(model_path: str | Path, config: ControllerConfig | None = None,
-                              target: str = "up") -> ControllerUnit:
-    """The pendulum controller on a trained model file (the shipped scenarios use
-    ``scenarios/library/models/pendulum_mlp.pt``; the engine passes the path). Q, R default to the
-    paper's pendulum values; ``target`` picks the swing-up or swing-down cost."""
-    from toast_controller.costs import PendulumCost
+def plant_smppi(plant: "PlantSpec | ControlledPlant", **overrides: object) -> SMPPIConfig:
+    """The SMPPI settings a plant's controller starts from, with single fields overridden (so a
+    partial table never inherits another plant's action bounds)."""
+    return SMPPIConfig(**{**plant.smppi, **overrides})
+
+
+def build_controller(plant: "PlantSpec | ControlledPlant | str", model_path: str | Path,
+                     config: ControllerConfig | None = None, *, target: str | None = None,
+                     v_ref: float | None = None, cost_map: object | None = None) -> ControllerUnit:
+    """The TOAST controller unit of a plant on a trained model file.
+
+    ``plant`` is a registered plant's name or its description (:mod:`plant_models.registry`); Q, R
+    and SMPPI default to the plant's. The model file must fit the plant (state and action names,
+    dt = the MPC period, the history the plant asks for). The running cost comes from the plant's
+    cost factory with ``target`` (``up`` / ``down`` for the swing tasks), ``v_ref`` (a race's
+    reference speed) and ``cost_map`` (a race track's; None: the plant's own)."""
+    from toast_controller.costs import CostContext
+    from toast_controller.factories import resolve
     from toast_controller.model_file import ModelExpectation, load_model
 
-    config = _with_plant_defaults(config, "pendulum")
-    model = load_model(model_path, ModelExpectation(state_names=("theta", "theta_dot"), action_names=("u",),
-                                                    dt=config.dt_mpc, history=1), dtype=config.torch_dtype)
-    return ControllerUnit(config, model, PendulumCost(target))
+    if isinstance(plant, str):
+        from plant_models.registry import plant as registered_plant
 
-
-def build_cartpole_controller(model_path: str | Path, config: ControllerConfig | None = None,
-                              target: str = "up") -> ControllerUnit:
-    """The cart-pole controller on a trained model file; Q, R default to the paper's cart-pole values.
-    Without an explicit SMPPI table the official cart-pole SMPPI settings are used."""
-    from toast_controller.costs import CartpoleCost
-    from toast_controller.model_file import ModelExpectation, load_model
-
-    config = _with_plant_defaults(config, "cartpole")
-    model = load_model(model_path, ModelExpectation(state_names=("x", "x_dot", "theta", "theta_dot"),
-                                                    action_names=("force",), dt=config.dt_mpc, history=1),
+        plant = registered_plant(plant)
+    config = with_plant_defaults(config, plant)
+    model = load_model(model_path, ModelExpectation(state_names=plant.model_states, action_names=plant.model_actions,
+                                                    dt=config.dt_mpc, history=plant.model_history),
                        dtype=config.torch_dtype)
-    return ControllerUnit(config, model, CartpoleCost(target))
-
-
-#: SMPPI settings of the vehicle (paper Sec. III-C: K = 10000 samples, T = 35 steps of dt1 = 0.1 s).
-#: Action bounds: steer within the FMU's road-wheel lock +-0.53 rad; v_des in [0, 14] m/s (the
-#: training drives commanded up to about 13 m/s; v_ref = 40 km/h = 11.1 m/s). Control (action
-#: change per step, dt_a = 1) bounds: the FMU's steering rate 0.7 rad/s -> 0.07 rad per 0.1 s;
-#: 1 m/s per 0.1 s on v_des. Noise, temperature and smoothness are this project's choices (the
-#: paper does not give them), tuned in closed loop on the Vehicle FMU (docs/controller.md,
-#: "Vehicle: SMPPI for driving"): noise std 0.03 rad / 0.5 m/s per step; lambda = 1000 for costs of
-#: order 10^3-10^4 (10000 M summed over the horizon); a strong perturbation weight gamma = 300 and
-#: smoothness W = (1e5, 10) damp the lifted control U, which otherwise carries over between
-#: commands like momentum and drives a slow weave that leaves the track at the first corner.
-VEHICLE_SMPPI: dict = dict(
-    num_samples=10000, horizon=35, action_min=(-0.53, 0.0), action_max=(0.53, 14.0),
-    control_min=(-0.07, -1.0), control_max=(0.07, 1.0), noise_sigma=(0.03 ** 2, 0.5 ** 2), temperature=1000.0,
-    perturbation_weight=300.0, smoothness_weight=(1e5, 10.0), action_dt=1.0, pure_noise_fraction=0.01)
-
-
-def default_smppi(plant: str) -> SMPPIConfig:
-    """The SMPPI settings a plant's controller starts from; a scenario's or an FMU's SMPPI
-    parameters override single fields of these (so a partial table never inherits another
-    plant's action bounds)."""
-    if plant == "pendulum":
-        return SMPPIConfig()
-    if plant == "cartpole":
-        return SMPPIConfig.for_cartpole()
-    if plant == "vehicle":
-        return SMPPIConfig(**VEHICLE_SMPPI)
-    raise ValueError(f"unknown plant {plant!r} (known: pendulum, cartpole, vehicle)")
-
-
-def build_vehicle_controller(model_path: str | Path, config: ControllerConfig | None = None,
-                             track: object | None = None, v_ref: float = 40.0 / 3.6) -> ControllerUnit:
-    """The vehicle controller on a trained model file (``scenarios/library/models/vehicle_mlp.pt``).
-
-    State (vx, vy, r, px, py, yaw), actions (steer, v_des). Q, R default to the paper's vehicle
-    values; without an explicit SMPPI table :data:`VEHICLE_SMPPI` (K = 10000, T = 35) is used.
-    ``track`` is the cost map as an object with ``cost`` (rows x cols grid of M), ``x_min``,
-    ``y_min`` and ``pixels_per_meter`` (``plant_models.track.CostMap`` has them); ``None``
-    rasterises the 1016 m race track of ``plant_models.track`` (the only import of a plant package,
-    and only then). The friction channel of a cost map is not used: friction is unknown to the
-    controller, as in the paper.
-    """
-    from toast_controller.costs import VehicleCost
-    from toast_controller.model_file import ModelExpectation, load_model
-
-    config = _with_plant_defaults(config, "vehicle")
-    if track is None:
-        from plant_models.track import build_cost_map, build_race_track
-
-        track = build_cost_map(build_race_track())
-    missing = [a for a in ("cost", "x_min", "y_min", "pixels_per_meter") if not hasattr(track, a)]
-    if missing:
-        raise ValueError(f"build_vehicle_controller: track must be a cost map with cost, x_min, y_min, "
-                         f"pixels_per_meter; {type(track).__name__} lacks {', '.join(missing)}")
-    model = load_model(model_path, ModelExpectation(state_names=("vx", "vy", "r", "px", "py", "yaw"),
-                                                    action_names=("steer", "v_des"), dt=config.dt_mpc),
-                       dtype=config.torch_dtype)
-    cost = VehicleCost(np.asarray(track.cost), float(track.x_min), float(track.y_min),  # type: ignore[attr-defined]
-                       float(track.pixels_per_meter), v_ref=v_ref, horizon=config.smppi.horizon)  # type: ignore[attr-defined]
-    # start from "straight ahead at the current speed", not SMPPI's zero action (v_des = 0 brakes)
-    return ControllerUnit(config, model, cost, initial_action=lambda x0: np.array([0.0, x0[0]]))
+    assert config.smppi is not None
+    cost = resolve(plant.running_cost)(CostContext(target=target, horizon=config.smppi.horizon, v_ref=v_ref,
+                                                   cost_map=cost_map))
+    initial = None if plant.initial_action is None else resolve(plant.initial_action)
+    return ControllerUnit(config, model, cost, initial_action=initial)

@@ -8,14 +8,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from plant_models.registry import plant_names
 from scenarios.errors import UsageError
-
-PLANTS = ("pendulum", "cartpole", "vehicle")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", required=True, type=Path, help="trained model file (toast train output)")
-    parser.add_argument("--plant", required=True, choices=PLANTS, help="which plant the controller drives")
+    parser.add_argument("--plant", required=True, choices=plant_names(),
+                        help="which plant the controller drives (plant_models.registry)")
     parser.add_argument("--out", type=Path, default=Path("build/fmus/ToastController.fmu"),
                         help="FMU file to write (default: %(default)s)")
     parser.add_argument("--target", choices=("up", "down"), default="up", help="task target posture")

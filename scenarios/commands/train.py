@@ -15,13 +15,14 @@ import argparse
 import math
 from pathlib import Path
 
+from plant_models.registry import plant, plant_names
 from scenarios.errors import UsageError
-
-SYSTEMS = ("pendulum", "cartpole", "vehicle")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("system", choices=SYSTEMS, help="which model: pendulum, cartpole (online or --data), vehicle (--data)")
+    p.add_argument("system", choices=plant_names(),
+                   help="which plant's model (plant_models.registry): online when the plant has a training task "
+                        "(pendulum, cartpole), else --data")
     p.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
     p.add_argument("--out", type=Path, required=True, help="model file to write (.pt; a .pt.json sidecar is written beside it)")
     p.add_argument("--data", type=Path, help="train offline from this .npz dataset instead of the online protocol")
@@ -76,6 +77,7 @@ def main(args: argparse.Namespace) -> int:
     import torch
 
     from toast_controller import training
+    from toast_controller.factories import resolve
     from toast_controller.dynamics import neural
     from toast_controller.model_file import dataset_sha256, save_model
 
@@ -89,8 +91,10 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--epochs must be >= 1, got {args.epochs}")
     if args.max_steps < 1:
         raise UsageError(f"--max-steps must be >= 1, got {args.max_steps}")
-    if args.history is not None and (args.system != "vehicle" or args.history < 1):
-        raise UsageError("--history: only the vehicle model takes a history, and H must be >= 1")
+    described = plant(args.system)
+    if args.history is not None and (described.model_history is not None or args.history < 1):
+        raise UsageError(f"--history: the {args.system} model has a fixed history (only a plant whose model takes "
+                         "one, the vehicle, does), and H must be >= 1")
     if args.out.suffix != ".pt":
         raise UsageError(f"--out: model files end in .pt, got {args.out}")
     validation_path = getattr(args, "validation", None)
@@ -104,9 +108,9 @@ def main(args: argparse.Namespace) -> int:
                       "data_source": None}
 
     if args.data is None:
-        if args.system == "vehicle":
-            raise UsageError("vehicle: there is no online protocol; pass --data FILE.npz (offline training)")
-        task = training.TASKS[args.system](dt=args.dt, hidden=hidden or (32, 32))
+        if described.training_task is None:
+            raise UsageError(f"{args.system}: there is no online protocol; pass --data FILE.npz (offline training)")
+        task = resolve(described.training_task)(dt=args.dt, hidden=hidden or (32, 32))
         online = training.OnlineConfig(max_steps=args.max_steps)
         if args.epochs is not None:
             online = training.OnlineConfig(max_steps=args.max_steps,
@@ -126,8 +130,7 @@ def main(args: argparse.Namespace) -> int:
             samples=len(data), test_rmse=result.final_fit.test_rmse, heldout_rmse=rmse,
             heldout="2000 transitions, state and action uniform in the task box, seed + 1000")
     else:
-        spec_factory = {"pendulum": neural.pendulum_spec, "cartpole": neural.cartpole_spec,
-                        "vehicle": neural.vehicle_spec}[args.system]
+        spec_factory = resolve(described.model_spec)
         kwargs: dict = {"dt": args.dt}
         if hidden is not None:
             kwargs["hidden"] = hidden

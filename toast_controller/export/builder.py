@@ -6,7 +6,6 @@ MPC period), the configuration maps onto the FMU's parameters, and the written F
 """
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import shutil
@@ -29,17 +28,13 @@ class ExportError(ValueError):
 
 def default_config(plant: str) -> Any:
     """The controller configuration an exported FMU starts with: the unit's defaults with the
-    paper's Q, R for the plant (toast_controller.unit.PAPER_WEIGHTS) and, for the cart-pole, the
-    cart-pole SMPPI settings -- what ``build_<plant>_controller`` uses in process."""
-    import dataclasses as dc
+    plant's Q, R and SMPPI settings (its description), what ``build_controller`` uses in process."""
+    from toast_controller.unit import with_plant_defaults
 
-    from toast_controller.unit import PAPER_WEIGHTS, ControllerConfig, default_smppi
-
-    if plant not in PAPER_WEIGHTS:
-        raise ExportError(f"unknown plant {plant!r}")
-    Q, R = PAPER_WEIGHTS[plant]
-    config = dc.replace(ControllerConfig(), Q=Q, R=R, smppi=default_smppi(plant))
-    return config
+    try:
+        return with_plant_defaults(None, plant_interface(plant))
+    except ValueError as exc:
+        raise ExportError(str(exc)) from None
 
 
 COST_MAP_FILE = "vehicle_cost_map.npz"
@@ -62,10 +57,10 @@ def _write_cost_map(track: Any | None, path: Path) -> None:
 
 
 def _outputs(iface) -> list[tuple[str, str]]:
-    out = [(a, f"action {a} for [t, t + h) (the command sent to the plant)") for a in iface.outputs]
-    out += [(f"feedback_term_{a}", f"feedback term -K (x - x_ref) of {a}") for a in iface.outputs]
-    out += [(f"u0_star_{a}", f"SMPPI feed-forward action u0* of {a}") for a in iface.outputs]
-    out += [(f"reference_{s}", f"interpolated reference x~*(t) of {s}") for s in iface.inputs]
+    out = [(a, f"action {a} for [t, t + h) (the command sent to the plant)") for a in iface.actions]
+    out += [(f"feedback_term_{a}", f"feedback term -K (x - x_ref) of {a}") for a in iface.actions]
+    out += [(f"u0_star_{a}", f"SMPPI feed-forward action u0* of {a}") for a in iface.actions]
+    out += [(f"reference_{s}", f"interpolated reference x~*(t) of {s}") for s in iface.states]
     out += [("gain_norm", "Frobenius norm of the feedback gain K of this MPC period"),
             ("mpc_updated", "1 when SMPPI ran in this step, else 0"),
             ("mpc_cost_min", "lowest SMPPI sample cost of the last MPC update"),
@@ -82,9 +77,16 @@ def fmu_spec(plant: str, model_name: str, config: Any, target: str = "up") -> di
     except ValueError as exc:
         raise ExportError(str(exc)) from exc
     outputs = _outputs(iface)
+    from toast_controller.unit import ControlledPlant
+
+    try:
+        description = ControlledPlant.of(iface).to_json()
+    except ValueError as exc:
+        raise ExportError(str(exc)) from exc
     return {
-        "format": "toast-controller-fmu", "version": 1, "plant": plant, "model_file": model_name,
-        "inputs": list(iface.inputs), "outputs": list(iface.outputs),
+        "format": "toast-controller-fmu", "version": 2, "plant": plant, "model_file": model_name,
+        "plant_description": description,
+        "inputs": list(iface.states), "outputs": list(iface.actions),
         "output_names": [n for n, _ in outputs], "output_descriptions": [d for _, d in outputs],
         "fixed": fixed_fields(config), "parameters": params,
         "parameter_table": [list(p) for p in parameter_names(iface)],
@@ -97,7 +99,7 @@ def _check_model(model: Path, plant: str, config: Any) -> None:
     iface = plant_interface(plant)
     try:
         load_model(model, ModelExpectation(state_names=iface.model_states, action_names=iface.model_actions,
-                                           dt=config.dt_mpc))
+                                           dt=config.dt_mpc, history=iface.model_history))
     except ModelFileError as exc:
         raise ExportError(str(exc)) from exc
 
@@ -122,23 +124,15 @@ def build_controller_fmu(model: str | Path, plant: str, out: str | Path, config:
         iface = plant_interface(plant)
     except ValueError as exc:
         raise ExportError(str(exc)) from exc
-    from toast_controller import unit
-
-    if not hasattr(unit, f"build_{plant}_controller"):
-        raise ExportError(f"plant {plant!r}: toast_controller.unit has no build_{plant}_controller yet, so no "
-                          "controller can be built for it")
     if out.suffix != ".fmu":
         raise ExportError(f"--out {out}: the FMU file name must end in .fmu")
-    config = config if config is not None else default_config(plant)
-    if config.Q is None or config.R is None:
-        from toast_controller.unit import PAPER_WEIGHTS
+    from toast_controller.unit import with_plant_defaults
 
-        Q, R = PAPER_WEIGHTS[plant]
-        config = dataclasses.replace(config, Q=Q if config.Q is None else config.Q,
-                                     R=R if config.R is None else config.R)
+    config = with_plant_defaults(config, iface)
     _check_model(model, plant, config)
     spec = fmu_spec(plant, model.name, config, target)
-    if plant == "vehicle":
+    uses_track = "race" in iface.tasks  # a race plant: the track's cost map travels in the resources
+    if uses_track:
         spec["cost_map_file"] = COST_MAP_FILE
     with tempfile.TemporaryDirectory(prefix="toast_fmu_") as tmp:
         tmp_dir = Path(tmp)
@@ -149,7 +143,7 @@ def build_controller_fmu(model: str | Path, plant: str, out: str | Path, config:
         (src / CONFIG_FILE).write_text(json.dumps(spec, indent=1, sort_keys=True) + "\n")
         shutil.copy2(model, src / model.name)
         extra = []
-        if plant == "vehicle":
+        if uses_track:
             _write_cost_map(track, src / COST_MAP_FILE)
             extra.append(src / COST_MAP_FILE)
         pkg = src / "toast_controller"
@@ -164,8 +158,3 @@ def build_controller_fmu(model: str | Path, plant: str, out: str | Path, config:
     if problems:
         raise ExportError(f"{out}: the built FMU fails validation: {problems}")
     return out
-
-
-def config_summary(config: Any) -> dict[str, Any]:
-    """The configuration as plain data (for the command's report)."""
-    return dataclasses.asdict(config)

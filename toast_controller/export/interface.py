@@ -1,8 +1,8 @@
-"""The controller FMU's variables: one table per plant, and the configuration <-> parameter mapping.
+"""The controller FMU's variables per plant, and the configuration <-> parameter mapping.
 
-Why a table: the FMU's inputs carry the plant FMU's output names (so an FMI tool can wire plant to
-controller by name) while the controller unit works in the model's state order; the table is the
-one place that maps the two. Parameters are flat scalars (``Q_theta``, ``smppi_num_samples``,
+The FMU's inputs carry the plant FMU's output names (so an FMI tool can wire plant to controller by
+name) in the model's state order: the plant's description (plant_models.registry: ``states``,
+``actions`` beside ``model_states``, ``model_actions``) is the one place that maps the two. Parameters are flat scalars (``Q_theta``, ``smppi_num_samples``,
 ``low_gain_u_theta``...) because FMI tools show and set scalars, and every one maps to one field of
 :class:`~toast_controller.unit.ControllerConfig` / :class:`~toast_controller.smppi.SMPPIConfig`.
 """
@@ -11,56 +11,28 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from plant_models.registry import PlantSpec
 
 FEEDBACK_KINDS = ("none", "low_gain", "high_gain", "toast")
 TARGETS = ("up", "down")
 DTYPES = ("float32", "float64")
 
 
-@dataclass(frozen=True)
-class PlantInterface:
-    """How one plant's controller FMU looks from outside."""
+def plant_interface(plant: str) -> "PlantSpec":
+    """The registered plant's description (plant_models.registry): its ``states`` are the FMU's
+    inputs (the plant FMU's outputs), its ``actions`` the FMU's action outputs, in the model's order."""
+    from plant_models.registry import plant as registered_plant
 
-    plant: str
-    model_states: tuple[str, ...]  # the model's state names, controller order
-    model_actions: tuple[str, ...]
-    inputs: tuple[str, ...]  # FMU input names (the plant FMU's outputs), same order as model_states
-    outputs: tuple[str, ...]  # FMU action output names (the plant FMU's inputs), order of model_actions
-    cost: str  # class in toast_controller.costs
-
-    @property
-    def n(self) -> int:
-        return len(self.model_states)
-
-    @property
-    def m(self) -> int:
-        return len(self.model_actions)
-
-
-PLANTS: dict[str, PlantInterface] = {
-    "pendulum": PlantInterface("pendulum", ("theta", "theta_dot"), ("u",), ("theta", "theta_dot"), ("u",),
-                               "PendulumCost"),
-    "cartpole": PlantInterface("cartpole", ("x", "x_dot", "theta", "theta_dot"), ("force",),
-                               ("x", "x_dot", "theta", "theta_dot"), ("force",), "CartpoleCost"),
-    "vehicle": PlantInterface("vehicle", ("vx", "vy", "r", "px", "py", "yaw"), ("steer", "v_des"),
-                              ("vx", "vy", "yaw_rate", "x", "y", "yaw"), ("steer_cmd", "speed_cmd"),
-                              "VehicleCost"),
-}
-
-
-def plant_interface(plant: str) -> PlantInterface:
-    try:
-        return PLANTS[plant]
-    except KeyError:
-        raise ValueError(f"unknown plant {plant!r} (expected one of {', '.join(PLANTS)})") from None
+    return registered_plant(plant)
 
 
 # -- parameters -------------------------------------------------------------------------------------
 # (name, kind, description); kind: "float", "int", "bool", "string". Per-state / per-action entries
 # are expanded with the FMU's variable names.
-def parameter_names(iface: PlantInterface) -> list[tuple[str, str, str]]:
+def parameter_names(iface: "PlantSpec") -> list[tuple[str, str, str]]:
     p: list[tuple[str, str, str]] = [
         ("feedback", "string", "feedback kind: none | low_gain | high_gain | toast"),
         ("target", "string", "task target posture: up | down"),
@@ -68,11 +40,11 @@ def parameter_names(iface: PlantInterface) -> list[tuple[str, str, str]]:
         ("dtype", "string", "SMPPI / model precision: float32 | float64"),
         ("torch_threads", "int", "torch intra-op threads set at initialisation; 0 leaves the host's setting"),
     ]
-    p += [(f"Q_{s}", "float", f"TOAST state weight (diagonal of Q) for {s}") for s in iface.inputs]
-    p += [(f"R_{a}", "float", f"TOAST action weight (diagonal of R) for {a}") for a in iface.outputs]
+    p += [(f"Q_{s}", "float", f"TOAST state weight (diagonal of Q) for {s}") for s in iface.states]
+    p += [(f"R_{a}", "float", f"TOAST action weight (diagonal of R) for {a}") for a in iface.actions]
     for kind in ("low_gain", "high_gain"):
         p += [(f"{kind}_{a}_{s}", "float", f"fixed {kind} feedback gain K[{a}, {s}]")
-              for a in iface.outputs for s in iface.inputs]
+              for a in iface.actions for s in iface.states]
     p += [("smppi_num_samples", "int", "SMPPI samples K"), ("smppi_horizon", "int", "SMPPI horizon T (model steps)"),
           ("smppi_temperature", "float", "SMPPI temperature lambda"),
           ("smppi_perturbation_weight", "float", "SMPPI perturbation weight gamma"),
@@ -84,7 +56,7 @@ def parameter_names(iface: PlantInterface) -> list[tuple[str, str, str]]:
                         ("control_max", "upper bound of the lifted control"),
                         ("noise_sigma", "control noise variance (diagonal of Sigma)"),
                         ("smoothness_weight", "smoothness weight (diagonal of W)")):
-        p += [(f"smppi_{field}_{a}", "float", f"SMPPI {what} for {a}") for a in iface.outputs]
+        p += [(f"smppi_{field}_{a}", "float", f"SMPPI {what} for {a}") for a in iface.actions]
     return p
 
 
@@ -99,21 +71,21 @@ def _diagonal(name: str, value: Any, size: int) -> list[float]:
     raise ValueError(f"controller config: {name} must be diagonal with {size} entries for the FMU, got {value!r}")
 
 
-def parameters_from_config(iface: PlantInterface, config: Any, target: str) -> dict[str, Any]:
+def parameters_from_config(iface: "PlantSpec", config: Any, target: str) -> dict[str, Any]:
     """FMU parameter start values from a ControllerConfig (duck-typed: no torch import needed)."""
     if target not in TARGETS:
         raise ValueError(f"target must be one of {', '.join(TARGETS)}, got {target!r}")
     s = config.smppi
     values: dict[str, Any] = {"feedback": config.feedback, "target": target, "seed": int(config.seed),
                               "dtype": config.dtype, "torch_threads": 0}
-    for name, q in zip(iface.inputs, _diagonal("Q", config.Q, iface.n)):
+    for name, q in zip(iface.states, _diagonal("Q", config.Q, iface.n)):
         values[f"Q_{name}"] = q
-    for name, r in zip(iface.outputs, _diagonal("R", config.R, iface.m)):
+    for name, r in zip(iface.actions, _diagonal("R", config.R, iface.m)):
         values[f"R_{name}"] = r
     for kind in ("low_gain", "high_gain"):
         K = getattr(config, kind)
-        for i, a in enumerate(iface.outputs):
-            for j, st in enumerate(iface.inputs):
+        for i, a in enumerate(iface.actions):
+            for j, st in enumerate(iface.states):
                 values[f"{kind}_{a}_{st}"] = 0.0 if K is None else float(K[i][j])
     if getattr(config, "gain_flip_angle", None) is not None:
         raise ValueError("controller config: gain_flip_angle is not exposed by the controller FMU")
@@ -124,7 +96,7 @@ def parameters_from_config(iface: PlantInterface, config: Any, target: str) -> d
                   smppi_action_dt=float(s.action_dt), smppi_pure_noise_fraction=float(s.pure_noise_fraction),
                   smppi_shift_nominal=bool(s.shift_nominal))
     sigma = _diagonal("smppi.noise_sigma", s.noise_sigma, iface.m)
-    for i, a in enumerate(iface.outputs):
+    for i, a in enumerate(iface.actions):
         values[f"smppi_action_min_{a}"] = float(s.action_min[i])
         values[f"smppi_action_max_{a}"] = float(s.action_max[i])
         values[f"smppi_control_min_{a}"] = float(s.control_min[i])
@@ -134,7 +106,7 @@ def parameters_from_config(iface: PlantInterface, config: Any, target: str) -> d
     return values
 
 
-def config_kwargs_from_parameters(iface: PlantInterface, values: dict[str, Any],
+def config_kwargs_from_parameters(iface: "PlantSpec", values: dict[str, Any],
                                   fixed: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
     """(ControllerConfig keyword arguments without ``smppi``, SMPPIConfig keyword arguments).
 
@@ -148,7 +120,7 @@ def config_kwargs_from_parameters(iface: PlantInterface, values: dict[str, Any],
     for name, v in values.items():
         if isinstance(v, float) and not math.isfinite(v):
             raise ValueError(f"parameter {name} = {v!r} is not finite")
-    A, S = iface.outputs, iface.inputs
+    A, S = iface.actions, iface.states
     gains = {kind: tuple(tuple(float(values[f"{kind}_{a}_{s}"]) for s in S) for a in A)
              for kind in ("low_gain", "high_gain")}
     ctrl = dict(fixed)

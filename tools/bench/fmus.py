@@ -27,16 +27,19 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from plant_models import fmu_build  # noqa: E402
+from plant_models import registry  # noqa: E402
 from plant_models.fmu_sim import FmuRunner  # noqa: E402
 
 H = 0.01
 NULL_DIR = Path(__file__).resolve().parent / "null_fmu"
 BENCH_BUILD = fmu_build.BUILD_DIR / "bench"
+# model -> (bench input name -> FMU input, outputs read each step, start values); the plants' from
+# their descriptions (plant_models.registry), the Null FMU's own
 PLANTS = {
-    "Pendulum": ({"u": "u"}, ["theta", "theta_dot"], {"theta0": 0.1}),
-    "Cartpole": ({"u": "force"}, ["x", "x_dot", "theta", "theta_dot"], {"theta0": 0.1}),
-    "Null": ({"u": "u"}, ["y"], {}),
+    spec.fmu_model: ({"u": spec.actions[0]}, list(spec.states), {"theta0": 0.1})
+    for spec in (registry.plant("pendulum"), registry.plant("cartpole"))
 }
+PLANTS["Null"] = ({"u": "u"}, ["y"], {})
 
 
 def null_fmu(fmi_version: int) -> Path:
