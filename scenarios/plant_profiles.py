@@ -11,12 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from toast_controller.angles import wrap_angle  # noqa: F401  (re-exported: scenarios.metrics, tests)
+
 TASKS = ("swing_up", "swing_down", "race")
-
-
-def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
-    """Angle wrapped to (-pi, pi]."""
-    return math.pi - np.remainder(math.pi - np.asarray(a), 2 * math.pi)
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,8 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from toast_controller.angles import wrap_angle
+
 if TYPE_CHECKING:
     from scenarios.race import Race
     from scenarios.scenario_file import Scenario
@@ -334,7 +336,7 @@ class PDController:
     def step(self, t: float, x: np.ndarray) -> np.ndarray:
         e = np.asarray(x, dtype=float) - self.target
         for i in self.angle_states:
-            e[i] = math.pi - (math.pi - e[i]) % (2 * math.pi)
+            e[i] = wrap_angle(e[i])
         self._e = e
         self._u = np.clip(-(self.kp @ e), self.low, self.high)
         return self._u

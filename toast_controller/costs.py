@@ -13,12 +13,9 @@ from dataclasses import dataclass
 
 import torch
 
+from toast_controller.angles import wrap_angle
+
 TARGETS = ("up", "down")
-
-
-def wrap_angle(theta: torch.Tensor) -> torch.Tensor:
-    """Wrap angles to (-pi, pi] (pi stays pi, -pi maps to pi)."""
-    return math.pi - torch.remainder(math.pi - theta, 2.0 * math.pi)
 
 
 def _check_target(target: str) -> float:

@@ -30,17 +30,13 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from toast_controller.angles import wrap_angle
 from toast_controller.jacobians import HISTORY_LINEARISATIONS, linearise, model_dtype, one_step_function
 from toast_controller.riccati import lqr_gain
 
 log = logging.getLogger(__name__)
 
 FEEDBACK_KINDS = ("none", "low_gain", "high_gain", "toast")
-
-
-def wrap_angle(a: np.ndarray | float) -> np.ndarray:
-    """Wrap to (-pi, pi]: +pi stays +pi, -pi maps to +pi."""
-    return math.pi - np.mod(math.pi - np.asarray(a, dtype=np.float64), 2.0 * math.pi)
 
 
 def state_error(x: np.ndarray, reference: np.ndarray, angle_indices: Sequence[int]) -> np.ndarray:

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from toast_controller.angles import wrap_angle
 from toast_controller.dynamics.neural import NeuralDynamics
 
 SCHEMES = ("zero_past", "equal_lag", "augmented")
@@ -83,7 +84,7 @@ def validity_figures(model: NeuralDynamics, x: np.ndarray, a: np.ndarray, u0: np
     d = np.full_like(x, np.nan)
     d[1:] = x[1:] - x1[:-1]
     for i in angle_states:
-        d[:, i] = np.pi - np.mod(np.pi - d[:, i], 2 * np.pi)
+        d[:, i] = wrap_angle(d[:, i])
     predicted = [model.spec.state_names.index(s) for s in model.spec.predicted]
     dtype = next(model.parameters()).dtype
     T = lambda v: torch.as_tensor(v, dtype=dtype)  # noqa: E731

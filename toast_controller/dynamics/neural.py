@@ -24,6 +24,8 @@ from typing import Any
 import torch
 from torch import nn
 
+from toast_controller.angles import wrap_angle
+
 _FEATURE_RE = re.compile(r"^(?:(sin|cos)\((\w+)\)|(\w+))$")
 #: Smallest standard deviation used for normalisation (a constant feature must not divide by 0).
 MIN_STD = 1e-6
@@ -326,11 +328,6 @@ class NeuralDynamics(nn.Module):
             if i in self.angle_indices:
                 d[..., j] = wrap_angle(d[..., j])
         return d
-
-
-def wrap_angle(a: torch.Tensor) -> torch.Tensor:
-    """Wrap to (-pi, pi] (so +pi stays +pi and -pi maps to +pi)."""
-    return math.pi - torch.remainder(math.pi - a, 2.0 * math.pi)
 
 
 __all__ = ["NeuralModelSpec", "NeuralDynamics", "pendulum_spec", "cartpole_spec", "vehicle_spec", "wrap_angle"]

@@ -21,6 +21,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from toast_controller.angles import wrap_angle
+
 FORMAT = "toast-playback"
 VERSION = 1
 
@@ -150,7 +152,7 @@ class PlaybackController:
         ref = self._x_ref[k]
         e = [xi - ri for xi, ri in zip(xs, ref)]
         for i in self._angles:
-            e[i] = math.pi - (math.pi - e[i]) % (2 * math.pi)
+            e[i] = wrap_angle(e[i])
         fb = [-sum(kij * ej for kij, ej in zip(row, e)) for row in self._K]
         u = [min(max(ff + f, lo), hi) for ff, f, lo, hi in zip(self._u_ff[k], fb, self._lo, self._hi)]
         self._k, self._e, self._fb, self._u = k, e, fb, u
