@@ -290,23 +290,10 @@ class NeuralDynamics(nn.Module):
         n = self.physical_state_dim
         return x[..., :n], x[..., n:].reshape(*x.shape[:-1], self.spec.history - 1, self.pair_dim)
 
-    def augment(self, x: torch.Tensor, past: torch.Tensor | None) -> torch.Tensor:
-        """Physical state + past pairs -> rollout state (the identity for H = 1)."""
-        if self.spec.history == 1:
-            return x
-        if past is None or past.shape[-2:] != (self.spec.history - 1, self.pair_dim):
-            raise ValueError(f"past must have shape (..., {self.spec.history - 1}, {self.pair_dim})")
-        return torch.cat([x, past.flatten(-2)], dim=-1)
-
     def shift_history(self, past: torch.Tensor, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """History for the next step: the pair (x, u) becomes the most recent past pair."""
         pair = torch.cat([x, u], dim=-1)[..., None, :]
         return torch.cat([pair, past[..., :-1, :]], dim=-2)
-
-    def constant_history(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """A history that repeats the pair (x, u) H-1 times (the start-up assumption)."""
-        pair = torch.cat([x, u], dim=-1)[..., None, :]
-        return pair.expand(*pair.shape[:-2], self.spec.history - 1, pair.shape[-1]).clone()
 
     # -- normalisation ----------------------------------------------------------------------------
     @torch.no_grad()

@@ -164,8 +164,3 @@ def build_controller_fmu(model: str | Path, plant: str, out: str | Path, config:
     if problems:
         raise ExportError(f"{out}: the built FMU fails validation: {problems}")
     return out
-
-
-def config_summary(config: Any) -> dict[str, Any]:
-    """The configuration as plain data (for the command's report)."""
-    return dataclasses.asdict(config)
