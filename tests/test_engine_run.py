@@ -64,7 +64,7 @@ def test_clean_run_succeeds_and_summary_has_the_contract_fields(clean_run):
     for key in ("frames", "cycle_ms", "counter_errors", "crc_errors", "timeouts"):
         assert key in s["can"]
     assert set(s["can"]["cycle_ms"]) == {"PendulumState", "PendulumCmd"}
-    for name, cycle in s["can"]["cycle_ms"].items():  # per message: mean and max (DESIGN.md)
+    for name, cycle in s["can"]["cycle_ms"].items():  # per message: mean and max (docs/contracts.md)
         assert cycle["mean"] <= cycle["max"], (name, cycle)
     assert s["success"] and s["sim_time_s"] == 3.0 and s["steps"] == 300
     assert s["can"]["frames"] == 600 and s["can"]["cycle_ms"]["PendulumState"]["mean"] == pytest.approx(10.0)

@@ -10,7 +10,7 @@ from scenarios import mcap_tools
 from scenarios.can_checks import CanRecording, assert_cycle_times, assert_e2e_continuity, assert_no_timeouts
 
 SCENARIO = "pendulum_swingup_random_wind"
-# No skip when a trained model is missing: they are committed (DESIGN.md), so a missing one fails.
+# No skip when a trained model is missing: they are committed (docs/contracts.md), so a missing one fails.
 
 
 @pytest.fixture(scope="module")

@@ -94,7 +94,7 @@ def test_model_description_is_the_spec(model: str, version: int) -> None:
     assert outputs == list(fmu_build.variable_names(model, "output"))
 
 
-# The FMU variable names other teams rely on (/work/shared/DESIGN.md, team brief): name -> causality.
+# The FMU variable names other parts rely on (docs/contracts.md, "Plant FMU variables"): name -> causality.
 CONTRACT = {
     "Pendulum": {"u": "input", "wind_speed": "input", "theta": "output", "theta_dot": "output",
                  "wind_torque": "output", "m": "parameter", "l": "parameter", "g": "parameter",
