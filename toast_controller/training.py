@@ -28,7 +28,8 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from toast_controller.dynamics.neural import NeuralDynamics, NeuralModelSpec, wrap_angle
+from toast_controller.angles import wrap_angle
+from toast_controller.dynamics.neural import NeuralDynamics, NeuralModelSpec
 
 
 @dataclass
