@@ -20,7 +20,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from plant_models.angles import wrap_angle
+from toast_controller.angles import wrap_angle
 
 #: The built-in plants' modules, imported on first use (each defines ``PLANT``).
 BUILTIN_MODULES = ("plant_models.pendulum", "plant_models.cartpole", "plant_models.vehicle")
@@ -103,18 +103,6 @@ class PlantSpec:
 
     def has_target(self, task: str) -> bool:
         return self.targets[task] is not None
-
-    def state_error(self, x: np.ndarray, task: str) -> np.ndarray:
-        """x - target with angles wrapped, for arrays of states [..., n]."""
-        e = np.asarray(x, dtype=float) - self.target(task)
-        for i in self.angle_states:
-            e[..., i] = wrap_angle(e[..., i])
-        return e
-
-    def state_cost(self, x: np.ndarray, task: str) -> np.ndarray:
-        """The paper's state cost (the diagonal ``cost_weights``) from the task's target."""
-        e = self.state_error(x, task)
-        return (e * e) @ np.asarray(self.cost_weights)
 
 
 _REGISTRY: dict[str, PlantSpec] = {}

@@ -36,7 +36,7 @@ from scenarios.errors import UsageError
 from scenarios.events import Event
 from scenarios.fallback import Fallback
 from scenarios.faults import FaultInjector
-from scenarios.metrics import CycleStats, derivative_action_mean, evaluate_pass, rms, tracking_errors
+from scenarios.metrics import CycleStats, derivative_action_mean, evaluate_pass, rms, state_cost, tracking_errors
 from scenarios.race import Race
 from scenarios.recorder import Recorder
 from scenarios.scenario_file import SMPPI_CONTROLLERS, Scenario
@@ -554,7 +554,7 @@ class Engine:
         if race is not None:  # the vehicle's state cost: the cost map's M = |d| / half width
             cost = np.abs(monitors[:, 1]) / race.track.half_width if n else np.array([])
         else:
-            cost = profile.state_cost(result.states, sc.task) if n else np.array([])
+            cost = state_cost(profile, result.states, sc.task) if n else np.array([])
         state_cost_mean = float(cost.mean()) if n else math.nan
         errs = tracking_errors(profile, result.states, result.references) if n else np.array([])
         counts = {"counter_errors": 0, "crc_errors": 0, "timeouts": 0, "deadline_misses": 0, "out_of_range": 0}

@@ -2,7 +2,7 @@
 and the scenario's pass criteria.
 
 Definitions (docs/engine.md):
-- state_cost_mean: mean over steps of the paper's state cost at the task's target (plant_profiles);
+- state_cost_mean: mean over steps of the paper's state cost at the task's target (the plant's description);
 - derivative_action_mean: mean L2 norm of the per-step change of the applied action (chattering);
 - tracking_error_rms: RMS over steps of ||x - x_ref|| (angles wrapped), x_ref being the controller's
   interpolated reference x~*(t) when it reports one (SMPPI controllers), else the task's target;
@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from plant_models.registry import PlantSpec
-from plant_models.angles import wrap_angle
+from toast_controller.angles import wrap_angle
 
 
 @dataclass
@@ -58,6 +58,20 @@ def derivative_action_mean(actions: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(actions, axis=0), axis=1).mean())
 
 
+def state_error(plant: PlantSpec, x: np.ndarray, task: str) -> np.ndarray:
+    """x - the task's target with angles wrapped, for arrays of states [..., n]."""
+    e = np.asarray(x, dtype=float) - plant.target(task)
+    for i in plant.angle_states:
+        e[..., i] = wrap_angle(e[..., i])
+    return e
+
+
+def state_cost(plant: PlantSpec, x: np.ndarray, task: str) -> np.ndarray:
+    """The paper's state cost (the plant's diagonal ``cost_weights``) from the task's target."""
+    e = state_error(plant, x, task)
+    return (e * e) @ np.asarray(plant.cost_weights)
+
+
 def tracking_errors(profile: PlantSpec, states: np.ndarray, references: np.ndarray) -> np.ndarray:
     """||x - x_ref|| per step, angles wrapped (NaN where the reference is NaN)."""
     e = states - references
@@ -86,7 +100,7 @@ def evaluate_pass(profile: PlantSpec, task: str, times: np.ndarray, states: np.n
         checks["no_error"] = {"ok": False, "detail": error}
     if len(times):
         window = times >= times[-1] - criteria.final_window + 1e-9
-        err = np.abs(profile.state_error(states[window], task))
+        err = np.abs(state_error(profile, states[window], task))
         for i, name in enumerate(profile.states):
             tol = criteria.tolerance.get(name)
             if tol is None:
