@@ -22,29 +22,28 @@ import math
 import platform
 import subprocess
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
-from scenarios import can_database, e2e
-from scenarios.can_adapter import RxAdapter, TxAdapter
-from scenarios.can_bus import BusConfig, BusNode, CanBusError, open_nodes
-from scenarios.can_database import MODE_NORMAL, MODE_SAFE, CanDatabase, MessageSpec
+from plant_models.registry import PlantSpec
+from plant_models.wind import WindProfile
+from scenarios.can import database as can_database
+from scenarios.can.bus import BusConfig, CanBusError, open_nodes
+from scenarios.can.database import MODE_NORMAL, CanDatabase
+from scenarios.can.faults import FaultInjector
 from scenarios.errors import UsageError
 from scenarios.events import Event
-from scenarios.fallback import Fallback
-from scenarios.faults import FaultInjector
 from scenarios.metrics import CycleStats, derivative_action_mean, evaluate_pass, rms, state_cost, tracking_errors
 from scenarios.race import Race
-from scenarios.recorder import Recorder
+from scenarios.recording.recorder import BusTap, Recorder
+from scenarios.recording.scene import make_scene
 from scenarios.scenario_file import SMPPI_CONTROLLERS, Scenario
-from scenarios.scene import make_scene
-from scenarios.supervision import SupervisionConfig, Supervisor
+from scenarios.sides import ControllerSide, Link, PlantSide, RunSeeds, Sides, controller_io, set_wind, wire
 from scenarios.units import ConstantController, ControllerAdapter, FmuUnit, PDController, UnitError, scenario_plant
 
-UNIT_NODES = {"plant": "PLANT", "controller": "CONTROLLER"}
 
 
 @dataclass
@@ -83,8 +82,8 @@ class EngineError(RuntimeError):
 def _git_commit() -> str:
     """The checkout's commit, read once per process (all runs of a process record the same one)."""
     try:
-        root = Path(__file__).resolve().parents[1]
-        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+        here = Path(__file__).resolve().parent  # git finds the checkout from any folder inside it
+        out = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
         return out.stdout.strip() if out.returncode == 0 else "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -167,20 +166,28 @@ def _controller_config(scenario: Scenario, kind: str, seed: int) -> Any:
 
 
 @dataclass
-class _Link:
-    """One node's CAN side: what it sends, what it receives, how it supervises and reacts."""
+class _Trace:
+    """The per-step arrays of a run (what RunResult and the summary are made of)."""
 
-    unit_name: str
-    tx: list[TxAdapter]
-    rx: dict[int, RxAdapter]
-    node: BusNode | None = None
-    supervisor: Supervisor | None = None
-    fallback: Fallback | None = None
-    faults: FaultInjector | None = None
-    fresh: set[int] = field(default_factory=set)
+    times: np.ndarray
+    states: np.ndarray
+    actions: np.ndarray
+    references: np.ndarray
+    wind: np.ndarray
+    monitors: np.ndarray
+    modes: np.ndarray
+
+    @classmethod
+    def empty(cls, steps: int, h: float, spec: PlantSpec) -> "_Trace":
+        n, m = len(spec.states), len(spec.actions)
+        return cls(np.arange(steps) * h, np.full((steps, n), np.nan), np.full((steps, m), np.nan),
+                   np.full((steps, n), np.nan), np.full(steps, np.nan),
+                   np.full((steps, len(spec.monitor_outputs)), np.nan), np.zeros(steps, dtype=int))
 
 
 class Engine:
+    """The lock-step master of one scenario run (module docstring); :meth:`run` runs it once."""
+
     def __init__(self, scenario: Scenario, *, controller: str | None = None, seed: int | None = None,
                  out_dir: Path | str = "runs/latest", progress: bool = False, db: CanDatabase | None = None,
                  fmu_path: Path | None = None, overrides: dict | None = None,
@@ -196,220 +203,57 @@ class Engine:
         self.fmu_path = fmu_path
         self.events: list[Event] = []
         self.race: Race | None = None  # a vehicle race's lap state (set by run)
+        self.sides: Sides | None = None  # the two ends of the bus (None with coupling = "direct")
         self.timing = {"fmu": 0.0, "can": 0.0, "controller": 0.0, "recorder": 0.0}
-
-    # -- wiring -----------------------------------------------------------------------------
-    def _links(self, plant: FmuUnit, ctrl: ControllerAdapter) -> dict[str, _Link]:
-        units = {"plant": plant, "controller": ctrl}
-        tx: dict[str, dict[str, list[tuple[str, int]]]] = {"plant": {}, "controller": {}}
-        rx: dict[str, dict[str, list[tuple[str, int]]]] = {"plant": {}, "controller": {}}
-        where = f"{self.scenario.path}: can.signals"
-        for var, target in self.scenario.can.signals.items():
-            unit_name, _, variable = var.partition(".")
-            msg_name, _, signal = target.partition(".")
-            spec = self.db.message(msg_name)
-            unit = units[unit_name]
-            if spec.sender == UNIT_NODES[unit_name]:
-                if variable not in unit.outputs:
-                    raise UsageError(f"{where}.{var}: {msg_name} is sent by {unit_name}, but {variable!r} is not one of its "
-                                     f"outputs ({', '.join(unit.outputs)})")
-                tx[unit_name].setdefault(msg_name, []).append((signal, unit.outputs.index(variable)))
-            else:
-                if variable not in unit.inputs:
-                    raise UsageError(f"{where}.{var}: {unit_name} receives {msg_name}, but {variable!r} is not one of "
-                                     f"its inputs ({', '.join(unit.inputs)})")
-                rx[unit_name].setdefault(msg_name, []).append((signal, unit.inputs.index(variable)))
-        links = {}
-        for name in ("plant", "controller"):
-            try:
-                txa = [TxAdapter(self.db.message(m), src) for m, src in sorted(tx[name].items())]
-            except ValueError as exc:
-                raise UsageError(f"{where}: {exc}") from None
-            rxa = {self.db.message(m).frame_id: RxAdapter(self.db.message(m), dst) for m, dst in sorted(rx[name].items())}
-            links[name] = _Link(name, txa, rxa)
-        return links
+        self._race_over = False  # a departure with reset_on_departure = false ends the run
 
     # -- run -------------------------------------------------------------------------------
     def run(self) -> RunResult:
-        sc = self.scenario
-        profile = sc.plant_spec
-        h, steps = sc.step, sc.steps
-        seeds = np.random.SeedSequence(self.seed).spawn(3)
-        wind_seed = int(seeds[0].generate_state(1)[0])
-        fault_rng = np.random.default_rng(seeds[1])
-        controller_seed = int(seeds[2].generate_state(1)[0])
-        emit = self.events.append
-
-        from plant_models.wind import WindProfile
-
-        ctrl = ControllerAdapter("controller", self.controller_factory(sc, self.kind, controller_seed), profile.states,
-                                 profile.actions)
-        wind = WindProfile(sc.wind, wind_seed, sc.duration, h)
-        fmu_path = self.fmu_path
-        if fmu_path is None:
-            import plant_models
-
-            fmu_path = plant_models.ensure_fmu(profile.fmu_model, sc.plant.fmi_version)
+        sc, spec, h, steps = self.scenario, self.scenario.plant_spec, self.scenario.step, self.scenario.steps
+        seeds = RunSeeds.of(self.seed)
+        ctrl = ControllerAdapter("controller", self.controller_factory(sc, self.kind, seeds.controller),
+                                 *controller_io(spec))
+        wind = WindProfile(sc.wind, seeds.wind, sc.duration, h)
         race = self.race = Race(sc.race) if sc.race is not None else None
-        plant = scenario_plant(sc, fmu_path, race)
-        i_wind = len(profile.actions)  # plant inputs: the actions, then the wind (if the plant has one)
-        has_wind = profile.wind_input is not None
-        n_x = len(profile.states)  # plant outputs: the states, then the monitored outputs
-        try:
-            links = self._links(plant, ctrl)
-        except Exception:
-            plant.terminate()  # removes the unpacked FMU
-            raise
-        direct = sc.can.coupling == "direct"
-        safe = np.array(sc.supervision.safe_action if sc.supervision.safe_action is not None else [0.0] * len(profile.actions))
-        sup_cfg = SupervisionConfig(sc.supervision.timeout_cycles, sc.supervision.max_delta_counter)
-        nodes: dict[str, BusNode] = {}
-        recorder: Recorder | None = None
-        scene = make_scene(profile, race)
+        plant = scenario_plant(sc, self._plant_fmu(), race)
+        links = wire(sc, self.db)
+        trace = _Trace.empty(steps, h, spec)
+        scene = make_scene(spec, race)
         scene_every = int(round(sc.recorder.scene_period / h))
         flush_every = int(round(sc.recorder.flush_period / h))
         cycles = CycleStats()
-        names = {s.frame_id: s.name for s in self.db.by_name.values()}
-
-        times = np.arange(steps) * h
-        states = np.full((steps, len(profile.states)), np.nan)
-        actions = np.full((steps, len(profile.actions)), np.nan)
-        refs = np.full((steps, len(profile.states)), np.nan)
-        winds = np.full(steps, np.nan)
-        monitors = np.full((steps, len(profile.monitor_outputs)), np.nan)
-        modes = np.zeros(steps, dtype=int)
+        recorder: Recorder | None = None
         error: str | None = None
         k_done = 0
-        wall0 = time.perf_counter()
-        cpu0 = time.process_time()
+        wall0, cpu0 = time.perf_counter(), time.process_time()
         pbar = None
         try:
             recorder = Recorder(self.out_dir, self.db, chunk_size=sc.recorder.chunk_size,
                                 metadata=self._metadata(steps, scene_every),
                                 attachments=[(self.db.path.name, "text/x-dbc", self.db.text.encode()),
                                              (sc.path.name, "application/toml", sc.text.encode())])
-            rec = recorder
-
-            def emit(ev: Event) -> None:  # noqa: F811 - events go to the list and the recording
-                self.events.append(ev)
-                rec.event(ev)
-
-            if not direct:
-                try:
-                    nodes = open_nodes(BusConfig(sc.can.interface, sc.can.channel), ["plant", "controller"])
-                except CanBusError as exc:
-                    raise UsageError(f"{sc.path}: can.interface: {exc}" + (
-                        " (this kernel has no SocketCAN: use interface = \"virtual\", or tools/vcan_vm.py)"
-                        if "Address family" in str(exc) else "")) from None
-                for name, link in links.items():
-                    link.node = nodes[name]
-                    specs = [a.spec for a in link.rx.values()]
-                    link.supervisor = Supervisor(name, specs, sup_cfg, emit, db=self.db)
-                    hold = sc.supervision.hold_s
-                    if hold is None:
-                        hold = sup_cfg.timeout_cycles * max((s.cycle_s for s in specs), default=h)
-                    link.fallback = Fallback(name, hold, safe, emit)
-                    link.faults = FaultInjector(name, list(sc.faults), {a.spec.name for a in link.tx}, fault_rng, emit)
+            emit = self._emitter(recorder)
+            tap = BusTap(recorder, self.db, cycles)
+            if sc.can.coupling != "direct":
+                self.sides = self._open_sides(links, plant, ctrl, emit, seeds)
             plant.setup(0.0, sc.duration)
             ctrl.setup(0.0, sc.duration)
-            if self.progress:
-                from tqdm import tqdm
-
-                pbar = tqdm(total=round(sc.duration, 6), unit="sim s", desc=f"{sc.name} [{self.kind}]",
-                            bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]")
-            realtime = sc.can.realtime
-            sent: list = []  # frames put on the bus this phase, for the recorder
-            plant_link, ctrl_link = links["plant"], links["controller"]
-            last_cmd = np.zeros(len(profile.actions))
-            perf = time.perf_counter
-            tm = self.timing
+            pbar = self._progress_bar()
             for k in range(steps):
                 t = k * h
-                if realtime:
-                    lag = wall0 + t - perf()
-                    if lag > 0:
-                        time.sleep(lag)
-                w = wind.speed(t) if has_wind else 0.0
-                if has_wind:
-                    plant.u[i_wind] = w
-                x_true = plant.y[:n_x].copy()
-                t0 = perf()
-                if direct:
-                    ctrl.u[:] = x_true
-                    t1 = perf()
-                    ctrl.do_step(t, h)
-                    t2 = perf()
-                    plant.u[:i_wind] = ctrl.y
-                    mode = MODE_NORMAL
-                    tm["can"] += t1 - t0
-                    tm["controller"] += t2 - t1
-                    t3 = perf()
-                else:
-                    self._transmit(t, plant_link, plant.y, MODE_NORMAL, emit, sent)
-                    ta = perf()
-                    self._record_bus(t, sent, recorder, cycles)
-                    tb = perf()
-                    self._receive(t, ctrl_link, ctrl.u)
-                    mode = ctrl_link.fallback.update(t, len(ctrl_link.fresh) == len(ctrl_link.rx))
-                    t1 = perf()
-                    if mode == MODE_NORMAL:
-                        ctrl.do_step(t, h)
-                        last_cmd = ctrl.y.copy()
-                    elif mode == MODE_SAFE:
-                        last_cmd = safe.copy()
-                    t2 = perf()
-                    self._transmit(t, ctrl_link, last_cmd, mode, emit, sent)
-                    tc = perf()
-                    self._record_bus(t, sent, recorder, cycles)
-                    td = perf()
-                    received = plant.u.copy()
-                    self._receive(t, plant_link, received)
-                    pmode = plant_link.fallback.update(t, len(plant_link.fresh) == len(plant_link.rx))
-                    if pmode == MODE_NORMAL:
-                        plant.u[:i_wind] = received[:i_wind]
-                    elif pmode == MODE_SAFE:
-                        plant.u[:i_wind] = safe
-                    t3 = perf()
-                    tap_s = (tb - ta) + (td - tc)
-                    tm["can"] += (t1 - t0) + (t3 - t2) - tap_s
-                    tm["recorder"] += tap_s
-                    tm["controller"] += t2 - t1
-                states[k] = x_true
-                monitors[k] = plant.y[n_x:]
-                actions[k] = plant.u[:i_wind]
-                winds[k] = w
-                modes[k] = mode
-                ti = perf()
-                internals = ctrl.internals() if mode == MODE_NORMAL else {}
-                t3 += perf() - ti  # the unit's own logging cost counts as controller time
-                tm["controller"] += perf() - ti
-                ref = internals.get("reference")
-                if ref is not None:
-                    refs[k] = ref
-                elif self.kind not in SMPPI_CONTROLLERS and race is None:  # a race has no target posture
-                    refs[k] = profile.target(sc.task)
-                truth = {n: float(v) for n, v in zip(profile.states, x_true)}
-                for n, v in zip(plant.inputs, plant.u):
-                    truth[n] = float(v)
-                for n, v in zip(profile.monitor_outputs, plant.y[n_x:]):
-                    truth[n] = float(v)
-                recorder.truth(t, truth)
-                recorder.internals(t, {"command": last_cmd.tolist() if not direct else ctrl.y.tolist(),
-                                       "mode": int(mode), **internals})
-                if scene.draws_plan and internals.get("mpc_updated") and hasattr(ctrl.controller, "planned_states"):
-                    scene.plan(ctrl.controller.planned_states())
-                if k % scene_every == 0:
-                    recorder.scene(t, scene.update(t) if k % (scene_every * scene.full_every) == 0 else scene.partial(t),
-                                   scene.transforms(t, x_true))
-                if k % flush_every == flush_every - 1:
-                    recorder.flush()
-                t4 = perf()
-                tm["recorder"] += t4 - t3
+                if sc.can.realtime:
+                    time.sleep(max(0.0, wall0 + t - time.perf_counter()))
+                w = set_wind(plant, spec, wind, t)
+                x_true = plant.y[: spec.n].copy()
+                mode, command = self._exchange(t, h, plant, ctrl, tap)
+                self._observe(k, t, trace, x_true, w, mode, command, plant, ctrl, recorder, scene, scene_every,
+                              flush_every)
+                t4 = time.perf_counter()
                 if race is None:
                     plant.do_step(t, h)
                 else:
                     self._race_step(t, h, plant, ctrl, race, emit)
-                tm["fmu"] += perf() - t4
+                self.timing["fmu"] += time.perf_counter() - t4
                 k_done = k + 1
                 if race is not None and (race.finished or self._race_over):
                     break
@@ -428,27 +272,147 @@ class Engine:
                 pbar.close()
             if recorder is not None:
                 recorder.close(end={"steps": str(k_done), "sim_time_s": repr(round(k_done * h, 9))})
-            for node in nodes.values():
+            for node in self.sides.nodes if self.sides is not None else ():
                 node.close()
             plant.terminate()
             ctrl.terminate()
-        wall = time.perf_counter() - wall0
-        self.cpu_time_s = time.process_time() - cpu0
-        n = k_done
-        result = RunResult({}, self.out_dir, self.events, times[:n], states[:n], actions[:n], refs[:n], winds[:n])
-        result.summary = self._summary(result, wall, cycles, names, links, error, modes[:n], monitors[:n])
+        return self._finish(trace, k_done, time.perf_counter() - wall0, time.process_time() - cpu0, cycles, error)
+
+    # -- the parts of a run ------------------------------------------------------------------
+    def _plant_fmu(self) -> Path:
+        if self.fmu_path is not None:
+            return Path(self.fmu_path)
+        import plant_models
+
+        return plant_models.ensure_fmu(self.scenario.plant_spec.fmu_model, self.scenario.plant.fmi_version)
+
+    def _emitter(self, recorder: Recorder) -> Callable[[Event], None]:
+        """Events go to the run's list and to the recording."""
+
+        def emit(ev: Event) -> None:
+            self.events.append(ev)
+            recorder.event(ev)
+
+        return emit
+
+    def _progress_bar(self):
+        if not self.progress:
+            return None
+        from tqdm import tqdm
+
+        sc = self.scenario
+        return tqdm(total=round(sc.duration, 6), unit="sim s", desc=f"{sc.name} [{self.kind}]",
+                    bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]")
+
+    def _open_sides(self, links: dict[str, Link], plant: FmuUnit, ctrl: ControllerAdapter,
+                    emit: Callable[[Event], None], seeds: RunSeeds) -> Sides:
+        """Both bus nodes and the two sides on them; the fault injectors draw from the run's fault stream."""
+        sc = self.scenario
+        try:
+            nodes = open_nodes(BusConfig(sc.can.interface, sc.can.channel), ["plant", "controller"])
+        except CanBusError as exc:
+            raise UsageError(f"{sc.path}: can.interface: {exc}" + (
+                " (this kernel has no SocketCAN: use interface = \"virtual\", or tools/vcan_vm.py)"
+                if "Address family" in str(exc) else "")) from None
+        fault_rng = np.random.default_rng(seeds.faults)
+
+        def faults(name: str) -> FaultInjector:
+            return FaultInjector(name, list(sc.faults), {a.spec.name for a in links[name].tx}, fault_rng, emit)
+
+        plant_side = PlantSide(sc, links["plant"], nodes["plant"], self.db, emit, plant, faults=faults("plant"))
+        ctrl_side = ControllerSide(sc, links["controller"], nodes["controller"], self.db, emit, ctrl,
+                                   faults=faults("controller"))
+        return Sides(plant_side, ctrl_side, list(nodes.values()))
+
+    def _exchange(self, t: float, h: float, plant: FmuUnit, ctrl: ControllerAdapter, tap: BusTap) -> tuple[int, np.ndarray]:
+        """Sensor values to the controller, the command back to the plant: over the bus (the
+        sides' step logic, every frame to the recorder's tap) or, with coupling = "direct", copied."""
+        perf, tm = time.perf_counter, self.timing
+        t0 = perf()
+        if self.sides is None:
+            ctrl.u[:] = plant.y[: len(ctrl.u)]
+            t1 = perf()
+            ctrl.do_step(t, h)
+            t2 = perf()
+            plant.u[: len(ctrl.y)] = ctrl.y
+            tm["can"] += t1 - t0
+            tm["controller"] += t2 - t1
+            return MODE_NORMAL, ctrl.y
+        ps, cs = self.sides.plant, self.sides.controller
+        unit0 = cs.unit_s
+        sent = ps.send(t)
+        ta = perf()
+        tap.frames(t, sent)
+        tb = perf()
+        mode = cs.decide(t, cs.node.drain(expected=len(cs.link.rx)))
+        sent = cs.send(t)
+        tc = perf()
+        tap.frames(t, sent)
+        td = perf()
+        ps.apply(t, ps.node.drain(expected=len(ps.link.rx)))
+        tap_s, unit_s = (tb - ta) + (td - tc), cs.unit_s - unit0
+        tm["recorder"] += tap_s
+        tm["controller"] += unit_s
+        tm["can"] += perf() - t0 - tap_s - unit_s
+        return mode, cs.command
+
+    def _observe(self, k: int, t: float, trace: _Trace, x_true: np.ndarray, w: float, mode: int,
+                 command: np.ndarray, plant: FmuUnit, ctrl: ControllerAdapter, recorder: Recorder, scene: Any,
+                 scene_every: int, flush_every: int) -> None:
+        """The step into the trace and the recording: plant truth, controller internals, the scene."""
+        spec = self.scenario.plant_spec
+        n_x = spec.n
+        perf = time.perf_counter
+        t0 = perf()
+        trace.states[k] = x_true
+        trace.monitors[k] = plant.y[n_x:]
+        trace.actions[k] = plant.u[: spec.m]
+        trace.wind[k] = w
+        trace.modes[k] = mode
+        ti = perf()
+        internals = ctrl.internals() if mode == MODE_NORMAL else {}
+        t_internals = perf() - ti
+        self.timing["controller"] += t_internals  # the unit's own logging cost is the controller's
+        ref = internals.get("reference")
+        if ref is not None:
+            trace.references[k] = ref
+        elif self.kind not in SMPPI_CONTROLLERS and spec.has_target(self.scenario.task):
+            trace.references[k] = spec.target(self.scenario.task)
+        truth = {n: float(v) for n, v in zip(spec.states, x_true)}
+        for n, v in zip(plant.inputs, plant.u):
+            truth[n] = float(v)
+        for n, v in zip(spec.monitor_outputs, plant.y[n_x:]):
+            truth[n] = float(v)
+        recorder.truth(t, truth)
+        recorder.internals(t, {"command": command.tolist(), "mode": int(mode), **internals})
+        if scene.draws_plan and internals.get("mpc_updated") and hasattr(ctrl.controller, "planned_states"):
+            scene.plan(ctrl.controller.planned_states())
+        if k % scene_every == 0:
+            recorder.scene(t, scene.update(t) if k % (scene_every * scene.full_every) == 0 else scene.partial(t),
+                           scene.transforms(t, x_true))
+        if k % flush_every == flush_every - 1:
+            recorder.flush()
+        self.timing["recorder"] += perf() - t0 - t_internals
+
+    def _finish(self, trace: _Trace, n: int, wall: float, cpu: float, cycles: CycleStats,
+                error: str | None) -> RunResult:
+        """summary.json and plot.png beside the recording; EngineError after them if a unit failed."""
+        self.cpu_time_s = cpu
+        sc = self.scenario
+        result = RunResult({}, self.out_dir, self.events, trace.times[:n], trace.states[:n], trace.actions[:n],
+                           trace.references[:n], trace.wind[:n])
+        names = {s.frame_id: s.name for s in self.db.by_name.values()}
+        result.summary = self._summary(result, wall, cycles, names, error, trace.modes[:n], trace.monitors[:n])
         (self.out_dir / "summary.json").write_text(json.dumps(result.summary, indent=2, sort_keys=True) + "\n")
         from scenarios.plot import plot_run
 
-        plot_run(result, profile, self.out_dir / "plot.png", title=f"{sc.name} [{self.kind}], seed {self.seed}",
-                 race=race)
+        plot_run(result, sc.plant_spec, self.out_dir / "plot.png", title=f"{sc.name} [{self.kind}], seed {self.seed}",
+                 race=self.race)
         if error:
             raise EngineError(error)
         return result
 
     # -- race --------------------------------------------------------------------------------
-    _race_over = False  # a departure with reset_on_departure = false ends the run
-
     def _race_step(self, t: float, h: float, plant: FmuUnit, ctrl: ControllerAdapter, race: Race, emit) -> None:
         """The plant's step in a race: a departure or a failed FMU step ends the lap, and the car
         is put back on the start line (the paper's rule) with the controller reset; the run goes on."""
@@ -483,51 +447,6 @@ class Engine:
         ctrl.restart()  # the controller resets on its next step, from the new state, its noise stream running on
         emit(Event(t, "lap_reset", "engine", "plant", f"lap {race.current.number} starts from the start line"))
 
-    # -- CAN steps ----------------------------------------------------------------------------
-    def _transmit(self, t: float, link: _Link, outputs: np.ndarray, mode: int, emit, sent: list) -> None:
-        faults, node = link.faults, link.node
-        faults.begin_step(t)
-        for frame_id, payload in faults.release(t):
-            sent.append(node.send(frame_id, payload, t))
-        for adapter in link.tx:
-            name = adapter.spec.name
-            values, clamped = adapter.signals(outputs)
-            if clamped:
-                emit(Event(t, "tx_clamped", link.unit_name, name, ", ".join(clamped)))
-            overrides = faults.overrides(name)
-            if overrides:
-                values.update(overrides)
-            payload = adapter.encode(values, mode, faults.freeze_counter(name))
-            for frame_id, data in faults.transmit(t, name, adapter.spec.frame_id, payload):
-                sent.append(node.send(frame_id, data, t))
-
-    def _receive(self, t: float, link: _Link, inputs: np.ndarray) -> None:
-        link.fresh.clear()
-        sup = link.supervisor
-        for msg in link.node.drain(expected=len(link.rx)):
-            decoded = sup.receive(t, msg.arbitration_id, msg.data)
-            if decoded is not None:
-                adapter = link.rx.get(msg.arbitration_id)
-                if adapter is not None:
-                    adapter.write(decoded, inputs)
-                    link.fresh.add(msg.arbitration_id)
-        sup.check(t)
-
-    def _record_bus(self, t: float, sent: list, recorder: Recorder, cycles: CycleStats) -> None:
-        """Record the frames just put on the bus (after fault injection: what the bus carried)."""
-        for msg in sent:
-            spec: MessageSpec | None = self.db.by_id.get(msg.arbitration_id)
-            cycles.on_frame(t, msg.arbitration_id)
-            decoded, ok = None, False
-            if spec is not None:
-                ok = len(msg.data) == spec.length and e2e.crc_ok(msg.data, spec.data_id)
-                try:
-                    decoded = self.db.decode(msg.arbitration_id, bytes(msg.data))
-                except Exception:  # a payload the DBC cannot decode is still recorded raw
-                    decoded = None
-            recorder.frame(t, msg, spec, decoded, ok)
-        sent.clear()
-
     # -- summary ---------------------------------------------------------------------------
     def _metadata(self, steps: int, scene_every: int) -> dict[str, dict[str, str]]:
         sc = self.scenario
@@ -543,9 +462,8 @@ class Engine:
         }
 
     def _summary(self, result: RunResult, wall: float, cycles: CycleStats, names: dict[int, str],
-                 links: dict[str, _Link], error: str | None, modes: np.ndarray,
-                 monitors: np.ndarray) -> dict[str, Any]:
-        """``monitors``: the plant's monitored outputs per step (profile.monitor_outputs, e.g. s_track, d_track)."""
+                 error: str | None, modes: np.ndarray, monitors: np.ndarray) -> dict[str, Any]:
+        """``monitors``: the plant's monitored outputs per step (its spec's monitor_outputs, e.g. s_track, d_track)."""
         sc = self.scenario
         profile = sc.plant_spec
         n = len(result.times)
@@ -559,10 +477,8 @@ class Engine:
         errs = tracking_errors(profile, result.states, result.references) if n else np.array([])
         counts = {"counter_errors": 0, "crc_errors": 0, "timeouts": 0, "deadline_misses": 0, "out_of_range": 0}
         per_node = {}
-        for name, link in links.items():
-            if link.supervisor is None:
-                continue
-            c = link.supervisor.counts
+        for side in (self.sides.plant, self.sides.controller) if self.sides is not None else ():
+            name, c = side.name, side.supervisor.counts
             per_node[name] = {"frames": c.frames, "counter_errors": c.counter_errors, "crc_errors": c.crc_errors,
                               "timeouts": c.timeouts, "deadline_misses": c.deadline_misses, "out_of_range": c.out_of_range}
             for key in counts:

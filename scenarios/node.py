@@ -30,14 +30,14 @@ from typing import Any
 
 import numpy as np
 
-from scenarios import can_database, e2e
-from scenarios.can_bus import BusConfig, BusNode, CanBusError
-from scenarios.can_database import MODE_NORMAL, MODE_SAFE, CanDatabase
+from scenarios.can import database as can_database, e2e
+from scenarios.can.bus import BusConfig, BusNode, CanBusError
+from scenarios.can.database import MODE_NORMAL, MODE_SAFE, CanDatabase
 from scenarios.errors import UsageError
 from scenarios.events import Event
-from scenarios.fallback import Fallback
-from scenarios.recorder import Recorder
-from scenarios.supervision import SupervisionConfig, Supervisor
+from scenarios.can.fallback import Fallback
+from scenarios.recording.recorder import Recorder
+from scenarios.can.supervision import SupervisionConfig, Supervisor
 
 ROLES = ("plant", "controller")
 FLUSH_EVERY = 100  # steps between recording flushes

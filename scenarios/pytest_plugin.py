@@ -20,7 +20,7 @@ from typing import Any, Callable
 
 import pytest
 
-from scenarios.can_checks import CanRecording
+from scenarios.can.checks import CanRecording
 
 
 def can_recording(result: Any) -> CanRecording:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from importlib.resources import files
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -16,14 +17,14 @@ from plant_models import registry
 from plant_models.registry import PlantSpec
 from plant_models.wind import PROFILES as WIND_PROFILES
 from plant_models.wind import WindConfig
-from scenarios.can_bus import INTERFACES
-from scenarios.can_database import DEFAULT_DBC, CanDatabase
+from scenarios.can.bus import INTERFACES
+from scenarios.can.database import DEFAULT_DBC, CanDatabase
 from scenarios.errors import UsageError
-from scenarios.faults import KINDS as FAULT_KINDS
-from scenarios.faults import FaultSpec
+from scenarios.can.faults import KINDS as FAULT_KINDS
+from scenarios.can.faults import FaultSpec
 from scenarios.race import RaceConfig
 
-LIBRARY = Path(__file__).resolve().parent / "library"
+LIBRARY = Path(str(files("scenarios").joinpath("library")))  # package data: the shipped scenarios
 SMPPI_CONTROLLERS = ("none", "low_gain", "high_gain", "toast")
 PYTHON_CONTROLLERS = ("constant", "pd")
 CONTROLLERS = SMPPI_CONTROLLERS + PYTHON_CONTROLLERS

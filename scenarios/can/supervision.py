@@ -13,8 +13,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from scenarios import e2e
-from scenarios.can_database import MessageSpec
+from scenarios.can import e2e
+from scenarios.can.database import MessageSpec
 from scenarios.events import Event, EventSink
 
 EPS = 1e-9

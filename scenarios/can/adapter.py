@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from scenarios import e2e
-from scenarios.can_database import MODE_NORMAL, MODE_SIGNAL, MessageSpec
+from scenarios.can import e2e
+from scenarios.can.database import MODE_NORMAL, MODE_SIGNAL, MessageSpec
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """`toast fmus export-controller`: the controller unit as an FMI 3.0 co-simulation FMU (pythonfmu3).
 
-Called by scenarios/commands/fmus.py, which owns the `fmus` sub-command; this module only adds the
+Called by scenarios/cli/fmus.py, which owns the `fmus` sub-command; this module only adds the
 `export-controller` action.
 """
 from __future__ import annotations

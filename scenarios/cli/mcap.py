@@ -32,7 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from scenarios import mcap_tools
+    from scenarios.recording import mcap_tools
     from scenarios.errors import UsageError
 
     if not args.file.is_file():
@@ -57,7 +57,7 @@ def _linearisation(args: argparse.Namespace) -> int:
     import json
 
     from scenarios.errors import UsageError
-    from scenarios.mcap_tools import mpc_periods
+    from scenarios.recording.mcap_tools import mpc_periods
     from toast_controller.linearisation_check import PERTURBATIONS, deviation_autocorrelation, validity_figures
     from toast_controller.model_file import ModelFileError, load_model
 

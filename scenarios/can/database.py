@@ -7,12 +7,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from importlib.resources import files
 from pathlib import Path
 
 import cantools
 from cantools.database.can import Message
 
-DEFAULT_DBC = Path(__file__).resolve().parent / "dbc" / "toast.dbc"
+DEFAULT_DBC = Path(str(files("scenarios").joinpath("dbc", "toast.dbc")))  # package data
 E2E_SIGNALS = ("CRC", "Counter")
 MODE_SIGNAL = "Mode"
 MODE_NORMAL, MODE_HOLD, MODE_SAFE = 0, 1, 2

@@ -15,8 +15,8 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from scenarios import can_database, e2e
-from scenarios.can_database import CanDatabase
+from scenarios.can import database as can_database, e2e
+from scenarios.can.database import CanDatabase
 
 
 @dataclass

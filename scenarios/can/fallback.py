@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from scenarios.can_database import MODE_HOLD, MODE_NORMAL, MODE_SAFE
+from scenarios.can.database import MODE_HOLD, MODE_NORMAL, MODE_SAFE
 from scenarios.events import Event, EventSink
 
 _KIND = {MODE_NORMAL: "normal", MODE_HOLD: "hold", MODE_SAFE: "safe_action"}

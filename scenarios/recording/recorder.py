@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 import foxglove
@@ -25,8 +25,12 @@ import foxglove.channels as fc
 import foxglove.messages as fg
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
-from scenarios.can_database import CanDatabase, MessageSpec
+from scenarios.can import e2e
+from scenarios.can.database import CanDatabase, MessageSpec
 from scenarios.events import Event
+
+if TYPE_CHECKING:
+    from scenarios.metrics import CycleStats
 
 CAN_LOG_CHANNEL = "vcan0"  # candump channel name written to can.log (stable across runs)
 
@@ -178,3 +182,28 @@ class Recorder:
             self.writer.close()
         finally:
             self._can_log.stop()
+
+
+class BusTap:
+    """The recorder's view of the bus: every frame as it went on (or came off) the bus, decoded by
+    the DBC with its E2E CRC checked, and (in the engine) the per-message cycle statistics."""
+
+    def __init__(self, recorder: Recorder, db: CanDatabase, cycles: "CycleStats | None" = None):
+        self.recorder, self.db, self.cycles = recorder, db, cycles
+
+    def frames(self, t: float, msgs: list[can.Message]) -> None:
+        for msg in msgs:
+            self.frame(t, msg)
+
+    def frame(self, t: float, msg: can.Message) -> None:
+        spec: MessageSpec | None = self.db.by_id.get(msg.arbitration_id)
+        if self.cycles is not None:
+            self.cycles.on_frame(t, msg.arbitration_id)
+        decoded, ok = None, False
+        if spec is not None:
+            ok = len(msg.data) == spec.length and e2e.crc_ok(msg.data, spec.data_id)
+            try:
+                decoded = self.db.decode(msg.arbitration_id, bytes(msg.data))
+            except Exception:  # a payload the DBC cannot decode is still recorded raw
+                decoded = None
+        self.recorder.frame(t, msg, spec, decoded, ok)
