@@ -23,21 +23,20 @@ import json
 import math
 import signal
 import time
-import types
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from scenarios.can import database as can_database, e2e
-from scenarios.can.bus import BusConfig, BusNode, CanBusError
-from scenarios.can.database import MODE_NORMAL, MODE_SAFE, CanDatabase
+from scenarios.can import database as can_database
+from scenarios.can.bus import INTERFACES, BusConfig, BusNode, CanBusError
+from scenarios.can.database import MODE_NORMAL, CanDatabase
+from scenarios.can.supervision import Supervisor
 from scenarios.errors import UsageError
 from scenarios.events import Event
-from scenarios.can.fallback import Fallback
-from scenarios.recording.recorder import Recorder
-from scenarios.can.supervision import SupervisionConfig, Supervisor
+from scenarios.recording.recorder import BusTap, Recorder
+from scenarios.sides import ControllerSide, PlantSide, RunSeeds, hold_time, set_wind, wire
 
 ROLES = ("plant", "controller")
 FLUSH_EVERY = 100  # steps between recording flushes
@@ -81,17 +80,6 @@ class _Stop:
         return self.signal is not None
 
 
-def _links(scenario: Any, db: CanDatabase) -> dict:
-    """The engine's CAN wiring (scenario [can.signals] -> adapters) for both sides; a node uses one.
-    Stand-ins give the absent unit's variable names (the plant FMU's, as the engine uses them)."""
-    from scenarios.engine import Engine
-
-    profile = scenario.plant_spec
-    plant = types.SimpleNamespace(inputs=profile.actions + ("wind_speed",), outputs=profile.states)
-    ctrl = types.SimpleNamespace(inputs=profile.states, outputs=profile.actions)
-    return Engine(scenario, db=db)._links(plant, ctrl)  # type: ignore[arg-type]
-
-
 class Node:
     """One real-time node (module docstring)."""
 
@@ -100,8 +88,9 @@ class Node:
 
         if options.role not in ROLES:
             raise UsageError(f"node role: unknown role {options.role!r} (expected {' or '.join(ROLES)})")
-        if options.interface not in ("socketcan", "virtual"):
-            raise UsageError(f"--interface: unknown CAN interface {options.interface!r} (expected socketcan or virtual)")
+        if options.interface not in INTERFACES:
+            raise UsageError(f"--interface: unknown CAN interface {options.interface!r} (python-can knows "
+                             f"{', '.join(INTERFACES)})")
         if not 0 < options.rx_wait_s < 1:
             raise UsageError(f"--rx-wait: must be between 0 and 1 s, got {options.rx_wait_s}")
         if options.duration is not None and (not math.isfinite(options.duration) or options.duration < 0):
@@ -116,7 +105,7 @@ class Node:
         self.h = self.sc.step
         self.events: list[Event] = []
         self.recorder: Recorder | None = None
-        self.link = _links(self.sc, self.db)[options.role]
+        self.link = wire(self.sc, self.db)[options.role]
         self.overruns = 0  # steps that started a period or more late
         self.skipped = 0  # periods skipped to get back on the wall-clock schedule
         self.cycles = 0  # steps executed
@@ -128,11 +117,9 @@ class Node:
         self.stopped_by: str | None = None
 
     # -- units ------------------------------------------------------------------------------
-    def _seeds(self) -> tuple[int, int]:
-        """Wind and controller seeds, drawn exactly as the engine draws them from the run seed."""
-        seed = self.sc.seed if self.o.seed is None else self.o.seed
-        seeds = np.random.SeedSequence(seed).spawn(3)
-        return int(seeds[0].generate_state(1)[0]), int(seeds[2].generate_state(1)[0])
+    def _seeds(self) -> RunSeeds:
+        """The run seed's streams, drawn exactly as the engine draws them."""
+        return RunSeeds.of(self.sc.seed if self.o.seed is None else self.o.seed)
 
     def _plant(self) -> Any:
         import plant_models
@@ -165,22 +152,15 @@ class Node:
     # -- run --------------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
         o, sc, h, link = self.o, self.sc, self.h, self.link
-        wind_seed, controller_seed = self._seeds()
-        unit = self._plant() if o.role == "plant" else self._controller(controller_seed)
+        seeds = self._seeds()
+        unit = self._plant() if o.role == "plant" else self._controller(seeds.controller)
         wind = None
         if o.role == "plant":
             from plant_models.wind import WindProfile
 
-            wind = WindProfile(sc.wind, wind_seed, max(sc.duration, o.duration or 0.0), h)
+            wind = WindProfile(sc.wind, seeds.wind, max(sc.duration, o.duration or 0.0), h)
         duration = sc.duration if o.duration is None else o.duration
         steps = int(round(duration / h)) if duration > 0 else None
-        safe = np.array(sc.supervision.safe_action if sc.supervision.safe_action is not None
-                        else [0.0] * len(sc.plant_spec.actions))
-        specs = [a.spec for a in link.rx.values()]
-        sup_cfg = SupervisionConfig(sc.supervision.timeout_cycles, sc.supervision.max_delta_counter)
-        hold = sc.supervision.hold_s
-        if hold is None:
-            hold = sup_cfg.timeout_cycles * max((s.cycle_s for s in specs), default=h)
         try:  # the bus first: a missing vcan0 is a usage error, before any file is written
             bus = BusNode(BusConfig(o.interface, o.channel, rx_wait_s=o.rx_wait_s), o.channel, o.role)
         except CanBusError as exc:
@@ -190,21 +170,26 @@ class Node:
         out = Path(o.out_dir)
         self.recorder = rec = Recorder(out, self.db, metadata={"node": {
             "role": o.role, "scenario": sc.name, "interface": o.interface, "channel": o.channel,
-            "light": str(o.light or ""), "step_s": repr(h), "hold_s": repr(hold)}},
+            "light": str(o.light or ""), "step_s": repr(h), "hold_s": repr(hold_time(sc, link))}},
             attachments=[(self.db.path.name, "text/x-dbc", self.db.text.encode())])
+        tap = BusTap(rec, self.db)
 
         def emit(ev: Event) -> None:
             self.events.append(ev)
             rec.event(ev)
             print(f"[{o.role} t={ev.t:.3f}] {ev.text()}", flush=True)
 
-        link.node = bus
-        link.supervisor = sup = Supervisor(o.role, specs, sup_cfg, emit)
-        link.fallback = fallback = Fallback(o.role, hold, safe, emit)
-        error: str | None = None
-        mode = MODE_NORMAL
-        command = np.zeros(len(sc.plant_spec.actions))
         perf = time.perf_counter
+        wall0 = perf()  # set again when the loop starts
+
+        def elapsed(t: float) -> float:  # a node's clock: its own elapsed wall time
+            return perf() - wall0
+
+        kw: dict[str, Any] = dict(clock=elapsed, on_received=tap.frame)
+        side: PlantSide | ControllerSide = (PlantSide(sc, link, bus, self.db, emit, unit, **kw) if o.role == "plant"
+                                            else ControllerSide(sc, link, bus, self.db, emit, unit, **kw))
+        self.side = side
+        error: str | None = None
         try:
             unit.setup(0.0, duration if duration > 0 else 1e9)
             print(f"[{o.role}] running on {o.interface}:{o.channel}, step {h * 1000:g} ms"
@@ -231,33 +216,21 @@ class Node:
                             k += skip
                             t = k * h
                     tw = perf()
-                    if o.role == "plant":
-                        unit.u[len(sc.plant_spec.actions)] = wind.speed(t)
-                        self._send(perf() - wall0, unit.y, MODE_NORMAL, emit)
-                        received = unit.u.copy()
-                        self._receive(t, wall0, received)
-                        pmode = fallback.update(perf() - wall0, len(link.fresh) == len(link.rx))
-                        n_act = len(sc.plant_spec.actions)
-                        if pmode == MODE_NORMAL:
-                            unit.u[:n_act] = received[:n_act]
-                        elif pmode == MODE_SAFE:
-                            unit.u[:n_act] = safe
-                        rec.truth(perf() - wall0, {**{n: float(v) for n, v in zip(unit.outputs, unit.y)},
-                                                   **{n: float(v) for n, v in zip(unit.inputs, unit.u)},
-                                                   "mode": pmode, "t_sim": t})
+                    deadline = wall0 + t + o.rx_wait_s
+                    if isinstance(side, PlantSide):
+                        set_wind(unit, sc.plant_spec, wind, t)  # type: ignore[arg-type]
+                        self._sent(tap, side.send(t))
+                        pmode = side.apply(t, bus.collect(set(link.rx), deadline))
+                        rec.truth(elapsed(t), {**{n: float(v) for n, v in zip(unit.outputs, unit.y)},
+                                               **{n: float(v) for n, v in zip(unit.inputs, unit.u)},
+                                               "mode": pmode, "t_sim": t})
                         unit.do_step(t, h)
                     else:
-                        self._receive(t, wall0, unit.u)
-                        mode = fallback.update(perf() - wall0, len(link.fresh) == len(link.rx))
-                        if mode == MODE_NORMAL:
-                            unit.do_step(t, h)
-                            command = unit.y.copy()
-                        elif mode == MODE_SAFE:
-                            command = safe.copy()
-                        self._send(perf() - wall0, command, mode, emit)
+                        mode = side.decide(t, bus.collect(set(link.rx), deadline))
+                        self._sent(tap, side.send(t))
                         internals = unit.internals() if mode == MODE_NORMAL else {}
-                        rec.internals(perf() - wall0, {"command": command.tolist(), "mode": int(mode),
-                                                       "t_sim": t, **internals})
+                        rec.internals(elapsed(t), {"command": side.command.tolist(), "mode": int(mode),
+                                                   "t_sim": t, **internals})
                     self.busy_s += perf() - tw
                     if self.cycles % FLUSH_EVERY == 0:
                         rec.flush()  # a crash loses at most the last second of recording
@@ -274,60 +247,17 @@ class Node:
             rec.close()
             bus.close()
             unit.terminate()
-        summary = self._summary(sup, error)
+        summary = self._summary(side.supervisor, error)
         (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
         print(f"[{o.role}] stopped after {self.steps} steps"
               + (f" by {self.stopped_by}" if self.stopped_by else "") + (f": {error}" if error else ""), flush=True)
         return summary
 
-    def _send(self, t: float, outputs: np.ndarray, mode: int, emit) -> None:
-        for adapter in self.link.tx:
-            values, clamped = adapter.signals(outputs)
-            if clamped:
-                emit(Event(t, "tx_clamped", self.o.role, adapter.spec.name, ", ".join(clamped)))
-            payload = adapter.encode(values, mode)
-            msg = self.link.node.send(adapter.spec.frame_id, payload, t)
-            self.sent += 1
-            decoded = adapter.spec.message.decode(bytes(payload), decode_choices=False, scaling=True)
-            self.recorder.frame(t, msg, adapter.spec, decoded, True)
-
-    def _collect(self, deadline: float) -> list:
-        """Every frame waiting, then more until one of each expected id came or the step's
-        receive deadline (period start + rx_wait_s) passed."""
-        bus = self.link.node.bus
-        out, ids = [], set()
-        msg = bus.recv(0.0)
-        while msg is not None:
-            out.append(msg)
-            ids.add(msg.arbitration_id)
-            msg = bus.recv(0.0)
-        expected = set(self.link.rx)
-        while not expected <= ids:
-            remaining = deadline - time.perf_counter()
-            if remaining <= 0:
-                break
-            msg = bus.recv(remaining)
-            if msg is not None:
-                out.append(msg)
-                ids.add(msg.arbitration_id)
-        return out
-
-    def _receive(self, t: float, wall0: float, inputs: np.ndarray) -> None:
-        link = self.link
-        deadline = wall0 + t + self.o.rx_wait_s
-        link.fresh.clear()
-        for msg in self._collect(deadline):
-            t_rx = time.perf_counter() - wall0
-            decoded = link.supervisor.receive(t_rx, msg.arbitration_id, msg.data)
-            spec = self.db.by_id.get(msg.arbitration_id)
-            ok = spec is not None and len(msg.data) == spec.length and e2e.crc_ok(msg.data, spec.data_id)
-            self.recorder.frame(t_rx, msg, spec, decoded, ok)
-            if decoded is not None:
-                adapter = link.rx.get(msg.arbitration_id)
-                if adapter is not None:
-                    adapter.write(decoded, inputs)
-                    link.fresh.add(msg.arbitration_id)
-        link.supervisor.check(time.perf_counter() - wall0)
+    def _sent(self, tap: BusTap, msgs: list) -> None:
+        """The frames this node just sent, into its recording (stamped with the node's clock)."""
+        for msg in msgs:
+            tap.frame(msg.timestamp, msg)
+        self.sent += len(msgs)
 
     def _summary(self, sup: Supervisor, error: str | None) -> dict[str, Any]:
         c = sup.counts

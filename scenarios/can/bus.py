@@ -1,9 +1,12 @@
-"""The CAN bus: python-can, `virtual` (in-process, simulated-time stamps) or `socketcan`.
+"""The CAN bus: a python-can ``Bus`` of any interface python-can knows (``can.VALID_INTERFACES``):
+`virtual` (in-process, simulated-time stamps, the default), `socketcan` (a kernel bus such as vcan0),
+or any other (pcan, kvaser, udp_multicast, ...) with its channel.
 
-Every node (plant adapter, controller adapter, recorder tap) opens its own python-can Bus on the
-same channel, as separate ECUs would. On the virtual bus the sender stamps each frame with the
-simulated time (`preserve_timestamps`); on socketcan the kernel stamps wall time, so the engine
-records the simulated time it sent the frame at, not the kernel's stamp.
+Each unit (plant, controller) opens its own python-can Bus on the same channel, as separate ECUs
+would; the recorder does not open one: it observes the frames the sides send (recording.BusTap).
+On the virtual bus the sender stamps each frame with the simulated time (`preserve_timestamps`); on
+a hardware or kernel bus the driver stamps wall time, so the engine records the simulated time it
+sent the frame at, not the driver's stamp.
 """
 from __future__ import annotations
 
@@ -14,15 +17,15 @@ from dataclasses import dataclass
 
 import can
 
-INTERFACES = ("virtual", "socketcan")
+INTERFACES = tuple(sorted(can.VALID_INTERFACES))  # python-can's, passed through to can.Bus
 _virtual_ids = itertools.count()
 
 
 @dataclass(frozen=True)
 class BusConfig:
     interface: str = "virtual"
-    channel: str | None = None  # virtual: private per run when None; socketcan: e.g. "vcan0"
-    rx_wait_s: float = 0.002  # socketcan only: how long a receiver waits for the frames of a step
+    channel: str | None = None  # virtual: private per run when None; others: e.g. "vcan0" (the default)
+    rx_wait_s: float = 0.002  # non-virtual only: how long a receiver waits for the frames of a step
 
 
 class CanBusError(RuntimeError):
@@ -40,15 +43,12 @@ class BusNode:
     def __init__(self, config: BusConfig, channel: str, name: str):
         self.name = name
         self.config = config
+        if config.interface not in INTERFACES:
+            raise CanBusError(f"unknown CAN interface {config.interface!r} (python-can knows {', '.join(INTERFACES)})")
+        extra = {"preserve_timestamps": True} if config.interface == "virtual" else {}
         try:
-            if config.interface == "virtual":
-                self.bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True,
-                                   receive_own_messages=False)
-            elif config.interface == "socketcan":
-                self.bus = can.Bus(interface="socketcan", channel=channel, receive_own_messages=False)
-            else:
-                raise CanBusError(f"unknown CAN interface {config.interface!r} (expected one of {', '.join(INTERFACES)})")
-        except (OSError, can.CanError, ImportError) as exc:
+            self.bus = can.Bus(interface=config.interface, channel=channel, receive_own_messages=False, **extra)
+        except (OSError, can.CanError, ImportError, ValueError, TypeError) as exc:
             raise CanBusError(f"cannot open CAN bus {config.interface}:{channel}: {exc}") from exc
         self._wall = config.interface != "virtual"
 
@@ -74,6 +74,26 @@ class BusNode:
                 msg = recv(remaining)
                 if msg is not None:
                     out.append(msg)
+        return out
+
+    def collect(self, expected: set[int], deadline: float) -> list[can.Message]:
+        """Every frame waiting, then more until one of each expected id came or ``deadline``
+        (``time.perf_counter()`` seconds) passed: a real-time node's receive for one step."""
+        out, ids = [], set()
+        recv = self.bus.recv
+        msg = recv(0.0)
+        while msg is not None:
+            out.append(msg)
+            ids.add(msg.arbitration_id)
+            msg = recv(0.0)
+        while not expected <= ids:
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0:
+                break
+            msg = recv(remaining)
+            if msg is not None:
+                out.append(msg)
+                ids.add(msg.arbitration_id)
         return out
 
     def close(self) -> None:

@@ -30,7 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                             ("controller", "the controller with its CAN adapter")):
         p = sub.add_parser(role, help=help_text)
         _common(p)
-        p.add_argument("--interface", default="socketcan", choices=("socketcan", "virtual"))
+        p.add_argument("--interface", default="socketcan",
+                       help="python-can interface (default %(default)s; virtual, or any other python-can knows: pcan, kvaser, ...)")
         p.add_argument("--channel", default="vcan0")
         p.add_argument("--out", type=Path, default=Path(f"runs/node_{role}"), help="output folder")
         p.add_argument("--duration", type=float, default=None,

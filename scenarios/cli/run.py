@@ -20,8 +20,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--out", type=Path, help="output folder (default runs/<scenario>)")
     p.add_argument("--duration", type=float, help="override the scenario's duration (s)")
-    p.add_argument("--interface", choices=("virtual", "socketcan"),
-                   help="override the scenario's CAN interface (socketcan: a kernel bus such as vcan0)")
+    p.add_argument("--interface",
+                   help="override the scenario's CAN interface: a python-can interface name (virtual, socketcan "
+                        "for a kernel bus such as vcan0, pcan, kvaser, ...)")
     p.add_argument("--channel", help="override the scenario's CAN channel (e.g. vcan0)")
     p.add_argument("--realtime", action="store_true",
                    help="pace the loop to wall-clock time (for kernel buses with nodes in other processes)")
