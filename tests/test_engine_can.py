@@ -7,12 +7,12 @@ import crccheck
 import numpy as np
 import pytest
 
-from scenarios import can_database, e2e
-from scenarios.can_adapter import RxAdapter, TxAdapter
-from scenarios.can_bus import BusConfig, open_nodes
+from scenarios.can import database as can_database, e2e
+from scenarios.can.adapter import RxAdapter, TxAdapter
+from scenarios.can.bus import BusConfig, open_nodes
 from scenarios.events import Event
-from scenarios.faults import FaultInjector, FaultSpec
-from scenarios.supervision import SupervisionConfig, Supervisor
+from scenarios.can.faults import FaultInjector, FaultSpec
+from scenarios.can.supervision import SupervisionConfig, Supervisor
 
 DB = can_database.load()
 

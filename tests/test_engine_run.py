@@ -14,9 +14,9 @@ from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.records import Chunk, Message
 
-from scenarios import mcap_tools
-from scenarios.can_checks import CanRecording, assert_cycle_times, assert_e2e_continuity, assert_no_timeouts
-from scenarios.can_database import DEFAULT_DBC
+from scenarios.recording import mcap_tools
+from scenarios.can.checks import CanRecording, assert_cycle_times, assert_e2e_continuity, assert_no_timeouts
+from scenarios.can.database import DEFAULT_DBC
 from scenarios.engine import EngineError
 
 PD = """

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import pytest
 
-from scenarios import mcap_tools
-from scenarios.can_checks import CanRecording, assert_cycle_times, assert_e2e_continuity, assert_no_timeouts
+from scenarios.recording import mcap_tools
+from scenarios.can.checks import CanRecording, assert_cycle_times, assert_e2e_continuity, assert_no_timeouts
 
 SCENARIO = "pendulum_swingup_random_wind"
 # No skip when a trained model is missing: they are committed (docs/contracts.md), so a missing one fails.

@@ -7,7 +7,7 @@ import textwrap
 
 import pytest
 
-from scenarios.can_checks import CanRecording, assert_e2e_continuity
+from scenarios.can.checks import CanRecording, assert_e2e_continuity
 
 pytestmark = pytest.mark.vcan
 

@@ -29,8 +29,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 import vcan_vm  # noqa: E402
 
-from scenarios import can_database, e2e  # noqa: E402
-from scenarios.can_database import MODE_SAFE  # noqa: E402
+from scenarios.can import database as can_database, e2e  # noqa: E402
+from scenarios.can.database import MODE_SAFE  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 PROBE = vcan_vm.probe()

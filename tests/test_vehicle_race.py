@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import torch
 
-from scenarios.mcap_tools import mpc_periods
+from scenarios.recording.mcap_tools import mpc_periods
 from toast_controller.linearisation_check import deviation_autocorrelation, validity_figures
 from toast_controller.model_file import load_model
 
@@ -136,7 +136,7 @@ def test_reset_rule_puts_the_car_back_on_the_start_line(tmp_path: Path) -> None:
     assert abs(result.states[k, 0] - result.states[0, 0]) < 1e-6
     assert math.hypot(result.states[k - 1, 3] - start_x, result.states[k - 1, 4] - start_y) > 5.0
     # the recording ends where the race ended (before the scenario's duration) and checks clean
-    from scenarios import mcap_tools
+    from scenarios.recording import mcap_tools
 
     report = mcap_tools.check(result.mcap)
     assert report.ok, report.problems
