@@ -194,3 +194,53 @@ def ensure_fmu(model: str, fmi_version: int = 3) -> Path:
     if is_stale(model, fmi_version):
         build_fmus([model])
     return path
+
+
+# -- FMUs from a folder outside fmu_src/ (a plugin plant's, the benchmarks' Null model) ------------
+def folder_identifier(folder: Path) -> str:
+    """The model identifier in ``folder/model.toml``."""
+    spec = Path(folder) / "model.toml"
+    if not spec.is_file():
+        raise FmuBuildError(f"{folder}: no model.toml (an FMU folder holds model.toml and the model's *.c)")
+    with spec.open("rb") as f:
+        ident = tomllib.load(f).get("model", {}).get("identifier")
+    if not isinstance(ident, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", ident):
+        raise FmuBuildError(f"{spec}: [model] identifier must be a C identifier, got {ident!r}")
+    return ident
+
+
+def folder_build_dir(folder: Path) -> Path:
+    """build/plugins/<identifier>/: a CMake tree of its own, so the main build stays as it is."""
+    return BUILD_DIR / "plugins" / folder_identifier(folder)
+
+
+def ensure_folder_fmu(folder: Path, fmi_version: int = 3, quiet: bool = True) -> Path:
+    """The FMU of the model in ``folder`` (model.toml + *.c over the shared FMI layer of fmu_src/),
+    built with fmu_src/CMakeLists.txt's ``TOAST_FMU_EXTRA_MODELS`` into ``folder_build_dir`` when
+    missing or older than the folder or the shared layer; also builds its harnesses."""
+    if fmi_version not in FMI_VERSIONS:
+        raise ValueError(f"fmi_version {fmi_version!r}: expected 3 or 2")
+    folder = Path(folder).resolve()
+    ident = folder_identifier(folder)
+    root = folder_build_dir(folder)
+    out = root / "fmus"
+    path = out / f"{ident}.fmu" if fmi_version == 3 else out / "fmi2" / f"{ident}.fmu"
+    sources = [folder] + [FMU_SRC / s for s in SHARED_SOURCES]
+    if path.exists() and path.stat().st_mtime >= _newest_mtime(sources):
+        return path
+    cmake = shutil.which("cmake")
+    if cmake is None:
+        raise FmuBuildError("cmake not found on PATH (tools/install.sh installs it)")
+    cmake_dir = root / "cmake"
+    with _build_lock():
+        if not (cmake_dir / "CMakeCache.txt").exists():
+            _run([cmake, "-S", str(FMU_SRC), "-B", str(cmake_dir), "-DCMAKE_BUILD_TYPE=Release",
+                  f"-DPython3_EXECUTABLE:FILEPATH={sys.executable}", f"-DTOAST_FMU_EXTRA_MODELS={folder}",
+                  f"-DFMU_OUTPUT_DIR={out}", "-DTOAST_FMU_HARNESS=ON"], quiet)
+        _run([cmake, "--build", str(cmake_dir), "--target", *model_targets(ident)], quiet)
+    for v in FMI_VERSIONS:
+        built = out / f"{ident}.fmu" if v == 3 else out / "fmi2" / f"{ident}.fmu"
+        if not built.exists():
+            raise FmuBuildError(f"{folder}: the build did not produce {built}")
+        built.touch()
+    return path

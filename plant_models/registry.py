@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Mapping
 
 import numpy as np
@@ -64,6 +65,16 @@ class PlantSpec:
     wind_input: str | None = "wind_speed"  # FMU input the wind profile drives (None: no wind)
     monitor_outputs: tuple[str, ...] = ()  # further FMU outputs the engine reads (not sent on CAN)
     scene: SceneSpec = field(default_factory=SceneSpec)
+    dbc: str | None = None  # the DBC with the plant's messages; None: the project's (scenarios/dbc/toast.dbc)
+    fmu_folder: str | None = None  # FMU sources outside fmu_src/ (model.toml + *.c); None: fmu_src/
+
+    def fmu(self, fmi_version: int = 3) -> Path:
+        """The plant's built FMU (built on demand: fmu_src/ models, or the plant's own folder)."""
+        from plant_models import fmu_build
+
+        if self.fmu_folder is not None:
+            return fmu_build.ensure_folder_fmu(Path(self.fmu_folder), fmi_version)
+        return fmu_build.ensure_fmu(self.fmu_model, fmi_version)
 
     def __post_init__(self) -> None:
         n, m = len(self.states), len(self.actions)

@@ -40,7 +40,8 @@ from scenarios.metrics import CycleStats, derivative_action_mean, evaluate_pass,
 from scenarios.race import Race
 from scenarios.recording.recorder import BusTap, Recorder
 from scenarios.recording.scene import make_scene
-from scenarios.scenario_file import SMPPI_CONTROLLERS, Scenario
+from scenarios.controller_section import SMPPI_CONTROLLERS, controller_config
+from scenarios.scenario_file import Scenario, with_controller
 from scenarios.sides import ControllerSide, Link, PlantSide, RunSeeds, Sides, controller_io, set_wind, wire
 from scenarios.units import ConstantController, ControllerAdapter, FmuUnit, PDController, UnitError, scenario_plant
 
@@ -102,67 +103,22 @@ def _versions() -> dict[str, str]:
 
 
 def build_controller(scenario: Scenario, kind: str, seed: int) -> Any:
-    """The controller object (reset/step/internals) for a kind: TOAST ControllerUnit or a Python unit."""
-    profile = scenario.plant_spec
+    """The controller object (reset/step/internals) for a kind: the TOAST ControllerUnit on the
+    plant's description, or a Python unit. The scenario is valid for ``kind`` (scenario_file checked it)."""
+    spec = scenario.plant_spec
     section = scenario.controller
-    low = np.array([b[0] for b in profile.action_bounds])
-    high = np.array([b[1] for b in profile.action_bounds])
     if kind == "constant":
-        return ConstantController(np.array(section.value) if section.value else np.zeros(len(profile.actions)))
+        return ConstantController(np.array(section.value) if section.value else np.zeros(spec.m))
     if kind == "pd":
-        if not section.kp:
-            raise UsageError(f"{scenario.path}: controller.kp: missing: controller 'pd' needs gains")
-        return PDController(np.array(section.kp), profile.target(scenario.task), profile.angle_states, low, high)
-    if kind not in SMPPI_CONTROLLERS:
-        raise UsageError(f"{scenario.path}: controller.kind: unknown controller {kind!r}")
-    if section.model is None:
-        raise UsageError(f"{scenario.path}: controller.model: missing: controller {kind!r} needs a trained model file")
-    from toast_controller.model_file import ModelFileError
+        low = np.array([b[0] for b in spec.action_bounds])
+        high = np.array([b[1] for b in spec.action_bounds])
+        return PDController(np.array(section.kp), spec.target(scenario.task), spec.angle_states, low, high)
     from toast_controller.unit import build_controller as build_toast
 
-    config = _controller_config(scenario, kind, seed)
     # the swing tasks pick their target posture; a race's cost asks for its v_ref
-    target = {"swing_up": "up", "swing_down": "down"}.get(scenario.task)
-    v_ref = scenario.race.v_ref if scenario.race is not None else None
-    try:
-        return build_toast(profile, section.model, config, target=target, v_ref=v_ref)
-    except (ModelFileError, OSError) as exc:
-        raise UsageError(f"{scenario.path}: controller.model: {exc}") from None
-    except (ValueError, TypeError) as exc:  # a parameter the controller rejects
-        raise UsageError(f"{scenario.path}: controller.parameters: {exc}") from None
-
-
-def _controller_config(scenario: Scenario, kind: str, seed: int) -> Any:
-    import dataclasses
-
-    from toast_controller.smppi import SMPPIConfig
-    from toast_controller.unit import ControllerConfig, plant_smppi
-
-    params = dict(scenario.controller.parameters)
-    where = f"{scenario.path}: controller.parameters"
-
-    def tuples(v: Any) -> Any:
-        return tuple(tuples(x) for x in v) if isinstance(v, list) else v
-
-    known = {f.name for f in dataclasses.fields(ControllerConfig)}
-    smppi_raw = params.pop("smppi", {})
-    if not isinstance(smppi_raw, dict):
-        raise UsageError(f"{where}.smppi: must be a table")
-    smppi_known = {f.name for f in dataclasses.fields(SMPPIConfig)}
-    for k in smppi_raw:
-        if k not in smppi_known:
-            raise UsageError(f"{where}.smppi.{k}: unknown key (known: {', '.join(sorted(smppi_known))})")
-    for k in params:
-        if k not in known or k in ("feedback", "seed", "smppi", "dt_feedback"):
-            raise UsageError(f"{where}.{k}: unknown or engine-owned key (known: "
-                             f"{', '.join(sorted(known - {'feedback', 'seed', 'smppi', 'dt_feedback'}))})")
-    try:
-        # The table overrides single fields of the plant's own SMPPI settings.
-        smppi = plant_smppi(scenario.plant_spec, **{k: tuples(v) for k, v in smppi_raw.items()})
-        return ControllerConfig(feedback=kind, seed=seed % (2**31), dt_feedback=scenario.step, smppi=smppi,
-                                **{k: tuples(v) for k, v in params.items()})
-    except (TypeError, ValueError) as exc:
-        raise UsageError(f"{where}: {exc}") from None
+    return build_toast(spec, section.model, controller_config(scenario, kind, seed),
+                       target={"swing_up": "up", "swing_down": "down"}.get(scenario.task),
+                       v_ref=scenario.race.v_ref if scenario.race is not None else None)
 
 
 @dataclass
@@ -192,14 +148,14 @@ class Engine:
                  out_dir: Path | str = "runs/latest", progress: bool = False, db: CanDatabase | None = None,
                  fmu_path: Path | None = None, overrides: dict | None = None,
                  controller_factory: Callable[[Scenario, str, int], Any] | None = None):
-        self.scenario = scenario
+        self.kind = controller or scenario.controller.kind
+        self.scenario = with_controller(scenario, self.kind)  # checked for that kind (scenario_file)
         self.controller_factory = controller_factory or build_controller  # e.g. scenarios.controller_fmu
         self.overrides = overrides or {}
-        self.kind = controller or scenario.controller.kind
         self.seed = scenario.seed if seed is None else seed
         self.out_dir = Path(out_dir)
         self.progress = progress
-        self.db = db or can_database.load()
+        self.db = db or scenario.db or can_database.load()
         self.fmu_path = fmu_path
         self.events: list[Event] = []
         self.race: Race | None = None  # a vehicle race's lap state (set by run)
@@ -282,9 +238,7 @@ class Engine:
     def _plant_fmu(self) -> Path:
         if self.fmu_path is not None:
             return Path(self.fmu_path)
-        import plant_models
-
-        return plant_models.ensure_fmu(self.scenario.plant_spec.fmu_model, self.scenario.plant.fmi_version)
+        return self.scenario.plant_spec.fmu(self.scenario.plant.fmi_version)
 
     def _emitter(self, recorder: Recorder) -> Callable[[Event], None]:
         """Events go to the run's list and to the recording."""
@@ -308,12 +262,7 @@ class Engine:
                     emit: Callable[[Event], None], seeds: RunSeeds) -> Sides:
         """Both bus nodes and the two sides on them; the fault injectors draw from the run's fault stream."""
         sc = self.scenario
-        try:
-            nodes = open_nodes(BusConfig(sc.can.interface, sc.can.channel), ["plant", "controller"])
-        except CanBusError as exc:
-            raise UsageError(f"{sc.path}: can.interface: {exc}" + (
-                " (this kernel has no SocketCAN: use interface = \"virtual\", or tools/vcan_vm.py)"
-                if "Address family" in str(exc) else "")) from None
+        nodes = open_nodes(BusConfig(sc.can.interface, sc.can.channel), ["plant", "controller"])  # CanBusError
         fault_rng = np.random.default_rng(seeds.faults)
 
         def faults(name: str) -> FaultInjector:
@@ -528,7 +477,9 @@ class Engine:
 def run_scenario(name_or_path: str | Path, *, controller: str | None = None, seed: int | None = None,
                  out_dir: Path | str = "runs/latest", progress: bool = False, overrides: dict | None = None,
                  controller_factory: Callable[[Scenario, str, int], Any] | None = None) -> RunResult:
-    """Load a scenario (library name or path), optionally override top-level keys, and run it."""
+    """Load a scenario (library name or path), optionally override keys, check it for the
+    controller kind, and run it. Every problem of the user's making is a UsageError naming the key
+    (a bus that cannot be opened included); a unit failing during the run is an EngineError."""
     from scenarios import scenario_file
 
     if overrides:
@@ -537,13 +488,19 @@ def run_scenario(name_or_path: str | Path, *, controller: str | None = None, see
         path = scenario_file.resolve(name_or_path)
         text = path.read_text()
         data = _merge(tomllib.loads(text), overrides)
-        scenario = scenario_file.parse(path, text, data, can_database.load())
+        scenario = scenario_file.parse(path, text, data)
     else:
-        scenario = scenario_file.load(name_or_path, can_database.load())
-    if controller is not None and controller not in scenario_file.CONTROLLERS:
-        raise UsageError(f"--controller: unknown controller {controller!r} (known: {', '.join(scenario_file.CONTROLLERS)})")
-    return Engine(scenario, controller=controller, seed=seed, out_dir=out_dir, progress=progress,
-                  overrides=overrides, controller_factory=controller_factory).run()
+        scenario = scenario_file.load(name_or_path)
+    if controller is not None:
+        scenario = scenario_file.with_controller(scenario, controller)
+    engine = Engine(scenario, controller=controller, seed=seed, out_dir=out_dir, progress=progress,
+                    overrides=overrides, controller_factory=controller_factory)
+    try:
+        return engine.run()
+    except CanBusError as exc:
+        raise UsageError(f"{scenario.path}: can.interface: {exc}" + (
+            " (this kernel has no SocketCAN: use interface = \"virtual\", or tools/vcan_vm.py)"
+            if "Address family" in str(exc) else "")) from None
 
 
 def _merge(base: dict, over: dict) -> dict:

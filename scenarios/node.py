@@ -53,7 +53,7 @@ class NodeOptions:
     controller: str | None = None  # controller kind (default: the scenario's)
     seed: int | None = None
     light: Path | None = None  # controller only: playback file (toast_controller.export.playback)
-    fmu: Path | None = None  # plant only: this FMU instead of plant_models.ensure_fmu's (no build)
+    fmu: Path | None = None  # plant only: this FMU instead of the plant description's (no build)
     rx_wait_s: float = 0.006  # a step waits for its input frames until period start + this
 
 
@@ -100,8 +100,8 @@ class Node:
         if options.light is not None and options.role != "controller":
             raise UsageError("--light: only the controller node has a light mode")
         self.o = options
-        self.db = db or can_database.load()
-        self.sc = scenario_file.load(options.scenario, self.db)
+        self.sc = scenario_file.load(options.scenario, db)
+        self.db = db or self.sc.db or can_database.load()
         self.h = self.sc.step
         self.events: list[Event] = []
         self.recorder: Recorder | None = None
@@ -122,11 +122,10 @@ class Node:
         return RunSeeds.of(self.sc.seed if self.o.seed is None else self.o.seed)
 
     def _plant(self) -> Any:
-        import plant_models
         from scenarios.units import scenario_plant
 
         profile = self.sc.plant_spec
-        path = self.o.fmu or plant_models.ensure_fmu(profile.fmu_model, self.sc.plant.fmi_version)
+        path = self.o.fmu or profile.fmu(self.sc.plant.fmi_version)
         if not Path(path).is_file():
             raise UsageError(f"--fmu: {path}: no such FMU file")
         return scenario_plant(self.sc, path)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import tomllib
 from importlib.resources import files
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -18,16 +18,16 @@ from plant_models.registry import PlantSpec
 from plant_models.wind import PROFILES as WIND_PROFILES
 from plant_models.wind import WindConfig
 from scenarios.can.bus import INTERFACES
-from scenarios.can.database import DEFAULT_DBC, CanDatabase
+from scenarios.can import database as can_database
+from scenarios.can.database import CanDatabase
+from scenarios import controller_section
+from scenarios.controller_section import CONTROLLERS, PYTHON_CONTROLLERS, SMPPI_CONTROLLERS  # noqa: F401
 from scenarios.errors import UsageError
 from scenarios.can.faults import KINDS as FAULT_KINDS
 from scenarios.can.faults import FaultSpec
 from scenarios.race import RaceConfig
 
 LIBRARY = Path(str(files("scenarios").joinpath("library")))  # package data: the shipped scenarios
-SMPPI_CONTROLLERS = ("none", "low_gain", "high_gain", "toast")
-PYTHON_CONTROLLERS = ("constant", "pd")
-CONTROLLERS = SMPPI_CONTROLLERS + PYTHON_CONTROLLERS
 COUPLINGS = ("can", "direct")
 _REQUIRED = object()
 
@@ -101,6 +101,7 @@ class Scenario:
     pass_criteria: PassSection
     recorder: RecorderSection
     race: RaceConfig | None = None  # vehicle scenarios: laps, friction preset, reset rule
+    db: CanDatabase | None = None  # the DBC the signals were checked against (the plant's)
 
     @property
     def steps(self) -> int:
@@ -203,10 +204,12 @@ def load(name_or_path: str | Path, db: CanDatabase | None = None) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(f"{path}: not valid TOML: {exc}") from None
-    return parse(path, text, data, db or CanDatabase(DEFAULT_DBC))
+    return parse(path, text, data, db)
 
 
-def parse(path: Path, text: str, data: dict, db: CanDatabase) -> Scenario:
+def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None) -> Scenario:
+    """A checked Scenario from a file's TOML data; ``db`` None: the DBC of the plant's description
+    (the project's scenarios/dbc/toast.dbc unless the plant brings its own)."""
     top = _Table(path, data)
     name = top.get("name", "str", path.stem)
     description = top.get("description", "str", "")
@@ -217,6 +220,8 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase) -> Scenario:
     if model not in registry.plant_names():
         raise pt.error("model", f"unknown plant {model!r} (known: {', '.join(registry.plant_names())})")
     profile = registry.plant(model)
+    if db is None:
+        db = can_database.load(profile.dbc)
     fmi_version = pt.get("fmi_version", "int", 3)
     if fmi_version not in (2, 3):
         raise pt.error("fmi_version", f"must be 2 or 3, got {fmi_version}")
@@ -257,17 +262,11 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase) -> Scenario:
         model_path = (path.parent / model_file).resolve()
         if not model_path.is_file():
             raise ct.error("model", f"model file {model_file!r} not found (looked for {model_path})")
-    elif kind in SMPPI_CONTROLLERS:
-        raise ct.error("model", f"missing: controller {kind!r} needs a trained model file")
     cparams = ct.table("parameters")
     controller_parameters = {k: cparams.get(k, "any") for k in list(cparams.data)}
     value = ct.get("value", "floats", ())
     kp = ct.get("kp", "floats", ())
     ct.finish()
-    if kind == "constant" and value and len(value) != len(profile.actions):
-        raise ct.error("value", f"needs {len(profile.actions)} number(s) ({', '.join(profile.actions)}), got {len(value)}")
-    if kind == "pd" and len(kp) != len(profile.states):
-        raise ct.error("kp", f"needs {len(profile.states)} gains ({', '.join(profile.states)}), got {len(kp)}")
     controller = ControllerSection(kind, model_path, controller_parameters, value, kp)
 
     # -- wind -------------------------------------------------------------------------------
@@ -370,9 +369,25 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase) -> Scenario:
     if race is not None and wind.profile != "none":
         raise wt.error("profile", f"the {model} has no wind input; use profile = \"none\"")
     top.finish()
-    return Scenario(path, text, name, description, plant, task, duration, step, seed, initial, controller, wind,
-                    can, supervision, faults, pass_criteria, RecorderSection(chunk_size, scene_period, flush_period),
-                    race)
+    scenario = Scenario(path, text, name, description, plant, task, duration, step, seed, initial, controller, wind,
+                        can, supervision, faults, pass_criteria, RecorderSection(chunk_size, scene_period, flush_period),
+                        race, db)
+    controller_section.check(scenario, kind)
+    return scenario
+
+
+def with_controller(sc: Scenario, kind: str) -> Scenario:
+    """The scenario run with another controller kind (``--controller``), checked as at load."""
+    if kind == sc.controller.kind:
+        return sc
+    if kind not in CONTROLLERS:
+        raise UsageError(f"--controller: unknown controller {kind!r} (known: {', '.join(CONTROLLERS)})")
+    out = replace(sc, controller=replace(sc.controller, kind=kind))
+    try:
+        controller_section.check(out, kind)
+    except UsageError as exc:
+        raise UsageError(f"--controller {kind}: {exc}") from None
+    return out
 
 
 def _race(top: _Table, task: str) -> RaceConfig | None:
@@ -400,6 +415,12 @@ def _race(top: _Table, task: str) -> RaceConfig | None:
 
 
 def _check_signals(t: _Table, signals: dict[str, str], profile: PlantSpec, db: CanDatabase) -> None:
+    """Every signal names a DBC signal and a variable of its unit on the right side: a message the
+    unit's DBC node sends carries one of the unit's outputs, any other one of its inputs; every
+    controller input and output and every plant actuator and state has a signal."""
+    from scenarios.sides import UNIT_NODES, controller_io, plant_io
+
+    io = {"plant": plant_io(profile), "controller": controller_io(profile)}
     for var, target in signals.items():
         unit, _, variable = var.partition(".")
         if unit not in ("plant", "controller") or not variable:
@@ -410,9 +431,25 @@ def _check_signals(t: _Table, signals: dict[str, str], profile: PlantSpec, db: C
         spec = db.by_name[msg_name]
         if sig_name not in spec.signals:
             raise t.error(var, f"message {msg_name} has no signal {sig_name!r} (signals: {', '.join(spec.signals)})")
-        if unit == "controller" and variable not in profile.states + profile.actions:
-            raise t.error(var, f"the controller has no variable {variable!r} "
-                               f"(inputs {', '.join(profile.states)}; outputs {', '.join(profile.actions)})")
+        inputs, outputs = io[unit]
+        if variable not in inputs + outputs:
+            raise t.error(var, f"the {unit} has no variable {variable!r} "
+                               f"(inputs {', '.join(inputs)}; outputs {', '.join(outputs)})")
+        if spec.sender == UNIT_NODES[unit] and variable not in outputs:
+            raise t.error(var, f"{msg_name} is sent by the {unit}, but {variable!r} is not one of its outputs "
+                               f"({', '.join(outputs)})")
+        if spec.sender != UNIT_NODES[unit] and variable not in inputs:
+            raise t.error(var, f"the {unit} receives {msg_name}, but {variable!r} is not one of its inputs "
+                               f"({', '.join(inputs)})")
+    sent: dict[str, set[str]] = {}
+    for var, target in signals.items():
+        unit, msg_name, sig_name = var.partition(".")[0], *target.split(".", 1)
+        if db.by_name[msg_name].sender == UNIT_NODES[unit]:
+            sent.setdefault(msg_name, set()).add(sig_name)
+    for msg_name, mapped in sorted(sent.items()):
+        missing = sorted(set(db.by_name[msg_name].signals) - mapped)
+        if missing:
+            raise t.error(msg_name, f"the message is sent, but its signals {missing} have no unit variable mapped")
     for v in profile.states:
         if f"controller.{v}" not in signals:
             raise t.error(f"controller.{v}", "missing: every controller input needs a signal")

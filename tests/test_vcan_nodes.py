@@ -26,8 +26,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-import vcan_vm  # noqa: E402
+from tools import vcan_vm
 
 from scenarios.can import database as can_database, e2e  # noqa: E402
 from scenarios.can.database import MODE_SAFE  # noqa: E402

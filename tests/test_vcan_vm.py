@@ -16,8 +16,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "tools"))
-import vcan_vm  # noqa: E402
+from tools import vcan_vm
 
 # Host-side drivers of their own VM session: not run again inside the VM.
 HOST_DRIVERS = {"test_vcan_vm.py", "test_vcan_nodes.py"}

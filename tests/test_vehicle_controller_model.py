@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 import torch
 
-from tool_modules import gen_vehicle_data
+import tools.gen_vehicle_data as gen_cli
+from plant_models import vehicle_data
 from toast_controller.model_file import ModelExpectation, load_model
 from toast_controller.training import Transitions, one_step_rmse
 
@@ -26,7 +27,7 @@ PAPER_TEST_RMSE = (0.0273, 0.0178, 0.0147)  # Table I, test: vx [m/s], vy [m/s],
 
 @pytest.fixture(scope="module")
 def heldout() -> Transitions:
-    g = gen_vehicle_data()
+    g = vehicle_data
     maneuvers = [g.Maneuver(1, 40 / 3.6, 0.8, 0.0, 30.0), g.Maneuver(-1, 22 / 3.6, 0.8, 1.5, 30.0),
                  g.Maneuver(1, 30 / 3.6, 0.6, 1.0, 30.0)]
     d = g.generate(seed=1, duration=30.0, history=4, steer_noise=0.004, speed_offset=2.0, maneuvers=maneuvers)

@@ -1,4 +1,4 @@
-"""The paper-protocol generator of the vehicle network's data (tools/gen_vehicle_data.py --protocol paper).
+"""The paper-protocol generator of the vehicle network's data (plant_models/vehicle_data.py, its command line tools/gen_vehicle_data.py --protocol paper).
 
 Protects: every maneuver kind (zig-zag, 40 km/h laps, sliding on the flat pad, the validation drives)
 runs and gives well-formed transitions that never cross a run; the sliding maneuver saturates the
@@ -17,12 +17,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tool_modules import gen_vehicle_data
+import tools.gen_vehicle_data as gen_cli
+from plant_models import vehicle_data
 
 ROOT = Path(__file__).resolve().parents[1]
 G = 9.81
 
-g = gen_vehicle_data()
+g = vehicle_data
 
 
 def _check_well_formed(d: dict, history: int = 4) -> None:
@@ -128,7 +129,7 @@ def test_sensor_noise_argument() -> None:
     assert g.parse_sensor_noise("ins") == g.SENSOR_NOISE_PRESETS["ins"]
     assert g.parse_sensor_noise("vx=0.02, r=0.001") == (0.02, 0.0, 0.001, 0.0, 0.0, 0.0)
     for bad in ("vx", "speed=0.1", "vx=abc", "vx=-1", "vx=nan", ""):
-        with pytest.raises(g.UsageError):
+        with pytest.raises(g.DataSpecError):
             g.parse_sensor_noise(bad)
 
 
@@ -148,25 +149,25 @@ def test_sensor_noise_argument() -> None:
 def test_bad_arguments_exit_2(argv: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     out = tmp_path / "d.npz"
     argv = [str(out) if a == "OUT" else str(tmp_path / a) if a.endswith((".csv",)) else a for a in argv]
-    assert g.main(["--protocol", "paper", "--out", str(out), *argv]) == 2
+    assert gen_cli.main(["--protocol", "paper", "--out", str(out), *argv]) == 2
     err = capsys.readouterr().err
     assert err.startswith("gen_vehicle_data: ") and message in err
     assert not out.exists()
 
 
 def test_bad_arguments_exit_2_legacy_and_parser(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    assert g.main(["--out", str(tmp_path / "d.txt")]) == 2
+    assert gen_cli.main(["--out", str(tmp_path / "d.txt")]) == 2
     assert "must end in .npz" in capsys.readouterr().err
-    assert g.main(["--out", str(tmp_path / "d.npz"), "--sensor-noise", "ins"]) == 2  # legacy protocol
+    assert gen_cli.main(["--out", str(tmp_path / "d.npz"), "--sensor-noise", "ins"]) == 2  # legacy protocol
     assert "belong to --protocol paper" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exc:
-        g.main(["--protocol", "sideways", "--out", str(tmp_path / "d.npz")])
+        gen_cli.main(["--protocol", "sideways", "--out", str(tmp_path / "d.npz")])
     assert exc.value.code == 2
 
 
 def test_command_line_writes_training_and_validation_files(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     out, val = tmp_path / "p.npz", tmp_path / "p_val.npz"
-    assert g.main(["--protocol", "paper", "--seed", "2", "--duration", "1.0", "--out", str(out),
+    assert gen_cli.main(["--protocol", "paper", "--seed", "2", "--duration", "1.0", "--out", str(out),
                    "--validation-out", str(val), "--sensor-noise", "ins", "--quiet"]) == 0
     assert "wrote" in capsys.readouterr().out
     with np.load(out) as d, np.load(val) as v:

@@ -1,6 +1,6 @@
 """Run one benchmark from tools/bench/ and print its table.
 
-Benchmarks live in tools/bench/<name>.py, each with
+Benchmarks are the modules of the ``tools.bench`` package (tools/bench/<name>.py), each with
 ``run(quick: bool) -> dict`` returning {"title": str, "columns": [...], "rows": [[...]], ...figures}.
 Figures are measured in this process, so ratios between rows are meaningful; absolute numbers
 depend on the machine, which the table header names.
@@ -8,20 +8,20 @@ depend on the machine, which the table header names.
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import importlib
 import json
+import pkgutil
 import platform
 from pathlib import Path
 
 from scenarios.errors import UsageError
 
-BENCH_DIR = Path(__file__).resolve().parents[2] / "tools" / "bench"
-
-
 def available() -> list[str]:
-    if not BENCH_DIR.is_dir():
+    try:
+        import tools.bench
+    except ImportError:  # an installation without the source checkout's tools/
         return []
-    return sorted(p.stem for p in BENCH_DIR.glob("*.py") if not p.stem.startswith("_"))
+    return sorted(m.name for m in pkgutil.iter_modules(tools.bench.__path__) if not m.name.startswith("_"))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -48,16 +48,10 @@ def format_table(columns: list[str], rows: list[list[object]]) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    path = BENCH_DIR / f"{args.name}.py"
-    if not path.is_file():
-        raise UsageError(
-            f"unknown benchmark {args.name!r}; available: {', '.join(available()) or 'none'} "
-            f"(benchmarks need a source checkout: {BENCH_DIR})"
-        )
-    spec = importlib.util.spec_from_file_location(f"toast_bench_{args.name}", path)
-    assert spec and spec.loader
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    if args.name not in available():
+        raise UsageError(f"unknown benchmark {args.name!r}; available: {', '.join(available()) or 'none'} "
+                         "(benchmarks are the tools.bench package of the source checkout)")
+    module = importlib.import_module(f"tools.bench.{args.name}")
     result = module.run(quick=args.quick)
     result.setdefault("machine", machine_description())
     print(f"{result.get('title', args.name)}  [{result['machine']}]")

@@ -22,17 +22,13 @@ import time
 from ctypes import byref, c_bool, c_double, c_int
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[2]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
 
-from plant_models import fmu_build  # noqa: E402
-from plant_models import registry  # noqa: E402
-from plant_models.fmu_sim import FmuRunner  # noqa: E402
+from plant_models import fmu_build
+from plant_models import registry
+from plant_models.fmu_sim import FmuRunner
 
 H = 0.01
 NULL_DIR = Path(__file__).resolve().parent / "null_fmu"
-BENCH_BUILD = fmu_build.BUILD_DIR / "bench"
 # model -> (bench input name -> FMU input, outputs read each step, start values); the plants' from
 # their descriptions (plant_models.registry), the Null FMU's own
 PLANTS = {
@@ -43,24 +39,14 @@ PLANTS["Null"] = ({"u": "u"}, ["y"], {})
 
 
 def null_fmu(fmi_version: int) -> Path:
-    """Build the Null FMU in build/bench/ (a separate CMake tree: the main build stays as is)."""
-    out = BENCH_BUILD / "fmus"
-    path = out / "Null.fmu" if fmi_version == 3 else out / "fmi2" / "Null.fmu"
-    cmake_dir = BENCH_BUILD / "cmake"
-    if not (cmake_dir / "CMakeCache.txt").exists():
-        subprocess.run(["cmake", "-S", str(fmu_build.FMU_SRC), "-B", str(cmake_dir), "-DCMAKE_BUILD_TYPE=Release",
-                        f"-DPython3_EXECUTABLE={sys.executable}", f"-DTOAST_FMU_EXTRA_MODELS={NULL_DIR}",
-                        f"-DFMU_OUTPUT_DIR={out}", "-DTOAST_FMU_HARNESS=ON"],
-                       check=True, capture_output=True)
-    subprocess.run(["cmake", "--build", str(cmake_dir), "--target", "Null_fmi3_fmu", "Null_fmi2_fmu",
-                    "fmu_harness_Null_fmi3", "fmu_harness_Null_fmi2"], check=True, capture_output=True)
-    return path
+    """The Null FMU, built from its folder like any plugin plant's (plant_models.fmu_build)."""
+    return fmu_build.ensure_folder_fmu(NULL_DIR, fmi_version)
 
 
 def c_dostep_us(model: str, fmi_version: int, n: int) -> float:
     """The harness's own timing loop (best of 7 runs of n steps), in microseconds."""
     if model == "Null":
-        cmake_dir = BENCH_BUILD / "cmake"
+        cmake_dir = fmu_build.folder_build_dir(NULL_DIR) / "cmake"
         harness = cmake_dir / "harness" / f"fmu_harness_Null_fmi{fmi_version}"
         binary = (cmake_dir / "stage" / f"fmi{fmi_version}" / "Null" / "binaries"
                   / fmu_build.PLATFORM_DIRS[fmi_version] / "Null.so")

@@ -24,13 +24,10 @@ import time
 from ctypes import byref, c_bool, c_double, c_int
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[2]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
 
-from plant_models import fmu_build  # noqa: E402
-from plant_models import track as T  # noqa: E402
-from plant_models.vehicle import VehicleSimulation  # noqa: E402
+from plant_models import fmu_build
+from plant_models import track as T
+from plant_models.vehicle import VehicleSimulation
 
 H = 0.01
 V0 = 40 / 3.6

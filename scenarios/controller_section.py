@@ -1,0 +1,121 @@
+"""The scenario's ``[controller]`` table checked whole at load time, and turned into the
+controller's configuration.
+
+Why at load: a run must never start and then stop at its first step (or, worse, at its first MPC
+update) because of a typo or a weight the Riccati solver cannot use. ``check`` runs when a
+scenario is parsed and again when ``--controller`` picks another kind; it builds the very
+ControllerConfig the engine will build, loads the model file against the plant's expectation
+(state and action names, dt, history), and checks the fixed gains and the TOAST weights.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from scenarios.errors import UsageError
+
+if TYPE_CHECKING:
+    from scenarios.scenario_file import Scenario
+
+SMPPI_CONTROLLERS = ("none", "low_gain", "high_gain", "toast")
+PYTHON_CONTROLLERS = ("constant", "pd")
+CONTROLLERS = SMPPI_CONTROLLERS + PYTHON_CONTROLLERS
+ENGINE_OWNED = ("feedback", "seed", "smppi", "dt_feedback")  # set by the engine, not the table
+
+
+def _tuples(v: Any) -> Any:
+    return tuple(_tuples(x) for x in v) if isinstance(v, list) else v
+
+
+def controller_config(sc: "Scenario", kind: str, seed: int) -> Any:
+    """The ControllerConfig of an SMPPI-family ``kind``: the table's fields over the plant's
+    SMPPI settings (single fields override, so a partial table never inherits another plant's
+    bounds); the feedback period is the scenario's step. UsageError naming the key otherwise."""
+    from toast_controller.smppi import SMPPIConfig
+    from toast_controller.unit import ControllerConfig, plant_smppi
+
+    params = dict(sc.controller.parameters)
+    where = f"{sc.path}: controller.parameters"
+    known = {f.name for f in dataclasses.fields(ControllerConfig)}
+    smppi_raw = params.pop("smppi", {})
+    if not isinstance(smppi_raw, dict):
+        raise UsageError(f"{where}.smppi: must be a table")
+    smppi_known = {f.name for f in dataclasses.fields(SMPPIConfig)}
+    for k in smppi_raw:
+        if k not in smppi_known:
+            raise UsageError(f"{where}.smppi.{k}: unknown key (known: {', '.join(sorted(smppi_known))})")
+    for k in params:
+        if k not in known or k in ENGINE_OWNED:
+            raise UsageError(f"{where}.{k}: unknown or engine-owned key (known: "
+                             f"{', '.join(sorted(known - set(ENGINE_OWNED)))})")
+    try:
+        smppi = plant_smppi(sc.plant_spec, **{k: _tuples(v) for k, v in smppi_raw.items()})
+        return ControllerConfig(feedback=kind, seed=seed % (2**31), dt_feedback=sc.step, smppi=smppi,
+                                **{k: _tuples(v) for k, v in params.items()})
+    except (TypeError, ValueError) as exc:
+        raise UsageError(f"{where}: {exc}") from None
+
+
+def check(sc: "Scenario", kind: str) -> None:
+    """Everything about running ``sc`` with controller ``kind`` that can be known before the run."""
+    spec, ct = sc.plant_spec, sc.controller
+    where = f"{sc.path}: controller"
+    if kind not in CONTROLLERS:
+        raise UsageError(f"{where}.kind: unknown controller {kind!r} (known: {', '.join(CONTROLLERS)})")
+    if kind == "constant":
+        if ct.value and len(ct.value) != spec.m:
+            raise UsageError(f"{where}.value: needs {spec.m} number(s) ({', '.join(spec.actions)}), got {len(ct.value)}")
+        return
+    if kind == "pd":
+        if len(ct.kp) != spec.n:
+            raise UsageError(f"{where}.kp: needs {spec.n} gains ({', '.join(spec.states)}), got {len(ct.kp)}"
+                             + ("" if ct.kp else ": controller 'pd' needs gains"))
+        return
+    if ct.model is None:
+        raise UsageError(f"{where}.model: missing: controller {kind!r} needs a trained model file")
+    from toast_controller.unit import with_plant_defaults
+
+    config = with_plant_defaults(controller_config(sc, kind, 0), spec)
+    for name in ("low_gain", "high_gain"):
+        gain = getattr(config, name)
+        if gain is None:
+            continue
+        K = np.asarray(gain, dtype=float)
+        if K.shape != (spec.m, spec.n) or not np.all(np.isfinite(K)):
+            raise UsageError(f"{where}.parameters.{name}: must be {spec.m} x {spec.n} finite numbers (actions "
+                             f"{', '.join(spec.actions)} x states {', '.join(spec.states)}), got {np.asarray(gain).tolist()}")
+    if kind == "toast":
+        _check_weights(where, config.Q, config.R, spec.n, spec.m)
+    _check_model(sc, config)
+
+
+def _check_weights(where: str, Q: Any, R: Any, n: int, m: int) -> None:
+    """TOAST's Riccati equation needs Q symmetric positive semi-definite and R positive definite."""
+    for name, value, size, strict in (("Q", Q, n, False), ("R", R, m, True)):
+        arr = np.asarray(value, dtype=float)
+        if arr.ndim == 1 and arr.size == size:
+            arr = np.diag(arr)
+        if arr.shape != (size, size) or not np.all(np.isfinite(arr)):
+            raise UsageError(f"{where}.parameters.{name}: must be {size} diagonal entries or a {size}x{size} "
+                             f"matrix of finite numbers, got {np.asarray(value).tolist()}")
+        if not np.allclose(arr, arr.T, rtol=0, atol=1e-12 * max(1.0, float(np.abs(arr).max()))):
+            raise UsageError(f"{where}.parameters.{name}: must be symmetric, got {arr.tolist()}")
+        low = float(np.linalg.eigvalsh(arr).min())
+        if (strict and low <= 0) or (not strict and low < -1e-12 * max(1.0, float(np.abs(arr).max()))):
+            what = "positive definite" if strict else "positive semi-definite"
+            raise UsageError(f"{where}.parameters.{name}: must be {what} (smallest eigenvalue {low:g})")
+
+
+def _check_model(sc: "Scenario", config: Any) -> None:
+    """The model file loads and fits the plant (names, dt = the MPC period, history)."""
+    from toast_controller.model_file import ModelExpectation, ModelFileError, load_model
+
+    spec = sc.plant_spec
+    try:
+        load_model(sc.controller.model, ModelExpectation(state_names=spec.model_states, action_names=spec.model_actions,
+                                                         dt=config.dt_mpc, history=spec.model_history),
+                   dtype=config.torch_dtype)
+    except (ModelFileError, OSError) as exc:
+        raise UsageError(f"{sc.path}: controller.model: {exc}") from None
