@@ -26,7 +26,7 @@ from plant_models.vehicle import VehicleSimulation
 from scenarios import cli
 from tests.test_controller_fmu_export import Slave
 from toast_controller.smppi import SMPPIConfig
-from plant_models.registry import plant
+from plant_models import registry
 from toast_controller.unit import build_controller, ControllerConfig
 
 MODEL = Path(__file__).resolve().parents[1] / "scenarios/library/models/vehicle_mlp.pt"
@@ -65,7 +65,7 @@ def test_vehicle_fmu_actions_equal_in_process_unit(vehicle_fmu) -> None:
     slave.fmu.enterInitializationMode(startTime=0.0)
     slave.fmu.exitInitializationMode()
     unit = build_controller("vehicle", MODEL, ControllerConfig(
-        seed=7, smppi=SMPPIConfig(**{**plant("vehicle").smppi, "num_samples": K_TEST})))
+        seed=7, smppi=SMPPIConfig(**{**registry.plant("vehicle").smppi, "num_samples": K_TEST})))
     track = build_race_track()
     plant = VehicleSimulation(ensure_fmu("Vehicle", 3), instance_name="plant")
     plant.start(start_parameters(track, ZoneTable(1.0), 1, 10.0))

@@ -93,8 +93,8 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--max-steps must be >= 1, got {args.max_steps}")
     described = plant(args.system)
     if args.history is not None and (described.model_history is not None or args.history < 1):
-        raise UsageError(f"--history: the {args.system} model has a fixed history (only a plant whose model takes "
-                         "one, the vehicle, does), and H must be >= 1")
+        raise UsageError(f"--history: only the vehicle (a plant whose model takes a history) has H, and H >= 1; "
+                         f"the {args.system} model's history is fixed")
     if args.out.suffix != ".pt":
         raise UsageError(f"--out: model files end in .pt, got {args.out}")
     validation_path = getattr(args, "validation", None)
