@@ -51,10 +51,12 @@ from pathlib import Path
 
 import numpy as np
 
+from plant_models.vehicle import PLANT as VEHICLE
+
 DT1 = 0.1  # MPC period = sampling period [s]
 H_FMU = 0.01  # FMU communication step [s]
-STATE_OUTPUTS = ("vx", "vy", "yaw_rate", "x", "y", "yaw")  # -> controller state (vx, vy, r, px, py, yaw)
-STATE_NAMES = ("vx", "vy", "r", "px", "py", "yaw")
+STATE_OUTPUTS = VEHICLE.states  # the FMU outputs of the controller state, in its order
+STATE_NAMES = VEHICLE.model_states  # the model's names for them: (vx, vy, r, px, py, yaw)
 AUX_OUTPUTS = ("ax", "ay", "roll", "slip_angle_lf", "slip_angle_lr")  # diagnostics (never noisy)
 GRAVITY = 9.81
 PAPER_FRICTIONS = (0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)

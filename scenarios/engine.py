@@ -438,7 +438,7 @@ class Engine:
         race_summary = None
         if race is not None:
             race_summary = race.summary(result.times, result.states, result.actions, monitors[:, 0],
-                                        ("steer", "v_des"))
+                                        profile.model_actions)
             passed.checks["laps"] = {"ok": race_summary["laps_completed"] == race.config.laps,
                                      "completed": race_summary["laps_completed"], "planned": race.config.laps}
             passed.success = all(c["ok"] for c in passed.checks.values())

@@ -22,6 +22,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+from plant_models import registry
 from scenarios.errors import UsageError
 
 CONTROLLER_ORDER = ("none", "low_gain", "high_gain", "toast")  # the paper's row order
@@ -30,8 +31,8 @@ DEFAULT_CORNERS = (2, 3)  # the paper's trajectory figure; also the gain figure'
 SECTION_MARGIN_M = 40.0   # the gain figure's section runs this far beyond its corners
 CORNER_ZOOM_M = 25.0      # the trajectory panels show this much track before and after the corner
 RESET_JUMP_M = 10.0       # a step longer than this is a reset to the start line: the line breaks there
-ACTIONS = ("steer", "v_des")
-STATE_COLUMNS = ("vx", "vy", "r", "px", "py", "yaw")  # K's columns (rows: ACTIONS)
+ACTIONS = registry.plant("vehicle").model_actions  # (steer, v_des)
+STATE_COLUMNS = registry.plant("vehicle").model_states  # K's columns (rows: ACTIONS): vx, vy, r, px, py, yaw
 DPI = 110
 
 
