@@ -377,3 +377,75 @@ def cartpole_task(dt: float = 0.1, smppi_config: object | None = None, hidden: S
         smppi_config=smppi_config if smppi_config is not None else SMPPIConfig(**CARTPOLE_TRAINING_SMPPI),
         balance_angle=2, balance_rate=3)
 
+
+# -- offline training (the train command's --data path) ---------------------------------------------
+class DatasetError(ValueError):
+    """A dataset file that cannot train the model (missing, unreadable, wrong shapes or period)."""
+
+
+def load_transitions(path: "Path", spec: NeuralModelSpec) -> Transitions:
+    """Transitions from an .npz with arrays x [N, n], u [N, m], x_next [N, n], optional past
+    [N, H-1, n+m] (required for H > 1) and optional scalar dt, which must equal ``spec.dt``."""
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: file not found")
+    try:
+        npz = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"{path}: not a readable .npz file ({exc})") from None
+    for key in ("x", "u", "x_next"):
+        if key not in npz:
+            raise DatasetError(f"{path}: missing array {key!r} (need x, u, x_next[, past])")
+    if "dt" in npz:  # a dataset that records its sampling period (the vehicle data generator does) must match
+        data_dt = float(npz["dt"])
+        if not math.isclose(data_dt, spec.dt, rel_tol=1e-9):
+            raise DatasetError(f"{path}: sampled every dt = {data_dt} s, but the model step is "
+                               f"--dt {spec.dt} s (the model must predict one sampling period)")
+    n, m = spec.state_dim, spec.action_dim
+    x, u, xn = (torch.as_tensor(npz[k], dtype=torch.float64) for k in ("x", "u", "x_next"))
+    if x.ndim != 2 or x.shape[1] != n:
+        raise DatasetError(f"{path}: x: expected shape [N, {n}] ({', '.join(spec.state_names)}), got {tuple(x.shape)}")
+    if u.ndim != 2 or u.shape[1] != m:
+        raise DatasetError(f"{path}: u: expected shape [N, {m}] ({', '.join(spec.action_names)}), got {tuple(u.shape)}")
+    past = None
+    if spec.history > 1:
+        if "past" not in npz:
+            raise DatasetError(f"{path}: the model has a history of H={spec.history}: array 'past' "
+                               f"[N, {spec.history - 1}, {n + m}] is missing")
+        past = torch.as_tensor(npz["past"], dtype=torch.float64)
+        if past.shape[1:] != (spec.history - 1, n + m):
+            raise DatasetError(f"{path}: past: expected shape [N, {spec.history - 1}, {n + m}], got {tuple(past.shape)}")
+    try:
+        return Transitions(x, u, xn, past)
+    except ValueError as exc:
+        raise DatasetError(f"{path}: {exc}") from None
+
+
+def dataset_generator(path: "Path") -> str | None:
+    """The command that wrote a dataset, when it recorded one (tools/gen_vehicle_data.py does)."""
+    with np.load(path, allow_pickle=False) as npz:
+        return str(npz["generator_command"]) if "generator_command" in npz else None
+
+
+def train_offline(spec: NeuralModelSpec, data: Transitions, config: FitConfig, seed: int, *, progress: bool = False,
+                  desc: str = "offline fit") -> tuple[NeuralDynamics, FitResult]:
+    """A new network of ``spec`` fitted to ``data``: weights from ``seed``, the split and batches
+    from ``seed + 1`` (so the same seed and data give the same model)."""
+    torch.manual_seed(seed)
+    model = NeuralDynamics(spec)
+    result = fit(model, data, config, torch.Generator().manual_seed(seed + 1), progress=progress, desc=desc)
+    return model, result
+
+
+def one_step_error_table(spec: NeuralModelSpec, rows: list[tuple[str, list[float], list[float]]]) -> str:
+    """The one-step errors of the predicted states (paper Table I layout): RMSE / max per state."""
+    idx = [spec.state_names.index(s) for s in spec.predicted]
+    width = max(len(r[0]) for r in rows)
+    head = "one-step error over dt, E_RMS / E_max: " + ", ".join(spec.predicted)
+    lines = [head]
+    for label, rmse, mx in rows:
+        cells = "  ".join(f"{rmse[i]:.4f} / {mx[i]:.4f}" for i in idx)
+        lines.append(f"  {label:<{width}}  {cells}")
+    return "\n".join(lines)

@@ -78,7 +78,6 @@ def main(args: argparse.Namespace) -> int:
 
     from toast_controller import training
     from toast_controller.factories import resolve
-    from toast_controller.dynamics import neural
     from toast_controller.model_file import dataset_sha256, save_model
 
     if args.seed < 0:
@@ -137,17 +136,15 @@ def main(args: argparse.Namespace) -> int:
         if args.history is not None:
             kwargs["history"] = args.history
         spec = spec_factory(**kwargs)
-        data = _load_dataset(args.data, spec)
-        validation = _load_dataset(validation_path, spec, "--validation") if validation_path is not None else None
-        torch.manual_seed(args.seed)
-        model = neural.NeuralDynamics(spec)
+        data = _dataset(args.data, spec, "--data")
+        validation = _dataset(validation_path, spec, "--validation") if validation_path is not None else None
         fit_cfg = training.FitConfig(epochs=args.epochs or 300)
-        r = training.fit(model, data, fit_cfg, torch.Generator().manual_seed(args.seed + 1), progress=progress,
-                         desc=f"{args.system} offline")
+        model, r = training.train_offline(spec, data, fit_cfg, args.seed, progress=progress,
+                                          desc=f"{args.system} offline")
         print(f"offline fit: {len(data)} samples, {r.epochs_run} epochs (best {r.best_epoch}), test rmse {r.test_rmse}")
         metadata.update(data_source=f"offline dataset {args.data.name}", samples=len(data), test_rmse=r.test_rmse,
                         test_max_error=r.test_max_error)
-        generator = _dataset_generator(args.data)
+        generator = training.dataset_generator(args.data)
         if generator is not None:
             metadata["data_command"] = generator
         rows = [(f"test split ({max(1, int(round(fit_cfg.test_fraction * len(data))))} of {len(data)})",
@@ -158,10 +155,10 @@ def main(args: argparse.Namespace) -> int:
             metadata.update(validation_source=f"offline dataset {validation_path.name}", validation_samples=len(validation),
                             validation_rmse=v_rmse, validation_max_error=v_max,
                             validation_data_sha256=dataset_sha256(*validation.arrays()))
-            v_generator = _dataset_generator(validation_path)
+            v_generator = training.dataset_generator(validation_path)
             if v_generator is not None:
                 metadata["validation_data_command"] = v_generator
-        print(_error_table(model.spec, rows))
+        print(training.one_step_error_table(model.spec, rows))
     metadata["training_data_sha256"] = dataset_sha256(*data.arrays())
     metadata["state_names"] = list(model.spec.state_names)
     save_model(args.out, model, metadata)
@@ -169,61 +166,10 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def _error_table(spec, rows: list[tuple[str, list[float], list[float]]]) -> str:
-    """The one-step errors of the predicted states (paper Table I layout): RMSE / max per state."""
-    idx = [spec.state_names.index(s) for s in spec.predicted]
-    width = max(len(r[0]) for r in rows)
-    head = "one-step error over dt, E_RMS / E_max: " + ", ".join(spec.predicted)
-    lines = [head]
-    for label, rmse, mx in rows:
-        cells = "  ".join(f"{rmse[i]:.4f} / {mx[i]:.4f}" for i in idx)
-        lines.append(f"  {label:<{width}}  {cells}")
-    return "\n".join(lines)
+def _dataset(path: Path, spec, option: str):
+    from toast_controller.training import DatasetError, load_transitions
 
-
-def _load_dataset(path: Path, spec, option: str = "--data") -> "object":
-    import numpy as np
-    import torch
-
-    from toast_controller.training import Transitions
-
-    if not path.is_file():
-        raise UsageError(f"{option}: {path}: file not found")
     try:
-        npz = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise UsageError(f"{option}: {path}: not a readable .npz file ({exc})") from None
-    for key in ("x", "u", "x_next"):
-        if key not in npz:
-            raise UsageError(f"{option}: {path}: missing array {key!r} (need x, u, x_next[, past])")
-    if "dt" in npz:  # a dataset that records its sampling period (gen_vehicle_data does) must match --dt
-        data_dt = float(npz["dt"])
-        if not math.isclose(data_dt, spec.dt, rel_tol=1e-9):
-            raise UsageError(f"{option}: {path}: sampled every dt = {data_dt} s, but the model step is "
-                             f"--dt {spec.dt} s (the model must predict one sampling period)")
-    n, m = spec.state_dim, spec.action_dim
-    x, u, xn = (torch.as_tensor(npz[k], dtype=torch.float64) for k in ("x", "u", "x_next"))
-    if x.ndim != 2 or x.shape[1] != n:
-        raise UsageError(f"{option}: {path}: x: expected shape [N, {n}] ({', '.join(spec.state_names)}), got {tuple(x.shape)}")
-    if u.ndim != 2 or u.shape[1] != m:
-        raise UsageError(f"{option}: {path}: u: expected shape [N, {m}] ({', '.join(spec.action_names)}), got {tuple(u.shape)}")
-    past = None
-    if spec.history > 1:
-        if "past" not in npz:
-            raise UsageError(f"{option}: {path}: the model has a history of H={spec.history}: array 'past' "
-                             f"[N, {spec.history - 1}, {n + m}] is missing")
-        past = torch.as_tensor(npz["past"], dtype=torch.float64)
-        if past.shape[1:] != (spec.history - 1, n + m):
-            raise UsageError(f"{option}: {path}: past: expected shape [N, {spec.history - 1}, {n + m}], got {tuple(past.shape)}")
-    try:
-        return Transitions(x, u, xn, past)
-    except ValueError as exc:
-        raise UsageError(f"{option}: {path}: {exc}") from None
-
-
-def _dataset_generator(path: Path) -> str | None:
-    """The command that wrote the dataset, when it recorded one (tools/gen_vehicle_data.py does)."""
-    import numpy as np
-
-    with np.load(path, allow_pickle=False) as npz:
-        return str(npz["generator_command"]) if "generator_command" in npz else None
+        return load_transitions(path, spec)
+    except DatasetError as exc:
+        raise UsageError(f"{option}: {exc}") from None
