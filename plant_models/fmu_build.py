@@ -56,7 +56,12 @@ def spec_variables(model: str) -> list[dict]:
     """The [[variable]] tables of a model's spec, as written (name, causality, start, unit, ...),
     plus the shared layer's `internal_step` parameter."""
     _check(model, 3)
-    with model_specs()[model].open("rb") as f:
+    return variables_of(model_specs()[model])
+
+
+def variables_of(spec_path: Path) -> list[dict]:
+    """The [[variable]] tables of one model.toml (any folder, a plugin's too), plus ``internal_step``."""
+    with Path(spec_path).open("rb") as f:
         spec = tomllib.load(f)
     variables = [dict(v) for v in spec.get("variable", [])]
     variables.append({"name": "internal_step", "causality": "parameter", "unit": "s",

@@ -68,6 +68,14 @@ class PlantSpec:
     dbc: str | None = None  # the DBC with the plant's messages; None: the project's (scenarios/dbc/toast.dbc)
     fmu_folder: str | None = None  # FMU sources outside fmu_src/ (model.toml + *.c); None: fmu_src/
 
+    def fmu_variables(self) -> list[dict]:
+        """The FMU's variables as its model.toml declares them (name, causality, start, min, ...)."""
+        from plant_models import fmu_build
+
+        if self.fmu_folder is not None:
+            return fmu_build.variables_of(Path(self.fmu_folder) / "model.toml")
+        return fmu_build.spec_variables(self.fmu_model)
+
     def fmu(self, fmi_version: int = 3) -> Path:
         """The plant's built FMU (built on demand: fmu_src/ models, or the plant's own folder)."""
         from plant_models import fmu_build

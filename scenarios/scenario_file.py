@@ -26,6 +26,7 @@ from scenarios.errors import UsageError
 from scenarios.can.faults import KINDS as FAULT_KINDS
 from scenarios.can.faults import FaultSpec
 from scenarios.race import RaceConfig
+from scenarios.sides import UNIT_NODES, controller_io, plant_io
 
 LIBRARY = Path(str(files("scenarios").joinpath("library")))  # package data: the shipped scenarios
 COUPLINGS = ("can", "direct")
@@ -227,6 +228,9 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None) -> S
         raise pt.error("fmi_version", f"must be 2 or 3, got {fmi_version}")
     params_t = pt.table("parameters")
     parameters = {k: params_t.get(k, "float") for k in list(params_t.data)}
+    fmu_vars = {v["name"]: v for v in profile.fmu_variables() if v.get("causality") == "parameter"}
+    for k, v in parameters.items():
+        _check_fmu_parameter(params_t, k, k, v, fmu_vars, model)
     pt.finish()
     plant = PlantSection(model, profile, fmi_version, parameters)
 
@@ -249,6 +253,7 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None) -> S
         if k not in profile.states:
             raise it.error(k, f"not a state of the {model} (states: {', '.join(profile.states)})")
         initial[k] = it.get(k, "float")
+        _check_fmu_parameter(it, k, f"{k}0", initial[k], fmu_vars, model)
     it.finish()
 
     # -- controller ---------------------------------------------------------------------------
@@ -335,8 +340,10 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None) -> S
     raw_faults = data.get("faults", [])
     if not isinstance(raw_faults, list):
         raise top.error("faults", f"must be an array of tables ([[faults]]), got {_type(raw_faults)}")
-    faults = tuple(_fault(_Table(path, f, f"faults[{i}].") if isinstance(f, dict) else None, i, path, db, duration)
-                   for i, f in enumerate(raw_faults))
+    sent = sorted({target.partition(".")[0] for var, target in signals.items()
+                   if db.by_name[target.partition(".")[0]].sender == UNIT_NODES[var.partition(".")[0]]})
+    faults = tuple(_fault(_Table(path, f, f"faults[{i}].") if isinstance(f, dict) else None, i, path, db, duration,
+                          sent) for i, f in enumerate(raw_faults))
 
     # -- pass criteria, recorder ----------------------------------------------------------------
     ps = top.table("pass")
@@ -414,12 +421,25 @@ def _race(top: _Table, task: str) -> RaceConfig | None:
         raise rt.error(key, msg) from None
 
 
+def _check_fmu_parameter(t: _Table, key: str, name: str, value: float, fmu_vars: dict[str, dict], model: str) -> None:
+    """A plant parameter (or an initial state's ``<state>0``) the FMU has, within its declared bounds."""
+    var = fmu_vars.get(name)
+    if var is None:
+        raise t.error(key, f"the {model} FMU has no parameter {name!r} (parameters: {', '.join(sorted(fmu_vars))})")
+    if var.get("type", "Float64") != "Float64":
+        raise t.error(key, f"{name} is a {var['type']} parameter; scenario files set Float64 parameters only")
+    if var.get("positive") and not value > 0:
+        raise t.error(key, f"must be > 0, got {value:g}")
+    if "min" in var and value < var["min"]:
+        raise t.error(key, f"must be >= {var['min']:g}, got {value:g}")
+    if "max" in var and value > var["max"]:
+        raise t.error(key, f"must be <= {var['max']:g}, got {value:g}")
+
+
 def _check_signals(t: _Table, signals: dict[str, str], profile: PlantSpec, db: CanDatabase) -> None:
     """Every signal names a DBC signal and a variable of its unit on the right side: a message the
     unit's DBC node sends carries one of the unit's outputs, any other one of its inputs; every
     controller input and output and every plant actuator and state has a signal."""
-    from scenarios.sides import UNIT_NODES, controller_io, plant_io
-
     io = {"plant": plant_io(profile), "controller": controller_io(profile)}
     for var, target in signals.items():
         unit, _, variable = var.partition(".")
@@ -463,7 +483,7 @@ def _check_signals(t: _Table, signals: dict[str, str], profile: PlantSpec, db: C
             raise t.error(f"plant.{v}", "missing: every plant state output the controller reads needs a signal")
 
 
-def _fault(t: _Table | None, i: int, path: Path, db: CanDatabase, duration: float) -> FaultSpec:
+def _fault(t: _Table | None, i: int, path: Path, db: CanDatabase, duration: float, sent: list[str]) -> FaultSpec:
     if t is None:
         raise UsageError(f"{path}: faults[{i}]: must be a table")
     kind = t.get("kind", "str")
@@ -483,6 +503,9 @@ def _fault(t: _Table | None, i: int, path: Path, db: CanDatabase, duration: floa
         message = t.get("message", "str")
         if message not in db.by_name:
             raise t.error("message", f"no message {message!r} in {db.path.name} (messages: {', '.join(sorted(db.by_name))})")
+        if message not in sent:
+            raise t.error("message", f"{message} is not sent in this scenario (its units send {', '.join(sent)}): "
+                                     "the fault could never act")
         kw["message"] = message
     if kind == "drop":
         rate = t.get("rate", "float", 1.0)
