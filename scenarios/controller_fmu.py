@@ -4,7 +4,7 @@ Why: the drop-in claim -- the exported FMU behaves as the in-process controller 
 running the same scenario with the FMU in the controller's place: its CAN adapter, supervision and
 fallback are the engine's, only the controller's computation happens inside the FMU. The FMU's
 parameters are set from the same ControllerConfig the in-process run builds (engine
-``_controller_config``: scenario [controller.parameters], kind and seed), so the same seed gives
+``controller_section.controller_config``: scenario [controller.parameters], kind and seed), so the same seed gives
 the same actions.
 
 :class:`ControllerFmu` has the controller-unit interface (``reset``, ``step``, ``internals``,
@@ -122,12 +122,12 @@ def controller_fmu_factory(fmu_path: Path) -> Callable[[Any, str, int], Controll
     """A controller factory for the engine: the FMU with the scenario's controller configuration."""
 
     def build(scenario: Any, kind: str, seed: int) -> ControllerFmu:
-        from scenarios.engine import _controller_config
+        from scenarios.controller_section import controller_config
         from toast_controller.export.interface import parameters_from_config
         from toast_controller.unit import with_plant_defaults
 
         profile = scenario.plant_spec
-        config = with_plant_defaults(_controller_config(scenario, kind, seed), profile)  # what build_controller does
+        config = with_plant_defaults(controller_config(scenario, kind, seed), profile)  # what build_controller does
         target = "up" if scenario.task == "swing_up" else "down"
         try:
             params = parameters_from_config(profile, config, target)

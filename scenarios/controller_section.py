@@ -82,7 +82,7 @@ def check(sc: "Scenario", kind: str) -> None:
         gain = getattr(config, name)
         if gain is None:
             continue
-        K = np.asarray(gain, dtype=float)
+        K = _numbers(f"{where}.parameters.{name}", gain)
         if K.shape != (spec.m, spec.n) or not np.all(np.isfinite(K)):
             raise UsageError(f"{where}.parameters.{name}: must be {spec.m} x {spec.n} finite numbers (actions "
                              f"{', '.join(spec.actions)} x states {', '.join(spec.states)}), got {np.asarray(gain).tolist()}")
@@ -91,10 +91,17 @@ def check(sc: "Scenario", kind: str) -> None:
     _check_model(sc, config)
 
 
+def _numbers(key: str, value: Any) -> np.ndarray:
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise UsageError(f"{key}: must be numbers (a list, or a list of rows), got {value!r}") from None
+
+
 def _check_weights(where: str, Q: Any, R: Any, n: int, m: int) -> None:
     """TOAST's Riccati equation needs Q symmetric positive semi-definite and R positive definite."""
     for name, value, size, strict in (("Q", Q, n, False), ("R", R, m, True)):
-        arr = np.asarray(value, dtype=float)
+        arr = _numbers(f"{where}.parameters.{name}", value)
         if arr.ndim == 1 and arr.size == size:
             arr = np.diag(arr)
         if arr.shape != (size, size) or not np.all(np.isfinite(arr)):

@@ -1,6 +1,7 @@
 """Scenario files: the library validates; malformed files give one line naming file and key, exit 2."""
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import textwrap
@@ -154,12 +155,12 @@ def test_bad_controller_parameters_are_named(tmp_path, params, key):
 def test_a_partial_smppi_table_overrides_the_plants_own_settings(tmp_path):
     """A cart-pole scenario that sets only the sample count keeps the cart-pole's +-10 N bounds and
     noise, not the pendulum's +-2 N m defaults."""
-    from scenarios.engine import _controller_config
     from plant_models.registry import plant
+    from scenarios.controller_section import controller_config
     from toast_controller.unit import plant_smppi
 
     path = toast_scenario(tmp_path, "cartpole", "cartpole_mlp.pt", "[controller.parameters.smppi]\nnum_samples = 64\n")
-    config = _controller_config(scenario_file.load(path), "toast", seed=1)
+    config = controller_config(scenario_file.load(path), "toast", seed=1)
     base = plant_smppi(plant("cartpole"))
     assert config.smppi.num_samples == 64
     assert config.smppi.action_max == base.action_max == (10.0,)
@@ -209,6 +210,42 @@ def test_unknown_plant_parameter_is_named_by_its_key(tmp_path, capsys):
     path = write(tmp_path, GOOD + "[plant.parameters]\nmass = 1.0\n")
     assert main(["run", str(path), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith(f"toast run: error: {path}: plant.parameters.mass: not a parameter of Pendulum.fmu"), err
+    assert err.startswith(f"toast run: error: {path}: plant.parameters.mass: the pendulum FMU has no parameter 'mass'"), err
     assert "theta0" in err and "\n" not in err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("params, key, problem", [
+    ("Q = [1.0, -0.1]", "controller.parameters.Q", "positive semi-definite"),
+    ("R = [0.0]", "controller.parameters.R", "positive definite"),
+    ("Q = [[1.0, 0.5], [0.0, 0.1]]", "controller.parameters.Q", "symmetric"),
+    ("high_gain = [[30.0, 8.0, 1.0]]", "controller.parameters.high_gain", "1 x 2 finite numbers"),
+])
+def test_weights_and_gains_the_controller_cannot_use_are_refused_at_load(tmp_path, params, key, problem):
+    """The Riccati equation needs Q >= 0 and R > 0 (symmetric); a fixed gain must be actions x
+    states. Refused when the file is loaded, not at the run's first MPC update."""
+    path = toast_scenario(tmp_path, "pendulum", "pendulum_mlp.pt", "[controller.parameters]\n" + params + "\n")
+    with pytest.raises(UsageError, match=f"{re.escape(key)}: .*{problem}"):
+        scenario_file.load(path)
+
+
+def test_a_controller_override_is_checked_like_the_file(tmp_path):
+    """--controller high_gain on a scenario without a high_gain matrix is a usage error before the run."""
+    from scenarios.engine import run_scenario
+
+    path = toast_scenario(tmp_path, "pendulum", "pendulum_mlp.pt")
+    with pytest.raises(UsageError, match="--controller high_gain: .*high_gain"):
+        run_scenario(path, controller="high_gain", out_dir=tmp_path / "o")
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("extra, key, problem", [
+    ("[plant.parameters]\nm = -1.0\n", "plant.parameters.m", "must be > 0"),
+    ("[plant.parameters]\nmax_torque = -2.0\n", "plant.parameters.max_torque", "must be >= 0"),
+    ('[[faults]]\nkind = "drop"\nmessage = "CartpoleCart"\n', "faults[0].message", "could never act"),
+    ('[can.signals]\n"plant.theta" = "PendulumCmd.u"\n', "can.signals.plant.theta", "receives PendulumCmd"),
+])
+def test_plant_parameters_faults_and_wiring_are_checked_at_load(tmp_path, extra, key, problem):
+    """What the engine used to find out when it opened the FMU or wired the bus is a load-time error."""
+    with pytest.raises(UsageError, match=f"{re.escape(key)}: .*{problem}"):
+        scenario_file.load(write(tmp_path, GOOD + extra))

@@ -1,6 +1,6 @@
 """Adding a plant takes its FMU folder, one plant module, its DBC messages and its scenario file:
 a toy plant (tests/toy_plant/: a sled on ice) registered from this test runs through `toast run`
-with the PD unit and, after `toast train` on data from its own FMU, with the TOAST controller,
+with the PD unit and, after `toast train` on exact transitions of its ODE, with the TOAST controller,
 without a line of the project changed.
 
 What it protects: the plant registry is the only place the engine, the scenario parser, the CAN

@@ -4,7 +4,7 @@ Protects: the export that used to be refused now writes an FMU that passes fmpy'
 carries the vehicle model file and the track cost map, has the Vehicle FMU's output names as
 inputs (vx, vy, yaw_rate, x, y, yaw) and its input names as outputs (steer_cmd, speed_cmd); run by
 plain fmpy (small K) on a Vehicle FMU state path, it gives the same actions as the in-process
-build_vehicle_controller for the same seed and parameters.
+build_controller("vehicle", ...) for the same seed and parameters.
 """
 from __future__ import annotations
 

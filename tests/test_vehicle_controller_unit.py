@@ -1,4 +1,4 @@
-"""build_vehicle_controller: the TOAST unit on the committed vehicle network.
+"""build_controller("vehicle", ...): the TOAST unit on the committed vehicle network.
 
 Protects: the builder wires the paper's vehicle weights (Q, R in the state order (vx, vy, r, px,
 py, yaw)), the SMPPI table (K = 10000, T = 35 by default; a small K here to keep the test fast),
