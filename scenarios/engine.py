@@ -43,7 +43,8 @@ from scenarios.recording.scene import make_scene
 from scenarios.controller_section import SMPPI_CONTROLLERS, controller_config
 from scenarios.scenario_file import Scenario, with_controller
 from scenarios.sides import ControllerSide, Link, PlantSide, RunSeeds, Sides, controller_io, set_wind, wire
-from scenarios.units import ConstantController, ControllerAdapter, FmuUnit, PDController, UnitError, scenario_plant
+from scenarios.units import (ConstantController, ControllerAdapter, FmuUnit, PDController, UnitError, scenario_key,
+                             scenario_plant)
 
 
 
@@ -497,6 +498,9 @@ def run_scenario(name_or_path: str | Path, *, controller: str | None = None, see
                     overrides=overrides, controller_factory=controller_factory)
     try:
         return engine.run()
+    except UnitError as exc:  # only the plant's construction lets one out (a failing run is an EngineError)
+        raise UsageError(f"{scenario.path}: {scenario_key(scenario, exc)}: "
+                         f"{exc.cause if exc.parameter is not None else exc}") from None
     except CanBusError as exc:
         raise UsageError(f"{scenario.path}: can.interface: {exc}" + (
             " (this kernel has no SocketCAN: use interface = \"virtual\", or tools/vcan_vm.py)"

@@ -122,13 +122,17 @@ class Node:
         return RunSeeds.of(self.sc.seed if self.o.seed is None else self.o.seed)
 
     def _plant(self) -> Any:
-        from scenarios.units import scenario_plant
+        from scenarios.units import UnitError, scenario_key, scenario_plant
 
         profile = self.sc.plant_spec
         path = self.o.fmu or profile.fmu(self.sc.plant.fmi_version)
         if not Path(path).is_file():
             raise UsageError(f"--fmu: {path}: no such FMU file")
-        return scenario_plant(self.sc, path)
+        try:
+            return scenario_plant(self.sc, path)
+        except UnitError as exc:
+            raise UsageError(f"{self.sc.path}: {scenario_key(self.sc, exc)}: "
+                             f"{exc.cause if exc.parameter is not None else exc}") from None
 
     def _controller(self, controller_seed: int) -> Any:
         from scenarios.units import ControllerAdapter

@@ -346,12 +346,12 @@ class PDController:
 
 
 def scenario_plant(sc: "Scenario", fmu_path: str | Path, race: "Race | None" = None) -> FmuUnit:
-    """The scenario's plant FMU as a unit, for the engine and the plant node alike. A parameter the
-    FMU refuses is a usage error naming the scenario key it came from (``initial.<state>`` or
-    ``plant.parameters.<name>``)."""
-    from scenarios.errors import UsageError
+    """The scenario's plant FMU as a unit, for the engine and the plant node alike: the plant's
+    inputs and outputs (scenarios.sides.plant_io), the race's track and start pose, the scenario's
+    parameters and initial states (``<state>0``). An FMU that still refuses one (the scenario file
+    checked names and declared bounds) raises a UnitError naming it."""
+    from scenarios.sides import plant_io
 
-    profile = sc.plant_spec
     start_values = {f"{k}0": v for k, v in sc.initial.items()}
     race_values: dict[str, Any] = {}
     if sc.race is not None:  # the track, its friction zones and the start pose (the caller's race, if any)
@@ -360,13 +360,14 @@ def scenario_plant(sc: "Scenario", fmu_path: str | Path, race: "Race | None" = N
 
             race = Race(sc.race)
         race_values = race.start_parameters()
-    wind = (profile.wind_input,) if profile.wind_input else ()
-    try:
-        return FmuUnit("plant", fmu_path, inputs=profile.actions + wind, outputs=profile.states + profile.monitor_outputs,
-                       parameters={**race_values, **sc.plant.parameters, **start_values},
-                       fmi_version=sc.plant.fmi_version)
-    except UnitError as exc:
-        if exc.parameter is None:
-            raise UsageError(f"{sc.path}: plant: {exc}") from None
-        key = f"initial.{exc.parameter[:-1]}" if exc.parameter in start_values else f"plant.parameters.{exc.parameter}"
-        raise UsageError(f"{sc.path}: {key}: {exc.cause}") from None
+    inputs, outputs = plant_io(sc.plant_spec)
+    return FmuUnit("plant", fmu_path, inputs=inputs, outputs=outputs,
+                   parameters={**race_values, **sc.plant.parameters, **start_values}, fmi_version=sc.plant.fmi_version)
+
+
+def scenario_key(sc: "Scenario", exc: UnitError) -> str:
+    """The scenario key a refused plant parameter came from (``initial.<state>`` or ``plant.parameters.<name>``)."""
+    if exc.parameter is None:
+        return "plant"
+    starts = {f"{k}0" for k in sc.initial}
+    return f"initial.{exc.parameter[:-1]}" if exc.parameter in starts else f"plant.parameters.{exc.parameter}"
