@@ -18,6 +18,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
+# The C sources are not package data: the FMUs are built from the source checkout this package
+# sits in (fmu_src/ beside it), into its build/ folder.
 REPO_ROOT = Path(__file__).resolve().parents[1]
 FMU_SRC = REPO_ROOT / "fmu_src"
 BUILD_DIR = REPO_ROOT / "build"

@@ -17,9 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-REPO_ROOT = pathlib.Path(__file__).resolve().parent.parent
-VEHICLE_SRC = REPO_ROOT / "fmu_src" / "vehicle"
-TEST_LIB_DIR = REPO_ROOT / "build" / "vehicle_test"
+from plant_models import fmu_build
+
+VEHICLE_SRC = fmu_build.FMU_SRC / "vehicle"  # the model's C sources (the source checkout's, see fmu_build)
+TEST_LIB_DIR = fmu_build.BUILD_DIR / "vehicle_test"
 TEST_LIB_SOURCES = ("vehicle_mb.c", "test_entry/vehicle_test_entry.c")
 TEST_LIB_HEADERS = ("vehicle_mb.h",)
 

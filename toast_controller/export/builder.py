@@ -10,14 +10,15 @@ import hashlib
 import json
 import shutil
 import tempfile
+from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
 from toast_controller.export.interface import (fixed_fields, parameter_names, parameters_from_config,
                                                plant_interface)
 
-PACKAGE_DIR = Path(__file__).resolve().parent.parent  # toast_controller/
-SLAVE_SCRIPT = Path(__file__).resolve().parent / "slave.py"
+PACKAGE_DIR = Path(str(files("toast_controller")))  # the package, copied into the FMU's resources
+SLAVE_SCRIPT = Path(str(files("toast_controller.export").joinpath("slave.py")))
 CONFIG_FILE = "toast_controller_fmu.json"
 MODEL_IDENTIFIER = "ToastController"
 
