@@ -100,7 +100,9 @@ class Node:
         if options.light is not None and options.role != "controller":
             raise UsageError("--light: only the controller node has a light mode")
         self.o = options
-        self.sc = scenario_file.load(options.scenario, db)
+        # only a controller node running the scenario's own controller needs its table checked (torch)
+        runs_controller = options.role == "controller" and options.light is None
+        self.sc = scenario_file.load(options.scenario, db, check_controller=runs_controller)
         self.db = db or self.sc.db or can_database.load()
         self.h = self.sc.step
         self.events: list[Event] = []

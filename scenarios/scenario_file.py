@@ -198,19 +198,22 @@ def library() -> list[str]:
     return sorted(q.stem for q in LIBRARY.glob("*.toml"))
 
 
-def load(name_or_path: str | Path, db: CanDatabase | None = None) -> Scenario:
+def load(name_or_path: str | Path, db: CanDatabase | None = None, *, check_controller: bool = True) -> Scenario:
     path = resolve(name_or_path)
     text = path.read_text()
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(f"{path}: not valid TOML: {exc}") from None
-    return parse(path, text, data, db)
+    return parse(path, text, data, db, check_controller=check_controller)
 
 
-def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None) -> Scenario:
+def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
+          check_controller: bool = True) -> Scenario:
     """A checked Scenario from a file's TOML data; ``db`` None: the DBC of the plant's description
-    (the project's scenarios/dbc/toast.dbc unless the plant brings its own)."""
+    (the project's scenarios/dbc/toast.dbc unless the plant brings its own). ``check_controller``
+    False skips the [controller] table's model and weight checks (which import torch): for a
+    process that does not run the scenario's controller, such as a plant node or a light node."""
     top = _Table(path, data)
     name = top.get("name", "str", path.stem)
     description = top.get("description", "str", "")
@@ -379,7 +382,8 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None) -> S
     scenario = Scenario(path, text, name, description, plant, task, duration, step, seed, initial, controller, wind,
                         can, supervision, faults, pass_criteria, RecorderSection(chunk_size, scene_period, flush_period),
                         race, db)
-    controller_section.check(scenario, kind)
+    if check_controller:
+        controller_section.check(scenario, kind)
     return scenario
 
 

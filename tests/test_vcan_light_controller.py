@@ -59,8 +59,13 @@ def test_bad_playback_files_are_rejected_naming_the_problem(tmp_path):
 
 
 def test_light_controller_imports_no_torch():
+    """The light controller node and the plant node must start fast in the (emulated) vcan VM:
+    neither imports torch, not even to check the scenario's TOAST controller table."""
     code = ("import sys; from toast_controller.export.playback import PlaybackController; "
-            "import scenarios.node; print('torch' in sys.modules)")
+            "from scenarios.node import Node, NodeOptions; "
+            "Node(NodeOptions(role='plant', scenario='pendulum_swingup_random_wind', interface='virtual')); "
+            "Node(NodeOptions(role='controller', scenario='pendulum_swingup_random_wind', interface='virtual', "
+            "light='x.json')); print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
