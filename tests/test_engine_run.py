@@ -18,6 +18,7 @@ from scenarios.recording import mcap_tools
 from scenarios.can.checks import CanRecording, assert_cycle_times, assert_e2e_continuity, assert_no_timeouts
 from scenarios.can.database import DEFAULT_DBC
 from scenarios.engine import EngineError
+from scenarios.errors import UsageError
 
 PD = """
 name = "pd_balance"
@@ -248,10 +249,21 @@ def test_each_injected_fault_shows_its_event_at_the_right_time(tmp_path, pd_file
 
 
 def test_fmi_error_names_unit_variable_and_time_and_closes_the_recording(tmp_path, pd_file, capfd):
-    from scenarios.engine import run_scenario
+    """An FMU that refuses a call: the run records the error, closes the recording and writes the
+    summary. (The scenario file refuses m = -1 at load from the FMU's declared bounds, so the
+    scenario is edited after loading to reach the FMU's own check.)"""
+    import dataclasses
 
+    from scenarios import scenario_file
+    from scenarios.engine import Engine, run_scenario
+
+    with pytest.raises(UsageError, match=r"plant\.parameters\.m: must be > 0, got -1"):
+        run_scenario(pd_file, out_dir=tmp_path / "refused", overrides={"plant": {"parameters": {"m": -1.0}}})
+    assert not (tmp_path / "refused").exists()
+    sc = scenario_file.load(pd_file)
+    sc = dataclasses.replace(sc, plant=dataclasses.replace(sc.plant, parameters={"m": -1.0}))
     with pytest.raises(EngineError, match=r"plant: set parameter m = -1.0 at t = 0.000 s"):
-        run_scenario(pd_file, out_dir=tmp_path / "err", overrides={"plant": {"parameters": {"m": -1.0}}})
+        Engine(sc, out_dir=tmp_path / "err").run()
     log = capfd.readouterr().out
     assert "variable 'm' (valueReference 7): value -1 must be positive" in log, log
     assert "Terminate" not in log, log  # a unit that never initialised is freed, not terminated
