@@ -63,6 +63,7 @@ class CanSection:
 class SupervisionSection:
     timeout_cycles: int = 10
     max_delta_counter: int = 3
+    recovery_frames: int = 3  # consecutive OK frames before a distrusted message is used again
     hold_s: float | None = None  # None: the timeout (timeout_cycles x the input's cycle time)
     safe_action: tuple[float, ...] | None = None  # None: zeros
 
@@ -326,6 +327,9 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None) -> S
     max_delta = sv.get("max_delta_counter", "int", 3)
     if not 1 <= max_delta <= 14:
         raise sv.error("max_delta_counter", f"must be 1..14, got {max_delta}")
+    recovery_frames = sv.get("recovery_frames", "int", 3)
+    if not 1 <= recovery_frames <= 1000:
+        raise sv.error("recovery_frames", f"must be 1..1000, got {recovery_frames}")
     hold_s = sv.get("hold_s", "float", None)
     if hold_s is not None and hold_s < 0:
         raise sv.error("hold_s", f"must be >= 0, got {hold_s:g}")
@@ -333,7 +337,7 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None) -> S
     if safe is not None and len(safe) != len(profile.actions):
         raise sv.error("safe_action", f"needs {len(profile.actions)} number(s) ({', '.join(profile.actions)}), got {len(safe)}")
     sv.finish()
-    supervision = SupervisionSection(timeout_cycles, max_delta, hold_s, safe)
+    supervision = SupervisionSection(timeout_cycles, max_delta, recovery_frames, hold_s, safe)
 
     # -- faults ----------------------------------------------------------------------------
     top.used.add("faults")

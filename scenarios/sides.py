@@ -132,7 +132,8 @@ class Side:
         self.on_received = on_received
         self.safe = safe_action(sc)
         self.supervisor = Supervisor(self.name, link.rx_specs,
-                                     SupervisionConfig(sc.supervision.timeout_cycles, sc.supervision.max_delta_counter),
+                                     SupervisionConfig(sc.supervision.timeout_cycles, sc.supervision.max_delta_counter,
+                                                       recovery_frames=sc.supervision.recovery_frames),
                                      emit, db=db)
         self.fallback = Fallback(self.name, hold_time(sc, link), self.safe, emit)
         self.fresh: set[int] = set()

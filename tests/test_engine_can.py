@@ -129,14 +129,29 @@ def test_clean_stream_has_no_events():
     assert len(h.accepted) == 100
 
 
-def test_drop_window_gives_deadline_miss_timeout_then_recovery():
-    h = _Harness(faults=[FaultSpec("drop", start=0.5, end=0.8, message="PendulumState")]).run(120)
+@pytest.mark.parametrize("n, recovered", [(3, 0.83), (1, 0.81)])
+def test_drop_window_gives_deadline_miss_timeout_then_recovery(n, recovered):
+    h = _Harness(faults=[FaultSpec("drop", start=0.5, end=0.8, message="PendulumState")],
+                 cfg=SupervisionConfig(recovery_frames=n)).run(120)
     # last frame at 0.49: overdue at 0.51 (> 1.5 cycles), timed out at 0.49 + 10 cycles
     assert h.kinds("deadline_miss") == [0.51]
     assert h.kinds("timeout") == [0.59]
-    assert h.kinds("recovered") == [0.8]
-    assert h.kinds("counter_jump") == []  # after a timeout the counter re-synchronises
-    assert not any(0.5 <= t < 0.8 for t in h.accepted)
+    # the frame at 0.8 re-synchronises the counter (no counter_jump), then n OK frames: used from the n-th
+    assert h.kinds("recovered") == [recovered]
+    assert h.kinds("counter_jump") == []
+    assert min(t for t in h.accepted if t >= 0.5) == recovered
+
+
+@pytest.mark.parametrize("end", [0.35, 0.8, 1.5])
+def test_frozen_counter_longer_than_the_timeout_never_recovers_on_stale_frames(end):
+    """Issue 13: a counter frozen for longer than the timeout was accepted again after each timeout
+    ("recovered" on a frame with the same counter), so the receiver toggled while the sender was stuck."""
+    h = _Harness(faults=[FaultSpec("freeze_counter", start=0.2, end=end, message="PendulumState")]).run(200)
+    assert h.kinds("timeout") == [0.29]  # once: the message stays lost for the whole freeze
+    back = round(end + 0.02, 6)  # the first new counter at `end`, then two more (recovery_frames = 3)
+    assert not any(0.2 <= t < back for t in h.accepted)
+    assert h.kinds("recovered") == [back] and back in h.accepted
+    assert h.kinds("deadline_miss") == [0.21]
 
 
 def test_drop_rate_loses_frames_reported_as_counter_jumps():
@@ -159,21 +174,38 @@ def test_counter_jump_beyond_max_delta_is_rejected_then_resynchronised():
     h = _Harness(faults=[FaultSpec("corrupt_crc", start=0.3, end=0.33, message="PendulumState")]).run(50)
     assert h.kinds("crc_error") == [0.3, 0.31, 0.32]
     assert h.kinds("counter_wrong_sequence") == [0.33]  # delta 4 > max_delta_counter 3
-    assert 0.33 not in h.accepted and 0.34 in h.accepted
+    # the counter re-synchronises on 0.33; 0.34, 0.35, 0.36 are the three OK frames of the recovery
+    assert h.kinds("recovered") == [0.36]
+    assert not any(0.3 <= t < 0.36 for t in h.accepted) and 0.36 in h.accepted
+
+
+def test_recovery_needs_consecutive_ok_frames_a_crc_error_restarts_the_count():
+    h = _Harness(faults=[FaultSpec("freeze_counter", start=0.2, end=0.22, message="PendulumState"),
+                         FaultSpec("corrupt_crc", start=0.23, end=0.24, message="PendulumState")]).run(40)
+    assert h.kinds("counter_repeat") == [0.2, 0.21] and h.kinds("crc_error") == [0.23]
+    # 0.22 OK (1), 0.23 CRC error (count restarts), 0.24 jump of 2 (OK, 1), 0.25 (2), 0.26 (3): recovered
+    assert h.kinds("recovered") == [0.26]
+    assert not any(0.2 <= t < 0.26 for t in h.accepted) and 0.26 in h.accepted
 
 
 def test_frozen_counter_is_a_repeat_and_data_is_rejected():
     h = _Harness(faults=[FaultSpec("freeze_counter", start=0.2, end=0.25, message="PendulumState")]).run(40)
     assert h.kinds("counter_repeat") == [0.2, 0.21, 0.22, 0.23, 0.24]
-    assert all(not 0.2 <= t < 0.25 for t in h.accepted)
     assert h.kinds("timeout") == []
+    # after a counter error the data is used again from the third consecutive OK frame
+    assert all(not 0.2 <= t < 0.27 for t in h.accepted) and 0.27 in h.accepted
+    assert h.kinds("recovered") == [0.27]
 
 
 def test_delayed_frames_miss_their_deadline_and_arrive_late():
     h = _Harness(faults=[FaultSpec("delay", start=0.2, end=0.4, message="PendulumState", delay=0.03)]).run(60)
-    assert h.kinds("deadline_miss") == [0.21]
     assert h.kinds("timeout") == []
     assert 0.23 in h.accepted  # the frame sent at 0.20 arrives at 0.23
+    # after the window the on-time frames overtake the last delayed ones: counter_wrong_sequence at
+    # 0.41 and 0.42 (0.38's and 0.39's frames arriving behind newer ones), used again from 0.44
+    assert h.kinds("counter_wrong_sequence") == [0.41, 0.42]
+    assert h.kinds("deadline_miss") == [0.21, 0.42]
+    assert h.kinds("recovered") == [0.44]
 
 
 def test_override_outside_dbc_range_is_rejected_as_out_of_range():

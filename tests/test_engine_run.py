@@ -215,9 +215,10 @@ def test_each_injected_fault_shows_its_event_at_the_right_time(tmp_path, pd_file
         return [round(e.t, 6) for e in r.events_of(kind, node, message)]
 
     # drop PendulumState [0.5, 0.8): controller overdue at 0.51, times out after 10 cycles, recovers
+    # after the re-synchronising frame at 0.8 and recovery_frames (3) OK frames
     assert times("deadline_miss", "controller", "PendulumState")[0] == 0.51
     assert times("timeout", "controller", "PendulumState") == [0.59]
-    assert times("recovered", "controller", "PendulumState") == [0.8]
+    assert times("recovered", "controller", "PendulumState")[0] == 0.83
     assert times("hold", "controller")[0] == 0.5 and times("safe_action", "controller")[0] == 0.59
     # corrupted command CRC at 1.2
     assert times("crc_error", "plant", "PendulumCmd") == [1.2]
@@ -234,8 +235,9 @@ def test_each_injected_fault_shows_its_event_at_the_right_time(tmp_path, pd_file
     # reactions: the controller held its last command, then commanded the safe action (0) until recovery
     k = lambda t: int(round(t / 0.01))
     assert np.all(r.actions[k(0.5):k(0.59), 0] == r.actions[k(0.49), 0])
-    assert np.all(r.actions[k(0.6):k(0.8), 0] == 0.0)
-    assert r.actions[k(0.81), 0] != 0.0
+    assert np.all(r.actions[k(0.6):k(0.83), 0] == 0.0)
+    assert r.actions[k(0.83), 0] != 0.0
+    assert times("normal", "controller")[0] == 0.83
     report = mcap_tools.check(r.mcap)
     assert report.ok and report.counts["/events"] == len(r.events)
     with open(r.mcap, "rb") as f:
@@ -245,6 +247,27 @@ def test_each_injected_fault_shows_its_event_at_the_right_time(tmp_path, pd_file
     assert logs[0].log_time == round(r.events[0].t * 1e9)
     s = r.summary["can"]
     assert s["crc_errors"] >= 1 and s["timeouts"] == 2 and s["counter_errors"] >= 2 and s["out_of_range"] == 1
+
+
+def test_counter_frozen_longer_than_the_timeout_keeps_the_receiver_safe(tmp_path, pd_file):
+    """Issue 13: a frozen counter lasting several timeouts must not be accepted again after each
+    timeout (it toggled safe / normal while the sender was stuck); recovery needs fresh frames."""
+    from scenarios.engine import run_scenario
+
+    r = run_scenario(pd_file, out_dir=tmp_path / "freeze", overrides={
+        "faults": [{"kind": "freeze_counter", "message": "PendulumState", "start": 0.5, "end": 1.5}]})
+
+    def times(kind, node, message=None):
+        return [round(e.t, 6) for e in r.events_of(kind, node, message)]
+
+    assert times("timeout", "controller", "PendulumState") == [0.59]
+    assert times("recovered", "controller", "PendulumState") == [1.52]  # 1.5, 1.51, 1.52: three new counters
+    assert times("hold", "controller") == [0.5] and times("safe_action", "controller") == [0.59]
+    assert times("normal", "controller") == [1.52]
+    k = lambda t: int(round(t / 0.01))
+    assert np.all(r.actions[k(0.6):k(1.52), 0] == 0.0) and r.actions[k(1.52), 0] != 0.0
+    assert r.summary["fallback_steps"] == {"hold": 9, "safe": 93}
+    assert r.summary["can"]["timeouts"] == 1
 
 
 def test_fmi_error_names_unit_variable_and_time_and_closes_the_recording(tmp_path, pd_file, capfd):

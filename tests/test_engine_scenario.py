@@ -72,6 +72,7 @@ def test_good_file_parses_with_defaults(tmp_path):
     assert sc.can.interface == "virtual" and sc.can.coupling == "can"
     assert sc.can.signals["controller.theta"] == "PendulumState.theta"
     assert sc.supervision.timeout_cycles == 10 and sc.faults == ()
+    assert sc.supervision.recovery_frames == 3
 
 
 @pytest.mark.parametrize("edit, key, problem", [
@@ -87,6 +88,7 @@ def test_good_file_parses_with_defaults(tmp_path):
     (('amplitude = 2.0', 'amplitude = 2.0\n[[faults]]\nkind = "drop"\nmessage = "PendulumState"\nstart = 1.0\nend = 0.5'), "faults[0].end", "window"),
     (('amplitude = 2.0', 'amplitude = 2.0\n[can.signals]\n"controller.theta" = "PendulumState.nope"'), 'can.signals.controller.theta', "no signal"),
     (('amplitude = 2.0', 'amplitude = 2.0\n[supervision]\ntimeout_cycles = 0'), "supervision.timeout_cycles", "must be >= 1"),
+    (('amplitude = 2.0', 'amplitude = 2.0\n[supervision]\nrecovery_frames = 0'), "supervision.recovery_frames", "must be 1..1000"),
     (('duration = 2.0', 'duration = 2.005'), "duration", "whole number of steps"),
 ])
 def test_malformed_file_names_file_key_and_problem(tmp_path, edit, key, problem):

@@ -5,8 +5,16 @@ Conventions (AUTOSAR E2E profile 2 state machine, opendbc practice):
   signal outside its DBC range is rejected (its data is not used) and reported;
 - a counter jump of 2..max_delta_counter is reported but the data is used (frames were lost);
 - a frame overdue by more than half a cycle is a `deadline_miss` (once per gap);
-- no valid frame for `timeout_cycles` cycles is a `timeout` (once); the first valid frame after it
-  re-synchronises the counter and reports `recovered`.
+- no valid frame for `timeout_cycles` cycles is a `timeout` (once per loss of the message);
+- recovery (the E2E profile 2 check's SyncCounter, kept simple): after a `timeout`, a
+  `counter_repeat` or a `counter_wrong_sequence` the receiver distrusts the message until
+  `recovery_frames` (N) consecutive OK frames arrived: valid length and CRC, every signal in range,
+  the counter advanced by 1..max_delta_counter over the frame before. After a timeout the first
+  frame with a valid CRC only sets the counter reference (its freshness cannot be proven), so a
+  sender whose counter is frozen never recovers, however long the freeze. A CRC error or an
+  out-of-range frame in the middle restarts the count. The N-th OK frame is used and reported as
+  `recovered`; the frames before it are rejected. The first frame of a run is trusted at once (the
+  counter initialises on it), so a run without faults is unaffected.
 Detection only; how a receiver reacts is fallback.py.
 """
 from __future__ import annotations
@@ -25,6 +33,11 @@ class SupervisionConfig:
     timeout_cycles: int = 10
     max_delta_counter: int = 3
     deadline_factor: float = 1.5  # a frame is overdue after this many cycles without one
+    recovery_frames: int = 3  # consecutive OK frames before a distrusted message is used again
+
+    def __post_init__(self) -> None:
+        if self.recovery_frames < 1:
+            raise ValueError(f"recovery_frames must be >= 1, got {self.recovery_frames}")
 
 
 @dataclass
@@ -36,6 +49,8 @@ class _Track:
     overdue: bool = False
     received: int = 0
     rejected: int = 0
+    resync: bool = False  # after a timeout: the next frame with a valid CRC only sets the counter reference
+    pending: int = 0  # consecutive OK frames still needed before the data is trusted (0: trusted)
 
 
 @dataclass
@@ -74,22 +89,27 @@ class Supervisor:
         if len(payload) != spec.length or not e2e.crc_ok(payload, spec.data_id):
             self.counts.crc_errors += 1
             track.rejected += 1
+            if track.pending:
+                track.pending = self.config.recovery_frames  # the OK frames must be consecutive
             detail = f"length {len(payload)} != {spec.length}" if len(payload) != spec.length else (
                 f"crc 0x{payload[0]:02X} != 0x{e2e.expected_crc(payload, spec.data_id):02X}")
             self.emit(Event(t, "crc_error", self.node, spec.name, detail))
             return None
         counter = e2e.counter_of(payload)
-        if track.last_counter is not None and not track.timed_out:
+        cfg = self.config
+        if track.last_counter is not None and not track.resync:
             delta = e2e.counter_delta(track.last_counter, counter)
             if delta == 0:
                 self.counts.counter_errors += 1
                 track.rejected += 1
+                track.pending = cfg.recovery_frames
                 self.emit(Event(t, "counter_repeat", self.node, spec.name, f"counter {counter} repeated"))
                 return None
-            if delta > self.config.max_delta_counter:
+            if delta > cfg.max_delta_counter:
                 self.counts.counter_errors += 1
                 track.rejected += 1
                 track.last_counter = counter  # re-synchronise on the newest frame
+                track.pending = cfg.recovery_frames
                 self.emit(Event(t, "counter_wrong_sequence", self.node, spec.name,
                                 f"counter {counter} after {(counter - delta) % e2e.COUNTER_MODULO} (delta {delta})"))
                 return None
@@ -104,15 +124,27 @@ class Supervisor:
                 self.counts.out_of_range += 1
                 track.rejected += 1
                 track.last_counter = counter
+                if track.resync or track.pending:
+                    track.resync, track.pending = False, cfg.recovery_frames
                 self.emit(Event(t, "out_of_range", self.node, spec.name,
                                 f"{name} = {v:g} outside [{sig.minimum:g}, {sig.maximum:g}]"))
                 return None
         track.last_counter = counter
+        if track.resync:  # the counter's reference after a timeout: not yet proven fresh
+            track.resync, track.pending = False, cfg.recovery_frames
+            track.rejected += 1
+            return None
+        if track.pending:
+            track.pending -= 1
+            if track.pending:
+                track.rejected += 1
+                return None
+            self.emit(Event(t, "recovered", self.node, spec.name,
+                            f"{cfg.recovery_frames} consecutive valid frame(s)"
+                            + (" after a timeout" if track.timed_out else "")))
+            track.timed_out = False
         track.last_valid_t = t
         track.overdue = False
-        if track.timed_out:
-            track.timed_out = False
-            self.emit(Event(t, "recovered", self.node, spec.name))
         return decoded
 
     def check(self, t: float) -> None:
@@ -127,6 +159,7 @@ class Supervisor:
                 self.emit(Event(t, "deadline_miss", self.node, track.spec.name, f"no valid frame for {age * 1000:.0f} ms"))
             if not track.timed_out and age >= cfg.timeout_cycles * cycle - EPS:
                 track.timed_out = True
+                track.resync, track.pending = True, 0  # the next frame re-synchronises, then N OK frames
                 self.counts.timeouts += 1
                 self.emit(Event(t, "timeout", self.node, track.spec.name,
                                 f"no valid frame for {cfg.timeout_cycles} cycles ({age * 1000:.0f} ms)"))
