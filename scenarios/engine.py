@@ -32,7 +32,7 @@ from plant_models.registry import PlantSpec
 from plant_models.wind import WindProfile
 from scenarios.can import database as can_database
 from scenarios.can.bus import BusConfig, CanBusError, open_nodes
-from scenarios.can.database import MODE_NORMAL, CanDatabase
+from scenarios.can.database import MODE_HOLD, MODE_NORMAL, MODE_SAFE, CanDatabase
 from scenarios.can.faults import FaultInjector
 from scenarios.errors import UsageError
 from scenarios.events import Event
@@ -132,14 +132,16 @@ class _Trace:
     references: np.ndarray
     wind: np.ndarray
     monitors: np.ndarray
-    modes: np.ndarray
+    modes: np.ndarray  # the controller's fallback mode per step
+    plant_modes: np.ndarray  # the plant's fallback mode per step (for its command input)
 
     @classmethod
     def empty(cls, steps: int, h: float, spec: PlantSpec) -> "_Trace":
         n, m = len(spec.states), len(spec.actions)
         return cls(np.arange(steps) * h, np.full((steps, n), np.nan), np.full((steps, m), np.nan),
                    np.full((steps, n), np.nan), np.full(steps, np.nan),
-                   np.full((steps, len(spec.monitor_outputs)), np.nan), np.zeros(steps, dtype=int))
+                   np.full((steps, len(spec.monitor_outputs)), np.nan), np.zeros(steps, dtype=int),
+                   np.zeros(steps, dtype=int))
 
 
 class Engine:
@@ -202,7 +204,8 @@ class Engine:
                     time.sleep(max(0.0, wall0 + t - time.perf_counter()))
                 w = set_wind(plant, spec, wind, t)
                 x_true = plant.y[: spec.n].copy()
-                mode, command = self._exchange(t, h, plant, ctrl, tap)
+                mode, plant_mode, command = self._exchange(t, h, plant, ctrl, tap)
+                trace.plant_modes[k] = plant_mode
                 self._observe(k, t, trace, x_true, w, mode, command, plant, ctrl, recorder, scene, scene_every,
                               flush_every)
                 t4 = time.perf_counter()
@@ -274,9 +277,11 @@ class Engine:
                                    faults=faults("controller"))
         return Sides(plant_side, ctrl_side, list(nodes.values()))
 
-    def _exchange(self, t: float, h: float, plant: FmuUnit, ctrl: ControllerAdapter, tap: BusTap) -> tuple[int, np.ndarray]:
+    def _exchange(self, t: float, h: float, plant: FmuUnit, ctrl: ControllerAdapter,
+                  tap: BusTap) -> tuple[int, int, np.ndarray]:
         """Sensor values to the controller, the command back to the plant: over the bus (the
-        sides' step logic, every frame to the recorder's tap) or, with coupling = "direct", copied."""
+        sides' step logic, every frame to the recorder's tap) or, with coupling = "direct", copied.
+        Returns the controller's mode, the plant's mode and the command."""
         perf, tm = time.perf_counter, self.timing
         t0 = perf()
         if self.sides is None:
@@ -287,7 +292,7 @@ class Engine:
             plant.u[: len(ctrl.y)] = ctrl.y
             tm["can"] += t1 - t0
             tm["controller"] += t2 - t1
-            return MODE_NORMAL, ctrl.y
+            return MODE_NORMAL, MODE_NORMAL, ctrl.y
         ps, cs = self.sides.plant, self.sides.controller
         unit0 = cs.unit_s
         sent = ps.send(t)
@@ -299,12 +304,12 @@ class Engine:
         tc = perf()
         tap.frames(t, sent)
         td = perf()
-        ps.apply(t, ps.node.drain(expected=len(ps.link.rx)))
+        plant_mode = ps.apply(t, ps.node.drain(expected=len(ps.link.rx)))
         tap_s, unit_s = (tb - ta) + (td - tc), cs.unit_s - unit0
         tm["recorder"] += tap_s
         tm["controller"] += unit_s
         tm["can"] += perf() - t0 - tap_s - unit_s
-        return mode, cs.command
+        return mode, plant_mode, cs.command
 
     def _observe(self, k: int, t: float, trace: _Trace, x_true: np.ndarray, w: float, mode: int,
                  command: np.ndarray, plant: FmuUnit, ctrl: ControllerAdapter, recorder: Recorder, scene: Any,
@@ -352,7 +357,8 @@ class Engine:
         result = RunResult({}, self.out_dir, self.events, trace.times[:n], trace.states[:n], trace.actions[:n],
                            trace.references[:n], trace.wind[:n])
         names = {s.frame_id: s.name for s in self.db.by_name.values()}
-        result.summary = self._summary(result, wall, cycles, names, error, trace.modes[:n], trace.monitors[:n])
+        result.summary = self._summary(result, wall, cycles, names, error,
+                                       {"controller": trace.modes[:n], "plant": trace.plant_modes[:n]}, trace.monitors[:n])
         (self.out_dir / "summary.json").write_text(json.dumps(result.summary, indent=2, sort_keys=True) + "\n")
         from scenarios.plot import plot_run
 
@@ -412,8 +418,9 @@ class Engine:
         }
 
     def _summary(self, result: RunResult, wall: float, cycles: CycleStats, names: dict[int, str],
-                 error: str | None, modes: np.ndarray, monitors: np.ndarray) -> dict[str, Any]:
-        """``monitors``: the plant's monitored outputs per step (its spec's monitor_outputs, e.g. s_track, d_track)."""
+                 error: str | None, modes: dict[str, np.ndarray], monitors: np.ndarray) -> dict[str, Any]:
+        """``modes``: each node's fallback mode per step; ``monitors``: the plant's monitored outputs
+        per step (its spec's monitor_outputs, e.g. s_track, d_track)."""
         sc = self.scenario
         profile = sc.plant_spec
         n = len(result.times)
@@ -468,7 +475,8 @@ class Engine:
             "can": {"coupling": sc.can.coupling, "frames": int(sum(cycles.frames.values())),
                     "cycle_ms": cycles.cycle_ms(names), **counts, "per_receiver": per_node},
             "events": dict(sorted(kinds.items())),
-            "fallback_steps": {"hold": int((modes == 1).sum()), "safe": int((modes == 2).sum())},
+            "fallback_steps": {node: {"hold": int((m == MODE_HOLD).sum()), "safe": int((m == MODE_SAFE).sum())}
+                               for node, m in modes.items()},
             "step_cost_us": {k: round(1e6 * v / steps_done, 3) for k, v in self.timing.items()},
             "files": {"mcap": "run.mcap", "can_log": "can.log", "plot": "plot.png"},
             **({"race": race_summary} if race_summary is not None else {}),

@@ -266,8 +266,21 @@ def test_counter_frozen_longer_than_the_timeout_keeps_the_receiver_safe(tmp_path
     assert times("normal", "controller") == [1.52]
     k = lambda t: int(round(t / 0.01))
     assert np.all(r.actions[k(0.6):k(1.52), 0] == 0.0) and r.actions[k(1.52), 0] != 0.0
-    assert r.summary["fallback_steps"] == {"hold": 9, "safe": 93}
+    assert r.summary["fallback_steps"]["controller"] == {"hold": 9, "safe": 93}
     assert r.summary["can"]["timeouts"] == 1
+
+
+def test_fallback_steps_are_counted_per_node(tmp_path, pd_file):
+    """Issue 13: the plant in safe mode while fallback_steps said 0 (only the controller's mode was counted)."""
+    from scenarios.engine import run_scenario
+
+    r = run_scenario(pd_file, out_dir=tmp_path / "silence", overrides={
+        "faults": [{"kind": "silence", "sender": "controller", "start": 0.5, "end": 1.0}]})
+    # plant: holds 0.50..0.58, safe from the timeout at 0.59 until the third OK command frame at 1.03
+    assert [round(e.t, 6) for e in r.events_of("normal", "plant")] == [1.03]
+    assert r.summary["fallback_steps"] == {"plant": {"hold": 9, "safe": 44}, "controller": {"hold": 0, "safe": 0}}
+    k = lambda t: int(round(t / 0.01))
+    assert np.all(r.actions[k(0.59):k(1.03), 0] == 0.0)
 
 
 def test_fmi_error_names_unit_variable_and_time_and_closes_the_recording(tmp_path, pd_file, capfd):
