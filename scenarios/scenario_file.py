@@ -347,7 +347,7 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None) -> S
     sent = sorted({target.partition(".")[0] for var, target in signals.items()
                    if db.by_name[target.partition(".")[0]].sender == UNIT_NODES[var.partition(".")[0]]})
     faults = tuple(_fault(_Table(path, f, f"faults[{i}].") if isinstance(f, dict) else None, i, path, db, duration,
-                          sent) for i, f in enumerate(raw_faults))
+                          step, sent) for i, f in enumerate(raw_faults))
 
     # -- pass criteria, recorder ----------------------------------------------------------------
     ps = top.table("pass")
@@ -487,7 +487,11 @@ def _check_signals(t: _Table, signals: dict[str, str], profile: PlantSpec, db: C
             raise t.error(f"plant.{v}", "missing: every plant state output the controller reads needs a signal")
 
 
-def _fault(t: _Table | None, i: int, path: Path, db: CanDatabase, duration: float, sent: list[str]) -> FaultSpec:
+def _fault(t: _Table | None, i: int, path: Path, db: CanDatabase, duration: float, step: float,
+           sent: list[str]) -> FaultSpec:
+    """One [[faults]] entry, refused when it could never act: a message no unit sends, a window
+    that starts after the run's last step or holds no step time, an override value the frame
+    cannot carry."""
     if t is None:
         raise UsageError(f"{path}: faults[{i}]: must be a table")
     kind = t.get("kind", "str")
@@ -495,8 +499,19 @@ def _fault(t: _Table | None, i: int, path: Path, db: CanDatabase, duration: floa
         raise t.error("kind", f"unknown fault {kind!r} (known: {', '.join(FAULT_KINDS)})")
     start = t.get("start", "float", 0.0)
     end = t.get("end", "float", math.inf)
-    if start < 0 or end <= start:
+    if start < 0:
+        raise t.error("start", f"must be >= 0, got {start:g}")
+    if end <= start:
         raise t.error("end", f"window must satisfy 0 <= start < end, got [{start:g}, {end:g})")
+    # a fault acts at the step times k*step (k < steps) inside [start, end) (FaultSpec.active)
+    steps = int(round(duration / step))
+    first = max(0, math.ceil((start - 1e-9) / step - 1e-9))
+    if start >= duration - 1e-9 or first >= steps:
+        raise t.error("start", f"{start:g} s is not before the run's last step ({(steps - 1) * step:g} s; duration "
+                               f"{duration:g} s): the fault could never act")
+    if first * step >= end - 1e-9:
+        raise t.error("end", f"window [{start:g}, {end:g}) s contains no step time (steps every {step:g} s, the next "
+                             f"at {first * step:g} s): the fault could never act")
     kw: dict[str, Any] = {"kind": kind, "start": start, "end": end}
     if kind == "silence":
         sender = t.get("sender", "str")
@@ -523,6 +538,13 @@ def _fault(t: _Table | None, i: int, path: Path, db: CanDatabase, duration: floa
         if signal not in db.by_name[kw["message"]].signals:
             raise t.error("signal", f"message {kw['message']} has no signal {signal!r}")
         kw["signal"] = signal
-        kw["value"] = t.get("value", "float")
+        value = t.get("value", "float")
+        lo, hi = db.encodable_range(kw["message"], signal)
+        if not lo <= value <= hi:
+            sig = db.by_name[kw["message"]].signals[signal]
+            raise t.error("value", f"{value:g} cannot be encoded in {kw['message']}.{signal} (DBC range "
+                                   f"[{sig.minimum:g}, {sig.maximum:g}] {sig.unit}, the frame carries [{lo:g}, {hi:g}]; "
+                                   "a value outside the DBC range but inside the frame's is sent, for out_of_range)")
+        kw["value"] = value
     t.finish()
     return FaultSpec(**kw)

@@ -251,3 +251,40 @@ def test_plant_parameters_faults_and_wiring_are_checked_at_load(tmp_path, extra,
     """What the engine used to find out when it opened the FMU or wired the bus is a load-time error."""
     with pytest.raises(UsageError, match=f"{re.escape(key)}: .*{problem}"):
         scenario_file.load(write(tmp_path, GOOD + extra))
+
+
+_DROP = '[[faults]]\nkind = "drop"\nmessage = "PendulumState"\n'
+_OVERRIDE = '[[faults]]\nkind = "override"\nmessage = "PendulumCmd"\nsignal = "u"\n'
+
+
+@pytest.mark.parametrize("extra, key, problem", [
+    (_DROP + "start = -0.5\nend = 1.0\n", "faults[0].start", "must be >= 0, got -0.5"),
+    (_DROP + "start = 2.0\n", "faults[0].start", "not before the run's last step.*could never act"),
+    (_DROP + "start = 1.995\n", "faults[0].start", "not before the run's last step.*could never act"),
+    (_DROP + "start = 1.001\nend = 1.005\n", "faults[0].end", r"contains no step time .*next at 1.01 s"),
+    (_OVERRIDE + "value = 50.0\n", "faults[0].value",
+     r"50 cannot be encoded in PendulumCmd.u \(DBC range \[-10, 10\] N.m, the frame carries \[-32.768, 32.767\]"),
+    (_OVERRIDE + "value = -1e9\n", "faults[0].value", "cannot be encoded"),
+])
+def test_faults_that_could_never_act_or_cannot_be_sent_are_refused_at_load(tmp_path, extra, key, problem):
+    """Issue 13: these were accepted silently (start < 0 named `end`), and an override the frame
+    cannot carry crashed the run in cantools' encoder with a traceback and no summary.json."""
+    with pytest.raises(UsageError, match=f"{re.escape(key)}: .*{problem}"):
+        scenario_file.load(write(tmp_path, GOOD + extra))
+
+
+@pytest.mark.parametrize("extra", [
+    _DROP + "start = 1.0\nend = 1.001\n",  # holds the step time 1.0
+    _DROP + "start = 1.99\n",  # the last step
+    _OVERRIDE + "value = 15.0\n",  # outside the DBC range, inside the frame's: the receiver's out_of_range
+    _OVERRIDE + "value = -32.768\n",
+])
+def test_faults_that_act_at_least_once_are_accepted(tmp_path, extra):
+    assert len(scenario_file.load(write(tmp_path, GOOD + extra)).faults) == 1
+
+
+def test_an_override_the_frame_cannot_carry_is_a_usage_error_not_a_traceback(tmp_path):
+    path = write(tmp_path, GOOD + _OVERRIDE + "value = 50.0\nstart = 0.5\nend = 0.6\n")
+    line = usage_error_line(path, tmp_path / "out")
+    assert f"{path}: faults[0].value: 50 cannot be encoded" in line, line
+    assert not (tmp_path / "out").exists()

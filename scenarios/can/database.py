@@ -101,6 +101,16 @@ class CanDatabase:
         same bytes in one step). The returned dict is shared: copy it before changing it."""
         return self._decode(frame_id, payload)
 
+    def encodable_range(self, message: str, signal: str) -> tuple[float, float]:
+        """The physical values the signal's bit field can carry (raw integer range x scale +
+        offset), wider than its DBC [min|max]; a value outside it cannot be put into the frame."""
+        sig = self.by_name[message].message.get_signal_by_name(signal)
+        if sig.is_float:
+            return -float("inf"), float("inf")
+        raw = (-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1) if sig.is_signed else (0, (1 << sig.length) - 1)
+        ends = sorted(r * sig.scale + sig.offset for r in raw)
+        return float(ends[0]), float(ends[1])
+
     def message(self, name: str) -> MessageSpec:
         try:
             return self.by_name[name]
