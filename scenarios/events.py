@@ -13,7 +13,7 @@ DEBUG, INFO, WARNING, ERROR, FATAL = 1, 2, 3, 4, 5
 # kind -> level. The kinds are the vocabulary tests and users assert on.
 KINDS: dict[str, int] = {
     "timeout": ERROR,  # no valid frame of an id for timeout_cycles cycles
-    "recovered": INFO,  # valid frames of a timed-out id are back
+    "recovered": INFO,  # recovery_frames consecutive OK frames after a timeout or counter error: used again
     "deadline_miss": WARNING,  # a frame overdue by more than half a cycle
     "counter_jump": WARNING,  # alive counter advanced by more than 1 (frames lost)
     "counter_repeat": WARNING,  # alive counter did not advance (frozen sender): data rejected

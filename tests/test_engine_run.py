@@ -283,6 +283,22 @@ def test_fallback_steps_are_counted_per_node(tmp_path, pd_file):
     assert np.all(r.actions[k(0.59):k(1.03), 0] == 0.0)
 
 
+def test_fault_matrix_reads_the_events_back_from_the_recording(tmp_path):
+    """tools.fault_matrix (the table in docs/engine.md) measures from run.mcap's /events."""
+    from tools import fault_matrix
+
+    row = fault_matrix.run_case("freeze_counter", "plant", tmp_path / "m")
+    assert row["receiver"] == "controller" and row["detection"]["kind"] == "counter_repeat"
+    assert row["detection"]["after_start_ms"] == 0 and row["timeouts"] == 1 and row["normals_during"] == 0
+    assert row["hold_after_start_ms"] == 0 and row["safe_after_start_ms"] == 90
+    assert row["recovered_after_end_ms"] == 20 and row["normal_after_end_ms"] == 20
+    assert row["recovered_detail"] == "3 consecutive valid frame(s) after a timeout"
+    events = fault_matrix.recorded_events(tmp_path / "m" / "run.mcap")
+    summary = json.loads((tmp_path / "m" / "summary.json").read_text())
+    assert len(events) == sum(summary["events"].values())
+    assert {e["kind"] for e in events} == set(summary["events"])
+
+
 def test_fmi_error_names_unit_variable_and_time_and_closes_the_recording(tmp_path, pd_file, capfd):
     from scenarios.engine import run_scenario
 

@@ -4,7 +4,8 @@ Documented safe behaviour (docs/engine.md): while inputs are missing the node ho
 output for at most `hold_s` (default: the supervision timeout, timeout_cycles x cycle), then
 applies its safe action (controller: the safe command of the scenario, zero torque/force by
 default, so the plant coasts unactuated; plant: the same safe input on its actuator). It returns
-to normal operation on the first step whose inputs are all valid again.
+to normal operation on the first step whose inputs are all used again (supervision.py decides when
+a distrusted message is used again: its recovery_frames consecutive OK frames).
 """
 from __future__ import annotations
 
