@@ -63,6 +63,7 @@ class CanSection:
 class SupervisionSection:
     timeout_cycles: int = 10
     max_delta_counter: int = 3
+    recovery_frames: int = 3  # consecutive OK frames before a distrusted message is used again
     hold_s: float | None = None  # None: the timeout (timeout_cycles x the input's cycle time)
     safe_action: tuple[float, ...] | None = None  # None: zeros
 
@@ -329,6 +330,9 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
     max_delta = sv.get("max_delta_counter", "int", 3)
     if not 1 <= max_delta <= 14:
         raise sv.error("max_delta_counter", f"must be 1..14, got {max_delta}")
+    recovery_frames = sv.get("recovery_frames", "int", 3)
+    if not 1 <= recovery_frames <= 1000:
+        raise sv.error("recovery_frames", f"must be 1..1000, got {recovery_frames}")
     hold_s = sv.get("hold_s", "float", None)
     if hold_s is not None and hold_s < 0:
         raise sv.error("hold_s", f"must be >= 0, got {hold_s:g}")
@@ -336,7 +340,7 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
     if safe is not None and len(safe) != len(profile.actions):
         raise sv.error("safe_action", f"needs {len(profile.actions)} number(s) ({', '.join(profile.actions)}), got {len(safe)}")
     sv.finish()
-    supervision = SupervisionSection(timeout_cycles, max_delta, hold_s, safe)
+    supervision = SupervisionSection(timeout_cycles, max_delta, recovery_frames, hold_s, safe)
 
     # -- faults ----------------------------------------------------------------------------
     top.used.add("faults")
@@ -346,7 +350,7 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
     sent = sorted({target.partition(".")[0] for var, target in signals.items()
                    if db.by_name[target.partition(".")[0]].sender == UNIT_NODES[var.partition(".")[0]]})
     faults = tuple(_fault(_Table(path, f, f"faults[{i}].") if isinstance(f, dict) else None, i, path, db, duration,
-                          sent) for i, f in enumerate(raw_faults))
+                          step, sent) for i, f in enumerate(raw_faults))
 
     # -- pass criteria, recorder ----------------------------------------------------------------
     ps = top.table("pass")
@@ -487,7 +491,11 @@ def _check_signals(t: _Table, signals: dict[str, str], profile: PlantSpec, db: C
             raise t.error(f"plant.{v}", "missing: every plant state output the controller reads needs a signal")
 
 
-def _fault(t: _Table | None, i: int, path: Path, db: CanDatabase, duration: float, sent: list[str]) -> FaultSpec:
+def _fault(t: _Table | None, i: int, path: Path, db: CanDatabase, duration: float, step: float,
+           sent: list[str]) -> FaultSpec:
+    """One [[faults]] entry, refused when it could never act: a message no unit sends, a window
+    that starts after the run's last step or holds no step time, an override value the frame
+    cannot carry."""
     if t is None:
         raise UsageError(f"{path}: faults[{i}]: must be a table")
     kind = t.get("kind", "str")
@@ -495,8 +503,19 @@ def _fault(t: _Table | None, i: int, path: Path, db: CanDatabase, duration: floa
         raise t.error("kind", f"unknown fault {kind!r} (known: {', '.join(FAULT_KINDS)})")
     start = t.get("start", "float", 0.0)
     end = t.get("end", "float", math.inf)
-    if start < 0 or end <= start:
+    if start < 0:
+        raise t.error("start", f"must be >= 0, got {start:g}")
+    if end <= start:
         raise t.error("end", f"window must satisfy 0 <= start < end, got [{start:g}, {end:g})")
+    # a fault acts at the step times k*step (k < steps) inside [start, end) (FaultSpec.active)
+    steps = int(round(duration / step))
+    first = max(0, math.ceil((start - 1e-9) / step - 1e-9))
+    if start >= duration - 1e-9 or first >= steps:
+        raise t.error("start", f"{start:g} s is not before the run's last step ({(steps - 1) * step:g} s; duration "
+                               f"{duration:g} s): the fault could never act")
+    if first * step >= end - 1e-9:
+        raise t.error("end", f"window [{start:g}, {end:g}) s contains no step time (steps every {step:g} s, the next "
+                             f"at {first * step:g} s): the fault could never act")
     kw: dict[str, Any] = {"kind": kind, "start": start, "end": end}
     if kind == "silence":
         sender = t.get("sender", "str")
@@ -523,6 +542,13 @@ def _fault(t: _Table | None, i: int, path: Path, db: CanDatabase, duration: floa
         if signal not in db.by_name[kw["message"]].signals:
             raise t.error("signal", f"message {kw['message']} has no signal {signal!r}")
         kw["signal"] = signal
-        kw["value"] = t.get("value", "float")
+        value = t.get("value", "float")
+        lo, hi = db.encodable_range(kw["message"], signal)
+        if not lo <= value <= hi:
+            sig = db.by_name[kw["message"]].signals[signal]
+            raise t.error("value", f"{value:g} cannot be encoded in {kw['message']}.{signal} (DBC range "
+                                   f"[{sig.minimum:g}, {sig.maximum:g}] {sig.unit}, the frame carries [{lo:g}, {hi:g}]; "
+                                   "a value outside the DBC range but inside the frame's is sent, for out_of_range)")
+        kw["value"] = value
     t.finish()
     return FaultSpec(**kw)
