@@ -21,7 +21,6 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from toast_controller.angles import wrap_angle
 
 #: The built-in plants' modules, imported on first use (each defines ``PLANT``).
 BUILTIN_MODULES = ("plant_models.pendulum", "plant_models.cartpole", "plant_models.vehicle")

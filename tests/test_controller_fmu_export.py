@@ -28,7 +28,7 @@ from toast_controller.dynamics.neural import NeuralDynamics, cartpole_spec, pend
 from toast_controller.export.builder import ExportError, build_controller_fmu
 from toast_controller.model_file import save_model
 from plant_models.registry import plant
-from toast_controller.unit import build_controller, ControllerConfig, plant_smppi
+from toast_controller.unit import ControllerConfig, build_controller
 
 H = 0.01
 
@@ -261,8 +261,6 @@ def test_cartpole_fmu_validates_and_matches_in_process(tmp_path):
     slave.set(smppi_num_samples=200)
     slave.fmu.enterInitializationMode(startTime=0.0)
     slave.fmu.exitInitializationMode()
-    from toast_controller.smppi import SMPPIConfig
-
     unit = build_controller("cartpole", model, ControllerConfig(smppi=plant_smppi(plant("cartpole"), num_samples=200)))
     x = np.array([0.1, 0.0, np.pi - 0.2, 0.0])
     forces = []

@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 import torch
 
-import tools.gen_vehicle_data as gen_cli
 from plant_models import vehicle_data
 from toast_controller.model_file import ModelExpectation, load_model
 from toast_controller.training import Transitions, one_step_rmse

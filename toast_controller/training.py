@@ -23,6 +23,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
@@ -383,11 +384,9 @@ class DatasetError(ValueError):
     """A dataset file that cannot train the model (missing, unreadable, wrong shapes or period)."""
 
 
-def load_transitions(path: "Path", spec: NeuralModelSpec) -> Transitions:
+def load_transitions(path: Path, spec: NeuralModelSpec) -> Transitions:
     """Transitions from an .npz with arrays x [N, n], u [N, m], x_next [N, n], optional past
     [N, H-1, n+m] (required for H > 1) and optional scalar dt, which must equal ``spec.dt``."""
-    from pathlib import Path
-
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: file not found")
@@ -423,7 +422,7 @@ def load_transitions(path: "Path", spec: NeuralModelSpec) -> Transitions:
         raise DatasetError(f"{path}: {exc}") from None
 
 
-def dataset_generator(path: "Path") -> str | None:
+def dataset_generator(path: Path) -> str | None:
     """The command that wrote a dataset, when it recorded one (tools/gen_vehicle_data.py does)."""
     with np.load(path, allow_pickle=False) as npz:
         return str(npz["generator_command"]) if "generator_command" in npz else None

@@ -22,7 +22,6 @@ import statistics
 import sys
 import time
 from ctypes import byref, c_bool, c_double, c_int
-from pathlib import Path
 
 
 from plant_models import fmu_build
