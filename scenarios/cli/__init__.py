@@ -2,7 +2,8 @@
 
 Each module defines ``add_arguments(parser)`` (argparse only, cheap to import) and
 ``main(args) -> int``; heavy imports (torch, fmpy) happen inside ``main`` so that
-``toast --help`` stays fast. A UsageError from a command is one line on stderr and exit 2.
+``toast --help`` stays fast. A UsageError from a command is one line on stderr and exit 2; a
+stdout closed early (a pipe into ``head``) ends the command quietly with exit 141 (128 + SIGPIPE).
 """
 from __future__ import annotations
 
@@ -51,10 +52,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args._main(args) or 0)
+        rc = int(args._main(args) or 0)
+        sys.stdout.flush()  # here, not at exit: a closed pipe is then caught below
+        return rc
+    except BrokenPipeError:  # stdout closed early (`toast mcap check FILE | head`): quiet, as Unix tools are
+        _stdout_to_devnull()
+        return 141  # 128 + SIGPIPE, the status a shell reports for a tool killed by SIGPIPE
     except UsageError as exc:
         print(f"toast {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"toast {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def _stdout_to_devnull() -> None:
+    """Point stdout at /dev/null so that the interpreter's flush at exit does not raise again."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass

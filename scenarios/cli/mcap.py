@@ -1,9 +1,11 @@
 """Check or recover a run recording (MCAP).
 
-`toast mcap check FILE` reads every record back with CRC validation and compares the summary's
-message counts and the per-step topics with what the file holds (exit 1 on any problem).
-`toast mcap recover FILE [-o OUT]` rewrites a truncated or damaged file into a finished one with
-every complete chunk (default OUT: FILE with `.recovered.mcap`).
+`toast mcap check FILE` reads every record back with CRC validation, verifies the summary section
+(its CRC, the statistics, the chunk, message, attachment and metadata indexes) against the data and
+checks the per-step topics (exit 1 with the reasons on any problem).
+`toast mcap recover FILE [-o OUT]` streams a truncated or damaged file into a finished one with
+every complete chunk (default OUT: FILE with `.recovered.mcap`); a file that is not MCAP is an
+error (exit 2).
 `toast mcap linearisation FILE --model M` prints the linearisation validity figures of a recorded
 TOAST-family run on a history model: for each linearisation (zero_past, equal_lag, augmented) the
 median and 95th percentile relative error of its prediction of the network's own response to the
