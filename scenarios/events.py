@@ -29,6 +29,8 @@ KINDS: dict[str, int] = {
     "fault_end": INFO,
     "fmi_error": FATAL,
     "run_error": FATAL,
+    "run_start": INFO,  # the recording's first /events message (t = 0), so every run has the channel;
+    # written by the recorder only: not in a run's event list nor summary.json's counts
     # vehicle races (scenarios/race.py)
     "lap_completed": INFO,  # the car crossed the start line going forwards
     "off_track": ERROR,  # |d| beyond the departure offset: the lap failed

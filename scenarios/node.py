@@ -174,8 +174,8 @@ class Node:
         self.recorder = rec = Recorder(out, self.db, metadata={"node": {
             "role": o.role, "scenario": sc.name, "interface": o.interface, "channel": o.channel,
             "light": str(o.light or ""), "step_s": repr(h), "hold_s": repr(hold_time(sc, link))}},
-            attachments=[(self.db.path.name, "text/x-dbc", self.db.text.encode())])
-        tap = BusTap(rec, self.db)
+            attachments=[(self.db.path.name, "text/x-dbc", self.db.text.encode())], source=o.role)
+        tap = BusTap(rec, self.db, observer=False)  # can.log: the node's own frames T, received ones R
 
         def emit(ev: Event) -> None:
             self.events.append(ev)

@@ -108,7 +108,7 @@ def test_mcap_reads_back_with_crcs_and_counts_match_the_steps(clean_run):
     assert report.counts == {
         "/can/frames": 2 * steps, "/can/decoded/PendulumState": steps, "/can/decoded/PendulumCmd": steps,
         "/plant/truth": steps, "/controller/internals": steps, "/tf": steps // scene_every,
-        "/scene": -(-steps // (scene_every * 20)),
+        "/scene": -(-steps // (scene_every * 20)), "/events": 1,  # the run_start event
     }
     assert set(report.attachments) == {"toast.dbc", "pd_balance.toml"}
     assert report.metadata["run"]["seed"] == "7" and report.metadata["run"]["steps"] == "300"
@@ -237,12 +237,13 @@ def test_each_injected_fault_shows_its_event_at_the_right_time(tmp_path, pd_file
     assert np.all(r.actions[k(0.6):k(0.8), 0] == 0.0)
     assert r.actions[k(0.81), 0] != 0.0
     report = mcap_tools.check(r.mcap)
-    assert report.ok and report.counts["/events"] == len(r.events)
+    assert report.ok and report.counts["/events"] == len(r.events) + 1  # + the recorder's run_start
     with open(r.mcap, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
         assert {s.name: s.encoding for s in reader.get_summary().schemas.values()}["foxglove.Log"] == "protobuf"
         logs = [m for _, _, m in reader.iter_messages(topics=["/events"])]
-    assert logs[0].log_time == round(r.events[0].t * 1e9)
+    assert logs[0].log_time == 0 and b"run_start" in logs[0].data
+    assert logs[1].log_time == round(r.events[0].t * 1e9)
     s = r.summary["can"]
     assert s["crc_errors"] >= 1 and s["timeouts"] == 2 and s["counter_errors"] >= 2 and s["out_of_range"] == 1
 
@@ -258,7 +259,7 @@ def test_fmi_error_names_unit_variable_and_time_and_closes_the_recording(tmp_pat
     summary = json.loads((tmp_path / "err" / "summary.json").read_text())
     assert summary["success"] is False and "parameter m" in summary["error"]
     report = mcap_tools.check(tmp_path / "err" / "run.mcap")
-    assert report.has_summary and report.counts["/events"] == 1
+    assert report.has_summary and report.counts["/events"] == 2  # run_start, the FMI error
 
 
 def test_non_finite_plant_output_stops_the_run_at_its_time(tmp_path, pd_file):

@@ -6,7 +6,8 @@ Each unit (plant, controller) opens its own python-can Bus on the same channel, 
 would; the recorder does not open one: it observes the frames the sides send (recording.BusTap).
 On the virtual bus the sender stamps each frame with the simulated time (`preserve_timestamps`); on
 a hardware or kernel bus the driver stamps wall time, so the engine records the simulated time it
-sent the frame at, not the driver's stamp.
+sent the frame at, not the driver's stamp. A frame a node sends has ``is_rx`` False, a frame it
+received ``is_rx`` True, whatever the interface (can.log's T and R).
 """
 from __future__ import annotations
 
@@ -53,7 +54,7 @@ class BusNode:
         self._wall = config.interface != "virtual"
 
     def send(self, frame_id: int, payload: bytes | bytearray, t: float) -> can.Message:
-        msg = can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False, timestamp=t)
+        msg = can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False, timestamp=t, is_rx=False)
         self.bus.send(msg)
         return msg
 
@@ -74,7 +75,7 @@ class BusNode:
                 msg = recv(remaining)
                 if msg is not None:
                     out.append(msg)
-        return out
+        return _received(out)
 
     def collect(self, expected: set[int], deadline: float) -> list[can.Message]:
         """Every frame waiting, then more until one of each expected id came or ``deadline``
@@ -94,10 +95,19 @@ class BusNode:
             if msg is not None:
                 out.append(msg)
                 ids.add(msg.arbitration_id)
-        return out
+        return _received(out)
 
     def close(self) -> None:
         self.bus.shutdown()
+
+
+def _received(msgs: list[can.Message]) -> list[can.Message]:
+    """Frames this node received are marked received (``is_rx``): socketcan marks a frame from
+    another socket on the same host as local (MSG_DONTROUTE, is_rx False), the virtual bus copies
+    the sender's flag; for the node they came in either way (can.log writes R)."""
+    for msg in msgs:
+        msg.is_rx = True
+    return msgs
 
 
 def open_nodes(config: BusConfig, names: list[str]) -> dict[str, BusNode]:

@@ -5,7 +5,8 @@ Topics (schemas in docs/engine.md):
   /can/decoded/<Message>   toast.can.<Message> (JSON): the frame's signals, counter, CRC verdict
   /plant/truth             toast.PlantTruth (JSON): FMU outputs and inputs, wind, per step
   /controller/internals    toast.ControllerInternals (JSON): command, mode, controller internals
-  /events                  foxglove.Log (protobuf): supervision, fault and fallback events
+  /events                  foxglove.Log (protobuf): a run_start event at t = 0, then supervision,
+                           fault and fallback events
   /scene                   foxglove.SceneUpdate (protobuf): the plant drawn in 3D
   /tf                      foxglove.FrameTransform (protobuf): the plant's moving frames
 Every log and publish time is simulated time (ns), so the file is reproducible byte for byte;
@@ -33,6 +34,10 @@ if TYPE_CHECKING:
     from scenarios.metrics import CycleStats
 
 CAN_LOG_CHANNEL = "vcan0"  # candump channel name written to can.log (stable across runs)
+# can.log's timestamps: this fixed origin plus the recorded time (simulated time in the engine, the
+# node's elapsed time in node mode), so a run's can.log stays byte-identical and can-utils sees
+# epoch-like times (log2asc takes a zero first timestamp for "no start yet").
+CAN_LOG_ORIGIN = 1767225600.0  # 2026-01-01T00:00:00Z
 
 CAN_FRAME_SCHEMA = {
     "title": "toast.CanFrame",
@@ -92,7 +97,8 @@ class Recorder:
 
     def __init__(self, out_dir: Path, db: CanDatabase, *, chunk_size: int = 131072,
                  metadata: dict[str, dict[str, str]] | None = None,
-                 attachments: list[tuple[str, str, bytes]] = ()):
+                 attachments: list[tuple[str, str, bytes]] = (), can_log_origin: float = CAN_LOG_ORIGIN,
+                 source: str = "engine"):
         out_dir.mkdir(parents=True, exist_ok=True)
         self.mcap_path = out_dir / "run.mcap"
         self.can_log_path = out_dir / "can.log"
@@ -102,6 +108,7 @@ class Recorder:
         self.writer = foxglove.open_mcap(str(self.mcap_path), allow_overwrite=True, context=self.ctx,
                                          writer_options=options)
         self._can_log = can.CanutilsLogWriter(str(self.can_log_path), channel=CAN_LOG_CHANNEL)
+        self.can_log_origin = can_log_origin
         self.closed = False
         self.counts: dict[str, int] = {}
         for name, media, data in attachments:
@@ -118,6 +125,9 @@ class Recorder:
         self.ch_tf = fc.FrameTransformChannel("/tf", context=self.ctx)
         for topic in ("/events", "/scene", "/tf"):
             self.counts[topic] = 0
+        # every recording has /events (Foxglove's Log panel needs the channel): a start event at t = 0
+        scenario = next((v["scenario"] for v in (metadata or {}).values() if "scenario" in v), "")
+        self.event(Event(0.0, "run_start", source, "", f"scenario {scenario}" if scenario else "recording started"))
 
     def _json_channel(self, topic: str, schema: dict) -> foxglove.Channel:
         self.counts[topic] = 0
@@ -125,8 +135,10 @@ class Recorder:
                                 message_encoding="json", context=self.ctx)
 
     # -- data ---------------------------------------------------------------------------------
-    def frame(self, t: float, msg: can.Message, spec: MessageSpec | None, decoded: dict | None, crc_ok: bool) -> None:
-        """A frame seen on the bus: raw, decoded (if its id is in the DBC) and in can.log."""
+    def frame(self, t: float, msg: can.Message, spec: MessageSpec | None, decoded: dict | None, crc_ok: bool,
+              rx: bool = True) -> None:
+        """A frame seen on the bus: raw, decoded (if its id is in the DBC) and in can.log, stamped
+        ``can_log_origin + t`` and marked received (R, ``rx``) or sent (T)."""
         n = ns(t)
         # names come from the DBC (identifiers), so plain formatting is valid JSON and 4x faster than json.dumps
         self.ch_frames.log(b'{"id":%d,"name":"%s","sender":"%s","dlc":%d,"data":"%s"}' % (
@@ -140,7 +152,8 @@ class Recorder:
             self.ch_decoded[spec.frame_id].log(body, log_time=n)
             self.counts[f"/can/decoded/{spec.name}"] += 1
         msg.channel = None  # can.log gets the stable CAN_LOG_CHANNEL, not the private virtual channel
-        msg.timestamp = t
+        msg.timestamp = self.can_log_origin + t
+        msg.is_rx = rx
         self._can_log(msg)
 
     def truth(self, t: float, values: dict[str, float]) -> None:
@@ -186,10 +199,17 @@ class Recorder:
 
 class BusTap:
     """The recorder's view of the bus: every frame as it went on (or came off) the bus, decoded by
-    the DBC with its E2E CRC checked, and (in the engine) the per-message cycle statistics."""
+    the DBC with its E2E CRC checked, and (in the engine) the per-message cycle statistics.
 
-    def __init__(self, recorder: Recorder, db: CanDatabase, cycles: "CycleStats | None" = None):
+    Direction in can.log: the engine's tap is an observer of the bus (``observer=True``, like a
+    candump on the bus): it records the frames as their senders sent them and writes every one as
+    received (R). A node's tap (``observer=False``) writes the frame's own ``is_rx``: the frames
+    the node sent T, the ones it received R."""
+
+    def __init__(self, recorder: Recorder, db: CanDatabase, cycles: "CycleStats | None" = None,
+                 observer: bool = True):
         self.recorder, self.db, self.cycles = recorder, db, cycles
+        self.observer = observer
 
     def frames(self, t: float, msgs: list[can.Message]) -> None:
         for msg in msgs:
@@ -206,4 +226,4 @@ class BusTap:
                 decoded = self.db.decode(msg.arbitration_id, bytes(msg.data))
             except Exception:  # a payload the DBC cannot decode is still recorded raw
                 decoded = None
-        self.recorder.frame(t, msg, spec, decoded, ok)
+        self.recorder.frame(t, msg, spec, decoded, ok, rx=True if self.observer else bool(msg.is_rx))
