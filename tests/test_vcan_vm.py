@@ -15,8 +15,9 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
 from tools import vcan_vm
+
+REPO = Path(__file__).resolve().parents[1]
 
 # Host-side drivers of their own VM session: not run again inside the VM.
 HOST_DRIVERS = {"test_vcan_vm.py", "test_vcan_nodes.py"}
