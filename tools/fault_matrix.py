@@ -76,7 +76,9 @@ def _log_fields(buf: bytes) -> dict[int, bytes | int]:
 
 
 def recorded_events(mcap: Path) -> list[dict]:
-    """The run's events as recorded: t (s, the log time), node, kind, message, detail."""
+    """The run's events as recorded: t (s, the log time), node, kind, message, detail. The
+    recorder's own ``run_start`` mark (not an event of the run: summary.json does not count it)
+    is left out."""
     from mcap.reader import make_reader
 
     events = []
@@ -89,6 +91,8 @@ def recorded_events(mcap: Path) -> list[dict]:
             kind = rest.split(" ", 1)[0].split(":", 1)[0]
             head = f"{kind} {message}" if message else kind
             detail = rest[len(head) + 2:] if rest.startswith(head + ": ") else ""
+            if kind == "run_start":
+                continue
             events.append({"t": round(msg.log_time / 1e9, 6), "node": node, "kind": kind, "message": message,
                            "detail": detail})
     return events
