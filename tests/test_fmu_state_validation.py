@@ -169,7 +169,7 @@ def _assert_refused(out: dict, *fragments: str) -> None:
 def test_nan_internal_step_refused(model: str, version: int) -> None:
     """Defect: a NaN internal step (valid checksum) made doStep hang."""
     out = _run_child(model, version, "nan_internal_step")
-    _assert_refused(out, "eserializ", "'internal_step'", "not finite")
+    _assert_refused(out, "serialized FMU state refused", "'internal_step'", "not finite")
 
 
 @pytest.mark.parametrize("version", VERSIONS)
@@ -177,18 +177,18 @@ def test_nan_internal_step_refused(model: str, version: int) -> None:
 def test_vehicle_patched_count_refused(field: str, version: int) -> None:
     """Defect: a count beyond its array (valid checksum) made the Vehicle segfault in doStep."""
     out = _run_child("Vehicle", version, field)
-    _assert_refused(out, "eserializ", field)
+    _assert_refused(out, "serialized FMU state refused", field)
 
 
 @pytest.mark.parametrize("version", VERSIONS)
 @pytest.mark.parametrize("model", ["Pendulum", "Vehicle"])
 def test_nan_state_refused(model: str, version: int) -> None:
     out = _run_child(model, version, "nan_state")
-    _assert_refused(out, "eserializ", "state '", "not finite")
+    _assert_refused(out, "serialized FMU state refused", "state '", "not finite")
 
 
 @pytest.mark.parametrize("version", VERSIONS)
 def test_checksum_mismatch_refused(version: int) -> None:
     """A changed byte without a recomputed trailer is refused by the checksum alone."""
     out = _run_child("Pendulum", version, "bad_checksum")
-    _assert_refused(out, "eserializ", "checksum")
+    _assert_refused(out, "serialized FMU state refused", "checksum")

@@ -271,7 +271,7 @@ FmuStatus fmu_do_step(FmuInstance *inst, const char *func, double t, double h)
     }
     n_real = ceil(h / inst->s.v.internal_step - 1e-9);
     if (n_real < 1.0) n_real = 1.0;
-    if (n_real > 1e9) {
+    if (!(n_real <= 1e9)) { /* also NaN: an internal_step that is not a positive number */
         fmu_log(inst, FMU_ERROR, "%s: communicationStepSize %s needs %.3g sub-steps of "
                 "internal_step %s (limit 1e9)", func, num(h).s, n_real, num(inst->s.v.internal_step).s);
         return FMU_ERROR;
@@ -515,7 +515,20 @@ FmuStatus fmu_unsupported(FmuInstance *inst, const char *func, const char *why)
 }
 
 /* ---------------------------------------------------------------------------------------------
- * FMU-state snapshots */
+ * FMU-state snapshots
+ *
+ * In memory a snapshot is an FmuSnapshot (magic, size, a copy of the instance's dynamic state).
+ * Serialized, it is the snapshot's bytes followed by a CRC-32 (IEEE, as zlib.crc32; 4 bytes,
+ * little-endian) over those bytes, seeded with the CRC-32 of the instantiation token: a state of
+ * another model or build is refused. The bytes come from outside, so deserialization trusts
+ * nothing: besides magic, size, mode and checksum it validates every field it restores
+ * (validate_snapshot below) and refuses the state with a message naming the field. */
+
+#define CRC_SIZE 4u
+#define SERIALIZED_SIZE (sizeof(FmuSnapshot) + CRC_SIZE)
+
+/* The bool checks read bytes: a bool must be one byte holding 0 or 1. */
+typedef char bool_size_check[(sizeof(bool) == 1) ? 1 : -1];
 
 static bool valid_snapshot(const FmuSnapshot *snap)
 {
@@ -528,6 +541,146 @@ static bool valid_snapshot(const FmuSnapshot *snap)
     case FMU_MODE_ERROR: return true;
     }
     return false;
+}
+
+static uint32_t crc32_update(uint32_t crc, const unsigned char *p, size_t n)
+{
+    size_t i;
+    int k;
+    crc = ~crc;
+    for (i = 0; i < n; ++i) {
+        crc ^= p[i];
+        for (k = 0; k < 8; ++k) crc = (crc >> 1) ^ (0xEDB88320u & (0u - (crc & 1u)));
+    }
+    return ~crc;
+}
+
+static uint32_t snapshot_crc(const unsigned char *bytes)
+{
+    const char *token = MODEL_INSTANTIATION_TOKEN;
+    uint32_t crc = crc32_update(0u, (const unsigned char *)token, strlen(token));
+    return crc32_update(crc, bytes, sizeof(FmuSnapshot));
+}
+
+/* raw: the snapshot's bytes; a bool byte other than 0/1 is refused before any bool is read. */
+static bool valid_bool_byte(FmuInstance *inst, const char *where, const unsigned char *raw, size_t offset,
+                            const char *name)
+{
+    if (raw[offset] <= 1u) return true;
+    fmu_log(inst, FMU_ERROR, "%s: %s holds byte %u, not a Boolean (0 or 1)", where, name, (unsigned)raw[offset]);
+    return false;
+}
+
+static bool finite_field(FmuInstance *inst, const char *where, double value, const char *name)
+{
+    if (isfinite(value)) return true;
+    fmu_log(inst, FMU_ERROR, "%s: %s %s is not finite", where, name, num(value).s);
+    return false;
+}
+
+/* Everything a serialized state restores, against what a live instance can hold in its mode:
+ * Booleans 0/1; times finite (once initialization started) and stopTime >= startTime; every
+ * parameter and input finite and within its positive/min/max bounds; states, outputs and locals
+ * finite (outputs, locals and, during initialization, states may be stale-non-finite where the
+ * instance would recompute them before use: Initialization or Error mode with outputs_valid
+ * false); once initialized, the parameters pass model_initialize's cross-parameter checks
+ * (counts within the arrays, ...), and the variables model_initialize derives from them (the
+ * Vehicle's track tables) hold exactly what it derives. `where` prefixes each message. */
+static bool validate_snapshot(FmuInstance *inst, const char *where, const unsigned char *raw)
+{
+    const FmuSnapshot *snap = (const FmuSnapshot *)(const void *)raw;
+    const size_t v_at = offsetof(FmuSnapshot, s) + offsetof(FmuDynamicState, v);
+    size_t i, k;
+    FmuMode mode;
+    bool outputs_valid, stale_outputs, stale_states;
+
+    if (!valid_bool_byte(inst, where, raw, offsetof(FmuSnapshot, s) + offsetof(FmuDynamicState, outputs_valid),
+                         "outputs_valid") ||
+        !valid_bool_byte(inst, where, raw, offsetof(FmuSnapshot, s) + offsetof(FmuDynamicState, stop_time_defined),
+                         "stop_time_defined"))
+        return false;
+    for (i = 0; i < MODEL_N_VARIABLES; ++i) {
+        const FmuVariable *var = &MODEL_VARIABLES[i];
+        if (var->type != FMU_TYPE_BOOLEAN) continue;
+        for (k = 0; k < var->count; ++k)
+            if (!valid_bool_byte(inst, where, raw, v_at + var->offset + k, var->name)) return false;
+    }
+    mode = snap->s.mode;
+    outputs_valid = snap->s.outputs_valid;
+    if (mode == FMU_MODE_INSTANTIATED && outputs_valid) {
+        fmu_log(inst, FMU_ERROR, "%s: outputs marked valid in Instantiated mode", where);
+        return false;
+    }
+    /* FMI 2 stores setupExperiment's times unchecked until initialization starts */
+    if (mode != FMU_MODE_INSTANTIATED) {
+        if (!finite_field(inst, where, snap->s.start_time, "startTime")) return false;
+        if (snap->s.stop_time_defined &&
+            !(isfinite(snap->s.stop_time) && snap->s.stop_time >= snap->s.start_time)) {
+            fmu_log(inst, FMU_ERROR, "%s: stopTime %s must be finite and >= startTime %s", where,
+                    num(snap->s.stop_time).s, num(snap->s.start_time).s);
+            return false;
+        }
+    }
+    stale_outputs = !outputs_valid && (mode == FMU_MODE_INITIALIZATION || mode == FMU_MODE_ERROR);
+    stale_states = !outputs_valid && mode == FMU_MODE_INITIALIZATION;
+    for (i = 0; i < MODEL_N_VARIABLES; ++i) {
+        const FmuVariable *var = &MODEL_VARIABLES[i];
+        const double *p = (const double *)(const void *)((const char *)&snap->s.v + var->offset);
+        if (var->type != FMU_TYPE_FLOAT64) continue;
+        switch (var->causality) {
+        case FMU_CAUSALITY_PARAMETER:
+        case FMU_CAUSALITY_INPUT:
+            for (k = 0; k < var->count; ++k)
+                if (!check_float64(inst, where, var, k, p[k])) return false;
+            break;
+        case FMU_CAUSALITY_INDEPENDENT:
+            if (!finite_field(inst, where, p[0], "time")) return false;
+            break;
+        case FMU_CAUSALITY_OUTPUT:
+        case FMU_CAUSALITY_LOCAL:
+            if (stale_outputs) break;
+            for (k = 0; k < var->count; ++k)
+                if (!isfinite(p[k])) {
+                    fmu_log(inst, FMU_ERROR, "%s: %s '%s'%s value %s is not finite", where,
+                            var->causality == FMU_CAUSALITY_OUTPUT ? "output" : "local", var->name,
+                            var->count > 1 ? " (an element)" : "", num(p[k]).s);
+                    return false;
+                }
+            break;
+        }
+    }
+    if (!stale_states) {
+        for (i = 0; i < (size_t)MODEL_N_STATES; ++i)
+            if (!isfinite(snap->s.x[i])) {
+                fmu_log(inst, FMU_ERROR, "%s: state '%s' %s is not finite", where, MODEL_STATE_NAMES[i],
+                        num(snap->s.x[i]).s);
+                return false;
+            }
+    }
+    if (mode == FMU_MODE_STEP || mode == FMU_MODE_TERMINATED || mode == FMU_MODE_ERROR ||
+        (mode == FMU_MODE_INITIALIZATION && outputs_valid)) {
+        /* these parameters passed model_initialize in the instance that saved the state */
+        ModelVariables check;
+        double x_scratch[FMU_STATE_COUNT];
+        memcpy(&check, &snap->s.v, sizeof check);
+        memset(x_scratch, 0, sizeof x_scratch);
+        if (model_initialize(inst, &check, x_scratch) > FMU_WARNING) {
+            fmu_log(inst, FMU_ERROR, "%s: its parameters fail the model's initialization checks (logged above)",
+                    where);
+            return false;
+        }
+        for (i = 0; i < MODEL_N_VARIABLES; ++i) {
+            const FmuVariable *var = &MODEL_VARIABLES[i];
+            if (var->causality == FMU_CAUSALITY_OUTPUT) continue; /* model_outputs' to write */
+            if (memcmp((const char *)&check + var->offset, (const char *)&snap->s.v + var->offset,
+                       var->count * type_size(var->type)) != 0) {
+                fmu_log(inst, FMU_ERROR, "%s: variable '%s' (valueReference %u) differs from what the "
+                        "parameters give at initialization", where, var->name, var->vr);
+                return false;
+            }
+        }
+    }
+    return true;
 }
 
 FmuStatus fmu_get_state(FmuInstance *inst, const char *func, void **state)
@@ -584,23 +737,27 @@ FmuStatus fmu_serialized_size(FmuInstance *inst, const char *func, const void *s
     if (!fmu_check_arg(inst, func, valid_snapshot((const FmuSnapshot *)state),
                        "FMUState is NULL or not a state returned by this FMU"))
         return FMU_ERROR;
-    *size = sizeof(FmuSnapshot);
+    *size = SERIALIZED_SIZE;
     return FMU_OK;
 }
 
 FmuStatus fmu_serialize_state(FmuInstance *inst, const char *func, const void *state,
                               unsigned char *buffer, size_t size)
 {
+    uint32_t crc;
+    unsigned k;
     if (!fmu_check_mode(inst, func, FMU_MODE_ANY)) return FMU_ERROR;
     if (!fmu_check_arg(inst, func, valid_snapshot((const FmuSnapshot *)state),
                        "FMUState is NULL or not a state returned by this FMU"))
         return FMU_ERROR;
-    if (buffer == NULL || size != sizeof(FmuSnapshot)) {
+    if (buffer == NULL || size != SERIALIZED_SIZE) {
         fmu_log(inst, FMU_ERROR, "%s: buffer is NULL or its size %lu is not %lu", func,
-                (unsigned long)size, (unsigned long)sizeof(FmuSnapshot));
+                (unsigned long)size, (unsigned long)SERIALIZED_SIZE);
         return FMU_ERROR;
     }
     memcpy(buffer, state, sizeof(FmuSnapshot));
+    crc = snapshot_crc(buffer);
+    for (k = 0; k < CRC_SIZE; ++k) buffer[sizeof(FmuSnapshot) + k] = (unsigned char)(crc >> (8u * k));
     return FMU_OK;
 }
 
@@ -608,21 +765,31 @@ FmuStatus fmu_deserialize_state(FmuInstance *inst, const char *func, const unsig
                                 size_t size, void **state)
 {
     FmuSnapshot tmp;
+    char where[128];
+    uint32_t crc = 0;
+    unsigned k;
     if (!fmu_check_mode(inst, func, FMU_MODE_ANY)) return FMU_ERROR;
-    if (buffer == NULL || state == NULL || size != sizeof(FmuSnapshot)) {
+    if (buffer == NULL || state == NULL || size != SERIALIZED_SIZE) {
         fmu_log(inst, FMU_ERROR, "%s: buffer or FMUState is NULL, or size %lu is not %lu", func,
-                (unsigned long)size, (unsigned long)sizeof(FmuSnapshot));
-        return FMU_ERROR;
-    }
-    memcpy(&tmp, buffer, sizeof tmp);
-    if (!valid_snapshot(&tmp)) {
-        fmu_log(inst, FMU_ERROR, "%s: the bytes are not a serialized state of this FMU", func);
+                (unsigned long)size, (unsigned long)SERIALIZED_SIZE);
         return FMU_ERROR;
     }
     if (*state != NULL && !valid_snapshot((const FmuSnapshot *)*state)) {
         fmu_log(inst, FMU_ERROR, "%s: *FMUState is not a state returned by this FMU", func);
         return FMU_ERROR;
     }
+    snprintf(where, sizeof where, "%s: serialized FMU state refused", func);
+    memcpy(&tmp, buffer, sizeof tmp);
+    if (!valid_snapshot(&tmp)) {
+        fmu_log(inst, FMU_ERROR, "%s: the bytes are not a serialized state of this FMU (magic, size or mode)", where);
+        return FMU_ERROR;
+    }
+    for (k = 0; k < CRC_SIZE; ++k) crc |= (uint32_t)buffer[sizeof(FmuSnapshot) + k] << (8u * k);
+    if (crc != snapshot_crc(buffer)) {
+        fmu_log(inst, FMU_ERROR, "%s: checksum mismatch (corrupted, or saved by another model or build)", where);
+        return FMU_ERROR;
+    }
+    if (!validate_snapshot(inst, where, (const unsigned char *)&tmp)) return FMU_ERROR;
     if (*state == NULL) {
         *state = malloc(sizeof(FmuSnapshot));
         if (*state == NULL) {
