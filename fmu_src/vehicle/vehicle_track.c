@@ -11,6 +11,9 @@ static double vt_norm(double x, double y) { return sqrt(x * x + y * y); }
 
 static double wrap_pi(double a)
 {
+    /* the loops below take |a| / 2 pi turns and never end for an infinite or huge a (a track of
+     * 1e300 m): reduce such values first (NaN passes through the loops untouched) */
+    if (!(fabs(a) <= 64.0 * VT_PI)) a = fmod(a, 2.0 * VT_PI);
     while (a > VT_PI) a -= 2.0 * VT_PI;
     while (a <= -VT_PI) a += 2.0 * VT_PI;
     return a;
