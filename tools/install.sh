@@ -18,6 +18,9 @@ apt_install() {
 }
 
 apt_install "build and memcheck" cmake gcc make libc6-dev valgrind can-utils
+# clang with libFuzzer and the sanitizer runtimes: the FMI fuzzers (tools/fuzz_fmus.py,
+# tests/test_fmu_fuzz.py; the test skips without clang)
+apt_install "FMU fuzzing" clang-14 libclang-rt-14-dev
 
 # --- vcan VM runner (tools/vcan_vm.py): a Debian kernel with vcan.ko booted by virtme-ng under
 # qemu, for the CAN-level tests on hosts whose kernel has no SocketCAN. About 400 MB; a developer
