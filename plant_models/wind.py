@@ -66,8 +66,12 @@ class WindProfile:
             self._phase = rng.uniform(0.0, 2 * math.pi, c.components)
             self._amp = c.std * math.sqrt(2.0 / c.components)  # each sinusoid has variance amp^2 / 2
             steps = int(math.ceil(duration / dt)) + 2
-            t = np.arange(steps)[:, None] * dt  # on the step grid: one vectorised evaluation
-            self._series = c.mean + self._amp * np.sin(2 * math.pi * self._freq[None, :] * t + self._phase[None, :]).sum(axis=1)
+            self._series = np.empty(steps)
+            rows = max(1, (1 << 21) // c.components)  # vectorised on the step grid, in blocks of <= 16 MiB
+            for a in range(0, steps, rows):
+                t = np.arange(a, min(steps, a + rows))[:, None] * dt
+                self._series[a:a + rows] = c.mean + self._amp * np.sin(
+                    2 * math.pi * self._freq[None, :] * t + self._phase[None, :]).sum(axis=1)
         elif c.profile == "dryden":
             self._series = dryden_series(seed, int(math.ceil(duration / dt)) + 2, dt, c.windspeed_20ft, c.severity)
             self._series = c.mean + c.scale * self._series

@@ -26,12 +26,10 @@ class ControllerFmu:
 
     def __init__(self, fmu_path: Path, parameters: dict[str, Any], step: float, name: str = "controller",
                  plant: str | None = None):
-        from fmpy import extract, read_model_description
+        from fmpy import extract
 
         self.path = Path(fmu_path)
-        if not self.path.is_file():
-            raise UsageError(f"--controller-fmu: {self.path}: no such FMU file")
-        self.md = read_model_description(str(self.path))
+        self.md = read_description(self.path)
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.inputs = [v.name for v in self.md.modelVariables if v.causality == "input"]
         outputs = {v.name for v in self.md.modelVariables if v.causality == "output"}
@@ -40,27 +38,40 @@ class ControllerFmu:
         self.actions = [n for n in (v.name for v in self.md.modelVariables if v.causality == "output")
                         if not n.startswith(("feedback_term_", "u0_star_", "reference_")) and n not in
                         ("gain_norm", "mpc_updated", "mpc_cost_min", "mpc_cost_mean", "riccati_fallback_count")]
-        self._dir = extract(str(self.path))
-        self.spec = self.export_spec()
-        if plant is not None and self.spec.get("plant") != plant:
-            raise UsageError(f"--controller-fmu: {self.path.name} controls the {self.spec.get('plant')}, the "
-                             f"scenario's plant is the {plant}")
-        unknown = sorted(set(parameters) - set(self.vars))
-        if unknown:
-            raise UsageError(f"--controller-fmu: {self.path.name} has no parameters {unknown}")
+        self._fmu: Any = None
+        self._dir: str | None = extract(str(self.path))
+        try:  # a refused FMU leaves nothing unpacked behind
+            self.spec = self.export_spec()
+            if plant is not None and self.spec.get("plant") != plant:
+                raise UsageError(f"--controller-fmu: {self.path.name} controls the {self.spec.get('plant')}, the "
+                                 f"scenario's plant is the {plant}")
+            unknown = sorted(set(parameters) - set(self.vars))
+            if unknown:
+                raise UsageError(f"--controller-fmu: {self.path.name} has no parameters {unknown}")
+        except BaseException:
+            self.close()
+            raise
         self.parameters = parameters
         self.h = float(step)
         self.name = name
-        self._fmu: Any = None
 
     def export_spec(self) -> dict[str, Any]:
         """The FMU's own description of itself (resources/toast_controller_fmu.json)."""
         import json
 
+        assert self._dir is not None
         path = Path(self._dir) / "resources" / "toast_controller_fmu.json"
         if not path.is_file():
             raise UsageError(f"--controller-fmu: {self.path.name} is not a TOAST controller FMU (no {path.name})")
-        return json.loads(path.read_text())
+        try:
+            spec = json.loads(path.read_text())
+        except (UnicodeDecodeError, ValueError) as exc:
+            raise UsageError(f"--controller-fmu: {self.path.name} is not a TOAST controller FMU ({path.name} is "
+                             f"not JSON: {exc})") from None
+        if not isinstance(spec, dict) or not isinstance(spec.get("fixed"), dict):
+            raise UsageError(f"--controller-fmu: {self.path.name} is not a TOAST controller FMU ({path.name} has no "
+                             "'fixed' table)")
+        return spec
 
     def _vr(self, names: list[str]) -> list[int]:
         return [self.vars[n].valueReference for n in names]
@@ -81,7 +92,7 @@ class ControllerFmu:
     def reset(self, t0: float, x0: np.ndarray) -> None:
         from fmpy.fmi3 import FMU3Slave
 
-        self.close()
+        self._free()
         md = self.md
         self._fmu = FMU3Slave(guid=md.guid, unzipDirectory=self._dir, modelIdentifier=md.coSimulation.modelIdentifier,
                               instanceName=self.name)
@@ -111,15 +122,45 @@ class ControllerFmu:
             out[key] = values[key]
         return out
 
-    def close(self) -> None:
+    def _free(self) -> None:
         if self._fmu is not None:
             fmu, self._fmu = self._fmu, None
             fmu.terminate()
             fmu.freeInstance()
 
+    def close(self) -> None:
+        """The instance freed and the unpacked FMU removed (the end of the run)."""
+        import shutil
+
+        try:
+            self._free()
+        finally:
+            if self._dir is not None:
+                shutil.rmtree(self._dir, ignore_errors=True)
+                self._dir = None
+
+
+def read_description(path: Path) -> Any:
+    """The FMU's modelDescription.xml, read without unpacking; anything that is not an FMU file is
+    one ``--controller-fmu: ...`` line."""
+    from fmpy import read_model_description
+
+    if path.is_dir():
+        raise UsageError(f"--controller-fmu: {path}: is a folder; give the .fmu file (toast fmus export-controller)")
+    if not path.is_file():
+        raise UsageError(f"--controller-fmu: {path}: no such FMU file")
+    try:
+        return read_model_description(str(path))
+    except Exception as exc:  # fmpy lets zipfile's, lxml's and its own validation errors out
+        problem = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise UsageError(f"--controller-fmu: {path.name}: not an FMU (a zip archive with a modelDescription.xml): "
+                         f"{problem}") from None
+
 
 def controller_fmu_factory(fmu_path: Path) -> Callable[[Any, str, int], ControllerFmu]:
-    """A controller factory for the engine: the FMU with the scenario's controller configuration."""
+    """A controller factory for the engine: the FMU with the scenario's controller configuration.
+    The file is checked here, before the run starts (the FMU is unpacked by the run)."""
+    read_description(Path(fmu_path))
 
     def build(scenario: Any, kind: str, seed: int) -> ControllerFmu:
         from scenarios.controller_section import controller_config
@@ -136,9 +177,11 @@ def controller_fmu_factory(fmu_path: Path) -> Callable[[Any, str, int], Controll
         fmu = ControllerFmu(fmu_path, params, scenario.step, plant=profile.name)
         spec = fmu.spec
         for key, want in (("dt_feedback", scenario.step), ("dt_mpc", config.dt_mpc)):
-            if not math.isclose(spec["fixed"][key], want, rel_tol=1e-9):
+            have = spec["fixed"].get(key)
+            if not isinstance(have, (int, float)) or not math.isclose(have, want, rel_tol=1e-9):
+                fmu.close()
                 raise UsageError(f"--controller-fmu: {Path(fmu_path).name} was exported with {key} = "
-                                 f"{spec['fixed'][key]} s, the scenario needs {want} s")
+                                 f"{have} s, the scenario needs {want} s")
         return fmu
 
     return build

@@ -39,6 +39,7 @@ from scenarios.events import Event
 from scenarios.metrics import CycleStats, derivative_action_mean, evaluate_pass, rms, state_cost, tracking_errors
 from scenarios.race import Race
 from scenarios.recording.recorder import BusTap, Recorder
+from scenarios.recording.run_folder import RunFolder, RunFolderError
 from scenarios.recording.scene import make_scene
 from scenarios.controller_section import SMPPI_CONTROLLERS, controller_config
 from scenarios.scenario_file import Scenario, with_controller
@@ -168,74 +169,82 @@ class Engine:
 
     # -- run -------------------------------------------------------------------------------
     def run(self) -> RunResult:
+        """The run, holding its folder (``RunFolder``: made, locked against a second run, cleared of
+        an earlier run's outputs) from before anything is unpacked until summary.json is written."""
+        with RunFolder(self.out_dir):
+            return self._run()
+
+    def _run(self) -> RunResult:
         sc, spec, h, steps = self.scenario, self.scenario.plant_spec, self.scenario.step, self.scenario.steps
         seeds = RunSeeds.of(self.seed)
         ctrl = ControllerAdapter("controller", self.controller_factory(sc, self.kind, seeds.controller),
                                  *controller_io(spec))
-        wind = WindProfile(sc.wind, seeds.wind, sc.duration, h)
-        race = self.race = Race(sc.race) if sc.race is not None else None
-        plant = scenario_plant(sc, self._plant_fmu(), race)
-        links = wire(sc, self.db)
-        trace = _Trace.empty(steps, h, spec)
-        scene = make_scene(spec, race)
-        scene_every = int(round(sc.recorder.scene_period / h))
-        flush_every = int(round(sc.recorder.flush_period / h))
-        cycles = CycleStats()
+        plant: FmuUnit | None = None
         recorder: Recorder | None = None
         error: str | None = None
         k_done = 0
-        wall0, cpu0 = time.perf_counter(), time.process_time()
         pbar = None
-        try:
-            recorder = Recorder(self.out_dir, self.db, chunk_size=sc.recorder.chunk_size,
-                                metadata=self._metadata(steps, scene_every),
-                                attachments=[(self.db.path.name, "text/x-dbc", self.db.text.encode()),
-                                             (sc.path.name, "application/toml", sc.text.encode())])
-            emit = self._emitter(recorder)
-            tap = BusTap(recorder, self.db, cycles)
-            if sc.can.coupling != "direct":
-                self.sides = self._open_sides(links, plant, ctrl, emit, seeds)
-            plant.setup(0.0, sc.duration)
-            ctrl.setup(0.0, sc.duration)
-            pbar = self._progress_bar()
-            for k in range(steps):
-                t = k * h
-                if sc.can.realtime:
-                    time.sleep(max(0.0, wall0 + t - time.perf_counter()))
-                w = set_wind(plant, spec, wind, t)
-                x_true = plant.y[: spec.n].copy()
-                mode, plant_mode, command = self._exchange(t, h, plant, ctrl, tap)
-                trace.plant_modes[k] = plant_mode
-                self._observe(k, t, trace, x_true, w, mode, command, plant, ctrl, recorder, scene, scene_every,
-                              flush_every)
-                t4 = time.perf_counter()
-                if race is None:
-                    plant.do_step(t, h)
-                else:
-                    self._race_step(t, h, plant, ctrl, race, emit)
-                self.timing["fmu"] += time.perf_counter() - t4
-                k_done = k + 1
-                if race is not None and (race.finished or self._race_over):
-                    break
-                if pbar is not None and k % 100 == 99:
-                    pbar.update(100 * h)
-        except UnitError as exc:
-            error = str(exc)
-            ev = Event(exc.t if exc.t is not None else k_done * h, "fmi_error" if exc.unit == "plant" else "run_error",
-                       "engine", exc.unit, str(exc))
-            self.events.append(ev)
-            if recorder is not None:
-                recorder.event(ev)
+        try:  # whatever fails, every part made so far is closed (an unpacked FMU is removed)
+            wind = WindProfile(sc.wind, seeds.wind, sc.duration, h)
+            race = self.race = Race(sc.race) if sc.race is not None else None
+            plant = scenario_plant(sc, self._plant_fmu(), race)
+            links = wire(sc, self.db)
+            trace = _Trace.empty(steps, h, spec)
+            scene = make_scene(spec, race)
+            scene_every = int(round(sc.recorder.scene_period / h))
+            flush_every = int(round(sc.recorder.flush_period / h))
+            cycles = CycleStats()
+            wall0, cpu0 = time.perf_counter(), time.process_time()
+            try:
+                recorder = self._open_recorder(steps, scene_every)
+                emit = self._emitter(recorder)
+                tap = BusTap(recorder, self.db, cycles)
+                if sc.can.coupling != "direct":
+                    self.sides = self._open_sides(links, plant, ctrl, emit, seeds)
+                plant.setup(0.0, sc.duration)
+                ctrl.setup(0.0, sc.duration)
+                pbar = self._progress_bar()
+                for k in range(steps):
+                    t = k * h
+                    if sc.can.realtime:
+                        time.sleep(max(0.0, wall0 + t - time.perf_counter()))
+                    w = set_wind(plant, spec, wind, t)
+                    x_true = plant.y[: spec.n].copy()
+                    mode, plant_mode, command = self._exchange(t, h, plant, ctrl, tap)
+                    trace.plant_modes[k] = plant_mode
+                    self._observe(k, t, trace, x_true, w, mode, command, plant, ctrl, recorder, scene, scene_every,
+                                  flush_every)
+                    t4 = time.perf_counter()
+                    if race is None:
+                        plant.do_step(t, h)
+                    else:
+                        self._race_step(t, h, plant, ctrl, race, emit)
+                    self.timing["fmu"] += time.perf_counter() - t4
+                    k_done = k + 1
+                    if race is not None and (race.finished or self._race_over):
+                        break
+                    if pbar is not None and k % 100 == 99:
+                        pbar.update(100 * h)
+            except UnitError as exc:
+                error = str(exc)
+                ev = Event(exc.t if exc.t is not None else k_done * h,
+                           "fmi_error" if exc.unit == "plant" else "run_error", "engine", exc.unit, str(exc))
+                self.events.append(ev)
+                if recorder is not None:
+                    recorder.event(ev)
         finally:
             if pbar is not None:
                 pbar.update(round(k_done * h - pbar.n, 6))
                 pbar.close()
-            if recorder is not None:
-                recorder.close(end={"steps": str(k_done), "sim_time_s": repr(round(k_done * h, 9))})
-            for node in self.sides.nodes if self.sides is not None else ():
-                node.close()
-            plant.terminate()
-            ctrl.terminate()
+            try:
+                if recorder is not None:
+                    recorder.close(end={"steps": str(k_done), "sim_time_s": repr(round(k_done * h, 9))})
+            finally:
+                for node in self.sides.nodes if self.sides is not None else ():
+                    node.close()
+                if plant is not None:
+                    plant.terminate()
+                ctrl.terminate()
         return self._finish(trace, k_done, time.perf_counter() - wall0, time.process_time() - cpu0, cycles, error)
 
     # -- the parts of a run ------------------------------------------------------------------
@@ -243,6 +252,18 @@ class Engine:
         if self.fmu_path is not None:
             return Path(self.fmu_path)
         return self.scenario.plant_spec.fmu(self.scenario.plant.fmi_version)
+
+    def _open_recorder(self, steps: int, scene_every: int) -> Recorder:
+        """The run's recording; a folder that takes no file (a full disk, a quota) is the run
+        folder's problem, reported as such."""
+        sc = self.scenario
+        try:
+            return Recorder(self.out_dir, self.db, chunk_size=sc.recorder.chunk_size,
+                            metadata=self._metadata(steps, scene_every),
+                            attachments=[(self.db.path.name, "text/x-dbc", self.db.text.encode()),
+                                         (sc.path.name, "application/toml", sc.text.encode())])
+        except OSError as exc:
+            raise RunFolderError(self.out_dir, f"cannot write the recording: {exc.strerror or exc}") from None
 
     def _emitter(self, recorder: Recorder) -> Callable[[Event], None]:
         """Events go to the run's list and to the recording."""
@@ -491,15 +512,7 @@ def run_scenario(name_or_path: str | Path, *, controller: str | None = None, see
     (a bus that cannot be opened included); a unit failing during the run is an EngineError."""
     from scenarios import scenario_file
 
-    if overrides:
-        import tomllib
-
-        path = scenario_file.resolve(name_or_path)
-        text = path.read_text()
-        data = _merge(tomllib.loads(text), overrides)
-        scenario = scenario_file.parse(path, text, data)
-    else:
-        scenario = scenario_file.load(name_or_path)
+    scenario = scenario_file.load(name_or_path, overrides=overrides)
     if controller is not None:
         scenario = scenario_file.with_controller(scenario, controller)
     engine = Engine(scenario, controller=controller, seed=seed, out_dir=out_dir, progress=progress,
@@ -514,9 +527,3 @@ def run_scenario(name_or_path: str | Path, *, controller: str | None = None, see
             " (this kernel has no SocketCAN: use interface = \"virtual\", or tools/vcan_vm.py)"
             if "Address family" in str(exc) else "")) from None
 
-
-def _merge(base: dict, over: dict) -> dict:
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out

@@ -32,6 +32,17 @@ LIBRARY = Path(str(files("scenarios").joinpath("library")))  # package data: the
 COUPLINGS = ("can", "direct")
 _REQUIRED = object()
 
+# Limits, checked at load before anything is sized from them (docs/engine.md "Limits"): a scenario
+# file must not be able to make the run allocate without bound or loop for years.
+MAX_FILE_BYTES = 1 << 20  # a scenario file is a few kB; anything larger is not one
+MAX_DEPTH = 32  # arrays and tables nested at most this deep (the library's deepest is 4)
+MAX_DURATION_S = 3600.0  # one hour of simulated time (a 10-lap race is about 10 minutes)
+MIN_STEP_S = 1e-4  # the feedback step; the FMUs' internal steps are smaller and their own business
+MAX_STEPS = 1_000_000  # duration / step: the run's trace holds a row per step
+MAX_WIND_COMPONENTS = 1024  # random wind: sinusoids summed per step (the library uses 32)
+MAX_CHUNK_SIZE = 64 << 20  # recorder.chunk_size: an MCAP chunk is buffered in memory before it is written
+MAX_SEED = 2**63 - 1  # seeds are recorded and handed to numpy and torch as 64-bit integers
+
 
 @dataclass(frozen=True)
 class PlantSection:
@@ -199,14 +210,66 @@ def library() -> list[str]:
     return sorted(q.stem for q in LIBRARY.glob("*.toml"))
 
 
-def load(name_or_path: str | Path, db: CanDatabase | None = None, *, check_controller: bool = True) -> Scenario:
+def load(name_or_path: str | Path, db: CanDatabase | None = None, *, check_controller: bool = True,
+         overrides: dict | None = None) -> Scenario:
+    """A checked Scenario from a library name or a file; ``overrides`` (nested tables, as ``toast run
+    --set`` builds them) replace the file's keys before the checks."""
     path = resolve(name_or_path)
-    text = path.read_text()
+    text, data = read(path)
+    if overrides:
+        data = _merge(data, overrides)
+    return parse(path, text, data, db, check_controller=check_controller)
+
+
+def read(path: Path) -> tuple[str, dict]:
+    """The file's text and TOML data. Every way a file can fail to be a scenario file (unreadable,
+    too large, binary or not UTF-8, not TOML, nested past the parser's recursion) is one
+    ``<file>: <problem>`` line."""
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot read it: {exc.strerror or exc}") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise UsageError(f"{path}: larger than {MAX_FILE_BYTES} bytes: not a scenario file")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise UsageError(f"{path}: not UTF-8 text (byte {exc.start}: {raw[exc.start:exc.start + 1]!r}); "
+                         "a scenario file is TOML in UTF-8") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(f"{path}: not valid TOML: {exc}") from None
-    return parse(path, text, data, db, check_controller=check_controller)
+    except RecursionError:
+        raise UsageError(f"{path}: not valid TOML: arrays or tables nested too deeply "
+                         f"(at most {MAX_DEPTH} levels)") from None
+    return text, data
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _depth(data: Any) -> int:
+    """How deep arrays and tables nest in ``data`` (iterative: the data may be deeper than Python's
+    recursion limit allows a recursive walk)."""
+    deepest, todo = 0, [(data, 1)]
+    while todo:
+        value, d = todo.pop()
+        if isinstance(value, dict):
+            children = value.values()
+        elif isinstance(value, list):
+            children = value
+        else:
+            continue
+        deepest = max(deepest, d)
+        if d <= MAX_DEPTH:
+            todo.extend((c, d + 1) for c in children)
+    return deepest
 
 
 def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
@@ -215,6 +278,8 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
     (the project's scenarios/dbc/toast.dbc unless the plant brings its own). ``check_controller``
     False skips the [controller] table's model and weight checks (which import torch): for a
     process that does not run the scenario's controller, such as a plant node or a light node."""
+    if _depth(data) > MAX_DEPTH:
+        raise UsageError(f"{path}: arrays or tables nested too deeply (at most {MAX_DEPTH} levels)")
     top = _Table(path, data)
     name = top.get("name", "str", path.stem)
     description = top.get("description", "str", "")
@@ -244,12 +309,21 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
     if task not in profile.tasks:
         raise top.error("task", f"the {model} has no task {task!r} (its tasks: {', '.join(profile.tasks)})")
     duration = _positive(top, "duration", top.get("duration", "float"))
+    if duration > MAX_DURATION_S:
+        raise top.error("duration", f"must be <= {MAX_DURATION_S:g} s, got {duration:g}")
     step = _positive(top, "step", top.get("step", "float", 0.01))
+    if step < MIN_STEP_S:
+        raise top.error("step", f"must be >= {MIN_STEP_S:g} s, got {step:g}")
+    if step > duration:
+        raise top.error("step", f"must be <= the duration ({duration:g} s), got {step:g}")
     if abs(duration / step - round(duration / step)) > 1e-6:
         raise top.error("duration", f"must be a whole number of steps of {step:g} s, got {duration:g}")
+    if round(duration / step) > MAX_STEPS:
+        raise top.error("duration", f"{duration:g} s in steps of {step:g} s is {round(duration / step)} steps, "
+                                    f"more than {MAX_STEPS}")
     seed = top.get("seed", "int", 0)
-    if seed < 0:
-        raise top.error("seed", f"must be >= 0, got {seed}")
+    if not 0 <= seed <= MAX_SEED:
+        raise top.error("seed", f"must be 0..2**63-1, got {seed}")
 
     it = top.table("initial")
     initial = {}
@@ -299,8 +373,8 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
     wt.finish()
     if not 1 <= wkw.get("severity", 3) <= 7:
         raise wt.error("severity", f"must be 1..7, got {wkw['severity']}")
-    if wkw.get("components", 1) < 1:
-        raise wt.error("components", "must be >= 1")
+    if not 1 <= wkw.get("components", 1) <= MAX_WIND_COMPONENTS:
+        raise wt.error("components", f"must be 1..{MAX_WIND_COMPONENTS}, got {wkw['components']}")
     wind = WindConfig(**wkw)
 
     # -- CAN ----------------------------------------------------------------------------------
@@ -370,8 +444,8 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
 
     rt = top.table("recorder")
     chunk_size = rt.get("chunk_size", "int", 131072)
-    if chunk_size < 1024:
-        raise rt.error("chunk_size", f"must be >= 1024 bytes, got {chunk_size}")
+    if not 1024 <= chunk_size <= MAX_CHUNK_SIZE:
+        raise rt.error("chunk_size", f"must be 1024..{MAX_CHUNK_SIZE} bytes, got {chunk_size}")
     scene_period = _positive(rt, "scene_period", rt.get("scene_period", "float", 0.05))
     if abs(scene_period / step - round(scene_period / step)) > 1e-6:
         raise rt.error("scene_period", f"must be a whole number of steps of {step:g} s, got {scene_period:g}")

@@ -52,11 +52,12 @@ def main(args: argparse.Namespace) -> int:
         return 0
     if not args.scenario:
         raise UsageError("missing SCENARIO (a library name or a .toml path; --list shows the library)")
-    if args.seed is not None and args.seed < 0:
-        raise UsageError(f"--seed: must be >= 0, got {args.seed}")
+    if args.seed is not None and not 0 <= args.seed <= scenario_file.MAX_SEED:
+        raise UsageError(f"--seed: must be 0..2**63-1, got {args.seed}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration: must be a finite number > 0, got {args.duration:g}")
     from scenarios.engine import EngineError, run_scenario
+    from scenarios.recording.run_folder import RunFolderError
 
     name = Path(args.scenario).stem
     out = args.out or Path("runs") / name
@@ -78,6 +79,8 @@ def main(args: argparse.Namespace) -> int:
     try:
         result = run_scenario(args.scenario, controller=args.controller, seed=args.seed, out_dir=out,
                               progress=not args.quiet, overrides=overrides or None, controller_factory=factory)
+    except RunFolderError as exc:
+        raise UsageError(f"--out {exc}") from None
     except EngineError as exc:
         print(f"toast run: run failed: {exc} (recording and summary in {out})")
         return 1
@@ -113,6 +116,8 @@ def _set(overrides: dict, item: str) -> None:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw.strip()
+    except RecursionError:
+        raise UsageError(f"--set {key.strip()}: the value nests arrays or tables too deeply") from None
     table = overrides
     for p in parts[:-1]:
         nxt = table.setdefault(p.strip(), {})
