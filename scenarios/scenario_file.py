@@ -322,8 +322,10 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
         raise top.error("duration", f"{duration:g} s in steps of {step:g} s is {round(duration / step)} steps, "
                                     f"more than {MAX_STEPS}")
     seed = top.get("seed", "int", 0)
-    if not 0 <= seed <= MAX_SEED:
-        raise top.error("seed", f"must be 0..2**63-1, got {seed}")
+    if seed < 0:
+        raise top.error("seed", f"must be >= 0, got {seed}")
+    if seed > MAX_SEED:
+        raise top.error("seed", f"must be <= 2**63-1, got {seed}")
 
     it = top.table("initial")
     initial = {}

@@ -327,3 +327,19 @@ def test_a_failed_run_leaves_no_stale_summary_or_plot(tmp_path, capsys, monkeypa
         main(["run", str(path), "--out", str(out), "--quiet"])
     assert (out / "run.mcap").is_file()
     assert not (out / "summary.json").exists() and not (out / "plot.png").exists()
+
+
+def test_a_failed_run_reports_on_stderr_with_exit_1(tmp_path, capsys, monkeypatch):
+    """A unit failing during the run: exit 1, the reason on stderr (stdout stays for results)."""
+    from scenarios import units
+    from scenarios.cli import main
+
+    def broken(self, t, x):
+        raise ValueError("the controller broke")
+
+    monkeypatch.setattr(units.PDController, "step", broken)
+    capsys.readouterr()
+    assert main(["run", str(write(tmp_path, GOOD)), "--out", str(tmp_path / "o"), "--quiet"]) == 1
+    out, err = capsys.readouterr()
+    assert err.startswith("toast run: run failed: ") and "the controller broke" in err and out == "", (out, err)
+    assert (tmp_path / "o" / "summary.json").is_file()  # the recording and summary of the failed run are kept

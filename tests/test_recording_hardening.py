@@ -150,6 +150,24 @@ def test_recover_refuses_a_file_that_is_not_mcap(tmp_path):
     assert not mcap_tools.check(junk).ok
 
 
+@pytest.mark.parametrize("where", ["missing_folder", "a_folder", "under_a_file"])
+def test_recover_into_a_bad_output_is_one_line_naming_o_and_writes_nothing(tmp_path, capsys, where):
+    from scenarios.cli import main
+
+    src = tmp_path / "run.mcap"
+    _big_recording(src, n=200)
+    before = src.read_bytes()
+    (tmp_path / "afile").write_text("x")
+    out = {"missing_folder": tmp_path / "no" / "such" / "out.mcap", "a_folder": tmp_path,
+           "under_a_file": tmp_path / "afile" / "out.mcap"}[where]
+    capsys.readouterr()
+    assert main(["mcap", "recover", str(src), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"toast mcap: error: -o {out}: ") and len(err.strip().splitlines()) == 1, err
+    assert src.read_bytes() == before and (tmp_path / "afile").read_text() == "x"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "run.mcap"]
+
+
 def _big_recording(path: Path, n: int = 12000, size: int = 300) -> int:
     """A few MB of barely compressible messages in 128 KiB chunks; returns the message count."""
     rng = __import__("random").Random(1)

@@ -3,10 +3,12 @@ shipped library files go through ``scenario_file.load`` and ``scenario_file.pars
 exception allowed out is the validation error (UsageError, one line).
 
 Bounded and reproducible for CI: hypothesis derandomized (the same examples on every run), a fixed
-number of examples per test and a per-example deadline; about 30 s in all on one core.
+number of examples per test and a per-example deadline; about 15 s in all on one core.
+``TOAST_FUZZ_SCALE=N`` multiplies the number of examples (the long runs in docs/engine.md).
 """
 from __future__ import annotations
 
+import os
 import tomllib
 from pathlib import Path
 
@@ -21,6 +23,7 @@ from scenarios.errors import UsageError  # noqa: E402
 
 LIBRARY = sorted(scenario_file.LIBRARY.glob("*.toml"))
 TEXTS = [p.read_bytes() for p in LIBRARY]
+SCALE = int(os.environ.get("TOAST_FUZZ_SCALE", "1"))
 FUZZ = settings(derandomize=True, deadline=5000, database=None, print_blob=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
@@ -51,7 +54,7 @@ def tmp(tmp_path_factory) -> Path:
     return d
 
 
-@settings(FUZZ, max_examples=300)
+@settings(FUZZ, max_examples=300 * SCALE)
 @given(data=st.binary(max_size=400))
 def test_random_bytes(tmp, data):
     _load_bytes(tmp, data)
@@ -83,7 +86,7 @@ def mutated_library_file(draw) -> bytes:
     return bytes(data)
 
 
-@settings(FUZZ, max_examples=400)
+@settings(FUZZ, max_examples=400 * SCALE)
 @given(data=mutated_library_file())
 def test_mutated_library_files(tmp, data):
     _load_bytes(tmp, data)
@@ -151,7 +154,7 @@ def mutated_library_data(draw) -> dict:
     return data
 
 
-@settings(FUZZ, max_examples=400)
+@settings(FUZZ, max_examples=400 * SCALE)
 @given(data=mutated_library_data())
 def test_parse_on_mutated_library_data(data):
     _parse_data(data)

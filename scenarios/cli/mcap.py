@@ -46,10 +46,16 @@ def main(args: argparse.Namespace) -> int:
         print(mcap_tools.to_json(report) if args.json else mcap_tools.describe(report))
         return 0 if report.ok else 1
     out = args.output or args.file.with_suffix(".recovered.mcap")
+    if out.is_dir():
+        raise UsageError(f"-o {out}: is a folder; give the recovered file's name (e.g. {out / 'run.mcap'})")
+    if not out.parent.is_dir():
+        raise UsageError(f"-o {out}: the folder {out.parent} does not exist (recover makes no folders)")
     try:
         report = mcap_tools.recover(args.file, out)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    except OSError as exc:  # the output cannot be written (no permission, a full disk): the input is untouched
+        raise UsageError(f"-o {out}: cannot write it: {exc.strerror or exc}") from None
     print(f"recovered {sum(report.counts.values())} messages in {report.chunks} chunks into {out}")
     print(mcap_tools.describe(report))
     return 0 if report.ok else 1

@@ -8,6 +8,7 @@ Exit status: 0 when the scenario's pass criteria hold, 1 when they do not or a u
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 CONTROLLER_CHOICES = ("none", "low_gain", "high_gain", "toast", "constant", "pd")
@@ -52,8 +53,10 @@ def main(args: argparse.Namespace) -> int:
         return 0
     if not args.scenario:
         raise UsageError("missing SCENARIO (a library name or a .toml path; --list shows the library)")
-    if args.seed is not None and not 0 <= args.seed <= scenario_file.MAX_SEED:
-        raise UsageError(f"--seed: must be 0..2**63-1, got {args.seed}")
+    if args.seed is not None and args.seed < 0:
+        raise UsageError(f"--seed: must be >= 0, got {args.seed}")
+    if args.seed is not None and args.seed > scenario_file.MAX_SEED:
+        raise UsageError(f"--seed: must be <= 2**63-1, got {args.seed}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration: must be a finite number > 0, got {args.duration:g}")
     from scenarios.engine import EngineError, run_scenario
@@ -82,7 +85,7 @@ def main(args: argparse.Namespace) -> int:
     except RunFolderError as exc:
         raise UsageError(f"--out {exc}") from None
     except EngineError as exc:
-        print(f"toast run: run failed: {exc} (recording and summary in {out})")
+        print(f"toast run: run failed: {exc} (recording and summary in {out})", file=sys.stderr)
         return 1
     s = result.summary
     print(json.dumps({k: s[k] for k in ("scenario", "controller", "seed", "sim_time_s", "real_time_factor",

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 from plant_models.registry import plant, plant_names
@@ -119,7 +120,7 @@ def main(args: argparse.Namespace) -> int:
             print(line)
         if not result.balanced:
             print(f"warning: the pole was not balanced within {args.max_steps} MPC steps; the model is "
-                  "written anyway (check its held-out RMSE)")
+                  "written anyway (check its held-out RMSE)", file=sys.stderr)
         model, data = result.model, result.data
         heldout = training.heldout_transitions(task, args.seed)
         rmse = training.one_step_rmse(model, heldout)
