@@ -8,6 +8,7 @@ Exit status: 0 when the scenario's pass criteria hold, 1 when they do not or a u
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 CONTROLLER_CHOICES = ("none", "low_gain", "high_gain", "toast", "constant", "pd")
@@ -54,9 +55,12 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError("missing SCENARIO (a library name or a .toml path; --list shows the library)")
     if args.seed is not None and args.seed < 0:
         raise UsageError(f"--seed: must be >= 0, got {args.seed}")
+    if args.seed is not None and args.seed > scenario_file.MAX_SEED:
+        raise UsageError(f"--seed: must be <= 2**63-1, got {args.seed}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration: must be a finite number > 0, got {args.duration:g}")
     from scenarios.engine import EngineError, run_scenario
+    from scenarios.recording.run_folder import RunFolderError
 
     name = Path(args.scenario).stem
     out = args.out or Path("runs") / name
@@ -78,8 +82,10 @@ def main(args: argparse.Namespace) -> int:
     try:
         result = run_scenario(args.scenario, controller=args.controller, seed=args.seed, out_dir=out,
                               progress=not args.quiet, overrides=overrides or None, controller_factory=factory)
+    except RunFolderError as exc:
+        raise UsageError(f"--out {exc}") from None
     except EngineError as exc:
-        print(f"toast run: run failed: {exc} (recording and summary in {out})")
+        print(f"toast run: run failed: {exc} (recording and summary in {out})", file=sys.stderr)
         return 1
     s = result.summary
     print(json.dumps({k: s[k] for k in ("scenario", "controller", "seed", "sim_time_s", "real_time_factor",
@@ -113,6 +119,8 @@ def _set(overrides: dict, item: str) -> None:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw.strip()
+    except RecursionError:
+        raise UsageError(f"--set {key.strip()}: the value nests arrays or tables too deeply") from None
     table = overrides
     for p in parts[:-1]:
         nxt = table.setdefault(p.strip(), {})
