@@ -95,6 +95,16 @@ def test_a_bad_file_with_an_option_override_is_one_line(tmp_path, capsys, conten
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize("key", ['"\\n"', '"a\\u0000b"', '"tab\\there"', '"\\u2028"'])
+def test_a_key_with_control_characters_is_named_in_one_line(tmp_path, capsys, key):
+    """Found by the loader fuzz: a quoted key holding a newline made a two-line error."""
+    path = write(tmp_path, GOOD.replace("theta = 0.2", f"theta = 0.2\n{key} = false"))
+    with pytest.raises(UsageError) as exc:
+        scenario_file.load(path)
+    assert str(exc.value).isprintable() and str(exc.value).startswith(f"{path}: initial."), str(exc.value)
+    one_line_exit_2(capsys, [str(path), "--out", str(tmp_path / "o")])
+
+
 # -- values that overflow, absurd sizes -------------------------------------------------------
 @pytest.mark.parametrize("edit, key", [
     (("duration = 0.5", "duration = 0.5\nstep = 5e-324"), "step"),

@@ -24,7 +24,9 @@ from scenarios.errors import UsageError  # noqa: E402
 LIBRARY = sorted(scenario_file.LIBRARY.glob("*.toml"))
 TEXTS = [p.read_bytes() for p in LIBRARY]
 SCALE = int(os.environ.get("TOAST_FUZZ_SCALE", "1"))
-FUZZ = settings(derandomize=True, deadline=5000, database=None, print_blob=True,
+# deadline: a hang, not a slow example; the first examples load torch and a model, which took 6.5 s
+# on a loaded 2-core machine (a 5 s deadline made the long run flaky)
+FUZZ = settings(derandomize=True, deadline=60_000, database=None, print_blob=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
@@ -35,7 +37,7 @@ def _load_bytes(tmp: Path, data: bytes) -> None:
     try:
         scenario_file.load(path)
     except UsageError as exc:
-        assert "\n" not in str(exc) and str(exc).startswith(f"{path}: "), str(exc)
+        assert str(exc).isprintable() and str(exc).startswith(f"{path}: "), str(exc)
 
 
 def _parse_data(data: dict) -> None:
@@ -43,7 +45,7 @@ def _parse_data(data: dict) -> None:
     try:
         scenario_file.parse(path, "", data)
     except UsageError as exc:
-        assert "\n" not in str(exc), str(exc)
+        assert str(exc).isprintable(), str(exc)
 
 
 @pytest.fixture(scope="module")
