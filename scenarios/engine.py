@@ -151,8 +151,9 @@ class Engine:
     def __init__(self, scenario: Scenario, *, controller: str | None = None, seed: int | None = None,
                  out_dir: Path | str = "runs/latest", progress: bool = False, db: CanDatabase | None = None,
                  fmu_path: Path | None = None, overrides: dict | None = None,
-                 controller_factory: Callable[[Scenario, str, int], Any] | None = None):
+                 controller_factory: Callable[[Scenario, str, int], Any] | None = None, plot: bool = True):
         self.kind = controller or scenario.controller.kind
+        self.plot = plot  # plot.png (a sweep's runs without run folders skip it: about 1 s each)
         self.scenario = with_controller(scenario, self.kind)  # checked for that kind (scenario_file)
         self.controller_factory = controller_factory or build_controller  # e.g. scenarios.controller_fmu
         self.overrides = overrides or {}
@@ -381,10 +382,11 @@ class Engine:
         result.summary = self._summary(result, wall, cycles, names, error,
                                        {"controller": trace.modes[:n], "plant": trace.plant_modes[:n]}, trace.monitors[:n])
         (self.out_dir / "summary.json").write_text(json.dumps(result.summary, indent=2, sort_keys=True) + "\n")
-        from scenarios.plot import plot_run
+        if self.plot:
+            from scenarios.plot import plot_run
 
-        plot_run(result, sc.plant_spec, self.out_dir / "plot.png", title=f"{sc.name} [{self.kind}], seed {self.seed}",
-                 race=self.race)
+            plot_run(result, sc.plant_spec, self.out_dir / "plot.png",
+                     title=f"{sc.name} [{self.kind}], seed {self.seed}", race=self.race)
         if error:
             raise EngineError(error)
         return result
@@ -506,7 +508,8 @@ class Engine:
 
 def run_scenario(name_or_path: str | Path, *, controller: str | None = None, seed: int | None = None,
                  out_dir: Path | str = "runs/latest", progress: bool = False, overrides: dict | None = None,
-                 controller_factory: Callable[[Scenario, str, int], Any] | None = None) -> RunResult:
+                 controller_factory: Callable[[Scenario, str, int], Any] | None = None,
+                 plot: bool = True) -> RunResult:
     """Load a scenario (library name or path), optionally override keys, check it for the
     controller kind, and run it. Every problem of the user's making is a UsageError naming the key
     (a bus that cannot be opened included); a unit failing during the run is an EngineError."""
@@ -516,7 +519,7 @@ def run_scenario(name_or_path: str | Path, *, controller: str | None = None, see
     if controller is not None:
         scenario = scenario_file.with_controller(scenario, controller)
     engine = Engine(scenario, controller=controller, seed=seed, out_dir=out_dir, progress=progress,
-                    overrides=overrides, controller_factory=controller_factory)
+                    overrides=overrides, controller_factory=controller_factory, plot=plot)
     try:
         return engine.run()
     except UnitError as exc:  # only the plant's construction lets one out (a failing run is an EngineError)

@@ -17,6 +17,7 @@ from scenarios.errors import UsageError
 # (sub-command, module in scenarios.cli, one-line help). Order is the order of --help.
 COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("run", "run", "run a SIL scenario and write run.mcap, can.log, summary.json, plot.png"),
+    ("sweep", "sweep", "run a scenario sweep on a Dask cluster and write one results table"),
     ("fmus", "fmus", "build the plant FMUs, or export the controller as an FMU"),
     ("train", "train", "train a neural dynamics model (pendulum, cartpole, vehicle)"),
     ("bench", "bench", "run a benchmark and print a table"),
