@@ -36,7 +36,8 @@ from scenarios.can.database import MODE_HOLD, MODE_NORMAL, MODE_SAFE, CanDatabas
 from scenarios.can.faults import FaultInjector
 from scenarios.errors import UsageError
 from scenarios.events import Event
-from scenarios.metrics import CycleStats, derivative_action_mean, evaluate_pass, rms, state_cost, tracking_errors
+from scenarios.metrics import (CycleStats, derivative_action_mean, evaluate_pass, rms, state_cost, steady_metrics,
+                               tracking_errors)
 from scenarios.race import Race
 from scenarios.recording.recorder import BusTap, Recorder
 from scenarios.recording.run_folder import RunFolder, RunFolderError
@@ -494,6 +495,8 @@ class Engine:
             "tracking_error_rms": rms(errs),
             "success": passed.success,
             "pass": passed.checks,
+            **({"steady": steady_metrics(profile, sc.task, result.times, result.states, result.actions,
+                                         *self._hold(sc))} if race is None else {}),
             "error": error,
             "can": {"coupling": sc.can.coupling, "frames": int(sum(cycles.frames.values())),
                     "cycle_ms": cycles.cycle_ms(names), **counts, "per_receiver": per_node},
@@ -504,6 +507,18 @@ class Engine:
             "files": {"mcap": "run.mcap", "can_log": "can.log", "plot": "plot.png"},
             **({"race": race_summary} if race_summary is not None else {}),
         }
+
+
+    @staticmethod
+    def _hold(sc: Scenario) -> tuple[float, float]:
+        """[pass] hold_from (default: half the duration) and hold_band (default: the tolerance of
+        the plant's first angle state, else 0.3 rad)."""
+        p, spec = sc.pass_criteria, sc.plant_spec
+        band = p.hold_band
+        if band is None:
+            angles = [spec.states[i] for i in spec.angle_states]
+            band = next((p.tolerance[a] for a in angles if a in p.tolerance), 0.3)
+        return (sc.duration / 2 if p.hold_from is None else p.hold_from), band
 
 
 def run_scenario(name_or_path: str | Path, *, controller: str | None = None, seed: int | None = None,

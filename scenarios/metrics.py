@@ -6,7 +6,11 @@ Definitions (docs/engine.md):
 - derivative_action_mean: mean L2 norm of the per-step change of the applied action (chattering);
 - tracking_error_rms: RMS over steps of ||x - x_ref|| (angles wrapped), x_ref being the controller's
   interpolated reference x~*(t) when it reports one (SMPPI controllers), else the task's target;
-- cycle_ms: per message, mean and max interval between consecutive frames on the bus.
+- cycle_ms: per message, mean and max interval between consecutive frames on the bus;
+- steady (the paper's measures, docs/engine.md "summary.json"): whether the pole stays within
+  ``hold_band`` of the target from ``hold_from`` to the end, when it entered the band for good, the
+  state cost over that steady part, and the derivative action in that stable condition as the L2
+  norm over time of each action's per-step change (and its RMS, comparable across window lengths).
 """
 from __future__ import annotations
 
@@ -116,3 +120,35 @@ def evaluate_pass(profile: PlantSpec, task: str, times: np.ndarray, states: np.n
         checks["can_errors"] = {"ok": can_errors <= criteria.max_can_errors, "value": can_errors,
                                 "limit": criteria.max_can_errors}
     return PassResult(all(c["ok"] for c in checks.values()), checks)
+
+
+def steady_metrics(profile: PlantSpec, task: str, times: np.ndarray, states: np.ndarray, actions: np.ndarray,
+                   hold_from: float, hold_band: float) -> dict:
+    """What the paper measures after the transient. ``held``: every angle state within ``hold_band``
+    (rad, wrapped) of the task's target at every step from ``hold_from`` (s) to the end;
+    ``settle_time_s``: the first step time after which the angles stay in the band to the end (None
+    if the last step is outside it); over the steady part (t >= hold_from): ``state_cost_mean``,
+    ``derivative_action_l2`` = sqrt(sum_k (u_j[k+1] - u_j[k])^2) per action j and
+    ``derivative_action_rms`` = the same divided by sqrt(number of differences)."""
+    steady = times >= hold_from - 1e-9
+    out: dict = {"hold_from_s": hold_from, "hold_band_rad": hold_band, "steps": int(steady.sum())}
+    if not len(times) or not profile.angle_states:
+        return {**out, "held": False, "settle_time_s": None, "state_cost_mean": math.nan,
+                "derivative_action_l2": [], "derivative_action_rms": []}
+    err = np.abs(state_error(profile, states, task)[:, list(profile.angle_states)]).max(axis=1)
+    inside = err <= hold_band
+    outside = np.flatnonzero(~inside)
+    if not len(outside):
+        settle = float(times[0])
+    elif outside[-1] == len(times) - 1:
+        settle = None
+    else:
+        settle = float(times[outside[-1] + 1])
+    held = bool(steady.any() and inside[steady].all())
+    cost = state_cost(profile, states[steady], task) if steady.any() else np.array([])
+    du = np.diff(actions[steady], axis=0) if steady.sum() > 1 else np.zeros((0, actions.shape[1]))
+    l2 = np.sqrt((du * du).sum(axis=0))
+    return {**out, "held": held, "settle_time_s": None if settle is None else round(settle, 9),
+            "state_cost_mean": float(cost.mean()) if len(cost) else math.nan,
+            "derivative_action_l2": [float(v) for v in l2],
+            "derivative_action_rms": [float(v / math.sqrt(len(du))) if len(du) else math.nan for v in l2]}

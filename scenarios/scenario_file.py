@@ -85,6 +85,8 @@ class PassSection:
     tolerance: dict[str, float] = field(default_factory=dict)
     max_state_cost_mean: float | None = None
     max_can_errors: int | None = None
+    hold_from: float | None = None  # s; summary "steady" (None: half the duration)
+    hold_band: float | None = None  # rad on the angle states (None: the first angle state's tolerance)
 
 
 @dataclass(frozen=True)
@@ -441,8 +443,14 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
         tolerance[k] = _positive(tt, k, tt.get(k, "float"))
     max_cost = ps.get("max_state_cost_mean", "float", None)
     max_can = ps.get("max_can_errors", "int", None)
+    hold_from = ps.get("hold_from", "float", None)
+    if hold_from is not None and not 0 <= hold_from < duration:
+        raise ps.error("hold_from", f"must be in [0, duration = {duration:g}) s, got {hold_from:g}")
+    hold_band = ps.get("hold_band", "float", None)
+    if hold_band is not None:
+        _positive(ps, "hold_band", hold_band)
     ps.finish()
-    pass_criteria = PassSection(final_window, tolerance, max_cost, max_can)
+    pass_criteria = PassSection(final_window, tolerance, max_cost, max_can, hold_from, hold_band)
 
     rt = top.table("recorder")
     chunk_size = rt.get("chunk_size", "int", 131072)

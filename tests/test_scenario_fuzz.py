@@ -119,7 +119,7 @@ _KNOWN_KEYS = [((), k) for k in ("step", "duration", "seed", "task")] \
     + [(("can",), k) for k in ("interface", "channel", "coupling", "realtime")] \
     + [(("supervision",), k) for k in ("timeout_cycles", "max_delta_counter", "recovery_frames", "hold_s",
                                        "safe_action")] \
-    + [(("pass",), k) for k in ("final_window", "max_state_cost_mean", "max_can_errors")] \
+    + [(("pass",), k) for k in ("final_window", "max_state_cost_mean", "max_can_errors", "hold_from", "hold_band")] \
     + [(("recorder",), k) for k in ("chunk_size", "scene_period", "flush_period")] \
     + [(("controller", "parameters"), k) for k in ("Q", "R", "dt_mpc", "low_gain", "high_gain")] \
     + [(("race",), k) for k in ("laps", "preset", "v_ref_kmh", "start_speed", "departure_offset")]
