@@ -83,7 +83,7 @@ class EngineError(RuntimeError):
 
 
 @functools.lru_cache(maxsize=1)
-def _git_commit() -> str:
+def git_commit() -> str:
     """The checkout's commit, read once per process (all runs of a process record the same one)."""
     try:
         here = Path(__file__).resolve().parent  # git finds the checkout from any folder inside it
@@ -93,7 +93,7 @@ def _git_commit() -> str:
         return "unknown"
 
 
-def _versions() -> dict[str, str]:
+def versions() -> dict[str, str]:
     import importlib.metadata as md
 
     out = {"python": platform.python_version()}
@@ -435,8 +435,8 @@ class Engine:
                     "plant": sc.plant.model, "fmi_version": str(sc.plant.fmi_version), "task": sc.task,
                     "step_s": repr(sc.step), "steps": str(steps), "duration_s": repr(sc.duration),
                     "scene_every_steps": str(scene_every), "coupling": sc.can.coupling,
-                    "can_interface": sc.can.interface, "commit": _git_commit()},
-            "versions": _versions(),
+                    "can_interface": sc.can.interface, "commit": git_commit()},
+            "versions": versions(),
             # keys the run replaced in the attached scenario file (command-line or test overrides)
             "overrides": {"json": json.dumps(self.overrides, sort_keys=True, default=str)},
         }

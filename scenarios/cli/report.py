@@ -1,6 +1,7 @@
 """Write a report (Markdown + PNG figures) from recorded runs.
 
-`toast report race RUN_DIR [RUN_DIR ...] --out DIR` reads the output folders of
+`toast report sweep TABLE --out DIR` writes the sweep report (docs/sweeps.md) from `toast sweep`'s
+results.csv. `toast report race RUN_DIR [RUN_DIR ...] --out DIR` reads the output folders of
 `toast run <vehicle scenario> --controller KIND` and writes DIR/report.md, DIR/table2.md (the
 paper's Table II on its own) and PNG figures next to them (linked relatively: the folder can be
 moved or published as it is). Runs of the same controller (e.g. several seeds) are pooled.
@@ -27,7 +28,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "the last (default 2,3, the paper's)")
 
 
+    w = sub.add_parser("sweep", help="Fig. 5 equivalents, success rates and paired tests from a sweep's table",
+                       description="A Markdown report with PNG figures from `toast sweep`'s results.csv: per setting "
+                                   "(plant, task, wind) and controller the success rates, state costs and derivative "
+                                   "action; box plots (the paper's Fig. 5); TOAST against each controller on the same "
+                                   "cases (Wilcoxon signed-rank); the paper's goal met or not. See docs/sweeps.md.")
+    w.add_argument("table", type=Path, metavar="TABLE", help="results.csv of `toast sweep` (or its folder)")
+    w.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder for report.md and PNGs")
+
+
 def main(args: argparse.Namespace) -> int:
+    if args.action == "sweep":
+        from scenarios.sweep import report as sweep_report
+
+        files = sweep_report.write_report(sweep_report.load_table(args.table), args.out)
+        print(f"wrote {files[0]} and {len(files) - 1} figures")
+        return 0
     from scenarios import race_report
 
     corners = race_report.parse_corners(args.corners)

@@ -35,6 +35,7 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, scheduler: str | None = None, w
     except OSError as exc:
         raise UsageError(f"--out {out_dir}: cannot create it: {exc.strerror or exc}") from None
     cases = list(spec.cases[:limit] if limit is not None else spec.cases)
+    _write_provenance(spec, out_dir, len(cases))
     table = ResultsTable(out_dir)
     todo = [c for c in cases if c.case_id not in table]
     runs_dir = str((out_dir / "runs").resolve()) if keep_runs else None
@@ -98,3 +99,27 @@ def _failed_row(case: Case, exc: BaseException) -> dict[str, Any]:
     return {"index": case.index, "case_id": case.case_id, "scenario": Path(case.scenario).stem,
             "controller": case.controller or "", "seed": case.seed, **case.labels, "status": "error",
             "error": one_line(f"{type(exc).__name__}: {exc}"), "_timing": {"case_id": case.case_id}}
+
+
+def _write_provenance(spec: SweepSpec, out_dir: Path, n_cases: int) -> None:
+    """DIR/sweep.toml (the spec as run) and DIR/sweep.json (commit, machine, versions): what the
+    report names beside its figures."""
+    import json
+    import platform
+
+    from scenarios.engine import git_commit, versions
+
+    (out_dir / "sweep.toml").write_bytes(spec.path.read_bytes())
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    info = {"name": spec.name, "description": spec.description, "spec_file": str(spec.path), "cases": n_cases,
+            "cases_in_spec": len(spec.cases), "commit": git_commit(),
+            "machine": {"cpu": cpu, "cores": os.cpu_count(), "system": platform.system(), "arch": platform.machine()},
+            "versions": versions()}
+    (out_dir / "sweep.json").write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")

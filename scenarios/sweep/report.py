@@ -1,0 +1,270 @@
+"""The sweep report (`toast report sweep TABLE --out DIR`): Markdown + PNG figures from a sweep's
+results table, the paper's Fig. 5 equivalents and its claims checked with paired tests.
+
+Groups: a *setting* is a plant, a task and a wind (the case's ``variant`` when the sweep has
+variants, else the scenario's name); a *pair* is two controllers on the same case (same scenario,
+seed, start state, variant and grid point), so every comparison is paired. Figures: box plots of the
+state cost for the swing-up settings and of the derivative action in the stable condition for the
+swing-down settings (the paper's Fig. 5), per controller. Tables: per setting and controller the
+number of runs, success rates (``success``: the final window; ``steady.held``: the whole steady part),
+state cost (run, steady part), derivative action (mean |du|, steady RMS). Paired tests: TOAST against
+each other controller with the Wilcoxon signed-rank test (scipy), the ratio of means and the share
+of pairs where TOAST is lower. The paper's goal (swing-up state cost TOAST <= 0.9 x High Gain < Low
+Gain < None; swing-down derivative action TOAST <= 0.5 x High Gain) is stated met or not with the
+numbers. The same table gives byte-identical files.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from scenarios.errors import UsageError
+
+ORDER = ("none", "low_gain", "high_gain", "toast")  # the paper's order; other controllers after
+LABEL = {"none": "None", "low_gain": "Low Gain", "high_gain": "High Gain", "toast": "TOAST"}
+COST = "state_cost_mean"
+CHATTER = "steady.derivative_action_rms"  # per action, a JSON array; the report uses the first action
+
+
+@dataclass
+class SweepTable:
+    path: Path
+    columns: list[str]
+    rows: list[dict[str, str]]
+    info: dict[str, Any] = field(default_factory=dict)  # sweep.json beside the table, if any
+
+
+def load_table(path: Path) -> SweepTable:
+    path = Path(path)
+    if path.is_dir():
+        path = path / "results.csv"
+    if not path.is_file():
+        raise UsageError(f"{path}: no such results table (toast sweep writes DIR/results.csv)")
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            reader = csv.DictReader(f)
+            rows = list(reader)
+            columns = list(reader.fieldnames or [])
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise UsageError(f"{path}: not a results table: {exc}") from None
+    missing = [c for c in ("case_id", "scenario", "controller", "seed", "status") if c not in columns]
+    if missing:
+        raise UsageError(f"{path}: not a toast sweep results table (no column {missing[0]!r})")
+    info: dict[str, Any] = {}
+    meta = path.parent / "sweep.json"
+    if meta.is_file():
+        try:
+            info = json.loads(meta.read_text())
+        except ValueError:
+            info = {}
+    return SweepTable(path, columns, rows, info)
+
+
+def _number(v: str | None) -> float:
+    if v is None or v == "":
+        return math.nan
+    if v.startswith("["):
+        arr = json.loads(v)
+        return float(arr[0]) if arr else math.nan
+    try:
+        return float(v)
+    except ValueError:
+        return math.nan
+
+
+def _flag(v: str | None) -> float:
+    return 1.0 if v == "true" else 0.0 if v == "false" else math.nan
+
+
+def _setting(row: dict[str, str]) -> tuple[str, str, str]:
+    wind = row.get("variant") or row["scenario"]
+    return row.get("plant", ""), row.get("task", ""), wind
+
+
+def _controllers(rows: list[dict[str, str]]) -> list[str]:
+    present = sorted({r["controller"] for r in rows})
+    return [c for c in ORDER if c in present] + [c for c in present if c not in ORDER]
+
+
+@dataclass
+class Pairing:
+    other: str
+    n: int
+    mean_toast: float
+    mean_other: float
+    ratio: float  # mean TOAST / mean other
+    lower_share: float  # pairs where TOAST is lower
+    p_value: float  # Wilcoxon signed-rank, two-sided
+
+
+def paired(rows: list[dict[str, str]], label_columns: list[str], metric: str, other: str) -> Pairing | None:
+    from scipy.stats import wilcoxon
+
+    by_case: dict[tuple, dict[str, float]] = {}
+    for r in rows:
+        if r["status"] != "ok":
+            continue
+        key = tuple(r.get(c, "") for c in label_columns)
+        by_case.setdefault(key, {})[r["controller"]] = _number(r.get(metric))
+    pairs = [(v["toast"], v[other]) for v in by_case.values()
+             if "toast" in v and other in v and math.isfinite(v["toast"]) and math.isfinite(v[other])]
+    if not pairs:
+        return None
+    a = np.array([p[0] for p in pairs])
+    b = np.array([p[1] for p in pairs])
+    p = math.nan
+    if len(pairs) >= 2 and np.any(a != b):
+        p = float(wilcoxon(a, b).pvalue)
+    mb = float(b.mean())
+    return Pairing(other, len(pairs), float(a.mean()), mb, float(a.mean() / mb) if mb else math.nan,
+                   float((a < b).mean()), p)
+
+
+def _mean(values) -> float:
+    """Mean of the finite values (NaN when there is none), without numpy's empty-slice warning."""
+    arr = np.asarray(list(values), dtype=float)
+    arr = arr[np.isfinite(arr)]
+    return float(arr.mean()) if len(arr) else math.nan
+
+
+def _fmt(v: float, digits: int = 4) -> str:
+    if v is None or not math.isfinite(v):
+        return "-"
+    return f"{v:.{digits}g}"
+
+
+def write_report(table: SweepTable, out_dir: Path) -> list[Path]:
+    """DIR/report.md and its PNG figures; returns the files written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {out_dir}: cannot create it: {exc.strerror or exc}") from None
+    cols = table.columns
+    label_columns = [c for c in cols[: cols.index("status")] if c not in ("index", "case_id", "controller")]
+    rows = table.rows
+    ok = [r for r in rows if r["status"] == "ok"]
+    settings = sorted({_setting(r) for r in ok})
+    written: list[Path] = []
+    lines = [f"# Sweep report: {table.info.get('name', table.path.parent.name)}", ""]
+    info = table.info
+    if info:
+        m = info.get("machine", {})
+        lines += [f"- sweep file: `{Path(info.get('spec_file', '?')).name}` ({info.get('cases', '?')} cases; "
+                  f"the spec as run: `sweep.toml` beside the table)",
+                  f"- commit: `{info.get('commit', 'unknown')}`",
+                  f"- machine: {m.get('cpu', '?')}, {m.get('cores', '?')} cores, {m.get('system', '?')} {m.get('arch', '')}",
+                  f"- torch {info.get('versions', {}).get('torch', '?')}, "
+                  f"Python {info.get('versions', {}).get('python', '?')}"]
+    statuses: dict[str, int] = {}
+    for r in rows:
+        statuses[r["status"]] = statuses.get(r["status"], 0) + 1
+    lines += [f"- table: `{table.path.name}`, {len(rows)} rows ({', '.join(f'{k} {v}' for k, v in sorted(statuses.items()))})",
+              "", "Definitions: docs/engine.md \"summary.json\" (state cost, `steady`); docs/sweeps.md. "
+              "Success: the final window within tolerance; held: the pole within the band over the whole "
+              "steady part. Derivative action (steady): RMS over the steady part of the per-step change of "
+              "the first action.", ""]
+
+    # -- the per-setting table --------------------------------------------------------------
+    lines += ["## Results per setting", "",
+              "| plant | task | wind | controller | runs | success | held | state cost | steady state cost | "
+              "derivative action (mean \\|du\\|) | derivative action (steady RMS) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for plant, task, wind in settings:
+        group = [r for r in ok if _setting(r) == (plant, task, wind)]
+        for c in _controllers(group):
+            g = [r for r in group if r["controller"] == c]
+            vals = {k: np.array([_number(r.get(k)) for r in g]) for k in
+                    (COST, "steady.state_cost_mean", "derivative_action_mean", CHATTER)}
+            succ = _mean([_flag(r.get("success")) for r in g])
+            held = _mean([_flag(r.get("steady.held")) for r in g]) if "steady.held" in cols else math.nan
+            lines.append(f"| {plant} | {task} | {wind} | {LABEL.get(c, c)} | {len(g)} | {_fmt(100 * succ, 3)} % | "
+                         f"{_fmt(100 * held, 3)} % | {_fmt(_mean(vals[COST]))} | "
+                         f"{_fmt(_mean(vals['steady.state_cost_mean']))} | "
+                         f"{_fmt(_mean(vals['derivative_action_mean']))} | {_fmt(_mean(vals[CHATTER]))} |")
+    lines.append("")
+
+    # -- Fig. 5 equivalents ---------------------------------------------------------------------
+    for task, metric, title, fname in (("swing_up", COST, "state cost (run mean)", "fig5_swing_up_state_cost.png"),
+                                       ("swing_down", CHATTER, "derivative action, steady RMS",
+                                        "fig5_swing_down_derivative_action.png")):
+        panels = [s for s in settings if s[1] == task]
+        if not panels:
+            continue
+        fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels) + 1, 3.6), squeeze=False)
+        for ax, (plant, _, wind) in zip(axes[0], panels):
+            group = [r for r in ok if _setting(r) == (plant, task, wind)]
+            ctrls = _controllers(group)
+            data = [[v for v in (_number(r.get(metric)) for r in group if r["controller"] == c) if math.isfinite(v)]
+                    for c in ctrls]
+            ax.boxplot(data, showfliers=True)
+            ax.set_xticks(range(1, len(ctrls) + 1), [LABEL.get(c, c) for c in ctrls], rotation=30, fontsize=8)
+            ax.set_title(f"{plant}, {wind}", fontsize=8)
+            flat = [v for d in data for v in d]
+            if flat and min(flat) > 0 and max(flat) / min(flat) > 20:  # log only where it spans decades
+                ax.set_yscale("log")
+        axes[0][0].set_ylabel(title)
+        fig.suptitle(f"{task.replace('_', '-')}: {title} per controller (Fig. 5 equivalent)", fontsize=9)
+        fig.tight_layout()
+        path = out_dir / fname
+        fig.savefig(path, dpi=110, metadata={"Software": None})
+        plt.close(fig)
+        written.append(path)
+        lines += [f"![{task} {title}]({fname})", ""]
+
+    # -- paired tests and the paper's goal ----------------------------------------------------------
+    lines += ["## Paired comparisons (TOAST against each controller, the same cases)", "",
+              "| plant | task | wind | metric | against | pairs | mean TOAST | mean other | ratio | TOAST lower in | "
+              "Wilcoxon p |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    goals: list[str] = []
+    for plant, task, wind in settings:
+        group = [r for r in ok if _setting(r) == (plant, task, wind)]
+        metric = COST if task == "swing_up" else CHATTER
+        means = {c: float(_mean([_number(r.get(metric)) for r in group if r["controller"] == c]))
+                 for c in _controllers(group)}
+        for other in _controllers(group):
+            if other == "toast":
+                continue
+            pr = paired(group, label_columns, metric, other)
+            if pr is None:
+                continue
+            lines.append(f"| {plant} | {task} | {wind} | {metric} | {LABEL.get(other, other)} | {pr.n} | "
+                         f"{_fmt(pr.mean_toast)} | {_fmt(pr.mean_other)} | {_fmt(pr.ratio, 3)} | "
+                         f"{_fmt(100 * pr.lower_share, 3)} % | {_fmt(pr.p_value, 3)} |")
+        goals.append(_goal(plant, task, wind, means))
+    lines += ["", "## The paper's claims", "",
+              "Goal: swing-up state cost TOAST <= 0.9 x High Gain < Low Gain < None; swing-down derivative "
+              "action TOAST <= 0.5 x High Gain (means over the setting's runs).", ""]
+    lines += [g for g in goals if g] or ["No setting has the controllers the goal compares."]
+    lines.append("")
+    report = out_dir / "report.md"
+    report.write_text("\n".join(lines) + "\n")
+    written.insert(0, report)
+    return written
+
+
+def _goal(plant: str, task: str, wind: str, means: dict[str, float]) -> str:
+    m = means
+    if task == "swing_up" and all(k in m for k in ("toast", "high_gain", "low_gain", "none")):
+        a = m["toast"] <= 0.9 * m["high_gain"]
+        b = m["high_gain"] < m["low_gain"] < m["none"]
+        verdict = "met" if a and b else "not met"
+        return (f"- {plant}, swing-up, {wind}: {verdict} (TOAST {_fmt(m['toast'])} vs 0.9 x High "
+                f"{_fmt(0.9 * m['high_gain'])}: {'yes' if a else 'no'}; High {_fmt(m['high_gain'])} < Low "
+                f"{_fmt(m['low_gain'])} < None {_fmt(m['none'])}: {'yes' if b else 'no'})")
+    if task == "swing_down" and all(k in m for k in ("toast", "high_gain")):
+        a = m["toast"] <= 0.5 * m["high_gain"]
+        return (f"- {plant}, swing-down, {wind}: {'met' if a else 'not met'} (TOAST {_fmt(m['toast'])} vs 0.5 x "
+                f"High {_fmt(0.5 * m['high_gain'])})")
+    return ""

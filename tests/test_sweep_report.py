@@ -1,0 +1,64 @@
+"""`toast report sweep` (issue 12, item 4) on a committed table (tests/data/sweep_smoke: the shipped
+`smoke` sweep, 16 cases): the report names the sweep, commit and machine, has a row per setting and
+controller whose numbers are the table's means, the paired tests pair the same cases, the paper's
+goal is stated with numbers, the figures are PNG files that open, and the output is byte-identical
+for the same table.
+"""
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from scenarios.errors import UsageError
+from scenarios.sweep import report as sweep_report
+
+DATA = Path(__file__).resolve().parent / "data" / "sweep_smoke"
+
+
+def test_the_report_of_the_committed_table(tmp_path, capsys):
+    from scenarios.cli import main
+
+    assert main(["report", "sweep", str(DATA / "results.csv"), "--out", str(tmp_path / "r")]) == 0
+    text = (tmp_path / "r" / "report.md").read_text()
+    assert "# Sweep report: smoke" in text and "commit: `" in text and "machine: " in text
+    with open(DATA / "results.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    toast_up = [float(r["state_cost_mean"]) for r in rows
+                if r["controller"] == "toast" and r["task"] == "swing_up"]
+    row = next(line for line in text.splitlines()
+               if line.startswith("| pendulum | swing_up |") and "| TOAST |" in line.split(" | runs")[0])
+    assert f"| {np.mean(toast_up):.4g} |" in row
+    assert "## The paper's claims" in text and ("not met" in text or " met " in text)
+    pairs = [line for line in text.splitlines() if "| state_cost_mean | High Gain |" in line]
+    assert pairs and pairs[0].split("|")[6].strip() == str(len(toast_up))  # pairs = cases run by both
+    for name in ("fig5_swing_up_state_cost.png", "fig5_swing_down_derivative_action.png"):
+        with Image.open(tmp_path / "r" / name) as im:
+            im.verify()
+        assert f"]({name})" in text
+    first = {p.name: p.read_bytes() for p in (tmp_path / "r").iterdir()}
+    sweep_report.write_report(sweep_report.load_table(DATA), tmp_path / "again")
+    assert {p.name: p.read_bytes() for p in (tmp_path / "again").iterdir()} == first
+
+
+def test_paired_compares_only_the_same_cases():
+    cols = ["scenario", "seed"]
+    rows = [{"scenario": "s", "seed": str(k), "controller": c, "status": "ok", "m": str(v)}
+            for k, (a, b) in enumerate([(1.0, 2.0), (2.0, 3.0), (5.0, 4.0)]) for c, v in (("toast", a), ("high_gain", b))]
+    rows.append({"scenario": "s", "seed": "9", "controller": "toast", "status": "ok", "m": "100"})  # no partner
+    pr = sweep_report.paired(rows, cols, "m", "high_gain")
+    assert pr.n == 3 and pr.mean_toast == pytest.approx(8 / 3) and pr.mean_other == pytest.approx(3.0)
+    assert pr.lower_share == pytest.approx(2 / 3) and 0 < pr.p_value <= 1 and not math.isnan(pr.ratio)
+
+
+def test_a_file_that_is_not_a_results_table_is_one_line(tmp_path):
+    bad = tmp_path / "x.csv"
+    bad.write_text("a,b\n1,2\n")
+    with pytest.raises(UsageError, match="not a toast sweep results table"):
+        sweep_report.load_table(bad)
+    with pytest.raises(UsageError, match="no such results table"):
+        sweep_report.load_table(tmp_path / "missing.csv")
