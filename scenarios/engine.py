@@ -22,7 +22,7 @@ import math
 import platform
 import subprocess
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -36,8 +36,8 @@ from scenarios.can.database import MODE_HOLD, MODE_NORMAL, MODE_SAFE, CanDatabas
 from scenarios.can.faults import FaultInjector
 from scenarios.errors import UsageError
 from scenarios.events import Event
-from scenarios.metrics import (CycleStats, derivative_action_mean, evaluate_pass, rms, state_cost, steady_metrics,
-                               tracking_errors)
+from scenarios.metrics import (CycleStats, derivative_action_mean, evaluate_pass, gain_range, rms, state_cost,
+                               steady_metrics, tracking_errors)
 from scenarios.race import Race
 from scenarios.recording.recorder import BusTap, Recorder
 from scenarios.recording.run_folder import RunFolder, RunFolderError
@@ -136,6 +136,7 @@ class _Trace:
     monitors: np.ndarray
     modes: np.ndarray  # the controller's fallback mode per step
     plant_modes: np.ndarray  # the plant's fallback mode per step (for its command input)
+    gains: list = field(default_factory=list)  # the feedback gain K (row-major) of each MPC period
 
     @classmethod
     def empty(cls, steps: int, h: float, spec: PlantSpec) -> "_Trace":
@@ -351,6 +352,8 @@ class Engine:
         internals = ctrl.internals() if mode == MODE_NORMAL else {}
         t_internals = perf() - ti
         self.timing["controller"] += t_internals  # the unit's own logging cost is the controller's
+        if internals.get("mpc_updated") and "K" in internals:
+            trace.gains.append(internals["K"])
         ref = internals.get("reference")
         if ref is not None:
             trace.references[k] = ref
@@ -381,7 +384,8 @@ class Engine:
                            trace.references[:n], trace.wind[:n])
         names = {s.frame_id: s.name for s in self.db.by_name.values()}
         result.summary = self._summary(result, wall, cycles, names, error,
-                                       {"controller": trace.modes[:n], "plant": trace.plant_modes[:n]}, trace.monitors[:n])
+                                       {"controller": trace.modes[:n], "plant": trace.plant_modes[:n]}, trace.monitors[:n],
+                                       trace.gains)
         (self.out_dir / "summary.json").write_text(json.dumps(result.summary, indent=2, sort_keys=True) + "\n")
         if self.plot:
             from scenarios.plot import plot_run
@@ -442,9 +446,10 @@ class Engine:
         }
 
     def _summary(self, result: RunResult, wall: float, cycles: CycleStats, names: dict[int, str],
-                 error: str | None, modes: dict[str, np.ndarray], monitors: np.ndarray) -> dict[str, Any]:
+                 error: str | None, modes: dict[str, np.ndarray], monitors: np.ndarray,
+                 gains: list | None = None) -> dict[str, Any]:
         """``modes``: each node's fallback mode per step; ``monitors``: the plant's monitored outputs
-        per step (its spec's monitor_outputs, e.g. s_track, d_track)."""
+        per step (its spec's monitor_outputs, e.g. s_track, d_track); ``gains``: K of each MPC period."""
         sc = self.scenario
         profile = sc.plant_spec
         n = len(result.times)
@@ -506,6 +511,7 @@ class Engine:
             "step_cost_us": {k: round(1e6 * v / steps_done, 3) for k, v in self.timing.items()},
             "files": {"mcap": "run.mcap", "can_log": "can.log", "plot": "plot.png"},
             **({"race": race_summary} if race_summary is not None else {}),
+            **({"gain": gain_range(gains)} if gains else {}),
         }
 
 

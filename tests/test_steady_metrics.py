@@ -85,3 +85,26 @@ def test_a_run_reports_steady_with_the_scenario_hold_keys(tmp_path):
     th = result.states[result.times >= 0.5 - 1e-9, 0]
     assert s["held"] == bool(np.all(np.abs(th) <= 0.25))
     assert not (tmp_path / "o" / "plot.png").exists()  # plot=False (sweeps)
+
+
+def test_gain_range_per_entry_with_signs_and_percentiles():
+    from scenarios.metrics import gain_range
+
+    K = [[-15.0, 2.0], [-30.0, -1.0], [-20.0, 4.0], [float("nan"), 0.0]]  # the NaN period is skipped
+    g = gain_range(K)
+    assert g["mpc_periods"] == 4
+    assert g["min"] == [-30.0, -1.0] and g["max"] == [-15.0, 4.0]
+    assert g["abs_min"] == [-15.0, -1.0] and g["abs_max"] == [-30.0, 4.0]
+    good = np.array(K[:3])
+    assert g["p05"] == pytest.approx(np.percentile(good, 5, axis=0).tolist())
+    assert g["norm_max"] == pytest.approx(math.hypot(30.0, 1.0))
+
+
+def test_a_toast_run_reports_the_gains_it_used(tmp_path):
+    from scenarios.engine import run_scenario
+
+    result = run_scenario("pendulum_swingup_random_wind", out_dir=tmp_path / "o", plot=False,
+                          overrides={"duration": 1.0, "pass": {"final_window": 0.5}})
+    g = result.summary["gain"]
+    assert g["mpc_periods"] == 10 and len(g["min"]) == 2
+    assert all(lo <= hi for lo, hi in zip(g["min"], g["max"]))

@@ -243,6 +243,7 @@ def write_report(table: SweepTable, out_dir: Path) -> list[Path]:
                          f"{_fmt(pr.mean_toast)} | {_fmt(pr.mean_other)} | {_fmt(pr.ratio, 3)} | "
                          f"{_fmt(100 * pr.lower_share, 3)} % | {_fmt(pr.p_value, 3)} |")
         goals.append(_goal(plant, task, wind, means))
+    lines += _gain_section(ok, settings)
     lines += ["", "## The paper's claims", "",
               "Goal: swing-up state cost TOAST <= 0.9 x High Gain < Low Gain < None; swing-down derivative "
               "action TOAST <= 0.5 x High Gain (means over the setting's runs).", ""]
@@ -268,3 +269,36 @@ def _goal(plant: str, task: str, wind: str, means: dict[str, float]) -> str:
         return (f"- {plant}, swing-down, {wind}: {'met' if a else 'not met'} (TOAST {_fmt(m['toast'])} vs 0.5 x "
                 f"High {_fmt(0.5 * m['high_gain'])})")
     return ""
+
+
+def _gain_section(ok: list[dict[str, str]], settings: list[tuple[str, str, str]]) -> list[str]:
+    """TOAST's gains over the sweep per plant and task, and the fixed baselines by the paper's recipe
+    (Low / High Gain = the smallest / largest gain TOAST used in the experiments): per entry the
+    signed value of smallest / largest magnitude over all runs, and the same over the runs' 5th /
+    95th percentiles, which leaves out single MPC periods such as Riccati transients."""
+    out = ["", "## TOAST's gain range (K per entry, over every TOAST run of the plant and task)", "",
+           "| plant | task | runs | MPC periods | smallest \|K\| | largest \|K\| | p05 .. p95 (per-run, pooled) |",
+           "|---|---|---|---|---|---|---|"]
+    recipes = []
+    for plant, task in sorted({(p, t) for p, t, _ in settings}):
+        runs = [r for r in ok if r["controller"] == "toast" and r.get("plant") == plant and r.get("task") == task
+                and r.get("gain.abs_min")]
+        if not runs:
+            continue
+        lo = np.array([json.loads(r["gain.abs_min"]) for r in runs])
+        hi = np.array([json.loads(r["gain.abs_max"]) for r in runs])
+        p05 = np.array([json.loads(r["gain.p05"]) for r in runs])
+        p95 = np.array([json.loads(r["gain.p95"]) for r in runs])
+        cols = np.arange(lo.shape[1])
+        low = lo[np.abs(lo).argmin(axis=0), cols]
+        high = hi[np.abs(hi).argmax(axis=0), cols]
+        p_lo = np.minimum(p05.min(axis=0), p95.min(axis=0))
+        p_hi = np.maximum(p05.max(axis=0), p95.max(axis=0))
+        periods = sum(int(float(r.get("gain.mpc_periods") or 0)) for r in runs)
+        f = lambda a: "[" + ", ".join(f"{v:.4g}" for v in a) + "]"  # noqa: E731
+        out.append(f"| {plant} | {task} | {len(runs)} | {periods} | {f(low)} | {f(high)} | {f(p_lo)} .. {f(p_hi)} |")
+        recipes.append(f"- {plant}, {task}: `low_gain = [{f(low)}]`, `high_gain = [{f(high)}]`")
+    if not recipes:
+        return []
+    return out + ["", "Fixed-gain baselines by the paper's recipe (the smallest and largest gains TOAST used; "
+                      "every period counts, the percentile column shows how far single periods reach):", ""] + recipes
