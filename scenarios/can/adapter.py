@@ -55,9 +55,10 @@ class TxAdapter:
         data["Counter"] = self.counter
         if self.spec.has_mode:
             data[MODE_SIGNAL] = mode
-        # strict=False: values are clamped above, so cantools' range check would only cost time;
-        # a fault override may deliberately send a value outside the DBC range (raw range still holds).
-        payload = self.spec.message.encode(data, scaling=True, padding=False, strict=False)
+        # as cantools' encode with strict=False: values are clamped above, so the range check would
+        # only cost time; a fault override may deliberately send a value outside the DBC range
+        # (the raw range still holds). The compiled codec (codec.py) gives cantools' bytes.
+        payload = self.spec.encode(data)
         return e2e.protect(payload, self.spec.data_id)
 
 
@@ -74,7 +75,7 @@ class RxAdapter:
             raise ValueError(f"message {self.spec.name}: no signals {unknown} in the DBC")
 
     def decode(self, payload: bytes | bytearray) -> dict[str, float]:
-        return self.spec.message.decode(bytes(payload), decode_choices=False, scaling=True)
+        return self.spec.decode(payload)
 
     def write(self, decoded: dict[str, float], inputs: np.ndarray) -> None:
         for signal, index in self.targets:

@@ -13,6 +13,8 @@ from pathlib import Path
 import cantools
 from cantools.database.can import Message
 
+from scenarios.can.codec import MessageCodec, compile_message
+
 DEFAULT_DBC = Path(str(files("scenarios").joinpath("dbc", "toast.dbc")))  # package data
 E2E_SIGNALS = ("CRC", "Counter")
 MODE_SIGNAL = "Mode"
@@ -39,7 +41,20 @@ class MessageSpec:
     sender: str  # DBC node name
     signals: dict[str, SignalSpec]  # payload signals (without CRC/Counter)
     has_mode: bool
-    message: Message  # the cantools message, for encode/decode
+    message: Message  # the cantools message (the reference codec)
+    codec: MessageCodec | None = None  # compiled from it (codec.py); None: cantools encodes and decodes
+
+    def encode(self, values: dict[str, float]) -> bytes:
+        """``message.encode(values, scaling=True, padding=False, strict=False)``, compiled."""
+        if self.codec is None:
+            return self.message.encode(values, scaling=True, padding=False, strict=False)
+        return self.codec.encode(values)
+
+    def decode(self, payload: bytes | bytearray) -> dict[str, float]:
+        """``message.decode(payload, decode_choices=False, scaling=True)``, compiled."""
+        if self.codec is None:
+            return self.message.decode(bytes(payload), decode_choices=False, scaling=True)
+        return self.codec.decode(payload)
 
 
 class CanDatabase:
@@ -59,7 +74,7 @@ class CanDatabase:
 
         @lru_cache(maxsize=256)
         def _decode(frame_id: int, payload: bytes) -> dict[str, float]:
-            return by_id[frame_id].message.decode(payload, decode_choices=False, scaling=True)
+            return by_id[frame_id].decode(payload)
 
         self._decode = _decode
 
@@ -94,6 +109,7 @@ class CanDatabase:
             signals=signals,
             has_mode=MODE_SIGNAL in names,
             message=msg,
+            codec=compile_message(msg),
         )
 
     def decode(self, frame_id: int, payload: bytes) -> dict[str, float]:

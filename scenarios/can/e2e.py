@@ -1,32 +1,45 @@
 """AUTOSAR E2E profile 2 protection of a CAN payload (CRC in byte 0, alive counter in byte 1).
 
-The CRC itself comes from cantools' AUTOSAR end-to-end helpers; this module only fixes how the
-testbed uses them: one data id per message (DBC attribute ``E2EDataID``), the counter in the low
-nibble of byte 1 counting 0..15.
+The CRC is the profile's CRC-8H2F (polynomial 0x2F, initial value and final XOR 0xFF, not
+reflected) over bytes 1.. of the payload and then the data id, computed from a 256-entry table:
+the same value as cantools' ``cantools.autosar.compute_profile2_crc`` (which runs crccheck bit by
+bit in pure Python, several times slower), checked for every data id and counter in
+tests/test_can_fast_path.py. This module also fixes how the testbed uses profile 2: one data id
+per message (DBC attribute ``E2EDataID``), the counter in the low nibble of byte 1 counting 0..15.
 """
 from __future__ import annotations
 
-from functools import lru_cache
-
-from cantools.autosar.end_to_end import compute_profile2_crc
-
 COUNTER_MODULO = 16  # profile 2: 4-bit alive counter
+CRC8H2F_POLY = 0x2F
 
 
-@lru_cache(maxsize=256)
-def _crc(payload: bytes, data_id: int) -> int:
-    """cantools' profile 2 CRC, memoised: sender, receiver and recorder tap check the same bytes
-    within a step, so two of three computations are cache hits (crccheck is pure Python)."""
-    value = compute_profile2_crc(payload, data_id)
-    if value is None:  # only for payloads shorter than 2 bytes
+def _crc8h2f_table() -> tuple[int, ...]:
+    """The CRC of each single byte (MSB first, no initial value): one lookup per payload byte."""
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ CRC8H2F_POLY) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_TABLE = _crc8h2f_table()
+
+
+def profile2_crc(payload: bytes | bytearray, data_id: int) -> int:
+    """The profile 2 CRC of a payload of at least 2 bytes: CRC-8H2F over payload[1:] + data id."""
+    if len(payload) < 2:
         raise ValueError(f"E2E profile 2 needs at least 2 payload bytes, got {len(payload)}")
-    return value
+    table, crc = _TABLE, 0xFF
+    for byte in payload[1:]:
+        crc = table[crc ^ byte]
+    return table[crc ^ data_id] ^ 0xFF  # a data id beyond 0..255 fails, as in cantools
 
 
 def expected_crc(payload: bytes | bytearray, data_id: int) -> int:
     """The profile 2 CRC of a payload (byte 0 is not part of it)."""
-    p = bytes(payload)
-    return _crc(b"\x00" + p[1:], data_id)
+    return profile2_crc(payload, data_id)
 
 
 def protect(payload: bytes | bytearray, data_id: int) -> bytearray:

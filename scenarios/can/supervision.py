@@ -116,8 +116,7 @@ class Supervisor:
             if delta > 1:
                 self.counts.counter_errors += 1
                 self.emit(Event(t, "counter_jump", self.node, spec.name, f"{delta - 1} frame(s) lost"))
-        decoded = spec.message.decode(bytes(payload), decode_choices=False, scaling=True) if self.db is None \
-            else self.db.decode(spec.frame_id, bytes(payload))
+        decoded = spec.decode(payload) if self.db is None else self.db.decode(spec.frame_id, bytes(payload))
         for name, sig in spec.signals.items():
             v = decoded[name]
             if not sig.minimum - EPS <= v <= sig.maximum + EPS:

@@ -1,0 +1,129 @@
+"""Message codecs compiled once from the DBC: the bit layout of each signal taken from cantools'
+Message and Signal objects, so a frame is encoded or decoded with a few integer operations instead
+of cantools' generic path (bitstruct formats, per-call dictionaries, range checks).
+
+cantools stays the reader of the DBC and the reference: the scaling is cantools' own conversion
+object per signal (``numeric_scaled_to_raw`` for encoding, so rounding is exactly cantools'; raw x
+scale + offset for decoding, cantools' formula), and tests/test_can_fast_path.py checks encode and
+decode against ``Message.encode`` / ``Message.decode`` for every message of the DBC and for
+synthetic ones (big-endian, unsigned, offsets, choices). A message this codec cannot lay out
+(multiplexed, container, float signals) is not compiled: :func:`compile_message` returns None and
+the caller keeps cantools.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from cantools.database.can import Message, Signal
+
+
+@dataclass(frozen=True)
+class SignalLayout:
+    """Where one signal's raw bits sit in the payload read as one integer."""
+
+    name: str
+    shift: int  # bit position of the signal's least significant bit in that integer
+    length: int
+    signed: bool
+    big_endian: bool  # read from the payload as a big-endian integer (Motorola), else little-endian
+    scale: float | int
+    offset: float | int
+    choices: dict | None  # cantools' NamedSignalValue per raw value, for decode_choices
+    to_raw: object  # cantools' conversion.numeric_scaled_to_raw (bound method)
+
+    @property
+    def mask(self) -> int:
+        return (1 << self.length) - 1
+
+    @property
+    def raw_range(self) -> tuple[int, int]:
+        if self.signed:
+            return -(1 << (self.length - 1)), (1 << (self.length - 1)) - 1
+        return 0, (1 << self.length) - 1
+
+
+def _layout(sig: Signal, length_bytes: int) -> SignalLayout:
+    conv = sig.conversion
+    big = sig.byte_order == "big_endian"
+    if big:  # DBC start = the MSB in sawtooth numbering; count from the payload's first bit
+        msb_from_start = 8 * (sig.start // 8) + (7 - sig.start % 8)
+        shift = 8 * length_bytes - (msb_from_start + sig.length)
+    else:
+        shift = sig.start
+    base = getattr(conv, "_conversion", conv)  # a NamedSignalConversion wraps the linear one
+    return SignalLayout(sig.name, shift, sig.length, sig.is_signed, big, getattr(base, "scale", 1),
+                        getattr(base, "offset", 0), conv.choices or None, conv.numeric_scaled_to_raw)
+
+
+class MessageCodec:
+    """Encode / decode one message like ``Message.encode(data, scaling=True, padding=False,
+    strict=False)`` and ``Message.decode(data, decode_choices, scaling=True)``."""
+
+    def __init__(self, message: Message):
+        self.message = message
+        self.length = message.length
+        self.signals = tuple(_layout(s, message.length) for s in message.signals)
+        self._little = tuple((s.name, s.shift, s.mask, s.signed, 1 << (s.length - 1), 1 << s.length, s.scale,
+                              s.offset) for s in self.signals if not s.big_endian)
+        self._big = tuple((s.name, s.shift, s.mask, s.signed, 1 << (s.length - 1), 1 << s.length, s.scale,
+                           s.offset) for s in self.signals if s.big_endian)
+        self._order = tuple(s.name for s in self.signals)  # cantools' key order of a decoded frame
+        self._enc = tuple((s.name, s.to_raw, s.raw_range[0], s.raw_range[1], s.mask, s.shift, s.big_endian)
+                          for s in self.signals)
+        self._choices = {s.name: s.choices for s in self.signals if s.choices}
+
+    def encode(self, values: dict[str, float]) -> bytes:
+        """The payload; a raw value beyond its bit field goes to cantools, which raises as before."""
+        little = big = 0
+        for name, to_raw, lo, hi, mask, shift, is_big in self._enc:
+            raw = to_raw(values[name])
+            if not lo <= raw <= hi:
+                return self.message.encode(values, scaling=True, padding=False, strict=False)
+            if is_big:
+                big |= (raw & mask) << shift
+            else:
+                little |= (raw & mask) << shift
+        n = self.length
+        if not big:
+            return little.to_bytes(n, "little")
+        return (int.from_bytes(little.to_bytes(n, "little"), "big") | big).to_bytes(n, "big")
+
+    def decode(self, payload: bytes | bytearray, decode_choices: bool = False) -> dict:
+        """The physical values, in the DBC's signal order (cantools raises on a wrong length)."""
+        if len(payload) != self.length:
+            return self.message.decode(bytes(payload), decode_choices=decode_choices, scaling=True)
+        out = {}
+        if self._little:
+            word = int.from_bytes(payload, "little")
+            for name, shift, mask, signed, half, full, scale, offset in self._little:
+                raw = (word >> shift) & mask
+                if signed and raw >= half:
+                    raw -= full
+                out[name] = raw * scale + offset
+        if self._big:
+            word = int.from_bytes(payload, "big")
+            for name, shift, mask, signed, half, full, scale, offset in self._big:
+                raw = (word >> shift) & mask
+                if signed and raw >= half:
+                    raw -= full
+                out[name] = raw * scale + offset
+            out = {name: out[name] for name in self._order}
+        if decode_choices and self._choices:
+            for name, choices in self._choices.items():
+                raw = self._raw(payload, name)
+                if raw in choices:
+                    out[name] = choices[raw]
+        return out
+
+    def _raw(self, payload: bytes | bytearray, name: str) -> int:
+        s = next(s for s in self.signals if s.name == name)
+        word = int.from_bytes(payload, "big" if s.big_endian else "little")
+        raw = (word >> s.shift) & s.mask
+        return raw - (1 << s.length) if s.signed and raw >= 1 << (s.length - 1) else raw
+
+
+def compile_message(message: Message) -> MessageCodec | None:
+    """The compiled codec, or None for a message only cantools handles (see the module docstring)."""
+    if message.is_container or message.is_multiplexed() or any(s.is_float for s in message.signals):
+        return None
+    return MessageCodec(message)
