@@ -2,6 +2,11 @@
 `virtual` (in-process, simulated-time stamps, the default), `socketcan` (a kernel bus such as vcan0),
 or any other (pcan, kvaser, udp_multicast, ...) with its channel.
 
+`virtual` with no channel named (the engine's default: a private channel per run, which no other
+bus can join) is served by the testbed's own in-process bus (`sim_bus.SimBus`, python-can interface
+``toast_virtual``: no per-receiver deep copies); with a channel named it is python-can's own
+virtual bus, so other python-can virtual buses in the process can join it.
+
 Each unit (plant, controller) opens its own python-can Bus on the same channel, as separate ECUs
 would; the recorder does not open one: it observes the frames the sides send (recording.BusTap).
 On the virtual bus the sender stamps each frame with the simulated time (`preserve_timestamps`); on
@@ -18,7 +23,10 @@ from dataclasses import dataclass
 
 import can
 
-INTERFACES = tuple(sorted(can.VALID_INTERFACES))  # python-can's, passed through to can.Bus
+from scenarios.can import sim_bus
+
+INTERFACES = tuple(sorted(can.VALID_INTERFACES | {sim_bus.INTERFACE}))  # python-can's (+ ours), passed to can.Bus
+SIMULATED = ("virtual", sim_bus.INTERFACE)  # in-process buses: frames keep the sender's (simulated) stamp
 _virtual_ids = itertools.count()
 
 
@@ -41,17 +49,24 @@ def private_channel() -> str:
 class BusNode:
     """One node's connection to the bus: send stamped frames, drain what arrived."""
 
-    def __init__(self, config: BusConfig, channel: str, name: str):
+    def __init__(self, config: BusConfig, channel: str, name: str, interface: str | None = None):
+        """``interface``: the python-can interface to open, if not the configured one (open_nodes
+        picks ``toast_virtual`` for a private virtual channel)."""
         self.name = name
         self.config = config
-        if config.interface not in INTERFACES:
-            raise CanBusError(f"unknown CAN interface {config.interface!r} (python-can knows {', '.join(INTERFACES)})")
-        extra = {"preserve_timestamps": True} if config.interface == "virtual" else {}
+        interface = interface or config.interface
+        if interface not in INTERFACES:
+            raise CanBusError(f"unknown CAN interface {interface!r} (python-can knows {', '.join(INTERFACES)})")
+        extra = {"preserve_timestamps": True} if interface in SIMULATED else {}
         try:
-            self.bus = can.Bus(interface=config.interface, channel=channel, receive_own_messages=False, **extra)
+            if interface == sim_bus.INTERFACE:  # also where the entry point is not installed yet
+                self.bus: can.BusABC = sim_bus.SimBus(channel=channel, receive_own_messages=False, **extra)
+            else:
+                self.bus = can.Bus(interface=interface, channel=channel, receive_own_messages=False, **extra)
         except (OSError, can.CanError, ImportError, ValueError, TypeError) as exc:
-            raise CanBusError(f"cannot open CAN bus {config.interface}:{channel}: {exc}") from exc
-        self._wall = config.interface != "virtual"
+            raise CanBusError(f"cannot open CAN bus {interface}:{channel}: {exc}") from exc
+        self.interface = interface
+        self._wall = interface not in SIMULATED
 
     def send(self, frame_id: int, payload: bytes | bytearray, t: float) -> can.Message:
         msg = can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False, timestamp=t, is_rx=False)
@@ -111,11 +126,14 @@ def _received(msgs: list[can.Message]) -> list[can.Message]:
 
 
 def open_nodes(config: BusConfig, names: list[str]) -> dict[str, BusNode]:
-    channel = config.channel or (private_channel() if config.interface == "virtual" else "vcan0")
+    """One node per name on the configured bus (a private virtual channel: the in-process SimBus)."""
+    private = config.channel is None and config.interface in SIMULATED
+    channel = config.channel or (private_channel() if config.interface in SIMULATED else "vcan0")
+    interface = sim_bus.INTERFACE if private else config.interface
     nodes: dict[str, BusNode] = {}
     try:
         for name in names:
-            nodes[name] = BusNode(config, channel, name)
+            nodes[name] = BusNode(config, channel, name, interface)
     except Exception:
         for node in nodes.values():
             node.close()

@@ -1,0 +1,87 @@
+"""The in-process simulated CAN bus: a python-can ``Bus`` (``can.BusABC``) that the engine's
+``virtual`` interface opens, registered with python-can as interface ``toast_virtual``
+(``can.Bus(interface="toast_virtual", channel=...)``, through the ``can.interface`` entry point).
+
+Why not python-can's own ``virtual`` interface: it deep-copies every frame for every receiver
+and goes through ``queue.Queue`` locks and ``BusABC.recv``'s generic timeout loop, about 11 us per
+frame here. This bus hands each receiver one new ``can.Message`` (the sender's fields, ``is_rx``
+True, the payload as immutable bytes) through a C ``SimpleQueue``, and ``recv`` takes the waiting
+frame directly. Semantics otherwise as python-can's virtual bus: every bus on the same channel in
+this process receives what the others send (its own frames only with ``receive_own_messages``),
+order is kept, filters (``set_filters``) apply, timestamps are the sender's (simulated time)
+unless ``preserve_timestamps`` is False.
+"""
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from typing import Any
+
+import can
+from can.bus import BusABC
+
+INTERFACE = "toast_virtual"
+
+_channels: dict[Any, list["SimBus"]] = {}
+_lock = threading.Lock()
+
+
+class SimBus(BusABC):
+    """One node's connection to an in-process channel."""
+
+    def __init__(self, channel: Any = "toast-sim-0", receive_own_messages: bool = False,
+                 preserve_timestamps: bool = True, **kwargs: Any):
+        super().__init__(channel=channel, receive_own_messages=receive_own_messages, **kwargs)
+        self.channel_id = channel
+        self.channel_info = f"TOAST simulated bus channel {channel}"
+        self.receive_own_messages = receive_own_messages
+        self.preserve_timestamps = preserve_timestamps
+        self._queue: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+        self._open = True
+        with _lock:
+            self._peers = _channels.setdefault(channel, [])
+            self._peers.append(self)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if not self._open:
+            raise can.CanOperationError("Cannot operate on a closed bus")
+        stamp = msg.timestamp if self.preserve_timestamps else time.time()
+        data = bytes(msg.data)
+        for peer in self._peers:
+            if peer is self and not self.receive_own_messages:
+                continue
+            peer._queue.put(can.Message(timestamp=stamp, arbitration_id=msg.arbitration_id, channel=msg.channel,
+                                        is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                                        is_error_frame=msg.is_error_frame, dlc=msg.dlc,
+                                        data=data, is_fd=msg.is_fd, is_rx=True, bitrate_switch=msg.bitrate_switch,
+                                        error_state_indicator=msg.error_state_indicator, check=False))
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """The next waiting frame (filters applied); without one, wait up to ``timeout``."""
+        q = self._queue
+        if self._filters is None and self._open:  # the engine's case: no filters, no waiting
+            if not q.empty():
+                return q.get_nowait()
+            if timeout is not None and timeout <= 0:
+                return None
+        return super().recv(timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if not self._open:
+            raise can.CanOperationError("Cannot operate on a closed bus")
+        try:
+            if timeout is not None and timeout <= 0:
+                return self._queue.get_nowait(), False
+            return self._queue.get(timeout=timeout), False
+        except queue.Empty:
+            return None, False
+
+    def shutdown(self) -> None:
+        if self._open:
+            self._open = False
+            with _lock:
+                self._peers.remove(self)
+                if not self._peers:
+                    _channels.pop(self.channel_id, None)
+        super().shutdown()
