@@ -16,6 +16,7 @@ the chunk in progress.
 """
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -29,6 +30,7 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from scenarios.can import e2e
 from scenarios.can.database import CanDatabase, MessageSpec
 from scenarios.events import Event
+from scenarios.recording.candump import CandumpWriter
 
 if TYPE_CHECKING:
     from scenarios.metrics import CycleStats
@@ -66,8 +68,6 @@ def _timestamp(t: float) -> fg.Timestamp:
 
 
 def _dumps(obj: Any) -> bytes:
-    import json
-
     return json.dumps(obj, separators=(",", ":")).encode()
 
 
@@ -80,6 +80,18 @@ def json_safe(value: Any) -> Any:
     if isinstance(value, dict):
         return {k: json_safe(v) for k, v in value.items()}
     return value
+
+
+def decoded_template(spec: MessageSpec) -> tuple[tuple[str, ...], str] | None:
+    """The /can/decoded JSON of a message as a format string: the signal names (without the CRC)
+    and ``json.dumps`` of the body with ``%r`` for each value and ``%s`` for crc_ok. Only for a
+    compiled message: its values are ints or finite floats (integer raw x scale + offset), whose
+    ``repr`` is what json.dumps writes; None otherwise (the body goes through json.dumps)."""
+    if spec.codec is None:
+        return None
+    names = tuple(s.name for s in spec.codec.signals if s.name != "CRC")
+    fields = "".join(json.dumps(n).replace("%", "%%") + ": %r, " for n in names)
+    return names, "{" + fields + '"crc_ok": %s}'
 
 
 def decoded_schema(spec: MessageSpec) -> dict:
@@ -107,7 +119,7 @@ class Recorder:
         options = MCAPWriteOptions(chunk_size=chunk_size, compression=MCAPCompression.Zstd, profile="")
         self.writer = foxglove.open_mcap(str(self.mcap_path), allow_overwrite=True, context=self.ctx,
                                          writer_options=options)
-        self._can_log = can.CanutilsLogWriter(str(self.can_log_path), channel=CAN_LOG_CHANNEL)
+        self._can_log = CandumpWriter(self.can_log_path, channel=CAN_LOG_CHANNEL)
         self.can_log_origin = can_log_origin
         self.closed = False
         self.counts: dict[str, int] = {}
@@ -118,6 +130,7 @@ class Recorder:
         self.ch_frames = self._json_channel("/can/frames", CAN_FRAME_SCHEMA)
         self.ch_decoded = {spec.frame_id: self._json_channel(f"/can/decoded/{spec.name}", decoded_schema(spec))
                            for spec in db.by_name.values()}
+        self._templates = {spec.frame_id: decoded_template(spec) for spec in db.by_name.values()}
         self.ch_truth = self._json_channel("/plant/truth", {"title": "toast.PlantTruth", **OPEN_OBJECT})
         self.ch_internals = self._json_channel("/controller/internals", {"title": "toast.ControllerInternals", **OPEN_OBJECT})
         self.ch_events = fc.LogChannel("/events", context=self.ctx)
@@ -146,15 +159,19 @@ class Recorder:
             msg.data.hex().upper().encode()), log_time=n)
         self.counts["/can/frames"] += 1
         if spec is not None and decoded is not None:
-            body = dict(decoded)
-            body.pop("CRC", None)
-            body["crc_ok"] = crc_ok
-            self.ch_decoded[spec.frame_id].log(body, log_time=n)
+            template = self._templates.get(spec.frame_id)
+            if template is not None:  # json.dumps' bytes, formatted (decoded_template)
+                names, fmt = template
+                data = (fmt % (*[decoded[k] for k in names], "true" if crc_ok else "false")).encode()
+            else:
+                body = dict(decoded)
+                body.pop("CRC", None)
+                body["crc_ok"] = crc_ok
+                data = json.dumps(body).encode()
+            self.ch_decoded[spec.frame_id].log(data, log_time=n)
             self.counts[f"/can/decoded/{spec.name}"] += 1
-        msg.channel = None  # can.log gets the stable CAN_LOG_CHANNEL, not the private virtual channel
-        msg.timestamp = self.can_log_origin + t
-        msg.is_rx = rx
-        self._can_log(msg)
+        # can.log gets the stable CAN_LOG_CHANNEL (not the private virtual channel) and the fixed origin
+        self._can_log.write(self.can_log_origin + t, msg, rx)
 
     def truth(self, t: float, values: dict[str, float]) -> None:
         self.ch_truth.log(values, log_time=ns(t))
@@ -179,8 +196,10 @@ class Recorder:
             self.counts["/tf"] += 1
 
     def flush(self) -> None:
-        """End the chunk in progress and write it out (bounds what a crash can lose)."""
+        """End the chunk in progress and write it out, and can.log's lines so far (bounds what a
+        crash can lose)."""
         self.writer.flush()
+        self._can_log.flush()
 
     def close(self, end: dict[str, str] | None = None) -> None:
         """Finish both files (idempotent; called on errors too, so the recording stays readable).
@@ -194,7 +213,7 @@ class Recorder:
                 self.writer.write_metadata("run_end", {k: str(v) for k, v in end.items()})
             self.writer.close()
         finally:
-            self._can_log.stop()
+            self._can_log.close()
 
 
 class BusTap:

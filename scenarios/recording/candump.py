@@ -1,0 +1,62 @@
+"""The run's `can.log`: candump's log format (``candump -L``), line for line what python-can's
+``can.CanutilsLogWriter`` writes, without a ``can.Message`` per line.
+
+Why: the writer's per-message checks (channel, error, remote, FD flags) and one file write per
+frame cost more than the frame's encoding. Here a classic data frame (the testbed's only kind) is
+one formatted line, kept in a list and written at every flush (the recorder's flush period) and on
+close; any other frame (remote, error, CAN FD) is formatted by python-can's writer itself.
+tests/test_can_fast_path.py checks the lines against ``CanutilsLogWriter``.
+"""
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import can
+
+
+class CandumpWriter:
+    """Appends frames to a candump log; as CanutilsLogWriter, a stamp earlier than the first
+    frame's is written as the first frame's."""
+
+    def __init__(self, path: Path | str, channel: str = "vcan0"):
+        self.path = Path(path)
+        self.channel = channel
+        self._file = open(self.path, "w", encoding="utf-8")
+        self._lines: list[str] = []
+        self._first: float | None = None
+        self._std = f") {channel} %03X#%s %s\n"
+        self._ext = f") {channel} %08X#%s %s\n"
+
+    def write(self, timestamp: float, msg: can.Message, rx: bool) -> None:
+        """One frame, stamped ``timestamp`` (s) and marked received (R) or sent (T)."""
+        if self._first is None:
+            self._first = timestamp or 0.0
+        if timestamp < self._first:
+            timestamp = self._first
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_fd:
+            self._lines.append(self._by_python_can(timestamp, msg, rx))
+            return
+        self._lines.append("(%f" % timestamp + (self._ext if msg.is_extended_id else self._std) % (
+            msg.arbitration_id, msg.data.hex().upper(), "R" if rx else "T"))
+
+    def _by_python_can(self, timestamp: float, msg: can.Message, rx: bool) -> str:
+        out = io.StringIO()
+        writer = can.CanutilsLogWriter(out, channel=self.channel)
+        writer.on_message_received(can.Message(
+            timestamp=timestamp, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+            is_remote_frame=msg.is_remote_frame, is_error_frame=msg.is_error_frame, dlc=msg.dlc, data=msg.data,
+            is_fd=msg.is_fd, is_rx=rx, bitrate_switch=msg.bitrate_switch,
+            error_state_indicator=msg.error_state_indicator, check=False))
+        return out.getvalue()
+
+    def flush(self) -> None:
+        if self._lines:
+            self._file.write("".join(self._lines))
+            self._lines.clear()
+        self._file.flush()
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self.flush()
+            self._file.close()
