@@ -1,0 +1,213 @@
+"""The engine's fast CAN and recording parts against the libraries they stand in for: the table
+CRC against cantools' profile 2 CRC, the compiled codec against cantools encode/decode, the
+in-process bus against python-can's bus semantics, the candump writer against python-can's
+CanutilsLogWriter, the decoded-frame template against json.dumps, and a whole run on python-can's
+own virtual bus against one on the in-process bus (the same bytes)."""
+from __future__ import annotations
+
+import io
+import json
+import random
+import time
+
+import can
+import cantools
+import pytest
+from cantools.autosar.end_to_end import compute_profile2_crc
+
+from scenarios.can import database as can_database, e2e
+from scenarios.can.bus import BusConfig, BusNode, open_nodes, private_channel
+from scenarios.can.codec import compile_message
+from scenarios.can.sim_bus import INTERFACE, SimBus
+from scenarios.recording.candump import CandumpWriter
+from scenarios.recording.recorder import decoded_template
+
+DB = can_database.load()
+
+# big-endian, unsigned, offsets, integer and fractional scales, choices, a 1-bit and a 64-bit frame
+SYNTHETIC_DBC = '''VERSION ""
+BU_: A B
+BO_ 1 Motorola: 8 A
+ SG_ m_signed : 7|12@0- (0.5,-3) [-1000|1000] "" B
+ SG_ m_unsigned : 11|9@0+ (1,0) [0|511] "" B
+ SG_ m_wide : 29|20@0- (0.001,1.5) [-500|500] "" B
+ SG_ flag : 50|1@0+ (1,0) [0|1] "" B
+BO_ 2 Mixed: 8 A
+ SG_ l_offset : 0|10@1+ (2,100) [100|2146] "" B
+ SG_ l_signed : 10|7@1- (1,0) [-64|63] "" B
+ SG_ b_part : 39|16@0- (0.25,0) [-8192|8191] "" B
+ SG_ mode : 56|3@1+ (1,0) [0|7] "" B
+BO_ 3 Short: 3 B
+ SG_ a : 0|24@1- (0.01,0) [-80000|80000] "" A
+VAL_ 2 mode 0 "off" 1 "on" 5 "five" ;
+VAL_ 1 flag 0 "no" 1 "yes" ;
+'''
+
+
+def _messages():
+    yield from (spec.message for spec in DB.by_name.values())
+    yield from cantools.database.load_string(SYNTHETIC_DBC, database_format="dbc").messages
+
+
+def _same(a: dict, b: dict) -> bool:
+    return list(a) == list(b) and all(a[k] == b[k] and type(a[k]) is type(b[k]) for k in a)
+
+
+def test_table_crc_is_cantools_profile2_crc_for_every_data_id_and_counter():
+    rng = random.Random(11)
+    for data_id in range(256):
+        for counter in range(16):
+            for length in (2, 5, 8):
+                payload = bytes([rng.randrange(256), (rng.randrange(16) << 4) | counter]
+                                + [rng.randrange(256) for _ in range(length - 2)])
+                assert e2e.profile2_crc(payload, data_id) == compute_profile2_crc(payload, data_id)
+    with pytest.raises(ValueError):
+        e2e.profile2_crc(b"\x00", 1)
+
+
+@pytest.mark.parametrize("message", list(_messages()), ids=lambda m: m.name)
+def test_compiled_codec_decodes_as_cantools(message):
+    codec = compile_message(message)
+    assert codec is not None
+    rng = random.Random(message.frame_id)
+    for _ in range(3000):
+        payload = bytes(rng.randrange(256) for _ in range(message.length))
+        for choices in (False, True):
+            assert _same(codec.decode(payload, choices), message.decode(payload, decode_choices=choices, scaling=True))
+
+
+@pytest.mark.parametrize("message", list(_messages()), ids=lambda m: m.name)
+def test_compiled_codec_encodes_as_cantools(message):
+    codec = compile_message(message)
+    rng = random.Random(message.frame_id + 1)
+    for _ in range(3000):
+        values = {}
+        for s in message.signals:
+            lo, hi = s.minimum, s.maximum
+            v = rng.uniform(lo, hi)
+            # exact multiples of the scale and integers too (cantools' divmod path), and signal edges
+            values[s.name] = rng.choice([v, round(v), lo, hi, s.offset + s.scale * rng.randrange(-3, 4)])
+            values[s.name] = min(max(values[s.name], lo), hi)
+        assert codec.encode(values) == message.encode(values, scaling=True, padding=False, strict=False), values
+
+
+def test_compiled_codec_raises_as_cantools_beyond_the_raw_range():
+    spec = DB.message("PendulumCmd")
+    values = {"CRC": 0, "Counter": 0, "Mode": 0, "u": 40.0}  # 16-bit raw at 0.001: +-32.767
+    with pytest.raises(Exception) as ours:
+        spec.encode(values)
+    with pytest.raises(Exception) as theirs:
+        spec.message.encode(values, scaling=True, padding=False, strict=False)
+    assert type(ours.value) is type(theirs.value)
+
+
+def test_sim_bus_is_a_python_can_bus_with_its_semantics():
+    channel = private_channel()
+    a, b, c = SimBus(channel), SimBus(channel), SimBus(channel, receive_own_messages=True)
+    try:
+        assert isinstance(a, can.BusABC)
+        sent = can.Message(arbitration_id=0x123, data=bytearray(b"\x01\x02"), is_extended_id=False, timestamp=1.25)
+        a.send(sent)
+        sent.data[0] = 0xFF  # the sender changing its message afterwards changes nothing received
+        for bus in (b, c):
+            got = bus.recv(0.0)
+            assert (got.arbitration_id, bytes(got.data), got.timestamp, got.is_rx) == (0x123, b"\x01\x02", 1.25, True)
+            assert got is not sent and bus.recv(0.0) is None
+        assert a.recv(0.0) is None  # no own frames by default
+        c.send(can.Message(arbitration_id=0x7, data=b"", is_extended_id=False))
+        assert c.recv(0.0).arbitration_id == 0x7 and a.recv(0.0).arbitration_id == 0x7
+        b.recv(0.0)
+        b.set_filters([{"can_id": 0x10, "can_mask": 0x7FF, "extended": False}])
+        for fid in (0x11, 0x10, 0x12):
+            a.send(can.Message(arbitration_id=fid, data=b"\x00", is_extended_id=False))
+        assert b.recv(0.01).arbitration_id == 0x10 and b.recv(0.01) is None  # BusABC.recv's filter loop
+        t0 = time.perf_counter()
+        assert b.recv(0.05) is None and time.perf_counter() - t0 >= 0.04  # waits like any python-can bus
+        order = [0x200 + i for i in range(50)]
+        for fid in order:
+            a.send(can.Message(arbitration_id=fid, data=b"", is_extended_id=False))
+        received = []
+        while (m := c.recv(0.0)) is not None:
+            received.append(m.arbitration_id)
+        assert received == [0x11, 0x10, 0x12] + order
+    finally:
+        for bus in (a, b, c):
+            bus.shutdown()
+    with pytest.raises(can.CanOperationError):
+        a.send(can.Message(arbitration_id=1, data=b"", is_extended_id=False))
+
+
+def test_private_virtual_channels_use_the_sim_bus_and_named_ones_python_can():
+    nodes = open_nodes(BusConfig("virtual"), ["x", "y"])
+    named = open_nodes(BusConfig("virtual", channel=private_channel()), ["x", "y"])
+    try:
+        assert all(n.interface == INTERFACE and isinstance(n.bus, SimBus) for n in nodes.values())
+        assert all(n.interface == "virtual" and type(n.bus).__name__ == "VirtualBus" for n in named.values())
+        nodes["x"].send(0x100, bytearray(8), 0.5)
+        assert [(m.arbitration_id, m.timestamp, m.is_rx) for m in nodes["y"].drain()] == [(0x100, 0.5, True)]
+    finally:
+        for n in (*nodes.values(), *named.values()):
+            n.close()
+    node = BusNode(BusConfig(INTERFACE), private_channel(), "z")  # the interface may be named directly
+    node.close()
+
+
+def test_candump_writer_writes_what_python_can_writes(tmp_path):
+    rng = random.Random(3)
+    frames = []
+    for i in range(300):
+        ext = rng.random() < 0.2
+        frames.append((1767225600.0 + i * 0.01 - (0.5 if i == 7 else 0.0),  # one stamp before the first
+                       can.Message(arbitration_id=rng.randrange(1 << (29 if ext else 11)), is_extended_id=ext,
+                                   data=bytes(rng.randrange(256) for _ in range(rng.randrange(9))),
+                                   is_remote_frame=i == 5, is_error_frame=i == 9), rng.random() < 0.5))
+    ours = CandumpWriter(tmp_path / "ours.log", channel="vcan0")
+    theirs = io.StringIO()
+    reference = can.CanutilsLogWriter(theirs, channel="vcan0")
+    for i, (stamp, msg, rx) in enumerate(frames):
+        ours.write(stamp, msg, rx)
+        if i == 100:
+            ours.flush()
+        ref = can.Message(timestamp=stamp, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+                          data=msg.data, is_remote_frame=msg.is_remote_frame, is_error_frame=msg.is_error_frame,
+                          is_rx=rx, check=False)
+        reference.on_message_received(ref)
+    ours.close()
+    assert (tmp_path / "ours.log").read_text() == theirs.getvalue()
+
+
+def test_decoded_template_gives_json_dumps_bytes():
+    rng = random.Random(5)
+    for spec in DB.by_name.values():
+        names, fmt = decoded_template(spec)
+        for _ in range(500):
+            decoded = spec.decode(bytes(rng.randrange(256) for _ in range(spec.length)))
+            ok = rng.random() < 0.5
+            body = dict(decoded)
+            body.pop("CRC")
+            body["crc_ok"] = ok
+            assert fmt % (*[decoded[k] for k in names], "true" if ok else "false") == json.dumps(body)
+
+
+def _recorded(out_dir, overrides: dict) -> tuple[bytes, list]:
+    from mcap.reader import make_reader
+
+    from scenarios.engine import run_scenario
+
+    run_scenario("pendulum_swingup_random_wind", controller="high_gain", out_dir=out_dir, overrides=overrides)
+    with open(out_dir / "run.mcap", "rb") as f:
+        messages = [(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages(log_time_order=True)]
+    return (out_dir / "can.log").read_bytes(), messages
+
+
+def test_a_run_on_python_cans_virtual_bus_records_the_same_bytes(tmp_path):
+    """The in-process bus (a private channel) against python-can's virtual bus (a named channel),
+    with faults: can.log and every MCAP message identical (the metadata differ: the override)."""
+    faults = [{"kind": "drop", "start": 0.2, "end": 0.4, "message": "PendulumState", "rate": 0.5},
+              {"kind": "corrupt_crc", "start": 0.5, "end": 0.52, "message": "PendulumCmd"},
+              {"kind": "delay", "start": 0.6, "end": 0.7, "message": "PendulumState", "delay": 0.025}]
+    base = {"duration": 2.0, "faults": faults}
+    fast = _recorded(tmp_path / "fast", base)
+    stock = _recorded(tmp_path / "stock", {**base, "can": {"channel": f"stock-{private_channel()}"}})
+    assert fast[0] == stock[0]
+    assert len(fast[1]) == len(stock[1]) and fast[1] == stock[1]
