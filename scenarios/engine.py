@@ -38,7 +38,7 @@ from scenarios.errors import UsageError
 from scenarios.events import Event
 from scenarios.metrics import CycleStats, derivative_action_mean, evaluate_pass, rms, state_cost, tracking_errors
 from scenarios.race import Race
-from scenarios.recording.recorder import BusTap, Recorder
+from scenarios.recording.recorder import BusTap, JsonRow, Recorder
 from scenarios.recording.scene import make_scene
 from scenarios.controller_section import SMPPI_CONTROLLERS, controller_config
 from scenarios.scenario_file import Scenario, with_controller
@@ -165,6 +165,7 @@ class Engine:
         self.sides: Sides | None = None  # the two ends of the bus (None with coupling = "direct")
         self.timing = {"fmu": 0.0, "can": 0.0, "controller": 0.0, "recorder": 0.0}
         self._race_over = False  # a departure with reset_on_departure = false ends the run
+        self._truth: tuple[JsonRow | None] | None = None  # the /plant/truth row format (_truth_row)
 
     # -- run -------------------------------------------------------------------------------
     def run(self) -> RunResult:
@@ -333,12 +334,16 @@ class Engine:
             trace.references[k] = ref
         elif self.kind not in SMPPI_CONTROLLERS and spec.has_target(self.scenario.task):
             trace.references[k] = spec.target(self.scenario.task)
-        truth = {n: float(v) for n, v in zip(spec.states, x_true)}
-        for n, v in zip(plant.inputs, plant.u):
-            truth[n] = float(v)
-        for n, v in zip(spec.monitor_outputs, plant.y[n_x:]):
-            truth[n] = float(v)
-        recorder.truth(t, truth)
+        row = self._truth_row(spec, plant)
+        if row is not None:  # the plant's states, inputs, monitored outputs
+            recorder.truth_row(t, row, x_true.tolist() + plant.u.tolist() + plant.y[n_x:].tolist())
+        else:
+            truth = {n: float(v) for n, v in zip(spec.states, x_true)}
+            for n, v in zip(plant.inputs, plant.u):
+                truth[n] = float(v)
+            for n, v in zip(spec.monitor_outputs, plant.y[n_x:]):
+                truth[n] = float(v)
+            recorder.truth(t, truth)
         recorder.internals(t, {"command": command.tolist(), "mode": int(mode), **internals})
         if scene.draws_plan and internals.get("mpc_updated") and hasattr(ctrl.controller, "planned_states"):
             scene.plan(ctrl.controller.planned_states())
@@ -348,6 +353,14 @@ class Engine:
         if k % flush_every == flush_every - 1:
             recorder.flush()
         self.timing["recorder"] += perf() - t0 - t_internals
+
+    def _truth_row(self, spec: PlantSpec, plant: FmuUnit) -> JsonRow | None:
+        """The /plant/truth row format, built on the first step; None when a name repeats (an
+        input named like a state: the dict's overwriting order is kept by the dict path)."""
+        if self._truth is None:
+            names = (*spec.states, *plant.inputs, *spec.monitor_outputs)
+            self._truth = (JsonRow(names),) if len(set(names)) == len(names) else (None,)
+        return self._truth[0]
 
     def _finish(self, trace: _Trace, n: int, wall: float, cpu: float, cycles: CycleStats,
                 error: str | None) -> RunResult:

@@ -127,6 +127,8 @@ class Side:
                  faults: FaultInjector | None = None, clock: Callable[[float], float] | None = None,
                  on_received: Callable[[float, "can.Message"], None] | None = None):
         self.name = link.unit_name
+        if faults is not None and not faults.faults:  # none of the scenario's faults is on this node's path
+            faults = None
         self.link, self.node, self.faults, self.emit = link, node, faults, emit
         self.clock = clock or (lambda t: t)
         self.on_received = on_received

@@ -94,6 +94,32 @@ def decoded_template(spec: MessageSpec) -> tuple[tuple[str, ...], str] | None:
     return names, "{" + fields + '"crc_ok": %s}'
 
 
+class JsonRow:
+    """``json.dumps(dict(zip(names, values)))`` for a fixed list of unique names and float values,
+    as one format string (a step's plant truth); values that are not finite go through json.dumps
+    (JSON writes NaN there), so the bytes are the same either way."""
+
+    def __init__(self, names: list[str] | tuple[str, ...]):
+        if len(set(names)) != len(names):
+            raise ValueError(f"repeated names in {names}")
+        self.names = tuple(names)
+        self._fmt = "{" + ", ".join(json.dumps(n).replace("%", "%%") + ": %r" for n in self.names) + "}"
+
+    def dumps(self, values: list[float]) -> bytes:
+        if all(map(math.isfinite, values)):
+            return (self._fmt % tuple(values)).encode()
+        return json.dumps(dict(zip(self.names, values))).encode()
+
+
+def _raw_log(channel: foxglove.Channel) -> Any:
+    """The channel's log call for bytes: foxglove's BaseChannel.log itself where the wrapper
+    exposes it (its Python wrapper only checks the message type, about 1 us per message)."""
+    base = getattr(channel, "base", None)
+    if base is not None and hasattr(base, "log"):
+        return base.log
+    return lambda data, log_time: channel.log(data, log_time=log_time)
+
+
 def decoded_schema(spec: MessageSpec) -> dict:
     props: dict[str, Any] = {name: {"type": "number", "description": s.unit} for name, s in spec.signals.items()}
     props["Counter"] = {"type": "integer"}
@@ -131,8 +157,11 @@ class Recorder:
         self.ch_decoded = {spec.frame_id: self._json_channel(f"/can/decoded/{spec.name}", decoded_schema(spec))
                            for spec in db.by_name.values()}
         self._templates = {spec.frame_id: decoded_template(spec) for spec in db.by_name.values()}
+        self._log_frames = _raw_log(self.ch_frames)
+        self._log_decoded = {fid: (_raw_log(ch), f"/can/decoded/{db.by_id[fid].name}") for fid, ch in self.ch_decoded.items()}
         self.ch_truth = self._json_channel("/plant/truth", {"title": "toast.PlantTruth", **OPEN_OBJECT})
         self.ch_internals = self._json_channel("/controller/internals", {"title": "toast.ControllerInternals", **OPEN_OBJECT})
+        self._log_truth, self._log_internals = _raw_log(self.ch_truth), _raw_log(self.ch_internals)
         self.ch_events = fc.LogChannel("/events", context=self.ctx)
         self.ch_scene = fc.SceneUpdateChannel("/scene", context=self.ctx)
         self.ch_tf = fc.FrameTransformChannel("/tf", context=self.ctx)
@@ -154,10 +183,11 @@ class Recorder:
         ``can_log_origin + t`` and marked received (R, ``rx``) or sent (T)."""
         n = ns(t)
         # names come from the DBC (identifiers), so plain formatting is valid JSON and 4x faster than json.dumps
-        self.ch_frames.log(b'{"id":%d,"name":"%s","sender":"%s","dlc":%d,"data":"%s"}' % (
+        self._log_frames(b'{"id":%d,"name":"%s","sender":"%s","dlc":%d,"data":"%s"}' % (
             msg.arbitration_id, spec.name.encode() if spec else b"", spec.sender.encode() if spec else b"", msg.dlc,
-            msg.data.hex().upper().encode()), log_time=n)
-        self.counts["/can/frames"] += 1
+            msg.data.hex().upper().encode()), n)
+        counts = self.counts
+        counts["/can/frames"] += 1
         if spec is not None and decoded is not None:
             template = self._templates.get(spec.frame_id)
             if template is not None:  # json.dumps' bytes, formatted (decoded_template)
@@ -168,17 +198,27 @@ class Recorder:
                 body.pop("CRC", None)
                 body["crc_ok"] = crc_ok
                 data = json.dumps(body).encode()
-            self.ch_decoded[spec.frame_id].log(data, log_time=n)
-            self.counts[f"/can/decoded/{spec.name}"] += 1
+            log, topic = self._log_decoded[spec.frame_id]
+            log(data, n)
+            counts[topic] += 1
         # can.log gets the stable CAN_LOG_CHANNEL (not the private virtual channel) and the fixed origin
         self._can_log.write(self.can_log_origin + t, msg, rx)
 
     def truth(self, t: float, values: dict[str, float]) -> None:
-        self.ch_truth.log(values, log_time=ns(t))
+        self._log_truth(json.dumps(values).encode(), ns(t))
+        self.counts["/plant/truth"] += 1
+
+    def truth_row(self, t: float, row: JsonRow, values: list[float]) -> None:
+        """:meth:`truth` of ``dict(zip(row.names, values))``, without building the dict."""
+        self._log_truth(row.dumps(values), ns(t))
         self.counts["/plant/truth"] += 1
 
     def internals(self, t: float, values: dict[str, Any]) -> None:
-        self.ch_internals.log(json_safe(values), log_time=ns(t))
+        try:  # the same bytes as json.dumps(json_safe(values)) when every float is finite
+            data = json.dumps(values, allow_nan=False)
+        except ValueError:
+            data = json.dumps(json_safe(values))
+        self._log_internals(data.encode(), ns(t))
         self.counts["/controller/internals"] += 1
 
     def event(self, ev: Event) -> None:
