@@ -89,6 +89,7 @@ class FmuUnit:
         self._unzip = extract(str(self.path))
         self._fmu: Any = None
         self._initialized = False  # fmi*Terminate is only allowed once initialisation has finished
+        self._shared = False  # u and y are the FMI value buffers (_direct_calls)
         self._last_error: str | None = None  # the FMU's last logged error (FMI 3 logger)
         self._t = 0.0
 
@@ -201,14 +202,66 @@ class FmuUnit:
         if self.fmi_version == 3:
             self._get_raw = lambda: fmu.fmi3GetFloat64(fmu.component, self._out_vr, len(self.outputs), self._out_buf, len(self.outputs))
             self._set_raw = lambda: fmu.fmi3SetFloat64(fmu.component, self._in_vr, len(self.inputs), self._in_buf, len(self.inputs))
+            self._step_raw = lambda t, h: fmu.doStep(t, h)[1]
         else:
             self._get_raw = lambda: fmu.fmi2GetReal(fmu.component, self._out_vr, len(self.outputs), self._out_buf)
             self._set_raw = lambda: fmu.fmi2SetReal(fmu.component, self._in_vr, len(self.inputs), self._in_buf)
+            self._step_raw = lambda t, h: fmu.doStep(t, h) and False
+        if getattr(fmu, "fmiCallLogger", None) is None and hasattr(fmu, "_functions"):
+            self._direct_calls(fmu)
         self._read(t0)
+
+    def _direct_calls(self, fmu: Any) -> None:
+        """The step's three FMI calls straight into the ctypes functions fmpy loaded (its Python
+        wrappers, which build arguments and look the function up by name, cost more than the
+        model step): same calls and arguments, same status check, fmpy's FMICallException on an
+        error status, as fmpy's ``_call`` raises it. Only without an FMI call logger."""
+        from ctypes import byref
+
+        from fmpy.fmi1 import FMICallException
+
+        funcs, comp = fmu._functions, fmu.component
+        n_in, n_out, in_vr, out_vr = len(self.inputs), len(self.outputs), self._in_vr, self._out_vr
+        # the value buffers are u and y themselves (numpy's copy from a ctypes array parses its
+        # buffer format on every step); u and y are float64 vectors that are only written in place
+        self._in_buf = in_buf = np.ctypeslib.as_ctypes(self.u)
+        self._out_buf = out_buf = np.ctypeslib.as_ctypes(self.y)
+        self._shared = True
+
+        def checked(name: str, status: int) -> int:
+            if status > 1:  # above fmi*Warning, as fmpy checks
+                raise FMICallException(function=name, status=status)
+            return status
+
+        if self.fmi_version == 3:
+            from fmpy.fmi3 import fmi3Boolean, fmi3Float64
+
+            get_f, set_f, step_f = funcs["fmi3GetFloat64"], funcs["fmi3SetFloat64"], funcs["fmi3DoStep"]
+            flags = [fmi3Boolean(), fmi3Boolean(), fmi3Boolean()]  # event handling needed, terminate, early return
+            last = fmi3Float64()
+            refs = [byref(f) for f in flags] + [byref(last)]
+            terminate = flags[1]
+            self._get_raw = lambda: checked("fmi3GetFloat64", get_f(comp, out_vr, n_out, out_buf, n_out))
+            self._set_raw = lambda: checked("fmi3SetFloat64", set_f(comp, in_vr, n_in, in_buf, n_in))
+
+            def step(t: float, h: float) -> bool:
+                terminate.value = False  # an output argument: the FMU sets it
+                checked("fmi3DoStep", step_f(comp, t, h, fmi3Boolean(True), *refs))
+                return terminate.value
+
+            self._step_raw = step
+        else:
+            from fmpy.fmi2 import fmi2True
+
+            get_f, set_f, step_f = funcs["fmi2GetReal"], funcs["fmi2SetReal"], funcs["fmi2DoStep"]
+            self._get_raw = lambda: checked("fmi2GetReal", get_f(comp, out_vr, n_out, out_buf))
+            self._set_raw = lambda: checked("fmi2SetReal", set_f(comp, in_vr, n_in, in_buf))
+            self._step_raw = lambda t, h: checked("fmi2DoStep", step_f(comp, t, h, fmi2True)) and False
 
     def _read(self, t: float) -> None:
         self._call(self._get_what, t, self._get_raw)
-        self.y[:] = self._out_buf
+        if not self._shared:
+            self.y[:] = self._out_buf
 
     def do_step(self, t: float, h: float) -> None:
         u = self.u
@@ -216,18 +269,19 @@ class FmuUnit:
         if not all(map(math.isfinite, values)):
             bad = [f"{n} = {u[i]}" for i, n in enumerate(self.inputs) if not math.isfinite(u[i])]
             raise UnitError(self.name, f"input {', '.join(bad)}", t, "not a finite number; the FMU was not stepped")
-        self._in_buf[:] = values
+        if not self._shared:
+            self._in_buf[:] = values
         self._call(self._set_what, t, self._set_raw)
         try:
-            result = self._fmu.doStep(t, h)
+            terminate = self._step_raw(t, h)
         except Exception as exc:
             self._initialized = False  # after an error only fmi*Reset or fmi*FreeInstance are allowed
             inputs = ", ".join(f"{n} = {v:.6g}" for n, v in zip(self.inputs, values))
             raise UnitError(self.name, f"doStep(t, h = {h:g}) with inputs {inputs}", t, self._reason(exc)) from exc
-        if self.fmi_version == 3 and result is not None and result[1]:
+        if terminate:
             raise UnitError(self.name, "doStep", t, "the FMU asked to terminate the simulation")
         self._read(t + h)
-        if not all(map(math.isfinite, self._out_buf)):
+        if not all(map(math.isfinite, self.y.tolist())):
             bad = [f"{n} = {self.y[i]}" for i, n in enumerate(self.outputs) if not math.isfinite(self.y[i])]
             raise UnitError(self.name, f"output {', '.join(bad)}", t + h, "not a finite number")
 

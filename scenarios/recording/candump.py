@@ -28,8 +28,9 @@ class CandumpWriter:
         self._std = f") {channel} %03X#%s %s\n"
         self._ext = f") {channel} %08X#%s %s\n"
 
-    def write(self, timestamp: float, msg: can.Message, rx: bool) -> None:
-        """One frame, stamped ``timestamp`` (s) and marked received (R) or sent (T)."""
+    def write(self, timestamp: float, msg: can.Message, rx: bool, hexdata: str | None = None) -> None:
+        """One frame, stamped ``timestamp`` (s) and marked received (R) or sent (T); ``hexdata``:
+        ``msg.data.hex().upper()`` where the caller has it already."""
         if self._first is None:
             self._first = timestamp or 0.0
         if timestamp < self._first:
@@ -38,7 +39,7 @@ class CandumpWriter:
             self._lines.append(self._by_python_can(timestamp, msg, rx))
             return
         self._lines.append("(%f" % timestamp + (self._ext if msg.is_extended_id else self._std) % (
-            msg.arbitration_id, msg.data.hex().upper(), "R" if rx else "T"))
+            msg.arbitration_id, msg.data.hex().upper() if hexdata is None else hexdata, "R" if rx else "T"))
 
     def _by_python_can(self, timestamp: float, msg: can.Message, rx: bool) -> str:
         out = io.StringIO()

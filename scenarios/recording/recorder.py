@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -55,6 +56,7 @@ CAN_FRAME_SCHEMA = {
     "required": ["id", "dlc", "data"],
 }
 OPEN_OBJECT = {"type": "object", "additionalProperties": {"type": ["number", "array", "string", "boolean", "null"]}}
+_STRICT_JSON = json.JSONEncoder(allow_nan=False)  # json.dumps' output, raising on NaN / inf
 _LEVEL = {1: fg.LogLevel.Debug, 2: fg.LogLevel.Info, 3: fg.LogLevel.Warning, 4: fg.LogLevel.Error, 5: fg.LogLevel.Fatal}
 
 
@@ -111,6 +113,20 @@ class JsonRow:
         return json.dumps(dict(zip(self.names, values))).encode()
 
 
+@dataclass(frozen=True)
+class _FrameOut:
+    """What a frame id's records share: the start of its /can/frames JSON, its decoded template."""
+
+    raw_prefix: bytes  # b'{"id":..,"name":"..","sender":"..","dlc":'
+    template: tuple[tuple[str, ...], str] | None
+
+    @classmethod
+    def of(cls, frame_id: int, spec: MessageSpec | None,
+           template: tuple[tuple[str, ...], str] | None = None) -> "_FrameOut":
+        return cls(b'{"id":%d,"name":"%s","sender":"%s","dlc":' % (
+            frame_id, spec.name.encode() if spec else b"", spec.sender.encode() if spec else b""), template)
+
+
 def _raw_log(channel: foxglove.Channel) -> Any:
     """The channel's log call for bytes: foxglove's BaseChannel.log itself where the wrapper
     exposes it (its Python wrapper only checks the message type, about 1 us per message)."""
@@ -156,7 +172,8 @@ class Recorder:
         self.ch_frames = self._json_channel("/can/frames", CAN_FRAME_SCHEMA)
         self.ch_decoded = {spec.frame_id: self._json_channel(f"/can/decoded/{spec.name}", decoded_schema(spec))
                            for spec in db.by_name.values()}
-        self._templates = {spec.frame_id: decoded_template(spec) for spec in db.by_name.values()}
+        self._frame_out = {spec.frame_id: _FrameOut.of(spec.frame_id, spec, decoded_template(spec))
+                           for spec in db.by_name.values()}
         self._log_frames = _raw_log(self.ch_frames)
         self._log_decoded = {fid: (_raw_log(ch), f"/can/decoded/{db.by_id[fid].name}") for fid, ch in self.ch_decoded.items()}
         self.ch_truth = self._json_channel("/plant/truth", {"title": "toast.PlantTruth", **OPEN_OBJECT})
@@ -182,16 +199,17 @@ class Recorder:
         """A frame seen on the bus: raw, decoded (if its id is in the DBC) and in can.log, stamped
         ``can_log_origin + t`` and marked received (R, ``rx``) or sent (T)."""
         n = ns(t)
-        # names come from the DBC (identifiers), so plain formatting is valid JSON and 4x faster than json.dumps
-        self._log_frames(b'{"id":%d,"name":"%s","sender":"%s","dlc":%d,"data":"%s"}' % (
-            msg.arbitration_id, spec.name.encode() if spec else b"", spec.sender.encode() if spec else b"", msg.dlc,
-            msg.data.hex().upper().encode()), n)
+        hexdata = msg.data.hex().upper()
+        out = self._frame_out.get(spec.frame_id) if spec is not None else None
+        if out is None:
+            out = _FrameOut.of(msg.arbitration_id, spec)
         counts = self.counts
+        # names come from the DBC (identifiers), so plain formatting is valid JSON and 4x faster than json.dumps
+        self._log_frames(out.raw_prefix + b'%d,"data":"%s"}' % (msg.dlc, hexdata.encode()), n)
         counts["/can/frames"] += 1
         if spec is not None and decoded is not None:
-            template = self._templates.get(spec.frame_id)
-            if template is not None:  # json.dumps' bytes, formatted (decoded_template)
-                names, fmt = template
+            if out.template is not None:  # json.dumps' bytes, formatted (decoded_template)
+                names, fmt = out.template
                 data = (fmt % (*[decoded[k] for k in names], "true" if crc_ok else "false")).encode()
             else:
                 body = dict(decoded)
@@ -202,7 +220,7 @@ class Recorder:
             log(data, n)
             counts[topic] += 1
         # can.log gets the stable CAN_LOG_CHANNEL (not the private virtual channel) and the fixed origin
-        self._can_log.write(self.can_log_origin + t, msg, rx)
+        self._can_log.write(self.can_log_origin + t, msg, rx, hexdata)
 
     def truth(self, t: float, values: dict[str, float]) -> None:
         self._log_truth(json.dumps(values).encode(), ns(t))
@@ -215,7 +233,7 @@ class Recorder:
 
     def internals(self, t: float, values: dict[str, Any]) -> None:
         try:  # the same bytes as json.dumps(json_safe(values)) when every float is finite
-            data = json.dumps(values, allow_nan=False)
+            data = _STRICT_JSON.encode(values)
         except ValueError:
             data = json.dumps(json_safe(values))
         self._log_internals(data.encode(), ns(t))
