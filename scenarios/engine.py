@@ -166,6 +166,10 @@ class Engine:
         self.timing = {"fmu": 0.0, "can": 0.0, "controller": 0.0, "recorder": 0.0}
         self._race_over = False  # a departure with reset_on_departure = false ends the run
         self._truth: tuple[JsonRow | None] | None = None  # the /plant/truth row format (_truth_row)
+        spec, task = self.scenario.plant_spec, self.scenario.task
+        # the trace's reference where the controller reports none: the task's target posture
+        self._fixed_reference = (spec.target(task) if self.kind not in SMPPI_CONTROLLERS and spec.has_target(task)
+                                 else None)
 
     # -- run -------------------------------------------------------------------------------
     def run(self) -> RunResult:
@@ -332,8 +336,8 @@ class Engine:
         ref = internals.get("reference")
         if ref is not None:
             trace.references[k] = ref
-        elif self.kind not in SMPPI_CONTROLLERS and spec.has_target(self.scenario.task):
-            trace.references[k] = spec.target(self.scenario.task)
+        elif self._fixed_reference is not None:
+            trace.references[k] = self._fixed_reference
         row = self._truth_row(spec, plant)
         if row is not None:  # the plant's states, inputs, monitored outputs
             recorder.truth_row(t, row, x_true.tolist() + plant.u.tolist() + plant.y[n_x:].tolist())

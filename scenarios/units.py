@@ -343,7 +343,7 @@ class ControllerAdapter:
             out = np.asarray(self.controller.step(t, x), dtype=float).reshape(-1)
         except Exception as exc:
             raise UnitError(self.name, "step", t, f"{type(exc).__name__}: {exc}") from exc
-        if out.shape != self.y.shape or not np.all(np.isfinite(out)):
+        if out.shape != self.y.shape or not all(map(math.isfinite, out.tolist())):
             raise UnitError(self.name, "step", t, f"returned {out.tolist()}, expected {len(self.y)} finite action(s)")
         self.y[:] = out
 

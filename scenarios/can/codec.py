@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from cantools.database.can import Message, Signal
+from cantools.database.conversion import IdentityConversion, LinearConversion
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,24 @@ class SignalLayout:
         if self.signed:
             return -(1 << (self.length - 1)), (1 << (self.length - 1)) - 1
         return 0, (1 << self.length) - 1
+
+
+_ROUND, _LINEAR, _CANTOOLS = "round", "linear", "cantools"
+
+
+def _raw_kind(sig: Signal) -> str:
+    """How a physical value becomes raw, as cantools' conversion computes it: ``round(v)``
+    (IdentityConversion), ``round((v - offset) / scale)`` (LinearConversion), or the conversion's
+    own ``numeric_scaled_to_raw`` (LinearIntegerConversion's divmod path, anything else)."""
+    conv = sig.conversion
+    base = getattr(conv, "_conversion", conv)  # NamedSignalConversion: its linear conversion
+    if conv.is_float:
+        return _CANTOOLS
+    if type(base) is IdentityConversion:
+        return _ROUND
+    if type(base) is LinearConversion:
+        return _LINEAR
+    return _CANTOOLS
 
 
 def _layout(sig: Signal, length_bytes: int) -> SignalLayout:
@@ -68,15 +87,23 @@ class MessageCodec:
         self._big = tuple((s.name, s.shift, s.mask, s.signed, 1 << (s.length - 1), 1 << s.length, s.scale,
                            s.offset) for s in self.signals if s.big_endian)
         self._order = tuple(s.name for s in self.signals)  # cantools' key order of a decoded frame
-        self._enc = tuple((s.name, s.to_raw, s.raw_range[0], s.raw_range[1], s.mask, s.shift, s.big_endian)
-                          for s in self.signals)
+        self._enc = tuple((s.name, _raw_kind(sig), s.scale, s.offset, s.to_raw, s.raw_range[0], s.raw_range[1], s.mask,
+                           s.shift, s.big_endian) for s, sig in zip(self.signals, message.signals))
         self._choices = {s.name: s.choices for s in self.signals if s.choices}
 
     def encode(self, values: dict[str, float]) -> bytes:
         """The payload; a raw value beyond its bit field goes to cantools, which raises as before."""
         little = big = 0
-        for name, to_raw, lo, hi, mask, shift, is_big in self._enc:
-            raw = to_raw(values[name])
+        for name, kind, scale, offset, to_raw, lo, hi, mask, shift, is_big in self._enc:
+            v = values[name]
+            if not isinstance(v, (int, float)):  # a choice name or NamedSignalValue: cantools' own path
+                return self.message.encode(values, scaling=True, padding=False, strict=False)
+            if kind is _ROUND:
+                raw = round(v)
+            elif kind is _LINEAR:
+                raw = round((v - offset) / scale)
+            else:
+                raw = to_raw(v)
             if not lo <= raw <= hi:
                 return self.message.encode(values, scaling=True, padding=False, strict=False)
             if is_big:
