@@ -115,16 +115,20 @@ class JsonRow:
 
 @dataclass(frozen=True)
 class _FrameOut:
-    """What a frame id's records share: the start of its /can/frames JSON, its decoded template."""
+    """What a frame id's records share: the start of its /can/frames JSON, its decoded template,
+    its /can/decoded channel's log call and topic."""
 
     raw_prefix: bytes  # b'{"id":..,"name":"..","sender":"..","dlc":'
     template: tuple[tuple[str, ...], str] | None
+    log: Any  # the decoded channel's log(bytes, log_time), None for an id without one
+    topic: str
 
     @classmethod
-    def of(cls, frame_id: int, spec: MessageSpec | None,
-           template: tuple[tuple[str, ...], str] | None = None) -> "_FrameOut":
+    def of(cls, frame_id: int, spec: MessageSpec | None, template: tuple[tuple[str, ...], str] | None,
+           log: Any) -> "_FrameOut":
         return cls(b'{"id":%d,"name":"%s","sender":"%s","dlc":' % (
-            frame_id, spec.name.encode() if spec else b"", spec.sender.encode() if spec else b""), template)
+            frame_id, spec.name.encode() if spec else b"", spec.sender.encode() if spec else b""), template, log,
+            f"/can/decoded/{spec.name}" if spec else "")
 
 
 def _raw_log(channel: foxglove.Channel) -> Any:
@@ -172,10 +176,10 @@ class Recorder:
         self.ch_frames = self._json_channel("/can/frames", CAN_FRAME_SCHEMA)
         self.ch_decoded = {spec.frame_id: self._json_channel(f"/can/decoded/{spec.name}", decoded_schema(spec))
                            for spec in db.by_name.values()}
-        self._frame_out = {spec.frame_id: _FrameOut.of(spec.frame_id, spec, decoded_template(spec))
+        self._frame_out = {spec.frame_id: _FrameOut.of(spec.frame_id, spec, decoded_template(spec), self._log_decoded(spec))
                            for spec in db.by_name.values()}
         self._log_frames = _raw_log(self.ch_frames)
-        self._log_decoded = {fid: (_raw_log(ch), f"/can/decoded/{db.by_id[fid].name}") for fid, ch in self.ch_decoded.items()}
+        self._last_t, self._last_ns = math.nan, 0
         self.ch_truth = self._json_channel("/plant/truth", {"title": "toast.PlantTruth", **OPEN_OBJECT})
         self.ch_internals = self._json_channel("/controller/internals", {"title": "toast.ControllerInternals", **OPEN_OBJECT})
         self._log_truth, self._log_internals = _raw_log(self.ch_truth), _raw_log(self.ch_internals)
@@ -198,37 +202,47 @@ class Recorder:
               rx: bool = True) -> None:
         """A frame seen on the bus: raw, decoded (if its id is in the DBC) and in can.log, stamped
         ``can_log_origin + t`` and marked received (R, ``rx``) or sent (T)."""
-        n = ns(t)
-        hexdata = msg.data.hex().upper()
+        n = self._ns(t)
+        data = msg.data
+        hexdata = data.hex().upper()
         out = self._frame_out.get(spec.frame_id) if spec is not None else None
         if out is None:
-            out = _FrameOut.of(msg.arbitration_id, spec)
+            out = _FrameOut.of(msg.arbitration_id, spec, None, self._log_decoded(spec) if spec else None)
         counts = self.counts
         # names come from the DBC (identifiers), so plain formatting is valid JSON and 4x faster than json.dumps
         self._log_frames(out.raw_prefix + b'%d,"data":"%s"}' % (msg.dlc, hexdata.encode()), n)
         counts["/can/frames"] += 1
-        if spec is not None and decoded is not None:
+        if decoded is not None and out.log is not None:
             if out.template is not None:  # json.dumps' bytes, formatted (decoded_template)
                 names, fmt = out.template
-                data = (fmt % (*[decoded[k] for k in names], "true" if crc_ok else "false")).encode()
+                body = (fmt % (*[decoded[k] for k in names], "true" if crc_ok else "false")).encode()
             else:
-                body = dict(decoded)
-                body.pop("CRC", None)
-                body["crc_ok"] = crc_ok
-                data = json.dumps(body).encode()
-            log, topic = self._log_decoded[spec.frame_id]
-            log(data, n)
-            counts[topic] += 1
+                values = dict(decoded)
+                values.pop("CRC", None)
+                values["crc_ok"] = crc_ok
+                body = json.dumps(values).encode()
+            out.log(body, n)
+            counts[out.topic] += 1
         # can.log gets the stable CAN_LOG_CHANNEL (not the private virtual channel) and the fixed origin
         self._can_log.write(self.can_log_origin + t, msg, rx, hexdata)
 
+    def _ns(self, t: float) -> int:
+        """``ns(t)``, remembered for the last t (a step logs several messages at one time)."""
+        if t != self._last_t:
+            self._last_t, self._last_ns = t, ns(t)
+        return self._last_ns
+
+    def _log_decoded(self, spec: MessageSpec) -> Any:
+        channel = self.ch_decoded.get(spec.frame_id)
+        return _raw_log(channel) if channel is not None else None
+
     def truth(self, t: float, values: dict[str, float]) -> None:
-        self._log_truth(json.dumps(values).encode(), ns(t))
+        self._log_truth(json.dumps(values).encode(), self._ns(t))
         self.counts["/plant/truth"] += 1
 
     def truth_row(self, t: float, row: JsonRow, values: list[float]) -> None:
         """:meth:`truth` of ``dict(zip(row.names, values))``, without building the dict."""
-        self._log_truth(row.dumps(values), ns(t))
+        self._log_truth(row.dumps(values), self._ns(t))
         self.counts["/plant/truth"] += 1
 
     def internals(self, t: float, values: dict[str, Any]) -> None:
@@ -236,7 +250,7 @@ class Recorder:
             data = _STRICT_JSON.encode(values)
         except ValueError:
             data = json.dumps(json_safe(values))
-        self._log_internals(data.encode(), ns(t))
+        self._log_internals(data.encode(), self._ns(t))
         self.counts["/controller/internals"] += 1
 
     def event(self, ev: Event) -> None:
@@ -245,7 +259,7 @@ class Recorder:
         self.counts["/events"] += 1
 
     def scene(self, t: float, update: fg.SceneUpdate | None, transforms: list[fg.FrameTransform]) -> None:
-        n = ns(t)
+        n = self._ns(t)
         if update is not None:
             self.ch_scene.log(update, log_time=n)
             self.counts["/scene"] += 1
@@ -287,20 +301,23 @@ class BusTap:
                  observer: bool = True):
         self.recorder, self.db, self.cycles = recorder, db, cycles
         self.observer = observer
+        self._by_id, self._decode = db.by_id, db.decode
 
     def frames(self, t: float, msgs: list[can.Message]) -> None:
         for msg in msgs:
             self.frame(t, msg)
 
     def frame(self, t: float, msg: can.Message) -> None:
-        spec: MessageSpec | None = self.db.by_id.get(msg.arbitration_id)
+        fid = msg.arbitration_id
+        spec: MessageSpec | None = self._by_id.get(fid)
         if self.cycles is not None:
-            self.cycles.on_frame(t, msg.arbitration_id)
+            self.cycles.on_frame(t, fid)
         decoded, ok = None, False
         if spec is not None:
-            ok = len(msg.data) == spec.length and e2e.crc_ok(msg.data, spec.data_id)
+            data = msg.data
+            ok = len(data) == spec.length and data[0] == e2e.profile2_crc(data, spec.data_id)
             try:
-                decoded = self.db.decode(msg.arbitration_id, bytes(msg.data))
+                decoded = self._decode(fid, bytes(data))
             except Exception:  # a payload the DBC cannot decode is still recorded raw
                 decoded = None
         self.recorder.frame(t, msg, spec, decoded, ok, rx=True if self.observer else bool(msg.is_rx))
