@@ -36,6 +36,7 @@ from scenarios.can.database import MODE_HOLD, MODE_NORMAL, MODE_SAFE, CanDatabas
 from scenarios.can.faults import FaultInjector
 from scenarios.errors import UsageError
 from scenarios.events import Event
+from scenarios.heap import frozen_heap
 from scenarios.metrics import CycleStats, derivative_action_mean, evaluate_pass, rms, state_cost, tracking_errors
 from scenarios.race import Race
 from scenarios.recording.recorder import BusTap, JsonRow, Recorder
@@ -203,27 +204,28 @@ class Engine:
             plant.setup(0.0, sc.duration)
             ctrl.setup(0.0, sc.duration)
             pbar = self._progress_bar()
-            for k in range(steps):
-                t = k * h
-                if sc.can.realtime:
-                    time.sleep(max(0.0, wall0 + t - time.perf_counter()))
-                w = set_wind(plant, spec, wind, t)
-                x_true = plant.y[: spec.n].copy()
-                mode, plant_mode, command = self._exchange(t, h, plant, ctrl, tap)
-                trace.plant_modes[k] = plant_mode
-                self._observe(k, t, trace, x_true, w, mode, command, plant, ctrl, recorder, scene, scene_every,
-                              flush_every)
-                t4 = time.perf_counter()
-                if race is None:
-                    plant.do_step(t, h)
-                else:
-                    self._race_step(t, h, plant, ctrl, race, emit)
-                self.timing["fmu"] += time.perf_counter() - t4
-                k_done = k + 1
-                if race is not None and (race.finished or self._race_over):
-                    break
-                if pbar is not None and k % 100 == 99:
-                    pbar.update(100 * h)
+            with frozen_heap():  # the collector leaves the pre-run heap alone (scenarios/heap.py)
+                for k in range(steps):
+                    t = k * h
+                    if sc.can.realtime:
+                        time.sleep(max(0.0, wall0 + t - time.perf_counter()))
+                    w = set_wind(plant, spec, wind, t)
+                    x_true = plant.y[: spec.n].copy()
+                    mode, plant_mode, command = self._exchange(t, h, plant, ctrl, tap)
+                    trace.plant_modes[k] = plant_mode
+                    self._observe(k, t, trace, x_true, w, mode, command, plant, ctrl, recorder, scene, scene_every,
+                                  flush_every)
+                    t4 = time.perf_counter()
+                    if race is None:
+                        plant.do_step(t, h)
+                    else:
+                        self._race_step(t, h, plant, ctrl, race, emit)
+                    self.timing["fmu"] += time.perf_counter() - t4
+                    k_done = k + 1
+                    if race is not None and (race.finished or self._race_over):
+                        break
+                    if pbar is not None and k % 100 == 99:
+                        pbar.update(100 * h)
         except UnitError as exc:
             error = str(exc)
             ev = Event(exc.t if exc.t is not None else k_done * h, "fmi_error" if exc.unit == "plant" else "run_error",
