@@ -3,6 +3,12 @@
 Rows (same process, same machine; best of `repeats` runs):
 - engine alone: the pendulum scenario with the constant controller (no computation), full
   recording (MCAP + can.log), CAN with E2E and supervision: the testbed's own overhead;
+- engine alone, baseline: the same run by the implementation before the fast CAN path (commit
+  BASELINE_REF: python-can's stock virtual bus, cantools encode/decode, crccheck's CRC, the
+  recorder's json.dumps and python-can's log writer), checked out into a temporary git worktree and
+  run in a child process by this command, so ``engine_alone_speedup_cpu`` compares two
+  implementations on the same machine at the same time (TOAST_BENCH_SIL_BASELINE=REF picks another
+  commit, =none skips it);
 - engine, direct coupling: the same without CAN (values copied), i.e. what CAN costs;
 - TOAST pendulum: the library's pendulum_swingup_random_wind under TOAST (SMPPI on the trained
   network every 100 ms, TOAST feedback every 10 ms);
@@ -16,10 +22,58 @@ Math libraries run with one thread, as in `toast run` (scenarios/math_threads.py
 """
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
 SCENARIO = "pendulum_swingup_random_wind"
+BASELINE_REF = "b02dcfb"  # main before the fast CAN path (issue #11)
+CONST = {"controller": {"kind": "constant", "value": [0.0], "model": "models/pendulum_mlp.pt"}}
+
+# run in the baseline's checkout: a warm-up run (builds its FMU), then the timed runs' summaries
+_BASELINE_SCRIPT = """
+import json, sys, tempfile
+from pathlib import Path
+from scenarios.math_threads import limit_math_threads
+limit_math_threads()
+from scenarios.engine import run_scenario
+repeats, duration, overrides = json.loads(sys.argv[1])
+out = []
+for i in range(repeats + 1):
+    with tempfile.TemporaryDirectory() as d:
+        r = run_scenario("%s", out_dir=Path(d) / "run", controller="constant",
+                         overrides={**overrides, "duration": duration if i else 2.0})
+    if i:
+        out.append(r.summary)
+print("SUMMARIES " + json.dumps(out))
+""" % SCENARIO
+
+
+def _baseline_runs(repeats: int, duration: float) -> tuple[str, list[dict] | str]:
+    """The engine-alone summaries of the baseline commit (or why there are none)."""
+    ref = os.environ.get("TOAST_BENCH_SIL_BASELINE", BASELINE_REF)
+    if ref.lower() == "none":
+        return ref, "skipped (TOAST_BENCH_SIL_BASELINE=none)"
+    root = Path(__file__).resolve().parents[2]
+    with tempfile.TemporaryDirectory(prefix="toast_bench_baseline_") as tmp:
+        tree = Path(tmp) / "tree"
+        added = subprocess.run(["git", "-C", str(root), "worktree", "add", "--detach", str(tree), ref],
+                               capture_output=True, text=True)
+        if added.returncode != 0:
+            return ref, f"no baseline: git worktree add {ref} failed: {added.stderr.strip()[:200]}"
+        try:
+            env = {**os.environ, "PYTHONPATH": str(tree)}
+            proc = subprocess.run([sys.executable, "-c", _BASELINE_SCRIPT, json.dumps([repeats, duration, CONST])],
+                                  cwd=tree, env=env, capture_output=True, text=True, timeout=1800)
+            lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("SUMMARIES ")]
+            if proc.returncode != 0 or not lines:
+                return ref, f"no baseline: its run failed: {proc.stderr.strip()[-300:]}"
+            return ref, json.loads(lines[-1][len("SUMMARIES "):])
+        finally:
+            subprocess.run(["git", "-C", str(root), "worktree", "remove", "--force", str(tree)], capture_output=True)
 
 
 def _row(label: str, s: dict) -> dict:
@@ -41,8 +95,13 @@ def _runs(repeats: int, duration: float, **kw) -> list[dict]:
     return out
 
 
-def _best(label: str, repeats: int, duration: float, **kw) -> dict:
-    return _row(label, max(_runs(repeats, duration, **kw), key=lambda s: s["real_time_factor"]))
+def _cpu_factor(s: dict) -> float:
+    return s["sim_time_s"] / s["cpu_time_s"] if s["cpu_time_s"] > 0 else float("inf")
+
+
+def _best(label: str, repeats: int, duration: float, by_cpu: bool = False, **kw) -> dict:
+    """The best of the repeats: by wall-clock factor, or by CPU factor (``by_cpu``)."""
+    return _row(label, max(_runs(repeats, duration, **kw), key=_cpu_factor if by_cpu else lambda s: s["real_time_factor"]))
 
 
 def run(quick: bool = False) -> dict:
@@ -52,16 +111,23 @@ def run(quick: bool = False) -> dict:
     repeats = 1 if quick else 3
     engine_s = 5.0 if quick else 30.0
     toast_s = 4.0 if quick else 12.0
-    const = {"controller": {"kind": "constant", "value": [0.0], "model": "models/pendulum_mlp.pt"}}
+    const = CONST
+    ref, baseline = _baseline_runs(repeats, engine_s)
     rows = [
-        _best("engine alone (constant controller, CAN + full recording)", repeats, engine_s, controller="constant",
-              overrides=const),
+        _best("engine alone (constant controller, CAN + full recording)", repeats, engine_s, by_cpu=True,
+              controller="constant", overrides=const),
         _best("engine, direct coupling (no CAN), full recording", repeats, engine_s, controller="constant",
               overrides={**const, "can": {"coupling": "direct"}}),
     ]
     toast_runs = _runs(1 if quick else 2, toast_s, controller="toast")
     rows += [_row("TOAST pendulum swing-up, random wind", max(toast_runs, key=lambda s: s["real_time_factor"])),
              _row("TOAST pendulum, first run of the process (as `toast run`)", toast_runs[0])]
+    base_row = None
+    if isinstance(baseline, list):
+        base_row = _row(f"engine alone, baseline {ref} (stock virtual bus, cantools, crccheck)",
+                        max(baseline, key=_cpu_factor))
+        rows.insert(1, base_row)
+    direct, toast = rows[-3], rows[-2:]
     table = []
     for r in rows:
         sp = r["split"]
@@ -71,17 +137,23 @@ def run(quick: bool = False) -> dict:
         "title": "SIL engine: simulated s per wall s, per-step cost split (us per 10 ms step)",
         "columns": ["run", "sim s", "x real time", "x real time (CPU)", "us/step", "FMU", "CAN", "controller", "recorder", "frames"],
         "rows": table,
-        "notes": ["x real time = simulated seconds per wall second (best of the repeats); x real time (CPU) = per "
-                  "second of this process's CPU time (robust to other jobs on the machine); goals: engine alone >= 200x, "
-                  "TOAST pendulum >= 20x on two cores",
+        "notes": ["x real time = simulated seconds per wall second (best of the repeats; the engine-alone rows: "
+                  "the repeat best by CPU); x real time (CPU) = per second of the running process's CPU time (robust "
+                  "to other jobs on the machine); goals: engine alone >= 200x, TOAST pendulum >= 20x on two cores",
+                  (f"engine alone vs baseline {ref} (same command, same machine): "
+                   f"{rows[0]['rtf_cpu'] / base_row['rtf_cpu']:.2f}x by CPU time") if base_row else
+                  f"baseline: {baseline}",
                   "split from the engine's timers; the remainder of a step (loop, wind, metrics arrays) is not listed",
                   f"math library threads: {threads}"],
         "engine_alone_rtf": rows[0]["rtf"],
         "engine_alone_rtf_cpu": rows[0]["rtf_cpu"],
-        "toast_pendulum_rtf_cpu": rows[2]["rtf_cpu"],
-        "toast_pendulum_first_run_rtf_cpu": rows[3]["rtf_cpu"],
-        "engine_direct_rtf": rows[1]["rtf"],
-        "toast_pendulum_rtf": rows[2]["rtf"],
-        "toast_pendulum_success": rows[2]["success"],
+        "engine_alone_baseline": ref if base_row is not None else baseline,
+        "engine_alone_baseline_rtf_cpu": base_row["rtf_cpu"] if base_row else None,
+        "engine_alone_speedup_cpu": round(rows[0]["rtf_cpu"] / base_row["rtf_cpu"], 2) if base_row else None,
+        "toast_pendulum_rtf_cpu": toast[0]["rtf_cpu"],
+        "toast_pendulum_first_run_rtf_cpu": toast[1]["rtf_cpu"],
+        "engine_direct_rtf": direct["rtf"],
+        "toast_pendulum_rtf": toast[0]["rtf"],
+        "toast_pendulum_success": toast[0]["success"],
         "split_us": {r["label"]: r["split"] for r in rows},
     }
