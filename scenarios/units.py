@@ -90,6 +90,7 @@ class FmuUnit:
         self._fmu: Any = None
         self._initialized = False  # fmi*Terminate is only allowed once initialisation has finished
         self._shared = False  # u and y are the FMI value buffers (_direct_calls)
+        self._direct: tuple | None = None  # the step's FMI functions, called directly (_direct_calls)
         self._last_error: str | None = None  # the FMU's last logged error (FMI 3 logger)
         self._t = 0.0
 
@@ -214,11 +215,10 @@ class FmuUnit:
     def _direct_calls(self, fmu: Any) -> None:
         """The step's three FMI calls straight into the ctypes functions fmpy loaded (its Python
         wrappers, which build arguments and look the function up by name, cost more than the
-        model step): same calls and arguments, same status check, fmpy's FMICallException on an
-        error status, as fmpy's ``_call`` raises it. Only without an FMI call logger."""
+        model step): same calls and arguments, same status check (above fmi*Warning is an error),
+        and a failure reported as fmpy's FMICallException, as fmpy's ``_call`` raises it. Only
+        without an FMI call logger."""
         from ctypes import byref
-
-        from fmpy.fmi1 import FMICallException
 
         funcs, comp = fmu._functions, fmu.component
         n_in, n_out, in_vr, out_vr = len(self.inputs), len(self.outputs), self._in_vr, self._out_vr
@@ -227,36 +227,57 @@ class FmuUnit:
         self._in_buf = in_buf = np.ctypeslib.as_ctypes(self.u)
         self._out_buf = out_buf = np.ctypeslib.as_ctypes(self.y)
         self._shared = True
-
-        def checked(name: str, status: int) -> int:
-            if status > 1:  # above fmi*Warning, as fmpy checks
-                raise FMICallException(function=name, status=status)
-            return status
-
         if self.fmi_version == 3:
             from fmpy.fmi3 import fmi3Boolean, fmi3Float64
 
-            get_f, set_f, step_f = funcs["fmi3GetFloat64"], funcs["fmi3SetFloat64"], funcs["fmi3DoStep"]
+            names = ("fmi3SetFloat64", "fmi3DoStep", "fmi3GetFloat64")
             flags = [fmi3Boolean(), fmi3Boolean(), fmi3Boolean()]  # event handling needed, terminate, early return
-            last = fmi3Float64()
-            refs = [byref(f) for f in flags] + [byref(last)]
-            terminate = flags[1]
-            self._get_raw = lambda: checked("fmi3GetFloat64", get_f(comp, out_vr, n_out, out_buf, n_out))
-            self._set_raw = lambda: checked("fmi3SetFloat64", set_f(comp, in_vr, n_in, in_buf, n_in))
-
-            def step(t: float, h: float) -> bool:
-                terminate.value = False  # an output argument: the FMU sets it
-                checked("fmi3DoStep", step_f(comp, t, h, fmi3Boolean(True), *refs))
-                return terminate.value
-
-            self._step_raw = step
+            self._terminate = flags[1]
+            self._step_tail = (fmi3Boolean(True), *[byref(f) for f in flags], byref(fmi3Float64()))
+            self._set_args = (comp, in_vr, n_in, in_buf, n_in)
+            self._get_args = (comp, out_vr, n_out, out_buf, n_out)
         else:
             from fmpy.fmi2 import fmi2True
 
-            get_f, set_f, step_f = funcs["fmi2GetReal"], funcs["fmi2SetReal"], funcs["fmi2DoStep"]
-            self._get_raw = lambda: checked("fmi2GetReal", get_f(comp, out_vr, n_out, out_buf))
-            self._set_raw = lambda: checked("fmi2SetReal", set_f(comp, in_vr, n_in, in_buf))
-            self._step_raw = lambda t, h: checked("fmi2DoStep", step_f(comp, t, h, fmi2True)) and False
+            names = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal")
+            self._terminate = None
+            self._step_tail = (fmi2True,)
+            self._set_args = (comp, in_vr, n_in, in_buf)
+            self._get_args = (comp, out_vr, n_out, out_buf)
+        self._direct = (names, funcs[names[0]], funcs[names[1]], funcs[names[2]], comp)
+        get_f = funcs[names[2]]
+        self._get_raw = lambda: self._checked(names[2], get_f(*self._get_args))
+
+    @staticmethod
+    def _checked(name: str, status: int) -> int:
+        if status > 1:  # above fmi*Warning, as fmpy's _call checks
+            from fmpy.fmi1 import FMICallException
+
+            raise FMICallException(function=name, status=status)
+        return status
+
+    def _do_step_direct(self, t: float, h: float, values: list[float]) -> None:
+        """:meth:`do_step` after the input check, through the direct calls (_direct_calls)."""
+        names, set_f, step_f, get_f, comp = self._direct
+        status = set_f(*self._set_args)
+        if status > 1:
+            self._call(self._set_what, t, self._checked, names[0], status)
+        terminate = self._terminate
+        if terminate is not None:
+            terminate.value = False  # an output argument: the FMU sets it
+        status = step_f(comp, t, h, *self._step_tail)
+        if status > 1:
+            self._initialized = False  # after an error only fmi*Reset or fmi*FreeInstance are allowed
+            try:
+                self._checked(names[1], status)
+            except Exception as exc:
+                inputs = ", ".join(f"{n} = {v:.6g}" for n, v in zip(self.inputs, values))
+                raise UnitError(self.name, f"doStep(t, h = {h:g}) with inputs {inputs}", t, self._reason(exc)) from exc
+        if terminate is not None and terminate.value:
+            raise UnitError(self.name, "doStep", t, "the FMU asked to terminate the simulation")
+        status = get_f(*self._get_args)
+        if status > 1:
+            self._call(self._get_what, t + h, self._checked, names[2], status)
 
     def _read(self, t: float) -> None:
         self._call(self._get_what, t, self._get_raw)
@@ -269,8 +290,13 @@ class FmuUnit:
         if not all(map(math.isfinite, values)):
             bad = [f"{n} = {u[i]}" for i, n in enumerate(self.inputs) if not math.isfinite(u[i])]
             raise UnitError(self.name, f"input {', '.join(bad)}", t, "not a finite number; the FMU was not stepped")
-        if not self._shared:
-            self._in_buf[:] = values
+        if self._direct is not None:
+            self._do_step_direct(t, h, values)
+            if not all(map(math.isfinite, self.y.tolist())):
+                bad = [f"{n} = {self.y[i]}" for i, n in enumerate(self.outputs) if not math.isfinite(self.y[i])]
+                raise UnitError(self.name, f"output {', '.join(bad)}", t + h, "not a finite number")
+            return
+        self._in_buf[:] = values
         self._call(self._set_what, t, self._set_raw)
         try:
             terminate = self._step_raw(t, h)
