@@ -168,21 +168,23 @@ class Side:
     def receive(self, t: float, frames: Iterable["can.Message"], inputs: np.ndarray) -> int:
         """Supervise the frames, write the valid ones' signals into ``inputs``; the fallback's mode
         for this step (normal only when every expected message came fresh)."""
-        self.fresh.clear()
-        sup, rx = self.supervisor, self.link.rx
+        fresh = self.fresh
+        fresh.clear()
+        sup, rx, clock, on_received = self.supervisor, self.link.rx, self.clock, self.on_received
         for msg in frames:
-            t_rx = self.clock(t)
-            decoded = sup.receive(t_rx, msg.arbitration_id, msg.data)
-            if self.on_received is not None:
-                self.on_received(t_rx, msg)
+            t_rx = clock(t)
+            frame_id = msg.arbitration_id
+            decoded = sup.receive(t_rx, frame_id, msg.data)
+            if on_received is not None:
+                on_received(t_rx, msg)
             if decoded is not None:
-                adapter = rx.get(msg.arbitration_id)
+                adapter = rx.get(frame_id)
                 if adapter is not None:
                     adapter.write(decoded, inputs)
-                    self.fresh.add(msg.arbitration_id)
-        now = self.clock(t)
+                    fresh.add(frame_id)
+        now = clock(t)
         sup.check(now)
-        return self.fallback.update(now, len(self.fresh) == len(rx))
+        return self.fallback.update(now, len(fresh) == len(rx))
 
 
 def set_wind(plant: "Unit", spec: "PlantSpec", wind: "WindProfile", t: float) -> float:
@@ -203,17 +205,20 @@ class PlantSide(Side):
         super().__init__(sc, link, node, db, emit, **kw)
         self.unit = unit
         self.n_act = len(sc.plant_spec.actions)
+        self._received = np.empty_like(unit.u)  # the step's received inputs, before the fallback decides
 
     def send(self, t: float) -> list["can.Message"]:
         return self.transmit(t, self.unit.y, MODE_NORMAL)
 
     def apply(self, t: float, frames: Iterable["can.Message"]) -> int:
-        received = self.unit.u.copy()
+        u = self.unit.u
+        received = self._received
+        received[:] = u
         mode = self.receive(t, frames, received)
         if mode == MODE_NORMAL:
-            self.unit.u[: self.n_act] = received[: self.n_act]
+            u[: self.n_act] = received[: self.n_act]
         elif mode == MODE_SAFE:
-            self.unit.u[: self.n_act] = self.safe
+            u[: self.n_act] = self.safe
         return mode  # hold: the inputs keep the last command
 
 

@@ -51,6 +51,8 @@ class _Track:
     rejected: int = 0
     resync: bool = False  # after a timeout: the next frame with a valid CRC only sets the counter reference
     pending: int = 0  # consecutive OK frames still needed before the data is trusted (0: trusted)
+    deadline_age: float = 0.0  # overdue beyond this age (deadline_factor x cycle + EPS), set by the Supervisor
+    timeout_age: float = 0.0  # timed out from this age on (timeout_cycles x cycle - EPS)
 
 
 @dataclass
@@ -74,6 +76,10 @@ class Supervisor:
         self.config = config
         self.emit = emit
         self.tracks = {s.frame_id: _Track(s, last_valid_t=t0) for s in specs}
+        for track in self.tracks.values():  # the same floats as computed per check
+            track.deadline_age = config.deadline_factor * track.spec.cycle_s + EPS
+            track.timeout_age = config.timeout_cycles * track.spec.cycle_s - EPS
+        self._tracks = tuple(self.tracks.values())
         self.counts = SupervisionCounts()
 
     def receive(self, t: float, frame_id: int, payload: bytes | bytearray) -> dict[str, float] | None:
@@ -86,7 +92,7 @@ class Supervisor:
             return None
         spec = track.spec
         track.received += 1
-        if len(payload) != spec.length or not e2e.crc_ok(payload, spec.data_id):
+        if len(payload) != spec.length or payload[0] != e2e.profile2_crc(payload, spec.data_id):
             self.counts.crc_errors += 1
             track.rejected += 1
             if track.pending:
@@ -149,14 +155,15 @@ class Supervisor:
     def check(self, t: float) -> None:
         """Deadline and timeout checks, after this step's frames were received."""
         cfg = self.config
-        for track in self.tracks.values():
+        for track in self._tracks:
             age = t - track.last_valid_t
-            cycle = track.spec.cycle_s
-            if not track.overdue and age > cfg.deadline_factor * cycle + EPS:
+            if age <= track.deadline_age and age < track.timeout_age:  # the usual case: nothing to report
+                continue
+            if not track.overdue and age > track.deadline_age:
                 track.overdue = True
                 self.counts.deadline_misses += 1
                 self.emit(Event(t, "deadline_miss", self.node, track.spec.name, f"no valid frame for {age * 1000:.0f} ms"))
-            if not track.timed_out and age >= cfg.timeout_cycles * cycle - EPS:
+            if not track.timed_out and age >= track.timeout_age:
                 track.timed_out = True
                 track.resync, track.pending = True, 0  # the next frame re-synchronises, then N OK frames
                 self.counts.timeouts += 1
