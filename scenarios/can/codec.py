@@ -90,9 +90,27 @@ class MessageCodec:
         self._enc = tuple((s.name, _raw_kind(sig), s.scale, s.offset, s.to_raw, s.raw_range[0], s.raw_range[1], s.mask,
                            s.shift, s.big_endian) for s, sig in zip(self.signals, message.signals))
         self._choices = {s.name: s.choices for s in self.signals if s.choices}
+        self._encode_fast = _generated_encoder(self, message)
+        self._decode_fast = _generated_decoder(self)
 
     def encode(self, values: dict[str, float]) -> bytes:
         """The payload; a raw value beyond its bit field goes to cantools, which raises as before."""
+        return self._encode_fast(values)
+
+    def decode(self, payload: bytes | bytearray, decode_choices: bool = False) -> dict:
+        """The physical values, in the DBC's signal order (cantools raises on a wrong length)."""
+        if decode_choices:
+            return self._decode_loop(payload, True)
+        return self._decode_fast(payload)
+
+    def _fallback_encode(self, values: dict[str, float]) -> bytes:
+        return self.message.encode(values, scaling=True, padding=False, strict=False)
+
+    def _fallback_decode(self, payload: bytes | bytearray) -> dict:
+        return self.message.decode(bytes(payload), decode_choices=False, scaling=True)
+
+    def _encode_loop(self, values: dict[str, float]) -> bytes:
+        """What the generated encoder does, signal by signal (the reference for its source)."""
         little = big = 0
         for name, kind, scale, offset, to_raw, lo, hi, mask, shift, is_big in self._enc:
             v = values[name]
@@ -115,8 +133,8 @@ class MessageCodec:
             return little.to_bytes(n, "little")
         return (int.from_bytes(little.to_bytes(n, "little"), "big") | big).to_bytes(n, "big")
 
-    def decode(self, payload: bytes | bytearray, decode_choices: bool = False) -> dict:
-        """The physical values, in the DBC's signal order (cantools raises on a wrong length)."""
+    def _decode_loop(self, payload: bytes | bytearray, decode_choices: bool = False) -> dict:
+        """What the generated decoder does, signal by signal, and the choices."""
         if len(payload) != self.length:
             return self.message.decode(bytes(payload), decode_choices=decode_choices, scaling=True)
         out = {}
@@ -147,6 +165,50 @@ class MessageCodec:
         word = int.from_bytes(payload, "big" if s.big_endian else "little")
         raw = (word >> s.shift) & s.mask
         return raw - (1 << s.length) if s.signed and raw >= 1 << (s.length - 1) else raw
+
+
+def _generated_encoder(codec: MessageCodec, message: Message):
+    """``codec._encode_loop`` as straight-line Python for this message's layout (one function per
+    message, its constants inlined: float literals are ``repr`` of cantools' own scale and offset,
+    so the arithmetic is the same), built once from the DBC like a namedtuple's class."""
+    lines = ["def encode(values):", "    little = big = 0"]
+    env: dict = {"_fallback": codec._fallback_encode, "_num": (int, float)}
+    for i, (name, kind, scale, offset, to_raw, lo, hi, mask, shift, is_big) in enumerate(codec._enc):
+        lines += [f"    v = values[{name!r}]", "    if not isinstance(v, _num):", "        return _fallback(values)"]
+        if kind is _ROUND:
+            lines.append("    r = round(v)")
+        elif kind is _LINEAR:
+            lines.append(f"    r = round((v - {offset!r}) / {scale!r})")
+        else:
+            env[f"_to_raw{i}"] = to_raw
+            lines.append(f"    r = _to_raw{i}(v)")
+        lines += [f"    if not {lo} <= r <= {hi}:", "        return _fallback(values)",
+                  f"    {'big' if is_big else 'little'} |= (r & {mask}) << {shift}"]
+    n = codec.length
+    lines += ["    if not big:", f"        return little.to_bytes({n}, 'little')",
+              f"    return (int.from_bytes(little.to_bytes({n}, 'little'), 'big') | big).to_bytes({n}, 'big')"]
+    exec(compile("\n".join(lines), f"<codec {message.name}.encode>", "exec"), env)
+    return env["encode"]
+
+
+def _generated_decoder(codec: MessageCodec):
+    """``codec._decode_loop`` without choices, as straight-line Python (see _generated_encoder)."""
+    lines = ["def decode(payload):", f"    if len(payload) != {codec.length}:", "        return _fallback(payload)"]
+    for order, group in (("little", [s for s in codec.signals if not s.big_endian]),
+                         ("big", [s for s in codec.signals if s.big_endian])):
+        if group:
+            lines.append(f"    w_{order} = int.from_bytes(payload, {order!r})")
+    values = []
+    for i, s in enumerate(codec.signals):
+        lines.append(f"    r{i} = (w_{'big' if s.big_endian else 'little'} >> {s.shift}) & {s.mask}")
+        if s.signed:
+            lines += [f"    if r{i} >= {1 << (s.length - 1)}:", f"        r{i} -= {1 << s.length}"]
+        plain = type(s.scale) is int and type(s.offset) is int and s.scale == 1 and s.offset == 0
+        values.append(f"{s.name!r}: " + (f"r{i}" if plain else f"r{i} * {s.scale!r} + {s.offset!r}"))
+    lines.append("    return {" + ", ".join(values) + "}")
+    env: dict = {"_fallback": codec._fallback_decode}
+    exec(compile("\n".join(lines), f"<codec {codec.message.name}.decode>", "exec"), env)
+    return env["decode"]
 
 
 def compile_message(message: Message) -> MessageCodec | None:
