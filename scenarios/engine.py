@@ -326,8 +326,9 @@ class Engine:
         n_x = spec.n
         perf = time.perf_counter
         t0 = perf()
+        monitors = plant.y[n_x:]
         trace.states[k] = x_true
-        trace.monitors[k] = plant.y[n_x:]
+        trace.monitors[k] = monitors
         trace.actions[k] = plant.u[: spec.m]
         trace.wind[k] = w
         trace.modes[k] = mode
@@ -342,7 +343,7 @@ class Engine:
             trace.references[k] = self._fixed_reference
         row = self._truth_row(spec, plant)
         if row is not None:  # the plant's states, inputs, monitored outputs
-            recorder.truth_row(t, row, x_true.tolist() + plant.u.tolist() + plant.y[n_x:].tolist())
+            recorder.truth_row(t, row, x_true.tolist() + plant.u.tolist() + monitors.tolist())
         else:
             truth = {n: float(v) for n, v in zip(spec.states, x_true)}
             for n, v in zip(plant.inputs, plant.u):
