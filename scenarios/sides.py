@@ -151,12 +151,15 @@ class Side:
                 sent.append(node.send(frame_id, payload, stamp))
         for adapter in self.link.tx:
             name = adapter.spec.name
+            if faults is None:
+                payload, clamped = adapter.frame(outputs, mode)
+                if clamped:
+                    self.emit(Event(stamp, "tx_clamped", self.name, name, ", ".join(clamped)))
+                sent.append(node.send(adapter.spec.frame_id, payload, stamp))
+                continue
             values, clamped = adapter.signals(outputs)
             if clamped:
                 self.emit(Event(stamp, "tx_clamped", self.name, name, ", ".join(clamped)))
-            if faults is None:
-                sent.append(node.send(adapter.spec.frame_id, adapter.encode(values, mode), stamp))
-                continue
             overrides = faults.overrides(name)
             if overrides:
                 values.update(overrides)

@@ -38,13 +38,25 @@ class TxAdapter:
         """
         values: dict[str, float] = {}
         clamped: list[str] = []
+        floats = outputs.tolist()  # the Python floats float(outputs[i]) gives, in one call
         for name, index, lo, hi in self._ranges:
-            v = float(outputs[index])
+            v = floats[index]
             if not lo <= v <= hi:  # also catches NaN
                 clamped.append(name)
                 v = min(max(v, lo), hi) if v == v else min(max(0.0, lo), hi)
             values[name] = v
         return values, clamped
+
+    def frame(self, outputs: np.ndarray, mode: int = MODE_NORMAL) -> tuple[bytearray, list[str]]:
+        """``encode(*signals(outputs))`` in one go (no fault on the path): the payload and the
+        clamped signals."""
+        values, clamped = self.signals(outputs)
+        self.counter = e2e.next_counter(self.counter) if self.counter >= 0 else 0
+        values["CRC"] = 0
+        values["Counter"] = self.counter
+        if self.spec.has_mode:
+            values[MODE_SIGNAL] = mode
+        return e2e.protect(self.spec.encode(values), self.spec.data_id), clamped
 
     def encode(self, values: dict[str, float], mode: int = MODE_NORMAL, freeze_counter: bool = False) -> bytearray:
         """One protected payload; the counter advances unless frozen (a fault)."""

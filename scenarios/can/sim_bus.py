@@ -5,7 +5,7 @@
 Why not python-can's own ``virtual`` interface: it deep-copies every frame for every receiver
 and goes through ``queue.Queue`` locks and ``BusABC.recv``'s generic timeout loop, about 11 us per
 frame here. This bus hands each receiver one new ``can.Message`` (the sender's fields, ``is_rx``
-True, the payload as immutable bytes) through a C ``SimpleQueue``, and ``recv`` takes the waiting
+True, its own copy of the payload) through a C ``SimpleQueue``, and ``recv`` takes the waiting
 frame directly. Semantics otherwise as python-can's virtual bus: every bus on the same channel in
 this process receives what the others send (its own frames only with ``receive_own_messages``),
 order is kept, filters (``set_filters``) apply, timestamps are the sender's (simulated time)
@@ -47,14 +47,14 @@ class SimBus(BusABC):
         if not self._open:
             raise can.CanOperationError("Cannot operate on a closed bus")
         stamp = msg.timestamp if self.preserve_timestamps else time.time()
-        data = bytes(msg.data)
+        data = msg.data
         for peer in self._peers:
             if peer is self and not self.receive_own_messages:
                 continue
             peer._queue.put(can.Message(timestamp=stamp, arbitration_id=msg.arbitration_id, channel=msg.channel,
                                         is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-                                        is_error_frame=msg.is_error_frame, dlc=msg.dlc,
-                                        data=data, is_fd=msg.is_fd, is_rx=True, bitrate_switch=msg.bitrate_switch,
+                                        is_error_frame=msg.is_error_frame, dlc=msg.dlc, data=bytearray(data),
+                                        is_fd=msg.is_fd, is_rx=True, bitrate_switch=msg.bitrate_switch,
                                         error_state_indicator=msg.error_state_indicator, check=False))
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
