@@ -25,8 +25,10 @@ class CandumpWriter:
         self._file = open(self.path, "w", encoding="utf-8")
         self._lines: list[str] = []
         self._first: float | None = None
-        self._std = f") {channel} %03X#%s %s\n"
-        self._ext = f") {channel} %08X#%s %s\n"
+        escaped = channel.replace("%", "%%")
+        self._std = f") {escaped} %03X#"
+        self._ext = f") {escaped} %08X#"
+        self._middle: dict[tuple[int, bool], str] = {}
 
     def write(self, timestamp: float, msg: can.Message, rx: bool, hexdata: str | None = None) -> None:
         """One frame, stamped ``timestamp`` (s) and marked received (R) or sent (T); ``hexdata``:
@@ -38,8 +40,12 @@ class CandumpWriter:
         if msg.is_error_frame or msg.is_remote_frame or msg.is_fd:
             self._lines.append(self._by_python_can(timestamp, msg, rx))
             return
-        self._lines.append("(%f" % timestamp + (self._ext if msg.is_extended_id else self._std) % (
-            msg.arbitration_id, msg.data.hex().upper() if hexdata is None else hexdata, "R" if rx else "T"))
+        key = (msg.arbitration_id, msg.is_extended_id)
+        middle = self._middle.get(key)
+        if middle is None:  # ") vcan0 123#", once per id
+            middle = self._middle[key] = (self._ext if msg.is_extended_id else self._std) % msg.arbitration_id
+        self._lines.append("(%f" % timestamp + middle + (msg.data.hex().upper() if hexdata is None else hexdata)
+                           + (" R\n" if rx else " T\n"))
 
     def _by_python_can(self, timestamp: float, msg: can.Message, rx: bool) -> str:
         out = io.StringIO()
