@@ -29,6 +29,8 @@ class TxAdapter:
         if missing:
             raise ValueError(f"message {self.spec.name}: signals {sorted(missing)} have no unit variable mapped")
         self._ranges = [(s, i, self.spec.signals[s].minimum, self.spec.signals[s].maximum) for s, i in self.sources]
+        codec = self.spec.codec  # the compiled encoder itself, or cantools' through the spec
+        self._encode = codec.encode if codec is not None else self.spec.encode
 
     def signals(self, outputs: np.ndarray) -> tuple[dict[str, float], list[str]]:
         """Physical signal values from the unit outputs, clamped to the DBC range.
@@ -51,12 +53,15 @@ class TxAdapter:
         """``encode(*signals(outputs))`` in one go (no fault on the path): the payload and the
         clamped signals."""
         values, clamped = self.signals(outputs)
+        spec = self.spec
         self.counter = e2e.next_counter(self.counter) if self.counter >= 0 else 0
         values["CRC"] = 0
         values["Counter"] = self.counter
-        if self.spec.has_mode:
+        if spec.has_mode:
             values[MODE_SIGNAL] = mode
-        return e2e.protect(self.spec.encode(values), self.spec.data_id), clamped
+        payload = bytearray(self._encode(values))
+        payload[0] = e2e.profile2_crc(payload, spec.data_id)  # e2e.protect, in place
+        return payload, clamped
 
     def encode(self, values: dict[str, float], mode: int = MODE_NORMAL, freeze_counter: bool = False) -> bytearray:
         """One protected payload; the counter advances unless frozen (a fault)."""
