@@ -211,3 +211,17 @@ def test_a_run_on_python_cans_virtual_bus_records_the_same_bytes(tmp_path):
     stock = _recorded(tmp_path / "stock", {**base, "can": {"channel": f"stock-{private_channel()}"}})
     assert fast[0] == stock[0]
     assert len(fast[1]) == len(stock[1]) and fast[1] == stock[1]
+
+
+@pytest.mark.skipif(INTERFACE not in can.interfaces.BACKENDS,
+                    reason="the installed toast-sil metadata predates the can.interface entry point (pip install -e . again)")
+def test_python_can_opens_the_sim_bus_by_its_interface_name():
+    channel = private_channel()
+    a, b = can.Bus(interface=INTERFACE, channel=channel), can.Bus(interface=INTERFACE, channel=channel)
+    try:
+        assert isinstance(a, SimBus)
+        a.send(can.Message(arbitration_id=0x42, data=b"\x01", is_extended_id=False))
+        assert b.recv(0.0).arbitration_id == 0x42
+    finally:
+        a.shutdown()
+        b.shutdown()
