@@ -2,9 +2,11 @@
 Message and Signal objects, so a frame is encoded or decoded with a few integer operations instead
 of cantools' generic path (bitstruct formats, per-call dictionaries, range checks).
 
-cantools stays the reader of the DBC and the reference: the scaling is cantools' own conversion
-object per signal (``numeric_scaled_to_raw`` for encoding, so rounding is exactly cantools'; raw x
-scale + offset for decoding, cantools' formula), and tests/test_can_fast_path.py checks encode and
+cantools stays the reader of the DBC and the reference: the scaling is cantools' own (its
+conversion's formulas, ``round(v)`` and ``round((v - offset) / scale)``, inlined for identity and
+linear conversions, its ``numeric_scaled_to_raw`` called for any other; raw x scale + offset for
+decoding), each message gets an encoder and a decoder generated once as straight-line Python from
+its layout (the loop versions stay as their reference), and tests/test_can_fast_path.py checks encode and
 decode against ``Message.encode`` / ``Message.decode`` for every message of the DBC and for
 synthetic ones (big-endian, unsigned, offsets, choices). A message this codec cannot lay out
 (multiplexed, container, float signals) is not compiled: :func:`compile_message` returns None and
@@ -13,6 +15,7 @@ the caller keeps cantools.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 from cantools.database.can import Message, Signal
 from cantools.database.conversion import IdentityConversion, LinearConversion
@@ -30,7 +33,7 @@ class SignalLayout:
     scale: float | int
     offset: float | int
     choices: dict | None  # cantools' NamedSignalValue per raw value, for decode_choices
-    to_raw: object  # cantools' conversion.numeric_scaled_to_raw (bound method)
+    to_raw: Callable[[float], int | float]  # cantools' conversion.numeric_scaled_to_raw (bound method)
 
     @property
     def mask(self) -> int:
@@ -167,7 +170,7 @@ class MessageCodec:
         return raw - (1 << s.length) if s.signed and raw >= 1 << (s.length - 1) else raw
 
 
-def _generated_encoder(codec: MessageCodec, message: Message):
+def _generated_encoder(codec: MessageCodec, message: Message) -> Callable[[dict], bytes]:
     """``codec._encode_loop`` as straight-line Python for this message's layout (one function per
     message, its constants inlined: float literals are ``repr`` of cantools' own scale and offset,
     so the arithmetic is the same), built once from the DBC like a namedtuple's class."""
@@ -191,7 +194,7 @@ def _generated_encoder(codec: MessageCodec, message: Message):
     return env["encode"]
 
 
-def _generated_decoder(codec: MessageCodec):
+def _generated_decoder(codec: MessageCodec) -> Callable[[bytes | bytearray], dict]:
     """``codec._decode_loop`` without choices, as straight-line Python (see _generated_encoder)."""
     lines = ["def decode(payload):", f"    if len(payload) != {codec.length}:", "        return _fallback(payload)"]
     for order, group in (("little", [s for s in codec.signals if not s.big_endian]),
