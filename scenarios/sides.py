@@ -131,6 +131,7 @@ class Side:
             faults = None
         self.link, self.node, self.faults, self.emit = link, node, faults, emit
         self.clock = clock or (lambda t: t)
+        self._simulated = clock is None  # the step's own t (no clock call per frame)
         self.on_received = on_received
         self.safe = safe_action(sc)
         self.supervisor = Supervisor(self.name, link.rx_specs,
@@ -144,7 +145,7 @@ class Side:
         """Encode and send this step's frames (the injector may drop, delay, corrupt, override or
         silence them, or release delayed ones); returns what went on the bus."""
         faults, node, sent = self.faults, self.node, []
-        stamp = self.clock(t)
+        stamp = t if self._simulated else self.clock(t)
         if faults is not None:
             faults.begin_step(t)
             for frame_id, payload in faults.release(t):
@@ -174,8 +175,9 @@ class Side:
         fresh = self.fresh
         fresh.clear()
         sup, rx, clock, on_received = self.supervisor, self.link.rx, self.clock, self.on_received
+        simulated = self._simulated
         for msg in frames:
-            t_rx = clock(t)
+            t_rx = t if simulated else clock(t)
             frame_id = msg.arbitration_id
             decoded = sup.receive(t_rx, frame_id, msg.data)
             if on_received is not None:
@@ -185,7 +187,7 @@ class Side:
                 if adapter is not None:
                     adapter.write(decoded, inputs)
                     fresh.add(frame_id)
-        now = clock(t)
+        now = t if simulated else clock(t)
         sup.check(now)
         return self.fallback.update(now, len(fresh) == len(rx))
 

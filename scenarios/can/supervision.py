@@ -101,10 +101,10 @@ class Supervisor:
                 f"crc 0x{payload[0]:02X} != 0x{e2e.expected_crc(payload, spec.data_id):02X}")
             self.emit(Event(t, "crc_error", self.node, spec.name, detail))
             return None
-        counter = e2e.counter_of(payload)
+        counter = payload[1] & 0x0F  # e2e.counter_of
         cfg = self.config
         if track.last_counter is not None and not track.resync:
-            delta = e2e.counter_delta(track.last_counter, counter)
+            delta = (counter - track.last_counter) % e2e.COUNTER_MODULO  # e2e.counter_delta
             if delta == 0:
                 self.counts.counter_errors += 1
                 track.rejected += 1
