@@ -36,10 +36,11 @@ from scenarios.can.database import MODE_HOLD, MODE_NORMAL, MODE_SAFE, CanDatabas
 from scenarios.can.faults import FaultInjector
 from scenarios.errors import UsageError
 from scenarios.events import Event
+from scenarios.heap import frozen_heap
 from scenarios.metrics import (CycleStats, derivative_action_mean, evaluate_pass, gain_range, rms, state_cost,
                                steady_metrics, tracking_errors)
 from scenarios.race import Race
-from scenarios.recording.recorder import BusTap, Recorder
+from scenarios.recording.recorder import BusTap, JsonRow, Recorder
 from scenarios.recording.run_folder import RunFolder, RunFolderError
 from scenarios.recording.scene import make_scene
 from scenarios.controller_section import SMPPI_CONTROLLERS, controller_config
@@ -169,6 +170,11 @@ class Engine:
         self.sides: Sides | None = None  # the two ends of the bus (None with coupling = "direct")
         self.timing = {"fmu": 0.0, "can": 0.0, "controller": 0.0, "recorder": 0.0}
         self._race_over = False  # a departure with reset_on_departure = false ends the run
+        self._truth: tuple[JsonRow | None] | None = None  # the /plant/truth row format (_truth_row)
+        spec, task = self.scenario.plant_spec, self.scenario.task
+        # the trace's reference where the controller reports none: the task's target posture
+        self._fixed_reference = (spec.target(task) if self.kind not in SMPPI_CONTROLLERS and spec.has_target(task)
+                                 else None)
 
     # -- run -------------------------------------------------------------------------------
     def run(self) -> RunResult:
@@ -207,27 +213,28 @@ class Engine:
                 plant.setup(0.0, sc.duration)
                 ctrl.setup(0.0, sc.duration)
                 pbar = self._progress_bar()
-                for k in range(steps):
-                    t = k * h
-                    if sc.can.realtime:
-                        time.sleep(max(0.0, wall0 + t - time.perf_counter()))
-                    w = set_wind(plant, spec, wind, t)
-                    x_true = plant.y[: spec.n].copy()
-                    mode, plant_mode, command = self._exchange(t, h, plant, ctrl, tap)
-                    trace.plant_modes[k] = plant_mode
-                    self._observe(k, t, trace, x_true, w, mode, command, plant, ctrl, recorder, scene, scene_every,
-                                  flush_every)
-                    t4 = time.perf_counter()
-                    if race is None:
-                        plant.do_step(t, h)
-                    else:
-                        self._race_step(t, h, plant, ctrl, race, emit)
-                    self.timing["fmu"] += time.perf_counter() - t4
-                    k_done = k + 1
-                    if race is not None and (race.finished or self._race_over):
-                        break
-                    if pbar is not None and k % 100 == 99:
-                        pbar.update(100 * h)
+                with frozen_heap():  # the collector leaves the pre-run heap alone (scenarios/heap.py)
+                    for k in range(steps):
+                        t = k * h
+                        if sc.can.realtime:
+                            time.sleep(max(0.0, wall0 + t - time.perf_counter()))
+                        w = set_wind(plant, spec, wind, t)
+                        x_true = plant.y[: spec.n].copy()
+                        mode, plant_mode, command = self._exchange(t, h, plant, ctrl, tap)
+                        trace.plant_modes[k] = plant_mode
+                        self._observe(k, t, trace, x_true, w, mode, command, plant, ctrl, recorder, scene, scene_every,
+                                      flush_every)
+                        t4 = time.perf_counter()
+                        if race is None:
+                            plant.do_step(t, h)
+                        else:
+                            self._race_step(t, h, plant, ctrl, race, emit)
+                        self.timing["fmu"] += time.perf_counter() - t4
+                        k_done = k + 1
+                        if race is not None and (race.finished or self._race_over):
+                            break
+                        if pbar is not None and k % 100 == 99:
+                            pbar.update(100 * h)
             except UnitError as exc:
                 error = str(exc)
                 ev = Event(exc.t if exc.t is not None else k_done * h,
@@ -343,8 +350,9 @@ class Engine:
         n_x = spec.n
         perf = time.perf_counter
         t0 = perf()
+        monitors = plant.y[n_x:]
         trace.states[k] = x_true
-        trace.monitors[k] = plant.y[n_x:]
+        trace.monitors[k] = monitors
         trace.actions[k] = plant.u[: spec.m]
         trace.wind[k] = w
         trace.modes[k] = mode
@@ -357,14 +365,18 @@ class Engine:
         ref = internals.get("reference")
         if ref is not None:
             trace.references[k] = ref
-        elif self.kind not in SMPPI_CONTROLLERS and spec.has_target(self.scenario.task):
-            trace.references[k] = spec.target(self.scenario.task)
-        truth = {n: float(v) for n, v in zip(spec.states, x_true)}
-        for n, v in zip(plant.inputs, plant.u):
-            truth[n] = float(v)
-        for n, v in zip(spec.monitor_outputs, plant.y[n_x:]):
-            truth[n] = float(v)
-        recorder.truth(t, truth)
+        elif self._fixed_reference is not None:
+            trace.references[k] = self._fixed_reference
+        row = self._truth_row(spec, plant)
+        if row is not None:  # the plant's states, inputs, monitored outputs
+            recorder.truth_row(t, row, x_true.tolist() + plant.u.tolist() + monitors.tolist())
+        else:
+            truth = {n: float(v) for n, v in zip(spec.states, x_true)}
+            for n, v in zip(plant.inputs, plant.u):
+                truth[n] = float(v)
+            for n, v in zip(spec.monitor_outputs, plant.y[n_x:]):
+                truth[n] = float(v)
+            recorder.truth(t, truth)
         recorder.internals(t, {"command": command.tolist(), "mode": int(mode), **internals})
         if scene.draws_plan and internals.get("mpc_updated") and hasattr(ctrl.controller, "planned_states"):
             scene.plan(ctrl.controller.planned_states())
@@ -374,6 +386,14 @@ class Engine:
         if k % flush_every == flush_every - 1:
             recorder.flush()
         self.timing["recorder"] += perf() - t0 - t_internals
+
+    def _truth_row(self, spec: PlantSpec, plant: FmuUnit) -> JsonRow | None:
+        """The /plant/truth row format, built on the first step; None when a name repeats (an
+        input named like a state: the dict's overwriting order is kept by the dict path)."""
+        if self._truth is None:
+            names = (*spec.states, *plant.inputs, *spec.monitor_outputs)
+            self._truth = (JsonRow(names),) if len(set(names)) == len(names) else (None,)
+        return self._truth[0]
 
     def _finish(self, trace: _Trace, n: int, wall: float, cpu: float, cycles: CycleStats,
                 error: str | None) -> RunResult:

@@ -127,8 +127,11 @@ class Side:
                  faults: FaultInjector | None = None, clock: Callable[[float], float] | None = None,
                  on_received: Callable[[float, "can.Message"], None] | None = None):
         self.name = link.unit_name
+        if faults is not None and not faults.faults:  # none of the scenario's faults is on this node's path
+            faults = None
         self.link, self.node, self.faults, self.emit = link, node, faults, emit
         self.clock = clock or (lambda t: t)
+        self._simulated = clock is None  # the step's own t (no clock call per frame)
         self.on_received = on_received
         self.safe = safe_action(sc)
         self.supervisor = Supervisor(self.name, link.rx_specs,
@@ -142,19 +145,22 @@ class Side:
         """Encode and send this step's frames (the injector may drop, delay, corrupt, override or
         silence them, or release delayed ones); returns what went on the bus."""
         faults, node, sent = self.faults, self.node, []
-        stamp = self.clock(t)
+        stamp = t if self._simulated else self.clock(t)
         if faults is not None:
             faults.begin_step(t)
             for frame_id, payload in faults.release(t):
                 sent.append(node.send(frame_id, payload, stamp))
         for adapter in self.link.tx:
             name = adapter.spec.name
+            if faults is None:
+                payload, clamped = adapter.frame(outputs, mode)
+                if clamped:
+                    self.emit(Event(stamp, "tx_clamped", self.name, name, ", ".join(clamped)))
+                sent.append(node.send(adapter.spec.frame_id, payload, stamp))
+                continue
             values, clamped = adapter.signals(outputs)
             if clamped:
                 self.emit(Event(stamp, "tx_clamped", self.name, name, ", ".join(clamped)))
-            if faults is None:
-                sent.append(node.send(adapter.spec.frame_id, adapter.encode(values, mode), stamp))
-                continue
             overrides = faults.overrides(name)
             if overrides:
                 values.update(overrides)
@@ -166,21 +172,24 @@ class Side:
     def receive(self, t: float, frames: Iterable["can.Message"], inputs: np.ndarray) -> int:
         """Supervise the frames, write the valid ones' signals into ``inputs``; the fallback's mode
         for this step (normal only when every expected message came fresh)."""
-        self.fresh.clear()
-        sup, rx = self.supervisor, self.link.rx
+        fresh = self.fresh
+        fresh.clear()
+        sup, rx, clock, on_received = self.supervisor, self.link.rx, self.clock, self.on_received
+        simulated = self._simulated
         for msg in frames:
-            t_rx = self.clock(t)
-            decoded = sup.receive(t_rx, msg.arbitration_id, msg.data)
-            if self.on_received is not None:
-                self.on_received(t_rx, msg)
+            t_rx = t if simulated else clock(t)
+            frame_id = msg.arbitration_id
+            decoded = sup.receive(t_rx, frame_id, msg.data)
+            if on_received is not None:
+                on_received(t_rx, msg)
             if decoded is not None:
-                adapter = rx.get(msg.arbitration_id)
+                adapter = rx.get(frame_id)
                 if adapter is not None:
                     adapter.write(decoded, inputs)
-                    self.fresh.add(msg.arbitration_id)
-        now = self.clock(t)
+                    fresh.add(frame_id)
+        now = t if simulated else clock(t)
         sup.check(now)
-        return self.fallback.update(now, len(self.fresh) == len(rx))
+        return self.fallback.update(now, len(fresh) == len(rx))
 
 
 def set_wind(plant: "Unit", spec: "PlantSpec", wind: "WindProfile", t: float) -> float:
@@ -201,17 +210,20 @@ class PlantSide(Side):
         super().__init__(sc, link, node, db, emit, **kw)
         self.unit = unit
         self.n_act = len(sc.plant_spec.actions)
+        self._received = np.empty_like(unit.u)  # the step's received inputs, before the fallback decides
 
     def send(self, t: float) -> list["can.Message"]:
         return self.transmit(t, self.unit.y, MODE_NORMAL)
 
     def apply(self, t: float, frames: Iterable["can.Message"]) -> int:
-        received = self.unit.u.copy()
+        u = self.unit.u
+        received = self._received
+        received[:] = u
         mode = self.receive(t, frames, received)
         if mode == MODE_NORMAL:
-            self.unit.u[: self.n_act] = received[: self.n_act]
+            u[: self.n_act] = received[: self.n_act]
         elif mode == MODE_SAFE:
-            self.unit.u[: self.n_act] = self.safe
+            u[: self.n_act] = self.safe
         return mode  # hold: the inputs keep the last command
 
 

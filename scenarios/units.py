@@ -89,6 +89,8 @@ class FmuUnit:
         self._unzip = extract(str(self.path))
         self._fmu: Any = None
         self._initialized = False  # fmi*Terminate is only allowed once initialisation has finished
+        self._shared = False  # u and y are the FMI value buffers (_direct_calls)
+        self._direct: tuple | None = None  # the step's FMI functions, called directly (_direct_calls)
         self._last_error: str | None = None  # the FMU's last logged error (FMI 3 logger)
         self._t = 0.0
 
@@ -201,14 +203,86 @@ class FmuUnit:
         if self.fmi_version == 3:
             self._get_raw = lambda: fmu.fmi3GetFloat64(fmu.component, self._out_vr, len(self.outputs), self._out_buf, len(self.outputs))
             self._set_raw = lambda: fmu.fmi3SetFloat64(fmu.component, self._in_vr, len(self.inputs), self._in_buf, len(self.inputs))
+            self._step_raw = lambda t, h: fmu.doStep(t, h)[1]
         else:
             self._get_raw = lambda: fmu.fmi2GetReal(fmu.component, self._out_vr, len(self.outputs), self._out_buf)
             self._set_raw = lambda: fmu.fmi2SetReal(fmu.component, self._in_vr, len(self.inputs), self._in_buf)
+            self._step_raw = lambda t, h: fmu.doStep(t, h) and False
+        if getattr(fmu, "fmiCallLogger", None) is None and hasattr(fmu, "_functions"):
+            self._direct_calls(fmu)
         self._read(t0)
+
+    def _direct_calls(self, fmu: Any) -> None:
+        """The step's three FMI calls straight into the ctypes functions fmpy loaded (its Python
+        wrappers, which build arguments and look the function up by name, cost more than the
+        model step): same calls and arguments, same status check (above fmi*Warning is an error),
+        and a failure reported as fmpy's FMICallException, as fmpy's ``_call`` raises it. Only
+        without an FMI call logger."""
+        from ctypes import byref
+
+        funcs, comp = fmu._functions, fmu.component
+        n_in, n_out, in_vr, out_vr = len(self.inputs), len(self.outputs), self._in_vr, self._out_vr
+        # the value buffers are u and y themselves (numpy's copy from a ctypes array parses its
+        # buffer format on every step); u and y are float64 vectors that are only written in place
+        self._in_buf = in_buf = np.ctypeslib.as_ctypes(self.u)
+        self._out_buf = out_buf = np.ctypeslib.as_ctypes(self.y)
+        self._shared = True
+        if self.fmi_version == 3:
+            from fmpy.fmi3 import fmi3Boolean, fmi3Float64
+
+            names = ("fmi3SetFloat64", "fmi3DoStep", "fmi3GetFloat64")
+            flags = [fmi3Boolean(), fmi3Boolean(), fmi3Boolean()]  # event handling needed, terminate, early return
+            self._terminate = flags[1]
+            self._step_tail = (fmi3Boolean(True), *[byref(f) for f in flags], byref(fmi3Float64()))
+            self._set_args = (comp, in_vr, n_in, in_buf, n_in)
+            self._get_args = (comp, out_vr, n_out, out_buf, n_out)
+        else:
+            from fmpy.fmi2 import fmi2True
+
+            names = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal")
+            self._terminate = None
+            self._step_tail = (fmi2True,)
+            self._set_args = (comp, in_vr, n_in, in_buf)
+            self._get_args = (comp, out_vr, n_out, out_buf)
+        self._direct = (names, funcs[names[0]], funcs[names[1]], funcs[names[2]], comp)
+        get_f = funcs[names[2]]
+        self._get_raw = lambda: self._checked(names[2], get_f(*self._get_args))
+
+    @staticmethod
+    def _checked(name: str, status: int) -> int:
+        if status > 1:  # above fmi*Warning, as fmpy's _call checks
+            from fmpy.fmi1 import FMICallException
+
+            raise FMICallException(function=name, status=status)
+        return status
+
+    def _do_step_direct(self, t: float, h: float, values: list[float]) -> None:
+        """:meth:`do_step` after the input check, through the direct calls (_direct_calls)."""
+        names, set_f, step_f, get_f, comp = self._direct
+        status = set_f(*self._set_args)
+        if status > 1:
+            self._call(self._set_what, t, self._checked, names[0], status)
+        terminate = self._terminate
+        if terminate is not None:
+            terminate.value = False  # an output argument: the FMU sets it
+        status = step_f(comp, t, h, *self._step_tail)
+        if status > 1:
+            self._initialized = False  # after an error only fmi*Reset or fmi*FreeInstance are allowed
+            try:
+                self._checked(names[1], status)
+            except Exception as exc:
+                inputs = ", ".join(f"{n} = {v:.6g}" for n, v in zip(self.inputs, values))
+                raise UnitError(self.name, f"doStep(t, h = {h:g}) with inputs {inputs}", t, self._reason(exc)) from exc
+        if terminate is not None and terminate.value:
+            raise UnitError(self.name, "doStep", t, "the FMU asked to terminate the simulation")
+        status = get_f(*self._get_args)
+        if status > 1:
+            self._call(self._get_what, t + h, self._checked, names[2], status)
 
     def _read(self, t: float) -> None:
         self._call(self._get_what, t, self._get_raw)
-        self.y[:] = self._out_buf
+        if not self._shared:
+            self.y[:] = self._out_buf
 
     def do_step(self, t: float, h: float) -> None:
         u = self.u
@@ -216,18 +290,24 @@ class FmuUnit:
         if not all(map(math.isfinite, values)):
             bad = [f"{n} = {u[i]}" for i, n in enumerate(self.inputs) if not math.isfinite(u[i])]
             raise UnitError(self.name, f"input {', '.join(bad)}", t, "not a finite number; the FMU was not stepped")
+        if self._direct is not None:
+            self._do_step_direct(t, h, values)
+            if not all(map(math.isfinite, self.y.tolist())):
+                bad = [f"{n} = {self.y[i]}" for i, n in enumerate(self.outputs) if not math.isfinite(self.y[i])]
+                raise UnitError(self.name, f"output {', '.join(bad)}", t + h, "not a finite number")
+            return
         self._in_buf[:] = values
         self._call(self._set_what, t, self._set_raw)
         try:
-            result = self._fmu.doStep(t, h)
+            terminate = self._step_raw(t, h)
         except Exception as exc:
             self._initialized = False  # after an error only fmi*Reset or fmi*FreeInstance are allowed
             inputs = ", ".join(f"{n} = {v:.6g}" for n, v in zip(self.inputs, values))
             raise UnitError(self.name, f"doStep(t, h = {h:g}) with inputs {inputs}", t, self._reason(exc)) from exc
-        if self.fmi_version == 3 and result is not None and result[1]:
+        if terminate:
             raise UnitError(self.name, "doStep", t, "the FMU asked to terminate the simulation")
         self._read(t + h)
-        if not all(map(math.isfinite, self._out_buf)):
+        if not all(map(math.isfinite, self.y.tolist())):
             bad = [f"{n} = {self.y[i]}" for i, n in enumerate(self.outputs) if not math.isfinite(self.y[i])]
             raise UnitError(self.name, f"output {', '.join(bad)}", t + h, "not a finite number")
 
@@ -289,7 +369,7 @@ class ControllerAdapter:
             out = np.asarray(self.controller.step(t, x), dtype=float).reshape(-1)
         except Exception as exc:
             raise UnitError(self.name, "step", t, f"{type(exc).__name__}: {exc}") from exc
-        if out.shape != self.y.shape or not np.all(np.isfinite(out)):
+        if out.shape != self.y.shape or not all(map(math.isfinite, out.tolist())):
             raise UnitError(self.name, "step", t, f"returned {out.tolist()}, expected {len(self.y)} finite action(s)")
         self.y[:] = out
 

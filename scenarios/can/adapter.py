@@ -29,6 +29,8 @@ class TxAdapter:
         if missing:
             raise ValueError(f"message {self.spec.name}: signals {sorted(missing)} have no unit variable mapped")
         self._ranges = [(s, i, self.spec.signals[s].minimum, self.spec.signals[s].maximum) for s, i in self.sources]
+        codec = self.spec.codec  # the compiled encoder itself, or cantools' through the spec
+        self._encode = codec.encode if codec is not None else self.spec.encode
 
     def signals(self, outputs: np.ndarray) -> tuple[dict[str, float], list[str]]:
         """Physical signal values from the unit outputs, clamped to the DBC range.
@@ -38,13 +40,28 @@ class TxAdapter:
         """
         values: dict[str, float] = {}
         clamped: list[str] = []
+        floats = outputs.tolist()  # the Python floats float(outputs[i]) gives, in one call
         for name, index, lo, hi in self._ranges:
-            v = float(outputs[index])
+            v = floats[index]
             if not lo <= v <= hi:  # also catches NaN
                 clamped.append(name)
                 v = min(max(v, lo), hi) if v == v else min(max(0.0, lo), hi)
             values[name] = v
         return values, clamped
+
+    def frame(self, outputs: np.ndarray, mode: int = MODE_NORMAL) -> tuple[bytearray, list[str]]:
+        """``encode(*signals(outputs))`` in one go (no fault on the path): the payload and the
+        clamped signals."""
+        values, clamped = self.signals(outputs)
+        spec = self.spec
+        self.counter = e2e.next_counter(self.counter) if self.counter >= 0 else 0
+        values["CRC"] = 0
+        values["Counter"] = self.counter
+        if spec.has_mode:
+            values[MODE_SIGNAL] = mode
+        payload = bytearray(self._encode(values))
+        payload[0] = e2e.profile2_crc(payload, spec.data_id)  # e2e.protect, in place
+        return payload, clamped
 
     def encode(self, values: dict[str, float], mode: int = MODE_NORMAL, freeze_counter: bool = False) -> bytearray:
         """One protected payload; the counter advances unless frozen (a fault)."""
@@ -55,9 +72,10 @@ class TxAdapter:
         data["Counter"] = self.counter
         if self.spec.has_mode:
             data[MODE_SIGNAL] = mode
-        # strict=False: values are clamped above, so cantools' range check would only cost time;
-        # a fault override may deliberately send a value outside the DBC range (raw range still holds).
-        payload = self.spec.message.encode(data, scaling=True, padding=False, strict=False)
+        # as cantools' encode with strict=False: values are clamped above, so the range check would
+        # only cost time; a fault override may deliberately send a value outside the DBC range
+        # (the raw range still holds). The compiled codec (codec.py) gives cantools' bytes.
+        payload = self.spec.encode(data)
         return e2e.protect(payload, self.spec.data_id)
 
 
@@ -74,7 +92,7 @@ class RxAdapter:
             raise ValueError(f"message {self.spec.name}: no signals {unknown} in the DBC")
 
     def decode(self, payload: bytes | bytearray) -> dict[str, float]:
-        return self.spec.message.decode(bytes(payload), decode_choices=False, scaling=True)
+        return self.spec.decode(payload)
 
     def write(self, decoded: dict[str, float], inputs: np.ndarray) -> None:
         for signal, index in self.targets:

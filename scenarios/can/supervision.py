@@ -51,6 +51,8 @@ class _Track:
     rejected: int = 0
     resync: bool = False  # after a timeout: the next frame with a valid CRC only sets the counter reference
     pending: int = 0  # consecutive OK frames still needed before the data is trusted (0: trusted)
+    deadline_age: float = 0.0  # overdue beyond this age (deadline_factor x cycle + EPS), set by the Supervisor
+    timeout_age: float = 0.0  # timed out from this age on (timeout_cycles x cycle - EPS)
 
 
 @dataclass
@@ -74,6 +76,10 @@ class Supervisor:
         self.config = config
         self.emit = emit
         self.tracks = {s.frame_id: _Track(s, last_valid_t=t0) for s in specs}
+        for track in self.tracks.values():  # the same floats as computed per check
+            track.deadline_age = config.deadline_factor * track.spec.cycle_s + EPS
+            track.timeout_age = config.timeout_cycles * track.spec.cycle_s - EPS
+        self._tracks = tuple(self.tracks.values())
         self.counts = SupervisionCounts()
 
     def receive(self, t: float, frame_id: int, payload: bytes | bytearray) -> dict[str, float] | None:
@@ -86,7 +92,7 @@ class Supervisor:
             return None
         spec = track.spec
         track.received += 1
-        if len(payload) != spec.length or not e2e.crc_ok(payload, spec.data_id):
+        if len(payload) != spec.length or payload[0] != e2e.profile2_crc(payload, spec.data_id):
             self.counts.crc_errors += 1
             track.rejected += 1
             if track.pending:
@@ -95,10 +101,10 @@ class Supervisor:
                 f"crc 0x{payload[0]:02X} != 0x{e2e.expected_crc(payload, spec.data_id):02X}")
             self.emit(Event(t, "crc_error", self.node, spec.name, detail))
             return None
-        counter = e2e.counter_of(payload)
+        counter = payload[1] & 0x0F  # e2e.counter_of
         cfg = self.config
         if track.last_counter is not None and not track.resync:
-            delta = e2e.counter_delta(track.last_counter, counter)
+            delta = (counter - track.last_counter) % e2e.COUNTER_MODULO  # e2e.counter_delta
             if delta == 0:
                 self.counts.counter_errors += 1
                 track.rejected += 1
@@ -116,8 +122,7 @@ class Supervisor:
             if delta > 1:
                 self.counts.counter_errors += 1
                 self.emit(Event(t, "counter_jump", self.node, spec.name, f"{delta - 1} frame(s) lost"))
-        decoded = spec.message.decode(bytes(payload), decode_choices=False, scaling=True) if self.db is None \
-            else self.db.decode(spec.frame_id, bytes(payload))
+        decoded = spec.decode(payload) if self.db is None else self.db.decode(spec.frame_id, bytes(payload))
         for name, sig in spec.signals.items():
             v = decoded[name]
             if not sig.minimum - EPS <= v <= sig.maximum + EPS:
@@ -150,14 +155,15 @@ class Supervisor:
     def check(self, t: float) -> None:
         """Deadline and timeout checks, after this step's frames were received."""
         cfg = self.config
-        for track in self.tracks.values():
+        for track in self._tracks:
             age = t - track.last_valid_t
-            cycle = track.spec.cycle_s
-            if not track.overdue and age > cfg.deadline_factor * cycle + EPS:
+            if age <= track.deadline_age and age < track.timeout_age:  # the usual case: nothing to report
+                continue
+            if not track.overdue and age > track.deadline_age:
                 track.overdue = True
                 self.counts.deadline_misses += 1
                 self.emit(Event(t, "deadline_miss", self.node, track.spec.name, f"no valid frame for {age * 1000:.0f} ms"))
-            if not track.timed_out and age >= cfg.timeout_cycles * cycle - EPS:
+            if not track.timed_out and age >= track.timeout_age:
                 track.timed_out = True
                 track.resync, track.pending = True, 0  # the next frame re-synchronises, then N OK frames
                 self.counts.timeouts += 1

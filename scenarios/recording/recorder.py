@@ -16,7 +16,9 @@ the chunk in progress.
 """
 from __future__ import annotations
 
+import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -29,6 +31,7 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from scenarios.can import e2e
 from scenarios.can.database import CanDatabase, MessageSpec
 from scenarios.events import Event
+from scenarios.recording.candump import CandumpWriter
 
 if TYPE_CHECKING:
     from scenarios.metrics import CycleStats
@@ -53,6 +56,7 @@ CAN_FRAME_SCHEMA = {
     "required": ["id", "dlc", "data"],
 }
 OPEN_OBJECT = {"type": "object", "additionalProperties": {"type": ["number", "array", "string", "boolean", "null"]}}
+_STRICT_JSON = json.JSONEncoder(allow_nan=False)  # json.dumps' output, raising on NaN / inf
 _LEVEL = {1: fg.LogLevel.Debug, 2: fg.LogLevel.Info, 3: fg.LogLevel.Warning, 4: fg.LogLevel.Error, 5: fg.LogLevel.Fatal}
 
 
@@ -66,8 +70,6 @@ def _timestamp(t: float) -> fg.Timestamp:
 
 
 def _dumps(obj: Any) -> bytes:
-    import json
-
     return json.dumps(obj, separators=(",", ":")).encode()
 
 
@@ -80,6 +82,62 @@ def json_safe(value: Any) -> Any:
     if isinstance(value, dict):
         return {k: json_safe(v) for k, v in value.items()}
     return value
+
+
+def decoded_template(spec: MessageSpec) -> tuple[tuple[str, ...], str] | None:
+    """The /can/decoded JSON of a message as a format string: the signal names (without the CRC)
+    and ``json.dumps`` of the body with ``%r`` for each value and ``%s`` for crc_ok. Only for a
+    compiled message: its values are ints or finite floats (integer raw x scale + offset), whose
+    ``repr`` is what json.dumps writes; None otherwise (the body goes through json.dumps)."""
+    if spec.codec is None:
+        return None
+    names = tuple(s.name for s in spec.codec.signals if s.name != "CRC")
+    fields = "".join(json.dumps(n).replace("%", "%%") + ": %r, " for n in names)
+    return names, "{" + fields + '"crc_ok": %s}'
+
+
+class JsonRow:
+    """``json.dumps(dict(zip(names, values)))`` for a fixed list of unique names and float values,
+    as one format string (a step's plant truth); values that are not finite go through json.dumps
+    (JSON writes NaN there), so the bytes are the same either way."""
+
+    def __init__(self, names: list[str] | tuple[str, ...]):
+        if len(set(names)) != len(names):
+            raise ValueError(f"repeated names in {names}")
+        self.names = tuple(names)
+        self._fmt = "{" + ", ".join(json.dumps(n).replace("%", "%%") + ": %r" for n in self.names) + "}"
+
+    def dumps(self, values: list[float]) -> bytes:
+        if all(map(math.isfinite, values)):
+            return (self._fmt % tuple(values)).encode()
+        return json.dumps(dict(zip(self.names, values))).encode()
+
+
+@dataclass(frozen=True)
+class _FrameOut:
+    """What a frame id's records share: the start of its /can/frames JSON, its decoded template,
+    its /can/decoded channel's log call and topic."""
+
+    raw_prefix: bytes  # b'{"id":..,"name":"..","sender":"..","dlc":'
+    template: tuple[tuple[str, ...], str] | None
+    log: Any  # the decoded channel's log(bytes, log_time), None for an id without one
+    topic: str
+
+    @classmethod
+    def of(cls, frame_id: int, spec: MessageSpec | None, template: tuple[tuple[str, ...], str] | None,
+           log: Any) -> "_FrameOut":
+        return cls(b'{"id":%d,"name":"%s","sender":"%s","dlc":' % (
+            frame_id, spec.name.encode() if spec else b"", spec.sender.encode() if spec else b""), template, log,
+            f"/can/decoded/{spec.name}" if spec else "")
+
+
+def _raw_log(channel: foxglove.Channel) -> Any:
+    """The channel's log call for bytes: foxglove's BaseChannel.log itself where the wrapper
+    exposes it (its Python wrapper only checks the message type, about 1 us per message)."""
+    base = getattr(channel, "base", None)
+    if base is not None and hasattr(base, "log"):
+        return base.log
+    return lambda data, log_time: channel.log(data, log_time=log_time)
 
 
 def decoded_schema(spec: MessageSpec) -> dict:
@@ -107,7 +165,7 @@ class Recorder:
         options = MCAPWriteOptions(chunk_size=chunk_size, compression=MCAPCompression.Zstd, profile="")
         self.writer = foxglove.open_mcap(str(self.mcap_path), allow_overwrite=True, context=self.ctx,
                                          writer_options=options)
-        self._can_log = can.CanutilsLogWriter(str(self.can_log_path), channel=CAN_LOG_CHANNEL)
+        self._can_log = CandumpWriter(self.can_log_path, channel=CAN_LOG_CHANNEL)
         self.can_log_origin = can_log_origin
         self.closed = False
         self.counts: dict[str, int] = {}
@@ -118,8 +176,13 @@ class Recorder:
         self.ch_frames = self._json_channel("/can/frames", CAN_FRAME_SCHEMA)
         self.ch_decoded = {spec.frame_id: self._json_channel(f"/can/decoded/{spec.name}", decoded_schema(spec))
                            for spec in db.by_name.values()}
+        self._frame_out = {spec.frame_id: _FrameOut.of(spec.frame_id, spec, decoded_template(spec), self._log_decoded(spec))
+                           for spec in db.by_name.values()}
+        self._log_frames = _raw_log(self.ch_frames)
+        self._last_t, self._last_ns = math.nan, 0
         self.ch_truth = self._json_channel("/plant/truth", {"title": "toast.PlantTruth", **OPEN_OBJECT})
         self.ch_internals = self._json_channel("/controller/internals", {"title": "toast.ControllerInternals", **OPEN_OBJECT})
+        self._log_truth, self._log_internals = _raw_log(self.ch_truth), _raw_log(self.ch_internals)
         self.ch_events = fc.LogChannel("/events", context=self.ctx)
         self.ch_scene = fc.SceneUpdateChannel("/scene", context=self.ctx)
         self.ch_tf = fc.FrameTransformChannel("/tf", context=self.ctx)
@@ -139,29 +202,55 @@ class Recorder:
               rx: bool = True) -> None:
         """A frame seen on the bus: raw, decoded (if its id is in the DBC) and in can.log, stamped
         ``can_log_origin + t`` and marked received (R, ``rx``) or sent (T)."""
-        n = ns(t)
+        n = self._ns(t)
+        data = msg.data
+        hexdata = data.hex().upper()
+        out = self._frame_out.get(spec.frame_id) if spec is not None else None
+        if out is None:
+            out = _FrameOut.of(msg.arbitration_id, spec, None, self._log_decoded(spec) if spec else None)
+        counts = self.counts
         # names come from the DBC (identifiers), so plain formatting is valid JSON and 4x faster than json.dumps
-        self.ch_frames.log(b'{"id":%d,"name":"%s","sender":"%s","dlc":%d,"data":"%s"}' % (
-            msg.arbitration_id, spec.name.encode() if spec else b"", spec.sender.encode() if spec else b"", msg.dlc,
-            msg.data.hex().upper().encode()), log_time=n)
-        self.counts["/can/frames"] += 1
-        if spec is not None and decoded is not None:
-            body = dict(decoded)
-            body.pop("CRC", None)
-            body["crc_ok"] = crc_ok
-            self.ch_decoded[spec.frame_id].log(body, log_time=n)
-            self.counts[f"/can/decoded/{spec.name}"] += 1
-        msg.channel = None  # can.log gets the stable CAN_LOG_CHANNEL, not the private virtual channel
-        msg.timestamp = self.can_log_origin + t
-        msg.is_rx = rx
-        self._can_log(msg)
+        self._log_frames(out.raw_prefix + b'%d,"data":"%s"}' % (msg.dlc, hexdata.encode()), n)
+        counts["/can/frames"] += 1
+        if decoded is not None and out.log is not None:
+            if out.template is not None:  # json.dumps' bytes, formatted (decoded_template)
+                names, fmt = out.template
+                body = (fmt % (*[decoded[k] for k in names], "true" if crc_ok else "false")).encode()
+            else:
+                values = dict(decoded)
+                values.pop("CRC", None)
+                values["crc_ok"] = crc_ok
+                body = json.dumps(values).encode()
+            out.log(body, n)
+            counts[out.topic] += 1
+        # can.log gets the stable CAN_LOG_CHANNEL (not the private virtual channel) and the fixed origin
+        self._can_log.write(self.can_log_origin + t, msg, rx, hexdata)
+
+    def _ns(self, t: float) -> int:
+        """``ns(t)``, remembered for the last t (a step logs several messages at one time)."""
+        if t != self._last_t:
+            self._last_t, self._last_ns = t, ns(t)
+        return self._last_ns
+
+    def _log_decoded(self, spec: MessageSpec) -> Any:
+        channel = self.ch_decoded.get(spec.frame_id)
+        return _raw_log(channel) if channel is not None else None
 
     def truth(self, t: float, values: dict[str, float]) -> None:
-        self.ch_truth.log(values, log_time=ns(t))
+        self._log_truth(json.dumps(values).encode(), self._ns(t))
+        self.counts["/plant/truth"] += 1
+
+    def truth_row(self, t: float, row: JsonRow, values: list[float]) -> None:
+        """:meth:`truth` of ``dict(zip(row.names, values))``, without building the dict."""
+        self._log_truth(row.dumps(values), self._ns(t))
         self.counts["/plant/truth"] += 1
 
     def internals(self, t: float, values: dict[str, Any]) -> None:
-        self.ch_internals.log(json_safe(values), log_time=ns(t))
+        try:  # the same bytes as json.dumps(json_safe(values)) when every float is finite
+            data = _STRICT_JSON.encode(values)
+        except ValueError:
+            data = json.dumps(json_safe(values))
+        self._log_internals(data.encode(), self._ns(t))
         self.counts["/controller/internals"] += 1
 
     def event(self, ev: Event) -> None:
@@ -170,7 +259,7 @@ class Recorder:
         self.counts["/events"] += 1
 
     def scene(self, t: float, update: fg.SceneUpdate | None, transforms: list[fg.FrameTransform]) -> None:
-        n = ns(t)
+        n = self._ns(t)
         if update is not None:
             self.ch_scene.log(update, log_time=n)
             self.counts["/scene"] += 1
@@ -179,8 +268,10 @@ class Recorder:
             self.counts["/tf"] += 1
 
     def flush(self) -> None:
-        """End the chunk in progress and write it out (bounds what a crash can lose)."""
+        """End the chunk in progress and write it out, and can.log's lines so far (bounds what a
+        crash can lose)."""
         self.writer.flush()
+        self._can_log.flush()
 
     def close(self, end: dict[str, str] | None = None) -> None:
         """Finish both files (idempotent; called on errors too, so the recording stays readable).
@@ -194,7 +285,7 @@ class Recorder:
                 self.writer.write_metadata("run_end", {k: str(v) for k, v in end.items()})
             self.writer.close()
         finally:
-            self._can_log.stop()
+            self._can_log.close()
 
 
 class BusTap:
@@ -210,20 +301,23 @@ class BusTap:
                  observer: bool = True):
         self.recorder, self.db, self.cycles = recorder, db, cycles
         self.observer = observer
+        self._by_id, self._decode = db.by_id, db.decode
 
     def frames(self, t: float, msgs: list[can.Message]) -> None:
         for msg in msgs:
             self.frame(t, msg)
 
     def frame(self, t: float, msg: can.Message) -> None:
-        spec: MessageSpec | None = self.db.by_id.get(msg.arbitration_id)
+        fid = msg.arbitration_id
+        spec: MessageSpec | None = self._by_id.get(fid)
         if self.cycles is not None:
-            self.cycles.on_frame(t, msg.arbitration_id)
+            self.cycles.on_frame(t, fid)
         decoded, ok = None, False
         if spec is not None:
-            ok = len(msg.data) == spec.length and e2e.crc_ok(msg.data, spec.data_id)
+            data = msg.data
+            ok = len(data) == spec.length and data[0] == e2e.profile2_crc(data, spec.data_id)
             try:
-                decoded = self.db.decode(msg.arbitration_id, bytes(msg.data))
+                decoded = self._decode(fid, bytes(data))
             except Exception:  # a payload the DBC cannot decode is still recorded raw
                 decoded = None
         self.recorder.frame(t, msg, spec, decoded, ok, rx=True if self.observer else bool(msg.is_rx))
