@@ -192,3 +192,21 @@ def test_the_shipped_sweeps_parse():
     assert "smoke" in names
     for n in names:
         assert sweep_spec.load(n).cases
+
+
+def test_start_draws_set_any_scenario_key_and_pair_with_seeds(tmp_path):
+    """The paper's protocol: each start state with its own run seed (not every seed with every
+    state), and seeded draws of other keys (the sinusoidal wind's amplitude and phase)."""
+    (tmp_path / "pd_sweep.toml").write_text(SCENARIO)
+    p = tmp_path / "s.toml"
+    p.write_text('scenarios = ["pd_sweep.toml"]\ncontrollers = ["pd", "constant"]\nseeds = {start = 1, count = 3}\n'
+                 'pair_seeds_with_starts = true\n[start]\ncount = 3\ntheta = [-1.0, 1.0]\n'
+                 '"wind.phase" = [0.0, 6.0]\n')
+    spec = sweep_spec.load(p)
+    assert len(spec.cases) == 6
+    assert [(c.labels["start"], c.seed) for c in spec.cases] == [(0, 1), (0, 1), (1, 2), (1, 2), (2, 3), (2, 3)]
+    for c in spec.cases:
+        assert 0.0 <= c.overrides["wind"]["phase"] <= 6.0 and c.labels["wind.phase"] == c.overrides["wind"]["phase"]
+    p.write_text(p.read_text().replace("count = 3}", "count = 2}"))
+    with pytest.raises(UsageError, match="pair_seeds_with_starts: needs as many seeds"):
+        sweep_spec.load(p)

@@ -25,8 +25,8 @@ from scenarios.errors import UsageError
 
 SWEEPS = Path(str(files("scenarios").joinpath("sweeps")))  # package data: the shipped sweep files
 MAX_CASES = 1_000_000  # a spec whose product is larger is a mistake, found before anything is built
-_KEYS = ("name", "description", "scenarios", "controllers", "seeds", "duration", "set", "grid", "start",
-         "variants")
+_KEYS = ("name", "description", "scenarios", "controllers", "seeds", "pair_seeds_with_starts", "duration", "set",
+         "grid", "start", "variants")
 
 
 @dataclass(frozen=True)
@@ -121,14 +121,22 @@ def parse(path: Path, data: dict) -> SweepSpec:
     starts = _starts(data, err)
     variants = _variants(data, err)
 
-    n = len(scenarios) * len(controllers) * len(seeds) * len(points) * len(starts) * len(variants)
+    paired = data.get("pair_seeds_with_starts", False)
+    if not isinstance(paired, bool):
+        raise err("pair_seeds_with_starts", f"must be true or false, got {paired!r}")
+    if paired and len(seeds) != len(starts):
+        raise err("pair_seeds_with_starts", f"needs as many seeds ({len(seeds)}) as start draws ({len(starts)})")
+    n = len(scenarios) * len(controllers) * len(points) * len(starts) * len(variants) * (1 if paired else len(seeds))
     if n > MAX_CASES:
         raise err("grid", f"the sweep has {n} cases, more than {MAX_CASES}")
     if n == 0:
         raise err("scenarios", "the sweep has no cases")
     cases: list[Case] = []
-    for scen, (vlabel, vset), (j, start), point, ctrl, seed in itertools.product(
-            scenarios, variants, enumerate(starts), points, controllers, seeds):
+    combos = [(scen, v, js, point, ctrl, seed)
+              for scen, v, js, point, ctrl, seed in itertools.product(scenarios, variants, enumerate(starts), points,
+                                                                      controllers, seeds)
+              if not paired or seeds[js[0]] == seed]  # paired: start j runs with seed j only
+    for scen, (vlabel, vset), (j, start), point, ctrl, seed in combos:
         over: dict[str, Any] = json.loads(json.dumps(fixed))  # a deep copy
         labels: dict[str, Any] = {}
         if vlabel is not None:
@@ -137,9 +145,10 @@ def parse(path: Path, data: dict) -> SweepSpec:
             _dotted(over, key, value, err, f"variants[{vlabel}].set")
         if start is not None:
             labels["start"] = j
-            for state, value in start.items():
-                over.setdefault("initial", {})[state] = value
-                labels[f"initial.{state}"] = value
+            for key, value in start.items():
+                dotted = key if "." in key else f"initial.{key}"
+                _dotted(over, dotted, value, err, "start")
+                labels[dotted] = value
         for key, value in zip(grid_keys, point):
             _dotted(over, key, value, err, f"grid.{key}")
             labels[key] = value
@@ -219,9 +228,10 @@ def _dotted(target: dict, key: str, value: Any, err, where: str) -> None:
 
 
 def _starts(data: dict, err) -> list[dict[str, float] | None]:
-    """``[start]``: ``count`` start states drawn uniformly from per-state ranges, seeded by ``seed``
-    (the same states for every controller and run seed, so the controllers meet the same cases)."""
-    st = _table(data, "start", err)
+    """``[start]``: ``count`` draws, each uniform in per-key ranges, seeded by ``seed`` (the same
+    draws for every controller and run seed, so the controllers meet the same cases). A bare key is
+    a state (``theta`` sets ``initial.theta``), a dotted one any scenario key (``"wind.phase"``)."""
+    st = _flatten(_table(data, "start", err))
     if not st:
         return [None]
     count, seed = st.get("count", 1), st.get("seed", 0)
