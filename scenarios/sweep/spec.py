@@ -132,8 +132,9 @@ def parse(path: Path, data: dict) -> SweepSpec:
     if n == 0:
         raise err("scenarios", "the sweep has no cases")
     cases: list[Case] = []
+    # start draws outermost: --limit N takes whole start states (every model, wind and controller)
     combos = [(scen, v, js, point, ctrl, seed)
-              for scen, v, js, point, ctrl, seed in itertools.product(scenarios, variants, enumerate(starts), points,
+              for js, point, v, scen, ctrl, seed in itertools.product(enumerate(starts), points, variants, scenarios,
                                                                       controllers, seeds)
               if not paired or seeds[js[0]] == seed]  # paired: start j runs with seed j only
     for scen, (vlabel, vset), (j, start), point, ctrl, seed in combos:
