@@ -10,6 +10,8 @@ the installed packages, not the behaviour). Run it before and after a change and
     ... change ...
     python3 -m tools.recording_digest --out /tmp/after.json --compare /tmp/before.json
 
+A change that adds summary.json fields names them with ``--new-summary-keys steady,gain``.
+
 Exit status 1 when a digest differs from the compared file.
 """
 from __future__ import annotations
@@ -72,13 +74,17 @@ def _mcap_digest(path: Path) -> str:
     return h.hexdigest()
 
 
-def case_digest(scenario: str, controller: str | None, overrides: dict) -> dict[str, str]:
+def case_digest(scenario: str, controller: str | None, overrides: dict,
+                new_summary_keys: tuple[str, ...] = ()) -> dict[str, str]:
+    """``new_summary_keys``: summary.json fields added since the compared file was written; left out
+    of the summary digest, so the comparison shows that the fields that were there are unchanged."""
     from scenarios.engine import run_scenario
 
     with tempfile.TemporaryDirectory(prefix="toast_digest_") as tmp:
         result = run_scenario(scenario, controller=controller, out_dir=tmp, overrides=overrides)
         summary = {k: v for k, v in result.summary.items()
-                   if k not in ("wall_time_s", "cpu_time_s", "real_time_factor", "step_cost_us", "scenario_file")}
+                   if k not in ("wall_time_s", "cpu_time_s", "real_time_factor", "step_cost_us", "scenario_file",
+                                *new_summary_keys)}
         return {"can_log": hashlib.sha256((Path(tmp) / "can.log").read_bytes()).hexdigest(),
                 "mcap": _mcap_digest(Path(tmp) / "run.mcap"),
                 "summary": hashlib.sha256(json.dumps(summary, sort_keys=True).encode()).hexdigest()}
@@ -89,6 +95,8 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, required=True, help="JSON file to write the digests to")
     ap.add_argument("--compare", type=Path, help="an earlier --out file; exit 1 on any difference")
+    ap.add_argument("--new-summary-keys", default="", metavar="K1,K2",
+                    help="summary.json fields added since the --compare file (left out of the summary digest)")
     args = ap.parse_args(argv)
     from scenarios.math_threads import limit_math_threads
 
@@ -96,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     digests = {}
     for i, (scenario, controller, overrides) in enumerate(CASES):
         key = f"{i:02d} {scenario} [{controller or 'default'}]"
-        digests[key] = case_digest(scenario, controller, overrides)
+        digests[key] = case_digest(scenario, controller, overrides,
+                                   tuple(k for k in args.new_summary_keys.split(",") if k))
         print(key, digests[key]["mcap"][:16], flush=True)
     args.out.write_text(json.dumps(digests, indent=1, sort_keys=True) + "\n")
     if args.compare is None:
