@@ -65,3 +65,31 @@ def test_a_file_that_is_not_a_results_table_is_one_line(tmp_path):
         sweep_report.load_table(bad)
     with pytest.raises(UsageError, match="no such results table"):
         sweep_report.load_table(tmp_path / "missing.csv")
+
+
+def test_fig6_from_kept_runs_of_none_and_toast(tmp_path):
+    """With the run folders (--keep-runs), the report draws the tracking error of None and TOAST
+    over the same swing-up case; without them it says what it needs."""
+    from scenarios.sweep import spec as sweep_spec
+    from scenarios.sweep.cluster import run_sweep
+
+    p = tmp_path / "s.toml"
+    p.write_text('scenarios = ["pendulum_swingup_random_wind"]\ncontrollers = ["none", "toast"]\nseeds = [1]\n'
+                 'duration = 1.0\n[set]\n"pass.final_window" = 0.5\n')
+    report = run_sweep(sweep_spec.load(p), tmp_path / "sw", workers=1, keep_runs=True, progress=False)
+    assert report.statuses == {"ok": 2}
+    files = sweep_report.write_report(sweep_report.load_table(tmp_path / "sw"), tmp_path / "r")
+    fig = tmp_path / "r" / "fig6_tracking_error.png"
+    assert fig in files and "Fig. 6 equivalent" in (tmp_path / "r" / "report.md").read_text()
+    with Image.open(fig) as im:
+        im.verify()
+    t, e, mpc = sweep_report._tracking_error(tmp_path / "sw" / "runs" / report_case(tmp_path, "toast") / "run.mcap")
+    assert len(t) == 100 and len(mpc) == 10 and np.all(np.isfinite(e))
+    text = (DATA.parent / "sweep_smoke").exists() and sweep_report.write_report(
+        sweep_report.load_table(DATA), tmp_path / "r2")
+    assert text and "needs the run folders" in (tmp_path / "r2" / "report.md").read_text()
+
+
+def report_case(tmp_path: Path, controller: str) -> str:
+    with open(tmp_path / "sw" / "results.csv", newline="") as f:
+        return next(r["case_id"] for r in csv.DictReader(f) if r["controller"] == controller)

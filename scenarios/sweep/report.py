@@ -223,6 +223,15 @@ def write_report(table: SweepTable, out_dir: Path) -> list[Path]:
         written.append(path)
         lines += [f"![{task} {title}]({fname})", ""]
 
+    fig6 = _fig6(table, ok, label_columns, out_dir)
+    if fig6 is not None:
+        path, caption = fig6
+        written.append(path)
+        lines += ["## Tracking error over one swing-up (Fig. 6 equivalent)", "", caption, "", f"![Fig. 6]({path.name})", ""]
+    else:
+        lines += ["Fig. 6 equivalent: needs the run folders of a None and a TOAST swing-up on the same case "
+                  "(`toast sweep ... --keep-runs`); this table has none.", ""]
+
     # -- paired tests and the paper's goal ----------------------------------------------------------
     lines += ["## Paired comparisons (TOAST against each controller, the same cases)", "",
               "| plant | task | wind | metric | against | pairs | mean TOAST | mean other | ratio | TOAST lower in | "
@@ -302,3 +311,64 @@ def _gain_section(ok: list[dict[str, str]], settings: list[tuple[str, str, str]]
         return []
     return out + ["", "Fixed-gain baselines by the paper's recipe (the smallest and largest gains TOAST used; "
                       "every period counts, the percentile column shows how far single periods reach):", ""] + recipes
+
+
+def _tracking_error(mcap_path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Times, ||x - x~*|| (the controller's own error, angles wrapped) and the MPC update times from
+    a run's /controller/internals."""
+    from mcap.reader import make_reader
+
+    t, e, mpc = [], [], []
+    with open(mcap_path, "rb") as f:
+        for _, _, msg in make_reader(f).iter_messages(topics=["/controller/internals"]):
+            v = json.loads(msg.data)
+            err = v.get("error")
+            if not isinstance(err, list) or not all(isinstance(q, (int, float)) for q in err):
+                continue
+            t.append(msg.log_time / 1e9)
+            e.append(float(np.linalg.norm(err)))
+            if v.get("mpc_updated"):
+                mpc.append(msg.log_time / 1e9)
+    return np.array(t), np.array(e), np.array(mpc)
+
+
+def _fig6(table: SweepTable, ok: list[dict[str, str]], label_columns: list[str],
+          out_dir: Path) -> tuple[Path, str] | None:
+    """The tracking error of None and TOAST over the first swing-up case both ran, from the kept run
+    folders (DIR/runs/<case_id>/run.mcap), with TOAST's MPC updates marked."""
+    import matplotlib.pyplot as plt
+
+    runs = table.path.parent / "runs"
+    if not runs.is_dir():
+        return None
+    by_case: dict[tuple, dict[str, dict[str, str]]] = {}
+    for r in ok:
+        if r.get("task") == "swing_up" and r["controller"] in ("none", "toast"):
+            by_case.setdefault(tuple(r.get(c, "") for c in label_columns), {})[r["controller"]] = r
+    for pair in by_case.values():
+        if len(pair) == 2 and all((runs / pair[c]["case_id"] / "run.mcap").is_file() for c in pair):
+            break
+    else:
+        return None
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    for c, style in (("none", "-"), ("toast", "-")):
+        t, e, mpc = _tracking_error(runs / pair[c]["case_id"] / "run.mcap")
+        ax.plot(t, e, style, lw=1.0, label=LABEL[c])
+        if c == "toast":  # the error is zero at an update (x~* starts at x0*): mark the instants instead
+            for k, tm in enumerate(mpc):
+                ax.axvline(tm, color="0.8", lw=0.6, zorder=0, label="TOAST MPC updates" if k == 0 else None)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("||x - x~*(t)||")
+    ax.set_yscale("log")
+    ax.legend(fontsize=8)
+    r = pair["toast"]
+    title = f"{r['scenario']}, seed {r['seed']}" + (f", start {r['start']}" if r.get("start") else "")
+    ax.set_title(f"tracking error over one swing-up: {title}", fontsize=9)
+    fig.tight_layout()
+    path = out_dir / "fig6_tracking_error.png"
+    fig.savefig(path, dpi=110, metadata={"Software": None})
+    plt.close(fig)
+    caption = (f"Case {pair['none']['case_id']} (None) and {pair['toast']['case_id']} (TOAST): the norm of the error "
+               "against each controller's interpolated reference x~*(t) at every 10 ms step, TOAST's MPC updates "
+               "marked. Between updates None applies the held u0* open loop, TOAST corrects it with its gain.")
+    return path, caption
