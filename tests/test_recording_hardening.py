@@ -6,7 +6,6 @@ every run has an `/events` channel (a `run_start` event).
 """
 from __future__ import annotations
 
-import io
 import os
 import shutil
 import struct
