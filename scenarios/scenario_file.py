@@ -196,15 +196,21 @@ def _positive(t: _Table, key: str, v: float) -> float:
 
 def resolve(name_or_path: str | Path) -> Path:
     """A scenario name from the library (with or without .toml) or a path to a TOML file."""
+    return resolve_toml(name_or_path, LIBRARY, "scenario", "library", "empty")
+
+
+def resolve_toml(name_or_path: str | Path, folder: Path, what: str, collection: str, empty: str) -> Path:
+    """A name of a TOML file in ``folder`` (the shipped ones) or a path to one; the errors name
+    ``what`` is looked for and list the ``collection``'s names (``empty`` when there are none)."""
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.exists() or "/" in str(name_or_path):
         if not p.is_file():
-            raise UsageError(f"{p}: no such scenario file")
+            raise UsageError(f"{p}: no such {what} file")
         return p
-    candidate = LIBRARY / f"{name_or_path}.toml"
+    candidate = folder / f"{name_or_path}.toml"
     if not candidate.is_file():
-        known = ", ".join(sorted(q.stem for q in LIBRARY.glob("*.toml")))
-        raise UsageError(f"{name_or_path}: no such scenario (library: {known or 'empty'}; or give a .toml path)")
+        known = ", ".join(sorted(q.stem for q in folder.glob("*.toml")))
+        raise UsageError(f"{name_or_path}: no such {what} ({collection}: {known or empty}; or give a .toml path)")
     return candidate
 
 

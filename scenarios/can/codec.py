@@ -141,20 +141,16 @@ class MessageCodec:
         if len(payload) != self.length:
             return self.message.decode(bytes(payload), decode_choices=decode_choices, scaling=True)
         out = {}
-        if self._little:
-            word = int.from_bytes(payload, "little")
-            for name, shift, mask, signed, half, full, scale, offset in self._little:
+        for fields, byteorder in ((self._little, "little"), (self._big, "big")):
+            if not fields:
+                continue
+            word = int.from_bytes(payload, byteorder)
+            for name, shift, mask, signed, half, full, scale, offset in fields:
                 raw = (word >> shift) & mask
                 if signed and raw >= half:
                     raw -= full
                 out[name] = raw * scale + offset
         if self._big:
-            word = int.from_bytes(payload, "big")
-            for name, shift, mask, signed, half, full, scale, offset in self._big:
-                raw = (word >> shift) & mask
-                if signed and raw >= half:
-                    raw -= full
-                out[name] = raw * scale + offset
             out = {name: out[name] for name in self._order}
         if decode_choices and self._choices:
             for name, choices in self._choices.items():

@@ -96,9 +96,9 @@ def _run_on_dask(todo: list[Case], table: ResultsTable, runs_dir: str | None, sc
 
 
 def _failed_row(case: Case, exc: BaseException) -> dict[str, Any]:
-    return {"index": case.index, "case_id": case.case_id, "scenario": Path(case.scenario).stem,
-            "controller": case.controller or "", "seed": case.seed, **case.labels, "status": "error",
-            "error": one_line(f"{type(exc).__name__}: {exc}"), "_timing": {"case_id": case.case_id}}
+    from scenarios.sweep.runner import case_row
+
+    return {**case_row(case, "error", one_line(f"{type(exc).__name__}: {exc}")), "_timing": {"case_id": case.case_id}}
 
 
 def _write_provenance(spec: SweepSpec, out_dir: Path, n_cases: int) -> None:

@@ -54,9 +54,7 @@ def run_case(case: Case, runs_dir: str | None = None) -> dict[str, Any]:
     finally:
         if not keep:
             shutil.rmtree(out, ignore_errors=True)
-    row: dict[str, Any] = {"index": case.index, "case_id": case.case_id, "scenario": Path(case.scenario).stem,
-                           "controller": case.controller or "", "seed": case.seed, **case.labels,
-                           "status": status, "error": error}
+    row = case_row(case, status, error)
     timing = {"case_id": case.case_id, "case_wall_s": round(time.perf_counter() - t0, 3),
               "case_cpu_s": round(time.process_time() - c0, 3)}
     if summary is not None:
@@ -68,6 +66,12 @@ def run_case(case: Case, runs_dir: str | None = None) -> dict[str, Any]:
             row["controller"] = summary.get("controller", "")
     row["_timing"] = timing
     return row
+
+
+def case_row(case: Case, status: str, error: str) -> dict[str, Any]:
+    """The columns every row starts with: what the case is, and how it ended."""
+    return {"index": case.index, "case_id": case.case_id, "scenario": Path(case.scenario).stem,
+            "controller": case.controller or "", "seed": case.seed, **case.labels, "status": status, "error": error}
 
 
 def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:

@@ -57,16 +57,7 @@ class SweepSpec:
 
 def resolve(name_or_path: str | Path) -> Path:
     """A shipped sweep's name (scenarios/sweeps/NAME.toml) or a path to a sweep file."""
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists() or "/" in str(name_or_path):
-        if not p.is_file():
-            raise UsageError(f"{p}: no such sweep file")
-        return p
-    candidate = SWEEPS / f"{name_or_path}.toml"
-    if not candidate.is_file():
-        known = ", ".join(sorted(q.stem for q in SWEEPS.glob("*.toml")))
-        raise UsageError(f"{name_or_path}: no such sweep (shipped: {known or 'none'}; or give a .toml path)")
-    return candidate
+    return scenario_file.resolve_toml(name_or_path, SWEEPS, "sweep", "shipped", "none")
 
 
 def load(name_or_path: str | Path) -> SweepSpec:
