@@ -41,7 +41,7 @@ def test_the_report_of_the_committed_table(tmp_path, capsys):
             im.verify()
         assert f"]({name})" in text
     gains = [line for line in text.splitlines() if line.startswith("| pendulum | swing_up | ")
-             and line.count("|") == 8]
+             and line.count("|") == 9]
     assert gains and "low_gain = [[" in text and "high_gain = [[" in text  # TOAST's gain range and the recipe
     first = {p.name: p.read_bytes() for p in (tmp_path / "r").iterdir()}
     sweep_report.write_report(sweep_report.load_table(DATA), tmp_path / "again")

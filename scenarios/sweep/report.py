@@ -178,7 +178,7 @@ def write_report(table: SweepTable, out_dir: Path) -> list[Path]:
 
     # -- the per-setting table --------------------------------------------------------------
     lines += ["## Results per setting", "",
-              "| plant | task | wind | controller | runs | success | held | state cost | steady state cost | "
+              "| plant | task | wind / variant | controller | runs | success | held | state cost | steady state cost | "
               "derivative action (mean \\|du\\|) | derivative action (steady RMS) |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
     for plant, task, wind in settings:
@@ -234,7 +234,7 @@ def write_report(table: SweepTable, out_dir: Path) -> list[Path]:
 
     # -- paired tests and the paper's goal ----------------------------------------------------------
     lines += ["## Paired comparisons (TOAST against each controller, the same cases)", "",
-              "| plant | task | wind | metric | against | pairs | mean TOAST | mean other | ratio | TOAST lower in | "
+              "| plant | task | wind / variant | metric | against | pairs | mean TOAST | mean other | ratio | TOAST lower in | "
               "Wilcoxon p |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     goals: list[str] = []
     for plant, task, wind in settings:
@@ -285,13 +285,16 @@ def _gain_section(ok: list[dict[str, str]], settings: list[tuple[str, str, str]]
     (Low / High Gain = the smallest / largest gain TOAST used in the experiments): per entry the
     signed value of smallest / largest magnitude over all runs, and the same over the runs' 5th /
     95th percentiles, which leaves out single MPC periods such as Riccati transients."""
-    out = ["", "## TOAST's gain range (K per entry, over every TOAST run of the plant and task)", "",
-           "| plant | task | runs | MPC periods | smallest \|K\| | largest \|K\| | p05 .. p95 (per-run, pooled) |",
-           "|---|---|---|---|---|---|---|"]
+    out = ["", "## TOAST's gain range (K per entry, over every TOAST run of the plant, task and variant)", "",
+           "| plant | task | variant | runs | MPC periods | smallest \|K\| | largest \|K\| | p05 .. p95 (per-run, pooled) |",
+           "|---|---|---|---|---|---|---|---|"]
     recipes = []
-    for plant, task in sorted({(p, t) for p, t, _ in settings}):
+    # pooled over the winds (scenarios) and models, as the paper pools "throughout the experiments";
+    # a sweep's variants (e.g. a grid over R) are kept apart, since each gives TOAST other gains
+    for plant, task, variant in sorted({(r.get("plant", ""), r.get("task", ""), r.get("variant", "")) for r in ok
+                                        if (r.get("plant", ""), r.get("task", "")) in {(p, t) for p, t, _ in settings}}):
         runs = [r for r in ok if r["controller"] == "toast" and r.get("plant") == plant and r.get("task") == task
-                and r.get("gain.abs_min")]
+                and r.get("variant", "") == variant and r.get("gain.abs_min")]
         if not runs:
             continue
         lo = np.array([json.loads(r["gain.abs_min"]) for r in runs])
@@ -305,8 +308,10 @@ def _gain_section(ok: list[dict[str, str]], settings: list[tuple[str, str, str]]
         p_hi = np.maximum(p05.max(axis=0), p95.max(axis=0))
         periods = sum(int(float(r.get("gain.mpc_periods") or 0)) for r in runs)
         f = lambda a: "[" + ", ".join(f"{v:.4g}" for v in a) + "]"  # noqa: E731
-        out.append(f"| {plant} | {task} | {len(runs)} | {periods} | {f(low)} | {f(high)} | {f(p_lo)} .. {f(p_hi)} |")
-        recipes.append(f"- {plant}, {task}: `low_gain = [{f(low)}]`, `high_gain = [{f(high)}]`")
+        out.append(f"| {plant} | {task} | {variant or '-'} | {len(runs)} | {periods} | {f(low)} | {f(high)} | "
+                   f"{f(p_lo)} .. {f(p_hi)} |")
+        recipes.append(f"- {plant}, {task}{', ' + variant if variant else ''}: `low_gain = [{f(low)}]`, "
+                       f"`high_gain = [{f(high)}]`")
     if not recipes:
         return []
     return out + ["", "Fixed-gain baselines by the paper's recipe (the smallest and largest gains TOAST used; "
