@@ -210,3 +210,20 @@ def test_start_draws_set_any_scenario_key_and_pair_with_seeds(tmp_path):
     p.write_text(p.read_text().replace("count = 3}", "count = 2}"))
     with pytest.raises(UsageError, match="pair_seeds_with_starts: needs as many seeds"):
         sweep_spec.load(p)
+
+
+def test_controllers_option_runs_one_controllers_cases_with_their_ids(tmp_path, capsys):
+    """The baselines' recipe runs TOAST's cases first (`--controllers toast`): the same cases, index
+    and case_id as in the whole spec, so the rows are the rows a whole run would give."""
+    from scenarios.cli import main
+
+    (tmp_path / "pd_sweep.toml").write_text(SCENARIO)
+    p = tmp_path / "s.toml"
+    p.write_text('scenarios = ["pd_sweep.toml"]\ncontrollers = ["pd", "constant"]\nseeds = [1, 2, 3]\n')
+    whole = sweep_spec.load(p)
+    assert main(["sweep", str(p), "--controllers", "constant", "--limit", "2", "--dry-run"]) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
+    want = [c for c in whole.cases if c.controller == "constant"][:2]
+    assert [(d["index"], d["case_id"]) for d in lines] == [(c.index, c.case_id) for c in want]
+    assert main(["sweep", str(p), "--controllers", "toast", "--dry-run"]) == 2
+    assert "--controllers: toast: not a controller of s.toml (it has: constant, pd)" in capsys.readouterr().err

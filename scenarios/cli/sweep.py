@@ -22,6 +22,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a running Dask scheduler (e.g. tcp://host:8786) instead of a LocalCluster")
     p.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
     p.add_argument("--limit", type=int, metavar="N", help="run only the first N cases (a smoke run)")
+    p.add_argument("--controllers", metavar="C,C", type=lambda s: [c.strip() for c in s.split(",") if c.strip()],
+                   help="run only the cases of these controllers of the spec (e.g. `toast`: the first stage of "
+                        "the baselines' recipe, TOAST's gain range); --limit counts the cases left")
     p.add_argument("--keep-runs", action="store_true", dest="keep_runs",
                    help="keep each run's folder (run.mcap, can.log, summary.json, plot.png) under DIR/runs/")
     p.add_argument("--dry-run", action="store_true", dest="dry_run", help="list the cases and exit")
@@ -51,6 +54,8 @@ def main(args: argparse.Namespace) -> int:
     if args.workers is not None and args.scheduler is not None:
         raise UsageError("--workers sets the LocalCluster's size; with --scheduler the cluster has its own workers")
     spec = sweep_spec.load(args.spec)
+    if args.controllers is not None:
+        spec = sweep_spec.only_controllers(spec, args.controllers)
     cases = spec.cases[:args.limit] if args.limit is not None else spec.cases
     if args.dry_run:
         for c in cases:

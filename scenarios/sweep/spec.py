@@ -12,7 +12,7 @@ import hashlib
 import itertools
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib.resources import files
 from pathlib import Path
 from typing import Any
@@ -53,6 +53,17 @@ class SweepSpec:
     name: str
     description: str
     cases: tuple[Case, ...]
+
+
+def only_controllers(spec: SweepSpec, controllers: list[str]) -> SweepSpec:
+    """The spec's cases of these controllers only, keeping their indices and case_ids (so their rows
+    are the same rows as in a run of the whole spec)."""
+    present = sorted({c.controller or "(the scenario's own)" for c in spec.cases})
+    unknown = [c for c in controllers if c not in present]
+    if not controllers or unknown:
+        raise UsageError(f"--controllers: {', '.join(unknown) or '(empty)'}: not a controller of {spec.path.name} "
+                         f"(it has: {', '.join(present)})")
+    return replace(spec, cases=tuple(c for c in spec.cases if c.controller in controllers))
 
 
 def resolve(name_or_path: str | Path) -> Path:
