@@ -7,6 +7,7 @@ for the same table.
 from __future__ import annotations
 
 import csv
+import json
 import math
 from pathlib import Path
 
@@ -93,3 +94,22 @@ def test_fig6_from_kept_runs_of_none_and_toast(tmp_path):
 def report_case(tmp_path: Path, controller: str) -> str:
     with open(tmp_path / "sw" / "results.csv", newline="") as f:
         return next(r["case_id"] for r in csv.DictReader(f) if r["controller"] == controller)
+
+
+def test_variants_get_their_own_gain_range_and_recipe(tmp_path):
+    """A grid over TOAST's R (the committed first stage of the grid search, docs/protocol/
+    grid_pendulum_R) gives TOAST other gains at each R: the gain section and the recipe keep the
+    variants apart instead of pooling them, and the spread follows docs/gain_analysis.md (about
+    1.5 x at the paper's R, more than 10 x at R = 0.1)."""
+    table = Path(__file__).resolve().parents[1] / "docs" / "protocol" / "grid_pendulum_R" / "results.csv"
+    sweep_report.write_report(sweep_report.load_table(table), tmp_path)
+    text = (tmp_path / "report.md").read_text()
+    rows = {}
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if len(cells) == 8 and cells[0] == "pendulum" and cells[2].startswith("R="):
+            rows[(cells[1], cells[2])] = (json.loads(cells[5]), json.loads(cells[6]))
+    assert set(rows) == {(t, f"R={r}") for t in ("swing_up", "swing_down") for r in ("0.001", "0.01", "0.1")}
+    spread = {k: hi[0] / lo[0] for k, (lo, hi) in rows.items()}
+    assert 1.2 < spread[("swing_up", "R=0.001")] < 2.0 and spread[("swing_up", "R=0.1")] > 10.0
+    assert text.count("low_gain = [[") == 6
