@@ -19,6 +19,11 @@ from pathlib import Path
 from plant_models.registry import plant, plant_names
 from scenarios.errors import UsageError
 
+#: MPC steps of the online protocol before it gives up. The cart-pole needs up to about 4400 (seeds
+#: 0-9: 860-4346, docs/controller.md); a run that balances stops there, so the limit changes no
+#: model that balanced under the older limit of 3000.
+DEFAULT_MAX_STEPS = 8000
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("system", choices=plant_names(),
@@ -34,7 +39,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="hidden widths, comma-separated (default: 32,32; vehicle 64,64,64,64)")
     p.add_argument("--history", type=int, default=None, help="history length H (vehicle only; default 4)")
     p.add_argument("--epochs", type=int, default=None, help="epochs of the final (or offline) fit")
-    p.add_argument("--max-steps", type=int, default=3000, help="online: MPC steps before giving up (default 3000)")
+    p.add_argument("--max-steps", type=int, default=DEFAULT_MAX_STEPS,
+                   help=f"online: MPC steps before giving up (default {DEFAULT_MAX_STEPS})")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (default 1; results are bit-identical for the same thread count)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -65,7 +71,7 @@ def command_line(args: argparse.Namespace) -> str:
         parts += ["--history", str(args.history)]
     if args.epochs is not None:
         parts += ["--epochs", str(args.epochs)]
-    if args.max_steps != 3000:
+    if args.max_steps != DEFAULT_MAX_STEPS:
         parts += ["--max-steps", str(args.max_steps)]
     if args.threads != 1:
         parts += ["--threads", str(args.threads)]
