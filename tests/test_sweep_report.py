@@ -113,3 +113,20 @@ def test_variants_get_their_own_gain_range_and_recipe(tmp_path):
     spread = {k: hi[0] / lo[0] for k, (lo, hi) in rows.items()}
     assert 1.2 < spread[("swing_up", "R=0.001")] < 2.0 and spread[("swing_up", "R=0.1")] > 10.0
     assert text.count("low_gain = [[") == 6
+
+
+def test_several_tables_give_one_report(tmp_path, capsys):
+    """The protocol's files (one per plant and task) are reported together: every table's settings
+    and sweep are in the one report, and a table given twice is refused (its cases would pair with
+    themselves)."""
+    from scenarios.cli import main
+
+    grid = Path(__file__).resolve().parents[1] / "docs" / "protocol" / "grid_pendulum_R"
+    assert main(["report", "sweep", str(DATA), str(grid), "--out", str(tmp_path / "r")]) == 0
+    text = (tmp_path / "r" / "report.md").read_text()
+    assert "# Sweep report: smoke + grid_pendulum_R" in text
+    assert "`smoke.toml`" in text and "`grid_pendulum_R.toml`" in text
+    assert "| pendulum | swing_up | pendulum_swingup_random_wind | High Gain |" in text  # from the smoke table
+    assert "| pendulum | swing_up | R=0.1 | TOAST |" in text  # from the grid's
+    assert main(["report", "sweep", str(DATA), str(DATA / "results.csv"), "--out", str(tmp_path / "x")]) == 2
+    assert "is also in" in capsys.readouterr().err

@@ -33,7 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                                    "(plant, task, wind) and controller the success rates, state costs and derivative "
                                    "action; box plots (the paper's Fig. 5); TOAST against each controller on the same "
                                    "cases (Wilcoxon signed-rank); the paper's goal met or not. See docs/sweeps.md.")
-    w.add_argument("table", type=Path, metavar="TABLE", help="results.csv of `toast sweep` (or its folder)")
+    w.add_argument("table", type=Path, nargs="+", metavar="TABLE",
+                   help="results.csv of `toast sweep` (or its folder); several tables (e.g. one per plant and "
+                        "task) give one report over all of them")
     w.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder for report.md and PNGs")
 
 
@@ -41,7 +43,8 @@ def main(args: argparse.Namespace) -> int:
     if args.action == "sweep":
         from scenarios.sweep import report as sweep_report
 
-        files = sweep_report.write_report(sweep_report.load_table(args.table), args.out)
+        tables = [sweep_report.load_table(t) for t in args.table]  # every table checked before writing
+        files = sweep_report.write_report(sweep_report.merge_tables(tables), args.out)
         print(f"wrote {files[0]} and {len(files) - 1} figures")
         return 0
     from scenarios import race_report

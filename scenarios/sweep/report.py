@@ -66,6 +66,31 @@ def load_table(path: Path) -> SweepTable:
     return SweepTable(path, columns, rows, info)
 
 
+def merge_tables(tables: list[SweepTable]) -> SweepTable:
+    """One table from several sweeps' (e.g. the protocol's four files, one per plant and task), so one
+    report compares them side by side. Columns are the union (a case's labels first, then the status
+    and the summary fields); a row lacks the columns of the other sweeps. Cases of different sweeps
+    never pair, since their scenarios differ; two tables with the same case are refused."""
+    if len(tables) == 1:
+        return tables[0]
+    labels: list[str] = []
+    rest: list[str] = []
+    seen_ids: dict[str, Path] = {}
+    for t in tables:
+        cut = t.columns.index("status")
+        labels += [c for c in t.columns[:cut] if c not in labels]
+        rest += [c for c in t.columns[cut:] if c not in rest]
+        for r in t.rows:
+            if r["case_id"] in seen_ids:
+                raise UsageError(f"{t.path}: case {r['case_id']} is also in {seen_ids[r['case_id']]} "
+                                 f"(the same sweep twice?)")
+            seen_ids[r["case_id"]] = t.path
+    info = {"name": " + ".join(str(t.info.get("name", t.path.parent.name)) for t in tables),
+            "merged": [dict(t.info, table=str(t.path)) for t in tables]}
+    return SweepTable(tables[0].path, labels + [c for c in rest if c not in labels],
+                      [r for t in tables for r in t.rows], info)
+
+
 def _number(v: str | None) -> float:
     if v is None or v == "":
         return math.nan
@@ -158,19 +183,21 @@ def write_report(table: SweepTable, out_dir: Path) -> list[Path]:
     settings = sorted({_setting(r) for r in ok})
     written: list[Path] = []
     lines = [f"# Sweep report: {table.info.get('name', table.path.parent.name)}", ""]
-    info = table.info
-    if info:
+    for info in table.info.get("merged", [table.info]):
+        if not info:
+            continue
         m = info.get("machine", {})
         lines += [f"- sweep file: `{Path(info.get('spec_file', '?')).name}` ({info.get('cases', '?')} cases; "
-                  f"the spec as run: `sweep.toml` beside the table)",
-                  f"- commit: `{info.get('commit', 'unknown')}`",
-                  f"- machine: {m.get('cpu', '?')}, {m.get('cores', '?')} cores, {m.get('system', '?')} {m.get('arch', '')}",
-                  f"- torch {info.get('versions', {}).get('torch', '?')}, "
+                  f"the spec as run: `sweep.toml` beside the table{' ' + info['table'] if 'table' in info else ''})",
+                  f"  - commit: `{info.get('commit', 'unknown')}`",
+                  f"  - machine: {m.get('cpu', '?')}, {m.get('cores', '?')} cores, {m.get('system', '?')} "
+                  f"{m.get('arch', '')}",
+                  f"  - torch {info.get('versions', {}).get('torch', '?')}, "
                   f"Python {info.get('versions', {}).get('python', '?')}"]
     statuses: dict[str, int] = {}
     for r in rows:
         statuses[r["status"]] = statuses.get(r["status"], 0) + 1
-    lines += [f"- table: `{table.path.name}`, {len(rows)} rows ({', '.join(f'{k} {v}' for k, v in sorted(statuses.items()))})",
+    lines += [f"- table: {'the merged tables' if 'merged' in table.info else '`' + table.path.name + '`'}, {len(rows)} rows ({', '.join(f'{k} {v}' for k, v in sorted(statuses.items()))})",
               "", "Definitions: docs/engine.md \"summary.json\" (state cost, `steady`); docs/sweeps.md. "
               "Success: the final window within tolerance; held: the pole within the band over the whole "
               "steady part. Derivative action (steady): RMS over the steady part of the per-step change of "
