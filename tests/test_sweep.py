@@ -227,3 +227,24 @@ def test_controllers_option_runs_one_controllers_cases_with_their_ids(tmp_path, 
     assert [(d["index"], d["case_id"]) for d in lines] == [(c.index, c.case_id) for c in want]
     assert main(["sweep", str(p), "--controllers", "toast", "--dry-run"]) == 2
     assert "--controllers: toast: not a controller of s.toml (it has: constant, pd)" in capsys.readouterr().err
+
+
+def test_controller_set_overrides_only_that_controllers_cases(tmp_path):
+    """The baselines' gains go to the baselines' cases only: TOAST's (here: pd's) cases, and their
+    case_ids, are the same with and without them, so the recipe's first run is reused when the
+    gains are filled in; a controller the sweep does not run is refused."""
+    (tmp_path / "pd_sweep.toml").write_text(SCENARIO)
+    base = 'scenarios = ["pd_sweep.toml"]\ncontrollers = ["pd", "constant"]\nseeds = [1, 2]\n'
+    p = tmp_path / "s.toml"
+    p.write_text(base)
+    before = sweep_spec.load(p).cases
+    p.write_text(base + '[controller_set.constant]\n"wind.std" = 0.5\n')
+    after = sweep_spec.load(p).cases
+    for a, b in zip(before, after):
+        if a.controller == "pd":
+            assert a == b
+        else:
+            assert b.overrides["wind"] == {"std": 0.5} and a.case_id != b.case_id
+    p.write_text(base + '[controller_set.toast]\n"wind.std" = 0.5\n')
+    with pytest.raises(UsageError, match=r"controller_set.toast: not a controller of this sweep \(it has: pd, constant\)"):
+        sweep_spec.load(p)

@@ -26,7 +26,7 @@ from scenarios.errors import UsageError
 SWEEPS = Path(str(files("scenarios").joinpath("sweeps")))  # package data: the shipped sweep files
 MAX_CASES = 1_000_000  # a spec whose product is larger is a mistake, found before anything is built
 _KEYS = ("name", "description", "scenarios", "controllers", "seeds", "pair_seeds_with_starts", "duration", "set",
-         "grid", "start", "variants")
+         "controller_set", "grid", "start", "variants")
 
 
 @dataclass(frozen=True)
@@ -113,6 +113,18 @@ def parse(path: Path, data: dict) -> SweepSpec:
     for key, value in _flatten(_table(data, "set", err)).items():
         _dotted(fixed, key, value, err, "set")
 
+    # overrides for one controller's cases only (the baselines' gains): the other controllers' cases,
+    # and so their case_ids, do not depend on them, so TOAST's first run of the recipe is reused
+    per_controller: dict[str, dict[str, Any]] = {}
+    for ctrl, table in _table(data, "controller_set", err).items():
+        if ctrl not in controllers:
+            raise err(f"controller_set.{ctrl}", f"not a controller of this sweep (it has: "
+                                                f"{', '.join(str(c) for c in controllers)})")
+        if not isinstance(table, dict):
+            raise err(f"controller_set.{ctrl}", "must be a table of dotted scenario keys")
+        for key, value in _flatten(table).items():
+            _dotted(per_controller.setdefault(ctrl, {}), key, value, err, f"controller_set.{ctrl}")
+
     grid = _flatten(_table(data, "grid", err))
     grid_keys = sorted(grid)
     for k in grid_keys:
@@ -141,6 +153,8 @@ def parse(path: Path, data: dict) -> SweepSpec:
               if not paired or seeds[js[0]] == seed]  # paired: start j runs with seed j only
     for scen, (vlabel, vset), (j, start), point, ctrl, seed in combos:
         over: dict[str, Any] = json.loads(json.dumps(fixed))  # a deep copy
+        for key, value in _flatten(per_controller.get(ctrl or "", {})).items():
+            _dotted(over, key, value, err, f"controller_set.{ctrl}")
         labels: dict[str, Any] = {}
         if vlabel is not None:
             labels["variant"] = vlabel
