@@ -157,13 +157,13 @@ def steady_metrics(profile: PlantSpec, task: str, times: np.ndarray, states: np.
 def gain_range(gains: list) -> dict:
     """The feedback gains K (row-major, one per MPC period) a run used, per entry: ``min`` / ``max``
     (what the paper's Low / High Gain baselines take over all experiments) and the 5th / 95th
-    percentiles (the same without the single-period outliers such as Riccati transients), with
+    percentiles of K and of |K| (the same without the outliers such as Riccati transients), with
     the range of the Frobenius norm."""
     K = np.asarray(gains, dtype=float)
     finite = K[np.all(np.isfinite(K), axis=1)] if K.ndim == 2 else np.zeros((0, 0))
     if not len(finite):
         return {"mpc_periods": int(len(K)), "min": [], "max": [], "abs_min": [], "abs_max": [], "p05": [], "p95": [],
-                "norm_min": math.nan,
+                "abs_p05": [], "abs_p95": [], "norm_min": math.nan,
                 "norm_max": math.nan}
     norms = np.linalg.norm(finite, axis=1)
     r = lambda a: [round(float(v), 9) for v in a]  # noqa: E731
@@ -174,4 +174,7 @@ def gain_range(gains: list) -> dict:
             # either sign (the cart-pole's are negative)
             "abs_min": r(finite[mag.argmin(axis=0), cols]), "abs_max": r(finite[mag.argmax(axis=0), cols]),
             "p05": r(np.percentile(finite, 5, axis=0)), "p95": r(np.percentile(finite, 95, axis=0)),
+            # the same of |K|: the baselines' recipe without outliers for gains that change sign
+            # along a run (the cart-pole's, between the half-planes)
+            "abs_p05": r(np.percentile(mag, 5, axis=0)), "abs_p95": r(np.percentile(mag, 95, axis=0)),
             "norm_min": round(float(norms.min()), 9), "norm_max": round(float(norms.max()), 9)}

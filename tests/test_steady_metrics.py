@@ -97,6 +97,9 @@ def test_gain_range_per_entry_with_signs_and_percentiles():
     assert g["abs_min"] == [-15.0, -1.0] and g["abs_max"] == [-30.0, 4.0]
     good = np.array(K[:3])
     assert g["p05"] == pytest.approx(np.percentile(good, 5, axis=0).tolist())
+    # |K|'s percentiles: the second entry changes sign, so they are not the signed ones' magnitudes
+    assert g["abs_p05"] == pytest.approx(np.percentile(np.abs(good), 5, axis=0).tolist())
+    assert g["abs_p95"][1] == pytest.approx(np.percentile([2.0, 1.0, 4.0], 95))
     assert g["norm_max"] == pytest.approx(math.hypot(30.0, 1.0))
 
 

@@ -307,13 +307,28 @@ def _goal(plant: str, task: str, wind: str, means: dict[str, float]) -> str:
     return ""
 
 
+def _abs_percentiles(row: dict[str, str]) -> tuple[np.ndarray, np.ndarray]:
+    """A run's 5th / 95th percentiles of |K| per entry; tables written before the summary had them
+    (``gain.abs_p05``) give them from the signed ones where an entry kept one sign (NaN elsewhere)."""
+    if row.get("gain.abs_p05"):
+        return np.array(json.loads(row["gain.abs_p05"]), float), np.array(json.loads(row["gain.abs_p95"]), float)
+    lo, hi = (np.array(json.loads(row[k]), float) for k in ("gain.min", "gain.max"))
+    p05, p95 = (np.array(json.loads(row[k]), float) for k in ("gain.p05", "gain.p95"))
+    one_sign = lo * hi > 0
+    return (np.where(one_sign, np.where(lo > 0, p05, -p95), np.nan),
+            np.where(one_sign, np.where(lo > 0, p95, -p05), np.nan))
+
+
 def _gain_section(ok: list[dict[str, str]], settings: list[tuple[str, str, str]]) -> list[str]:
-    """TOAST's gains over the sweep per plant and task, and the fixed baselines by the paper's recipe
-    (Low / High Gain = the smallest / largest gain TOAST used in the experiments): per entry the
-    signed value of smallest / largest magnitude over all runs, and the same over the runs' 5th /
-    95th percentiles, which leaves out single MPC periods such as Riccati transients."""
+    """TOAST's gains over the sweep per plant, task and variant, and the fixed baselines by the
+    paper's recipe (Low / High Gain = the smallest / largest gain TOAST used in the experiments) in
+    two readings: every MPC period (the signed entry of smallest / largest magnitude over all runs),
+    and without outliers (per entry the smallest 5th and the largest 95th percentile of |K| over the
+    runs), which leaves out the Riccati transients: near-uncontrollable linearisations, such as the
+    cart-pole's pole passing the horizontal, give single periods of many times the usual gain."""
     out = ["", "## TOAST's gain range (K per entry, over every TOAST run of the plant, task and variant)", "",
-           "| plant | task | variant | runs | MPC periods | smallest \|K\| | largest \|K\| | p05 .. p95 (per-run, pooled) |",
+           "| plant | task | variant | runs | MPC periods | smallest \\|K\\| | largest \\|K\\| | "
+           "\\|K\\| p05 .. p95 (outliers left out) |",
            "|---|---|---|---|---|---|---|---|"]
     recipes = []
     # pooled over the winds (scenarios) and models, as the paper pools "throughout the experiments";
@@ -326,23 +341,27 @@ def _gain_section(ok: list[dict[str, str]], settings: list[tuple[str, str, str]]
             continue
         lo = np.array([json.loads(r["gain.abs_min"]) for r in runs])
         hi = np.array([json.loads(r["gain.abs_max"]) for r in runs])
-        p05 = np.array([json.loads(r["gain.p05"]) for r in runs])
-        p95 = np.array([json.loads(r["gain.p95"]) for r in runs])
         cols = np.arange(lo.shape[1])
         low = lo[np.abs(lo).argmin(axis=0), cols]
         high = hi[np.abs(hi).argmax(axis=0), cols]
-        p_lo = np.minimum(p05.min(axis=0), p95.min(axis=0))
-        p_hi = np.maximum(p05.max(axis=0), p95.max(axis=0))
+        pct = [_abs_percentiles(r) for r in runs]
+        a_lo = np.min([p[0] for p in pct], axis=0)
+        a_hi = np.max([p[1] for p in pct], axis=0)
         periods = sum(int(float(r.get("gain.mpc_periods") or 0)) for r in runs)
         f = lambda a: "[" + ", ".join(f"{v:.4g}" for v in a) + "]"  # noqa: E731
         out.append(f"| {plant} | {task} | {variant or '-'} | {len(runs)} | {periods} | {f(low)} | {f(high)} | "
-                   f"{f(p_lo)} .. {f(p_hi)} |")
-        recipes.append(f"- {plant}, {task}{', ' + variant if variant else ''}: `low_gain = [{f(low)}]`, "
-                       f"`high_gain = [{f(high)}]`")
+                   f"{f(a_lo)} .. {f(a_hi)} |")
+        where = f"{plant}, {task}{', ' + variant if variant else ''}"
+        recipes.append(f"- {where}, every period: `low_gain = [{f(low)}]`, `high_gain = [{f(high)}]`")
+        recipes.append(f"- {where}, outliers left out (magnitudes): `|low_gain| = [{f(a_lo)}]`, "
+                       f"`|high_gain| = [{f(a_hi)}]`")
     if not recipes:
         return []
-    return out + ["", "Fixed-gain baselines by the paper's recipe (the smallest and largest gains TOAST used; "
-                      "every period counts, the percentile column shows how far single periods reach):", ""] + recipes
+    return out + ["", "Fixed-gain baselines by the paper's recipe (the smallest and largest gains TOAST used), "
+                      "counting every MPC period, and leaving out the outliers (the smallest 5th and largest "
+                      "95th percentile of |K| of any run, per entry; give them the sign the plant's fixed "
+                      "gains take, e.g. the cart-pole's upper half-plane sign, which `gain_flip_*` switches below):",
+                  ""] + recipes
 
 
 def _tracking_error(mcap_path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
