@@ -250,11 +250,14 @@ def write_report(table: SweepTable, out_dir: Path) -> list[Path]:
         written.append(path)
         lines += [f"![{task} {title}]({fname})", ""]
 
-    fig6 = _fig6(table, ok, label_columns, out_dir)
-    if fig6 is not None:
-        path, caption = fig6
-        written.append(path)
-        lines += ["## Tracking error over one swing-up (Fig. 6 equivalent)", "", caption, "", f"![Fig. 6]({path.name})", ""]
+    fig6 = [f for f in (_fig6(table, [r for r in ok if r.get("plant", "") == plant], label_columns, out_dir,
+                              len({r.get("plant", "") for r in ok}) > 1)
+                        for plant in sorted({r.get("plant", "") for r in ok})) if f is not None]
+    if fig6:
+        lines += ["## Tracking error over one swing-up (Fig. 6 equivalent)", ""]
+        for path, caption in fig6:
+            written.append(path)
+            lines += [caption, "", f"![Fig. 6]({path.name})", ""]
     else:
         lines += ["Fig. 6 equivalent: needs the run folders of a None and a TOAST swing-up on the same case "
                   "(`toast sweep ... --keep-runs`); this table has none.", ""]
@@ -383,23 +386,28 @@ def _tracking_error(mcap_path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return np.array(t), np.array(e), np.array(mpc)
 
 
-def _fig6(table: SweepTable, ok: list[dict[str, str]], label_columns: list[str],
-          out_dir: Path) -> tuple[Path, str] | None:
+def _fig6(table: SweepTable, ok: list[dict[str, str]], label_columns: list[str], out_dir: Path,
+          per_plant: bool = False) -> tuple[Path, str] | None:
     """The tracking error of None and TOAST over the first swing-up case both ran, from the kept run
-    folders (DIR/runs/<case_id>/run.mcap), with TOAST's MPC updates marked."""
+    folders (DIR/runs/<case_id>/run.mcap of the table, or of any of the merged tables), with TOAST's
+    MPC updates marked; ``per_plant`` names the file after the plant (one figure per plant)."""
     import matplotlib.pyplot as plt
 
-    runs = table.path.parent / "runs"
-    if not runs.is_dir():
+    sources = [Path(m["table"]) for m in table.info.get("merged", [])] or [table.path]
+    run_dirs = [d for d in (src.parent / "runs" for src in sources) if d.is_dir()]
+    if not run_dirs:
         return None
     by_case: dict[tuple, dict[str, dict[str, str]]] = {}
     for r in ok:
         if r.get("task") == "swing_up" and r["controller"] in ("none", "toast"):
             by_case.setdefault(tuple(r.get(c, "") for c in label_columns), {})[r["controller"]] = r
+    runs = None
     for pair in by_case.values():
-        if len(pair) == 2 and all((runs / pair[c]["case_id"] / "run.mcap").is_file() for c in pair):
+        runs = next((d for d in run_dirs if len(pair) == 2
+                     and all((d / pair[c]["case_id"] / "run.mcap").is_file() for c in pair)), None)
+        if runs is not None:
             break
-    else:
+    if runs is None:
         return None
     fig, ax = plt.subplots(figsize=(7, 3.2))
     for c, style in (("none", "-"), ("toast", "-")):
@@ -416,7 +424,7 @@ def _fig6(table: SweepTable, ok: list[dict[str, str]], label_columns: list[str],
     title = f"{r['scenario']}, seed {r['seed']}" + (f", start {r['start']}" if r.get("start") else "")
     ax.set_title(f"tracking error over one swing-up: {title}", fontsize=9)
     fig.tight_layout()
-    path = out_dir / "fig6_tracking_error.png"
+    path = out_dir / (f"fig6_tracking_error_{r.get('plant', '')}.png" if per_plant else "fig6_tracking_error.png")
     fig.savefig(path, dpi=110, metadata={"Software": None})
     plt.close(fig)
     caption = (f"Case {pair['none']['case_id']} (None) and {pair['toast']['case_id']} (TOAST): the norm of the error "
