@@ -130,3 +130,18 @@ def test_several_tables_give_one_report(tmp_path, capsys):
     assert "| pendulum | swing_up | R=0.1 | TOAST |" in text  # from the grid's
     assert main(["report", "sweep", str(DATA), str(DATA / "results.csv"), "--out", str(tmp_path / "x")]) == 2
     assert "is also in" in capsys.readouterr().err
+
+
+def test_the_merged_protocol_report_draws_fig6_per_plant_from_the_kept_runs(tmp_path):
+    """docs/protocol keeps the run folders of the first None/TOAST swing-up case of each plant; the
+    report over both tables finds them beside their own table and draws one Fig. 6 per plant."""
+    protocol = Path(__file__).resolve().parents[1] / "docs" / "protocol"
+    tables = [sweep_report.load_table(protocol / d) for d in ("pendulum_swingup", "cartpole_swingup")]
+    written = sweep_report.write_report(sweep_report.merge_tables(tables), tmp_path)
+    names = {p.name for p in written}
+    assert {"fig6_tracking_error_pendulum.png", "fig6_tracking_error_cartpole.png"} <= names
+    for name in ("fig6_tracking_error_pendulum.png", "fig6_tracking_error_cartpole.png"):
+        with Image.open(tmp_path / name) as im:
+            im.verify()
+    text = (tmp_path / "report.md").read_text()
+    assert text.count("![Fig. 6](fig6_tracking_error_") == 2
