@@ -1,0 +1,26 @@
+# The native TOAST controller's C library (libtoast_native.so: the ctypes binding
+# toast_controller/native.py and the tests use it).
+#   cmake -S fmu_src/toast_controller -B build/native && cmake --build build/native
+# toast_controller.native.ensure_library() does this on demand.
+cmake_minimum_required(VERSION 3.16)
+project(toast_native C)
+
+set(CMAKE_C_STANDARD 99)
+set(CMAKE_C_STANDARD_REQUIRED ON)
+set(CMAKE_C_EXTENSIONS OFF)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+set(TOAST_NATIVE_SOURCES
+    "${CMAKE_CURRENT_SOURCE_DIR}/tc_format.c" "${CMAKE_CURRENT_SOURCE_DIR}/tc_model.c"
+    "${CMAKE_CURRENT_SOURCE_DIR}/tc_linalg.c" "${CMAKE_CURRENT_SOURCE_DIR}/tc_cost.c"
+    "${CMAKE_CURRENT_SOURCE_DIR}/tc_smppi.c" "${CMAKE_CURRENT_SOURCE_DIR}/tc_unit.c")
+# -ffp-contract=off: no fused multiply-add, so every float32 operation rounds as torch's does
+set(TOAST_NATIVE_FLAGS -Wall -Wextra -Wpedantic -Werror -fvisibility=hidden -ffp-contract=off)
+
+add_library(toast_native SHARED ${TOAST_NATIVE_SOURCES})
+target_compile_options(toast_native PRIVATE ${TOAST_NATIVE_FLAGS})
+target_link_libraries(toast_native PRIVATE m)
+target_link_options(toast_native PRIVATE -Wl,--no-undefined)

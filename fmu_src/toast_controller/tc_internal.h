@@ -1,0 +1,120 @@
+/* Internal structures of the native TOAST controller (not part of the API). */
+#ifndef TC_INTERNAL_H
+#define TC_INTERNAL_H
+
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdint.h>
+
+#include "tc_native.h"
+
+#define TC_PI 3.14159265358979323846
+
+/* ---- record file (tc_format.c) ---------------------------------------------------------------- */
+enum { TC_REC_INT32 = 1, TC_REC_FLOAT32 = 2, TC_REC_FLOAT64 = 3, TC_REC_BYTES = 4 };
+
+typedef struct {
+    char name[64];
+    int type;
+    uint32_t count;
+    const unsigned char *data; /* little-endian elements inside TcRecordFile.bytes */
+} TcRecord;
+
+typedef struct {
+    unsigned char *bytes;
+    size_t size;
+    TcRecord *records;
+    uint32_t n_records;
+} TcRecordFile;
+
+int tc_records_read(const char *path, TcRecordFile *file, char *err, size_t err_len);
+void tc_records_free(TcRecordFile *file);
+/* The record `name` of `type` with `count` elements (count 0: any); NULL after writing err. */
+const TcRecord *tc_records_find(const TcRecordFile *file, const char *name, int type, uint32_t count,
+                                char *err, size_t err_len);
+void tc_record_int32(const TcRecord *r, int32_t *out);
+void tc_record_float32(const TcRecord *r, float *out);
+void tc_record_float64(const TcRecord *r, double *out);
+
+void tc_errorf(char *err, size_t err_len, const char *fmt, ...)
+#if defined(__GNUC__)
+    __attribute__((format(printf, 3, 4)))
+#endif
+    ;
+
+/* ---- model (tc_model.c) ----------------------------------------------------------------------- */
+enum { TC_FEAT_ID = 0, TC_FEAT_SIN = 1, TC_FEAT_COS = 2 };
+
+struct TcModel {
+    int n, m, history, rollout_dim;
+    int n_features, input_dim, n_predicted, n_hidden;
+    int widths[TC_MAX_LAYERS + 2]; /* input_dim, hidden..., n_predicted */
+    int feature_op[TC_MAX_WIDTH], feature_var[TC_MAX_WIDTH];
+    int predicted[TC_MAX_N];
+    int n_integrated, integrated[TC_MAX_N][2];
+    int has_planar, planar[6];
+    int n_angles, angles[TC_MAX_N];
+    double dt;
+    float dt_f;
+    float *input_mean, *input_std, *output_mean, *output_std;
+    float *W[TC_MAX_LAYERS + 1];  /* [out][in] as torch stores it */
+    float *Wt[TC_MAX_LAYERS + 1]; /* [in][out]: the batched forward's layout */
+    float *b[TC_MAX_LAYERS + 1];
+    float *storage;
+};
+
+/* Per-row float32 forward scratch: 2 * TC_MAX_WIDTH floats. */
+void tc_model_predict_row_f32(const TcModel *model, const float *x, const float *a, const float *past,
+                              float *x_next, float *scratch);
+
+/* ---- linear algebra (tc_linalg.c), row-major double ------------------------------------------- */
+int tc_lu_solve(int n, double *M, int nrhs, double *X); /* M X = B in place (X holds B); 0 ok */
+void tc_matmul(int r, int k, int c, const double *A, const double *B, double *C); /* C = A B */
+double tc_spectral_radius(int n, const double *M);
+
+/* ---- cost (tc_cost.c) --------------------------------------------------------------------------- */
+struct TcCostMap {
+    int rows, cols;
+    double x_min, y_min, pixels_per_meter;
+    float *cost;
+};
+
+/* q[k] for the K rows x [K][S] at horizon index t (vehicle discount). */
+void tc_cost_rows(const TcCostConfig *cost, const TcCostMap *map, int horizon, int t, int K, int S,
+                  const float *x, float *q);
+int tc_cost_check(const TcCostConfig *cost, const TcCostMap *map, int n, char *err, size_t err_len);
+
+/* ---- SMPPI (tc_smppi.c) ------------------------------------------------------------------------- */
+typedef struct {
+    uint64_t s[4];
+    int has_spare;
+    double spare;
+} TcRng;
+
+void tc_rng_seed(TcRng *rng, uint64_t seed);
+double tc_rng_normal(TcRng *rng);
+
+typedef struct {
+    const TcModel *model;
+    const TcCostMap *map;
+    TcSmppiConfig cfg;
+    TcCostConfig cost;
+    int K, T, m, S, n_guided, diagonal;
+    float noise_std[TC_MAX_M];
+    float chol[TC_MAX_M * TC_MAX_M];
+    float sigma_inv[TC_MAX_M * TC_MAX_M];
+    float noise_mu[TC_MAX_M];
+    float *eps, *act, *states, *x_rows, *a_rows, *q, *S_cost, *weights, *U, *A, *z, *gvec;
+    float x0[TC_MAX_N + 15 * (TC_MAX_N + TC_MAX_M)];
+    int z_pending, shift_pending, commands;
+    double cost_min, cost_mean, ess;
+    TcRng rng;
+} TcSmppi;
+
+int tc_smppi_init(TcSmppi *s, const TcModel *model, const TcCostMap *map, const TcSmppiConfig *cfg,
+                  const TcCostConfig *cost, char *err, size_t err_len);
+void tc_smppi_free(TcSmppi *s);
+void tc_smppi_reset(TcSmppi *s, const double *initial_action);
+void tc_smppi_command(TcSmppi *s, const double *x0, double *a0);
+
+#endif

@@ -1,0 +1,440 @@
+/* The residual tanh MLP of toast_controller/dynamics/neural.py in C: features (id, sin, cos) of
+ * the current and H-1 past (state, action) pairs, input normalisation, tanh layers, residual
+ * output de-normalised and added to the predicted states, the explicit kinematics (integrated
+ * pairs position += rate dt, planar p += R(yaw) v dt, yaw += r dt). The rollout runs in float32
+ * op by op as torch does (so the two agree to rounding); the linearisation runs in float64 and
+ * differentiates in closed form: backprop through the layers, then the features and kinematics. */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "tc_internal.h"
+
+void tc_model_free(TcModel *model)
+{
+    if (model == NULL)
+        return;
+    free(model->storage);
+    free(model);
+}
+
+static int read_ints(const TcRecordFile *f, const char *name, int *out, uint32_t count, char *err,
+                     size_t err_len)
+{
+    int32_t buf[TC_MAX_WIDTH];
+    const TcRecord *r;
+    uint32_t i;
+    if (count > TC_MAX_WIDTH) {
+        tc_errorf(err, err_len, "record '%s': %u values (at most %d)", name, (unsigned)count, TC_MAX_WIDTH);
+        return -1;
+    }
+    r = tc_records_find(f, name, TC_REC_INT32, count, err, err_len);
+    if (r == NULL || (count == 0 && r->count != 0)) {
+        if (r != NULL)
+            tc_errorf(err, err_len, "record '%s' has %u values, expected 0", name, (unsigned)r->count);
+        return -1;
+    }
+    tc_record_int32(r, buf);
+    for (i = 0; i < count; ++i)
+        out[i] = buf[i];
+    return 0;
+}
+
+static int read_floats(const TcRecordFile *f, const char *name, float *out, uint32_t count, char *err,
+                       size_t err_len)
+{
+    const TcRecord *r = tc_records_find(f, name, TC_REC_FLOAT32, count, err, err_len);
+    uint32_t i;
+    if (r == NULL)
+        return -1;
+    tc_record_float32(r, out);
+    for (i = 0; i < count; ++i)
+        if (!isfinite(out[i])) {
+            tc_errorf(err, err_len, "record '%s'[%u] is not finite", name, (unsigned)i);
+            return -1;
+        }
+    return 0;
+}
+
+static int count_of(const TcRecordFile *f, const char *name, char *err, size_t err_len, uint32_t *count)
+{
+    const TcRecord *r = tc_records_find(f, name, TC_REC_INT32, 0, err, err_len);
+    if (r == NULL)
+        return -1;
+    *count = r->count;
+    return 0;
+}
+
+static int load_spec(TcModel *md, const TcRecordFile *f, char *err, size_t err_len)
+{
+    int dims[6], version, i, role[TC_MAX_N];
+    uint32_t n_int, n_planar, n_ang;
+    double dt;
+    const TcRecord *r;
+    if (read_ints(f, "format_version", &version, 1, err, err_len) != 0)
+        return -1;
+    if (version != 1) {
+        tc_errorf(err, err_len, "format_version %d, this build reads 1", version);
+        return -1;
+    }
+    if (read_ints(f, "dims", dims, 6, err, err_len) != 0)
+        return -1;
+    md->n = dims[0];
+    md->m = dims[1];
+    md->history = dims[2];
+    md->n_features = dims[3];
+    md->n_predicted = dims[4];
+    md->n_hidden = dims[5];
+    if (md->n < 1 || md->n > TC_MAX_N || md->m < 1 || md->m > TC_MAX_M || md->history < 1 || md->history > 16 ||
+        md->n_features < 1 || md->n_predicted < 1 || md->n_predicted > md->n || md->n_hidden < 1 ||
+        md->n_hidden > TC_MAX_LAYERS) {
+        tc_errorf(err, err_len, "dims (n %d, m %d, history %d, features %d, predicted %d, hidden layers %d) "
+                  "outside this build's limits (n <= %d, m <= %d, layers <= %d)", md->n, md->m, md->history,
+                  md->n_features, md->n_predicted, md->n_hidden, TC_MAX_N, TC_MAX_M, TC_MAX_LAYERS);
+        return -1;
+    }
+    md->input_dim = md->n_features * md->history;
+    if (md->input_dim > TC_MAX_WIDTH) {
+        tc_errorf(err, err_len, "network input width %d exceeds %d", md->input_dim, TC_MAX_WIDTH);
+        return -1;
+    }
+    md->rollout_dim = md->n + (md->history - 1) * (md->n + md->m);
+    md->widths[0] = md->input_dim;
+    if (read_ints(f, "hidden", md->widths + 1, (uint32_t)md->n_hidden, err, err_len) != 0)
+        return -1;
+    for (i = 1; i <= md->n_hidden; ++i)
+        if (md->widths[i] < 1 || md->widths[i] > TC_MAX_WIDTH) {
+            tc_errorf(err, err_len, "hidden width %d outside 1..%d", md->widths[i], TC_MAX_WIDTH);
+            return -1;
+        }
+    md->widths[md->n_hidden + 1] = md->n_predicted;
+    if (read_ints(f, "feature_op", md->feature_op, (uint32_t)md->n_features, err, err_len) != 0 ||
+        read_ints(f, "feature_var", md->feature_var, (uint32_t)md->n_features, err, err_len) != 0 ||
+        read_ints(f, "predicted", md->predicted, (uint32_t)md->n_predicted, err, err_len) != 0)
+        return -1;
+    for (i = 0; i < md->n_features; ++i)
+        if (md->feature_op[i] < TC_FEAT_ID || md->feature_op[i] > TC_FEAT_COS || md->feature_var[i] < 0 ||
+            md->feature_var[i] >= md->n + md->m) {
+            tc_errorf(err, err_len, "feature %d: op %d of variable %d is not id/sin/cos of a state or action", i,
+                      md->feature_op[i], md->feature_var[i]);
+            return -1;
+        }
+    if (count_of(f, "integrated", err, err_len, &n_int) != 0 || count_of(f, "planar", err, err_len, &n_planar) != 0 ||
+        count_of(f, "angle_states", err, err_len, &n_ang) != 0)
+        return -1;
+    if (n_int % 2 != 0 || n_int / 2 > TC_MAX_N || (n_planar != 0 && n_planar != 6) || n_ang > (uint32_t)md->n) {
+        tc_errorf(err, err_len, "integrated (%u), planar (%u) or angle_states (%u) has a bad length",
+                  (unsigned)n_int, (unsigned)n_planar, (unsigned)n_ang);
+        return -1;
+    }
+    md->n_integrated = (int)n_int / 2;
+    md->has_planar = n_planar == 6;
+    md->n_angles = (int)n_ang;
+    if (read_ints(f, "integrated", &md->integrated[0][0], n_int, err, err_len) != 0 ||
+        read_ints(f, "planar", md->planar, n_planar, err, err_len) != 0 ||
+        read_ints(f, "angle_states", md->angles, n_ang, err, err_len) != 0)
+        return -1;
+    /* every state has exactly one role (NeuralModelSpec.validate) */
+    for (i = 0; i < md->n; ++i)
+        role[i] = 0;
+    for (i = 0; i < md->n_predicted; ++i) {
+        if (md->predicted[i] < 0 || md->predicted[i] >= md->n || role[md->predicted[i]]++) goto roles;
+    }
+    for (i = 0; i < md->n_integrated; ++i) {
+        int p = md->integrated[i][0], q = md->integrated[i][1];
+        if (p < 0 || p >= md->n || q < 0 || q >= md->n || role[p]++) goto roles;
+    }
+    if (md->has_planar) {
+        for (i = 0; i < 6; ++i)
+            if (md->planar[i] < 0 || md->planar[i] >= md->n) goto roles;
+        for (i = 3; i < 6; ++i)
+            if (role[md->planar[i]]++) goto roles;
+    }
+    for (i = 0; i < md->n; ++i)
+        if (role[i] != 1) goto roles;
+    for (i = 0; i < md->n_angles; ++i)
+        if (md->angles[i] < 0 || md->angles[i] >= md->n) goto roles;
+    r = tc_records_find(f, "dt", TC_REC_FLOAT64, 1, err, err_len);
+    if (r == NULL)
+        return -1;
+    tc_record_float64(r, &dt);
+    if (!isfinite(dt) || dt <= 0) {
+        tc_errorf(err, err_len, "dt = %g is not a positive number of seconds", dt);
+        return -1;
+    }
+    md->dt = dt;
+    md->dt_f = (float)dt;
+    return 0;
+roles:
+    tc_errorf(err, err_len, "the predicted / integrated / planar / angle state indices do not give every "
+              "state exactly one role");
+    return -1;
+}
+
+TcModel *tc_model_load(const char *path, char *err, size_t err_len)
+{
+    TcRecordFile f;
+    TcModel *md;
+    size_t total, off;
+    int L, i, j, k;
+    char name[64], msg[TC_ERR_LEN];
+    if (tc_records_read(path, &f, err, err_len) != 0)
+        return NULL;
+    md = calloc(1, sizeof *md);
+    if (md == NULL) {
+        tc_records_free(&f);
+        tc_errorf(err, err_len, "out of memory");
+        return NULL;
+    }
+    if (load_spec(md, &f, msg, sizeof msg) != 0)
+        goto fail;
+    L = md->n_hidden;
+    total = 2 * (size_t)md->input_dim + 2 * (size_t)md->n_predicted;
+    for (i = 0; i <= L; ++i)
+        total += 2 * (size_t)md->widths[i] * (size_t)md->widths[i + 1] + (size_t)md->widths[i + 1];
+    md->storage = malloc(total * sizeof(float));
+    if (md->storage == NULL) {
+        snprintf(msg, sizeof msg, "out of memory");
+        goto fail;
+    }
+    off = 0;
+    md->input_mean = md->storage + off; off += (size_t)md->input_dim;
+    md->input_std = md->storage + off; off += (size_t)md->input_dim;
+    md->output_mean = md->storage + off; off += (size_t)md->n_predicted;
+    md->output_std = md->storage + off; off += (size_t)md->n_predicted;
+    if (read_floats(&f, "input_mean", md->input_mean, (uint32_t)md->input_dim, msg, sizeof msg) != 0 ||
+        read_floats(&f, "input_std", md->input_std, (uint32_t)md->input_dim, msg, sizeof msg) != 0 ||
+        read_floats(&f, "output_mean", md->output_mean, (uint32_t)md->n_predicted, msg, sizeof msg) != 0 ||
+        read_floats(&f, "output_std", md->output_std, (uint32_t)md->n_predicted, msg, sizeof msg) != 0)
+        goto fail;
+    for (i = 0; i < md->input_dim; ++i)
+        if (!(md->input_std[i] > 0)) { snprintf(msg, sizeof msg, "input_std[%d] is not positive", i); goto fail; }
+    for (i = 0; i < md->n_predicted; ++i)
+        if (!(md->output_std[i] > 0)) { snprintf(msg, sizeof msg, "output_std[%d] is not positive", i); goto fail; }
+    for (i = 0; i <= L; ++i) {
+        int w_in = md->widths[i], w_out = md->widths[i + 1];
+        md->W[i] = md->storage + off; off += (size_t)w_in * (size_t)w_out;
+        md->Wt[i] = md->storage + off; off += (size_t)w_in * (size_t)w_out;
+        md->b[i] = md->storage + off; off += (size_t)w_out;
+        snprintf(name, sizeof name, "layer%d.weight", i);
+        if (read_floats(&f, name, md->W[i], (uint32_t)(w_in * w_out), msg, sizeof msg) != 0)
+            goto fail;
+        snprintf(name, sizeof name, "layer%d.bias", i);
+        if (read_floats(&f, name, md->b[i], (uint32_t)w_out, msg, sizeof msg) != 0)
+            goto fail;
+        for (j = 0; j < w_out; ++j)
+            for (k = 0; k < w_in; ++k)
+                md->Wt[i][(size_t)k * (size_t)w_out + (size_t)j] = md->W[i][(size_t)j * (size_t)w_in + (size_t)k];
+    }
+    tc_records_free(&f);
+    return md;
+fail:
+    tc_errorf(err, err_len, "%s: %s", path, msg);
+    tc_records_free(&f);
+    tc_model_free(md);
+    return NULL;
+}
+
+void tc_model_dims(const TcModel *model, int *n, int *m, int *history, int *rollout_dim)
+{
+    if (model == NULL)
+        return;
+    if (n) *n = model->n;
+    if (m) *m = model->m;
+    if (history) *history = model->history;
+    if (rollout_dim) *rollout_dim = model->rollout_dim;
+}
+
+double tc_model_dt(const TcModel *model)
+{
+    return model == NULL ? NAN : model->dt;
+}
+
+static float feature_f32(int op, float v)
+{
+    return op == TC_FEAT_SIN ? sinf(v) : op == TC_FEAT_COS ? cosf(v) : v;
+}
+
+/* x [n], a [m], past [H-1][n+m] (NULL for H = 1) -> x_next [n]. */
+void tc_model_predict_row_f32(const TcModel *md, const float *x, const float *a, const float *past,
+                              float *x_next, float *scratch)
+{
+    float *in = scratch, *out = scratch + TC_MAX_WIDTH;
+    const int n = md->n, nf = md->n_features, pd = md->n + md->m;
+    int i, j, l, slot;
+    for (slot = 0; slot < md->history; ++slot)
+        for (i = 0; i < nf; ++i) {
+            int v = md->feature_var[i];
+            float val = slot == 0 ? (v < n ? x[v] : a[v - n]) : past[(slot - 1) * pd + v];
+            in[slot * nf + i] = feature_f32(md->feature_op[i], val);
+        }
+    for (i = 0; i < md->input_dim; ++i)
+        in[i] = (in[i] - md->input_mean[i]) / md->input_std[i];
+    for (l = 0; l <= md->n_hidden; ++l) {
+        const int w_in = md->widths[l], w_out = md->widths[l + 1];
+        const float *Wt = md->Wt[l];
+        for (j = 0; j < w_out; ++j)
+            out[j] = md->b[l][j];
+        for (i = 0; i < w_in; ++i) {
+            const float zi = in[i];
+            const float *row = Wt + (size_t)i * (size_t)w_out;
+            for (j = 0; j < w_out; ++j)
+                out[j] += zi * row[j];
+        }
+        if (l < md->n_hidden)
+            for (j = 0; j < w_out; ++j)
+                in[j] = tanhf(out[j]);
+    }
+    for (j = 0; j < md->n_predicted; ++j) {
+        int s = md->predicted[j];
+        float delta = out[j] * md->output_std[j] + md->output_mean[j];
+        x_next[s] = x[s] + delta;
+    }
+    for (j = 0; j < md->n_integrated; ++j) {
+        int p = md->integrated[j][0], r = md->integrated[j][1];
+        x_next[p] = x[p] + x[r] * md->dt_f;
+    }
+    if (md->has_planar) {
+        const int *P = md->planar;
+        float vx = x[P[0]], vy = x[P[1]], r = x[P[2]], yaw = x[P[5]];
+        float c = cosf(yaw), s = sinf(yaw);
+        x_next[P[3]] = x[P[3]] + (c * vx - s * vy) * md->dt_f;
+        x_next[P[4]] = x[P[4]] + (s * vx + c * vy) * md->dt_f;
+        x_next[P[5]] = yaw + r * md->dt_f;
+    }
+}
+
+int tc_model_rollout_f32(const TcModel *md, int K, const float *x, const float *a, float *out)
+{
+    float scratch[2 * TC_MAX_WIDTH];
+    const int S = md == NULL ? 0 : md->rollout_dim;
+    int k;
+    if (md == NULL || K < 0 || (K > 0 && (x == NULL || a == NULL || out == NULL)))
+        return -1;
+    for (k = 0; k < K; ++k) {
+        const float *xk = x + (size_t)k * (size_t)S, *ak = a + (size_t)k * (size_t)md->m;
+        float *ok = out + (size_t)k * (size_t)S;
+        tc_model_predict_row_f32(md, xk, ak, md->history > 1 ? xk + md->n : NULL, ok, scratch);
+        if (md->history > 1) {
+            const int pd = md->n + md->m;
+            memmove(ok + md->n + pd, xk + md->n, (size_t)(md->history - 2) * (size_t)pd * sizeof(float));
+            memcpy(ok + md->n, xk, (size_t)md->n * sizeof(float));
+            memcpy(ok + 2 * md->n, ak, (size_t)md->m * sizeof(float));
+        }
+    }
+    return 0;
+}
+
+static double feature_f64(int op, double v)
+{
+    return op == TC_FEAT_SIN ? sin(v) : op == TC_FEAT_COS ? cos(v) : v;
+}
+
+static double dfeature_f64(int op, double v)
+{
+    return op == TC_FEAT_SIN ? cos(v) : op == TC_FEAT_COS ? -sin(v) : 1.0;
+}
+
+int tc_model_linearise(const TcModel *md, const double *x, const double *u, const double *past,
+                       int history_linearisation, double *x1, double *A, double *B)
+{
+    double act[TC_MAX_LAYERS + 2][TC_MAX_WIDTH]; /* act[0] = normalised input, act[l] = layer l-1's tanh */
+    double G[TC_MAX_N][TC_MAX_WIDTH], Gn[TC_MAX_N][TC_MAX_WIDTH], raw[TC_MAX_WIDTH];
+    double out[TC_MAX_WIDTH];
+    int n, m, pd, nf, i, j, l, p, slot;
+    if (md == NULL || x == NULL || u == NULL || x1 == NULL || A == NULL || B == NULL ||
+        (md->history > 1 && past == NULL))
+        return -1;
+    n = md->n; m = md->m; pd = n + m; nf = md->n_features;
+    for (i = 0; i < n; ++i)
+        if (!isfinite(x[i])) return -1;
+    for (i = 0; i < m; ++i)
+        if (!isfinite(u[i])) return -1;
+    /* forward in float64, keeping the activations */
+    for (slot = 0; slot < md->history; ++slot)
+        for (i = 0; i < nf; ++i) {
+            int v = md->feature_var[i];
+            raw[slot * nf + i] = slot == 0 ? (v < n ? x[v] : u[v - n]) : past[(slot - 1) * pd + v];
+            act[0][slot * nf + i] = (feature_f64(md->feature_op[i], raw[slot * nf + i]) - md->input_mean[slot * nf + i]) /
+                                    md->input_std[slot * nf + i];
+        }
+    for (l = 0; l <= md->n_hidden; ++l) {
+        const int w_in = md->widths[l], w_out = md->widths[l + 1];
+        for (j = 0; j < w_out; ++j) {
+            double s = md->b[l][j];
+            const float *row = md->W[l] + (size_t)j * (size_t)w_in;
+            for (i = 0; i < w_in; ++i)
+                s += (double)row[i] * act[l][i];
+            if (l < md->n_hidden)
+                act[l + 1][j] = tanh(s);
+            else
+                out[j] = s;
+        }
+    }
+    /* backward: G = d residual / d act[l], starting at the output layer */
+    {
+        const int L = md->n_hidden, w_last = md->widths[L];
+        for (p = 0; p < md->n_predicted; ++p)
+            for (i = 0; i < w_last; ++i)
+                G[p][i] = (double)md->output_std[p] * (double)md->W[L][(size_t)p * (size_t)w_last + (size_t)i];
+        for (l = L - 1; l >= 0; --l) {
+            const int w_in = md->widths[l], w_out = md->widths[l + 1];
+            for (p = 0; p < md->n_predicted; ++p) {
+                for (i = 0; i < w_in; ++i)
+                    Gn[p][i] = 0.0;
+                for (j = 0; j < w_out; ++j) {
+                    double g = G[p][j] * (1.0 - act[l + 1][j] * act[l + 1][j]);
+                    const float *row = md->W[l] + (size_t)j * (size_t)w_in;
+                    for (i = 0; i < w_in; ++i)
+                        Gn[p][i] += g * (double)row[i];
+                }
+                for (i = 0; i < w_in; ++i)
+                    G[p][i] = Gn[p][i];
+            }
+        }
+    }
+    memset(A, 0, sizeof(double) * (size_t)(n * n));
+    memset(B, 0, sizeof(double) * (size_t)(n * m));
+    for (p = 0; p < md->n_predicted; ++p) {
+        const int s = md->predicted[p];
+        x1[s] = x[s] + (out[p] * md->output_std[p] + md->output_mean[p]);
+        A[s * n + s] = 1.0;
+        for (slot = 0; slot < md->history; ++slot) {
+            if (slot > 0 && history_linearisation != TC_HISTORY_EQUAL_LAG)
+                break;
+            for (i = 0; i < nf; ++i) {
+                const int k = slot * nf + i, v = md->feature_var[i];
+                const double d = G[p][k] / md->input_std[k] * dfeature_f64(md->feature_op[i], raw[k]);
+                if (v < n)
+                    A[s * n + v] += d;
+                else if (slot == 0)
+                    B[s * m + (v - n)] += d;
+            }
+        }
+    }
+    for (j = 0; j < md->n_integrated; ++j) {
+        int q = md->integrated[j][0], r = md->integrated[j][1];
+        x1[q] = x[q] + x[r] * md->dt;
+        A[q * n + q] = 1.0;
+        A[q * n + r] += md->dt;
+    }
+    if (md->has_planar) {
+        const int *P = md->planar;
+        const double vx = x[P[0]], vy = x[P[1]], r = x[P[2]], yaw = x[P[5]], dt = md->dt;
+        const double c = cos(yaw), s = sin(yaw);
+        x1[P[3]] = x[P[3]] + (c * vx - s * vy) * dt;
+        x1[P[4]] = x[P[4]] + (s * vx + c * vy) * dt;
+        x1[P[5]] = yaw + r * dt;
+        A[P[3] * n + P[3]] = 1.0;
+        A[P[3] * n + P[0]] += c * dt;
+        A[P[3] * n + P[1]] += -s * dt;
+        A[P[3] * n + P[5]] += (-s * vx - c * vy) * dt;
+        A[P[4] * n + P[4]] = 1.0;
+        A[P[4] * n + P[0]] += s * dt;
+        A[P[4] * n + P[1]] += c * dt;
+        A[P[4] * n + P[5]] += (c * vx - s * vy) * dt;
+        A[P[5] * n + P[5]] = 1.0;
+        A[P[5] * n + P[2]] += dt;
+    }
+    return 0;
+}

@@ -1,0 +1,155 @@
+/* The native TOAST controller: the C library under the controller FMU and the ctypes binding
+ * (toast_controller/native.py). It reproduces toast_controller/unit.py + smppi.py + feedback.py
+ * in float32 (model, SMPPI) and float64 (feedback, Jacobians, Riccati), without Python.
+ *
+ * Files: tc_format.c (the record file of the weights / cost map), tc_model.c (MLP forward, closed-
+ * form Jacobians), tc_linalg.c (LU, discrete Riccati by doubling, spectral radius), tc_cost.c
+ * (running costs), tc_smppi.c (SMPPI), tc_unit.c (schedule, feedback kinds, history).
+ * No global mutable state: everything lives in the objects below. Errors: functions return 0 on
+ * success and write a message into the caller's buffer (or the object's last_error). */
+#ifndef TC_NATIVE_H
+#define TC_NATIVE_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#if defined(__GNUC__)
+#define TC_API __attribute__((visibility("default")))
+#else
+#define TC_API
+#endif
+
+#define TC_MAX_N 16      /* physical states */
+#define TC_MAX_M 4       /* actions */
+#define TC_MAX_LAYERS 8  /* hidden layers */
+#define TC_MAX_WIDTH 256 /* widest layer (input or hidden) */
+#define TC_ERR_LEN 512
+
+typedef struct TcModel TcModel;
+typedef struct TcCostMap TcCostMap;
+typedef struct TcController TcController;
+
+enum { TC_FEEDBACK_NONE = 0, TC_FEEDBACK_LOW_GAIN = 1, TC_FEEDBACK_HIGH_GAIN = 2, TC_FEEDBACK_TOAST = 3 };
+enum { TC_COST_PENDULUM = 0, TC_COST_CARTPOLE = 1, TC_COST_VEHICLE = 2 };
+enum { TC_HISTORY_ZERO_PAST = 0, TC_HISTORY_EQUAL_LAG = 1 };
+enum { TC_INITIAL_NONE = 0, TC_INITIAL_STRAIGHT_AHEAD = 1 };
+
+/* SMPPIConfig (toast_controller/smppi.py); noise_sigma is the full m x m covariance, row-major. */
+typedef struct {
+    int32_t num_samples;
+    int32_t horizon;
+    double action_min[TC_MAX_M];
+    double action_max[TC_MAX_M];
+    double control_min[TC_MAX_M];
+    double control_max[TC_MAX_M];
+    double noise_sigma[TC_MAX_M * TC_MAX_M];
+    double noise_mu[TC_MAX_M];
+    int32_t has_noise_mu;
+    double temperature;
+    double perturbation_weight;
+    double smoothness_weight[TC_MAX_M];
+    double action_dt;
+    double pure_noise_fraction;
+    int32_t shift_nominal;
+} TcSmppiConfig;
+
+/* The running cost (toast_controller/costs.py). params by kind:
+ *   pendulum: [theta_weight, theta_dot_weight]
+ *   cartpole: [x_weight, x_dot_weight, theta_weight, theta_dot_weight]
+ *   vehicle:  [v_ref, track_weight, speed_weight, slip_weight, track_scale, discount, slip_limit,
+ *              slip_penalty, crash_threshold, crash_penalty, outside] (discount over the horizon) */
+typedef struct {
+    int32_t kind;
+    int32_t target_down; /* 0: up, 1: down (pendulum, cart-pole) */
+    double params[12];
+} TcCostConfig;
+
+/* ControllerConfig (toast_controller/unit.py); matrices row-major with the model's n, m. */
+typedef struct {
+    int32_t feedback;
+    double dt_mpc;
+    double dt_feedback;
+    double Q[TC_MAX_N * TC_MAX_N];
+    double R[TC_MAX_M * TC_MAX_M];
+    double low_gain[TC_MAX_M * TC_MAX_N];
+    double high_gain[TC_MAX_M * TC_MAX_N];
+    int32_t gain_flip_angle;   /* -1: none */
+    int32_t gain_flip_columns[TC_MAX_N];
+    int32_t n_gain_flip_columns;
+    int32_t gain_vehicle_frame[3]; /* (px, py, yaw) indices, or -1 -1 -1 */
+    int32_t history_linearisation;
+    int32_t angle_states[TC_MAX_N];
+    int32_t n_angle_states;    /* -1: the model's angle states */
+    int32_t initial_action;
+    uint64_t seed;
+    TcSmppiConfig smppi;
+    TcCostConfig cost;
+} TcConfig;
+
+/* What step() exposes (ControllerUnit.internals()). */
+typedef struct {
+    double t_mpc;
+    int32_t mpc_updated;
+    double interp_s;
+    double x0_star[TC_MAX_N];
+    double u0_star[TC_MAX_M];
+    double x1_star[TC_MAX_N];
+    double K[TC_MAX_M * TC_MAX_N];
+    double reference[TC_MAX_N];
+    double error[TC_MAX_N];
+    double feedback_term[TC_MAX_M];
+    double u[TC_MAX_M];
+    double mpc_cost_min;
+    double mpc_cost_mean;
+    double mpc_effective_samples;
+    int32_t riccati_fallback;
+    int32_t riccati_fallback_count;
+} TcInternals;
+
+/* ---- model (weights file written by toast_controller/export/native_weights.py) ---------------- */
+TC_API TcModel *tc_model_load(const char *path, char *err, size_t err_len);
+TC_API void tc_model_free(TcModel *model);
+/* n physical states, m actions, H history, S rollout-state width (n + (H-1)(n+m)). */
+TC_API void tc_model_dims(const TcModel *model, int *n, int *m, int *history, int *rollout_dim);
+TC_API double tc_model_dt(const TcModel *model);
+/* Rollout step (NeuralDynamics.forward) in float32 for K rows: x [K][S], a [K][m] -> out [K][S]. */
+TC_API int tc_model_rollout_f32(const TcModel *model, int K, const float *x, const float *a, float *out);
+/* One step of the physical model at (x, u, past [H-1][n+m]) in float64 with its Jacobians
+ * A [n][n], B [n][m] (closed-form backprop through the MLP and the kinematics). */
+TC_API int tc_model_linearise(const TcModel *model, const double *x, const double *u, const double *past,
+                              int history_linearisation, double *x1, double *A, double *B);
+
+/* ---- cost map (the vehicle's track, a record file) ------------------------------------------- */
+TC_API TcCostMap *tc_cost_map_load(const char *path, char *err, size_t err_len);
+TC_API void tc_cost_map_free(TcCostMap *map);
+
+/* ---- discrete Riccati ------------------------------------------------------------------------ */
+/* Stabilising solution P of the DARE and K = (R + B'PB)^-1 B'PA. Returns 0 when converged and
+ * stabilising, else nonzero with a reason in err. residual / radius may be NULL. */
+TC_API int tc_dare(int n, int m, const double *A, const double *B, const double *Q, const double *R,
+                   double *K, double *P, double *residual, double *radius, char *err, size_t err_len);
+
+/* ---- controller ------------------------------------------------------------------------------ */
+/* Fills cfg with the defaults of ControllerConfig + SMPPIConfig (the pendulum's) for n, m. */
+TC_API void tc_config_default(TcConfig *cfg);
+/* Checks the config against the model (messages name the field); NULL on error. The model and
+ * the cost map (vehicle only, else NULL) are borrowed and must outlive the controller. */
+TC_API TcController *tc_controller_new(const TcModel *model, const TcCostMap *map, const TcConfig *cfg,
+                                       char *err, size_t err_len);
+TC_API void tc_controller_free(TcController *c);
+TC_API int tc_controller_reset(TcController *c, double t0, const double *x0, int reseed);
+TC_API int tc_controller_step(TcController *c, double t, const double *x, double *u);
+/* Standard-normal draws [T][m][K] for the next MPC command instead of the controller's own
+ * generator (the equality test injects what torch drew). */
+TC_API int tc_controller_inject_noise(TcController *c, const float *z, size_t count);
+TC_API void tc_controller_internals(const TcController *c, TcInternals *out);
+TC_API const char *tc_controller_error(const TcController *c);
+/* The nominal sequences U, A [T][m] of the last command (float32 values as doubles). */
+TC_API void tc_controller_sequences(const TcController *c, double *U, double *A);
+/* Overwrite the nominal sequences U, A [T][m] (rounded to float32): the equality test starts each
+ * command from the Python controller's sequences, so rounding differences do not accumulate. */
+TC_API int tc_controller_set_sequences(TcController *c, const double *U, const double *A);
+TC_API size_t tc_config_size(void);
+TC_API size_t tc_internals_size(void);
+
+#endif

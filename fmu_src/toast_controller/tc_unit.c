@@ -1,0 +1,553 @@
+/* The controller unit (toast_controller/unit.py + feedback.py): SMPPI every dt_mpc, the feedback
+ * every dt_feedback. At an MPC instant x0* = x, u0* = SMPPI(x0*), x1* = F(x0*, u0*) (float32, as
+ * the Python feedback predicts in the model's precision) and for toast the Jacobians at (x0*, u0*),
+ * the rate conversion A~ = a A + (1 - a) I, B~ = a B (a = dt2/dt1) and the Riccati gain; every
+ * call u = clip(u0* - K wrap(x - x~*(t))), x~* = (1 - s) x0* + s x1*, s = (t - t0)/dt1 in [0, 1].
+ * History models record one (x0*, mean applied action) pair per period. */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "tc_internal.h"
+
+struct TcController {
+    const TcModel *model;
+    TcConfig cfg;
+    TcSmppi smppi;
+    int n, m, H;
+    int n_angles, angles[TC_MAX_N];
+    double action_low[TC_MAX_M], action_high[TC_MAX_M];
+    /* plan of the current period */
+    int has_plan, plan_fallback;
+    double plan_t0, x0_star[TC_MAX_N], u0_star[TC_MAX_M], x1_star[TC_MAX_N], K[TC_MAX_M * TC_MAX_N];
+    int has_last_valid;
+    double last_valid_K[TC_MAX_M * TC_MAX_N];
+    /* the last output */
+    int has_out;
+    double reference[TC_MAX_N], error[TC_MAX_N], feedback_term[TC_MAX_M], u[TC_MAX_M];
+    double t0, t_last;
+    long mpc_count;
+    int mpc_updated, fallback_count, reset_done;
+    double past[15 * (TC_MAX_N + TC_MAX_M)];
+    double applied_sum[TC_MAX_M];
+    long applied_count;
+    char last_error[TC_ERR_LEN];
+};
+
+size_t tc_config_size(void) { return sizeof(TcConfig); }
+size_t tc_internals_size(void) { return sizeof(TcInternals); }
+
+void tc_config_default(TcConfig *cfg)
+{
+    int i;
+    if (cfg == NULL)
+        return;
+    memset(cfg, 0, sizeof *cfg);
+    cfg->feedback = TC_FEEDBACK_TOAST;
+    cfg->dt_mpc = 0.1;
+    cfg->dt_feedback = 0.01;
+    cfg->gain_flip_angle = -1;
+    for (i = 0; i < 3; ++i)
+        cfg->gain_vehicle_frame[i] = -1;
+    cfg->history_linearisation = TC_HISTORY_ZERO_PAST;
+    cfg->n_angle_states = -1;
+    cfg->initial_action = TC_INITIAL_NONE;
+    cfg->smppi.num_samples = 1000;
+    cfg->smppi.horizon = 15;
+    for (i = 0; i < TC_MAX_M; ++i) {
+        cfg->smppi.action_min[i] = -2.0;
+        cfg->smppi.action_max[i] = 2.0;
+        cfg->smppi.control_min[i] = -8.0;
+        cfg->smppi.control_max[i] = 8.0;
+        cfg->smppi.smoothness_weight[i] = 0.03;
+    }
+    for (i = 0; i < TC_MAX_M; ++i)
+        cfg->smppi.noise_sigma[i * TC_MAX_M + i] = 0.01; /* callers set it for their m (row-major m x m) */
+    cfg->smppi.temperature = 0.3;
+    cfg->smppi.perturbation_weight = 0.1;
+    cfg->smppi.action_dt = 1.0;
+    cfg->smppi.pure_noise_fraction = 0.01;
+    cfg->smppi.shift_nominal = 1;
+    cfg->cost.kind = TC_COST_PENDULUM;
+    cfg->cost.params[0] = 1.0;
+    cfg->cost.params[1] = 0.1;
+}
+
+const char *tc_controller_error(const TcController *c)
+{
+    return c == NULL ? "no controller" : c->last_error;
+}
+
+void tc_controller_free(TcController *c)
+{
+    if (c == NULL)
+        return;
+    tc_smppi_free(&c->smppi);
+    free(c);
+}
+
+static int all_finite(const double *v, int len)
+{
+    int i;
+    for (i = 0; i < len; ++i)
+        if (!isfinite(v[i]))
+            return 0;
+    return 1;
+}
+
+static int check_config(const TcModel *md, const TcConfig *cfg, char *err, size_t err_len)
+{
+    const int n = md->n, m = md->m;
+    double ratio;
+    int i, j;
+    if (cfg->feedback < TC_FEEDBACK_NONE || cfg->feedback > TC_FEEDBACK_TOAST) {
+        tc_errorf(err, err_len, "feedback = %d, expected 0 none, 1 low_gain, 2 high_gain or 3 toast", cfg->feedback);
+        return -1;
+    }
+    if (!(isfinite(cfg->dt_mpc) && cfg->dt_mpc > 0) || !(isfinite(cfg->dt_feedback) && cfg->dt_feedback > 0)) {
+        tc_errorf(err, err_len, "dt_mpc = %g and dt_feedback = %g must be positive numbers of seconds", cfg->dt_mpc,
+                  cfg->dt_feedback);
+        return -1;
+    }
+    ratio = cfg->dt_mpc / cfg->dt_feedback;
+    if (ratio < 1 - 1e-9 || fabs(ratio - floor(ratio + 0.5)) > 1e-6) {
+        tc_errorf(err, err_len, "dt_mpc (%g s) must be an integer multiple of dt_feedback (%g s)", cfg->dt_mpc,
+                  cfg->dt_feedback);
+        return -1;
+    }
+    if (fabs(md->dt - cfg->dt_mpc) > 1e-9 * fmax(md->dt, cfg->dt_mpc)) {
+        tc_errorf(err, err_len, "model step dt = %g s differs from dt_mpc = %g s; the model must predict one MPC period",
+                  md->dt, cfg->dt_mpc);
+        return -1;
+    }
+    if (cfg->history_linearisation != TC_HISTORY_ZERO_PAST && cfg->history_linearisation != TC_HISTORY_EQUAL_LAG) {
+        tc_errorf(err, err_len, "history_linearisation = %d, expected 0 zero_past or 1 equal_lag",
+                  cfg->history_linearisation);
+        return -1;
+    }
+    if (cfg->initial_action != TC_INITIAL_NONE && cfg->initial_action != TC_INITIAL_STRAIGHT_AHEAD) {
+        tc_errorf(err, err_len, "initial_action = %d, expected 0 none or 1 straight_ahead", cfg->initial_action);
+        return -1;
+    }
+    if (cfg->initial_action == TC_INITIAL_STRAIGHT_AHEAD && m != 2) {
+        tc_errorf(err, err_len, "initial_action straight_ahead needs the actions (steer, v_des), the model has %d", m);
+        return -1;
+    }
+    if (cfg->n_angle_states > n) {
+        tc_errorf(err, err_len, "n_angle_states = %d exceeds the %d states", cfg->n_angle_states, n);
+        return -1;
+    }
+    for (i = 0; i < cfg->n_angle_states; ++i)
+        if (cfg->angle_states[i] < 0 || cfg->angle_states[i] >= n) {
+            tc_errorf(err, err_len, "angle_states: index %d outside the %d states", cfg->angle_states[i], n);
+            return -1;
+        }
+    if (cfg->feedback == TC_FEEDBACK_TOAST) {
+        /* Q symmetric positive semi-definite and R positive definite: checked through Cholesky */
+        double Rc[TC_MAX_M * TC_MAX_M], Qc[TC_MAX_N * TC_MAX_N];
+        if (!all_finite(cfg->Q, n * n) || !all_finite(cfg->R, m * m)) {
+            tc_errorf(err, err_len, "Q and R must be finite");
+            return -1;
+        }
+        for (i = 0; i < m * m; ++i)
+            Rc[i] = cfg->R[i];
+        for (i = 0; i < m; ++i) {
+            for (j = 0; j < m; ++j)
+                if (Rc[i * m + j] != Rc[j * m + i]) {
+                    tc_errorf(err, err_len, "R must be symmetric (R[%d][%d] = %g)", i, j, Rc[i * m + j]);
+                    return -1;
+                }
+            if (!(Rc[i * m + i] > 0)) {
+                tc_errorf(err, err_len, "R must be positive definite (R[%d][%d] = %g)", i, i, Rc[i * m + i]);
+                return -1;
+            }
+        }
+        for (i = 0; i < n * n; ++i)
+            Qc[i] = cfg->Q[i];
+        for (i = 0; i < n; ++i) {
+            if (!(Qc[i * n + i] >= 0)) {
+                tc_errorf(err, err_len, "Q must be positive semi-definite (Q[%d][%d] = %g)", i, i, Qc[i * n + i]);
+                return -1;
+            }
+            for (j = 0; j < n; ++j)
+                if (Qc[i * n + j] != Qc[j * n + i]) {
+                    tc_errorf(err, err_len, "Q must be symmetric (Q[%d][%d] = %g)", i, j, Qc[i * n + j]);
+                    return -1;
+                }
+        }
+    }
+    if (cfg->feedback == TC_FEEDBACK_LOW_GAIN || cfg->feedback == TC_FEEDBACK_HIGH_GAIN) {
+        const double *G = cfg->feedback == TC_FEEDBACK_LOW_GAIN ? cfg->low_gain : cfg->high_gain;
+        if (!all_finite(G, m * n)) {
+            tc_errorf(err, err_len, "%s must be a finite (%d x %d) matrix (actions x states)",
+                      cfg->feedback == TC_FEEDBACK_LOW_GAIN ? "low_gain" : "high_gain", m, n);
+            return -1;
+        }
+    }
+    if (cfg->gain_flip_angle < -1 || cfg->gain_flip_angle >= n || cfg->n_gain_flip_columns < 0 ||
+        cfg->n_gain_flip_columns > n) {
+        tc_errorf(err, err_len, "gain_flip_angle = %d / %d flip columns outside the %d states", cfg->gain_flip_angle,
+                  cfg->n_gain_flip_columns, n);
+        return -1;
+    }
+    for (i = 0; i < cfg->n_gain_flip_columns; ++i)
+        if (cfg->gain_flip_columns[i] < 0 || cfg->gain_flip_columns[i] >= n) {
+            tc_errorf(err, err_len, "gain_flip_columns: index %d outside the %d states", cfg->gain_flip_columns[i], n);
+            return -1;
+        }
+    if (cfg->gain_vehicle_frame[0] != -1 || cfg->gain_vehicle_frame[1] != -1 || cfg->gain_vehicle_frame[2] != -1) {
+        const int *f = cfg->gain_vehicle_frame;
+        for (i = 0; i < 3; ++i)
+            if (f[i] < 0 || f[i] >= n) {
+                tc_errorf(err, err_len, "gain_vehicle_frame: index %d outside the %d states", f[i], n);
+                return -1;
+            }
+        if (f[0] == f[1] || f[0] == f[2] || f[1] == f[2]) {
+            tc_errorf(err, err_len, "gain_vehicle_frame must be three distinct indices (px, py, yaw)");
+            return -1;
+        }
+    }
+    return 0;
+}
+
+TcController *tc_controller_new(const TcModel *model, const TcCostMap *map, const TcConfig *cfg, char *err,
+                                size_t err_len)
+{
+    TcController *c;
+    char msg[TC_ERR_LEN];
+    int i;
+    if (model == NULL || cfg == NULL) {
+        tc_errorf(err, err_len, "tc_controller_new: model and config are required");
+        return NULL;
+    }
+    if (check_config(model, cfg, msg, sizeof msg) != 0 ||
+        tc_cost_check(&cfg->cost, map, model->n, msg, sizeof msg) != 0) {
+        tc_errorf(err, err_len, "controller config: %s", msg);
+        return NULL;
+    }
+    c = calloc(1, sizeof *c);
+    if (c == NULL) {
+        tc_errorf(err, err_len, "out of memory");
+        return NULL;
+    }
+    c->model = model;
+    c->cfg = *cfg;
+    c->n = model->n;
+    c->m = model->m;
+    c->H = model->history;
+    if (tc_smppi_init(&c->smppi, model, map, &cfg->smppi, &cfg->cost, msg, sizeof msg) != 0) {
+        tc_errorf(err, err_len, "controller config: %s", msg);
+        free(c);
+        return NULL;
+    }
+    if (cfg->n_angle_states < 0) {
+        c->n_angles = model->n_angles;
+        memcpy(c->angles, model->angles, sizeof(int) * (size_t)model->n_angles);
+    } else {
+        c->n_angles = cfg->n_angle_states;
+        for (i = 0; i < c->n_angles; ++i)
+            c->angles[i] = cfg->angle_states[i];
+    }
+    for (i = 0; i < c->m; ++i) {
+        c->action_low[i] = cfg->smppi.action_min[i];
+        c->action_high[i] = cfg->smppi.action_max[i];
+    }
+    c->t0 = NAN;
+    c->t_last = -INFINITY;
+    return c;
+}
+
+static double wrap_f64(double a)
+{
+    /* numpy: pi - mod(pi - a, 2 pi), mod taking the divisor's sign */
+    double b = 2.0 * TC_PI, r = fmod(TC_PI - a, b);
+    if (r != 0.0) {
+        if ((b < 0) != (r < 0))
+            r += b;
+    } else {
+        r = copysign(0.0, b);
+    }
+    return TC_PI - r;
+}
+
+int tc_controller_reset(TcController *c, double t0, const double *x0, int reseed)
+{
+    double a0[TC_MAX_M];
+    int i, j, use_a0 = 0;
+    if (c == NULL)
+        return -1;
+    if (x0 == NULL || !all_finite(x0, c->n)) {
+        tc_errorf(c->last_error, sizeof c->last_error, "reset: the state must be %d finite values", c->n);
+        return -1;
+    }
+    if (!isfinite(t0)) {
+        tc_errorf(c->last_error, sizeof c->last_error, "reset: t0 must be finite, got %g", t0);
+        return -1;
+    }
+    if (reseed)
+        tc_rng_seed(&c->smppi.rng, c->cfg.seed);
+    if (c->cfg.initial_action == TC_INITIAL_STRAIGHT_AHEAD) {
+        a0[0] = fmin(fmax(0.0, c->action_low[0]), c->action_high[0]);
+        a0[1] = fmin(fmax(x0[0], c->action_low[1]), c->action_high[1]);
+        use_a0 = 1;
+    }
+    tc_smppi_reset(&c->smppi, use_a0 ? a0 : NULL);
+    c->has_last_valid = 0;
+    c->has_plan = 0;
+    c->has_out = 0;
+    c->t0 = t0;
+    c->mpc_count = 0;
+    c->t_last = -INFINITY;
+    c->mpc_updated = 0;
+    c->fallback_count = 0;
+    c->applied_count = 0;
+    for (i = 0; i < c->m; ++i)
+        c->applied_sum[i] = 0.0;
+    if (c->H > 1) {
+        const int pd = c->n + c->m;
+        for (i = 0; i < c->H - 1; ++i) {
+            for (j = 0; j < c->n; ++j)
+                c->past[i * pd + j] = x0[j];
+            for (j = 0; j < c->m; ++j)
+                c->past[i * pd + c->n + j] = use_a0 ? a0[j] : 0.5 * (c->action_low[j] + c->action_high[j]);
+        }
+    }
+    c->reset_done = 1;
+    c->last_error[0] = '\0';
+    return 0;
+}
+
+/* x1* in the model's precision (float32), as Feedback.predict */
+static void predict_f32(const TcController *c, const double *x0, const double *u0, double *x1)
+{
+    float xf[TC_MAX_N], uf[TC_MAX_M], pf[15 * (TC_MAX_N + TC_MAX_M)], out[TC_MAX_N], scratch[2 * TC_MAX_WIDTH];
+    int i;
+    for (i = 0; i < c->n; ++i) xf[i] = (float)x0[i];
+    for (i = 0; i < c->m; ++i) uf[i] = (float)u0[i];
+    for (i = 0; i < (c->H - 1) * (c->n + c->m); ++i) pf[i] = (float)c->past[i];
+    tc_model_predict_row_f32(c->model, xf, uf, c->H > 1 ? pf : NULL, out, scratch);
+    for (i = 0; i < c->n; ++i) x1[i] = out[i];
+}
+
+static void plan_period(TcController *c, double t, const double *x, const double *u0)
+{
+    const int n = c->n, m = c->m;
+    int i, j;
+    c->plan_t0 = t;
+    memcpy(c->x0_star, x, sizeof(double) * (size_t)n);
+    memcpy(c->u0_star, u0, sizeof(double) * (size_t)m);
+    predict_f32(c, x, u0, c->x1_star);
+    c->plan_fallback = 0;
+    memset(c->K, 0, sizeof c->K);
+    if (c->cfg.feedback == TC_FEEDBACK_LOW_GAIN || c->cfg.feedback == TC_FEEDBACK_HIGH_GAIN) {
+        const double *G = c->cfg.feedback == TC_FEEDBACK_LOW_GAIN ? c->cfg.low_gain : c->cfg.high_gain;
+        const int *f = c->cfg.gain_vehicle_frame;
+        memcpy(c->K, G, sizeof(double) * (size_t)(m * n));
+        if (c->cfg.gain_flip_angle >= 0 && cos(x[c->cfg.gain_flip_angle]) < 0.0)
+            for (i = 0; i < m; ++i)
+                for (j = 0; j < c->cfg.n_gain_flip_columns; ++j)
+                    c->K[i * n + c->cfg.gain_flip_columns[j]] *= -1.0;
+        if (f[0] >= 0) {
+            const double cy = cos(x[f[2]]), sy = sin(x[f[2]]);
+            for (i = 0; i < m; ++i) {
+                double kx = c->K[i * n + f[0]], ky = c->K[i * n + f[1]];
+                c->K[i * n + f[0]] = cy * kx - sy * ky;
+                c->K[i * n + f[1]] = sy * kx + cy * ky;
+            }
+        }
+    } else if (c->cfg.feedback == TC_FEEDBACK_TOAST) {
+        double A[TC_MAX_N * TC_MAX_N], B[TC_MAX_N * TC_MAX_M], x1[TC_MAX_N], Kg[TC_MAX_M * TC_MAX_N];
+        double P[TC_MAX_N * TC_MAX_N], a = c->cfg.dt_feedback / c->cfg.dt_mpc;
+        float xf[TC_MAX_N], uf[TC_MAX_M];
+        double xd[TC_MAX_N], ud[TC_MAX_M], pd[15 * (TC_MAX_N + TC_MAX_M)];
+        char why[TC_ERR_LEN];
+        int ok;
+        /* the linearisation point in the model's precision, as jacobians.linearise casts it */
+        for (i = 0; i < n; ++i) { xf[i] = (float)x[i]; xd[i] = xf[i]; }
+        for (i = 0; i < m; ++i) { uf[i] = (float)u0[i]; ud[i] = uf[i]; }
+        for (i = 0; i < (c->H - 1) * (n + m); ++i) pd[i] = (float)c->past[i];
+        ok = tc_model_linearise(c->model, xd, ud, c->H > 1 ? pd : NULL, c->cfg.history_linearisation, x1, A, B) == 0;
+        if (ok) {
+            for (i = 0; i < n * n; ++i)
+                A[i] *= a;
+            for (i = 0; i < n; ++i)
+                A[i * n + i] += 1.0 - a;
+            for (i = 0; i < n * m; ++i)
+                B[i] *= a;
+            ok = tc_dare(n, m, A, B, c->cfg.Q, c->cfg.R, Kg, P, NULL, NULL, why, sizeof why) == 0;
+        } else {
+            tc_errorf(why, sizeof why, "linearisation point not finite");
+        }
+        if (ok) {
+            memcpy(c->K, Kg, sizeof(double) * (size_t)(m * n));
+            memcpy(c->last_valid_K, Kg, sizeof(double) * (size_t)(m * n));
+            c->has_last_valid = 1;
+        } else {
+            if (c->has_last_valid)
+                memcpy(c->K, c->last_valid_K, sizeof(double) * (size_t)(m * n));
+            c->plan_fallback = 1;
+            c->fallback_count += 1;
+            tc_errorf(c->last_error, sizeof c->last_error, "Riccati fallback at t = %g: %s; %s", t, why,
+                      c->has_last_valid ? "keeping the previous gain" : "no previous gain, using K = 0");
+        }
+    }
+    c->has_plan = 1;
+}
+
+static void run_mpc(TcController *c, double t, const double *x)
+{
+    const int n = c->n, m = c->m, pd = n + m;
+    double x0r[TC_MAX_N + 15 * (TC_MAX_N + TC_MAX_M)], u0[TC_MAX_M];
+    int i;
+    if (c->H > 1 && c->has_plan) {
+        memmove(c->past + pd, c->past, sizeof(double) * (size_t)((c->H - 2) * pd));
+        for (i = 0; i < n; ++i)
+            c->past[i] = c->x0_star[i];
+        for (i = 0; i < m; ++i)
+            c->past[n + i] = c->applied_sum[i] / (double)(c->applied_count > 0 ? c->applied_count : 1);
+    }
+    for (i = 0; i < m; ++i)
+        c->applied_sum[i] = 0.0;
+    c->applied_count = 0;
+    memcpy(x0r, x, sizeof(double) * (size_t)n);
+    if (c->H > 1)
+        memcpy(x0r + n, c->past, sizeof(double) * (size_t)((c->H - 1) * pd));
+    tc_smppi_command(&c->smppi, x0r, u0);
+    plan_period(c, t, x, u0);
+    c->mpc_updated = 1;
+}
+
+int tc_controller_step(TcController *c, double t, const double *x, double *u)
+{
+    const int n = c == NULL ? 0 : c->n, m = c == NULL ? 0 : c->m;
+    double tol, dt1, s;
+    int i, j;
+    if (c == NULL)
+        return -1;
+    if (x == NULL || u == NULL) {
+        tc_errorf(c->last_error, sizeof c->last_error, "step: state and action buffers are required");
+        return -1;
+    }
+    for (i = 0; i < n; ++i)
+        if (!isfinite(x[i])) {
+            tc_errorf(c->last_error, sizeof c->last_error, "step: state[%d] = %g is not finite", i, x[i]);
+            return -1;
+        }
+    if (!isfinite(t)) {
+        tc_errorf(c->last_error, sizeof c->last_error, "step: time must be finite, got %g", t);
+        return -1;
+    }
+    if (!c->reset_done) {
+        tc_errorf(c->last_error, sizeof c->last_error, "step called before reset(t0, x0)");
+        return -1;
+    }
+    if (t < c->t_last) {
+        tc_errorf(c->last_error, sizeof c->last_error, "step: time went backwards (%.17g after %.17g)", t, c->t_last);
+        return -1;
+    }
+    c->t_last = t;
+    tol = 1e-6 * c->cfg.dt_feedback;
+    dt1 = c->cfg.dt_mpc;
+    c->mpc_updated = 0;
+    if (t >= c->t0 + (double)c->mpc_count * dt1 - tol) {
+        run_mpc(c, t, x);
+        while (c->t0 + (double)c->mpc_count * dt1 <= t + tol)
+            c->mpc_count += 1;
+    }
+    s = fmin(fmax((t - c->plan_t0) / dt1, 0.0), 1.0);
+    for (i = 0; i < n; ++i) {
+        c->reference[i] = (1.0 - s) * c->x0_star[i] + s * c->x1_star[i];
+        c->error[i] = x[i] - c->reference[i];
+    }
+    for (i = 0; i < c->n_angles; ++i)
+        c->error[c->angles[i]] = wrap_f64(c->error[c->angles[i]]);
+    for (i = 0; i < m; ++i) {
+        double fb = 0.0;
+        for (j = 0; j < n; ++j)
+            fb += c->K[i * n + j] * c->error[j];
+        c->feedback_term[i] = -fb;
+        c->u[i] = fmin(fmax(c->u0_star[i] + c->feedback_term[i], c->action_low[i]), c->action_high[i]);
+        c->applied_sum[i] += c->u[i];
+        u[i] = c->u[i];
+    }
+    c->applied_count += 1;
+    c->has_out = 1;
+    return 0;
+}
+
+int tc_controller_inject_noise(TcController *c, const float *z, size_t count)
+{
+    size_t need, i;
+    if (c == NULL)
+        return -1;
+    need = (size_t)c->smppi.T * (size_t)c->smppi.m * (size_t)c->smppi.K;
+    if (z == NULL || count != need) {
+        tc_errorf(c->last_error, sizeof c->last_error, "inject_noise: %zu values given, T*m*K = %zu expected", count, need);
+        return -1;
+    }
+    for (i = 0; i < count; ++i)
+        if (!isfinite(z[i])) {
+            tc_errorf(c->last_error, sizeof c->last_error, "inject_noise: value %zu is not finite", i);
+            return -1;
+        }
+    memcpy(c->smppi.z, z, need * sizeof(float));
+    c->smppi.z_pending = 1;
+    return 0;
+}
+
+void tc_controller_internals(const TcController *c, TcInternals *o)
+{
+    int i;
+    if (c == NULL || o == NULL)
+        return;
+    memset(o, 0, sizeof *o);
+    o->t_mpc = c->has_plan ? c->plan_t0 : NAN;
+    o->mpc_updated = c->mpc_updated;
+    o->interp_s = c->has_plan ? fmin(fmax((c->t_last - c->plan_t0) / c->cfg.dt_mpc, 0.0), 1.0) : NAN;
+    for (i = 0; i < c->n; ++i) {
+        o->x0_star[i] = c->has_plan ? c->x0_star[i] : NAN;
+        o->x1_star[i] = c->has_plan ? c->x1_star[i] : NAN;
+        o->reference[i] = c->has_out ? c->reference[i] : NAN;
+        o->error[i] = c->has_out ? c->error[i] : NAN;
+    }
+    for (i = 0; i < c->m; ++i) {
+        o->u0_star[i] = c->has_plan ? c->u0_star[i] : NAN;
+        o->feedback_term[i] = c->has_out ? c->feedback_term[i] : NAN;
+        o->u[i] = c->has_out ? c->u[i] : NAN;
+    }
+    for (i = 0; i < c->n * c->m; ++i)
+        o->K[i] = c->has_plan ? c->K[i] : NAN;
+    o->mpc_cost_min = c->smppi.commands ? c->smppi.cost_min : NAN;
+    o->mpc_cost_mean = c->smppi.commands ? c->smppi.cost_mean : NAN;
+    o->mpc_effective_samples = c->smppi.commands ? c->smppi.ess : NAN;
+    o->riccati_fallback = c->has_plan && c->plan_fallback;
+    o->riccati_fallback_count = c->fallback_count;
+}
+
+void tc_controller_sequences(const TcController *c, double *U, double *A)
+{
+    int i;
+    if (c == NULL)
+        return;
+    for (i = 0; i < c->smppi.T * c->smppi.m; ++i) {
+        if (U) U[i] = c->smppi.U[i];
+        if (A) A[i] = c->smppi.A[i];
+    }
+}
+
+int tc_controller_set_sequences(TcController *c, const double *U, const double *A)
+{
+    int i, len;
+    if (c == NULL)
+        return -1;
+    len = c->smppi.T * c->smppi.m;
+    if (U == NULL || A == NULL || !all_finite(U, len) || !all_finite(A, len)) {
+        tc_errorf(c->last_error, sizeof c->last_error, "set_sequences: U and A must be %d finite values each", len);
+        return -1;
+    }
+    for (i = 0; i < len; ++i) {
+        c->smppi.U[i] = (float)U[i];
+        c->smppi.A[i] = (float)A[i];
+    }
+    return 0;
+}

@@ -1,0 +1,115 @@
+"""Write a model file (and a track's cost map) as the native controller's record file.
+
+The C controller (``fmu_src/toast_controller/``) reads no torch archive: this module turns a model
+file into a small binary record file it can check field by field. Layout (all little-endian):
+
+``b"TOASTNW1"``, ``u32`` record count, then per record ``u16`` name length, the ASCII name,
+``u8`` type (1 int32, 2 float32, 3 float64, 4 bytes), ``u32`` element count, the elements. The
+file ends after the last record.
+
+Weights records: ``format_version`` [1]; ``dims`` [n, m, history, features, predicted, hidden
+layers]; ``hidden`` (widths); ``feature_op`` (0 id, 1 sin, 2 cos) and ``feature_var`` (index into
+states + actions) per feature; ``predicted``, ``integrated`` (flat position, rate pairs),
+``planar`` (6 or 0 indices), ``angle_states`` (state indices); ``dt`` (float64); the float32
+normalisation ``input_mean``, ``input_std``, ``output_mean``, ``output_std``; ``layer<i>.weight``
+([out][in], torch's layout) and ``layer<i>.bias`` for the hidden layers and the output layer; and
+for reading by eye ``state_names``, ``action_names``, ``features`` (comma-separated bytes).
+
+Cost map records: ``shape`` [rows, cols], ``cost`` (float32, row-major), ``x_min``, ``y_min``,
+``pixels_per_meter`` (float64).
+"""
+from __future__ import annotations
+
+import re
+import struct
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+MAGIC = b"TOASTNW1"
+FORMAT_VERSION = 1
+_TYPES = {"int32": (1, "<i4"), "float32": (2, "<f4"), "float64": (3, "<f8"), "bytes": (4, "u1")}
+_FEATURE_RE = re.compile(r"^(?:(sin|cos)\((\w+)\)|(\w+))$")
+_OPS = {None: 0, "sin": 1, "cos": 2}
+
+
+def encode_records(records: list[tuple[str, str, Any]]) -> bytes:
+    """The record file of ``(name, type, values)`` triples (type: int32 | float32 | float64 | bytes)."""
+    out = [MAGIC, struct.pack("<I", len(records))]
+    for name, kind, values in records:
+        code, dtype = _TYPES[kind]
+        raw = name.encode("ascii")
+        if not 0 < len(raw) < 64:
+            raise ValueError(f"record name {name!r} must have 1-63 ASCII characters")
+        arr = (np.frombuffer(values, dtype="u1") if kind == "bytes"
+               else np.ascontiguousarray(np.asarray(values).reshape(-1), dtype=dtype))
+        if kind in ("float32", "float64") and not np.all(np.isfinite(arr)):
+            raise ValueError(f"record {name!r} has non-finite values")
+        out += [struct.pack("<H", len(raw)), raw, struct.pack("<BI", code, arr.size), arr.tobytes()]
+    return b"".join(out)
+
+
+def model_records(model: Any) -> list[tuple[str, str, Any]]:
+    """Records of a :class:`~toast_controller.dynamics.neural.NeuralDynamics` (its spec and weights)."""
+    spec = model.spec
+    names = list(spec.state_names) + list(spec.action_names)
+    idx = {s: i for i, s in enumerate(spec.state_names)}
+    ops, var = [], []
+    for f in spec.features:
+        m = _FEATURE_RE.match(f)
+        if m is None:
+            raise ValueError(f"feature {f!r} is not name, sin(name) or cos(name)")
+        ops.append(_OPS[m.group(1)])
+        var.append(names.index(m.group(2) or m.group(3)))
+    sd = {k: v.detach().to("cpu").float().numpy() for k, v in model.state_dict().items()}
+    linear = sorted({int(k.split(".")[1]) for k in sd if k.startswith("net.") and k.endswith(".weight")})
+    if len(linear) != len(spec.hidden) + 1:
+        raise ValueError(f"model has {len(linear)} linear layers, its spec {len(spec.hidden)} hidden + 1")
+    recs: list[tuple[str, str, Any]] = [
+        ("format_version", "int32", [FORMAT_VERSION]),
+        ("dims", "int32", [spec.state_dim, spec.action_dim, spec.history, len(spec.features),
+                           len(spec.predicted), len(spec.hidden)]),
+        ("hidden", "int32", list(spec.hidden)),
+        ("feature_op", "int32", ops), ("feature_var", "int32", var),
+        ("predicted", "int32", [idx[s] for s in spec.predicted]),
+        ("integrated", "int32", [idx[s] for pair in spec.integrated for s in pair]),
+        ("planar", "int32", [idx[s] for s in spec.planar]),
+        ("angle_states", "int32", [idx[s] for s in spec.angle_states]),
+        ("dt", "float64", [float(spec.dt)]),
+    ]
+    for name in ("input_mean", "input_std", "output_mean", "output_std"):
+        recs.append((name, "float32", sd[name]))
+    for i, layer in enumerate(linear):
+        recs.append((f"layer{i}.weight", "float32", sd[f"net.{layer}.weight"]))
+        recs.append((f"layer{i}.bias", "float32", sd[f"net.{layer}.bias"]))
+    for name, items in (("state_names", spec.state_names), ("action_names", spec.action_names),
+                        ("features", spec.features)):
+        recs.append((name, "bytes", ",".join(items).encode("ascii")))
+    return recs
+
+
+def write_weights(model_file: str | Path, out: str | Path) -> Path:
+    """Load a model file (checked as :func:`toast_controller.model_file.load_model` does) and write
+    its record file to ``out``."""
+    from toast_controller.model_file import load_model
+
+    model = load_model(model_file)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(encode_records(model_records(model)))
+    return out
+
+
+def write_cost_map(track: Any, out: str | Path) -> Path:
+    """A cost map (``cost``, ``x_min``, ``y_min``, ``pixels_per_meter``) as a record file."""
+    cost = np.asarray(track.cost, dtype=np.float32)
+    if cost.ndim != 2:
+        raise ValueError(f"cost map must be 2-D, got shape {cost.shape}")
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(encode_records([
+        ("shape", "int32", list(cost.shape)), ("cost", "float32", cost),
+        ("x_min", "float64", [float(track.x_min)]), ("y_min", "float64", [float(track.y_min)]),
+        ("pixels_per_meter", "float64", [float(track.pixels_per_meter)])]))
+    return out

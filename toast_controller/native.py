@@ -1,0 +1,406 @@
+"""ctypes binding of the native TOAST controller (C library built from fmu_src/toast_controller/).
+
+The C library reproduces :class:`~toast_controller.unit.ControllerUnit` without Python; this module
+exists so tests can compare the two on the same inputs and so Python callers (the engine, the
+benchmark) can run the native controller in process. :func:`ensure_library` builds the library
+with CMake into ``build/native/`` of the checkout when it is missing or older than its sources.
+
+Noise: the native SMPPI draws from its own seeded generator (xoshiro256** + Box-Muller), which is
+not torch's; :meth:`NativeController.inject_noise` hands it the standard normals torch drew for the
+next command instead, which is how the equality tests run.
+"""
+from __future__ import annotations
+
+import ctypes as C
+import fcntl
+import math
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SOURCE_DIR = REPO_ROOT / "fmu_src" / "toast_controller"
+BUILD_DIR = REPO_ROOT / "build" / "native"
+LIBRARY = BUILD_DIR / "libtoast_native.so"
+
+MAX_N, MAX_M, ERR_LEN = 16, 4, 512
+FEEDBACK = {"none": 0, "low_gain": 1, "high_gain": 2, "toast": 3}
+HISTORY = {"zero_past": 0, "equal_lag": 1}
+INITIAL_ACTIONS = {None: 0, "toast_controller.unit:straight_ahead": 1}
+
+
+class NativeError(RuntimeError):
+    """The C library refused a call; the message is its own."""
+
+
+class _Smppi(C.Structure):
+    _fields_ = [("num_samples", C.c_int32), ("horizon", C.c_int32),
+                ("action_min", C.c_double * MAX_M), ("action_max", C.c_double * MAX_M),
+                ("control_min", C.c_double * MAX_M), ("control_max", C.c_double * MAX_M),
+                ("noise_sigma", C.c_double * (MAX_M * MAX_M)), ("noise_mu", C.c_double * MAX_M),
+                ("has_noise_mu", C.c_int32), ("temperature", C.c_double), ("perturbation_weight", C.c_double),
+                ("smoothness_weight", C.c_double * MAX_M), ("action_dt", C.c_double),
+                ("pure_noise_fraction", C.c_double), ("shift_nominal", C.c_int32)]
+
+
+class _Cost(C.Structure):
+    _fields_ = [("kind", C.c_int32), ("target_down", C.c_int32), ("params", C.c_double * 12)]
+
+
+class _Config(C.Structure):
+    _fields_ = [("feedback", C.c_int32), ("dt_mpc", C.c_double), ("dt_feedback", C.c_double),
+                ("Q", C.c_double * (MAX_N * MAX_N)), ("R", C.c_double * (MAX_M * MAX_M)),
+                ("low_gain", C.c_double * (MAX_M * MAX_N)), ("high_gain", C.c_double * (MAX_M * MAX_N)),
+                ("gain_flip_angle", C.c_int32), ("gain_flip_columns", C.c_int32 * MAX_N),
+                ("n_gain_flip_columns", C.c_int32), ("gain_vehicle_frame", C.c_int32 * 3),
+                ("history_linearisation", C.c_int32), ("angle_states", C.c_int32 * MAX_N),
+                ("n_angle_states", C.c_int32), ("initial_action", C.c_int32), ("seed", C.c_uint64),
+                ("smppi", _Smppi), ("cost", _Cost)]
+
+
+class _Internals(C.Structure):
+    _fields_ = [("t_mpc", C.c_double), ("mpc_updated", C.c_int32), ("interp_s", C.c_double),
+                ("x0_star", C.c_double * MAX_N), ("u0_star", C.c_double * MAX_M), ("x1_star", C.c_double * MAX_N),
+                ("K", C.c_double * (MAX_M * MAX_N)), ("reference", C.c_double * MAX_N),
+                ("error", C.c_double * MAX_N), ("feedback_term", C.c_double * MAX_M), ("u", C.c_double * MAX_M),
+                ("mpc_cost_min", C.c_double), ("mpc_cost_mean", C.c_double), ("mpc_effective_samples", C.c_double),
+                ("riccati_fallback", C.c_int32), ("riccati_fallback_count", C.c_int32)]
+
+
+def _stale() -> bool:
+    if not LIBRARY.is_file():
+        return True
+    built = LIBRARY.stat().st_mtime
+    return any(p.stat().st_mtime > built for p in SOURCE_DIR.iterdir() if p.suffix in (".c", ".h", ".txt"))
+
+
+def ensure_library() -> Path:
+    """Build ``build/native/libtoast_native.so`` with CMake when missing or stale; returns its path."""
+    BUILD_DIR.mkdir(parents=True, exist_ok=True)
+    with open(BUILD_DIR / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if _stale():
+            for cmd in (["cmake", "-S", str(SOURCE_DIR), "-B", str(BUILD_DIR), "-DCMAKE_BUILD_TYPE=Release"],
+                        ["cmake", "--build", str(BUILD_DIR), "-j2"]):
+                res = subprocess.run(cmd, capture_output=True, text=True)
+                if res.returncode != 0:
+                    raise NativeError(f"{' '.join(cmd)} failed:\n{(res.stdout + res.stderr)[-3000:]}")
+    return LIBRARY
+
+
+_lib: C.CDLL | None = None
+
+
+def library() -> C.CDLL:
+    """The loaded C library (built on first use), with its function signatures declared."""
+    global _lib
+    if _lib is not None:
+        return _lib
+    lib = C.CDLL(str(ensure_library()))
+    P, D, I, S, VP = C.POINTER, C.c_double, C.c_int, C.c_size_t, C.c_void_p
+    sigs = {
+        "tc_model_load": (VP, [C.c_char_p, C.c_char_p, S]), "tc_model_free": (None, [VP]),
+        "tc_model_dims": (None, [VP, P(I), P(I), P(I), P(I)]), "tc_model_dt": (D, [VP]),
+        "tc_model_rollout_f32": (I, [VP, I, P(C.c_float), P(C.c_float), P(C.c_float)]),
+        "tc_model_linearise": (I, [VP, P(D), P(D), P(D), I, P(D), P(D), P(D)]),
+        "tc_cost_map_load": (VP, [C.c_char_p, C.c_char_p, S]), "tc_cost_map_free": (None, [VP]),
+        "tc_dare": (I, [I, I, P(D), P(D), P(D), P(D), P(D), P(D), P(D), P(D), C.c_char_p, S]),
+        "tc_config_default": (None, [P(_Config)]), "tc_config_size": (S, []), "tc_internals_size": (S, []),
+        "tc_controller_new": (VP, [VP, VP, P(_Config), C.c_char_p, S]), "tc_controller_free": (None, [VP]),
+        "tc_controller_reset": (I, [VP, D, P(D), I]), "tc_controller_step": (I, [VP, D, P(D), P(D)]),
+        "tc_controller_inject_noise": (I, [VP, P(C.c_float), S]),
+        "tc_controller_internals": (None, [VP, P(_Internals)]), "tc_controller_error": (C.c_char_p, [VP]),
+        "tc_controller_sequences": (None, [VP, P(D), P(D)]),
+        "tc_controller_set_sequences": (I, [VP, P(D), P(D)]),
+    }
+    for name, (res, args) in sigs.items():
+        fn = getattr(lib, name)
+        fn.restype, fn.argtypes = res, args
+    if lib.tc_config_size() != C.sizeof(_Config) or lib.tc_internals_size() != C.sizeof(_Internals):
+        raise NativeError("the C library's TcConfig / TcInternals layout differs from this binding's")
+    _lib = lib
+    return lib
+
+
+def _dp(a: np.ndarray) -> Any:
+    return a.ctypes.data_as(C.POINTER(C.c_double))
+
+
+def _fp(a: np.ndarray) -> Any:
+    return a.ctypes.data_as(C.POINTER(C.c_float))
+
+
+class NativeModel:
+    """A weights record file (:mod:`toast_controller.export.native_weights`) loaded by the C library."""
+
+    def __init__(self, weights: str | Path) -> None:
+        lib = library()
+        err = C.create_string_buffer(ERR_LEN)
+        self._lib = lib
+        self._ptr = lib.tc_model_load(str(weights).encode(), err, ERR_LEN)
+        if not self._ptr:
+            raise NativeError(err.value.decode())
+        dims = [C.c_int() for _ in range(4)]
+        lib.tc_model_dims(self._ptr, *[C.byref(d) for d in dims])
+        self.n, self.m, self.history, self.rollout_dim = (d.value for d in dims)
+        self.dt = lib.tc_model_dt(self._ptr)
+
+    def __del__(self) -> None:
+        if getattr(self, "_ptr", None):
+            self._lib.tc_model_free(self._ptr)
+            self._ptr = None
+
+    def rollout(self, x: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """One float32 rollout step of K rows (NeuralDynamics.forward)."""
+        x = np.ascontiguousarray(x, dtype=np.float32).reshape(-1, self.rollout_dim)
+        a = np.ascontiguousarray(a, dtype=np.float32).reshape(-1, self.m)
+        out = np.empty_like(x)
+        if self._lib.tc_model_rollout_f32(self._ptr, x.shape[0], _fp(x), _fp(a), _fp(out)) != 0:
+            raise NativeError("tc_model_rollout_f32 refused its arguments")
+        return out
+
+    def linearise(self, x: Sequence[float], u: Sequence[float], past: np.ndarray | None = None,
+                  history: str = "zero_past") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x1, A, B) in float64 at (x, u, past) (jacobians.linearise)."""
+        xd = np.ascontiguousarray(x, dtype=np.float64)
+        ud = np.ascontiguousarray(u, dtype=np.float64)
+        pd = None if past is None else np.ascontiguousarray(past, dtype=np.float64)
+        x1, A, B = np.zeros(self.n), np.zeros((self.n, self.n)), np.zeros((self.n, self.m))
+        rc = self._lib.tc_model_linearise(self._ptr, _dp(xd), _dp(ud), None if pd is None else _dp(pd),
+                                          HISTORY[history], _dp(x1), _dp(A), _dp(B))
+        if rc != 0:
+            raise NativeError("tc_model_linearise refused its arguments")
+        return x1, A, B
+
+
+class NativeCostMap:
+    """A cost map record file loaded by the C library (the vehicle's track)."""
+
+    def __init__(self, path: str | Path) -> None:
+        lib = library()
+        err = C.create_string_buffer(ERR_LEN)
+        self._lib = lib
+        self._ptr = lib.tc_cost_map_load(str(path).encode(), err, ERR_LEN)
+        if not self._ptr:
+            raise NativeError(err.value.decode())
+
+    def __del__(self) -> None:
+        if getattr(self, "_ptr", None):
+            self._lib.tc_cost_map_free(self._ptr)
+            self._ptr = None
+
+
+@dataclass(frozen=True)
+class DareResult:
+    """What :func:`dare` returns; ``ok`` False carries the C solver's reason."""
+
+    ok: bool
+    K: np.ndarray
+    P: np.ndarray
+    residual: float
+    radius: float
+    reason: str
+
+
+def dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> DareResult:
+    """The C Riccati solver (doubling) on one pair."""
+    lib = library()
+    A, B, Q, R = (np.ascontiguousarray(M, dtype=np.float64) for M in (A, B, Q, R))
+    n, m = B.shape
+    K, P = np.zeros((m, n)), np.zeros((n, n))
+    res, rad = C.c_double(), C.c_double()
+    err = C.create_string_buffer(ERR_LEN)
+    rc = lib.tc_dare(n, m, _dp(A), _dp(B), _dp(Q), _dp(R), _dp(K), _dp(P), C.byref(res), C.byref(rad), err, ERR_LEN)
+    return DareResult(rc == 0, K, P, res.value, rad.value, err.value.decode())
+
+
+def _cost_struct(cost: Any) -> _Cost:
+    """The C cost of a toast_controller.costs object (PendulumCost, CartpoleCost, VehicleCost)."""
+    from toast_controller.costs import CartpoleCost, PendulumCost, VehicleCost
+
+    c = _Cost()
+    if isinstance(cost, PendulumCost):
+        c.kind, c.target_down = 0, int(cost.target == "down")
+        vals = [cost.theta_weight, cost.theta_dot_weight]
+    elif isinstance(cost, CartpoleCost):
+        c.kind, c.target_down = 1, int(cost.target == "down")
+        vals = [cost.x_weight, cost.x_dot_weight, cost.theta_weight, cost.theta_dot_weight]
+    elif isinstance(cost, VehicleCost):
+        c.kind = 2
+        vals = [cost.v_ref, cost.track_weight, cost.speed_weight, cost.slip_weight, cost.track_scale,
+                cost.discount if cost.horizon is not None else 1.0, cost.slip_limit, cost.slip_penalty,
+                cost.crash_threshold, cost.crash_penalty, cost.outside]
+    else:
+        raise NativeError(f"the native controller has no cost {type(cost).__name__}")
+    for i, v in enumerate(vals):
+        c.params[i] = float(v)
+    return c
+
+
+def config_struct(config: Any, n: int, m: int, cost: Any, initial_action: str | None = None) -> _Config:
+    """The C configuration of a :class:`~toast_controller.unit.ControllerConfig` (Q, R, SMPPI filled)."""
+    cfg = _Config()
+    library().tc_config_default(C.byref(cfg))
+    cfg.feedback = FEEDBACK[config.feedback]
+    cfg.dt_mpc, cfg.dt_feedback = float(config.dt_mpc), float(config.dt_feedback)
+
+    def put(dst: Any, value: Any, shape: tuple[int, int], diagonal_ok: bool) -> None:
+        arr = np.asarray(value, dtype=np.float64)
+        if diagonal_ok and arr.ndim == 1:
+            arr = np.diag(arr)
+        arr = arr.reshape(shape)
+        for i, v in enumerate(arr.reshape(-1)):
+            dst[i] = float(v)
+
+    if config.Q is not None:
+        put(cfg.Q, config.Q, (n, n), True)
+    if config.R is not None:
+        put(cfg.R, config.R, (m, m), True)
+    for kind in ("low_gain", "high_gain"):
+        if getattr(config, kind) is not None:
+            put(getattr(cfg, kind), getattr(config, kind), (m, n), False)
+    cfg.gain_flip_angle = -1 if config.gain_flip_angle is None else int(config.gain_flip_angle)
+    cfg.n_gain_flip_columns = len(config.gain_flip_columns)
+    for i, col in enumerate(config.gain_flip_columns):
+        cfg.gain_flip_columns[i] = int(col)
+    for i, v in enumerate(config.gain_vehicle_frame or (-1, -1, -1)):
+        cfg.gain_vehicle_frame[i] = int(v)
+    cfg.history_linearisation = HISTORY[config.history_linearisation]
+    if config.angle_states is None:
+        cfg.n_angle_states = -1
+    else:
+        cfg.n_angle_states = len(config.angle_states)
+        for i, v in enumerate(config.angle_states):
+            cfg.angle_states[i] = int(v)
+    if initial_action not in INITIAL_ACTIONS:
+        raise NativeError(f"the native controller has no initial action {initial_action!r}")
+    cfg.initial_action = INITIAL_ACTIONS[initial_action]
+    cfg.seed = int(config.seed)
+    s = config.smppi
+    cfg.smppi.num_samples, cfg.smppi.horizon = int(s.num_samples), int(s.horizon)
+    for j in range(m):
+        cfg.smppi.action_min[j], cfg.smppi.action_max[j] = float(s.action_min[j]), float(s.action_max[j])
+        cfg.smppi.control_min[j], cfg.smppi.control_max[j] = float(s.control_min[j]), float(s.control_max[j])
+        cfg.smppi.smoothness_weight[j] = float(s.smoothness_weight[j])
+    for i in range(MAX_M * MAX_M):
+        cfg.smppi.noise_sigma[i] = 0.0
+    put(cfg.smppi.noise_sigma, s.noise_covariance(), (m, m), False)
+    cfg.smppi.has_noise_mu = int(s.noise_mu is not None)
+    for j, v in enumerate(s.noise_mu or ()):
+        cfg.smppi.noise_mu[j] = float(v)
+    cfg.smppi.temperature = float(s.temperature)
+    cfg.smppi.perturbation_weight = float(s.perturbation_weight)
+    cfg.smppi.action_dt = float(s.action_dt)
+    cfg.smppi.pure_noise_fraction = float(s.pure_noise_fraction)
+    cfg.smppi.shift_nominal = int(bool(s.shift_nominal))
+    cfg.cost = _cost_struct(cost)
+    return cfg
+
+
+class NativeController:
+    """The C controller unit: ``reset(t0, x0)`` and ``step(t, x) -> u`` as ControllerUnit's."""
+
+    def __init__(self, model: NativeModel, config: Any, cost: Any, initial_action: str | None = None,
+                 cost_map: NativeCostMap | None = None) -> None:
+        self._lib = library()
+        self.model, self.cost_map = model, cost_map  # kept alive: the C controller borrows them
+        self.n, self.m = model.n, model.m
+        self.config = config
+        self._cfg = config_struct(config, model.n, model.m, cost, initial_action)
+        err = C.create_string_buffer(ERR_LEN)
+        self._ptr = self._lib.tc_controller_new(model._ptr, None if cost_map is None else cost_map._ptr,
+                                                C.byref(self._cfg), err, ERR_LEN)
+        if not self._ptr:
+            raise NativeError(err.value.decode())
+        self.num_samples, self.horizon = int(config.smppi.num_samples), int(config.smppi.horizon)
+
+    def __del__(self) -> None:
+        if getattr(self, "_ptr", None):
+            self._lib.tc_controller_free(self._ptr)
+            self._ptr = None
+
+    def _check(self, rc: int) -> None:
+        if rc != 0:
+            raise NativeError(self._lib.tc_controller_error(self._ptr).decode())
+
+    def reset(self, t0: float, x0: Sequence[float], reseed: bool = True) -> None:
+        x = np.ascontiguousarray(x0, dtype=np.float64).reshape(-1)
+        if x.size != self.n:
+            raise NativeError(f"reset: state must have {self.n} entries, got {x.size}")
+        self._check(self._lib.tc_controller_reset(self._ptr, float(t0), _dp(x), int(reseed)))
+
+    def step(self, t: float, x: Sequence[float]) -> np.ndarray:
+        xs = np.ascontiguousarray(x, dtype=np.float64).reshape(-1)
+        if xs.size != self.n:
+            raise NativeError(f"step: state must have {self.n} entries, got {xs.size}")
+        u = np.zeros(self.m)
+        self._check(self._lib.tc_controller_step(self._ptr, float(t), _dp(xs), _dp(u)))
+        return u
+
+    def inject_noise(self, z: np.ndarray) -> None:
+        """Standard normals [T, m, K] for the next MPC command (what torch.randn drew)."""
+        zf = np.ascontiguousarray(z, dtype=np.float32).reshape(-1)
+        self._check(self._lib.tc_controller_inject_noise(self._ptr, _fp(zf), zf.size))
+
+    def set_sequences(self, U: np.ndarray, A: np.ndarray) -> None:
+        """Start the next command from these nominal sequences [T, m] (rounded to float32)."""
+        Ud = np.ascontiguousarray(U, dtype=np.float64).reshape(-1)
+        Ad = np.ascontiguousarray(A, dtype=np.float64).reshape(-1)
+        if Ud.size != self.horizon * self.m or Ad.size != self.horizon * self.m:
+            raise NativeError(f"set_sequences: U and A must have {self.horizon} x {self.m} values")
+        self._check(self._lib.tc_controller_set_sequences(self._ptr, _dp(Ud), _dp(Ad)))
+
+    def internals(self) -> dict[str, Any]:
+        """ControllerUnit.internals()'s keys that the C unit tracks."""
+        o = _Internals()
+        self._lib.tc_controller_internals(self._ptr, C.byref(o))
+        n, m = self.n, self.m
+        vec = lambda arr, k: [float(v) for v in arr[:k]]  # noqa: E731
+        return {"t_mpc": o.t_mpc, "mpc_updated": float(o.mpc_updated), "interp_s": o.interp_s,
+                "x0_star": vec(o.x0_star, n), "u0_star": vec(o.u0_star, m), "x1_star": vec(o.x1_star, n),
+                "K": vec(o.K, n * m), "reference": vec(o.reference, n), "error": vec(o.error, n),
+                "feedback_term": vec(o.feedback_term, m), "u": vec(o.u, m), "mpc_cost_min": o.mpc_cost_min,
+                "mpc_cost_mean": o.mpc_cost_mean, "mpc_effective_samples": o.mpc_effective_samples,
+                "riccati_fallback": float(o.riccati_fallback),
+                "riccati_fallback_count": float(o.riccati_fallback_count)}
+
+    def sequences(self) -> tuple[np.ndarray, np.ndarray]:
+        """(U, A) [T, m] of the last command."""
+        U, A = np.zeros((self.horizon, self.m)), np.zeros((self.horizon, self.m))
+        self._lib.tc_controller_sequences(self._ptr, _dp(U), _dp(A))
+        return U, A
+
+
+def build_native_controller(plant: Any, model_path: str | Path, config: Any = None, *, target: str | None = None,
+                            v_ref: float | None = None, cost_map: Any = None,
+                            work_dir: str | Path | None = None) -> NativeController:
+    """The native counterpart of :func:`toast_controller.unit.build_controller`: same plant defaults,
+    same cost factory; the model and the cost map are written as record files into ``work_dir``
+    (a temporary folder when None) and loaded by the C library."""
+    from toast_controller.costs import CostContext, VehicleCost
+    from toast_controller.export.native_weights import write_cost_map, write_weights
+    from toast_controller.factories import resolve
+    from toast_controller.unit import with_plant_defaults
+
+    if isinstance(plant, str):
+        from plant_models.registry import plant as registered_plant
+
+        plant = registered_plant(plant)
+    config = with_plant_defaults(config, plant)
+    folder = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="toast_native_"))
+    weights = write_weights(model_path, folder / "weights.bin")
+    cost = resolve(plant.running_cost)(CostContext(target=target, horizon=config.smppi.horizon, v_ref=v_ref,
+                                                   cost_map=cost_map))
+    native_map = None
+    if isinstance(cost, VehicleCost):
+        grid = type("Grid", (), {"cost": np.asarray(cost.cost_map), "x_min": cost.x_min, "y_min": cost.y_min,
+                                 "pixels_per_meter": cost.pixels_per_meter})
+        native_map = NativeCostMap(write_cost_map(grid, folder / "cost_map.bin"))
+    model = NativeModel(weights)
+    if not math.isclose(model.dt, config.dt_mpc, rel_tol=1e-9):
+        raise NativeError(f"model step dt = {model.dt} s differs from dt_mpc = {config.dt_mpc} s")
+    return NativeController(model, config, cost, initial_action=plant.initial_action, cost_map=native_map)
