@@ -1,0 +1,223 @@
+"""The native (C) TOAST controller against the Python one: the model's forward pass, its Jacobians,
+the Riccati gain, and whole closed-loop swing-ups on the same inputs and noise (issue #14)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg
+import torch
+
+from toast_controller.dynamics.analytic import CartpoleDynamics, PendulumDynamics
+from toast_controller.export.native_weights import write_weights
+from toast_controller.jacobians import linearise
+from toast_controller.model_file import load_model
+from toast_controller.native import NativeError, NativeModel, build_native_controller, dare
+from toast_controller.unit import ControllerConfig, build_controller
+
+MODELS = {p: f"scenarios/library/models/{p}_mlp.pt" for p in ("pendulum", "cartpole", "vehicle")}
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
+    d = tmp_path_factory.mktemp("native_weights")
+    return {p: str(write_weights(path, d / f"{p}.bin")) for p, path in MODELS.items()}
+
+
+def _inputs(model: torch.nn.Module, rows: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(rows, model.state_dim)) * 2.0
+    a = rng.normal(size=(rows, model.action_dim))
+    if model.spec.planar:  # vehicle: speeds of a car
+        x[:, 0] = rng.uniform(3.0, 13.0, rows)
+    return x.astype(np.float32), a.astype(np.float32)
+
+
+@pytest.mark.parametrize("plant", list(MODELS))
+def test_forward_equals_torch_float32(plant: str, weights: dict[str, str]) -> None:
+    model = load_model(MODELS[plant])
+    x, a = _inputs(model, 500, 0)
+    with torch.no_grad():
+        ref = model(torch.tensor(x), torch.tensor(a)).numpy()
+    out = NativeModel(weights[plant]).rollout(x, a)
+    assert out.shape == ref.shape
+    np.testing.assert_allclose(out, ref, rtol=1e-6, atol=2e-6)  # a few float32 ulps
+
+
+@pytest.mark.parametrize("plant,history", [("pendulum", "zero_past"), ("cartpole", "zero_past"),
+                                           ("vehicle", "zero_past"), ("vehicle", "equal_lag")])
+def test_jacobians_equal_autograd(plant: str, history: str, weights: dict[str, str]) -> None:
+    """Closed-form backprop in C (float64 over the float32 weights) against torch autograd of the
+    same weights in float64."""
+    model64 = load_model(MODELS[plant], dtype=torch.float64)
+    native = NativeModel(weights[plant])
+    x, a = _inputs(model64, 6, 1)
+    n, m, H = native.n, native.m, native.history
+    for i in range(len(x)):
+        past = None
+        if H > 1:
+            past = x[i, n:].astype(np.float64).reshape(H - 1, n + m)
+        x0, u0 = x[i, :n].astype(np.float64), a[i].astype(np.float64)
+        ref = linearise(model64, x0, u0, past, history=history)
+        x1, A, B = native.linearise(x0, u0, past, history)
+        np.testing.assert_allclose(x1, ref.x1, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(A, ref.A, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(B, ref.B, rtol=0, atol=1e-10)
+        assert np.abs(A).max() > 0.5 and np.abs(B).max() > 0  # not a trivially zero Jacobian
+
+
+def test_riccati_equals_scipy_on_random_stabilisable_pairs() -> None:
+    rng = np.random.default_rng(7)
+    worst_K = worst_P = 0.0
+    for trial in range(60):
+        n = int(rng.integers(1, 9))
+        m = int(rng.integers(1, min(n, 4) + 1))
+        A = rng.normal(size=(n, n)) * rng.uniform(0.3, 1.5)  # often unstable
+        B = rng.normal(size=(n, m))
+        M = rng.normal(size=(n, n))
+        Q = M @ M.T + 0.1 * np.eye(n)
+        Rm = rng.normal(size=(m, m))
+        R = Rm @ Rm.T + 0.5 * np.eye(m)
+        P_ref = scipy.linalg.solve_discrete_are(A, B, Q, R)
+        K_ref = np.linalg.solve(R + B.T @ P_ref @ B, B.T @ P_ref @ A)
+        res = dare(A, B, Q, R)
+        assert res.ok, (trial, res.reason)
+        worst_K = max(worst_K, np.linalg.norm(res.K - K_ref) / np.linalg.norm(K_ref))
+        worst_P = max(worst_P, np.linalg.norm(res.P - P_ref) / np.linalg.norm(P_ref))
+        assert res.radius < 1.0
+    assert worst_K < 1e-8 and worst_P < 1e-8, (worst_K, worst_P)
+
+
+def test_riccati_reports_a_pair_that_is_not_stabilisable() -> None:
+    A = np.diag([1.5, 0.5])
+    B = np.array([[0.0], [1.0]])  # the unstable mode 1.5 cannot be reached
+    res = dare(A, B, np.eye(2), np.eye(1))
+    assert not res.ok and res.reason
+
+
+def _plant(plant: str):
+    if plant == "pendulum":
+        return PendulumDynamics(dt=0.01, substeps=1), np.array([math.pi, 0.0])
+    return CartpoleDynamics(dt=0.01, substeps=1), np.array([0.0, 0.0, math.pi, 0.0])
+
+
+def _swing(plant: str, steps: int, feedback: str = "toast", resync: bool = True, seed: int = 3,
+           **cfg_kw: object) -> tuple[float, np.ndarray, int]:
+    """Closed loop of the Python unit on the analytic plant; the native unit sees the same states and
+    the noise torch drew (and, with ``resync``, starts each command from the Python unit's nominal
+    sequences). Returns (max |u_native - u_python|, final state, MPC commands)."""
+    cfg = ControllerConfig(feedback=feedback, seed=seed, **cfg_kw)  # type: ignore[arg-type]
+    py = build_controller(plant, MODELS[plant], cfg, target="up")
+    nat = build_native_controller(plant, MODELS[plant], cfg, target="up")
+    sim, x = _plant(plant)
+    py.reset(0.0, x)
+    nat.reset(0.0, x)
+    s = py.config.smppi
+    gen = torch.Generator().manual_seed(seed)  # the unit's generator draws the same sequence
+    worst, commands = 0.0, 0
+    for k in range(steps):
+        t = k * 0.01
+        U, A = py.smppi.control_sequence.numpy(), py.smppi.action_sequence.numpy()
+        u = py.step(t, x)
+        if py.internals()["mpc_updated"]:
+            commands += 1
+            nat.inject_noise(torch.randn((s.horizon, s.action_dim, s.num_samples), generator=gen).numpy())
+            if resync:
+                nat.set_sequences(U, A)
+        un = nat.step(t, x)
+        assert nat.internals()["mpc_updated"] == py.internals()["mpc_updated"]
+        worst = max(worst, float(np.max(np.abs(un - u))))
+        with torch.no_grad():
+            x = sim(torch.tensor(x[None]), torch.tensor(u[None]))[0].numpy()
+    return worst, x, commands
+
+
+# The cart-pole's bound is above the issue's 1e-5 (measured 3.8e-5 N of a +-10 N range): its TOAST
+# gain (about -196 on theta, -71 on theta_dot) multiplies float32 ulp differences of x1* and a 1e-6
+# relative difference of K (the C Jacobian is float64, torch's float32 autograd) -- docs/controller.md.
+@pytest.mark.parametrize("plant,steps,bound", [("pendulum", 500, 1e-5), ("cartpole", 600, 5e-5)])
+def test_closed_loop_swingup_action_equals_python(plant: str, steps: int, bound: float) -> None:
+    worst, x, commands = _swing(plant, steps)
+    assert commands == steps // 10
+    assert worst < bound, worst
+    theta = x[0] if plant == "pendulum" else x[2]
+    assert abs(math.remainder(theta, 2 * math.pi)) < 0.15  # it did swing up
+
+
+@pytest.mark.parametrize("feedback", ["none", "high_gain"])
+def test_fixed_gain_kinds_equal_python(feedback: str) -> None:
+    gain = ((5.0, 1.0),)
+    worst, _, _ = _swing("pendulum", 150, feedback=feedback, high_gain=gain, low_gain=gain)
+    assert worst < 1e-5, worst
+
+
+def test_native_alone_swings_the_pendulum_up() -> None:
+    """With its own generator (no injected noise) the native controller swings the analytic
+    pendulum up and holds it."""
+    cfg = ControllerConfig(feedback="toast", seed=1)
+    nat = build_native_controller("pendulum", MODELS["pendulum"], cfg, target="up")
+    sim, x = _plant("pendulum")
+    nat.reset(0.0, x)
+    for k in range(700):
+        u = nat.step(k * 0.01, x)
+        with torch.no_grad():
+            x = sim(torch.tensor(x[None]), torch.tensor(u[None]))[0].numpy()
+    assert abs(math.remainder(x[0], 2 * math.pi)) < 0.1 and abs(x[1]) < 0.5, x
+
+
+def test_schedule_runs_smppi_every_mpc_period() -> None:
+    cfg = ControllerConfig(feedback="none", seed=0)
+    nat = build_native_controller("pendulum", MODELS["pendulum"], cfg, target="up")
+    nat.reset(0.5, [math.pi, 0.0])
+    flags = []
+    for k in range(25):
+        nat.step(0.5 + k * 0.01, [math.pi, 0.0])
+        flags.append(int(nat.internals()["mpc_updated"]))
+    assert [i for i, f in enumerate(flags) if f] == [0, 10, 20]
+    nat.step(0.5 + 0.47, [math.pi, 0.0])  # a skipped period: the next command comes at once
+    assert nat.internals()["mpc_updated"] == 1.0
+    assert nat.internals()["interp_s"] == 0.0
+
+
+def test_bad_configuration_and_inputs_are_refused_with_a_message(tmp_path) -> None:
+    from toast_controller.costs import PendulumCost
+    from toast_controller.native import NativeController
+    from toast_controller.unit import with_plant_defaults
+    from plant_models.registry import plant
+
+    nat = build_native_controller("pendulum", MODELS["pendulum"], ControllerConfig(), work_dir=tmp_path)
+    model = NativeModel(tmp_path / "weights.bin")
+    # values SMPPIConfig / ControllerConfig would refuse in Python, handed to C past those checks
+    cfg = with_plant_defaults(ControllerConfig(), plant("pendulum"))
+    object.__setattr__(cfg.smppi, "num_samples", 0)
+    with pytest.raises(NativeError, match="num_samples = 0"):
+        NativeController(model, cfg, PendulumCost())
+    cfg = with_plant_defaults(ControllerConfig(Q=(1.0, math.nan)), plant("pendulum"))
+    with pytest.raises(NativeError, match="Q and R must be finite"):
+        NativeController(model, cfg, PendulumCost())
+    cfg = with_plant_defaults(ControllerConfig(), plant("pendulum"))
+    object.__setattr__(cfg, "dt_mpc", 0.2)
+    object.__setattr__(cfg, "dt_feedback", 0.02)
+    with pytest.raises(NativeError, match="differs from dt_mpc"):
+        NativeController(model, cfg, PendulumCost())
+    with pytest.raises(NativeError, match="before reset"):
+        nat.step(0.0, [0.0, 0.0])
+    with pytest.raises(NativeError, match="finite"):
+        nat.reset(0.0, [math.inf, 0.0])
+    nat.reset(0.0, [0.0, 0.0])
+    with pytest.raises(NativeError, match=r"state\[1\] = nan is not finite"):
+        nat.step(0.0, [0.0, math.nan])
+    nat.step(0.1, [0.0, 0.0])
+    with pytest.raises(NativeError, match="time went backwards"):
+        nat.step(0.05, [0.0, 0.0])
+    with pytest.raises(NativeError, match=r"T\*m\*K"):
+        nat.inject_noise(np.zeros(3))
+    bad = tmp_path / "bad.bin"
+    data = (tmp_path / "weights.bin").read_bytes()
+    bad.write_bytes(data[:-7])
+    with pytest.raises(NativeError, match="truncated or corrupt|after the last record"):
+        NativeModel(bad)
+    bad.write_bytes(b"XXXXXXXX" + data[8:])
+    with pytest.raises(NativeError, match="magic"):
+        NativeModel(bad)
