@@ -1,0 +1,63 @@
+"""Native (C) TOAST controller against the torch one: ms per MPC step on the shipped models.
+
+One MPC step = SMPPI's command, x1*, the Jacobians and the Riccati gain (``ControllerUnit.step``
+at an MPC instant; the C unit's ``tc_controller_step``), plus torch's SMPPI command alone. Both
+run single-threaded (the C library has no threads; torch gets ``torch.set_num_threads(1)``), in
+one process, on the same state. Rows: the pendulum (K 1000, T 15) and the vehicle network
+(H 4, 4 x 64, K 10000, T 35, the race track's cost).
+"""
+from __future__ import annotations
+
+import math
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from toast_controller.native import build_native_controller
+from toast_controller.unit import ControllerConfig, build_controller
+
+CASES = (("pendulum", np.array([math.pi, 0.0]), "up"),
+         ("vehicle", np.array([11.1, 0.0, 0.0, 0.0, 0.0, 0.0]), None))
+
+
+def _time(fn, reps: int) -> float:
+    out = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        out.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(out)
+
+
+def run(quick: bool) -> dict:
+    torch.set_num_threads(1)
+    rows = []
+    for plant, x, target in CASES:
+        model = f"scenarios/library/models/{plant}_mlp.pt"
+        cfg = ControllerConfig(feedback="toast", seed=1)
+        py = build_controller(plant, model, cfg, target=target)
+        nat = build_native_controller(plant, model, cfg, target=target)
+        K, T = py.config.smppi.num_samples, py.config.smppi.horizon
+        reps = (3 if quick else 10) if plant == "pendulum" else (2 if quick else 5)
+        clock = {"py": 0, "nat": 0}
+        py.reset(0.0, x)
+        nat.reset(0.0, x)
+
+        def mpc_step(unit, key):
+            def go():
+                unit.step(clock[key] * 0.1, x)  # every call is an MPC instant
+                clock[key] += 1
+            return go
+
+        mpc_step(py, "py")()  # warm-up (first-call costs)
+        mpc_step(nat, "nat")()
+        t_py = _time(mpc_step(py, "py"), reps)
+        t_nat = _time(mpc_step(nat, "nat"), reps)
+        x0 = torch.as_tensor(py._x0_rollout, dtype=torch.float64)
+        t_cmd = _time(lambda: py.smppi.command(x0), reps)
+        rows.append([f"{plant} K={K} T={T}", round(t_cmd, 2), round(t_py, 2), round(t_nat, 2), round(t_py / t_nat, 2)])
+    return {"title": "ms per MPC step, native C vs torch (1 thread each)",
+            "columns": ["case", "torch SMPPI command", "torch MPC step", "native MPC step", "torch / native"],
+            "rows": rows}
