@@ -221,3 +221,19 @@ def test_bad_configuration_and_inputs_are_refused_with_a_message(tmp_path) -> No
     bad.write_bytes(b"XXXXXXXX" + data[8:])
     with pytest.raises(NativeError, match="magic"):
         NativeModel(bad)
+
+
+def test_library_links_no_python_or_torch() -> None:
+    """The C library needs only libc and libm on the importing machine."""
+    import subprocess
+
+    from toast_controller.native import ensure_library
+
+    lib = str(ensure_library())
+    ldd = subprocess.run(["ldd", lib], capture_output=True, text=True, check=True).stdout
+    needed = sorted(line.split()[0] for line in ldd.splitlines() if line.strip())
+    assert not [n for n in needed if "python" in n or "torch" in n or "blas" in n or "mkl" in n], needed
+    assert any(n.startswith("libm.so") for n in needed) and any(n.startswith("libc.so") for n in needed)
+    undefined = subprocess.run(["nm", "-D", "--undefined-only", lib], capture_output=True, text=True,
+                               check=True).stdout
+    assert "Py" not in undefined and "torch" not in undefined
