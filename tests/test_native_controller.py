@@ -237,3 +237,22 @@ def test_library_links_no_python_or_torch() -> None:
     undefined = subprocess.run(["nm", "-D", "--undefined-only", lib], capture_output=True, text=True,
                                check=True).stdout
     assert "Py" not in undefined and "torch" not in undefined
+
+
+def test_memcheck_clean_over_a_short_closed_loop(weights: dict[str, str]) -> None:
+    """valgrind memcheck over fmu_src/toast_controller/tc_memcheck.c: config refusal, step before
+    reset, 40 closed-loop steps (4 MPC periods, TOAST gain), a non-finite state, free."""
+    import shutil
+    import subprocess
+
+    from toast_controller.native import BUILD_DIR, ensure_library
+
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        pytest.skip("valgrind not installed (tools/install.sh installs it; CI has it)")
+    ensure_library()
+    res = subprocess.run([valgrind, "--error-exitcode=99", "--leak-check=full",
+                          "--errors-for-leak-kinds=definite,indirect", "-q", str(BUILD_DIR / "tc_memcheck"),
+                          weights["pendulum"]], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "fallbacks 0" in res.stdout

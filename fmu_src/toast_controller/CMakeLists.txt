@@ -24,3 +24,8 @@ add_library(toast_native SHARED ${TOAST_NATIVE_SOURCES})
 target_compile_options(toast_native PRIVATE ${TOAST_NATIVE_FLAGS})
 target_link_libraries(toast_native PRIVATE m)
 target_link_options(toast_native PRIVATE -Wl,--no-undefined)
+
+# the driver valgrind runs (tests/test_native_controller.py)
+add_executable(tc_memcheck "${CMAKE_CURRENT_SOURCE_DIR}/tc_memcheck.c")
+target_compile_options(tc_memcheck PRIVATE ${TOAST_NATIVE_FLAGS})
+target_link_libraries(tc_memcheck PRIVATE toast_native m)
