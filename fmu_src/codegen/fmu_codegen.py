@@ -25,10 +25,11 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
-TYPES = ("Float64", "Int32", "Boolean")
+TYPES = ("Float64", "Int32", "Boolean", "String")
+STRING_CAPACITY = 64  # FMU_STRING_CAPACITY in common/fmu_variables.h (bytes, with the NUL)
 CAUSALITIES = ("parameter", "input", "output", "local")
 VARIABILITIES = ("constant", "fixed", "tunable", "discrete", "continuous")
-C_TYPES = {"Float64": "double", "Int32": "int32_t", "Boolean": "bool"}
+C_TYPES = {"Float64": "double", "Int32": "int32_t", "Boolean": "bool", "String": "char"}
 GENERATOR = "toast fmu_codegen.py"
 
 # Variables every model gets from the shared layer (it reads them; the spec must not define them).
@@ -85,6 +86,8 @@ class Spec:
     states: list[dict]
     variables: list[Variable]
     token: str
+    discrete: bool = False  # no states, no RK4: model_start / model_step / model_stop (fmu_model.h)
+    fmu_state: bool = True  # canGetAndSetFMUState / canSerializeFMUState
 
 
 def _err(path: Path, key: str, msg: str) -> SpecError:
@@ -111,6 +114,9 @@ def _check_start(path: Path, key: str, var: Variable, value: object) -> None:
     elif var.type == "Int32":
         if isinstance(value, bool) or not isinstance(value, int) or not -(2**31) <= value < 2**31:
             raise _err(path, key, f"expected a 32-bit integer, got {value!r}")
+    elif var.type == "String":
+        if not isinstance(value, str) or len(value.encode()) >= STRING_CAPACITY or "\0" in value:
+            raise _err(path, key, f"expected a string of at most {STRING_CAPACITY - 1} bytes, got {value!r}")
     elif not isinstance(value, bool):
         raise _err(path, key, f"expected true or false, got {value!r}")
 
@@ -127,7 +133,8 @@ def load_spec(path: Path) -> Spec:
     model = data.get("model")
     if not isinstance(model, dict):
         raise _err(path, "model", "missing [model] table")
-    known_model = {"identifier", "description", "version", "author", "internal_step", "default_experiment"}
+    known_model = {"identifier", "description", "version", "author", "internal_step", "default_experiment",
+                   "discrete", "fmu_state"}
     for key in model:
         if key not in known_model:
             raise _err(path, f"model.{key}", f"unknown key; expected one of {sorted(known_model)}")
@@ -137,6 +144,11 @@ def load_spec(path: Path) -> Spec:
     internal_step = _number(path, "model.internal_step", model.get("internal_step", 1e-3))
     if internal_step <= 0:
         raise _err(path, "model.internal_step", f"must be positive, got {internal_step!r}")
+    flags = {}
+    for key, default in (("discrete", False), ("fmu_state", True)):
+        flags[key] = model.get(key, default)
+        if not isinstance(flags[key], bool):
+            raise _err(path, f"model.{key}", f"expected true or false, got {flags[key]!r}")
     experiment = model.get("default_experiment", {})
     if not isinstance(experiment, dict) or set(experiment) - {"start", "stop", "step"}:
         raise _err(path, "model.default_experiment", "expected a table with start, stop, step")
@@ -148,6 +160,8 @@ def load_spec(path: Path) -> Spec:
         raise _err(path, "state", "expected an array of tables [[state]]")
     seen_states: set[str] = set()
     for i, st in enumerate(states):
+        if flags["discrete"]:
+            raise _err(path, f"state[{i}]", "a discrete model (model.discrete = true) has no continuous states")
         if not isinstance(st, dict) or set(st) - {"name", "description", "unit"}:
             raise _err(path, f"state[{i}]", "expected keys name, description, unit")
         name = st.get("name")
@@ -231,12 +245,13 @@ def load_spec(path: Path) -> Spec:
         variables.append(var)
 
     # The shared layer's own parameter: the fixed RK4 step inside each communication step.
-    variables.append(Variable(
-        name="internal_step", type="Float64", causality="parameter", variability="fixed",
-        description="fixed RK4 step inside each communication step (the step is split into "
-                    "ceil(h / internal_step) equal sub-steps)",
-        unit="s", start=internal_step, positive=True,
-    ))
+    if not flags["discrete"]:
+        variables.append(Variable(
+            name="internal_step", type="Float64", causality="parameter", variability="fixed",
+            description="fixed RK4 step inside each communication step (the step is split into "
+                        "ceil(h / internal_step) equal sub-steps)",
+            unit="s", start=internal_step, positive=True,
+        ))
     # Value references: FMI 3 (time = 0, then spec order); FMI 2 (arrays expanded per element).
     vr2 = 1
     for k, var in enumerate(variables, start=1):
@@ -248,7 +263,7 @@ def load_spec(path: Path) -> Spec:
         path=path, identifier=ident, description=str(model.get("description", "")),
         version=str(model.get("version", "1.0")), author=str(model.get("author", "")),
         internal_step=internal_step, experiment=experiment, states=states,
-        variables=variables, token=token,
+        variables=variables, token=token, discrete=flags["discrete"], fmu_state=flags["fmu_state"],
     )
 
 
@@ -265,7 +280,7 @@ def _fmt(value: object) -> str:
 
 
 def _units(spec: Spec) -> list[str]:
-    return sorted({v.unit for v in spec.variables if v.unit})
+    return sorted({v.unit for v in spec.variables if v.unit} | {"s"})  # "s": the time variable's
 
 
 def _attrs(**kv: object) -> str:
@@ -301,20 +316,22 @@ def model_description_fmi3(spec: Spec) -> str:
         f"<fmiModelDescription{_attrs(fmiVersion='3.0', modelName=spec.identifier, description=spec.description, author=spec.author, version=spec.version, instantiationToken=spec.token, generationTool=GENERATOR, variableNamingConvention='structured')}>\n"
     )
     out.append(
-        f"  <CoSimulation{_attrs(modelIdentifier=spec.identifier, canHandleVariableCommunicationStepSize=True, canGetAndSetFMUState=True, canSerializeFMUState=True, providesIntermediateUpdate=False, canReturnEarlyAfterIntermediateUpdate=False, hasEventMode=False)}/>\n"
+        f"  <CoSimulation{_attrs(modelIdentifier=spec.identifier, canHandleVariableCommunicationStepSize=True, canGetAndSetFMUState=spec.fmu_state, canSerializeFMUState=spec.fmu_state, providesIntermediateUpdate=False, canReturnEarlyAfterIntermediateUpdate=False, hasEventMode=False)}/>\n"
     )
     out.append(_units_categories_experiment_xml(spec))
     out.append("  <ModelVariables>\n")
     out.append('    <Float64 name="time" valueReference="0" causality="independent" variability="continuous" description="simulation time" unit="s"/>\n')
     for v in spec.variables:
         start = None
-        if v.start is not None:
+        if v.start is not None and v.type != "String":
             start = " ".join(_fmt(s) for s in v.starts())
         min_ = v.min
         attrs = _attrs(name=v.name, valueReference=v.vr3, description=v.description, causality=v.causality,
                        variability=v.variability, initial=v.initial,
                        unit=v.unit if v.type == "Float64" else None, min=min_, max=v.max, start=start)
-        if v.dimensions:
+        if v.type == "String":  # FMI 3: the start value is a child element
+            out.append(f"    <String{attrs}>\n      <Start{_attrs(value=v.start)}/>\n    </String>\n")
+        elif v.dimensions:
             dims = "".join(f'      <Dimension start="{d}"/>\n' for d in v.dimensions)
             out.append(f"    <{v.type}{attrs}>\n{dims}    </{v.type}>\n")
         else:
@@ -354,13 +371,13 @@ def model_description_fmi2(spec: Spec) -> str:
         f"<fmiModelDescription{_attrs(fmiVersion='2.0', modelName=spec.identifier, guid=spec.token, description=spec.description, author=spec.author, version=spec.version, generationTool=GENERATOR, variableNamingConvention='structured', numberOfEventIndicators=0)}>\n"
     )
     out.append(
-        f"  <CoSimulation{_attrs(modelIdentifier=spec.identifier, canHandleVariableCommunicationStepSize=True, canGetAndSetFMUstate=True, canSerializeFMUstate=True, canNotUseMemoryManagementFunctions=True)}/>\n"
+        f"  <CoSimulation{_attrs(modelIdentifier=spec.identifier, canHandleVariableCommunicationStepSize=True, canGetAndSetFMUstate=spec.fmu_state, canSerializeFMUstate=spec.fmu_state, canNotUseMemoryManagementFunctions=True)}/>\n"
     )
     out.append(_units_categories_experiment_xml(spec))
     out.append("  <ModelVariables>\n")
     index = 0
     indices: dict[int, int] = {}
-    type2 = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean"}
+    type2 = {"Float64": "Real", "Integer": "Integer", "Int32": "Integer", "Boolean": "Boolean", "String": "String"}
     # No "time" variable in FMI 2 (optional there; FMI Library, libcosim's loader, rejects an
     # independent variable without a start value). The C table still answers value reference 0.
     for v in spec.variables:
@@ -412,17 +429,19 @@ def c_header(spec: Spec) -> str:
     g = f"MODEL_SPEC_{spec.identifier.upper()}_H"
     out = [
         f"/* Generated by {GENERATOR} from {spec.path.name}: do not edit, do not commit. */\n",
-        f"#ifndef {g}\n#define {g}\n\n#include <stdbool.h>\n#include <stddef.h>\n#include <stdint.h>\n\n",
+        f"#ifndef {g}\n#define {g}\n\n#include <stdbool.h>\n#include <stddef.h>\n#include <stdint.h>\n#include <string.h>\n\n",
         "#include \"fmu_variables.h\"\n\n",
         f"#define MODEL_IDENTIFIER {_c_string(spec.identifier)}\n",
         f"#define MODEL_INSTANTIATION_TOKEN {_c_string(spec.token)}\n",
-        f"#define MODEL_N_STATES {len(spec.states)}\n\n",
+        f"#define MODEL_N_STATES {len(spec.states)}\n",
+        f"#define MODEL_DISCRETE {int(spec.discrete)}\n",
+        f"#define MODEL_FMU_STATE {int(spec.fmu_state)}\n\n",
         "/* All variables of one instance, plain data (no pointers): the shared layer copies it for\n"
         " * FMU-state snapshots. Model code reads parameters/inputs and writes outputs/locals here. */\n",
         "typedef struct {\n    double time;\n",
     ]
     for v in spec.variables:
-        dims = "".join(f"[{d}]" for d in v.dimensions)
+        dims = "".join(f"[{d}]" for d in v.dimensions) + ("[FMU_STRING_CAPACITY]" if v.type == "String" else "")
         comment = f"  /* {v.causality}{', ' + v.unit if v.unit else ''} */"
         out.append(f"    {C_TYPES[v.type]} {v.name}{dims};{comment}\n")
     out.append("} ModelVariables;\n\n")
@@ -442,7 +461,11 @@ def c_header(spec: Spec) -> str:
     out.append("static inline void model_set_start_values(ModelVariables *v)\n{\n")
     out.append("    v->time = 0.0;\n")
     for v in spec.variables:
-        if v.start is None:
+        if v.type == "String":
+            text = v.start if v.start is not None else ""
+            out.append(f"    memset(v->{v.name}, 0, sizeof v->{v.name});\n")
+            out.append(f"    memcpy(v->{v.name}, {_c_string(text)}, {len(text.encode())});\n")
+        elif v.start is None:
             if v.dimensions:
                 out.append(f"    for (size_t i = 0; i < {v.count}; ++i) ((double *)v->{v.name})[i] = 0.0;\n")
             else:
@@ -465,7 +488,8 @@ def c_header(spec: Spec) -> str:
     varb = {"constant": "FMU_VARIABILITY_CONSTANT", "fixed": "FMU_VARIABILITY_FIXED",
             "tunable": "FMU_VARIABILITY_TUNABLE", "discrete": "FMU_VARIABILITY_DISCRETE",
             "continuous": "FMU_VARIABILITY_CONTINUOUS"}
-    typ = {"Float64": "FMU_TYPE_FLOAT64", "Int32": "FMU_TYPE_INT32", "Boolean": "FMU_TYPE_BOOLEAN"}
+    typ = {"Float64": "FMU_TYPE_FLOAT64", "Int32": "FMU_TYPE_INT32", "Boolean": "FMU_TYPE_BOOLEAN",
+           "String": "FMU_TYPE_STRING"}
 
     def entry(name: str, vr: int, v: Variable | None, offset: str, count: int) -> str:
         if v is None:

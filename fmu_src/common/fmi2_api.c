@@ -45,7 +45,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     const char *problem = NULL;
     FmuInstance *inst;
     fmi2CallbackFunctions *copy;
-    (void)fmuResourceLocation; (void)visible;
+    (void)visible;
     if (functions == NULL || functions->logger == NULL) return NULL; /* nobody to tell */
     if (instanceName == NULL || instanceName[0] == '\0') problem = "instanceName is NULL or empty";
     else if (fmuType != fmi2CoSimulation) problem = "fmuType is not fmi2CoSimulation (co-simulation only)";
@@ -69,6 +69,11 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     }
     *copy = *functions;
     inst->callbacks = copy;
+    if (!fmu_instance_set_resources(inst, fmuResourceLocation, true)) {
+        fmu_log(inst, FMU_ERROR, "fmi2Instantiate: out of memory");
+        fmu_instance_free(inst);
+        return NULL;
+    }
     return inst;
 }
 
@@ -170,13 +175,11 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
 
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[])
 {
-    (void)value;
-    return ST(fmu_no_variables_of_type(INST, "fmi2GetString", vr, nvr, "String"));
+    return ST(fmu_get_string(INST, "fmi2GetString", vr, nvr, value, nvr));
 }
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[])
 {
-    (void)value;
-    return ST(fmu_no_variables_of_type(INST, "fmi2SetString", vr, nvr, "String"));
+    return ST(fmu_set_string(INST, "fmi2SetString", vr, nvr, value, nvr));
 }
 
 /* ---- FMU state --------------------------------------------------------------------------------- */

@@ -58,7 +58,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
 {
     const char *problem = NULL;
     FmuInstance *inst;
-    (void)resourcePath; (void)visible; (void)earlyReturnAllowed; (void)requiredIntermediateVariables;
+    (void)visible; (void)earlyReturnAllowed; (void)requiredIntermediateVariables;
     (void)intermediateUpdate;
     if (instanceName == NULL || instanceName[0] == '\0') problem = "instanceName is NULL or empty";
     else if (instantiationToken == NULL || strcmp(instantiationToken, MODEL_INSTANTIATION_TOKEN) != 0)
@@ -83,6 +83,11 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
         return NULL;
     }
     inst->callbacks_fn = (void (*)(void))logMessage;
+    if (!fmu_instance_set_resources(inst, resourcePath, false)) {
+        fmu_log(inst, FMU_ERROR, "fmi3InstantiateCoSimulation: out of memory");
+        fmu_instance_free(inst);
+        return NULL;
+    }
     return inst;
 }
 
@@ -189,7 +194,6 @@ NO_VARIABLES(GetUInt16, fmi3UInt16, )
 NO_VARIABLES(GetUInt32, fmi3UInt32, )
 NO_VARIABLES(GetInt64, fmi3Int64, )
 NO_VARIABLES(GetUInt64, fmi3UInt64, )
-NO_VARIABLES(GetString, fmi3String, )
 NO_VARIABLES(SetFloat32, fmi3Float32, const)
 NO_VARIABLES(SetInt8, fmi3Int8, const)
 NO_VARIABLES(SetUInt8, fmi3UInt8, const)
@@ -198,7 +202,17 @@ NO_VARIABLES(SetUInt16, fmi3UInt16, const)
 NO_VARIABLES(SetUInt32, fmi3UInt32, const)
 NO_VARIABLES(SetInt64, fmi3Int64, const)
 NO_VARIABLES(SetUInt64, fmi3UInt64, const)
-NO_VARIABLES(SetString, fmi3String, const)
+
+fmi3Status fmi3GetString(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                         size_t nValueReferences, fmi3String values[], size_t nValues)
+{
+    return ST(fmu_get_string(INST, "fmi3GetString", valueReferences, nValueReferences, values, nValues));
+}
+fmi3Status fmi3SetString(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                         size_t nValueReferences, const fmi3String values[], size_t nValues)
+{
+    return ST(fmu_set_string(INST, "fmi3SetString", valueReferences, nValueReferences, values, nValues));
+}
 
 fmi3Status fmi3GetBinary(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                          size_t nValueReferences, size_t valueSizes[], fmi3Binary values[], size_t nValues)

@@ -133,13 +133,75 @@ FmuInstance *fmu_instance_new(const char *name, FmuLogSink sink, void *environme
 void fmu_instance_free(FmuInstance *inst)
 {
     if (inst == NULL || inst->magic != FMU_INSTANCE_MAGIC) return;
+#if MODEL_DISCRETE
+    model_stop(inst);
+#endif
     inst->magic = 0;
     free(inst->name);
+    free(inst->resource_dir);
     free(inst->callbacks);
     free(inst);
 }
 
-void fmu_instance_reset(FmuInstance *inst) { set_start(inst); }
+void fmu_instance_reset(FmuInstance *inst)
+{
+#if MODEL_DISCRETE
+    model_stop(inst);
+#endif
+    set_start(inst);
+}
+
+const char *fmu_resource_dir(const FmuInstance *inst) { return inst != NULL ? inst->resource_dir : NULL; }
+void *fmu_model_data(const FmuInstance *inst) { return inst != NULL ? inst->model_data : NULL; }
+void fmu_set_model_data(FmuInstance *inst, void *data)
+{
+    if (inst != NULL) inst->model_data = data;
+}
+
+static int hex_digit(char c)
+{
+    if (c >= '0' && c <= '9') return c - '0';
+    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+    return -1;
+}
+
+bool fmu_instance_set_resources(FmuInstance *inst, const char *location, bool is_uri)
+{
+    const char *p = location;
+    size_t len, i, j = 0;
+    char *dir;
+    if (location == NULL || location[0] == '\0') return true;
+    if (is_uri) {
+        if (strncmp(p, "file://", 7) == 0) {
+            p += 7;
+            if (strncmp(p, "localhost/", 10) == 0) p += 9;
+        } else if (strncmp(p, "file:/", 6) == 0) {
+            p += 5;
+        } else {
+            fmu_log(inst, FMU_WARNING, "resource location '%s' is not a file: URI; no resources", location);
+            return true;
+        }
+    }
+    len = strlen(p);
+    dir = (char *)malloc(len + 2);
+    if (dir == NULL) return false;
+    for (i = 0; i < len; ++i) {
+        int hi, lo;
+        if (is_uri && p[i] == '%' && i + 2 < len && (hi = hex_digit(p[i + 1])) >= 0 &&
+            (lo = hex_digit(p[i + 2])) >= 0) {
+            dir[j++] = (char)(hi * 16 + lo);
+            i += 2;
+        } else {
+            dir[j++] = p[i];
+        }
+    }
+    if (j == 0 || dir[j - 1] != '/') dir[j++] = '/';
+    dir[j] = '\0';
+    free(inst->resource_dir);
+    inst->resource_dir = dir;
+    return true;
+}
 
 FmuStatus fmu_enter_initialization(FmuInstance *inst, const char *func, double start_time,
                                    bool stop_time_defined, double stop_time)
@@ -221,14 +283,25 @@ FmuStatus fmu_exit_initialization(FmuInstance *inst, const char *func)
     inst->s.outputs_valid = false;
     status = update_outputs(inst, func);
     if (status > FMU_WARNING) return status; /* stays in initialization mode: fix and retry */
+#if MODEL_DISCRETE
+    {
+        FmuStatus started;
+        model_stop(inst);
+        started = model_start(inst, &inst->s.v);
+        if (started > FMU_WARNING) return started; /* stays in initialization mode */
+        if (started > status) status = started;
+    }
+#endif
     inst->s.mode = FMU_MODE_STEP;
     fmu_log(inst, FMU_OK, "%s: step mode at t=%.17g", func, inst->s.v.time);
     return status;
 }
 
 /* ---------------------------------------------------------------------------------------------
- * The communication step: fixed-step RK4, inputs held over the step. */
+ * The communication step: fixed-step RK4, inputs held over the step (a discrete model: its
+ * model_step instead). */
 
+#if !MODEL_DISCRETE
 static bool rk4_step(FmuInstance *inst, double t, double dt, double x[])
 {
     double k1[FMU_STATE_COUNT], k2[FMU_STATE_COUNT], k3[FMU_STATE_COUNT], k4[FMU_STATE_COUNT];
@@ -245,14 +318,17 @@ static bool rk4_step(FmuInstance *inst, double t, double dt, double x[])
     for (i = 0; i < MODEL_N_STATES; ++i) x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
     return true;
 }
+#endif
 
 FmuStatus fmu_do_step(FmuInstance *inst, const char *func, double t, double h)
 {
     double now = inst->s.v.time;
     double tol = TIME_REL_TOL * fmax(1.0, fabs(now));
+#if !MODEL_DISCRETE
     double x_saved[FMU_STATE_COUNT];
     double n_real, dt;
     unsigned long n, k;
+#endif
 
     if (!(isfinite(h) && h > 0.0)) {
         fmu_log(inst, FMU_ERROR, "%s: communicationStepSize %s must be positive and finite", func, num(h).s);
@@ -269,6 +345,20 @@ FmuStatus fmu_do_step(FmuInstance *inst, const char *func, double t, double h)
                 num(inst->s.stop_time).s);
         return FMU_ERROR;
     }
+#if MODEL_DISCRETE
+    if (model_step(inst, &inst->s.v, t, h) > FMU_WARNING) {
+        inst->s.mode = FMU_MODE_ERROR;
+        return FMU_ERROR;
+    }
+    inst->s.v.time = t + h;
+    inst->s.outputs_valid = false;
+    if (update_outputs(inst, func) != FMU_OK) {
+        inst->s.mode = FMU_MODE_ERROR;
+        return FMU_ERROR;
+    }
+    if (inst->logging_on) fmu_log(inst, FMU_OK, "%s: t=%s h=%s", func, num(t).s, num(h).s);
+    return FMU_OK;
+#else
     n_real = ceil(h / inst->s.v.internal_step - 1e-9);
     if (n_real < 1.0) n_real = 1.0;
     if (!(n_real <= 1e9)) { /* also NaN: an internal_step that is not a positive number */
@@ -297,6 +387,7 @@ FmuStatus fmu_do_step(FmuInstance *inst, const char *func, double t, double h)
     if (inst->logging_on) /* the arguments cost more than the check */
         fmu_log(inst, FMU_OK, "%s: t=%s h=%s in %lu RK4 sub-steps", func, num(t).s, num(h).s, n);
     return FMU_OK;
+#endif
 }
 
 /* ---------------------------------------------------------------------------------------------
@@ -308,6 +399,7 @@ static const char *type_name(FmuType type)
     case FMU_TYPE_FLOAT64: return "Float64";
     case FMU_TYPE_INT32: return "Int32";
     case FMU_TYPE_BOOLEAN: return "Boolean";
+    case FMU_TYPE_STRING: return "String";
     }
     return "unknown";
 }
@@ -318,6 +410,7 @@ static size_t type_size(FmuType type)
     case FMU_TYPE_FLOAT64: return sizeof(double);
     case FMU_TYPE_INT32: return sizeof(int32_t);
     case FMU_TYPE_BOOLEAN: return sizeof(bool);
+    case FMU_TYPE_STRING: return FMU_STRING_CAPACITY;
     }
     return 0;
 }
@@ -493,6 +586,53 @@ FmuStatus fmu_set_boolean(FmuInstance *inst, const char *func, const unsigned vr
     return set_values(inst, func, vr, nvr, values, n_values, FMU_TYPE_BOOLEAN);
 }
 
+FmuStatus fmu_get_string(FmuInstance *inst, const char *func, const unsigned vr[], size_t nvr,
+                         const char *values[], size_t n_values)
+{
+    size_t i;
+    FmuStatus status;
+    if (!fmu_check_mode(inst, func, FMU_MODE_INITIALIZATION | FMU_MODE_STEP | FMU_MODE_TERMINATED |
+                                        FMU_MODE_ERROR))
+        return FMU_ERROR;
+    status = lookup(inst, func, vr, nvr, n_values, values, FMU_TYPE_STRING);
+    if (status != FMU_OK || nvr == 0) return status;
+    for (i = 0; i < nvr; ++i) values[i] = (const char *)&inst->s.v + MODEL_VARIABLES[vr[i]].offset;
+    return FMU_OK;
+}
+
+FmuStatus fmu_set_string(FmuInstance *inst, const char *func, const unsigned vr[], size_t nvr,
+                         const char *const values[], size_t n_values)
+{
+    size_t i;
+    FmuStatus status;
+    if (!fmu_check_mode(inst, func, FMU_MODE_INSTANTIATED | FMU_MODE_INITIALIZATION | FMU_MODE_STEP))
+        return FMU_ERROR;
+    status = lookup(inst, func, vr, nvr, n_values, values, FMU_TYPE_STRING);
+    if (status != FMU_OK || nvr == 0) return status;
+    for (i = 0; i < nvr; ++i) { /* check everything first: a rejected call changes nothing */
+        const FmuVariable *var = &MODEL_VARIABLES[vr[i]];
+        if (!settable(inst, func, var)) return FMU_ERROR;
+        if (values[i] == NULL) {
+            fmu_log(inst, FMU_ERROR, "%s: variable '%s' (valueReference %u): value is NULL", func, var->name,
+                    var->vr);
+            return FMU_ERROR;
+        }
+        if (strlen(values[i]) >= FMU_STRING_CAPACITY) {
+            fmu_log(inst, FMU_ERROR, "%s: variable '%s' (valueReference %u): value of %lu bytes is longer "
+                    "than %d", func, var->name, var->vr, (unsigned long)strlen(values[i]),
+                    FMU_STRING_CAPACITY - 1);
+            return FMU_ERROR;
+        }
+    }
+    for (i = 0; i < nvr; ++i) {
+        char *dst = (char *)&inst->s.v + MODEL_VARIABLES[vr[i]].offset;
+        memset(dst, 0, FMU_STRING_CAPACITY);
+        memcpy(dst, values[i], strlen(values[i]));
+    }
+    inst->s.outputs_valid = false;
+    return FMU_OK;
+}
+
 FmuStatus fmu_no_variables_of_type(FmuInstance *inst, const char *func, const unsigned vr[],
                                    size_t nvr, const char *type)
 {
@@ -601,6 +741,10 @@ static bool validate_snapshot(FmuInstance *inst, const char *where, const unsign
         return false;
     for (i = 0; i < MODEL_N_VARIABLES; ++i) {
         const FmuVariable *var = &MODEL_VARIABLES[i];
+        if (var->type == FMU_TYPE_STRING && memchr(raw + v_at + var->offset, '\0', FMU_STRING_CAPACITY) == NULL) {
+            fmu_log(inst, FMU_ERROR, "%s: String '%s' is not NUL-terminated", where, var->name);
+            return false;
+        }
         if (var->type != FMU_TYPE_BOOLEAN) continue;
         for (k = 0; k < var->count; ++k)
             if (!valid_bool_byte(inst, where, raw, v_at + var->offset + k, var->name)) return false;
@@ -650,10 +794,11 @@ static bool validate_snapshot(FmuInstance *inst, const char *where, const unsign
         }
     }
     if (!stale_states) {
-        for (i = 0; i < (size_t)MODEL_N_STATES; ++i)
-            if (!isfinite(snap->s.x[i])) {
-                fmu_log(inst, FMU_ERROR, "%s: state '%s' %s is not finite", where, MODEL_STATE_NAMES[i],
-                        num(snap->s.x[i]).s);
+        int j; /* int: MODEL_N_STATES may be 0 (a discrete model) */
+        for (j = 0; j < MODEL_N_STATES; ++j)
+            if (!isfinite(snap->s.x[j])) {
+                fmu_log(inst, FMU_ERROR, "%s: state '%s' %s is not finite", where, MODEL_STATE_NAMES[j],
+                        num(snap->s.x[j]).s);
                 return false;
             }
     }
@@ -687,6 +832,8 @@ FmuStatus fmu_get_state(FmuInstance *inst, const char *func, void **state)
 {
     FmuSnapshot *snap;
     if (!fmu_check_mode(inst, func, FMU_MODE_ANY)) return FMU_ERROR;
+    if (!MODEL_FMU_STATE)
+        return fmu_unsupported(inst, func, "canGetAndSetFMUState = false: this model keeps heap state");
     if (!fmu_check_arg(inst, func, state != NULL, "FMUState pointer is NULL")) return FMU_ERROR;
     snap = (FmuSnapshot *)*state;
     if (snap == NULL) {
@@ -710,6 +857,8 @@ FmuStatus fmu_set_state(FmuInstance *inst, const char *func, const void *state)
 {
     const FmuSnapshot *snap = (const FmuSnapshot *)state;
     if (!fmu_check_mode(inst, func, FMU_MODE_ANY)) return FMU_ERROR;
+    if (!MODEL_FMU_STATE)
+        return fmu_unsupported(inst, func, "canGetAndSetFMUState = false: this model keeps heap state");
     if (!fmu_check_arg(inst, func, valid_snapshot(snap), "FMUState is NULL or not a state returned by this FMU"))
         return FMU_ERROR;
     inst->s = snap->s;
@@ -720,6 +869,8 @@ FmuStatus fmu_free_state(FmuInstance *inst, const char *func, void **state)
 {
     FmuSnapshot *snap;
     if (!fmu_check_mode(inst, func, FMU_MODE_ANY)) return FMU_ERROR;
+    if (!MODEL_FMU_STATE)
+        return fmu_unsupported(inst, func, "canGetAndSetFMUState = false: this model keeps heap state");
     if (state == NULL || *state == NULL) return FMU_OK;
     snap = (FmuSnapshot *)*state;
     if (!fmu_check_arg(inst, func, valid_snapshot(snap), "FMUState is not a state returned by this FMU"))
@@ -733,6 +884,8 @@ FmuStatus fmu_free_state(FmuInstance *inst, const char *func, void **state)
 FmuStatus fmu_serialized_size(FmuInstance *inst, const char *func, const void *state, size_t *size)
 {
     if (!fmu_check_mode(inst, func, FMU_MODE_ANY)) return FMU_ERROR;
+    if (!MODEL_FMU_STATE)
+        return fmu_unsupported(inst, func, "canGetAndSetFMUState = false: this model keeps heap state");
     if (!fmu_check_arg(inst, func, size != NULL, "size is NULL")) return FMU_ERROR;
     if (!fmu_check_arg(inst, func, valid_snapshot((const FmuSnapshot *)state),
                        "FMUState is NULL or not a state returned by this FMU"))
@@ -747,6 +900,8 @@ FmuStatus fmu_serialize_state(FmuInstance *inst, const char *func, const void *s
     uint32_t crc;
     unsigned k;
     if (!fmu_check_mode(inst, func, FMU_MODE_ANY)) return FMU_ERROR;
+    if (!MODEL_FMU_STATE)
+        return fmu_unsupported(inst, func, "canGetAndSetFMUState = false: this model keeps heap state");
     if (!fmu_check_arg(inst, func, valid_snapshot((const FmuSnapshot *)state),
                        "FMUState is NULL or not a state returned by this FMU"))
         return FMU_ERROR;
@@ -769,6 +924,8 @@ FmuStatus fmu_deserialize_state(FmuInstance *inst, const char *func, const unsig
     uint32_t crc = 0;
     unsigned k;
     if (!fmu_check_mode(inst, func, FMU_MODE_ANY)) return FMU_ERROR;
+    if (!MODEL_FMU_STATE)
+        return fmu_unsupported(inst, func, "canGetAndSetFMUState = false: this model keeps heap state");
     if (buffer == NULL || state == NULL || size != SERIALIZED_SIZE) {
         fmu_log(inst, FMU_ERROR, "%s: buffer or FMUState is NULL, or size %lu is not %lu", func,
                 (unsigned long)size, (unsigned long)SERIALIZED_SIZE);

@@ -47,6 +47,8 @@ struct FmuInstance {
     void (*callbacks_fn)(void); /* FMI 3: the master's fmi3LogMessageCallback */
     void *callbacks;            /* FMI 2: a copy of the master's fmi2CallbackFunctions */
     bool logging_on;
+    char *resource_dir; /* file-system path of the resources folder, ending in '/', or NULL */
+    void *model_data;   /* a discrete model's heap data (model_start / model_stop), or NULL */
     FmuDynamicState s;
 };
 
@@ -55,6 +57,10 @@ struct FmuInstance {
 FmuInstance *fmu_instance_new(const char *name, FmuLogSink sink, void *environment,
                               bool logging_on);
 void fmu_instance_free(FmuInstance *inst);
+/* Records the resources folder: `location` is a path (FMI 3 resourcePath) or, with `is_uri`, a
+ * file: URI (FMI 2 fmuResourceLocation, percent-decoded). NULL or "" records none; another URI
+ * scheme is logged as a warning and ignored. False only when out of memory. */
+bool fmu_instance_set_resources(FmuInstance *inst, const char *location, bool is_uri);
 void fmu_instance_reset(FmuInstance *inst);
 
 /* Checks that `inst` is a live instance and in one of `allowed` modes; logs and returns false
@@ -86,6 +92,11 @@ FmuStatus fmu_get_boolean(FmuInstance *inst, const char *func, const unsigned vr
                           bool values[], size_t n_values);
 FmuStatus fmu_set_boolean(FmuInstance *inst, const char *func, const unsigned vr[], size_t nvr,
                           const bool values[], size_t n_values);
+/* String variables: got values point into the instance (valid until the next call on it). */
+FmuStatus fmu_get_string(FmuInstance *inst, const char *func, const unsigned vr[], size_t nvr,
+                         const char *values[], size_t n_values);
+FmuStatus fmu_set_string(FmuInstance *inst, const char *func, const unsigned vr[], size_t nvr,
+                         const char *const values[], size_t n_values);
 /* For value types the layer has no variables of (Float32, Int8, String, Binary, ...). */
 FmuStatus fmu_no_variables_of_type(FmuInstance *inst, const char *func, const unsigned vr[],
                                    size_t nvr, const char *type_name);

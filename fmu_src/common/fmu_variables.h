@@ -5,7 +5,11 @@
 #include <stdbool.h>
 #include <stddef.h>
 
-typedef enum { FMU_TYPE_FLOAT64, FMU_TYPE_INT32, FMU_TYPE_BOOLEAN } FmuType;
+typedef enum { FMU_TYPE_FLOAT64, FMU_TYPE_INT32, FMU_TYPE_BOOLEAN, FMU_TYPE_STRING } FmuType;
+
+/* String variables live in ModelVariables as char[FMU_STRING_CAPACITY] (plain data, so snapshots
+ * still copy it whole): at most FMU_STRING_CAPACITY - 1 bytes, NUL-terminated. */
+#define FMU_STRING_CAPACITY 64
 
 typedef enum {
     FMU_CAUSALITY_INDEPENDENT,
