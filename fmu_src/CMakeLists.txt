@@ -176,7 +176,13 @@ if(TOAST_CONTROLLER_FMU_DIR)
                 SOURCES "${_tc}/tc_format.c" "${_tc}/tc_model.c" "${_tc}/tc_linalg.c" "${_tc}/tc_cost.c"
                         "${_tc}/tc_smppi.c" "${_tc}/tc_unit.c"
                 INCLUDES "${_tc}"
-                OPTIONS -ffp-contract=off)  # as libtoast_native: float32 rounds as torch's
+                OPTIONS -ffp-contract=off -DTC_API=)  # float32 rounds as torch's; export fmi* only
+  # the C master valgrind runs over the FMI 2 controller and a plant (tests/test_native_controller_fmu.py)
+  add_executable(tc_fmu_cosim "${CMAKE_CURRENT_SOURCE_DIR}/harness/tc_fmu_cosim.c")
+  target_include_directories(tc_fmu_cosim PRIVATE "${FMI2_HEADERS_DIR}")
+  target_compile_options(tc_fmu_cosim PRIVATE ${TOAST_C_FLAGS})
+  target_link_libraries(tc_fmu_cosim PRIVATE ${CMAKE_DL_LIBS} m)
+  set_target_properties(tc_fmu_cosim PROPERTIES RUNTIME_OUTPUT_DIRECTORY "${CMAKE_CURRENT_BINARY_DIR}/harness")
   return()  # a controller tree builds only the controller
 endif()
 

@@ -62,7 +62,9 @@ class Variable:
 
     @property
     def initial(self) -> str | None:
-        if self.causality == "output" or (self.causality == "local" and self.start is None):
+        if self.causality == "output":  # a start value: held until the first step (discrete outputs)
+            return "exact" if self.start is not None else "calculated"
+        if self.causality == "local" and self.start is None:
             return "calculated"
         if self.causality == "parameter" or (self.causality == "local" and self.start is not None):
             return "exact"
@@ -228,8 +230,9 @@ def load_spec(path: Path) -> Spec:
         start = rv.get("start")
         if causality in ("parameter", "input") and start is None:
             raise _err(path, f"{where}.start", "parameters and inputs need a start value")
-        if causality == "output" and start is not None:
-            raise _err(path, f"{where}.start", "outputs are calculated; give no start value")
+        if causality == "output" and start is not None and variability != "discrete":
+            raise _err(path, f"{where}.start", "outputs are calculated unless discrete; give no start value "
+                                               "(a discrete output may have one: initial = exact)")
         if start is not None:
             if dims:
                 if not isinstance(start, list) or len(start) != var.count:
@@ -341,8 +344,8 @@ def model_description_fmi3(spec: Spec) -> str:
     for v in spec.variables:
         if v.causality == "output":
             out.append(f'    <Output valueReference="{v.vr3}"/>\n')
-    for v in spec.variables:  # co-simulation: the outputs (all calculated)
-        if v.causality == "output":
+    for v in spec.variables:  # co-simulation: the calculated outputs
+        if v.causality == "output" and v.initial == "calculated":
             out.append(f'    <InitialUnknown valueReference="{v.vr3}"/>\n')
     out.append("  </ModelStructure>\n")
     out.append("</fmiModelDescription>\n")
@@ -395,7 +398,7 @@ def model_description_fmi2(spec: Spec) -> str:
         out.append("    <Outputs>\n")
         out.extend(f'      <Unknown index="{indices[vr]}"/>\n' for vr in outputs)
         out.append("    </Outputs>\n")
-    calculated = outputs
+    calculated = [vr for v in spec.variables if v.causality == "output" and v.initial == "calculated" for vr in v.vr2]
     if calculated:
         out.append("    <InitialUnknowns>\n")
         out.extend(f'      <Unknown index="{indices[vr]}"/>\n' for vr in calculated)

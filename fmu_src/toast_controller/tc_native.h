@@ -13,10 +13,14 @@
 #include <stddef.h>
 #include <stdint.h>
 
+/* Exported from libtoast_native.so; the controller FMU compiles the sources with -DTC_API= so
+ * that it exports the fmi2* / fmi3* functions only. */
+#ifndef TC_API
 #if defined(__GNUC__)
 #define TC_API __attribute__((visibility("default")))
 #else
 #define TC_API
+#endif
 #endif
 
 #define TC_MAX_N 16      /* physical states */

@@ -15,7 +15,7 @@ from scenarios.errors import UsageError
 # (action, module that implements it, one-line help). "" = this module's build_* functions.
 ACTIONS: tuple[tuple[str, str, str], ...] = (
     ("build", "", "build the plant FMUs (FMI 3.0 and FMI 2.0) with CMake"),
-    ("export-controller", "scenarios.cli.fmus_export", "export the controller unit as an FMI 3.0 FMU"),
+    ("export-controller", "scenarios.cli.fmus_export", "export the controller unit as an FMI 3.0 FMU (--native: C, FMI 3.0 / 2.0)"),
 )
 
 

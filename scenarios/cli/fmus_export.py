@@ -1,4 +1,6 @@
-"""`toast fmus export-controller`: the controller unit as an FMI 3.0 co-simulation FMU (pythonfmu3).
+"""`toast fmus export-controller`: the controller unit as an FMI 3.0 co-simulation FMU (pythonfmu3),
+or with `--native` the C controller as an FMI 3.0 and/or FMI 2.0 co-simulation FMU that needs no
+Python (toast_controller/export/native_fmu.py).
 
 Called by scenarios/cli/fmus.py, which owns the `fmus` sub-command; this module only adds the
 `export-controller` action.
@@ -22,6 +24,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, default=None,
                         help="JSON object of ControllerConfig fields (smppi: nested object) that set the "
                              "FMU's parameter start values")
+    parser.add_argument("--native", action="store_true",
+                        help="the native C controller (fmu_src/toast_controller): no Python, numpy or torch "
+                             "on the importing machine; same variables as the pythonfmu3 FMU")
+    parser.add_argument("--fmi-version", choices=("3", "2", "both"), default="3",
+                        help="with --native: FMI version of the FMU written to --out; 'both' writes FMI 3 to "
+                             "--out and FMI 2 beside it as <stem>_fmi2.fmu (default: %(default)s)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -36,9 +44,30 @@ def main(args: argparse.Namespace) -> int:
             config = config_from_json(args.config.read_text(), default_config(args.plant))
         except (ValueError, TypeError) as exc:
             raise UsageError(f"{args.config}: {exc}") from None
+    if args.native:
+        return _native(args, config)
+    if args.fmi_version != "3":
+        raise UsageError("--fmi-version 2 / both needs --native (the pythonfmu3 FMU is FMI 3.0 only)")
     try:
         out = build_controller_fmu(args.model, args.plant, args.out, config=config, target=args.target)
     except ExportError as exc:
         raise UsageError(str(exc)) from None
     print(f"wrote {out} (FMI 3.0 co-simulation, validated by fmpy; needs Python with numpy, scipy and torch)")
+    return 0
+
+
+def _native(args: argparse.Namespace, config) -> int:
+    from toast_controller.export.builder import ExportError
+    from toast_controller.export.native_fmu import build_native_controller_fmus
+    from toast_controller.native import NativeError
+
+    outs = {"3": {3: args.out}, "2": {2: args.out},
+            "both": {3: args.out, 2: args.out.with_name(f"{args.out.stem}_fmi2.fmu")}}[args.fmi_version]
+    try:
+        written = build_native_controller_fmus(args.model, args.plant, outs, config=config, target=args.target)
+    except (ExportError, NativeError) as exc:
+        raise UsageError(str(exc)) from None
+    for version, out in written.items():
+        print(f"wrote {out} (FMI {version}.0 co-simulation, native C controller, validated by fmpy; "
+              "needs no Python)")
     return 0

@@ -70,7 +70,7 @@ def spec_toml(plant: str, config: Any, target: str) -> str:
     for s in iface.states:
         var(name=s, causality="input", start=0.0, description=f"measured {s}")
     for name, what in _outputs(iface):
-        var(name=name, causality="output", variability="discrete", description=what)
+        var(name=name, causality="output", variability="discrete", start=0.0, description=what)
     for name, kind, what in parameter_names(iface):
         value = params[name]
         if kind == "float":
@@ -160,12 +160,13 @@ def prepare(model: str | Path, plant: str, config: Any | None = None, target: st
 
 
 def build(folder: Path) -> dict[int, Path]:
-    """CMake-build the FMI 3 and FMI 2 FMUs of a prepared folder: {3: path, 2: path}."""
+    """CMake-build the FMI 3 and FMI 2 FMUs of a prepared folder: {3: path, 2: path} (and the C
+    master ``<folder>/cmake/harness/tc_fmu_cosim`` the memcheck test runs)."""
     tree, out = folder / "cmake", folder / "fmus"
     cmds = [["cmake", "-S", str(FMU_SOURCE), "-B", str(tree), "-DCMAKE_BUILD_TYPE=Release",
              f"-DTOAST_CONTROLLER_FMU_DIR={folder}", f"-DFMU_OUTPUT_DIR={out}"],
             ["cmake", "--build", str(tree), "-j2", "--target",
-             f"{MODEL_IDENTIFIER}_fmi3_fmu", f"{MODEL_IDENTIFIER}_fmi2_fmu"]]
+             f"{MODEL_IDENTIFIER}_fmi3_fmu", f"{MODEL_IDENTIFIER}_fmi2_fmu", "tc_fmu_cosim"]]
     for cmd in cmds:
         res = subprocess.run(cmd, capture_output=True, text=True)
         if res.returncode != 0:
@@ -173,21 +174,30 @@ def build(folder: Path) -> dict[int, Path]:
     return {3: out / f"{MODEL_IDENTIFIER}.fmu", 2: out / "fmi2" / f"{MODEL_IDENTIFIER}.fmu"}
 
 
-def build_native_controller_fmu(model: str | Path, plant: str, out: str | Path, config: Any | None = None,
-                                target: str = "up", fmi_version: int = 3, track: Any | None = None) -> Path:
-    """Write the native controller FMU (FMI ``fmi_version``, 3 or 2) for ``plant`` to ``out``,
-    validated by fmpy; returns ``out``."""
-    out = Path(out)
-    if out.suffix != ".fmu":
-        raise ExportError(f"--out {out}: the FMU file name must end in .fmu")
-    if fmi_version not in (2, 3):
-        raise ExportError(f"FMI version {fmi_version}: 2 or 3")
-    built = build(prepare(model, plant, config, target, track))[fmi_version]
-    out.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(built, out)
+def build_native_controller_fmus(model: str | Path, plant: str, outs: dict[int, str | Path],
+                                 config: Any | None = None, target: str = "up",
+                                 track: Any | None = None) -> dict[int, Path]:
+    """Write the native controller FMU for ``plant`` per FMI version (``{3: path, 2: path}``, one
+    build for both), each validated by fmpy; returns the paths."""
+    paths = {v: Path(o) for v, o in outs.items()}
+    for version, out in paths.items():
+        if version not in (2, 3):
+            raise ExportError(f"FMI version {version}: 2 or 3")
+        if out.suffix != ".fmu":
+            raise ExportError(f"--out {out}: the FMU file name must end in .fmu")
+    built = build(prepare(model, plant, config, target, track))
     from fmpy.validation import validate_fmu
 
-    problems = validate_fmu(str(out))
-    if problems:
-        raise ExportError(f"{out}: the built FMU fails validation: {problems}")
-    return out
+    for version, out in paths.items():
+        out.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(built[version], out)
+        problems = validate_fmu(str(out))
+        if problems:
+            raise ExportError(f"{out}: the built FMU fails validation: {problems}")
+    return paths
+
+
+def build_native_controller_fmu(model: str | Path, plant: str, out: str | Path, config: Any | None = None,
+                                target: str = "up", fmi_version: int = 3, track: Any | None = None) -> Path:
+    """Write the native controller FMU (FMI ``fmi_version``, 3 or 2) for ``plant`` to ``out``."""
+    return build_native_controller_fmus(model, plant, {fmi_version: out}, config, target, track)[fmi_version]
