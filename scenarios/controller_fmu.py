@@ -82,7 +82,7 @@ class ControllerFmu:
             kind, vr = self.vars[name].type, [self.vars[name].valueReference]
             if kind == "String":
                 fmu.setString(vr, [str(value)])
-            elif kind == "Int32":
+            elif kind in ("Int32", "Integer"):  # FMI 3 / FMI 2
                 fmu.setInt32(vr, [int(value)])
             elif kind == "Boolean":
                 fmu.setBoolean(vr, [bool(value)])
@@ -90,13 +90,16 @@ class ControllerFmu:
                 fmu.setFloat64(vr, [float(value)])
 
     def reset(self, t0: float, x0: np.ndarray) -> None:
-        from fmpy.fmi3 import FMU3Slave
-
         self._free()
         md = self.md
-        self._fmu = FMU3Slave(guid=md.guid, unzipDirectory=self._dir, modelIdentifier=md.coSimulation.modelIdentifier,
-                              instanceName=self.name)
-        self._fmu.instantiate()
+        if md.fmiVersion.startswith("2"):  # the native controller FMU's FMI 2.0 build
+            self._fmu = _Fmi2Adapter(md, self._dir, self.name)
+        else:
+            from fmpy.fmi3 import FMU3Slave
+
+            self._fmu = FMU3Slave(guid=md.guid, unzipDirectory=self._dir,
+                                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName=self.name)
+            self._fmu.instantiate()
         self._set_parameters()
         self._fmu.enterInitializationMode(startTime=t0)
         self._fmu.exitInitializationMode()
@@ -138,6 +141,49 @@ class ControllerFmu:
             if self._dir is not None:
                 shutil.rmtree(self._dir, ignore_errors=True)
                 self._dir = None
+
+
+class _Fmi2Adapter:
+    """An FMI 2.0 co-simulation instance behind the FMI 3 calls ControllerFmu makes (the native
+    controller FMU comes in both versions; the pythonfmu3 one is FMI 3 only)."""
+
+    def __init__(self, md: Any, folder: str | None, name: str):
+        from fmpy.fmi2 import FMU2Slave
+
+        self._f = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
+                            instanceName=name)
+        self._f.instantiate()
+
+    def setString(self, vr: list[int], values: list[str]) -> None:
+        self._f.setString(vr, values)
+
+    def setInt32(self, vr: list[int], values: list[int]) -> None:
+        self._f.setInteger(vr, values)
+
+    def setBoolean(self, vr: list[int], values: list[bool]) -> None:
+        self._f.setBoolean(vr, values)
+
+    def setFloat64(self, vr: list[int], values: list[float]) -> None:
+        self._f.setReal(vr, values)
+
+    def getFloat64(self, vr: list[int]) -> list[float]:
+        return self._f.getReal(vr)
+
+    def enterInitializationMode(self, startTime: float = 0.0) -> None:
+        self._f.setupExperiment(startTime=startTime)
+        self._f.enterInitializationMode()
+
+    def exitInitializationMode(self) -> None:
+        self._f.exitInitializationMode()
+
+    def doStep(self, t: float, h: float) -> None:
+        self._f.doStep(t, h)
+
+    def terminate(self) -> None:
+        self._f.terminate()
+
+    def freeInstance(self) -> None:
+        self._f.freeInstance()
 
 
 def read_description(path: Path) -> Any:

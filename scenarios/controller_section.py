@@ -22,6 +22,9 @@ if TYPE_CHECKING:
 SMPPI_CONTROLLERS = ("none", "low_gain", "high_gain", "toast")
 PYTHON_CONTROLLERS = ("constant", "pd")
 CONTROLLERS = SMPPI_CONTROLLERS + PYTHON_CONTROLLERS
+# [controller] implementation: the SMPPI kinds in Python (toast_controller.unit) or in C
+# (toast_controller.native, the library under the native controller FMU)
+IMPLEMENTATIONS = ("python", "native")
 ENGINE_OWNED = ("feedback", "seed", "smppi", "dt_feedback")  # set by the engine, not the table
 
 
@@ -89,6 +92,20 @@ def check(sc: "Scenario", kind: str) -> None:
     if kind == "toast":
         _check_weights(where, config.Q, config.R, spec.n, spec.m)
     _check_model(sc, config)
+    if ct.implementation == "native":
+        _check_native(where, config, spec)
+
+
+def _check_native(where: str, config: Any, spec: Any) -> None:
+    """What the C controller (toast_controller/native.py) cannot take of a configuration."""
+    from toast_controller.native import INITIAL_ACTIONS
+
+    if config.dtype != "float32":
+        raise UsageError(f"{where}.parameters.dtype: {config.dtype!r}: implementation = \"native\" computes in "
+                         "float32 only")
+    if spec.initial_action not in INITIAL_ACTIONS:
+        raise UsageError(f"{where}.implementation: the native controller has no initial action "
+                         f"{spec.initial_action!r} (the {spec.name}'s)")
 
 
 def _numbers(key: str, value: Any) -> np.ndarray:

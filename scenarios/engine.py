@@ -119,6 +119,8 @@ def build_controller(scenario: Scenario, kind: str, seed: int) -> Any:
         return PDController(np.array(section.kp), spec.target(scenario.task), spec.angle_states, low, high)
     from toast_controller.unit import build_controller as build_toast
 
+    if section.implementation == "native":  # the C library (toast_controller/native.py), same config
+        from toast_controller.native import build_native_controller as build_toast  # noqa: F811
     # the swing tasks pick their target posture; a race's cost asks for its v_ref
     return build_toast(spec, section.model, controller_config(scenario, kind, seed),
                        target={"swing_up": "up", "swing_down": "down"}.get(scenario.task),

@@ -21,7 +21,7 @@ from scenarios.can.bus import INTERFACES
 from scenarios.can import database as can_database
 from scenarios.can.database import CanDatabase
 from scenarios import controller_section
-from scenarios.controller_section import CONTROLLERS, PYTHON_CONTROLLERS, SMPPI_CONTROLLERS  # noqa: F401
+from scenarios.controller_section import CONTROLLERS, IMPLEMENTATIONS, PYTHON_CONTROLLERS, SMPPI_CONTROLLERS  # noqa: F401
 from scenarios.errors import UsageError
 from scenarios.can.faults import KINDS as FAULT_KINDS
 from scenarios.can.faults import FaultSpec
@@ -59,6 +59,7 @@ class ControllerSection:
     parameters: dict[str, Any] = field(default_factory=dict)  # ControllerConfig fields (+ smppi table)
     value: tuple[float, ...] = ()  # constant: the command
     kp: tuple[float, ...] = ()  # pd: u = -kp . e - kd . e_dot (per state: gains on the state error)
+    implementation: str = "python"  # SMPPI kinds: "python" (toast_controller.unit) or "native" (the C library)
 
 
 @dataclass(frozen=True)
@@ -359,8 +360,12 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
     controller_parameters = {k: cparams.get(k, "any") for k in list(cparams.data)}
     value = ct.get("value", "floats", ())
     kp = ct.get("kp", "floats", ())
+    implementation = ct.get("implementation", "str", "python")
+    if implementation not in IMPLEMENTATIONS:
+        raise ct.error("implementation", f"unknown implementation {implementation!r} (known: "
+                                         f"{', '.join(IMPLEMENTATIONS)})")
     ct.finish()
-    controller = ControllerSection(kind, model_path, controller_parameters, value, kp)
+    controller = ControllerSection(kind, model_path, controller_parameters, value, kp, implementation)
 
     # -- wind -------------------------------------------------------------------------------
     wt = top.table("wind")

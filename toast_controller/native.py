@@ -391,7 +391,11 @@ def build_native_controller(plant: Any, model_path: str | Path, config: Any = No
 
         plant = registered_plant(plant)
     config = with_plant_defaults(config, plant)
-    folder = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="toast_native_"))
+    if work_dir is None:  # the C library reads the files whole at load: a temporary folder will do
+        with tempfile.TemporaryDirectory(prefix="toast_native_") as tmp:
+            return build_native_controller(plant, model_path, config, target=target, v_ref=v_ref,
+                                           cost_map=cost_map, work_dir=tmp)
+    folder = Path(work_dir)
     weights = write_weights(model_path, folder / "weights.bin")
     cost = resolve(plant.running_cost)(CostContext(target=target, horizon=config.smppi.horizon, v_ref=v_ref,
                                                    cost_map=cost_map))

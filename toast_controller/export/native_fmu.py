@@ -14,7 +14,8 @@ module writes, per export, a folder (under ``build/native_fmu/`` of the checkout
   ``resources/controller.bin`` (the whole TcConfig the in-process binding would pass: periods,
   cost kind and weights, angle indices, flip columns, ... as records named after its fields; the
   FMU's parameters override their fields at initialisation) and, for a race plant,
-  ``resources/cost_map.bin``;
+  ``resources/cost_map.bin``; and ``resources/toast_controller_fmu.json`` (plant, periods,
+  parameter start values: what ``toast run --controller-fmu`` checks, as for the pythonfmu3 FMU);
 
 and builds it with CMake (``-DTOAST_CONTROLLER_FMU_DIR=<folder>``, a tree of its own in the
 folder). Nothing generated is committed.
@@ -29,8 +30,8 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
-from toast_controller.export.builder import ExportError, _check_model, _outputs
-from toast_controller.export.interface import parameter_names, parameters_from_config, plant_interface
+from toast_controller.export.builder import CONFIG_FILE, ExportError, _check_model, _outputs
+from toast_controller.export.interface import fixed_fields, parameter_names, parameters_from_config, plant_interface
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 FMU_SOURCE = REPO_ROOT / "fmu_src"
@@ -153,6 +154,12 @@ def prepare(model: str | Path, plant: str, config: Any | None = None, target: st
         write_cost_map(grid, res / "cost_map.bin")
     recs = config_records(config, native_model.n, native_model.m, cost, iface.initial_action)
     (res / "controller.bin").write_bytes(encode_records(recs))
+    # the description the engine's --controller-fmu reads (scenarios/controller_fmu.py), as the
+    # pythonfmu3 FMU's toast_controller_fmu.json; the C code does not read it
+    description = {"format": "toast-controller-fmu", "version": 2, "implementation": "native", "plant": plant,
+                   "model_file": model.name, "fixed": fixed_fields(config),
+                   "parameters": parameters_from_config(iface, config, target)}
+    (res / CONFIG_FILE).write_text(json.dumps(description, indent=1, sort_keys=True) + "\n")
     spec = folder / "model.toml"
     if not spec.is_file() or spec.read_text() != toml:
         spec.write_text(toml)

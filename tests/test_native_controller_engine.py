@@ -1,0 +1,67 @@
+"""The engine with the native (C) TOAST controller (issue #14): in process through
+``[controller] implementation = "native"`` (toast_controller/native.py) and as the native
+controller FMU through ``--controller-fmu`` (scenarios/controller_fmu.py, FMI 3 and FMI 2).
+
+Protects: the pendulum swing-up with random wind succeeds with the native controller; the FMU and
+the in-process library, the same C code with the same configuration and seed, give the same
+actions over CAN; the scenario key is checked at load time."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from scenarios.controller_fmu import controller_fmu_factory
+from scenarios.engine import run_scenario
+from scenarios.errors import UsageError
+from toast_controller.export.native_fmu import build_native_controller_fmus
+
+REPO = Path(__file__).resolve().parents[1]
+MODEL = REPO / "scenarios" / "library" / "models" / "pendulum_mlp.pt"
+SCENARIO = "pendulum_swingup_random_wind"
+NATIVE = {"controller": {"implementation": "native"}}
+
+
+def test_swing_up_with_random_wind_succeeds_with_the_native_controller(tmp_path: Path) -> None:
+    res = run_scenario(SCENARIO, out_dir=tmp_path / "run", overrides=NATIVE, progress=False)
+    s = res.summary
+    assert s["success"] is True, s
+    assert s["controller"] == "toast"
+    assert np.ptp(res.actions) > 1.0  # it swung: the actions spanned most of the torque range
+
+
+@pytest.fixture(scope="module")
+def native_fmus(tmp_path_factory) -> dict[int, Path]:
+    d = tmp_path_factory.mktemp("nfmu")
+    return build_native_controller_fmus(MODEL, "pendulum", {3: d / "n3.fmu", 2: d / "n2.fmu"})
+
+
+@pytest.mark.parametrize("version", [3, 2])
+def test_native_fmu_over_can_matches_the_in_process_native_controller(native_fmus, tmp_path: Path,
+                                                                       version: int) -> None:
+    over = {"duration": 2.0, "pass": {"final_window": 1.0}}
+    ref = run_scenario(SCENARIO, seed=11, out_dir=tmp_path / "lib", overrides={**over, **NATIVE}, progress=False)
+    fmu = run_scenario(SCENARIO, seed=11, out_dir=tmp_path / "fmu", overrides=over, progress=False,
+                       controller_factory=controller_fmu_factory(native_fmus[version]))
+    assert len(fmu.actions) == len(ref.actions) == 200
+    assert np.ptp(ref.actions) > 0.5
+    np.testing.assert_allclose(fmu.actions, ref.actions, rtol=0, atol=1e-9)
+    assert fmu.summary["can"]["frames"] == ref.summary["can"]["frames"] > 0
+
+
+def test_native_fmu_of_another_plant_is_rejected(tmp_path: Path) -> None:
+    cart = build_native_controller_fmus(REPO / "scenarios/library/models/cartpole_mlp.pt", "cartpole",
+                                        {3: tmp_path / "c.fmu"})[3]
+    with pytest.raises(UsageError, match="controls the cartpole"):
+        run_scenario(SCENARIO, out_dir=tmp_path / "run", overrides={"duration": 1.0, "pass": {"final_window": 0.5}},
+                     controller_factory=controller_fmu_factory(cart), progress=False)
+
+
+@pytest.mark.parametrize("controller,expected", [
+    ({"implementation": "fortran"}, "unknown implementation 'fortran'"),
+    ({"implementation": "native", "parameters": {"dtype": "float64"}}, "float32 only"),
+])
+def test_scenario_key_is_checked_at_load(tmp_path: Path, controller: dict, expected: str) -> None:
+    with pytest.raises(UsageError, match=expected):
+        run_scenario(SCENARIO, out_dir=tmp_path / "run", overrides={"controller": controller}, progress=False)
