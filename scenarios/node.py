@@ -55,6 +55,7 @@ class NodeOptions:
     light: Path | None = None  # controller only: playback file (toast_controller.export.playback)
     fmu: Path | None = None  # plant only: this FMU instead of the plant description's (no build)
     rx_wait_s: float = 0.006  # a step waits for its input frames until period start + this
+    native: bool = False  # controller only: the C controller (scenario key controller.implementation = "native")
 
 
 class _Stop:
@@ -99,10 +100,13 @@ class Node:
             raise UsageError("--fmu: only the plant node runs an FMU")
         if options.light is not None and options.role != "controller":
             raise UsageError("--light: only the controller node has a light mode")
+        if options.native and (options.role != "controller" or options.light is not None):
+            raise UsageError("--native: only the controller node without --light runs the native controller")
         self.o = options
         # only a controller node running the scenario's own controller needs its table checked (torch)
         runs_controller = options.role == "controller" and options.light is None
-        self.sc = scenario_file.load(options.scenario, db, check_controller=runs_controller)
+        overrides = {"controller": {"implementation": "native"}} if options.native else None
+        self.sc = scenario_file.load(options.scenario, db, check_controller=runs_controller, overrides=overrides)
         self.db = db or self.sc.db or can_database.load()
         self.h = self.sc.step
         self.events: list[Event] = []

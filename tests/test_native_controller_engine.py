@@ -65,3 +65,40 @@ def test_native_fmu_of_another_plant_is_rejected(tmp_path: Path) -> None:
 def test_scenario_key_is_checked_at_load(tmp_path: Path, controller: dict, expected: str) -> None:
     with pytest.raises(UsageError, match=expected):
         run_scenario(SCENARIO, out_dir=tmp_path / "run", overrides={"controller": controller}, progress=False)
+
+
+def test_controller_node_runs_the_native_controller(tmp_path: Path) -> None:
+    """``toast node controller --native`` against ``toast node plant`` in another process, over
+    python-can's udp_multicast interface (no kernel CAN needed), in real time for 3 s: the
+    controller node runs the C controller, both nodes end without an error and frames go both
+    ways. (Real time on shared cores: how many periods each node keeps is not asserted; the
+    swing-up itself is asserted in simulated time above.)"""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    import plant_models
+    from scenarios.node import Node, NodeOptions
+    from toast_controller.native import NativeController
+
+    plant_models.ensure_fmu("Pendulum")
+    group = f"239.74.{os.getpid() % 250}.{os.getpid() // 250 % 250 + 1}"
+    common = dict(scenario=SCENARIO, interface="udp_multicast", channel=group, duration=3.0)
+    ctrl = Node(NodeOptions(role="controller", out_dir=tmp_path / "ctrl", native=True, **common))
+    assert isinstance(ctrl._controller(0).controller, NativeController)
+    with pytest.raises(UsageError, match="--native"):
+        Node(NodeOptions(role="plant", out_dir=tmp_path / "p2", native=True, **common))
+    plant = subprocess.Popen([sys.executable, "-c", "import sys; from scenarios.cli import main; sys.exit(main())",
+                              "node", "plant", "--scenario", SCENARIO, "--interface", "udp_multicast",
+                              "--channel", group, "--duration", "3", "--out", str(tmp_path / "plant")], cwd=REPO,
+                             env={**os.environ, "PYTHONPATH": str(REPO)}, stdout=subprocess.DEVNULL)
+    try:
+        s_ctrl = ctrl.run()
+    finally:
+        rc = plant.wait(timeout=120)
+    s_plant = json.loads((tmp_path / "plant" / "summary.json").read_text())
+    assert rc == 0
+    for role, s in (("plant", s_plant), ("controller", s_ctrl)):
+        assert s["error"] is None, (role, s)
+        assert s["frames_sent"] > 0 and s["frames_received"] > 0, (role, s)
