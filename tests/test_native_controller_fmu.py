@@ -115,6 +115,14 @@ def test_fmpy_closed_loop_swings_the_pendulum_up(fmus) -> None:
     assert np.abs(traj[:200, 0] - math.pi).max() > 0.3  # it did have to swing
 
 
+def test_fmpy_closed_loop_swings_the_cartpole_up(fmus) -> None:
+    traj = _fmpy_loop(fmus["cartpole"][2], "Cartpole", {"theta0": math.pi}, ["x", "x_dot", "theta", "theta_dot"],
+                      ["force"], 8.0)
+    last = traj[-100:]
+    assert max(abs(_wrap(th)) for th in last[:, 2]) < 0.15
+    assert np.abs(last[:, 0]).max() < 1.0 and np.abs(last[:, 3]).max() < 0.5
+
+
 def test_libcosim_closed_loop_swings_the_pendulum_up(fmus) -> None:
     pytest.importorskip("libcosimpy.CosimExecution")
     from libcosimpy.CosimExecution import CosimExecution
