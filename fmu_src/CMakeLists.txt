@@ -176,7 +176,7 @@ if(TOAST_CONTROLLER_FMU_DIR)
                 SOURCES "${_tc}/tc_format.c" "${_tc}/tc_model.c" "${_tc}/tc_linalg.c" "${_tc}/tc_cost.c"
                         "${_tc}/tc_smppi.c" "${_tc}/tc_unit.c"
                 INCLUDES "${_tc}"
-                OPTIONS -ffp-contract=off -DTC_API=)  # float32 rounds as torch's; export fmi* only
+                OPTIONS -ffp-contract=off -fno-trapping-math -DTC_API=)  # as libtoast_native's flags; export fmi* only
   # the C master valgrind runs over the FMI 2 controller and a plant (tests/test_native_controller_fmu.py)
   add_executable(tc_fmu_cosim "${CMAKE_CURRENT_SOURCE_DIR}/harness/tc_fmu_cosim.c")
   target_include_directories(tc_fmu_cosim PRIVATE "${FMI2_HEADERS_DIR}")

@@ -256,3 +256,56 @@ def test_memcheck_clean_over_a_short_closed_loop(weights: dict[str, str]) -> Non
                           weights["pendulum"]], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "fallbacks 0" in res.stdout
+
+
+def _ulps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance in float32 units in the last place (the ordered integer line of the bit patterns)."""
+    def ordered(v: np.ndarray) -> np.ndarray:
+        i = v.astype(np.float32).view(np.int32).astype(np.int64)
+        return np.where(i < 0, -(i & 0x7FFFFFFF), i)
+    return np.abs(ordered(a) - ordered(b))
+
+
+def test_tanh_against_libm_and_the_correctly_rounded_value() -> None:
+    """tc_tanh_f32 (the rollouts' vectorisable tanh) on 3.2 million floats: a dense grid over
+    [-12, 12], random normals, tiny values around the 2^-12 switch, and the specials. Reference:
+    tanh in float64 rounded to float32 (correctly rounded but for double rounding); glibc's
+    tanhf is checked on the same points for comparison."""
+    import ctypes
+    import ctypes.util
+
+    from toast_controller.native import tanh_f32
+
+    rng = np.random.default_rng(0)
+    x = np.concatenate([np.linspace(-12, 12, 2_000_001, dtype=np.float32),
+                        (rng.normal(size=1_000_000) * 3).astype(np.float32),
+                        (rng.random(200_000) * 2.0 ** -10).astype(np.float32) * rng.choice([-1, 1], 200_000),
+                        np.float32([0.0, 2.0 ** -12, 2.0 ** -13, 1e-30, 1e-40, 9.0, 9.1, 10.0, 1e30, 3.4e38])])
+    ours = tanh_f32(x)
+    exact = np.tanh(x.astype(np.float64)).astype(np.float32)
+    assert _ulps(ours, exact).max() <= 1
+    assert (_ulps(ours, exact) == 0).mean() > 0.999
+    libm = ctypes.CDLL(ctypes.util.find_library("m"))
+    libm.tanhf.restype, libm.tanhf.argtypes = ctypes.c_float, [ctypes.c_float]
+    sample = x[::37]
+    glibc = np.array([libm.tanhf(float(v)) for v in sample], dtype=np.float32)
+    assert _ulps(ours[::37], glibc).max() <= 2  # glibc's tanhf is itself within 2 ulps of exact
+    special = tanh_f32(np.float32([np.nan, np.inf, -np.inf, -0.0, 0.0]))
+    assert np.isnan(special[0]) and special[1] == 1.0 and special[2] == -1.0
+    assert special[3] == 0.0 and np.signbit(special[3]) and not np.signbit(special[4])
+    assert np.array_equal(tanh_f32(-x[:1000]), -tanh_f32(x[:1000]))  # odd
+
+
+@pytest.mark.parametrize("plant", list(MODELS))
+def test_blocked_forward_is_bit_identical_to_rows_and_close_with_the_fast_tanh(plant: str,
+                                                                               weights: dict[str, str]) -> None:
+    """The batched forward (blocks of 32 rows, each layer a small GEMM) sums every output in the
+    row path's order: with libm's tanhf it equals the row-by-row forward bit for bit, also for a
+    row count that is not a multiple of the block; with tc_tanh_f32 it stays within float32 ulps."""
+    model = load_model(MODELS[plant])
+    x, a = _inputs(model, 1003, 1)
+    m = NativeModel(weights[plant])
+    rows, blocked, fast = (m.rollout(x, a, mode) for mode in (0, 1, 2))
+    assert np.array_equal(rows, blocked)
+    np.testing.assert_allclose(fast, rows, rtol=1e-6, atol=4e-6)
+    assert np.array_equal(m.rollout(x[:7], a[:7], 2), fast[:7])  # a block's rows do not see each other

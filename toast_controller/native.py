@@ -31,6 +31,15 @@ MAX_N, MAX_M, ERR_LEN = 16, 4, 512
 FEEDBACK = {"none": 0, "low_gain": 1, "high_gain": 2, "toast": 3}
 HISTORY = {"zero_past": 0, "equal_lag": 1}
 INITIAL_ACTIONS = {None: 0, "toast_controller.unit:straight_ahead": 1}
+FORWARD_MODES = {"rows_libm": 0, "blocked_libm": 1, "blocked": 2}  # tc_model_rollout_f32_mode
+
+
+def tanh_f32(x: np.ndarray) -> np.ndarray:
+    """The C controller's float32 tanh (tc_tanh_f32) of every value."""
+    xs = np.ascontiguousarray(x, dtype=np.float32).reshape(-1)
+    out = np.empty_like(xs)
+    library().tc_tanh_f32(_fp(xs), _fp(out), xs.size)
+    return out.reshape(np.shape(x))
 
 
 class NativeError(RuntimeError):
@@ -106,6 +115,9 @@ def library() -> C.CDLL:
         "tc_model_load": (VP, [C.c_char_p, C.c_char_p, S]), "tc_model_free": (None, [VP]),
         "tc_model_dims": (None, [VP, P(I), P(I), P(I), P(I)]), "tc_model_dt": (D, [VP]),
         "tc_model_rollout_f32": (I, [VP, I, P(C.c_float), P(C.c_float), P(C.c_float)]),
+        "tc_model_rollout_f32_mode": (I, [VP, I, P(C.c_float), P(C.c_float), P(C.c_float), I]),
+        "tc_tanh_f32": (None, [P(C.c_float), P(C.c_float), S]),
+        "tc_controller_set_forward": (I, [VP, I]),
         "tc_model_linearise": (I, [VP, P(D), P(D), P(D), I, P(D), P(D), P(D)]),
         "tc_cost_map_load": (VP, [C.c_char_p, C.c_char_p, S]), "tc_cost_map_free": (None, [VP]),
         "tc_dare": (I, [I, I, P(D), P(D), P(D), P(D), P(D), P(D), P(D), P(D), C.c_char_p, S]),
@@ -154,12 +166,16 @@ class NativeModel:
             self._lib.tc_model_free(self._ptr)
             self._ptr = None
 
-    def rollout(self, x: np.ndarray, a: np.ndarray) -> np.ndarray:
-        """One float32 rollout step of K rows (NeuralDynamics.forward)."""
+    def rollout(self, x: np.ndarray, a: np.ndarray, mode: int = 1) -> np.ndarray:
+        """One float32 rollout step of K rows (NeuralDynamics.forward); ``mode`` the forward path
+        (FORWARD_MODES: 0 row by row + libm tanhf, 1 blocked + libm (the default, bit-identical to
+        0), 2 blocked + tc_tanh_f32)."""
         x = np.ascontiguousarray(x, dtype=np.float32).reshape(-1, self.rollout_dim)
         a = np.ascontiguousarray(a, dtype=np.float32).reshape(-1, self.m)
         out = np.empty_like(x)
-        if self._lib.tc_model_rollout_f32(self._ptr, x.shape[0], _fp(x), _fp(a), _fp(out)) != 0:
+        if x.shape[0] != a.shape[0]:
+            raise NativeError(f"rollout: {x.shape[0]} state rows but {a.shape[0]} action rows")
+        if self._lib.tc_model_rollout_f32_mode(self._ptr, x.shape[0], _fp(x), _fp(a), _fp(out), int(mode)) != 0:
             raise NativeError("tc_model_rollout_f32 refused its arguments")
         return out
 
@@ -340,6 +356,12 @@ class NativeController:
         u = np.zeros(self.m)
         self._check(self._lib.tc_controller_step(self._ptr, float(t), _dp(xs), _dp(u)))
         return u
+
+    def set_forward(self, mode: int) -> None:
+        """The forward path of rollouts and x1* (FORWARD_MODES; default 1, "blocked"; 2 adds the
+        vectorised tanh: faster, a different float32 rounding than the one the equality with torch
+        was measured with)."""
+        self._check(self._lib.tc_controller_set_forward(self._ptr, int(mode)))
 
     def inject_noise(self, z: np.ndarray) -> None:
         """Standard normals [T, m, K] for the next MPC command (what torch.randn drew)."""

@@ -17,8 +17,10 @@ set(TOAST_NATIVE_SOURCES
     "${CMAKE_CURRENT_SOURCE_DIR}/tc_format.c" "${CMAKE_CURRENT_SOURCE_DIR}/tc_model.c"
     "${CMAKE_CURRENT_SOURCE_DIR}/tc_linalg.c" "${CMAKE_CURRENT_SOURCE_DIR}/tc_cost.c"
     "${CMAKE_CURRENT_SOURCE_DIR}/tc_smppi.c" "${CMAKE_CURRENT_SOURCE_DIR}/tc_unit.c")
-# -ffp-contract=off: no fused multiply-add, so every float32 operation rounds as torch's does
-set(TOAST_NATIVE_FLAGS -Wall -Wextra -Wpedantic -Werror -fvisibility=hidden -ffp-contract=off)
+# -ffp-contract=off: no fused multiply-add, so every float32 operation rounds as torch's does;
+# -fno-trapping-math: FP operations may be speculated (no value changes: IEEE rounding, no
+# reassociation), which lets the compiler vectorise the branch-free tanh loop
+set(TOAST_NATIVE_FLAGS -Wall -Wextra -Wpedantic -Werror -fvisibility=hidden -ffp-contract=off -fno-trapping-math)
 
 add_library(toast_native SHARED ${TOAST_NATIVE_SOURCES})
 target_compile_options(toast_native PRIVATE ${TOAST_NATIVE_FLAGS})

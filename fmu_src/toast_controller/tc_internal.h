@@ -63,9 +63,20 @@ struct TcModel {
     float *storage;
 };
 
-/* Per-row float32 forward scratch: 2 * TC_MAX_WIDTH floats. */
+/* Per-row float32 forward scratch: 2 * TC_MAX_WIDTH floats. `fast_tanh`: tc_tanh_f32's tanh
+ * (else libm's tanhf, the reference path). */
 void tc_model_predict_row_f32(const TcModel *model, const float *x, const float *a, const float *past,
-                              float *x_next, float *scratch);
+                              float *x_next, float *scratch, int fast_tanh);
+
+/* The batched forward: rows in blocks of TC_BLOCK, each layer one small GEMM over the block (the
+ * same summation order per output as the row path: bias, then the inputs in order, so the sums
+ * are bit-identical), tanh over the block. Row k's state is x + k * x_stride (x_stride 0: every
+ * row starts from the same x), its action j is a[j * a_col + k * a_row]; out rows [S] as
+ * tc_model_rollout_f32 writes them (history shifted). `work`: TC_BLOCK_WORK floats. */
+#define TC_BLOCK 32
+#define TC_BLOCK_WORK (2 * TC_BLOCK * TC_MAX_WIDTH + TC_BLOCK * TC_MAX_M)
+void tc_model_rollout_block_f32(const TcModel *model, int K, const float *x, size_t x_stride, const float *a,
+                                size_t a_col, size_t a_row, float *out, float *work, int fast_tanh);
 
 /* ---- linear algebra (tc_linalg.c), row-major double ------------------------------------------- */
 int tc_lu_solve(int n, double *M, int nrhs, double *X); /* M X = B in place (X holds B); 0 ok */
@@ -104,7 +115,8 @@ typedef struct {
     float chol[TC_MAX_M * TC_MAX_M];
     float sigma_inv[TC_MAX_M * TC_MAX_M];
     float noise_mu[TC_MAX_M];
-    float *eps, *act, *states, *x_rows, *a_rows, *q, *S_cost, *weights, *U, *A, *z, *gvec;
+    float *eps, *act, *states, *x_rows, *a_rows, *q, *S_cost, *weights, *U, *A, *z, *gvec, *work;
+    int forward_mode; /* tc_model_rollout_f32_mode's: 0 row by row + libm tanhf, 1 blocked, 2 blocked + tc_tanh_f32 */
     float x0[TC_MAX_N + 15 * (TC_MAX_N + TC_MAX_M)];
     int z_pending, shift_pending, commands;
     double cost_min, cost_mean, ess;

@@ -5,8 +5,13 @@
  * op by op as torch does (so the two agree to rounding); the linearisation runs in float64 and
  * differentiates in closed form: backprop through the layers, then the features and kinematics. */
 #include <math.h>
+#include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
+
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 #include "tc_internal.h"
 
@@ -255,13 +260,58 @@ static float feature_f32(int op, float v)
     return op == TC_FEAT_SIN ? sinf(v) : op == TC_FEAT_COS ? cosf(v) : v;
 }
 
-/* x [n], a [m], past [H-1][n+m] (NULL for H = 1) -> x_next [n]. */
-void tc_model_predict_row_f32(const TcModel *md, const float *x, const float *a, const float *past,
-                              float *x_next, float *scratch)
+/* ---- tanh ----------------------------------------------------------------------------------
+ * tanh(x) = 1 - 2 / (e^(2|x|) + 1) with the sign of x, in float64 from a float32 argument and
+ * rounded to float32 once: e^z by z = n ln2 + r, |r| <= ln2 / 2, a degree-10 Taylor polynomial of
+ * e^r (remainder below 3e-13) and 2^n built in the exponent bits. Float64 makes the cancellation
+ * of 1 - 2 / (e + 1) harmless down to |x| = 2^-12, below which tanh(x) rounds to x. No branches,
+ * no calls: the compiler vectorises the loop (SSE2: two lanes). NaN stays NaN, +-inf gives +-1,
+ * -0 stays -0. */
+static double tanh_f64_of_f32(double x)
 {
-    float *in = scratch, *out = scratch + TC_MAX_WIDTH;
+    const double shift = 6755399441055744.0; /* 1.5 * 2^52: adding it rounds to an integer */
+    const double log2e = 1.4426950408889634, ln2_hi = 0.6931471803691238, ln2_lo = 1.9082149292705877e-10;
+    double ax = fabs(x), z, kd, r, p, scale, e, t;
+    uint64_t ki, bits;
+    ax = ax > 10.0 ? 10.0 : ax; /* tanhf(10) rounds to 1 */
+    z = 2.0 * ax;
+    kd = z * log2e + shift;
+    memcpy(&ki, &kd, sizeof ki);
+    kd -= shift;
+    r = (z - kd * ln2_hi) - kd * ln2_lo;
+    p = 1.0 + r * (1.0 + r * (1.0 / 2 + r * (1.0 / 6 + r * (1.0 / 24 + r * (1.0 / 120 + r * (1.0 / 720 +
+        r * (1.0 / 5040 + r * (1.0 / 40320 + r * (1.0 / 362880 + r * (1.0 / 3628800))))))))));
+    bits = (ki + 1023u) << 52; /* the low bits of ki hold n (0 <= n <= 29) */
+    memcpy(&scale, &bits, sizeof scale);
+    e = p * scale;
+    t = 1.0 - 2.0 / (e + 1.0);
+    t = ax < 0x1p-12 ? ax : t;
+    return copysign(t, x);
+}
+
+void tc_tanh_f32(const float *in, float *out, size_t n)
+{
+    size_t i;
+    if (in == NULL || out == NULL) return;
+    for (i = 0; i < n; ++i) out[i] = (float)tanh_f64_of_f32((double)in[i]);
+}
+
+/* dst = tanh(src), the two not overlapping (restrict: the loop vectorises without a check) */
+static void tanh_copy(const float *restrict src, float *restrict dst, size_t n, int fast)
+{
+    size_t i;
+    if (fast) {
+        tc_tanh_f32(src, dst, n);
+        return;
+    }
+    for (i = 0; i < n; ++i) dst[i] = tanhf(src[i]);
+}
+
+/* The network's input row (features of the current and past pairs, normalised) into in[]. */
+static void input_row(const TcModel *md, const float *x, const float *a, const float *past, float *in)
+{
     const int n = md->n, nf = md->n_features, pd = md->n + md->m;
-    int i, j, l, slot;
+    int i, slot;
     for (slot = 0; slot < md->history; ++slot)
         for (i = 0; i < nf; ++i) {
             int v = md->feature_var[i];
@@ -270,24 +320,15 @@ void tc_model_predict_row_f32(const TcModel *md, const float *x, const float *a,
         }
     for (i = 0; i < md->input_dim; ++i)
         in[i] = (in[i] - md->input_mean[i]) / md->input_std[i];
-    for (l = 0; l <= md->n_hidden; ++l) {
-        const int w_in = md->widths[l], w_out = md->widths[l + 1];
-        const float *Wt = md->Wt[l];
-        for (j = 0; j < w_out; ++j)
-            out[j] = md->b[l][j];
-        for (i = 0; i < w_in; ++i) {
-            const float zi = in[i];
-            const float *row = Wt + (size_t)i * (size_t)w_out;
-            for (j = 0; j < w_out; ++j)
-                out[j] += zi * row[j];
-        }
-        if (l < md->n_hidden)
-            for (j = 0; j < w_out; ++j)
-                in[j] = tanhf(out[j]);
-    }
+}
+
+/* x_next from the network's output row (residual, integrated and planar kinematics). */
+static void output_row(const TcModel *md, const float *x, const float *net, float *x_next)
+{
+    int j;
     for (j = 0; j < md->n_predicted; ++j) {
         int s = md->predicted[j];
-        float delta = out[j] * md->output_std[j] + md->output_mean[j];
+        float delta = net[j] * md->output_std[j] + md->output_mean[j];
         x_next[s] = x[s] + delta;
     }
     for (j = 0; j < md->n_integrated; ++j) {
@@ -304,17 +345,143 @@ void tc_model_predict_row_f32(const TcModel *md, const float *x, const float *a,
     }
 }
 
-int tc_model_rollout_f32(const TcModel *md, int K, const float *x, const float *a, float *out)
+/* x [n], a [m], past [H-1][n+m] (NULL for H = 1) -> x_next [n]. */
+void tc_model_predict_row_f32(const TcModel *md, const float *x, const float *a, const float *past,
+                              float *x_next, float *scratch, int fast_tanh)
 {
-    float scratch[2 * TC_MAX_WIDTH];
+    float *in = scratch, *out = scratch + TC_MAX_WIDTH;
+    int i, j, l;
+    input_row(md, x, a, past, in);
+    for (l = 0; l <= md->n_hidden; ++l) {
+        const int w_in = md->widths[l], w_out = md->widths[l + 1];
+        const float *Wt = md->Wt[l];
+        for (j = 0; j < w_out; ++j)
+            out[j] = md->b[l][j];
+        for (i = 0; i < w_in; ++i) {
+            const float zi = in[i];
+            const float *row = Wt + (size_t)i * (size_t)w_out;
+            for (j = 0; j < w_out; ++j)
+                out[j] += zi * row[j];
+        }
+        if (l < md->n_hidden)
+            tanh_copy(out, in, (size_t)w_out, fast_tanh);
+    }
+    output_row(md, x, out, x_next);
+}
+
+/* Y [B][w_out] = bias + X [B][w_in] Wt [w_in][w_out], each output summed as the row path sums it
+ * (bias first, then i = 0, 1, ...; separate multiply and add, so the sums are bit-identical).
+ * With SSE2 (every x86-64), four rows by eight columns are held in eight registers across the i
+ * loop, the weights of row i read once per four rows; elsewhere, and for the rows and columns
+ * left over, plain loops in the same order. */
+static void layer_block(int B, int w_in, int w_out, const float *X, const float *Wt, const float *bias, float *Y)
+{
+    int r = 0, i, j;
+#if defined(__SSE2__)
+    for (; r + 4 <= B; r += 4) {
+        const float *x0 = X + (size_t)r * TC_MAX_WIDTH, *x1 = x0 + TC_MAX_WIDTH, *x2 = x1 + TC_MAX_WIDTH,
+                    *x3 = x2 + TC_MAX_WIDTH;
+        float *y0 = Y + (size_t)r * TC_MAX_WIDTH, *y1 = y0 + TC_MAX_WIDTH, *y2 = y1 + TC_MAX_WIDTH,
+              *y3 = y2 + TC_MAX_WIDTH;
+        for (j = 0; j + 8 <= w_out; j += 8) {
+            const __m128 b0 = _mm_loadu_ps(bias + j), b1 = _mm_loadu_ps(bias + j + 4);
+            __m128 a00 = b0, a01 = b1, a10 = b0, a11 = b1, a20 = b0, a21 = b1, a30 = b0, a31 = b1;
+            const float *w = Wt + j;
+            for (i = 0; i < w_in; ++i, w += w_out) {
+                const __m128 w0 = _mm_loadu_ps(w), w1 = _mm_loadu_ps(w + 4);
+                __m128 v = _mm_set1_ps(x0[i]);
+                a00 = _mm_add_ps(a00, _mm_mul_ps(v, w0));
+                a01 = _mm_add_ps(a01, _mm_mul_ps(v, w1));
+                v = _mm_set1_ps(x1[i]);
+                a10 = _mm_add_ps(a10, _mm_mul_ps(v, w0));
+                a11 = _mm_add_ps(a11, _mm_mul_ps(v, w1));
+                v = _mm_set1_ps(x2[i]);
+                a20 = _mm_add_ps(a20, _mm_mul_ps(v, w0));
+                a21 = _mm_add_ps(a21, _mm_mul_ps(v, w1));
+                v = _mm_set1_ps(x3[i]);
+                a30 = _mm_add_ps(a30, _mm_mul_ps(v, w0));
+                a31 = _mm_add_ps(a31, _mm_mul_ps(v, w1));
+            }
+            _mm_storeu_ps(y0 + j, a00); _mm_storeu_ps(y0 + j + 4, a01);
+            _mm_storeu_ps(y1 + j, a10); _mm_storeu_ps(y1 + j + 4, a11);
+            _mm_storeu_ps(y2 + j, a20); _mm_storeu_ps(y2 + j + 4, a21);
+            _mm_storeu_ps(y3 + j, a30); _mm_storeu_ps(y3 + j + 4, a31);
+        }
+        for (; j < w_out; ++j) { /* the columns left over (the output layer: n_predicted) */
+            float c0 = bias[j], c1 = bias[j], c2 = bias[j], c3 = bias[j];
+            for (i = 0; i < w_in; ++i) {
+                const float wij = Wt[(size_t)i * (size_t)w_out + j];
+                c0 += x0[i] * wij; c1 += x1[i] * wij; c2 += x2[i] * wij; c3 += x3[i] * wij;
+            }
+            y0[j] = c0; y1[j] = c1; y2[j] = c2; y3[j] = c3;
+        }
+    }
+#endif
+    for (; r < B; ++r) { /* the rows left over (all rows without SSE2): the row path's loops */
+        const float *xr = X + (size_t)r * TC_MAX_WIDTH;
+        float *yr = Y + (size_t)r * TC_MAX_WIDTH;
+        for (j = 0; j < w_out; ++j) yr[j] = bias[j];
+        for (i = 0; i < w_in; ++i) {
+            const float xi = xr[i];
+            const float *w = Wt + (size_t)i * (size_t)w_out;
+            for (j = 0; j < w_out; ++j) yr[j] += xi * w[j];
+        }
+    }
+}
+
+void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t x_stride, const float *a,
+                                size_t a_col, size_t a_row, float *out, float *work, int fast_tanh)
+{
+    const int S = md->rollout_dim, n = md->n, m = md->m, pd = md->n + md->m;
+    float *X = work, *Y = work + TC_BLOCK * TC_MAX_WIDTH, *act = Y + TC_BLOCK * TC_MAX_WIDTH;
+    int k0, r, l, j;
+    for (k0 = 0; k0 < K; k0 += TC_BLOCK) {
+        const int B = K - k0 < TC_BLOCK ? K - k0 : TC_BLOCK;
+        for (r = 0; r < B; ++r) {
+            const size_t k = (size_t)(k0 + r);
+            const float *xk = x + k * x_stride;
+            for (j = 0; j < m; ++j) act[r * TC_MAX_M + j] = a[(size_t)j * a_col + k * a_row];
+            input_row(md, xk, act + r * TC_MAX_M, md->history > 1 ? xk + n : NULL, X + (size_t)r * TC_MAX_WIDTH);
+        }
+        for (l = 0; l <= md->n_hidden; ++l) {
+            const int w_in = md->widths[l], w_out = md->widths[l + 1];
+            layer_block(B, w_in, w_out, X, md->Wt[l], md->b[l], Y);
+            if (l < md->n_hidden)
+                for (r = 0; r < B; ++r)
+                    tanh_copy(Y + (size_t)r * TC_MAX_WIDTH, X + (size_t)r * TC_MAX_WIDTH, (size_t)w_out, fast_tanh);
+        }
+        for (r = 0; r < B; ++r) {
+            const size_t k = (size_t)(k0 + r);
+            const float *xk = x + k * x_stride;
+            float *ok = out + k * (size_t)S;
+            output_row(md, xk, Y + (size_t)r * TC_MAX_WIDTH, ok);
+            if (md->history > 1) {
+                memmove(ok + n + pd, xk + n, (size_t)(md->history - 2) * (size_t)pd * sizeof(float));
+                memcpy(ok + n, xk, (size_t)n * sizeof(float));
+                memcpy(ok + 2 * n, act + r * TC_MAX_M, (size_t)m * sizeof(float));
+            }
+        }
+    }
+}
+
+int tc_model_rollout_f32_mode(const TcModel *md, int K, const float *x, const float *a, float *out, int mode)
+{
+    float scratch[2 * TC_MAX_WIDTH], *work;
     const int S = md == NULL ? 0 : md->rollout_dim;
     int k;
-    if (md == NULL || K < 0 || (K > 0 && (x == NULL || a == NULL || out == NULL)))
+    if (md == NULL || K < 0 || (K > 0 && (x == NULL || a == NULL || out == NULL)) || mode < 0 || mode > 2)
         return -1;
+    if (mode > 0) {
+        work = (float *)malloc(sizeof(float) * TC_BLOCK_WORK);
+        if (work == NULL) return -1;
+        tc_model_rollout_block_f32(md, K, x, (size_t)S, a, 1, (size_t)md->m, out, work, mode == 2);
+        free(work);
+        return 0;
+    }
     for (k = 0; k < K; ++k) {
         const float *xk = x + (size_t)k * (size_t)S, *ak = a + (size_t)k * (size_t)md->m;
         float *ok = out + (size_t)k * (size_t)S;
-        tc_model_predict_row_f32(md, xk, ak, md->history > 1 ? xk + md->n : NULL, ok, scratch);
+        tc_model_predict_row_f32(md, xk, ak, md->history > 1 ? xk + md->n : NULL, ok, scratch, 0);
         if (md->history > 1) {
             const int pd = md->n + md->m;
             memmove(ok + md->n + pd, xk + md->n, (size_t)(md->history - 2) * (size_t)pd * sizeof(float));
@@ -323,6 +490,11 @@ int tc_model_rollout_f32(const TcModel *md, int K, const float *x, const float *
         }
     }
     return 0;
+}
+
+int tc_model_rollout_f32(const TcModel *md, int K, const float *x, const float *a, float *out)
+{
+    return tc_model_rollout_f32_mode(md, K, x, a, out, 1);
 }
 
 static double feature_f64(int op, double v)

@@ -118,6 +118,16 @@ TC_API void tc_model_dims(const TcModel *model, int *n, int *m, int *history, in
 TC_API double tc_model_dt(const TcModel *model);
 /* Rollout step (NeuralDynamics.forward) in float32 for K rows: x [K][S], a [K][m] -> out [K][S]. */
 TC_API int tc_model_rollout_f32(const TcModel *model, int K, const float *x, const float *a, float *out);
+/* The same by path: mode 0 = row by row with libm's tanhf (the reference, the first version),
+ * 1 = blocked GEMM with libm's tanhf (bit-identical to 0; the default of tc_model_rollout_f32 and
+ * of the controller), 2 = blocked with tc_tanh_f32 (faster; correctly rounded on every point
+ * tested, but it changes the float32 rounding the closed-loop equality with torch was measured
+ * with: docs/controller.md). */
+TC_API int tc_model_rollout_f32_mode(const TcModel *model, int K, const float *x, const float *a, float *out,
+                                     int mode);
+/* The controller's float32 tanh on n values (vectorisable: computed in float64 with an exp
+ * polynomial, rounded once; tests/test_native_controller.py checks it against libm). */
+TC_API void tc_tanh_f32(const float *in, float *out, size_t n);
 /* One step of the physical model at (x, u, past [H-1][n+m]) in float64 with its Jacobians
  * A [n][n], B [n][m] (closed-form backprop through the MLP and the kinematics). */
 TC_API int tc_model_linearise(const TcModel *model, const double *x, const double *u, const double *past,
@@ -153,6 +163,9 @@ TC_API void tc_controller_sequences(const TcController *c, double *U, double *A)
 /* Overwrite the nominal sequences U, A [T][m] (rounded to float32): the equality test starts each
  * command from the Python controller's sequences, so rounding differences do not accumulate. */
 TC_API int tc_controller_set_sequences(TcController *c, const double *U, const double *A);
+/* The forward path of the controller's rollouts and x1*: 0, 1, 2 as tc_model_rollout_f32_mode
+ * (default 1). The benchmark times all three in one run. */
+TC_API int tc_controller_set_forward(TcController *c, int mode);
 TC_API size_t tc_config_size(void);
 TC_API size_t tc_internals_size(void);
 

@@ -194,7 +194,7 @@ int tc_smppi_init(TcSmppi *s, const TcModel *model, const TcCostMap *map, const 
         s->n_guided = cfg->num_samples - (int)pure;
     }
     K = (size_t)s->K; T = (size_t)s->T; S = (size_t)s->S;
-    total = 3 * T * (size_t)m * K + T * K * S + 3 * K + 3 * T * (size_t)m;
+    total = 3 * T * (size_t)m * K + T * K * S + 3 * K + 3 * T * (size_t)m + TC_BLOCK_WORK;
     s->eps = malloc(total * sizeof(float));
     if (s->eps == NULL) {
         tc_errorf(err, err_len, "smppi: out of memory for K = %d, T = %d", s->K, s->T);
@@ -209,6 +209,8 @@ int tc_smppi_init(TcSmppi *s, const TcModel *model, const TcCostMap *map, const 
     s->U = s->weights + K;
     s->A = s->U + T * (size_t)m;
     s->gvec = s->A + T * (size_t)m;
+    s->work = s->gvec + T * (size_t)m;
+    s->forward_mode = 1; /* blocked, libm's tanhf: bit-identical to the row path (tc_native.h) */
     tc_rng_seed(&s->rng, 0);
     tc_smppi_reset(s, NULL);
     return 0;
@@ -314,17 +316,23 @@ void tc_smppi_command(TcSmppi *s, const double *x0, double *a0)
     for (t = 0; t < T; ++t) {
         float *xt = s->states + (size_t)t * (size_t)K * (size_t)S;
         const float *xp = t == 0 ? NULL : s->states + (size_t)(t - 1) * (size_t)K * (size_t)S;
-        for (k = 0; k < K; ++k) {
-            const float *xk = xp ? xp + (size_t)k * S : s->x0;
-            float *ok = xt + (size_t)k * S;
-            for (j = 0; j < m; ++j)
-                a_row[j] = act[((size_t)t * m + j) * K + k];
-            tc_model_predict_row_f32(s->model, xk, a_row, s->model->history > 1 ? xk + s->model->n : NULL, ok, scratch);
-            if (s->model->history > 1) {
-                const int n = s->model->n, pd = n + m;
-                memmove(ok + n + pd, xk + n, (size_t)(s->model->history - 2) * (size_t)pd * sizeof(float));
-                memcpy(ok + n, xk, (size_t)n * sizeof(float));
-                memcpy(ok + 2 * n, a_row, (size_t)m * sizeof(float));
+        if (s->forward_mode > 0) {
+            tc_model_rollout_block_f32(s->model, K, xp ? xp : s->x0, xp ? (size_t)S : 0, act + (size_t)t * m * K,
+                                       (size_t)K, 1, xt, s->work, s->forward_mode == 2);
+        } else {
+            for (k = 0; k < K; ++k) { /* the reference path: row by row, libm's tanhf */
+                const float *xk = xp ? xp + (size_t)k * S : s->x0;
+                float *ok = xt + (size_t)k * S;
+                for (j = 0; j < m; ++j)
+                    a_row[j] = act[((size_t)t * m + j) * K + k];
+                tc_model_predict_row_f32(s->model, xk, a_row, s->model->history > 1 ? xk + s->model->n : NULL, ok,
+                                         scratch, 0);
+                if (s->model->history > 1) {
+                    const int n = s->model->n, pd = n + m;
+                    memmove(ok + n + pd, xk + n, (size_t)(s->model->history - 2) * (size_t)pd * sizeof(float));
+                    memcpy(ok + n, xk, (size_t)n * sizeof(float));
+                    memcpy(ok + 2 * n, a_row, (size_t)m * sizeof(float));
+                }
             }
         }
         tc_cost_rows(&s->cost, s->map, T, t, K, S, xt, s->q);

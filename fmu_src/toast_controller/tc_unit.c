@@ -35,6 +35,17 @@ struct TcController {
 };
 
 size_t tc_config_size(void) { return sizeof(TcConfig); }
+
+int tc_controller_set_forward(TcController *c, int mode)
+{
+    if (c == NULL) return -1;
+    if (mode < 0 || mode > 2) {
+        snprintf(c->last_error, sizeof c->last_error, "set_forward: mode %d is not 0, 1 or 2", mode);
+        return -1;
+    }
+    c->smppi.forward_mode = mode;
+    return 0;
+}
 size_t tc_internals_size(void) { return sizeof(TcInternals); }
 
 void tc_config_default(TcConfig *cfg)
@@ -325,7 +336,7 @@ static void predict_f32(const TcController *c, const double *x0, const double *u
     for (i = 0; i < c->n; ++i) xf[i] = (float)x0[i];
     for (i = 0; i < c->m; ++i) uf[i] = (float)u0[i];
     for (i = 0; i < (c->H - 1) * (c->n + c->m); ++i) pf[i] = (float)c->past[i];
-    tc_model_predict_row_f32(c->model, xf, uf, c->H > 1 ? pf : NULL, out, scratch);
+    tc_model_predict_row_f32(c->model, xf, uf, c->H > 1 ? pf : NULL, out, scratch, c->smppi.forward_mode == 2);
     for (i = 0; i < c->n; ++i) x1[i] = out[i];
 }
 

@@ -4,7 +4,11 @@ One MPC step = SMPPI's command, x1*, the Jacobians and the Riccati gain (``Contr
 at an MPC instant; the C unit's ``tc_controller_step``), plus torch's SMPPI command alone. Both
 run single-threaded (the C library has no threads; torch gets ``torch.set_num_threads(1)``), in
 one process, on the same state. Rows: the pendulum (K 1000, T 15) and the vehicle network
-(H 4, 4 x 64, K 10000, T 35, the race track's cost).
+(H 4, 4 x 64, K 10000, T 35, the race track's cost). The native controller runs twice on the
+same machine in the same run three times: "before" is its first forward path (rows one by one,
+libm's tanhf: ``set_forward(0)``), "blocked" the default (blocks of 32 rows, each layer a small
+GEMM, libm's tanhf; bit-identical to before), "fast tanh" blocked with tc_tanh_f32
+(``set_forward(2)``).
 """
 from __future__ import annotations
 
@@ -39,11 +43,17 @@ def run(quick: bool) -> dict:
         cfg = ControllerConfig(feedback="toast", seed=1)
         py = build_controller(plant, model, cfg, target=target)
         nat = build_native_controller(plant, model, cfg, target=target)
+        before = build_native_controller(plant, model, cfg, target=target)
+        before.set_forward(0)
+        fast = build_native_controller(plant, model, cfg, target=target)
+        fast.set_forward(2)
         K, T = py.config.smppi.num_samples, py.config.smppi.horizon
         reps = (3 if quick else 10) if plant == "pendulum" else (2 if quick else 5)
-        clock = {"py": 0, "nat": 0}
+        clock = {"py": 0, "nat": 0, "before": 0, "fast": 0}
         py.reset(0.0, x)
         nat.reset(0.0, x)
+        before.reset(0.0, x)
+        fast.reset(0.0, x)
 
         def mpc_step(unit, key):
             def go():
@@ -53,11 +63,18 @@ def run(quick: bool) -> dict:
 
         mpc_step(py, "py")()  # warm-up (first-call costs)
         mpc_step(nat, "nat")()
+        mpc_step(before, "before")()
+        mpc_step(fast, "fast")()
         t_py = _time(mpc_step(py, "py"), reps)
+        t_before = _time(mpc_step(before, "before"), reps)
         t_nat = _time(mpc_step(nat, "nat"), reps)
+        t_fast = _time(mpc_step(fast, "fast"), reps)
         x0 = torch.as_tensor(py._x0_rollout, dtype=torch.float64)
         t_cmd = _time(lambda: py.smppi.command(x0), reps)
-        rows.append([f"{plant} K={K} T={T}", round(t_cmd, 2), round(t_py, 2), round(t_nat, 2), round(t_py / t_nat, 2)])
+        rows.append([f"{plant} K={K} T={T}", round(t_cmd, 2), round(t_py, 2), round(t_before, 2), round(t_nat, 2),
+                     round(t_fast, 2), round(t_py / t_nat, 2), round(t_before / t_nat, 2), round(t_before / t_fast, 2)])
     return {"title": "ms per MPC step, native C vs torch (1 thread each)",
-            "columns": ["case", "torch SMPPI command", "torch MPC step", "native MPC step", "torch / native"],
+            "columns": ["case", "torch SMPPI command", "torch MPC step", "native before (rows)",
+                        "native blocked (default)", "native blocked + fast tanh", "torch / native blocked",
+                        "before / blocked", "before / fast tanh"],
             "rows": rows}
