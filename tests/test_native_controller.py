@@ -300,12 +300,14 @@ def test_tanh_against_libm_and_the_correctly_rounded_value() -> None:
 def test_blocked_forward_is_bit_identical_to_rows_and_close_with_the_fast_tanh(plant: str,
                                                                                weights: dict[str, str]) -> None:
     """The batched forward (blocks of 32 rows, each layer a small GEMM) sums every output in the
-    row path's order: with libm's tanhf it equals the row-by-row forward bit for bit, also for a
-    row count that is not a multiple of the block; with tc_tanh_f32 it stays within float32 ulps."""
+    row path's order: with libm's tanhf it equals the row-by-row forward bit for bit with each of
+    its kernels (plain loops, SSE2, AVX2), also for a row count that is not a multiple of the block
+    or of four; with tc_tanh_f32 it stays within float32 ulps."""
     model = load_model(MODELS[plant])
     x, a = _inputs(model, 1003, 1)
     m = NativeModel(weights[plant])
-    rows, blocked, fast = (m.rollout(x, a, mode) for mode in (0, 1, 2))
-    assert np.array_equal(rows, blocked)
+    rows, blocked, fast, plain, sse2 = (m.rollout(x, a, mode) for mode in (0, 1, 2, 3, 4))
+    assert np.array_equal(rows, blocked)  # with the AVX2 kernel where this CPU has AVX2
+    assert np.array_equal(rows, plain) and np.array_equal(rows, sse2)  # the other two kernels
     np.testing.assert_allclose(fast, rows, rtol=1e-6, atol=4e-6)
     assert np.array_equal(m.rollout(x[:7], a[:7], 2), fast[:7])  # a block's rows do not see each other

@@ -72,11 +72,14 @@ void tc_model_predict_row_f32(const TcModel *model, const float *x, const float 
  * same summation order per output as the row path: bias, then the inputs in order, so the sums
  * are bit-identical), tanh over the block. Row k's state is x + k * x_stride (x_stride 0: every
  * row starts from the same x), its action j is a[j * a_col + k * a_row]; out rows [S] as
- * tc_model_rollout_f32 writes them (history shifted). `work`: TC_BLOCK_WORK floats. */
+ * tc_model_rollout_f32 writes them (history shifted). `work`: TC_BLOCK_WORK floats. The GEMM
+ * kernel: see below. */
 #define TC_BLOCK 32
 #define TC_BLOCK_WORK (2 * TC_BLOCK * TC_MAX_WIDTH + TC_BLOCK * TC_MAX_M)
 void tc_model_rollout_block_f32(const TcModel *model, int K, const float *x, size_t x_stride, const float *a,
-                                size_t a_col, size_t a_row, float *out, float *work, int fast_tanh);
+                                size_t a_col, size_t a_row, float *out, float *work, int fast_tanh, int kernel);
+/* kernel: 0 plain loops, 1 SSE2 registers, 2 AVX2 where the CPU has it (the default); all three
+ * give the same bits. */
 
 /* ---- linear algebra (tc_linalg.c), row-major double ------------------------------------------- */
 int tc_lu_solve(int n, double *M, int nrhs, double *X); /* M X = B in place (X holds B); 0 ok */

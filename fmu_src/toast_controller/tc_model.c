@@ -12,6 +12,14 @@
 #if defined(__SSE2__)
 #include <emmintrin.h>
 #endif
+/* An AVX2 kernel besides the SSE2 one, chosen at run time (the FMU must load on any x86-64):
+ * GCC / Clang on x86-64 only. Plain multiply and add (no FMA), so both give the same bits. */
+#if defined(__x86_64__) && defined(__GNUC__) && defined(__SSE2__)
+#define TC_HAVE_AVX2_KERNEL 1
+#include <immintrin.h>
+#else
+#define TC_HAVE_AVX2_KERNEL 0
+#endif
 
 #include "tc_internal.h"
 
@@ -289,10 +297,25 @@ static double tanh_f64_of_f32(double x)
     return copysign(t, x);
 }
 
+#if TC_HAVE_AVX2_KERNEL
+/* the same loop compiled for AVX2 (four float64 lanes): the same operations, the same bits */
+__attribute__((target("avx2"))) static void tanh_avx2(const float *restrict in, float *restrict out, size_t n)
+{
+    size_t i;
+    for (i = 0; i < n; ++i) out[i] = (float)tanh_f64_of_f32((double)in[i]);
+}
+#endif
+
 void tc_tanh_f32(const float *in, float *out, size_t n)
 {
     size_t i;
     if (in == NULL || out == NULL) return;
+#if TC_HAVE_AVX2_KERNEL
+    if (in != out && __builtin_cpu_supports("avx2")) {
+        tanh_avx2(in, out, n);
+        return;
+    }
+#endif
     for (i = 0; i < n; ++i) out[i] = (float)tanh_f64_of_f32((double)in[i]);
 }
 
@@ -374,16 +397,71 @@ void tc_model_predict_row_f32(const TcModel *md, const float *x, const float *a,
  * With SSE2 (every x86-64), four rows by eight columns are held in eight registers across the i
  * loop, the weights of row i read once per four rows; elsewhere, and for the rows and columns
  * left over, plain loops in the same order. */
-static void layer_block(int B, int w_in, int w_out, const float *X, const float *Wt, const float *bias, float *Y)
+#if TC_HAVE_AVX2_KERNEL
+/* Four rows by sixteen columns in eight 256-bit registers; returns the rows it did (a multiple
+ * of four), the columns past the last multiple of 16 left to the caller's kernel (*j_done). */
+__attribute__((target("avx2"))) static int layer_block_avx2(int B, int w_in, int w_out, const float *X,
+                                                            const float *Wt, const float *bias, float *Y,
+                                                            int *j_done)
 {
-    int r = 0, i, j;
-#if defined(__SSE2__)
+    int r = 0, i, j = 0;
     for (; r + 4 <= B; r += 4) {
         const float *x0 = X + (size_t)r * TC_MAX_WIDTH, *x1 = x0 + TC_MAX_WIDTH, *x2 = x1 + TC_MAX_WIDTH,
                     *x3 = x2 + TC_MAX_WIDTH;
         float *y0 = Y + (size_t)r * TC_MAX_WIDTH, *y1 = y0 + TC_MAX_WIDTH, *y2 = y1 + TC_MAX_WIDTH,
               *y3 = y2 + TC_MAX_WIDTH;
-        for (j = 0; j + 8 <= w_out; j += 8) {
+        for (j = 0; j + 16 <= w_out; j += 16) {
+            const __m256 b0 = _mm256_loadu_ps(bias + j), b1 = _mm256_loadu_ps(bias + j + 8);
+            __m256 a00 = b0, a01 = b1, a10 = b0, a11 = b1, a20 = b0, a21 = b1, a30 = b0, a31 = b1;
+            const float *w = Wt + j;
+            for (i = 0; i < w_in; ++i, w += w_out) {
+                const __m256 w0 = _mm256_loadu_ps(w), w1 = _mm256_loadu_ps(w + 8);
+                __m256 v = _mm256_set1_ps(x0[i]);
+                a00 = _mm256_add_ps(a00, _mm256_mul_ps(v, w0));
+                a01 = _mm256_add_ps(a01, _mm256_mul_ps(v, w1));
+                v = _mm256_set1_ps(x1[i]);
+                a10 = _mm256_add_ps(a10, _mm256_mul_ps(v, w0));
+                a11 = _mm256_add_ps(a11, _mm256_mul_ps(v, w1));
+                v = _mm256_set1_ps(x2[i]);
+                a20 = _mm256_add_ps(a20, _mm256_mul_ps(v, w0));
+                a21 = _mm256_add_ps(a21, _mm256_mul_ps(v, w1));
+                v = _mm256_set1_ps(x3[i]);
+                a30 = _mm256_add_ps(a30, _mm256_mul_ps(v, w0));
+                a31 = _mm256_add_ps(a31, _mm256_mul_ps(v, w1));
+            }
+            _mm256_storeu_ps(y0 + j, a00); _mm256_storeu_ps(y0 + j + 8, a01);
+            _mm256_storeu_ps(y1 + j, a10); _mm256_storeu_ps(y1 + j + 8, a11);
+            _mm256_storeu_ps(y2 + j, a20); _mm256_storeu_ps(y2 + j + 8, a21);
+            _mm256_storeu_ps(y3 + j, a30); _mm256_storeu_ps(y3 + j + 8, a31);
+        }
+    }
+    *j_done = w_out - w_out % 16;
+    return r;
+}
+#endif
+
+/* kernel: 0 the plain loops only, 1 SSE2, 2 AVX2 where the CPU has it (else SSE2). */
+static void layer_block(int B, int w_in, int w_out, const float *X, const float *Wt, const float *bias, float *Y,
+                        int kernel)
+{
+    int r = 0, i, j, j0 = 0;
+#if TC_HAVE_AVX2_KERNEL
+    int rows_avx = 0;
+    if (kernel == 2 && w_out >= 16 && __builtin_cpu_supports("avx2"))
+        rows_avx = layer_block_avx2(B, w_in, w_out, X, Wt, bias, Y, &j0);
+#endif
+#if defined(__SSE2__)
+    for (; kernel > 0 && r + 4 <= B; r += 4) {
+        const float *x0 = X + (size_t)r * TC_MAX_WIDTH, *x1 = x0 + TC_MAX_WIDTH, *x2 = x1 + TC_MAX_WIDTH,
+                    *x3 = x2 + TC_MAX_WIDTH;
+        float *y0 = Y + (size_t)r * TC_MAX_WIDTH, *y1 = y0 + TC_MAX_WIDTH, *y2 = y1 + TC_MAX_WIDTH,
+              *y3 = y2 + TC_MAX_WIDTH;
+#if TC_HAVE_AVX2_KERNEL
+        j = r < rows_avx ? j0 : 0; /* the AVX2 kernel did these rows' first j0 columns */
+#else
+        j = 0;
+#endif
+        for (; j + 8 <= w_out; j += 8) {
             const __m128 b0 = _mm_loadu_ps(bias + j), b1 = _mm_loadu_ps(bias + j + 4);
             __m128 a00 = b0, a01 = b1, a10 = b0, a11 = b1, a20 = b0, a21 = b1, a30 = b0, a31 = b1;
             const float *w = Wt + j;
@@ -417,6 +495,7 @@ static void layer_block(int B, int w_in, int w_out, const float *X, const float 
         }
     }
 #endif
+    (void)j0;
     for (; r < B; ++r) { /* the rows left over (all rows without SSE2): the row path's loops */
         const float *xr = X + (size_t)r * TC_MAX_WIDTH;
         float *yr = Y + (size_t)r * TC_MAX_WIDTH;
@@ -430,7 +509,7 @@ static void layer_block(int B, int w_in, int w_out, const float *X, const float 
 }
 
 void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t x_stride, const float *a,
-                                size_t a_col, size_t a_row, float *out, float *work, int fast_tanh)
+                                size_t a_col, size_t a_row, float *out, float *work, int fast_tanh, int kernel)
 {
     const int S = md->rollout_dim, n = md->n, m = md->m, pd = md->n + md->m;
     float *X = work, *Y = work + TC_BLOCK * TC_MAX_WIDTH, *act = Y + TC_BLOCK * TC_MAX_WIDTH;
@@ -445,7 +524,7 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
         }
         for (l = 0; l <= md->n_hidden; ++l) {
             const int w_in = md->widths[l], w_out = md->widths[l + 1];
-            layer_block(B, w_in, w_out, X, md->Wt[l], md->b[l], Y);
+            layer_block(B, w_in, w_out, X, md->Wt[l], md->b[l], Y, kernel);
             if (l < md->n_hidden)
                 for (r = 0; r < B; ++r)
                     tanh_copy(Y + (size_t)r * TC_MAX_WIDTH, X + (size_t)r * TC_MAX_WIDTH, (size_t)w_out, fast_tanh);
@@ -469,12 +548,13 @@ int tc_model_rollout_f32_mode(const TcModel *md, int K, const float *x, const fl
     float scratch[2 * TC_MAX_WIDTH], *work;
     const int S = md == NULL ? 0 : md->rollout_dim;
     int k;
-    if (md == NULL || K < 0 || (K > 0 && (x == NULL || a == NULL || out == NULL)) || mode < 0 || mode > 2)
+    if (md == NULL || K < 0 || (K > 0 && (x == NULL || a == NULL || out == NULL)) || mode < 0 || mode > 4)
         return -1;
     if (mode > 0) {
         work = (float *)malloc(sizeof(float) * TC_BLOCK_WORK);
         if (work == NULL) return -1;
-        tc_model_rollout_block_f32(md, K, x, (size_t)S, a, 1, (size_t)md->m, out, work, mode == 2);
+        tc_model_rollout_block_f32(md, K, x, (size_t)S, a, 1, (size_t)md->m, out, work, mode == 2,
+                                   mode == 3 ? 0 : mode == 4 ? 1 : 2);
         free(work);
         return 0;
     }

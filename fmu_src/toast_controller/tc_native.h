@@ -122,10 +122,12 @@ TC_API int tc_model_rollout_f32(const TcModel *model, int K, const float *x, con
  * 1 = blocked GEMM with libm's tanhf (bit-identical to 0; the default of tc_model_rollout_f32 and
  * of the controller), 2 = blocked with tc_tanh_f32 (faster; correctly rounded on every point
  * tested, but it changes the float32 rounding the closed-loop equality with torch was measured
- * with: docs/controller.md). */
+ * with: docs/controller.md). Modes 1 and 2 use the AVX2 kernel where the CPU has it; 3 and 4
+ * are mode 1 with the plain-loop and the SSE2 kernel (the tests check that all give the same bits). */
 TC_API int tc_model_rollout_f32_mode(const TcModel *model, int K, const float *x, const float *a, float *out,
                                      int mode);
-/* The controller's float32 tanh on n values (vectorisable: computed in float64 with an exp
+/* The controller's float32 tanh on n values (in, out the same array or not overlapping;
+ * vectorisable: computed in float64 with an exp
  * polynomial, rounded once; tests/test_native_controller.py checks it against libm). */
 TC_API void tc_tanh_f32(const float *in, float *out, size_t n);
 /* One step of the physical model at (x, u, past [H-1][n+m]) in float64 with its Jacobians

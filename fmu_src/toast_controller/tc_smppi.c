@@ -318,7 +318,7 @@ void tc_smppi_command(TcSmppi *s, const double *x0, double *a0)
         const float *xp = t == 0 ? NULL : s->states + (size_t)(t - 1) * (size_t)K * (size_t)S;
         if (s->forward_mode > 0) {
             tc_model_rollout_block_f32(s->model, K, xp ? xp : s->x0, xp ? (size_t)S : 0, act + (size_t)t * m * K,
-                                       (size_t)K, 1, xt, s->work, s->forward_mode == 2);
+                                       (size_t)K, 1, xt, s->work, s->forward_mode == 2, 2);
         } else {
             for (k = 0; k < K; ++k) { /* the reference path: row by row, libm's tanhf */
                 const float *xk = xp ? xp + (size_t)k * S : s->x0;
