@@ -77,4 +77,37 @@ def run(quick: bool) -> dict:
             "columns": ["case", "torch SMPPI command", "torch MPC step", "native before (rows)",
                         "native blocked (default)", "native blocked + fast tanh", "torch / native blocked",
                         "before / blocked", "before / fast tanh"],
-            "rows": rows}
+            "rows": rows, "notes": _fmu_notes(quick)}
+
+
+def _fmu_notes(quick: bool) -> list[str]:
+    """The native controller FMU's doStep (FMI 3 through fmpy's ctypes calls, pendulum, default
+    parameters): median ms at an MPC instant (SMPPI + gain) and at a feedback-only step."""
+    import tempfile
+    from pathlib import Path
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi3 import FMU3Slave
+
+    from toast_controller.export.native_fmu import build_native_controller_fmu
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = build_native_controller_fmu("scenarios/library/models/pendulum_mlp.pt", "pendulum",
+                                           Path(tmp) / "c.fmu")
+        md = read_model_description(str(path))
+        vr = {v.name: v.valueReference for v in md.modelVariables}
+        f = FMU3Slave(guid=md.guid, unzipDirectory=extract(str(path), unzipdir=str(Path(tmp) / "x")),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
+        f.instantiate()
+        f.enterInitializationMode()
+        f.exitInitializationMode()
+        f.setFloat64([vr["theta"], vr["theta_dot"]], [math.pi, 0.0])
+        mpc, fb = [], []
+        for k in range(100 if quick else 300):
+            t0 = time.perf_counter()
+            f.doStep(k * 0.01, 0.01)
+            (mpc if k % 10 == 0 else fb).append((time.perf_counter() - t0) * 1e3)
+        f.terminate()
+        f.freeInstance()
+    return [f"native controller FMU (FMI 3, pendulum K=1000 T=15, via fmpy): doStep {statistics.median(mpc):.2f} ms "
+            f"at an MPC instant, {statistics.median(fb) * 1e3:.0f} us at a feedback-only step (medians)"]
