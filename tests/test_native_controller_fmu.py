@@ -274,3 +274,23 @@ def test_memcheck_clean_over_a_run(fmus, tmp_path: Path) -> None:
     assert res.returncode == 0, res.stderr[-4000:]
     assert "ERROR SUMMARY" not in res.stderr or "ERROR SUMMARY: 0 errors" in res.stderr
     assert res.stdout.startswith("final ")
+
+
+def test_cli_export_controller_native_writes_both_versions(tmp_path: Path, capsys) -> None:
+    from fmpy import read_model_description
+
+    from scenarios.cli import main
+
+    out = tmp_path / "ctl.fmu"
+    rc = main(["fmus", "export-controller", "--native", "--fmi-version", "both", "--plant", "pendulum",
+               "--model", MODELS["pendulum"], "--out", str(out)])
+    assert rc == 0
+    assert read_model_description(str(out)).fmiVersion == "3.0"
+    assert read_model_description(str(tmp_path / "ctl_fmi2.fmu")).fmiVersion == "2.0"
+    assert "needs no Python" in capsys.readouterr().out
+    assert main(["fmus", "export-controller", "--fmi-version", "2", "--plant", "pendulum",
+                 "--model", MODELS["pendulum"], "--out", str(tmp_path / "x.fmu")]) == 2
+    assert "needs --native" in capsys.readouterr().err
+    assert main(["fmus", "export-controller", "--native", "--plant", "pendulum",
+                 "--model", MODELS["cartpole"], "--out", str(tmp_path / "y.fmu")]) == 2
+    assert not (tmp_path / "y.fmu").exists()

@@ -110,24 +110,24 @@ static int apply_parameters(const FmuInstance *inst, const ModelVariables *v, Tc
                 return 0;
             }
         } else if (strcmp(name, "smppi_num_samples") == 0 || strcmp(name, "smppi_horizon") == 0) {
-            int32_t value = I32(v, var);
-            if (value < 1 || (name[6] == 'n' && value > 1000000) || (name[6] == 'h' && value > 1000)) {
+            const int samples = strcmp(name, "smppi_num_samples") == 0, limit = samples ? 1000000 : 1000;
+            const int32_t value = I32(v, var);
+            if (value < 1 || value > limit) {
                 fmu_log(inst, FMU_ERROR, "controller FMU: parameter %s = %d is out of range (1 .. %d)", name,
-                        (int)value, name[6] == 'n' ? 1000000 : 1000);
+                        (int)value, limit);
                 return 0;
             }
-            if (cfg != NULL) *(name[6] == 'n' ? &cfg->smppi.num_samples : &cfg->smppi.horizon) = value;
+            if (cfg != NULL) *(samples ? &cfg->smppi.num_samples : &cfg->smppi.horizon) = value;
         } else if (strcmp(name, "smppi_shift_nominal") == 0) {
             if (cfg != NULL) cfg->smppi.shift_nominal = BOOL(v, var) ? 1 : 0;
-        } else if (strcmp(name, "smppi_temperature") == 0 || strcmp(name, "smppi_perturbation_weight") == 0 ||
-                   strcmp(name, "smppi_action_dt") == 0 || strcmp(name, "smppi_pure_noise_fraction") == 0) {
-            double value = F64(v, var);
-            if (cfg != NULL) {
-                if (name[6] == 't') cfg->smppi.temperature = value;
-                else if (name[6] == 'p' && name[7] == 'e') cfg->smppi.perturbation_weight = value;
-                else if (name[6] == 'a') cfg->smppi.action_dt = value;
-                else cfg->smppi.pure_noise_fraction = value;
-            }
+        } else if (strcmp(name, "smppi_temperature") == 0) {
+            if (cfg != NULL) cfg->smppi.temperature = F64(v, var);
+        } else if (strcmp(name, "smppi_perturbation_weight") == 0) {
+            if (cfg != NULL) cfg->smppi.perturbation_weight = F64(v, var);
+        } else if (strcmp(name, "smppi_action_dt") == 0) {
+            if (cfg != NULL) cfg->smppi.action_dt = F64(v, var);
+        } else if (strcmp(name, "smppi_pure_noise_fraction") == 0) {
+            if (cfg != NULL) cfg->smppi.pure_noise_fraction = F64(v, var);
         } else {
             for (g = 0; g < G_COUNT; ++g)
                 if (starts_with(name, GROUP_PREFIX[g])) break;
