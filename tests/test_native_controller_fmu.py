@@ -294,3 +294,47 @@ def test_cli_export_controller_native_writes_both_versions(tmp_path: Path, capsy
     assert main(["fmus", "export-controller", "--native", "--plant", "pendulum",
                  "--model", MODELS["cartpole"], "--out", str(tmp_path / "y.fmu")]) == 2
     assert not (tmp_path / "y.fmu").exists()
+
+
+def test_vehicle_fmu_equals_the_in_process_native_controller(tmp_path: Path) -> None:
+    """The race plant's FMU (its track's cost map in the resources, the planar kinematics, H = 4)
+    gives the in-process native controller's actions for the same configuration and seed: the
+    exported controller.bin and the parameters rebuild the very TcConfig of the binding."""
+    import dataclasses
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi3 import FMU3Slave
+
+    from toast_controller.native import build_native_controller
+    from toast_controller.unit import ControllerConfig, with_plant_defaults
+    from toast_controller.export.interface import plant_interface
+
+    model = "scenarios/library/models/vehicle_mlp.pt"
+    cfg = with_plant_defaults(ControllerConfig(feedback="toast", seed=7), plant_interface("vehicle"))
+    cfg = dataclasses.replace(cfg, smppi=dataclasses.replace(cfg.smppi, num_samples=300))
+    path = build_native_controller_fmus(model, "vehicle", {3: tmp_path / "v.fmu"}, config=cfg)[3]
+    assert "resources/cost_map.bin" in zipfile.ZipFile(path).namelist()
+    nat = build_native_controller("vehicle", model, cfg)
+    md = read_model_description(str(path))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    f = FMU3Slave(guid=md.guid, unzipDirectory=extract(str(path), unzipdir=str(tmp_path / "x")),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="v")
+    f.instantiate()
+    f.enterInitializationMode()
+    f.exitInitializationMode()
+    states, actions = plant_interface("vehicle").states, plant_interface("vehicle").actions
+    x = np.array([11.1, 0.2, 0.01, 0.0, 0.0, 0.05])
+    h = float(cfg.dt_feedback)
+    for k in range(12):
+        t = k * h
+        if k == 0:
+            nat.reset(t, x)
+        f.setFloat64([vr[s] for s in states], list(x))
+        f.doStep(t, h)
+        u_fmu = np.array(f.getFloat64([vr[a] for a in actions]))
+        u_nat = nat.step(t, x)
+        np.testing.assert_array_equal(u_fmu, u_nat)
+        x = x + np.array([0.01, -0.005, 0.001, 0.11, 0.0, 0.001])  # any state sequence: both see the same
+    assert f.getFloat64([vr["mpc_updated"]]) == [0.0] and np.all(np.isfinite(u_fmu))
+    f.terminate()
+    f.freeInstance()
