@@ -183,6 +183,12 @@ if(TOAST_CONTROLLER_FMU_DIR)
   target_compile_options(tc_fmu_cosim PRIVATE ${TOAST_C_FLAGS})
   target_link_libraries(tc_fmu_cosim PRIVATE ${CMAKE_DL_LIBS} m)
   set_target_properties(tc_fmu_cosim PROPERTIES RUNTIME_OUTPUT_DIRECTORY "${CMAKE_CURRENT_BINARY_DIR}/harness")
+  # and its FMI 3 counterpart (the controller alone, a pendulum integrated in the driver)
+  add_executable(tc_fmu3_drive "${CMAKE_CURRENT_SOURCE_DIR}/harness/tc_fmu3_drive.c")
+  target_include_directories(tc_fmu3_drive PRIVATE "${FMI3_HEADERS_DIR}")
+  target_compile_options(tc_fmu3_drive PRIVATE ${TOAST_C_FLAGS})
+  target_link_libraries(tc_fmu3_drive PRIVATE ${CMAKE_DL_LIBS} m)
+  set_target_properties(tc_fmu3_drive PROPERTIES RUNTIME_OUTPUT_DIRECTORY "${CMAKE_CURRENT_BINARY_DIR}/harness")
   return()  # a controller tree builds only the controller
 endif()
 

@@ -338,3 +338,31 @@ def test_vehicle_fmu_equals_the_in_process_native_controller(tmp_path: Path) -> 
     assert f.getFloat64([vr["mpc_updated"]]) == [0.0] and np.all(np.isfinite(u_fmu))
     f.terminate()
     f.freeInstance()
+
+
+def _drive3_args(fmus, tmp_path: Path, steps: int, samples: int) -> list[str]:
+    from fmpy import extract, read_model_description
+
+    path = fmus["pendulum"][3]
+    md = read_model_description(str(path))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    folder = extract(str(path), unzipdir=str(tmp_path / "ctl3"))
+    return [str(next(BUILD_ROOT.glob("pendulum_*/cmake/harness/tc_fmu3_drive"))), folder,
+            md.coSimulation.modelIdentifier, md.instantiationToken, str(steps), str(H), str(vr["theta"]),
+            str(vr["theta_dot"]), str(vr["u"]), str(vr["smppi_num_samples"]), str(samples), str(vr["feedback"])]
+
+
+def test_fmi3_c_driver_swings_up_and_memcheck_is_clean(fmus, tmp_path: Path) -> None:
+    """The FMI 3 build from C: 6 s against the driver's pendulum (it swings up), then under
+    valgrind 60 steps with K 64, the refusals and a refused initialisation: no errors, no leaks."""
+    res = subprocess.run(_drive3_args(fmus, tmp_path, 600, 1000), capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    theta, omega = (float(v) for v in res.stdout.split()[1:])
+    assert abs(_wrap(theta)) < 0.2 and abs(omega) < 0.5, (theta, omega)
+    assert "longer than 63" in res.stderr and "parameter feedback = 'bogus'" in res.stderr
+    if shutil.which("valgrind") is None:
+        pytest.skip("valgrind not installed")
+    cmd = ["valgrind", "--error-exitcode=99", "--leak-check=full", "--errors-for-leak-kinds=definite,indirect",
+           "--show-leak-kinds=definite,indirect", "-q"] + _drive3_args(fmus, tmp_path / "vg", 60, 64)
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr[-4000:]

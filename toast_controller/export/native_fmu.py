@@ -168,12 +168,13 @@ def prepare(model: str | Path, plant: str, config: Any | None = None, target: st
 
 def build(folder: Path) -> dict[int, Path]:
     """CMake-build the FMI 3 and FMI 2 FMUs of a prepared folder: {3: path, 2: path} (and the C
-    master ``<folder>/cmake/harness/tc_fmu_cosim`` the memcheck test runs)."""
+    masters ``<folder>/cmake/harness/tc_fmu_cosim`` (FMI 2) and ``tc_fmu3_drive`` (FMI 3) the
+    memcheck tests run)."""
     tree, out = folder / "cmake", folder / "fmus"
     cmds = [["cmake", "-S", str(FMU_SOURCE), "-B", str(tree), "-DCMAKE_BUILD_TYPE=Release",
              f"-DTOAST_CONTROLLER_FMU_DIR={folder}", f"-DFMU_OUTPUT_DIR={out}"],
             ["cmake", "--build", str(tree), "-j2", "--target",
-             f"{MODEL_IDENTIFIER}_fmi3_fmu", f"{MODEL_IDENTIFIER}_fmi2_fmu", "tc_fmu_cosim"]]
+             f"{MODEL_IDENTIFIER}_fmi3_fmu", f"{MODEL_IDENTIFIER}_fmi2_fmu", "tc_fmu_cosim", "tc_fmu3_drive"]]
     for cmd in cmds:
         res = subprocess.run(cmd, capture_output=True, text=True)
         if res.returncode != 0:
