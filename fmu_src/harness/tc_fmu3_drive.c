@@ -1,8 +1,9 @@
 /* The native controller FMU's FMI 3.0 build driven from C (dlopened from its unzipped folder):
  * a closed loop against the Pendulum FMU's equation integrated here (semi-implicit Euler at the
- * communication step: close enough for the controller to swing it up), Float64 / Int32 / String get and set, then the refusals (a non-finite input,
- * FMU state, a fixed parameter in step mode, a too long String, a bad parameter at
- * initialization). valgrind runs it (tests/test_native_controller_fmu.py) beside tc_fmu_cosim.c,
+ * communication step: close enough for the controller to swing it up), Float64 / Int32 / String
+ * get and set, then the refusals (a non-finite input, FMU state, a fixed parameter in step mode,
+ * a too long String, a bad parameter at initialization) and a reset with a second
+ * initialisation. valgrind runs it (tests/test_native_controller_fmu.py) beside tc_fmu_cosim.c,
  * the FMI 2 master.
  *
  * Usage: tc_fmu3_drive DIR IDENTIFIER TOKEN STEPS H VR_THETA VR_THETA_DOT VR_U VR_SAMPLES SAMPLES VR_FEEDBACK */
@@ -40,6 +41,7 @@ int main(int argc, char **argv)
     fmi3EnterInitializationModeTYPE *enter_init;
     fmi3ExitInitializationModeTYPE *exit_init;
     fmi3TerminateTYPE *terminate;
+    fmi3ResetTYPE *reset;
     fmi3GetFloat64TYPE *get_f64;
     fmi3SetFloat64TYPE *set_f64;
     fmi3SetInt32TYPE *set_i32;
@@ -91,7 +93,7 @@ int main(int argc, char **argv)
     SYM(enter_init, "fmi3EnterInitializationMode"); SYM(exit_init, "fmi3ExitInitializationMode");
     SYM(terminate, "fmi3Terminate"); SYM(get_f64, "fmi3GetFloat64"); SYM(set_f64, "fmi3SetFloat64");
     SYM(set_i32, "fmi3SetInt32"); SYM(get_str, "fmi3GetString"); SYM(set_str, "fmi3SetString");
-    SYM(get_state, "fmi3GetFMUState"); SYM(do_step, "fmi3DoStep");
+    SYM(get_state, "fmi3GetFMUState"); SYM(do_step, "fmi3DoStep"); SYM(reset, "fmi3Reset");
 
     c = instantiate("controller", argv[3], resources, fmi3False, fmi3False, fmi3False, fmi3False, NULL, 0, NULL,
                     logger, NULL);
@@ -117,6 +119,12 @@ int main(int argc, char **argv)
     EXPECT(set_f64(c, vr_x, 1, &nan_value, 1) == fmi3Error);
     EXPECT(get_state(c, &state) == fmi3Error);
     EXPECT(set_str(c, &vr_fb, 1, &bogus, 1) == fmi3Error); /* fixed parameter in step mode */
+    /* reset frees the controller; a second initialisation builds a new one */
+    EXPECT(reset(c) == fmi3OK);
+    EXPECT(set_i32(c, &vr_k, 1, &samples, 1) == fmi3OK);
+    EXPECT(enter_init(c, fmi3False, 0.0, 0.0, fmi3False, 0.0) == fmi3OK && exit_init(c) == fmi3OK);
+    EXPECT(set_f64(c, vr_x, 2, x, 2) == fmi3OK);
+    EXPECT(do_step(c, 0.0, h, fmi3True, &event, &terminate_flag, &early, &last_t) == fmi3OK);
     EXPECT(terminate(c) == fmi3OK);
     free_instance(c);
 
