@@ -2,7 +2,7 @@
 built by tools/fuzz_fmus.py with ASan and UBSan) drives every model in both FMI versions with
 fuzzed call sequences, values and serialized states; no crash, sanitizer report or hang allowed.
 
-Not marked slow, so tools/test.sh (CI) runs it: about 8 s per fuzzer, 6 fuzzers, plus the clang
+Not marked slow, so tools/test.sh (CI) runs it: about 8 s per fuzzer, 8 fuzzers, plus the clang
 build when the binaries are stale (about a minute on 2 cores, cached in build/fuzz/bin/). The long
 runs (>= 1e6 executions per FMU and version) are `python3 -m tools.fuzz_fmus --runs 1000000`;
 their figures are in fmu_src/README.md ("Fuzzing"). Skipped only when clang is not installed
@@ -14,7 +14,8 @@ import pytest
 from tools import fuzz_fmus
 
 SECONDS_PER_FUZZER = 8
-CASES = [(m, v) for m in fuzz_fmus.MODELS for v in fuzz_fmus.VERSIONS]
+# the plants and the native controller FMU (its pendulum build with K 32, T 5: tools/fuzz_fmus.py)
+CASES = [(m, v) for m in [*fuzz_fmus.MODELS, fuzz_fmus.CONTROLLER] for v in fuzz_fmus.VERSIONS]
 
 
 @pytest.fixture(scope="module")

@@ -311,3 +311,21 @@ def test_blocked_forward_is_bit_identical_to_rows_and_close_with_the_fast_tanh(p
     assert np.array_equal(rows, plain) and np.array_equal(rows, sse2)  # the other two kernels
     np.testing.assert_allclose(fast, rows, rtol=1e-6, atol=4e-6)
     assert np.array_equal(m.rollout(x[:7], a[:7], 2), fast[:7])  # a block's rows do not see each other
+
+
+def test_times_the_schedule_cannot_resolve_are_refused() -> None:
+    """The FMU fuzzer's finding: a doStep at t = 1e300 (or a reset at t0 = 1e20) made the MPC
+    period count loop for ever, as t0 + count * dt_mpc no longer moved. Such times are refused
+    with a message; ordinary ones still run."""
+    nat = build_native_controller("pendulum", MODELS["pendulum"], ControllerConfig(feedback="toast", seed=1),
+                                  target="up")
+    with pytest.raises(NativeError, match="schedule's resolution"):
+        nat.reset(1e20, [math.pi, 0.0])
+    nat.reset(0.0, [math.pi, 0.0])
+    nat.step(0.0, [math.pi, 0.0])
+    with pytest.raises(NativeError, match="schedule's resolution"):
+        nat.step(1e300, [math.pi, 0.0])
+    nat.reset(1e6, [math.pi, 0.0])  # 11.6 days in: fine
+    assert abs(nat.step(1e6, [math.pi, 0.0])[0]) <= 2.0
+    assert abs(nat.step(1e6 + 3600.0, [math.pi, 0.0])[0]) <= 2.0  # an hour-long step: periods skipped
+    assert nat.internals()["mpc_updated"] == 1.0

@@ -3,6 +3,7 @@ plant model and FMI version, and prints executions and crashes per FMU.
 
     python3 -m tools.fuzz_fmus --seconds 10          # every model, FMI 3 and 2, 10 s each
     python3 -m tools.fuzz_fmus --runs 1000000 --models Vehicle --versions 3
+    python3 -m tools.fuzz_fmus --seconds 60 --models ToastControllerNative   # the native controller FMU
 
 Each fuzzer is one binary per model and version: the harness, the shared layer
 (fmu_src/common) and the model's sources compiled together with clang and
@@ -32,6 +33,11 @@ FUZZ_DIR = ROOT / "build" / "fuzz"
 HARNESS = FMU_SRC / "fuzz" / "fmu_fuzz.c"
 CODEGEN = FMU_SRC / "codegen" / "fmu_codegen.py"
 MODELS = {"Pendulum": "pendulum", "Cartpole": "cartpole", "Vehicle": "vehicle"}
+# The native controller FMU (fmu_src/toast_controller/fmu): its pendulum spec generated with a small
+# SMPPI (K 32, T 5) so that an MPC doStep costs little, its resources passed by the build.
+CONTROLLER = "ToastControllerNative"
+CONTROLLER_SOURCES = ["fmu/tc_fmu_model.c", "tc_format.c", "tc_model.c", "tc_linalg.c", "tc_cost.c", "tc_smppi.c",
+                      "tc_unit.c"]
 VERSIONS = (3, 2)
 CFLAGS = ["-std=c99", "-g", "-O1", "-fno-omit-frame-pointer", "-Wall", "-Wextra", "-Wpedantic", "-Werror",
           "-fsanitize=fuzzer,address,undefined", "-fno-sanitize-recover=undefined"]
@@ -59,11 +65,31 @@ def fmi_headers(version: int) -> Path:
 
 
 def _sources(model: str) -> list[Path]:
+    if model == CONTROLLER:
+        return [FMU_SRC / "toast_controller" / s for s in CONTROLLER_SOURCES]
     folder = FMU_SRC / MODELS[model]
     return sorted(folder.glob("*.c"))
 
 
+def _controller_folder() -> Path:
+    """The generated controller folder (model.toml, resources/) of the fuzzer."""
+    import dataclasses
+
+    from toast_controller.export.interface import plant_interface
+    from toast_controller.export.native_fmu import prepare
+    from toast_controller.unit import ControllerConfig, with_plant_defaults
+
+    cfg = with_plant_defaults(ControllerConfig(feedback="toast", seed=1), plant_interface("pendulum"))
+    cfg = dataclasses.replace(cfg, smppi=dataclasses.replace(cfg.smppi, num_samples=32, horizon=5))
+    return prepare(ROOT / "scenarios" / "library" / "models" / "pendulum_mlp.pt", "pendulum", cfg)
+
+
 def _inputs(model: str, version: int) -> list[Path]:
+    if model == CONTROLLER:
+        tc = FMU_SRC / "toast_controller"
+        return ([HARNESS, CODEGEN, FMU_SRC / "common" / "fmu_instance.c", FMU_SRC / "common" / f"fmi{version}_api.c"]
+                + _sources(model) + [Path(p) for p in glob.glob(str(FMU_SRC / "common" / "*.h"))]
+                + [Path(p) for p in glob.glob(str(tc / "*.h"))])
     folder = FMU_SRC / MODELS[model]
     return ([HARNESS, CODEGEN, FMU_SRC / "common" / "fmu_instance.c", FMU_SRC / "common" / f"fmi{version}_api.c",
              folder / "model.toml"] + _sources(model)
@@ -81,11 +107,19 @@ def build(model: str, version: int, clang: str) -> Path:
     if out.exists() and out.stat().st_mtime >= max(p.stat().st_mtime for p in _inputs(model, version)):
         return out
     gen = FUZZ_DIR / "gen" / model
-    folder = FMU_SRC / MODELS[model]
-    subprocess.run([sys.executable, str(CODEGEN), str(folder / "model.toml"), "--out", str(gen)], check=True,
+    extra: list[str] = []
+    if model == CONTROLLER:
+        generated = _controller_folder()
+        spec, folder = generated / "model.toml", FMU_SRC / "toast_controller"
+        extra = ["-I", str(folder), "-DTC_API=", "-ffp-contract=off", "-fno-trapping-math",
+                 f'-DFUZZ_RESOURCES="{generated / "resources"}/"']
+    else:
+        folder = FMU_SRC / MODELS[model]
+        spec = folder / "model.toml"
+    subprocess.run([sys.executable, str(CODEGEN), str(spec), "--out", str(gen)], check=True,
                    capture_output=True, text=True)
     out.parent.mkdir(parents=True, exist_ok=True)
-    cmd = [clang, *CFLAGS, f"-DFMI_VERSION={version}", "-I", str(gen), "-I", str(FMU_SRC / "common"),
+    cmd = [clang, *CFLAGS, *extra, f"-DFMI_VERSION={version}", "-I", str(gen), "-I", str(FMU_SRC / "common"),
            "-I", str(folder), "-I", str(fmi_headers(version)), str(HARNESS), str(FMU_SRC / "common" / "fmu_instance.c"),
            str(FMU_SRC / "common" / f"fmi{version}_api.c"), *map(str, _sources(model)), "-lm", "-o", str(out)]
     proc = subprocess.run(cmd, capture_output=True, text=True)
@@ -152,7 +186,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, help="time per fuzzer (libFuzzer -max_total_time)")
     ap.add_argument("--runs", type=int, help="executions per fuzzer (libFuzzer -runs)")
-    ap.add_argument("--models", nargs="+", default=list(MODELS), choices=list(MODELS))
+    ap.add_argument("--models", nargs="+", default=list(MODELS), choices=[*MODELS, CONTROLLER],
+                    help=f"default: the plants; {CONTROLLER}: the native controller FMU (pendulum, K 32, T 5)")
     ap.add_argument("--versions", nargs="+", type=int, default=list(VERSIONS), choices=list(VERSIONS))
     ap.add_argument("--timeout", type=int, default=10, help="per-input timeout in seconds (a hang)")
     ap.add_argument("--fresh-corpus", action="store_true", help="start from an empty corpus")

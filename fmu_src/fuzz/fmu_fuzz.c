@@ -149,6 +149,16 @@ static void logger2(fmi2ComponentEnvironment env, fmi2String name, fmi2Status st
 static const fmi2CallbackFunctions callbacks = {logger2, calloc, free, NULL, NULL};
 #endif
 
+/* A model with resources (the native controller: its weights) gets their folder from the build
+ * (-DFUZZ_RESOURCES="/abs/folder/"); the plants get none. */
+#ifdef FUZZ_RESOURCES
+#define RESOURCES3 FUZZ_RESOURCES
+#define RESOURCES2 "file://" FUZZ_RESOURCES
+#else
+#define RESOURCES3 NULL
+#define RESOURCES2 NULL
+#endif
+
 static Inst instantiate(Reader *r)
 {
     static const char *const names[] = {"fuzz", "", "a%s%n%d", NULL};
@@ -160,12 +170,12 @@ static Inst instantiate(Reader *r)
 #if FMI_VERSION == 3
     {
         fmi3ValueReference req = 1;
-        return fmi3InstantiateCoSimulation(name, token, NULL, fmi3False, (how & 1) != 0, (how & 0x0c) == 0x0c,
+        return fmi3InstantiateCoSimulation(name, token, RESOURCES3, fmi3False, (how & 1) != 0, (how & 0x0c) == 0x0c,
                                            (how & 2) != 0, &req, (how & 0x0e) == 0x0e ? 1 : 0, NULL,
                                            (how & 0x08) && (how & 0x04) == 0 ? NULL : logger3, NULL);
     }
 #else
-    return fmi2Instantiate(name, (how & 0x0e) == 0x0e ? fmi2ModelExchange : fmi2CoSimulation, token, NULL,
+    return fmi2Instantiate(name, (how & 0x0e) == 0x0e ? fmi2ModelExchange : fmi2CoSimulation, token, RESOURCES2,
                            (how & 0x0c) == 0x08 ? NULL : &callbacks, fmi2False, (how & 1) ? fmi2True : fmi2False);
 #endif
 }
@@ -188,7 +198,15 @@ static void free_instance(Inst inst, void *slots[N_SLOTS])
 #endif
 }
 
+#if MODEL_DISCRETE /* the native controller: no RK4, one model_step per doStep */
+static double internal_step_of(Inst inst)
+{
+    (void)inst;
+    return 0.01;
+}
+#else
 static double internal_step_of(Inst inst) { return ((FmuInstance *)inst)->s.v.internal_step; }
+#endif
 static double time_of(Inst inst) { return ((FmuInstance *)inst)->s.v.time; }
 
 /* The layer's in-memory snapshot (fmu_instance.c): the serialized bytes are this, then the CRC. */

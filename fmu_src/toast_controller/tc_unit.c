@@ -281,6 +281,13 @@ static double wrap_f64(double a)
     return TC_PI - r;
 }
 
+/* |t| small enough that doubles near it resolve the schedule's tolerance 1e-6 dt_feedback (about
+ * 1.4 years of simulated time at dt_feedback = 10 ms); false for NaN and inf. */
+static int time_resolved(const TcController *c, double t)
+{
+    return fabs(t) < 1e-6 * c->cfg.dt_feedback * 4503599627370496.0;
+}
+
 int tc_controller_reset(TcController *c, double t0, const double *x0, int reseed)
 {
     double a0[TC_MAX_M];
@@ -291,8 +298,9 @@ int tc_controller_reset(TcController *c, double t0, const double *x0, int reseed
         tc_errorf(c->last_error, sizeof c->last_error, "reset: the state must be %d finite values", c->n);
         return -1;
     }
-    if (!isfinite(t0)) {
-        tc_errorf(c->last_error, sizeof c->last_error, "reset: t0 must be finite, got %g", t0);
+    if (!time_resolved(c, t0)) {
+        tc_errorf(c->last_error, sizeof c->last_error, "reset: t0 = %.17g must be finite and below 2^52 x 1e-6 x "
+                  "dt_feedback in magnitude (the schedule's resolution)", t0);
         return -1;
     }
     if (reseed)
@@ -456,12 +464,23 @@ int tc_controller_step(TcController *c, double t, const double *x, double *u)
         tc_errorf(c->last_error, sizeof c->last_error, "step: time went backwards (%.17g after %.17g)", t, c->t_last);
         return -1;
     }
-    c->t_last = t;
     tol = 1e-6 * c->cfg.dt_feedback;
     dt1 = c->cfg.dt_mpc;
+    /* the schedule compares t with t0 + count * dt_mpc to within tol: doubles that far out must
+     * still resolve tol (found by the FMU fuzzer: a doStep at t = 1e300, or t0 = 1e20, made the
+     * period count below loop for ever) */
+    if (!time_resolved(c, t)) {
+        tc_errorf(c->last_error, sizeof c->last_error, "step: t = %.17g must be below 2^52 x 1e-6 x dt_feedback in "
+                  "magnitude (the schedule's resolution)", t);
+        return -1;
+    }
+    c->t_last = t;
     c->mpc_updated = 0;
     if (t >= c->t0 + (double)c->mpc_count * dt1 - tol) {
+        /* periods skipped by a long step: jump to just below the next one, then count as before */
+        double skip = floor((t + tol - c->t0) / dt1) - 2.0;
         run_mpc(c, t, x);
+        if (skip > (double)c->mpc_count) c->mpc_count = (long)skip;
         while (c->t0 + (double)c->mpc_count * dt1 <= t + tol)
             c->mpc_count += 1;
     }
