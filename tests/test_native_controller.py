@@ -1,0 +1,331 @@
+"""The native (C) TOAST controller against the Python one: the model's forward pass, its Jacobians,
+the Riccati gain, and whole closed-loop swing-ups on the same inputs and noise (issue #14)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg
+import torch
+
+from toast_controller.dynamics.analytic import CartpoleDynamics, PendulumDynamics
+from toast_controller.export.native_weights import write_weights
+from toast_controller.jacobians import linearise
+from toast_controller.model_file import load_model
+from toast_controller.native import NativeError, NativeModel, build_native_controller, dare
+from toast_controller.unit import ControllerConfig, build_controller
+
+MODELS = {p: f"scenarios/library/models/{p}_mlp.pt" for p in ("pendulum", "cartpole", "vehicle")}
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
+    d = tmp_path_factory.mktemp("native_weights")
+    return {p: str(write_weights(path, d / f"{p}.bin")) for p, path in MODELS.items()}
+
+
+def _inputs(model: torch.nn.Module, rows: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(rows, model.state_dim)) * 2.0
+    a = rng.normal(size=(rows, model.action_dim))
+    if model.spec.planar:  # vehicle: speeds of a car
+        x[:, 0] = rng.uniform(3.0, 13.0, rows)
+    return x.astype(np.float32), a.astype(np.float32)
+
+
+@pytest.mark.parametrize("plant", list(MODELS))
+def test_forward_equals_torch_float32(plant: str, weights: dict[str, str]) -> None:
+    model = load_model(MODELS[plant])
+    x, a = _inputs(model, 500, 0)
+    with torch.no_grad():
+        ref = model(torch.tensor(x), torch.tensor(a)).numpy()
+    out = NativeModel(weights[plant]).rollout(x, a)
+    assert out.shape == ref.shape
+    np.testing.assert_allclose(out, ref, rtol=1e-6, atol=2e-6)  # a few float32 ulps
+
+
+@pytest.mark.parametrize("plant,history", [("pendulum", "zero_past"), ("cartpole", "zero_past"),
+                                           ("vehicle", "zero_past"), ("vehicle", "equal_lag")])
+def test_jacobians_equal_autograd(plant: str, history: str, weights: dict[str, str]) -> None:
+    """Closed-form backprop in C (float64 over the float32 weights) against torch autograd of the
+    same weights in float64."""
+    model64 = load_model(MODELS[plant], dtype=torch.float64)
+    native = NativeModel(weights[plant])
+    x, a = _inputs(model64, 6, 1)
+    n, m, H = native.n, native.m, native.history
+    for i in range(len(x)):
+        past = None
+        if H > 1:
+            past = x[i, n:].astype(np.float64).reshape(H - 1, n + m)
+        x0, u0 = x[i, :n].astype(np.float64), a[i].astype(np.float64)
+        ref = linearise(model64, x0, u0, past, history=history)
+        x1, A, B = native.linearise(x0, u0, past, history)
+        np.testing.assert_allclose(x1, ref.x1, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(A, ref.A, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(B, ref.B, rtol=0, atol=1e-10)
+        assert np.abs(A).max() > 0.5 and np.abs(B).max() > 0  # not a trivially zero Jacobian
+
+
+def test_riccati_equals_scipy_on_random_stabilisable_pairs() -> None:
+    rng = np.random.default_rng(7)
+    worst_K = worst_P = 0.0
+    for trial in range(60):
+        n = int(rng.integers(1, 9))
+        m = int(rng.integers(1, min(n, 4) + 1))
+        A = rng.normal(size=(n, n)) * rng.uniform(0.3, 1.5)  # often unstable
+        B = rng.normal(size=(n, m))
+        M = rng.normal(size=(n, n))
+        Q = M @ M.T + 0.1 * np.eye(n)
+        Rm = rng.normal(size=(m, m))
+        R = Rm @ Rm.T + 0.5 * np.eye(m)
+        P_ref = scipy.linalg.solve_discrete_are(A, B, Q, R)
+        K_ref = np.linalg.solve(R + B.T @ P_ref @ B, B.T @ P_ref @ A)
+        res = dare(A, B, Q, R)
+        assert res.ok, (trial, res.reason)
+        worst_K = max(worst_K, np.linalg.norm(res.K - K_ref) / np.linalg.norm(K_ref))
+        worst_P = max(worst_P, np.linalg.norm(res.P - P_ref) / np.linalg.norm(P_ref))
+        assert res.radius < 1.0
+    assert worst_K < 1e-8 and worst_P < 1e-8, (worst_K, worst_P)
+
+
+def test_riccati_reports_a_pair_that_is_not_stabilisable() -> None:
+    A = np.diag([1.5, 0.5])
+    B = np.array([[0.0], [1.0]])  # the unstable mode 1.5 cannot be reached
+    res = dare(A, B, np.eye(2), np.eye(1))
+    assert not res.ok and res.reason
+
+
+def _plant(plant: str):
+    if plant == "pendulum":
+        return PendulumDynamics(dt=0.01, substeps=1), np.array([math.pi, 0.0])
+    return CartpoleDynamics(dt=0.01, substeps=1), np.array([0.0, 0.0, math.pi, 0.0])
+
+
+def _swing(plant: str, steps: int, feedback: str = "toast", resync: bool = True, seed: int = 3,
+           **cfg_kw: object) -> tuple[float, np.ndarray, int]:
+    """Closed loop of the Python unit on the analytic plant; the native unit sees the same states and
+    the noise torch drew (and, with ``resync``, starts each command from the Python unit's nominal
+    sequences). Returns (max |u_native - u_python|, final state, MPC commands)."""
+    cfg = ControllerConfig(feedback=feedback, seed=seed, **cfg_kw)  # type: ignore[arg-type]
+    py = build_controller(plant, MODELS[plant], cfg, target="up")
+    nat = build_native_controller(plant, MODELS[plant], cfg, target="up")
+    sim, x = _plant(plant)
+    py.reset(0.0, x)
+    nat.reset(0.0, x)
+    s = py.config.smppi
+    gen = torch.Generator().manual_seed(seed)  # the unit's generator draws the same sequence
+    worst, commands = 0.0, 0
+    for k in range(steps):
+        t = k * 0.01
+        U, A = py.smppi.control_sequence.numpy(), py.smppi.action_sequence.numpy()
+        u = py.step(t, x)
+        if py.internals()["mpc_updated"]:
+            commands += 1
+            nat.inject_noise(torch.randn((s.horizon, s.action_dim, s.num_samples), generator=gen).numpy())
+            if resync:
+                nat.set_sequences(U, A)
+        un = nat.step(t, x)
+        assert nat.internals()["mpc_updated"] == py.internals()["mpc_updated"]
+        worst = max(worst, float(np.max(np.abs(un - u))))
+        with torch.no_grad():
+            x = sim(torch.tensor(x[None]), torch.tensor(u[None]))[0].numpy()
+    return worst, x, commands
+
+
+# The cart-pole's bound is above the issue's 1e-5 (measured 3.8e-5 N of a +-10 N range): its TOAST
+# gain (about -196 on theta, -71 on theta_dot) multiplies float32 ulp differences of x1* and a 1e-6
+# relative difference of K (the C Jacobian is float64, torch's float32 autograd) -- docs/controller.md.
+@pytest.mark.parametrize("plant,steps,bound", [("pendulum", 500, 1e-5), ("cartpole", 600, 5e-5)])
+def test_closed_loop_swingup_action_equals_python(plant: str, steps: int, bound: float) -> None:
+    worst, x, commands = _swing(plant, steps)
+    assert commands == steps // 10
+    assert worst < bound, worst
+    theta = x[0] if plant == "pendulum" else x[2]
+    assert abs(math.remainder(theta, 2 * math.pi)) < 0.15  # it did swing up
+
+
+@pytest.mark.parametrize("feedback", ["none", "high_gain"])
+def test_fixed_gain_kinds_equal_python(feedback: str) -> None:
+    gain = ((5.0, 1.0),)
+    worst, _, _ = _swing("pendulum", 150, feedback=feedback, high_gain=gain, low_gain=gain)
+    assert worst < 1e-5, worst
+
+
+def test_native_alone_swings_the_pendulum_up() -> None:
+    """With its own generator (no injected noise) the native controller swings the analytic
+    pendulum up and holds it."""
+    cfg = ControllerConfig(feedback="toast", seed=1)
+    nat = build_native_controller("pendulum", MODELS["pendulum"], cfg, target="up")
+    sim, x = _plant("pendulum")
+    nat.reset(0.0, x)
+    for k in range(700):
+        u = nat.step(k * 0.01, x)
+        with torch.no_grad():
+            x = sim(torch.tensor(x[None]), torch.tensor(u[None]))[0].numpy()
+    assert abs(math.remainder(x[0], 2 * math.pi)) < 0.1 and abs(x[1]) < 0.5, x
+
+
+def test_schedule_runs_smppi_every_mpc_period() -> None:
+    cfg = ControllerConfig(feedback="none", seed=0)
+    nat = build_native_controller("pendulum", MODELS["pendulum"], cfg, target="up")
+    nat.reset(0.5, [math.pi, 0.0])
+    flags = []
+    for k in range(25):
+        nat.step(0.5 + k * 0.01, [math.pi, 0.0])
+        flags.append(int(nat.internals()["mpc_updated"]))
+    assert [i for i, f in enumerate(flags) if f] == [0, 10, 20]
+    nat.step(0.5 + 0.47, [math.pi, 0.0])  # a skipped period: the next command comes at once
+    assert nat.internals()["mpc_updated"] == 1.0
+    assert nat.internals()["interp_s"] == 0.0
+
+
+def test_bad_configuration_and_inputs_are_refused_with_a_message(tmp_path) -> None:
+    from toast_controller.costs import PendulumCost
+    from toast_controller.native import NativeController
+    from toast_controller.unit import with_plant_defaults
+    from plant_models.registry import plant
+
+    nat = build_native_controller("pendulum", MODELS["pendulum"], ControllerConfig(), work_dir=tmp_path)
+    model = NativeModel(tmp_path / "weights.bin")
+    # values SMPPIConfig / ControllerConfig would refuse in Python, handed to C past those checks
+    cfg = with_plant_defaults(ControllerConfig(), plant("pendulum"))
+    object.__setattr__(cfg.smppi, "num_samples", 0)
+    with pytest.raises(NativeError, match="num_samples = 0"):
+        NativeController(model, cfg, PendulumCost())
+    cfg = with_plant_defaults(ControllerConfig(Q=(1.0, math.nan)), plant("pendulum"))
+    with pytest.raises(NativeError, match="Q and R must be finite"):
+        NativeController(model, cfg, PendulumCost())
+    cfg = with_plant_defaults(ControllerConfig(), plant("pendulum"))
+    object.__setattr__(cfg, "dt_mpc", 0.2)
+    object.__setattr__(cfg, "dt_feedback", 0.02)
+    with pytest.raises(NativeError, match="differs from dt_mpc"):
+        NativeController(model, cfg, PendulumCost())
+    with pytest.raises(NativeError, match="before reset"):
+        nat.step(0.0, [0.0, 0.0])
+    with pytest.raises(NativeError, match="finite"):
+        nat.reset(0.0, [math.inf, 0.0])
+    nat.reset(0.0, [0.0, 0.0])
+    with pytest.raises(NativeError, match=r"state\[1\] = nan is not finite"):
+        nat.step(0.0, [0.0, math.nan])
+    nat.step(0.1, [0.0, 0.0])
+    with pytest.raises(NativeError, match="time went backwards"):
+        nat.step(0.05, [0.0, 0.0])
+    with pytest.raises(NativeError, match=r"T\*m\*K"):
+        nat.inject_noise(np.zeros(3))
+    bad = tmp_path / "bad.bin"
+    data = (tmp_path / "weights.bin").read_bytes()
+    bad.write_bytes(data[:-7])
+    with pytest.raises(NativeError, match="truncated or corrupt|after the last record"):
+        NativeModel(bad)
+    bad.write_bytes(b"XXXXXXXX" + data[8:])
+    with pytest.raises(NativeError, match="magic"):
+        NativeModel(bad)
+
+
+def test_library_links_no_python_or_torch() -> None:
+    """The C library needs only libc and libm on the importing machine."""
+    import subprocess
+
+    from toast_controller.native import ensure_library
+
+    lib = str(ensure_library())
+    ldd = subprocess.run(["ldd", lib], capture_output=True, text=True, check=True).stdout
+    needed = sorted(line.split()[0] for line in ldd.splitlines() if line.strip())
+    assert not [n for n in needed if "python" in n or "torch" in n or "blas" in n or "mkl" in n], needed
+    assert any(n.startswith("libm.so") for n in needed) and any(n.startswith("libc.so") for n in needed)
+    undefined = subprocess.run(["nm", "-D", "--undefined-only", lib], capture_output=True, text=True,
+                               check=True).stdout
+    assert "Py" not in undefined and "torch" not in undefined
+
+
+def test_memcheck_clean_over_a_short_closed_loop(weights: dict[str, str]) -> None:
+    """valgrind memcheck over fmu_src/toast_controller/tc_memcheck.c: config refusal, step before
+    reset, 40 closed-loop steps (4 MPC periods, TOAST gain), a non-finite state, free."""
+    import shutil
+    import subprocess
+
+    from toast_controller.native import BUILD_DIR, ensure_library
+
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        pytest.skip("valgrind not installed (tools/install.sh installs it; CI has it)")
+    ensure_library()
+    res = subprocess.run([valgrind, "--error-exitcode=99", "--leak-check=full",
+                          "--errors-for-leak-kinds=definite,indirect", "-q", str(BUILD_DIR / "tc_memcheck"),
+                          weights["pendulum"]], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "fallbacks 0" in res.stdout
+
+
+def _ulps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance in float32 units in the last place (the ordered integer line of the bit patterns)."""
+    def ordered(v: np.ndarray) -> np.ndarray:
+        i = v.astype(np.float32).view(np.int32).astype(np.int64)
+        return np.where(i < 0, -(i & 0x7FFFFFFF), i)
+    return np.abs(ordered(a) - ordered(b))
+
+
+def test_tanh_against_libm_and_the_correctly_rounded_value() -> None:
+    """tc_tanh_f32 (the rollouts' vectorisable tanh) on 3.2 million floats: a dense grid over
+    [-12, 12], random normals, tiny values around the 2^-12 switch, and the specials. Reference:
+    tanh in float64 rounded to float32 (correctly rounded but for double rounding); glibc's
+    tanhf is checked on the same points for comparison."""
+    import ctypes
+    import ctypes.util
+
+    from toast_controller.native import tanh_f32
+
+    rng = np.random.default_rng(0)
+    x = np.concatenate([np.linspace(-12, 12, 2_000_001, dtype=np.float32),
+                        (rng.normal(size=1_000_000) * 3).astype(np.float32),
+                        (rng.random(200_000) * 2.0 ** -10).astype(np.float32) * rng.choice([-1, 1], 200_000),
+                        np.float32([0.0, 2.0 ** -12, 2.0 ** -13, 1e-30, 1e-40, 9.0, 9.1, 10.0, 1e30, 3.4e38])])
+    ours = tanh_f32(x)
+    exact = np.tanh(x.astype(np.float64)).astype(np.float32)
+    assert _ulps(ours, exact).max() <= 1
+    assert (_ulps(ours, exact) == 0).mean() > 0.999
+    libm = ctypes.CDLL(ctypes.util.find_library("m"))
+    libm.tanhf.restype, libm.tanhf.argtypes = ctypes.c_float, [ctypes.c_float]
+    sample = x[::37]
+    glibc = np.array([libm.tanhf(float(v)) for v in sample], dtype=np.float32)
+    assert _ulps(ours[::37], glibc).max() <= 2  # glibc's tanhf is itself within 2 ulps of exact
+    special = tanh_f32(np.float32([np.nan, np.inf, -np.inf, -0.0, 0.0]))
+    assert np.isnan(special[0]) and special[1] == 1.0 and special[2] == -1.0
+    assert special[3] == 0.0 and np.signbit(special[3]) and not np.signbit(special[4])
+    assert np.array_equal(tanh_f32(-x[:1000]), -tanh_f32(x[:1000]))  # odd
+
+
+@pytest.mark.parametrize("plant", list(MODELS))
+def test_blocked_forward_is_bit_identical_to_rows_and_close_with_the_fast_tanh(plant: str,
+                                                                               weights: dict[str, str]) -> None:
+    """The batched forward (blocks of 32 rows, each layer a small GEMM) sums every output in the
+    row path's order: with libm's tanhf it equals the row-by-row forward bit for bit with each of
+    its kernels (plain loops, SSE2, AVX2), also for a row count that is not a multiple of the block
+    or of four; with tc_tanh_f32 it stays within float32 ulps."""
+    model = load_model(MODELS[plant])
+    x, a = _inputs(model, 1003, 1)
+    m = NativeModel(weights[plant])
+    rows, blocked, fast, plain, sse2 = (m.rollout(x, a, mode) for mode in (0, 1, 2, 3, 4))
+    assert np.array_equal(rows, blocked)  # with the AVX2 kernel where this CPU has AVX2
+    assert np.array_equal(rows, plain) and np.array_equal(rows, sse2)  # the other two kernels
+    np.testing.assert_allclose(fast, rows, rtol=1e-6, atol=4e-6)
+    assert np.array_equal(m.rollout(x[:7], a[:7], 2), fast[:7])  # a block's rows do not see each other
+
+
+def test_times_the_schedule_cannot_resolve_are_refused() -> None:
+    """The FMU fuzzer's finding: a doStep at t = 1e300 (or a reset at t0 = 1e20) made the MPC
+    period count loop for ever, as t0 + count * dt_mpc no longer moved. Such times are refused
+    with a message; ordinary ones still run."""
+    nat = build_native_controller("pendulum", MODELS["pendulum"], ControllerConfig(feedback="toast", seed=1),
+                                  target="up")
+    with pytest.raises(NativeError, match="schedule's resolution"):
+        nat.reset(1e20, [math.pi, 0.0])
+    nat.reset(0.0, [math.pi, 0.0])
+    nat.step(0.0, [math.pi, 0.0])
+    with pytest.raises(NativeError, match="schedule's resolution"):
+        nat.step(1e300, [math.pi, 0.0])
+    nat.reset(1e6, [math.pi, 0.0])  # 11.6 days in: fine
+    assert abs(nat.step(1e6, [math.pi, 0.0])[0]) <= 2.0
+    assert abs(nat.step(1e6 + 3600.0, [math.pi, 0.0])[0]) <= 2.0  # an hour-long step: periods skipped
+    assert nat.internals()["mpc_updated"] == 1.0
