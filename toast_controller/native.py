@@ -146,16 +146,21 @@ def _fp(a: np.ndarray) -> Any:
     return a.ctypes.data_as(C.POINTER(C.c_float))
 
 
+def _load_record(loader: Any, path: str | Path) -> Any:
+    """A record file loaded by the C library's ``loader``; its message on refusal."""
+    err = C.create_string_buffer(ERR_LEN)
+    ptr = loader(str(path).encode(), err, ERR_LEN)
+    if not ptr:
+        raise NativeError(err.value.decode())
+    return ptr
+
+
 class NativeModel:
     """A weights record file (:mod:`toast_controller.export.native_weights`) loaded by the C library."""
 
     def __init__(self, weights: str | Path) -> None:
-        lib = library()
-        err = C.create_string_buffer(ERR_LEN)
-        self._lib = lib
-        self._ptr = lib.tc_model_load(str(weights).encode(), err, ERR_LEN)
-        if not self._ptr:
-            raise NativeError(err.value.decode())
+        self._lib = lib = library()
+        self._ptr = _load_record(lib.tc_model_load, weights)
         dims = [C.c_int() for _ in range(4)]
         lib.tc_model_dims(self._ptr, *[C.byref(d) for d in dims])
         self.n, self.m, self.history, self.rollout_dim = (d.value for d in dims)
@@ -197,12 +202,8 @@ class NativeCostMap:
     """A cost map record file loaded by the C library (the vehicle's track)."""
 
     def __init__(self, path: str | Path) -> None:
-        lib = library()
-        err = C.create_string_buffer(ERR_LEN)
-        self._lib = lib
-        self._ptr = lib.tc_cost_map_load(str(path).encode(), err, ERR_LEN)
-        if not self._ptr:
-            raise NativeError(err.value.decode())
+        self._lib = library()
+        self._ptr = _load_record(self._lib.tc_cost_map_load, path)
 
     def __del__(self) -> None:
         if getattr(self, "_ptr", None):

@@ -350,14 +350,6 @@ FmuStatus fmu_do_step(FmuInstance *inst, const char *func, double t, double h)
         inst->s.mode = FMU_MODE_ERROR;
         return FMU_ERROR;
     }
-    inst->s.v.time = t + h;
-    inst->s.outputs_valid = false;
-    if (update_outputs(inst, func) != FMU_OK) {
-        inst->s.mode = FMU_MODE_ERROR;
-        return FMU_ERROR;
-    }
-    if (inst->logging_on) fmu_log(inst, FMU_OK, "%s: t=%s h=%s", func, num(t).s, num(h).s);
-    return FMU_OK;
 #else
     n_real = ceil(h / inst->s.v.internal_step - 1e-9);
     if (n_real < 1.0) n_real = 1.0;
@@ -378,16 +370,21 @@ FmuStatus fmu_do_step(FmuInstance *inst, const char *func, double t, double h)
             return FMU_ERROR;
         }
     }
+#endif
     inst->s.v.time = t + h;
     inst->s.outputs_valid = false;
     if (update_outputs(inst, func) != FMU_OK) {
         inst->s.mode = FMU_MODE_ERROR;
         return FMU_ERROR;
     }
-    if (inst->logging_on) /* the arguments cost more than the check */
+    if (inst->logging_on) { /* the arguments cost more than the check */
+#if MODEL_DISCRETE
+        fmu_log(inst, FMU_OK, "%s: t=%s h=%s", func, num(t).s, num(h).s);
+#else
         fmu_log(inst, FMU_OK, "%s: t=%s h=%s in %lu RK4 sub-steps", func, num(t).s, num(h).s, n);
-    return FMU_OK;
 #endif
+    }
+    return FMU_OK;
 }
 
 /* ---------------------------------------------------------------------------------------------
