@@ -62,7 +62,7 @@ add_custom_target(fmus ALL)
 # INCLUDES, OPTIONS), ships files (RESOURCES: packed as the FMU's resources/) or has no FMU state
 # for the harness to drive (NO_HARNESS).
 function(toast_add_fmu folder)
-  cmake_parse_arguments(_arg "NO_HARNESS" "SPEC;RESOURCES" "SOURCES;INCLUDES;OPTIONS" ${ARGN})
+  cmake_parse_arguments(_arg "NO_HARNESS" "SPEC;RESOURCES" "SOURCES;INCLUDES;OPTIONS;LIBS" ${ARGN})
   if(IS_ABSOLUTE "${folder}")
     set(_src_dir "${folder}")
   else()
@@ -117,7 +117,7 @@ function(toast_add_fmu folder)
     target_compile_definitions(${_lib} PRIVATE FMI_VERSION=${_v})
     target_include_directories(${_lib} PRIVATE "${_gen}" "${TOAST_COMMON_DIR}" "${_src_dir}" "${_hdr}" ${_arg_INCLUDES})
     target_compile_options(${_lib} PRIVATE ${TOAST_C_FLAGS} ${_arg_OPTIONS})
-    target_link_libraries(${_lib} PRIVATE m)
+    target_link_libraries(${_lib} PRIVATE m ${_arg_LIBS})
     target_link_options(${_lib} PRIVATE -Wl,--no-undefined)
     set_target_properties(${_lib} PROPERTIES
       OUTPUT_NAME ${_id} PREFIX ""
@@ -171,11 +171,13 @@ endforeach()
 set(TOAST_CONTROLLER_FMU_DIR "" CACHE PATH "generated controller FMU folder (model.toml, resources/)")
 if(TOAST_CONTROLLER_FMU_DIR)
   set(_tc "${CMAKE_CURRENT_SOURCE_DIR}/toast_controller")
+  set(THREADS_PREFER_PTHREAD_FLAG ON)
+  find_package(Threads REQUIRED)  # the rollout's thread pool (tc_pool.c); in libc from glibc 2.34
   toast_add_fmu(toast_controller/fmu SPEC "${TOAST_CONTROLLER_FMU_DIR}/model.toml"
                 RESOURCES "${TOAST_CONTROLLER_FMU_DIR}/resources" NO_HARNESS
                 SOURCES "${_tc}/tc_format.c" "${_tc}/tc_model.c" "${_tc}/tc_linalg.c" "${_tc}/tc_cost.c"
-                        "${_tc}/tc_smppi.c" "${_tc}/tc_unit.c"
-                INCLUDES "${_tc}"
+                        "${_tc}/tc_smppi.c" "${_tc}/tc_unit.c" "${_tc}/tc_pool.c"
+                INCLUDES "${_tc}" LIBS Threads::Threads
                 OPTIONS -ffp-contract=off -fno-trapping-math -DTC_API=)  # as libtoast_native's flags; export fmi* only
   # the C master valgrind runs over the FMI 2 controller and a plant (tests/test_native_controller_fmu.py)
   add_executable(tc_fmu_cosim "${CMAKE_CURRENT_SOURCE_DIR}/harness/tc_fmu_cosim.c")

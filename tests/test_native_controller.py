@@ -311,6 +311,105 @@ def test_blocked_forward_is_bit_identical_to_rows_and_close_with_the_fast_tanh(p
     assert np.array_equal(rows, plain) and np.array_equal(rows, sse2)  # the other two kernels
     np.testing.assert_allclose(fast, rows, rtol=1e-6, atol=4e-6)
     assert np.array_equal(m.rollout(x[:7], a[:7], 2), fast[:7])  # a block's rows do not see each other
+    # the AVX-512 kernel (and the AVX-512 build of tc_tanh_f32) where the CPU has it, else the
+    # AVX2 one it falls back to: the same bits with either tanh
+    assert np.array_equal(m.rollout_kernel(x, a, "avx512"), rows)
+    assert np.array_equal(m.rollout_kernel(x, a, "avx512", fast_tanh=True), fast)
+    assert np.array_equal(m.rollout_kernel(x, a, "avx2", fast_tanh=True), fast)
+
+
+def _vehicle_config(samples: int, horizon: int) -> ControllerConfig:
+    from plant_models.registry import plant
+    from toast_controller.unit import plant_smppi
+
+    return ControllerConfig(feedback="toast", seed=1,
+                            smppi=plant_smppi(plant("vehicle"), num_samples=samples, horizon=horizon))
+
+
+@pytest.mark.parametrize("plant,mode,kernel", [("pendulum", 1, "avx2"), ("vehicle", 2, "avx2"),
+                                               ("vehicle", 2, "bf16")])
+def test_threads_give_the_actions_of_one_thread_bit_for_bit(plant: str, mode: int, kernel: str) -> None:
+    """The rollout split among 2 or 3 threads (fixed parts at block boundaries, every sum in its
+    order) gives one thread's actions, costs and nominal sequences bit for bit, also for a sample
+    count that is not a multiple of the block (1000, 1003) and with the bf16 kernel."""
+    from toast_controller.native import kernel_available
+
+    if kernel == "bf16" and not kernel_available("bf16"):
+        pytest.skip("this CPU has no AVX512_BF16")
+    if plant == "pendulum":
+        cfg, x, target = ControllerConfig(feedback="toast", seed=1), np.array([math.pi, 0.0]), "up"
+    else:
+        cfg, x, target = _vehicle_config(1003, 12), np.array([11.1, 0.0, 0.0, 0.0, 0.0, 0.0]), None
+    units = []
+    for threads in (1, 2, 3):
+        nat = build_native_controller(plant, MODELS[plant], cfg, target=target)
+        nat.set_forward(mode)
+        nat.set_kernel(kernel)
+        nat.set_threads(threads)
+        nat.reset(0.0, x)
+        units.append(nat)
+    for k in range(4):  # four MPC commands, the state moving
+        xs = x + 0.05 * k
+        out = [(u.step(k * u.config.dt_mpc, xs), u.internals(), u.sequences()) for u in units]
+        for u_k, internals, (U, A) in out[1:]:
+            assert np.array_equal(u_k, out[0][0])
+            assert internals == out[0][1]
+            assert np.array_equal(U, out[0][2][0]) and np.array_equal(A, out[0][2][1])
+    with pytest.raises(NativeError, match="set_threads"):
+        units[0].set_threads(0)
+
+
+def _vehicle_rollout_starts(model: NativeModel, K: int, T: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rollout states of a car at speed (the past slots copies of the state) and actions [T, K, m]
+    over the race's range (steer within +-0.4 rad, v_des 3-13 m/s)."""
+    rng = np.random.default_rng(seed)
+    x = np.zeros((K, model.rollout_dim), np.float32)
+    x[:, 0] = rng.uniform(3.0, 13.0, K)
+    x[:, 1:3] = rng.normal(0.0, 0.3, (K, 2))
+    pd = model.n + model.m
+    for h in range(model.history - 1):
+        x[:, model.n + h * pd: model.n + h * pd + model.n] = x[:, :model.n]
+        x[:, 2 * model.n + h * pd: 2 * model.n + h * pd + model.m] = np.stack([np.zeros(K), x[:, 0]], -1)
+    acts = np.stack([rng.uniform(-0.4, 0.4, (T, K)), rng.uniform(3.0, 13.0, (T, K))], -1).astype(np.float32)
+    return x, acts
+
+
+def test_bf16_kernel_accuracy_against_float32(weights: dict[str, str]) -> None:
+    """The opt-in bf16 kernel (hidden-to-hidden matmuls on bfloat16 inputs, float32 sums; the
+    first and the output layer float32) against the float32 path on the vehicle network:
+    1. open-loop rollouts over the horizon (35 steps, 2000 samples, actions over the race's range):
+       the worst state error at the last step (3.5 s ahead), measured on these inputs vx 0.0145 m/s,
+       vy 0.0035 m/s, r 0.0023 rad/s, px 0.046 m, py 0.042 m, yaw 0.0046 rad; bounds about twice.
+    2. the chosen action of one SMPPI command (K 10000, T 35, the same noise): |du0| measured up
+       to 2.6e-6 rad steer and 7e-5 m/s v_des over seeds 1-5, i.e. below 1.5e-4 noise sigmas
+       (0.03 rad, 0.5 m/s); bound 1e-3 sigma.
+    Closed-loop equivalence on the race is not tested here (docs/benchmarks.md)."""
+    from toast_controller.native import kernel_available
+
+    if not kernel_available("bf16"):
+        pytest.skip("this CPU has no AVX512_BF16")
+    m = NativeModel(weights["vehicle"])
+    T = 35
+    x, acts = _vehicle_rollout_starts(m, 2000, T, 0)
+    xf, xb = x.copy(), x.copy()
+    for t in range(T):
+        xf = m.rollout_kernel(xf, acts[t], "avx2", fast_tanh=True)
+        xb = m.rollout_kernel(xb, acts[t], "bf16", fast_tanh=True)
+        err = np.abs(xb[:, :m.n] - xf[:, :m.n]).max(axis=0)
+        if t == 0:
+            assert err.max() > 0  # the bf16 path does round
+    assert np.all(err < [0.03, 0.008, 0.005, 0.09, 0.09, 0.01]), err
+    sigma = np.array([0.03, 0.5])
+    x0 = np.array([11.1, 0.0, 0.0, 0.0, 0.0, 0.0])
+    for seed in (1, 3):
+        u = []
+        for kernel in ("avx2", "bf16"):
+            nat = build_native_controller("vehicle", MODELS["vehicle"], ControllerConfig(feedback="toast", seed=seed))
+            nat.set_forward(2)
+            nat.set_kernel(kernel)
+            nat.reset(0.0, x0)
+            u.append(nat.step(0.0, x0))
+        assert np.all(np.abs(u[1] - u[0]) < 1e-3 * sigma), (seed, u)
 
 
 def test_times_the_schedule_cannot_resolve_are_refused() -> None:

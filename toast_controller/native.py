@@ -32,6 +32,15 @@ FEEDBACK = {"none": 0, "low_gain": 1, "high_gain": 2, "toast": 3}
 HISTORY = {"zero_past": 0, "equal_lag": 1}
 INITIAL_ACTIONS = {None: 0, "toast_controller.unit:straight_ahead": 1}
 FORWARD_MODES = {"rows_libm": 0, "blocked_libm": 1, "blocked": 2}  # tc_model_rollout_f32_mode
+# the blocked forward's GEMM kernels (TC_KERNEL_*): the first four give the same bits; bf16 is an
+# opt-in precision (hidden-to-hidden matmuls in bfloat16, float32 sums; AVX512_BF16 CPUs only)
+KERNELS = {"plain": 0, "sse2": 1, "avx2": 2, "avx512": 3, "bf16": 4}
+
+
+def kernel_available(kernel: str) -> bool:
+    """Whether this CPU runs ``kernel`` itself (the float32 ones otherwise fall back to a narrower
+    one with the same bits; bf16 is refused)."""
+    return bool(library().tc_kernel_available(KERNELS[kernel]))
 
 
 def tanh_f32(x: np.ndarray) -> np.ndarray:
@@ -117,7 +126,9 @@ def library() -> C.CDLL:
         "tc_model_rollout_f32": (I, [VP, I, P(C.c_float), P(C.c_float), P(C.c_float)]),
         "tc_model_rollout_f32_mode": (I, [VP, I, P(C.c_float), P(C.c_float), P(C.c_float), I]),
         "tc_tanh_f32": (None, [P(C.c_float), P(C.c_float), S]),
-        "tc_controller_set_forward": (I, [VP, I]),
+        "tc_controller_set_forward": (I, [VP, I]), "tc_controller_set_threads": (I, [VP, I]),
+        "tc_controller_set_kernel": (I, [VP, I]), "tc_kernel_available": (I, [I]),
+        "tc_model_rollout_f32_kernel": (I, [VP, I, P(C.c_float), P(C.c_float), P(C.c_float), I, I]),
         "tc_model_linearise": (I, [VP, P(D), P(D), P(D), I, P(D), P(D), P(D)]),
         "tc_cost_map_load": (VP, [C.c_char_p, C.c_char_p, S]), "tc_cost_map_free": (None, [VP]),
         "tc_dare": (I, [I, I, P(D), P(D), P(D), P(D), P(D), P(D), P(D), P(D), C.c_char_p, S]),
@@ -182,6 +193,19 @@ class NativeModel:
             raise NativeError(f"rollout: {x.shape[0]} state rows but {a.shape[0]} action rows")
         if self._lib.tc_model_rollout_f32_mode(self._ptr, x.shape[0], _fp(x), _fp(a), _fp(out), int(mode)) != 0:
             raise NativeError("tc_model_rollout_f32 refused its arguments")
+        return out
+
+    def rollout_kernel(self, x: np.ndarray, a: np.ndarray, kernel: str, fast_tanh: bool = False) -> np.ndarray:
+        """The blocked forward with an explicit GEMM kernel (KERNELS) and tanh (libm's tanhf or
+        tc_tanh_f32): what the tests compare the kernels and the bf16 precision with."""
+        x = np.ascontiguousarray(x, dtype=np.float32).reshape(-1, self.rollout_dim)
+        a = np.ascontiguousarray(a, dtype=np.float32).reshape(-1, self.m)
+        if x.shape[0] != a.shape[0]:
+            raise NativeError(f"rollout: {x.shape[0]} state rows but {a.shape[0]} action rows")
+        out = np.empty_like(x)
+        if self._lib.tc_model_rollout_f32_kernel(self._ptr, x.shape[0], _fp(x), _fp(a), _fp(out), int(fast_tanh),
+                                                 KERNELS[kernel]) != 0:
+            raise NativeError(f"tc_model_rollout_f32_kernel refused kernel {kernel!r} (or its arguments)")
         return out
 
     def linearise(self, x: Sequence[float], u: Sequence[float], past: np.ndarray | None = None,
@@ -363,6 +387,16 @@ class NativeController:
         vectorised tanh: faster, a different float32 rounding than the one the equality with torch
         was measured with)."""
         self._check(self._lib.tc_controller_set_forward(self._ptr, int(mode)))
+
+    def set_threads(self, n: int) -> None:
+        """Threads for the rollout of each SMPPI command (default 1); the actions are bit-identical
+        for any count (the samples are split in fixed parts, every sum keeps its order)."""
+        self._check(self._lib.tc_controller_set_threads(self._ptr, int(n)))
+
+    def set_kernel(self, kernel: str) -> None:
+        """The rollout's GEMM kernel (KERNELS; default "avx2"). "bf16" trades precision for speed
+        (tests/test_native_controller.py bounds the rollout and action error against float32)."""
+        self._check(self._lib.tc_controller_set_kernel(self._ptr, KERNELS[kernel]))
 
     def inject_noise(self, z: np.ndarray) -> None:
         """Standard normals [T, m, K] for the next MPC command (what torch.randn drew)."""

@@ -37,7 +37,7 @@ MODELS = {"Pendulum": "pendulum", "Cartpole": "cartpole", "Vehicle": "vehicle"}
 # SMPPI (K 32, T 5) so that an MPC doStep costs little, its resources passed by the build.
 CONTROLLER = "ToastControllerNative"
 CONTROLLER_SOURCES = ["fmu/tc_fmu_model.c", "tc_format.c", "tc_model.c", "tc_linalg.c", "tc_cost.c", "tc_smppi.c",
-                      "tc_unit.c"]
+                      "tc_unit.c", "tc_pool.c"]
 VERSIONS = (3, 2)
 CFLAGS = ["-std=c99", "-g", "-O1", "-fno-omit-frame-pointer", "-Wall", "-Wextra", "-Wpedantic", "-Werror",
           "-fsanitize=fuzzer,address,undefined", "-fno-sanitize-recover=undefined"]
@@ -121,7 +121,7 @@ def build(model: str, version: int, clang: str) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     cmd = [clang, *CFLAGS, *extra, f"-DFMI_VERSION={version}", "-I", str(gen), "-I", str(FMU_SRC / "common"),
            "-I", str(folder), "-I", str(fmi_headers(version)), str(HARNESS), str(FMU_SRC / "common" / "fmu_instance.c"),
-           str(FMU_SRC / "common" / f"fmi{version}_api.c"), *map(str, _sources(model)), "-lm", "-o", str(out)]
+           str(FMU_SRC / "common" / f"fmi{version}_api.c"), *map(str, _sources(model)), "-lm", "-pthread", "-o", str(out)]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         raise SystemExit(f"fuzz_fmus: building {out.name} failed:\n{' '.join(cmd)}\n{proc.stderr[-4000:]}")

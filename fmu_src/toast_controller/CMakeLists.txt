@@ -16,7 +16,8 @@ endif()
 set(TOAST_NATIVE_SOURCES
     "${CMAKE_CURRENT_SOURCE_DIR}/tc_format.c" "${CMAKE_CURRENT_SOURCE_DIR}/tc_model.c"
     "${CMAKE_CURRENT_SOURCE_DIR}/tc_linalg.c" "${CMAKE_CURRENT_SOURCE_DIR}/tc_cost.c"
-    "${CMAKE_CURRENT_SOURCE_DIR}/tc_smppi.c" "${CMAKE_CURRENT_SOURCE_DIR}/tc_unit.c")
+    "${CMAKE_CURRENT_SOURCE_DIR}/tc_smppi.c" "${CMAKE_CURRENT_SOURCE_DIR}/tc_unit.c"
+    "${CMAKE_CURRENT_SOURCE_DIR}/tc_pool.c")
 # -ffp-contract=off: no fused multiply-add, so every float32 operation rounds as torch's does;
 # -fno-trapping-math: FP operations may be speculated (no value changes: IEEE rounding, no
 # reassociation), which lets the compiler vectorise the branch-free tanh loop
@@ -24,10 +25,13 @@ set(TOAST_NATIVE_FLAGS -Wall -Wextra -Wpedantic -Werror -fvisibility=hidden -ffp
 
 add_library(toast_native SHARED ${TOAST_NATIVE_SOURCES})
 target_compile_options(toast_native PRIVATE ${TOAST_NATIVE_FLAGS})
-target_link_libraries(toast_native PRIVATE m)
+# the rollout's thread pool (tc_pool.c): glibc's pthreads (in libc itself from glibc 2.34)
+set(THREADS_PREFER_PTHREAD_FLAG ON)
+find_package(Threads REQUIRED)
+target_link_libraries(toast_native PRIVATE m Threads::Threads)
 target_link_options(toast_native PRIVATE -Wl,--no-undefined)
 
 # the driver valgrind runs (tests/test_native_controller.py)
 add_executable(tc_memcheck "${CMAKE_CURRENT_SOURCE_DIR}/tc_memcheck.c")
 target_compile_options(tc_memcheck PRIVATE ${TOAST_NATIVE_FLAGS})
-target_link_libraries(tc_memcheck PRIVATE toast_native m)
+target_link_libraries(tc_memcheck PRIVATE toast_native m Threads::Threads)

@@ -2,6 +2,7 @@
 #ifndef TC_INTERNAL_H
 #define TC_INTERNAL_H
 
+#include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdint.h>
@@ -60,7 +61,12 @@ struct TcModel {
     float *W[TC_MAX_LAYERS + 1];  /* [out][in] as torch stores it */
     float *Wt[TC_MAX_LAYERS + 1]; /* [in][out]: the batched forward's layout */
     float *b[TC_MAX_LAYERS + 1];
+    /* bfloat16 weights for TC_KERNEL_BF16: [ceil(w_in / 2)][w_out][2] (pairs along the input,
+     * as vdpbf16ps takes them), round to nearest even, for the hidden-to-hidden layers whose
+     * width is a multiple of 32; NULL elsewhere (those layers stay float32) */
+    uint16_t *Wbf[TC_MAX_LAYERS + 1];
     float *storage;
+    uint16_t *bf_storage;
 };
 
 /* Per-row float32 forward scratch: 2 * TC_MAX_WIDTH floats. `fast_tanh`: tc_tanh_f32's tanh
@@ -75,11 +81,12 @@ void tc_model_predict_row_f32(const TcModel *model, const float *x, const float 
  * tc_model_rollout_f32 writes them (history shifted). `work`: TC_BLOCK_WORK floats. The GEMM
  * kernel: see below. */
 #define TC_BLOCK 32
-#define TC_BLOCK_WORK (2 * TC_BLOCK * TC_MAX_WIDTH + TC_BLOCK * TC_MAX_M)
+#define TC_BLOCK_WORK (2 * TC_BLOCK * TC_MAX_WIDTH + TC_BLOCK * TC_MAX_M + TC_BLOCK * TC_MAX_WIDTH / 2)
 void tc_model_rollout_block_f32(const TcModel *model, int K, const float *x, size_t x_stride, const float *a,
                                 size_t a_col, size_t a_row, float *out, float *work, int fast_tanh, int kernel);
-/* kernel: 0 plain loops, 1 SSE2 registers, 2 AVX2 where the CPU has it (the default); all three
- * give the same bits. */
+/* kernel: TC_KERNEL_* (tc_native.h). */
+#define TC_KERNEL_DEFAULT TC_KERNEL_AVX2
+#define TC_DEFAULT_THREADS 1
 
 /* ---- linear algebra (tc_linalg.c), row-major double ------------------------------------------- */
 int tc_lu_solve(int n, double *M, int nrhs, double *X); /* M X = B in place (X holds B); 0 ok */
@@ -97,6 +104,27 @@ struct TcCostMap {
 void tc_cost_rows(const TcCostConfig *cost, const TcCostMap *map, int horizon, int t, int K, int S,
                   const float *x, float *q);
 int tc_cost_check(const TcCostConfig *cost, const TcCostMap *map, int n, char *err, size_t err_len);
+
+/* ---- thread pool (tc_pool.c) ----------------------------------------------------------------- */
+#define TC_MAX_THREADS 64
+typedef void (*TcPoolTask)(void *data, int part, int parts);
+typedef struct {
+    int n, started; /* threads including the caller; workers running */
+    pthread_t *threads;
+    void *args;
+    pthread_mutex_t mu;
+    pthread_cond_t go, done;
+    unsigned long generation;
+    int pending, stop;
+    TcPoolTask task;
+    void *data;
+} TcPool;
+
+/* n threads in all (1: none started, tasks run in the caller); 0 ok, else the pool is left at 1. */
+int tc_pool_init(TcPool *pool, int n);
+void tc_pool_free(TcPool *pool);
+/* task(data, part, parts) for part 0 .. parts - 1, part 0 in the caller; returns when all are done. */
+void tc_pool_run(TcPool *pool, TcPoolTask task, void *data);
 
 /* ---- SMPPI (tc_smppi.c) ------------------------------------------------------------------------- */
 typedef struct {
@@ -118,14 +146,19 @@ typedef struct {
     float chol[TC_MAX_M * TC_MAX_M];
     float sigma_inv[TC_MAX_M * TC_MAX_M];
     float noise_mu[TC_MAX_M];
-    float *eps, *act, *states, *x_rows, *a_rows, *q, *S_cost, *weights, *U, *A, *z, *gvec, *work;
+    float *eps, *act, *states, *x_rows, *a_rows, *q, *S_cost, *weights, *U, *A, *z, *gvec;
     int forward_mode; /* tc_model_rollout_f32_mode's: 0 row by row + libm tanhf, 1 blocked, 2 blocked + tc_tanh_f32 */
+    int kernel;       /* the blocked forward's GEMM kernel (tc_model_rollout_block_f32) */
+    TcPool pool;      /* the rollout's threads: samples split in fixed parts */
+    float *thread_work; /* TC_BLOCK_WORK floats per thread (at least pool.n) */
     float x0[TC_MAX_N + 15 * (TC_MAX_N + TC_MAX_M)];
     int z_pending, shift_pending, commands;
     double cost_min, cost_mean, ess;
     TcRng rng;
 } TcSmppi;
 
+/* n threads for the rollout (1: none); 0 ok, else -1 with one thread left. */
+int tc_smppi_set_threads(TcSmppi *s, int n);
 int tc_smppi_init(TcSmppi *s, const TcModel *model, const TcCostMap *map, const TcSmppiConfig *cfg,
                   const TcCostConfig *cost, char *err, size_t err_len);
 void tc_smppi_free(TcSmppi *s);

@@ -28,6 +28,7 @@ void tc_model_free(TcModel *model)
     if (model == NULL)
         return;
     free(model->storage);
+    free(model->bf_storage);
     free(model);
 }
 
@@ -184,6 +185,46 @@ roles:
     return -1;
 }
 
+/* float32 -> bfloat16 bits, round to nearest even (as vcvtne2ps2bf16 for finite values) */
+static uint16_t bf16_of(float v)
+{
+    uint32_t u;
+    memcpy(&u, &v, sizeof u);
+    return (uint16_t)((u + 0x7FFFu + ((u >> 16) & 1u)) >> 16);
+}
+
+/* The layers TC_KERNEL_BF16 runs in bfloat16: hidden to hidden, widths a multiple of 32. */
+static int bf16_layer(const TcModel *md, int l)
+{
+    return l >= 1 && l < md->n_hidden && md->widths[l] % 32 == 0 && md->widths[l + 1] % 32 == 0;
+}
+
+static int pack_bf16(TcModel *md)
+{
+    size_t total = 0, off = 0;
+    int l, i, j;
+    for (l = 0; l <= md->n_hidden; ++l)
+        if (bf16_layer(md, l))
+            total += (size_t)md->widths[l] * (size_t)md->widths[l + 1];
+    if (total == 0)
+        return 0;
+    md->bf_storage = malloc(total * sizeof(uint16_t));
+    if (md->bf_storage == NULL)
+        return -1;
+    for (l = 0; l <= md->n_hidden; ++l) {
+        const int w_in = md->widths[l], w_out = md->widths[l + 1];
+        if (!bf16_layer(md, l))
+            continue;
+        md->Wbf[l] = md->bf_storage + off;
+        off += (size_t)w_in * (size_t)w_out;
+        for (i = 0; i < w_in; ++i)
+            for (j = 0; j < w_out; ++j)
+                md->Wbf[l][((size_t)(i / 2) * (size_t)w_out + (size_t)j) * 2 + (size_t)(i % 2)] =
+                    bf16_of(md->Wt[l][(size_t)i * (size_t)w_out + (size_t)j]);
+    }
+    return 0;
+}
+
 TcModel *tc_model_load(const char *path, char *err, size_t err_len)
 {
     TcRecordFile f;
@@ -238,6 +279,10 @@ TcModel *tc_model_load(const char *path, char *err, size_t err_len)
         for (j = 0; j < w_out; ++j)
             for (k = 0; k < w_in; ++k)
                 md->Wt[i][(size_t)k * (size_t)w_out + (size_t)j] = md->W[i][(size_t)j * (size_t)w_in + (size_t)k];
+    }
+    if (pack_bf16(md) != 0) {
+        snprintf(msg, sizeof msg, "out of memory");
+        goto fail;
     }
     tc_records_free(&f);
     return md;
@@ -306,25 +351,45 @@ __attribute__((target("avx2"))) static void tanh_avx2(const float *restrict in, 
 }
 #endif
 
-void tc_tanh_f32(const float *in, float *out, size_t n)
+#if TC_HAVE_AVX2_KERNEL
+/* and for AVX-512 (eight float64 lanes): the same bits again */
+__attribute__((target("avx512f"))) static void tanh_avx512(const float *restrict in, float *restrict out, size_t n)
 {
     size_t i;
-    if (in == NULL || out == NULL) return;
+    for (i = 0; i < n; ++i) out[i] = (float)tanh_f64_of_f32((double)in[i]);
+}
+#endif
+
+/* tanh_f64_of_f32 over n values with the widest vectors `kernel` allows (the same bits) */
+static void tanh_fast(const float *in, float *out, size_t n, int kernel)
+{
+    size_t i;
 #if TC_HAVE_AVX2_KERNEL
-    if (in != out && __builtin_cpu_supports("avx2")) {
+    if (in != out && kernel >= TC_KERNEL_AVX512 && __builtin_cpu_supports("avx512f")) {
+        tanh_avx512(in, out, n);
+        return;
+    }
+    if (in != out && kernel >= TC_KERNEL_AVX2 && __builtin_cpu_supports("avx2")) {
         tanh_avx2(in, out, n);
         return;
     }
 #endif
+    (void)kernel;
     for (i = 0; i < n; ++i) out[i] = (float)tanh_f64_of_f32((double)in[i]);
 }
 
+void tc_tanh_f32(const float *in, float *out, size_t n)
+{
+    if (in == NULL || out == NULL) return;
+    tanh_fast(in, out, n, TC_KERNEL_AVX512);
+}
+
 /* dst = tanh(src), the two not overlapping (restrict: the loop vectorises without a check) */
-static void tanh_copy(const float *restrict src, float *restrict dst, size_t n, int fast)
+static void tanh_copy(const float *restrict src, float *restrict dst, size_t n, int fast, int kernel)
 {
     size_t i;
     if (fast) {
-        tc_tanh_f32(src, dst, n);
+        tanh_fast(src, dst, n, kernel);
         return;
     }
     for (i = 0; i < n; ++i) dst[i] = tanhf(src[i]);
@@ -387,7 +452,7 @@ void tc_model_predict_row_f32(const TcModel *md, const float *x, const float *a,
                 out[j] += zi * row[j];
         }
         if (l < md->n_hidden)
-            tanh_copy(out, in, (size_t)w_out, fast_tanh);
+            tanh_copy(out, in, (size_t)w_out, fast_tanh, TC_KERNEL_DEFAULT);
     }
     output_row(md, x, out, x_next);
 }
@@ -440,14 +505,151 @@ __attribute__((target("avx2"))) static int layer_block_avx2(int B, int w_in, int
 }
 #endif
 
-/* kernel: 0 the plain loops only, 1 SSE2, 2 AVX2 where the CPU has it (else SSE2). */
+#if TC_HAVE_AVX2_KERNEL
+/* Four rows by 32 columns in eight 512-bit registers: the AVX2 kernel twice as wide, the same
+ * operations per output in the same order (the same bits). The columns past the last multiple
+ * of 32 are left to the caller's kernels (*j_done). */
+__attribute__((target("avx512f"))) static int layer_block_avx512(int B, int w_in, int w_out, const float *X,
+                                                                 const float *Wt, const float *bias, float *Y,
+                                                                 int *j_done)
+{
+    int r = 0, i, j = 0;
+    for (; r + 4 <= B; r += 4) {
+        const float *x0 = X + (size_t)r * TC_MAX_WIDTH, *x1 = x0 + TC_MAX_WIDTH, *x2 = x1 + TC_MAX_WIDTH,
+                    *x3 = x2 + TC_MAX_WIDTH;
+        float *y0 = Y + (size_t)r * TC_MAX_WIDTH, *y1 = y0 + TC_MAX_WIDTH, *y2 = y1 + TC_MAX_WIDTH,
+              *y3 = y2 + TC_MAX_WIDTH;
+        for (j = 0; j + 32 <= w_out; j += 32) {
+            const __m512 b0 = _mm512_loadu_ps(bias + j), b1 = _mm512_loadu_ps(bias + j + 16);
+            __m512 a00 = b0, a01 = b1, a10 = b0, a11 = b1, a20 = b0, a21 = b1, a30 = b0, a31 = b1;
+            const float *w = Wt + j;
+            for (i = 0; i < w_in; ++i, w += w_out) {
+                const __m512 w0 = _mm512_loadu_ps(w), w1 = _mm512_loadu_ps(w + 16);
+                __m512 v = _mm512_set1_ps(x0[i]);
+                a00 = _mm512_add_ps(a00, _mm512_mul_ps(v, w0));
+                a01 = _mm512_add_ps(a01, _mm512_mul_ps(v, w1));
+                v = _mm512_set1_ps(x1[i]);
+                a10 = _mm512_add_ps(a10, _mm512_mul_ps(v, w0));
+                a11 = _mm512_add_ps(a11, _mm512_mul_ps(v, w1));
+                v = _mm512_set1_ps(x2[i]);
+                a20 = _mm512_add_ps(a20, _mm512_mul_ps(v, w0));
+                a21 = _mm512_add_ps(a21, _mm512_mul_ps(v, w1));
+                v = _mm512_set1_ps(x3[i]);
+                a30 = _mm512_add_ps(a30, _mm512_mul_ps(v, w0));
+                a31 = _mm512_add_ps(a31, _mm512_mul_ps(v, w1));
+            }
+            _mm512_storeu_ps(y0 + j, a00); _mm512_storeu_ps(y0 + j + 16, a01);
+            _mm512_storeu_ps(y1 + j, a10); _mm512_storeu_ps(y1 + j + 16, a11);
+            _mm512_storeu_ps(y2 + j, a20); _mm512_storeu_ps(y2 + j + 16, a21);
+            _mm512_storeu_ps(y3 + j, a30); _mm512_storeu_ps(y3 + j + 16, a31);
+        }
+    }
+    *j_done = w_out - w_out % 32;
+    return r;
+}
+
+/* TC_KERNEL_BF16 on one layer (w_in, w_out multiples of 32): the block's rows rounded to
+ * bfloat16 (round to nearest even) into Xb (rows padded to a multiple of four with zeros), then
+ * Y = bias + Xb Wbf with vdpbf16ps: four rows by 32 columns in eight 512-bit float32
+ * accumulators, each step adding the products of one pair of inputs (exact products, float32
+ * sums). Not the float32 kernels' bits: an opt-in precision (tests/test_native_controller.py
+ * bounds its error against float32). */
+__attribute__((target("avx512f,avx512bw,avx512bf16"))) static void layer_block_bf16(int B, int w_in, int w_out,
+                                                                                   const float *X,
+                                                                                   const uint16_t *Wbf,
+                                                                                   const float *bias, float *Y,
+                                                                                   uint16_t *Xb)
+{
+    const int B4 = (B + 3) & ~3, pairs = w_in / 2;
+    int r, i, j;
+    for (r = 0; r < B4; ++r) {
+        uint16_t *xb = Xb + (size_t)r * TC_MAX_WIDTH;
+        if (r < B) {
+            const float *xr = X + (size_t)r * TC_MAX_WIDTH;
+            for (i = 0; i < w_in; i += 32) {
+                const __m512bh h = _mm512_cvtne2ps_pbh(_mm512_loadu_ps(xr + i + 16), _mm512_loadu_ps(xr + i));
+                _mm512_storeu_si512((void *)(xb + i), (__m512i)h);
+            }
+        } else {
+            memset(xb, 0, sizeof(uint16_t) * (size_t)w_in);
+        }
+    }
+    for (r = 0; r < B4; r += 4) {
+        const uint16_t *x0 = Xb + (size_t)r * TC_MAX_WIDTH, *x1 = x0 + TC_MAX_WIDTH, *x2 = x1 + TC_MAX_WIDTH,
+                       *x3 = x2 + TC_MAX_WIDTH;
+        float *y0 = Y + (size_t)r * TC_MAX_WIDTH, *y1 = y0 + TC_MAX_WIDTH, *y2 = y1 + TC_MAX_WIDTH,
+              *y3 = y2 + TC_MAX_WIDTH;
+        for (j = 0; j < w_out; j += 32) {
+            const __m512 b0 = _mm512_loadu_ps(bias + j), b1 = _mm512_loadu_ps(bias + j + 16);
+            __m512 a00 = b0, a01 = b1, a10 = b0, a11 = b1, a20 = b0, a21 = b1, a30 = b0, a31 = b1;
+            const uint16_t *w = Wbf + (size_t)j * 2;
+            for (i = 0; i < pairs; ++i, w += (size_t)w_out * 2) {
+                const __m512bh w0 = (__m512bh)_mm512_loadu_si512((const void *)w);
+                const __m512bh w1 = (__m512bh)_mm512_loadu_si512((const void *)(w + 32));
+                uint32_t p;
+                __m512bh v;
+                memcpy(&p, x0 + 2 * i, sizeof p);
+                v = (__m512bh)_mm512_set1_epi32((int)p);
+                a00 = _mm512_dpbf16_ps(a00, v, w0);
+                a01 = _mm512_dpbf16_ps(a01, v, w1);
+                memcpy(&p, x1 + 2 * i, sizeof p);
+                v = (__m512bh)_mm512_set1_epi32((int)p);
+                a10 = _mm512_dpbf16_ps(a10, v, w0);
+                a11 = _mm512_dpbf16_ps(a11, v, w1);
+                memcpy(&p, x2 + 2 * i, sizeof p);
+                v = (__m512bh)_mm512_set1_epi32((int)p);
+                a20 = _mm512_dpbf16_ps(a20, v, w0);
+                a21 = _mm512_dpbf16_ps(a21, v, w1);
+                memcpy(&p, x3 + 2 * i, sizeof p);
+                v = (__m512bh)_mm512_set1_epi32((int)p);
+                a30 = _mm512_dpbf16_ps(a30, v, w0);
+                a31 = _mm512_dpbf16_ps(a31, v, w1);
+            }
+            _mm512_storeu_ps(y0 + j, a00); _mm512_storeu_ps(y0 + j + 16, a01);
+            _mm512_storeu_ps(y1 + j, a10); _mm512_storeu_ps(y1 + j + 16, a11);
+            _mm512_storeu_ps(y2 + j, a20); _mm512_storeu_ps(y2 + j + 16, a21);
+            _mm512_storeu_ps(y3 + j, a30); _mm512_storeu_ps(y3 + j + 16, a31);
+        }
+    }
+}
+#endif
+
+int tc_kernel_available(int kernel)
+{
+    switch (kernel) {
+    case TC_KERNEL_PLAIN:
+        return 1;
+    case TC_KERNEL_SSE2:
+#if defined(__SSE2__)
+        return 1;
+#else
+        return 0;
+#endif
+#if TC_HAVE_AVX2_KERNEL
+    case TC_KERNEL_AVX2:
+        return __builtin_cpu_supports("avx2") ? 1 : 0;
+    case TC_KERNEL_AVX512:
+        return __builtin_cpu_supports("avx512f") ? 1 : 0;
+    case TC_KERNEL_BF16:
+        return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
+               __builtin_cpu_supports("avx512bf16");
+#endif
+    default:
+        return 0;
+    }
+}
+
+/* kernel: TC_KERNEL_PLAIN the plain loops only, SSE2, AVX2 / AVX-512 where the CPU has it (else
+ * the next narrower); all the same bits. (BF16 is dispatched per layer by the caller.) */
 static void layer_block(int B, int w_in, int w_out, const float *X, const float *Wt, const float *bias, float *Y,
                         int kernel)
 {
     int r = 0, i, j, j0 = 0;
 #if TC_HAVE_AVX2_KERNEL
     int rows_avx = 0;
-    if (kernel == 2 && w_out >= 16 && __builtin_cpu_supports("avx2"))
+    if (kernel >= TC_KERNEL_AVX512 && w_out >= 32 && __builtin_cpu_supports("avx512f"))
+        rows_avx = layer_block_avx512(B, w_in, w_out, X, Wt, bias, Y, &j0);
+    else if (kernel >= TC_KERNEL_AVX2 && w_out >= 16 && __builtin_cpu_supports("avx2"))
         rows_avx = layer_block_avx2(B, w_in, w_out, X, Wt, bias, Y, &j0);
 #endif
 #if defined(__SSE2__)
@@ -457,7 +659,7 @@ static void layer_block(int B, int w_in, int w_out, const float *X, const float 
         float *y0 = Y + (size_t)r * TC_MAX_WIDTH, *y1 = y0 + TC_MAX_WIDTH, *y2 = y1 + TC_MAX_WIDTH,
               *y3 = y2 + TC_MAX_WIDTH;
 #if TC_HAVE_AVX2_KERNEL
-        j = r < rows_avx ? j0 : 0; /* the AVX2 kernel did these rows' first j0 columns */
+        j = r < rows_avx ? j0 : 0; /* the AVX2 / AVX-512 kernel did these rows' first j0 columns */
 #else
         j = 0;
 #endif
@@ -513,7 +715,11 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
 {
     const int S = md->rollout_dim, n = md->n, m = md->m, pd = md->n + md->m;
     float *X = work, *Y = work + TC_BLOCK * TC_MAX_WIDTH, *act = Y + TC_BLOCK * TC_MAX_WIDTH;
+    uint16_t *Xb = (uint16_t *)(act + TC_BLOCK * TC_MAX_M);
     int k0, r, l, j;
+#if !TC_HAVE_AVX2_KERNEL
+    (void)Xb;
+#endif
     for (k0 = 0; k0 < K; k0 += TC_BLOCK) {
         const int B = K - k0 < TC_BLOCK ? K - k0 : TC_BLOCK;
         for (r = 0; r < B; ++r) {
@@ -524,10 +730,16 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
         }
         for (l = 0; l <= md->n_hidden; ++l) {
             const int w_in = md->widths[l], w_out = md->widths[l + 1];
-            layer_block(B, w_in, w_out, X, md->Wt[l], md->b[l], Y, kernel);
+#if TC_HAVE_AVX2_KERNEL
+            if (kernel == TC_KERNEL_BF16 && md->Wbf[l] != NULL)
+                layer_block_bf16(B, w_in, w_out, X, md->Wbf[l], md->b[l], Y, Xb);
+            else
+#endif
+                layer_block(B, w_in, w_out, X, md->Wt[l], md->b[l], Y, kernel);
             if (l < md->n_hidden)
                 for (r = 0; r < B; ++r)
-                    tanh_copy(Y + (size_t)r * TC_MAX_WIDTH, X + (size_t)r * TC_MAX_WIDTH, (size_t)w_out, fast_tanh);
+                    tanh_copy(Y + (size_t)r * TC_MAX_WIDTH, X + (size_t)r * TC_MAX_WIDTH, (size_t)w_out, fast_tanh,
+                              kernel);
         }
         for (r = 0; r < B; ++r) {
             const size_t k = (size_t)(k0 + r);
@@ -554,7 +766,7 @@ int tc_model_rollout_f32_mode(const TcModel *md, int K, const float *x, const fl
         work = (float *)malloc(sizeof(float) * TC_BLOCK_WORK);
         if (work == NULL) return -1;
         tc_model_rollout_block_f32(md, K, x, (size_t)S, a, 1, (size_t)md->m, out, work, mode == 2,
-                                   mode == 3 ? 0 : mode == 4 ? 1 : 2);
+                                   mode == 3 ? TC_KERNEL_PLAIN : mode == 4 ? TC_KERNEL_SSE2 : TC_KERNEL_DEFAULT);
         free(work);
         return 0;
     }
@@ -569,6 +781,20 @@ int tc_model_rollout_f32_mode(const TcModel *md, int K, const float *x, const fl
             memcpy(ok + 2 * md->n, ak, (size_t)md->m * sizeof(float));
         }
     }
+    return 0;
+}
+
+int tc_model_rollout_f32_kernel(const TcModel *md, int K, const float *x, const float *a, float *out,
+                                int fast_tanh, int kernel)
+{
+    float *work;
+    if (md == NULL || K < 0 || (K > 0 && (x == NULL || a == NULL || out == NULL)) || (fast_tanh != 0 && fast_tanh != 1) ||
+        kernel < TC_KERNEL_PLAIN || kernel > TC_KERNEL_BF16 || (kernel == TC_KERNEL_BF16 && !tc_kernel_available(kernel)))
+        return -1;
+    work = (float *)malloc(sizeof(float) * TC_BLOCK_WORK);
+    if (work == NULL) return -1;
+    tc_model_rollout_block_f32(md, K, x, (size_t)md->rollout_dim, a, 1, (size_t)md->m, out, work, fast_tanh, kernel);
+    free(work);
     return 0;
 }
 

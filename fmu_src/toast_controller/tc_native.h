@@ -168,6 +168,21 @@ TC_API int tc_controller_set_sequences(TcController *c, const double *U, const d
 /* The forward path of the controller's rollouts and x1*: 0, 1, 2 as tc_model_rollout_f32_mode
  * (default 1). The benchmark times all three in one run. */
 TC_API int tc_controller_set_forward(TcController *c, int mode);
+/* Threads for the rollout of each SMPPI command (1 .. 64; default 1, docs/benchmarks.md): the
+ * samples are split into fixed parts at block boundaries, every sum stays in its order, so the
+ * actions are bit-identical to one thread's for any count. */
+TC_API int tc_controller_set_threads(TcController *c, int n);
+/* The GEMM kernel of the blocked forward (modes 1 and 2), TC_KERNEL_*: plain loops, SSE2, AVX2
+ * and AVX-512 give the same bits (each falls back to the next narrower one the CPU lacks);
+ * TC_KERNEL_BF16 (the hidden layers' matmuls in bfloat16 with float32 sums, AVX512_BF16) is an
+ * opt-in precision trade-off, refused where the CPU lacks the instructions. */
+enum { TC_KERNEL_PLAIN = 0, TC_KERNEL_SSE2 = 1, TC_KERNEL_AVX2 = 2, TC_KERNEL_AVX512 = 3, TC_KERNEL_BF16 = 4 };
+TC_API int tc_controller_set_kernel(TcController *c, int kernel);
+/* 1 when this CPU and build run `kernel` as itself (not a fallback). */
+TC_API int tc_kernel_available(int kernel);
+/* The blocked forward with an explicit tanh (0 libm's tanhf, 1 tc_tanh_f32) and kernel. */
+TC_API int tc_model_rollout_f32_kernel(const TcModel *model, int K, const float *x, const float *a, float *out,
+                                       int fast_tanh, int kernel);
 TC_API size_t tc_config_size(void);
 TC_API size_t tc_internals_size(void);
 

@@ -68,8 +68,31 @@ double tc_rng_normal(TcRng *rng)
 
 void tc_smppi_free(TcSmppi *s)
 {
+    tc_pool_free(&s->pool);
+    free(s->thread_work);
     free(s->eps);
     memset(s, 0, sizeof *s);
+}
+
+int tc_smppi_set_threads(TcSmppi *s, int n)
+{
+    float *work;
+    if (n < 1 || n > TC_MAX_THREADS)
+        return -1;
+    if (n == s->pool.n && s->thread_work != NULL)
+        return 0;
+    work = malloc(sizeof(float) * TC_BLOCK_WORK * (size_t)n);
+    if (work == NULL)
+        return -1;
+    /* the workers hold the pool's address: it is stopped and started in place */
+    tc_pool_free(&s->pool);
+    if (tc_pool_init(&s->pool, n) != 0) {
+        free(work);
+        return -1; /* the pool is back at one thread, whose work buffer the old one still holds */
+    }
+    free(s->thread_work);
+    s->thread_work = work;
+    return 0;
 }
 
 /* Cholesky of the m x m covariance; 0 when positive definite. */
@@ -194,7 +217,7 @@ int tc_smppi_init(TcSmppi *s, const TcModel *model, const TcCostMap *map, const 
         s->n_guided = cfg->num_samples - (int)pure;
     }
     K = (size_t)s->K; T = (size_t)s->T; S = (size_t)s->S;
-    total = 3 * T * (size_t)m * K + T * K * S + 3 * K + 3 * T * (size_t)m + TC_BLOCK_WORK;
+    total = 3 * T * (size_t)m * K + T * K * S + 3 * K + 3 * T * (size_t)m;
     s->eps = malloc(total * sizeof(float));
     if (s->eps == NULL) {
         tc_errorf(err, err_len, "smppi: out of memory for K = %d, T = %d", s->K, s->T);
@@ -209,8 +232,14 @@ int tc_smppi_init(TcSmppi *s, const TcModel *model, const TcCostMap *map, const 
     s->U = s->weights + K;
     s->A = s->U + T * (size_t)m;
     s->gvec = s->A + T * (size_t)m;
-    s->work = s->gvec + T * (size_t)m;
     s->forward_mode = 1; /* blocked, libm's tanhf: bit-identical to the row path (tc_native.h) */
+    s->kernel = TC_KERNEL_DEFAULT;
+    tc_pool_init(&s->pool, 1); /* no threads: cannot fail */
+    if (tc_smppi_set_threads(s, TC_DEFAULT_THREADS) != 0 && tc_smppi_set_threads(s, 1) != 0) {
+        tc_errorf(err, err_len, "smppi: out of memory for the rollout's work buffers");
+        tc_smppi_free(s);
+        return -1;
+    }
     tc_rng_seed(&s->rng, 0);
     tc_smppi_reset(s, NULL);
     return 0;
@@ -245,6 +274,84 @@ static float clampf(float v, float lo, float hi)
     return fminf(fmaxf(v, lo), hi);
 }
 
+/* Rows [lo, hi) of part `part` of `parts`: boundaries at multiples of the block, fixed by the
+ * part's index, so every row goes through the same kernel path whatever the thread count. */
+static void part_rows(int K, int part, int parts, int *lo, int *hi)
+{
+    const long blocks = (K + TC_BLOCK - 1) / TC_BLOCK;
+    long b0 = blocks * part / parts, b1 = blocks * (part + 1) / parts;
+    *lo = (int)(b0 * TC_BLOCK < K ? b0 * TC_BLOCK : K);
+    *hi = (int)(b1 * TC_BLOCK < K ? b1 * TC_BLOCK : K);
+}
+
+/* The rollout of the rows of one part over the horizon and their costs S_cost[k]: the running
+ * cost summed over t in order, then eps_eff' g (the perturbation term), then the smoothness
+ * term; each row's sums in the same order as one thread would take them. */
+static void sample_costs(void *data, int part, int parts)
+{
+    TcSmppi *s = (TcSmppi *)data;
+    const int K = s->K, T = s->T, m = s->m, S = s->S;
+    const TcSmppiConfig *cfg = &s->cfg;
+    const float *act = s->act, *eps = s->eps;
+    float *Sc = s->S_cost, *q = s->q, *work = s->thread_work + (size_t)part * TC_BLOCK_WORK;
+    float scratch[2 * TC_MAX_WIDTH], a_row[TC_MAX_M];
+    int lo, hi, t, j, k;
+    size_t i;
+    part_rows(K, part, parts, &lo, &hi);
+    if (hi <= lo)
+        return;
+    for (t = 0; t < T; ++t) {
+        float *xt = s->states + (size_t)t * (size_t)K * (size_t)S;
+        const float *xp = t == 0 ? NULL : s->states + (size_t)(t - 1) * (size_t)K * (size_t)S;
+        if (s->forward_mode > 0) {
+            tc_model_rollout_block_f32(s->model, hi - lo, xp ? xp + (size_t)lo * S : s->x0, xp ? (size_t)S : 0,
+                                       act + (size_t)t * m * K + lo, (size_t)K, 1, xt + (size_t)lo * S, work,
+                                       s->forward_mode == 2, s->kernel);
+        } else {
+            for (k = lo; k < hi; ++k) { /* the reference path: row by row, libm's tanhf */
+                const float *xk = xp ? xp + (size_t)k * S : s->x0;
+                float *ok = xt + (size_t)k * S;
+                for (j = 0; j < m; ++j)
+                    a_row[j] = act[((size_t)t * m + j) * K + k];
+                tc_model_predict_row_f32(s->model, xk, a_row, s->model->history > 1 ? xk + s->model->n : NULL, ok,
+                                         scratch, 0);
+                if (s->model->history > 1) {
+                    const int n = s->model->n, pd = n + m;
+                    memmove(ok + n + pd, xk + n, (size_t)(s->model->history - 2) * (size_t)pd * sizeof(float));
+                    memcpy(ok + n, xk, (size_t)n * sizeof(float));
+                    memcpy(ok + 2 * n, a_row, (size_t)m * sizeof(float));
+                }
+            }
+        }
+        tc_cost_rows(&s->cost, s->map, T, t, hi - lo, S, xt + (size_t)lo * S, q + lo);
+        if (t == 0)
+            memcpy(Sc + lo, q + lo, sizeof(float) * (size_t)(hi - lo));
+        else
+            for (k = lo; k < hi; ++k) Sc[k] += q[k];
+    }
+    if (cfg->perturbation_weight != 0.0) { /* S += eps_eff' g */
+        const float *gv = s->gvec;
+        for (k = lo; k < hi; ++k) {
+            double acc = 0.0;
+            for (i = 0; i < (size_t)T * (size_t)m; ++i)
+                acc += (double)eps[i * (size_t)K + (size_t)k] * (double)gv[i];
+            Sc[k] += (float)acc;
+        }
+    }
+    if (T > 1) {
+        for (k = lo; k < hi; ++k) {
+            double acc = 0.0;
+            for (t = 0; t + 1 < T; ++t)
+                for (j = 0; j < m; ++j) {
+                    float d = act[((size_t)(t + 1) * m + j) * K + k] - act[((size_t)t * m + j) * K + k];
+                    d = d * d;
+                    acc += (double)d * (double)(float)cfg->smoothness_weight[j];
+                }
+            Sc[k] += (float)acc;
+        }
+    }
+}
+
 void tc_smppi_command(TcSmppi *s, const double *x0, double *a0)
 {
     const int K = s->K, T = s->T, m = s->m, S = s->S;
@@ -252,7 +359,7 @@ void tc_smppi_command(TcSmppi *s, const double *x0, double *a0)
     const float dt_a = (float)cfg->action_dt;
     const size_t TMK = (size_t)T * (size_t)m * (size_t)K;
     float *eps = s->eps, *act = s->act, *U = s->U, *A = s->A, *Sc = s->S_cost, *w = s->weights;
-    float scratch[2 * TC_MAX_WIDTH], a_row[TC_MAX_M], lo[TC_MAX_M], hi[TC_MAX_M], clo[TC_MAX_M], chi[TC_MAX_M];
+    float lo[TC_MAX_M], hi[TC_MAX_M], clo[TC_MAX_M], chi[TC_MAX_M];
     float big = FLT_MAX / 4.0f, smin, neg_inv_lambda;
     double sum, mean;
     size_t i;
@@ -312,37 +419,9 @@ void tc_smppi_command(TcSmppi *s, const double *x0, double *a0)
             }
         }
     }
-    /* 4. rollout; 5. running cost summed over the horizon in order */
-    for (t = 0; t < T; ++t) {
-        float *xt = s->states + (size_t)t * (size_t)K * (size_t)S;
-        const float *xp = t == 0 ? NULL : s->states + (size_t)(t - 1) * (size_t)K * (size_t)S;
-        if (s->forward_mode > 0) {
-            tc_model_rollout_block_f32(s->model, K, xp ? xp : s->x0, xp ? (size_t)S : 0, act + (size_t)t * m * K,
-                                       (size_t)K, 1, xt, s->work, s->forward_mode == 2, 2);
-        } else {
-            for (k = 0; k < K; ++k) { /* the reference path: row by row, libm's tanhf */
-                const float *xk = xp ? xp + (size_t)k * S : s->x0;
-                float *ok = xt + (size_t)k * S;
-                for (j = 0; j < m; ++j)
-                    a_row[j] = act[((size_t)t * m + j) * K + k];
-                tc_model_predict_row_f32(s->model, xk, a_row, s->model->history > 1 ? xk + s->model->n : NULL, ok,
-                                         scratch, 0);
-                if (s->model->history > 1) {
-                    const int n = s->model->n, pd = n + m;
-                    memmove(ok + n + pd, xk + n, (size_t)(s->model->history - 2) * (size_t)pd * sizeof(float));
-                    memcpy(ok + n, xk, (size_t)n * sizeof(float));
-                    memcpy(ok + 2 * n, a_row, (size_t)m * sizeof(float));
-                }
-            }
-        }
-        tc_cost_rows(&s->cost, s->map, T, t, K, S, xt, s->q);
-        if (t == 0)
-            memcpy(Sc, s->q, sizeof(float) * (size_t)K);
-        else
-            for (k = 0; k < K; ++k) Sc[k] += s->q[k];
-    }
-    if (cfg->perturbation_weight != 0.0) {
-        /* S += eps_eff' g with g = gamma (U Sigma^-1), [T][m] */
+    /* 4. rollout; 5. running cost summed over the horizon in order; the perturbation and
+     * smoothness terms: every sample's own, so the samples are split among the threads */
+    if (cfg->perturbation_weight != 0.0) { /* g = gamma (U Sigma^-1), [T][m] */
         float *gv = s->gvec;
         for (t = 0; t < T; ++t)
             for (j = 0; j < m; ++j) {
@@ -351,25 +430,8 @@ void tc_smppi_command(TcSmppi *s, const double *x0, double *a0)
                     gj += U[t * m + r] * s->sigma_inv[r * m + j];
                 gv[t * m + j] = gj * (float)cfg->perturbation_weight;
             }
-        for (k = 0; k < K; ++k) {
-            double acc = 0.0;
-            for (i = 0; i < (size_t)T * (size_t)m; ++i)
-                acc += (double)eps[i * (size_t)K + (size_t)k] * (double)gv[i];
-            Sc[k] += (float)acc;
-        }
     }
-    if (T > 1) {
-        for (k = 0; k < K; ++k) {
-            double acc = 0.0;
-            for (t = 0; t + 1 < T; ++t)
-                for (j = 0; j < m; ++j) {
-                    float d = act[((size_t)(t + 1) * m + j) * K + k] - act[((size_t)t * m + j) * K + k];
-                    d = d * d;
-                    acc += (double)d * (double)(float)cfg->smoothness_weight[j];
-                }
-            Sc[k] += (float)acc;
-        }
-    }
+    tc_pool_run(&s->pool, sample_costs, s);
     smin = INFINITY;
     sum = 0.0;
     for (k = 0; k < K; ++k) {

@@ -46,6 +46,35 @@ int tc_controller_set_forward(TcController *c, int mode)
     c->smppi.forward_mode = mode;
     return 0;
 }
+int tc_controller_set_threads(TcController *c, int n)
+{
+    if (c == NULL) return -1;
+    if (n < 1 || n > TC_MAX_THREADS) {
+        snprintf(c->last_error, sizeof c->last_error, "set_threads: %d threads, expected 1 .. %d", n, TC_MAX_THREADS);
+        return -1;
+    }
+    if (tc_smppi_set_threads(&c->smppi, n) != 0) {
+        snprintf(c->last_error, sizeof c->last_error, "set_threads: could not start %d threads", n);
+        return -1;
+    }
+    return 0;
+}
+
+int tc_controller_set_kernel(TcController *c, int kernel)
+{
+    if (c == NULL) return -1;
+    if (kernel < TC_KERNEL_PLAIN || kernel > TC_KERNEL_BF16) {
+        snprintf(c->last_error, sizeof c->last_error, "set_kernel: kernel %d is not 0 .. 4", kernel);
+        return -1;
+    }
+    if (kernel == TC_KERNEL_BF16 && !tc_kernel_available(kernel)) {
+        snprintf(c->last_error, sizeof c->last_error, "set_kernel: this CPU or build has no AVX512_BF16");
+        return -1;
+    }
+    c->smppi.kernel = kernel;
+    return 0;
+}
+
 size_t tc_internals_size(void) { return sizeof(TcInternals); }
 
 void tc_config_default(TcConfig *cfg)
