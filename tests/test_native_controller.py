@@ -294,6 +294,13 @@ def test_tanh_against_libm_and_the_correctly_rounded_value() -> None:
     assert np.isnan(special[0]) and special[1] == 1.0 and special[2] == -1.0
     assert special[3] == 0.0 and np.signbit(special[3]) and not np.signbit(special[4])
     assert np.array_equal(tanh_f32(-x[:1000]), -tanh_f32(x[:1000]))  # odd
+    # the bf16 kernel's float32-arithmetic tanh: within 3 ulps (measured: 3 near the 1/4 switch,
+    # 62 % of points exact), the same specials
+    f32 = tanh_f32(x, bf16=True)
+    assert _ulps(f32, exact).max() <= 3 and (_ulps(f32, exact) == 0).mean() > 0.5
+    special = tanh_f32(np.float32([np.nan, np.inf, -np.inf, -0.0, 0.0]), bf16=True)
+    assert np.isnan(special[0]) and special[1] == 1.0 and special[2] == -1.0
+    assert special[3] == 0.0 and np.signbit(special[3]) and not np.signbit(special[4])
 
 
 @pytest.mark.parametrize("plant", list(MODELS))
@@ -376,7 +383,8 @@ def _vehicle_rollout_starts(model: NativeModel, K: int, T: int, seed: int) -> tu
 
 def test_bf16_kernel_accuracy_against_float32(weights: dict[str, str]) -> None:
     """The opt-in bf16 kernel (hidden-to-hidden matmuls on bfloat16 inputs, float32 sums; the
-    first and the output layer float32) against the float32 path on the vehicle network:
+    first and the output layer float32; with the fast forward its float32 tanh) against the
+    float32 fast forward (AVX2 kernel, tc_tanh_f32) on the vehicle network:
     1. open-loop rollouts over the horizon (35 steps, 2000 samples, actions over the race's range):
        the worst state error at the last step (3.5 s ahead), measured on these inputs vx 0.0145 m/s,
        vy 0.0035 m/s, r 0.0023 rad/s, px 0.046 m, py 0.042 m, yaw 0.0046 rad; bounds about twice.

@@ -43,11 +43,12 @@ def kernel_available(kernel: str) -> bool:
     return bool(library().tc_kernel_available(KERNELS[kernel]))
 
 
-def tanh_f32(x: np.ndarray) -> np.ndarray:
-    """The C controller's float32 tanh (tc_tanh_f32) of every value."""
+def tanh_f32(x: np.ndarray, bf16: bool = False) -> np.ndarray:
+    """The C controller's float32 tanh (tc_tanh_f32) of every value; ``bf16``: the bf16 kernel's
+    float32-arithmetic one (tc_tanh_f32_bf16)."""
     xs = np.ascontiguousarray(x, dtype=np.float32).reshape(-1)
     out = np.empty_like(xs)
-    library().tc_tanh_f32(_fp(xs), _fp(out), xs.size)
+    (library().tc_tanh_f32_bf16 if bf16 else library().tc_tanh_f32)(_fp(xs), _fp(out), xs.size)
     return out.reshape(np.shape(x))
 
 
@@ -126,6 +127,7 @@ def library() -> C.CDLL:
         "tc_model_rollout_f32": (I, [VP, I, P(C.c_float), P(C.c_float), P(C.c_float)]),
         "tc_model_rollout_f32_mode": (I, [VP, I, P(C.c_float), P(C.c_float), P(C.c_float), I]),
         "tc_tanh_f32": (None, [P(C.c_float), P(C.c_float), S]),
+        "tc_tanh_f32_bf16": (None, [P(C.c_float), P(C.c_float), S]),
         "tc_controller_set_forward": (I, [VP, I]), "tc_controller_set_threads": (I, [VP, I]),
         "tc_controller_set_kernel": (I, [VP, I]), "tc_kernel_available": (I, [I]),
         "tc_model_rollout_f32_kernel": (I, [VP, I, P(C.c_float), P(C.c_float), P(C.c_float), I, I]),

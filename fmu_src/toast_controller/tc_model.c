@@ -360,6 +360,64 @@ __attribute__((target("avx512f"))) static void tanh_avx512(const float *restrict
 }
 #endif
 
+/* The bf16 kernel's tanh, all in float32 (16 lanes per AVX-512 vector, against 8 float64 lanes:
+ * its error, a few float32 ulps, is far below the bfloat16 rounding of the next layer's input).
+ * |x| >= 1/4: (1 - e) / (1 + e) with e = e^(-2|x|) (in [2^-26, 0.61]: 1 - e loses nothing,
+ * e^z by z = n ln2 + r and a degree-7 Taylor polynomial of e^r, 2^n in the exponent bits);
+ * below, the odd Taylor series to x^9 (no cancellation). Branch-free: the loop vectorises.
+ * NaN stays NaN, +-inf gives +-1, -0 stays -0. */
+static float tanh_f32_of_f32(float x)
+{
+    const float shift = 12582912.0f; /* 1.5 * 2^23: adding it rounds to an integer */
+    const float log2e = 1.44269504f, ln2_hi = 0.693145752f, ln2_lo = 1.42860677e-6f;
+    float ax = fabsf(x), z, kf, r, p, scale, e, t, x2, sm;
+    uint32_t ki, bits;
+    ax = ax > 9.0f ? 9.0f : ax; /* tanh(9) rounds to 1 */
+    z = -2.0f * ax;
+    kf = z * log2e + shift;
+    memcpy(&ki, &kf, sizeof ki);
+    kf -= shift;
+    r = (z - kf * ln2_hi) - kf * ln2_lo;
+    p = 1.0f + r * (1.0f + r * (1.0f / 2 + r * (1.0f / 6 + r * (1.0f / 24 + r * (1.0f / 120 + r * (1.0f / 720 +
+        r * (1.0f / 5040)))))));
+    bits = (ki - 0x4B400000u + 127u) << 23; /* n = ki's low bits - 2^22 (-26 <= n <= 0) */
+    memcpy(&scale, &bits, sizeof scale);
+    e = p * scale;
+    t = (1.0f - e) / (1.0f + e);
+    x2 = ax * ax;
+    sm = ax + ax * x2 * (-1.0f / 3 + x2 * (2.0f / 15 + x2 * (-17.0f / 315 + x2 * (62.0f / 2835))));
+    t = ax < 0.25f ? sm : t;
+    t = x != x ? x : t;
+    return copysignf(t, x);
+}
+
+static void tanh_f32_loop(const float *restrict in, float *restrict out, size_t n)
+{
+    size_t i;
+    for (i = 0; i < n; ++i) out[i] = tanh_f32_of_f32(in[i]);
+}
+
+#if TC_HAVE_AVX2_KERNEL
+__attribute__((target("avx512f"))) static void tanh_f32_avx512(const float *restrict in, float *restrict out,
+                                                              size_t n)
+{
+    size_t i;
+    for (i = 0; i < n; ++i) out[i] = tanh_f32_of_f32(in[i]);
+}
+#endif
+
+void tc_tanh_f32_bf16(const float *in, float *out, size_t n)
+{
+    if (in == NULL || out == NULL || in == out) return;
+#if TC_HAVE_AVX2_KERNEL
+    if (__builtin_cpu_supports("avx512f")) {
+        tanh_f32_avx512(in, out, n);
+        return;
+    }
+#endif
+    tanh_f32_loop(in, out, n);
+}
+
 /* tanh_f64_of_f32 over n values with the widest vectors `kernel` allows (the same bits) */
 static void tanh_fast(const float *in, float *out, size_t n, int kernel)
 {
@@ -388,6 +446,10 @@ void tc_tanh_f32(const float *in, float *out, size_t n)
 static void tanh_copy(const float *restrict src, float *restrict dst, size_t n, int fast, int kernel)
 {
     size_t i;
+    if (fast && kernel == TC_KERNEL_BF16) {
+        tc_tanh_f32_bf16(src, dst, n);
+        return;
+    }
     if (fast) {
         tanh_fast(src, dst, n, kernel);
         return;

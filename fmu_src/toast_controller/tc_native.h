@@ -130,6 +130,9 @@ TC_API int tc_model_rollout_f32_mode(const TcModel *model, int K, const float *x
  * vectorisable: computed in float64 with an exp
  * polynomial, rounded once; tests/test_native_controller.py checks it against libm). */
 TC_API void tc_tanh_f32(const float *in, float *out, size_t n);
+/* The bf16 kernel's tanh (fast forward, TC_KERNEL_BF16): float32 arithmetic throughout, within a
+ * few float32 ulps (tests/test_native_controller.py); in and out must not overlap. */
+TC_API void tc_tanh_f32_bf16(const float *in, float *out, size_t n);
 /* One step of the physical model at (x, u, past [H-1][n+m]) in float64 with its Jacobians
  * A [n][n], B [n][m] (closed-form backprop through the MLP and the kinematics). */
 TC_API int tc_model_linearise(const TcModel *model, const double *x, const double *u, const double *past,
@@ -174,8 +177,9 @@ TC_API int tc_controller_set_forward(TcController *c, int mode);
 TC_API int tc_controller_set_threads(TcController *c, int n);
 /* The GEMM kernel of the blocked forward (modes 1 and 2), TC_KERNEL_*: plain loops, SSE2, AVX2
  * and AVX-512 give the same bits (each falls back to the next narrower one the CPU lacks);
- * TC_KERNEL_BF16 (the hidden layers' matmuls in bfloat16 with float32 sums, AVX512_BF16) is an
- * opt-in precision trade-off, refused where the CPU lacks the instructions. */
+ * TC_KERNEL_BF16 (the hidden-to-hidden layers' matmuls on bfloat16 inputs with float32 sums,
+ * AVX512_BF16; with mode 2 the float32 tc_tanh_f32_bf16) is an opt-in precision trade-off,
+ * refused where the CPU lacks the instructions. */
 enum { TC_KERNEL_PLAIN = 0, TC_KERNEL_SSE2 = 1, TC_KERNEL_AVX2 = 2, TC_KERNEL_AVX512 = 3, TC_KERNEL_BF16 = 4 };
 TC_API int tc_controller_set_kernel(TcController *c, int kernel);
 /* 1 when this CPU and build run `kernel` as itself (not a fallback). */
