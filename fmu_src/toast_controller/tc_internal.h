@@ -81,7 +81,7 @@ void tc_model_predict_row_f32(const TcModel *model, const float *x, const float 
  * tc_model_rollout_f32 writes them (history shifted). `work`: TC_BLOCK_WORK floats. The GEMM
  * kernel: see below. */
 #define TC_BLOCK 32
-#define TC_BLOCK_WORK (2 * TC_BLOCK * TC_MAX_WIDTH + TC_BLOCK * TC_MAX_M + TC_BLOCK * TC_MAX_WIDTH / 2)
+#define TC_BLOCK_WORK (3 * TC_BLOCK * TC_MAX_WIDTH + TC_BLOCK * TC_MAX_M)
 void tc_model_rollout_block_f32(const TcModel *model, int K, const float *x, size_t x_stride, const float *a,
                                 size_t a_col, size_t a_row, float *out, float *work, int fast_tanh, int kernel);
 /* kernel: TC_KERNEL_* (tc_native.h). */

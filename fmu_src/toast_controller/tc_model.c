@@ -701,10 +701,63 @@ int tc_kernel_available(int kernel)
     }
 }
 
+/* Columns [j0, w_out) of rows [0, B): the rows as vector lanes (X transposed into Xt, w_in x
+ * TC_BLOCK), each output summed as the row path sums it (bias, then i = 0, 1, ...; separate
+ * multiply and add): the same bits, without the scalar loop per row the few columns of the
+ * output layer would take. */
+static inline void narrow_body(int B, int w_in, int w_out, int j0, const float *restrict X, const float *restrict Wt,
+                               const float *restrict bias, float *restrict Y, float *restrict Xt)
+{
+    float acc[TC_BLOCK];
+    int r, i, j;
+    for (r = 0; r < B; ++r)
+        for (i = 0; i < w_in; ++i)
+            Xt[(size_t)i * TC_BLOCK + (size_t)r] = X[(size_t)r * TC_MAX_WIDTH + (size_t)i];
+    for (j = j0; j < w_out; ++j) {
+        for (r = 0; r < B; ++r) acc[r] = bias[j];
+        for (i = 0; i < w_in; ++i) {
+            const float w = Wt[(size_t)i * (size_t)w_out + (size_t)j], *xt = Xt + (size_t)i * TC_BLOCK;
+            for (r = 0; r < B; ++r) acc[r] += xt[r] * w;
+        }
+        for (r = 0; r < B; ++r) Y[(size_t)r * TC_MAX_WIDTH + (size_t)j] = acc[r];
+    }
+}
+
+#if TC_HAVE_AVX2_KERNEL
+__attribute__((target("avx2"))) static void narrow_avx2(int B, int w_in, int w_out, int j0, const float *X,
+                                                        const float *Wt, const float *bias, float *Y, float *Xt)
+{
+    narrow_body(B, w_in, w_out, j0, X, Wt, bias, Y, Xt);
+}
+
+__attribute__((target("avx512f"))) static void narrow_avx512(int B, int w_in, int w_out, int j0, const float *X,
+                                                             const float *Wt, const float *bias, float *Y, float *Xt)
+{
+    narrow_body(B, w_in, w_out, j0, X, Wt, bias, Y, Xt);
+}
+#endif
+
+static void narrow_columns(int B, int w_in, int w_out, int j0, const float *X, const float *Wt, const float *bias,
+                           float *Y, float *Xt, int kernel)
+{
+#if TC_HAVE_AVX2_KERNEL
+    if (kernel >= TC_KERNEL_AVX512 && __builtin_cpu_supports("avx512f")) {
+        narrow_avx512(B, w_in, w_out, j0, X, Wt, bias, Y, Xt);
+        return;
+    }
+    if (kernel >= TC_KERNEL_AVX2 && __builtin_cpu_supports("avx2")) {
+        narrow_avx2(B, w_in, w_out, j0, X, Wt, bias, Y, Xt);
+        return;
+    }
+#endif
+    (void)kernel;
+    narrow_body(B, w_in, w_out, j0, X, Wt, bias, Y, Xt);
+}
+
 /* kernel: TC_KERNEL_PLAIN the plain loops only, SSE2, AVX2 / AVX-512 where the CPU has it (else
  * the next narrower); all the same bits. (BF16 is dispatched per layer by the caller.) */
 static void layer_block(int B, int w_in, int w_out, const float *X, const float *Wt, const float *bias, float *Y,
-                        int kernel)
+                        float *scratch, int kernel)
 {
     int r = 0, i, j, j0 = 0;
 #if TC_HAVE_AVX2_KERNEL
@@ -749,17 +802,12 @@ static void layer_block(int B, int w_in, int w_out, const float *X, const float 
             _mm_storeu_ps(y2 + j, a20); _mm_storeu_ps(y2 + j + 4, a21);
             _mm_storeu_ps(y3 + j, a30); _mm_storeu_ps(y3 + j + 4, a31);
         }
-        for (; j < w_out; ++j) { /* the columns left over (the output layer: n_predicted) */
-            float c0 = bias[j], c1 = bias[j], c2 = bias[j], c3 = bias[j];
-            for (i = 0; i < w_in; ++i) {
-                const float wij = Wt[(size_t)i * (size_t)w_out + j];
-                c0 += x0[i] * wij; c1 += x1[i] * wij; c2 += x2[i] * wij; c3 += x3[i] * wij;
-            }
-            y0[j] = c0; y1[j] = c1; y2[j] = c2; y3[j] = c3;
-        }
     }
+    if (r > 0 && w_out % 8 != 0) /* the columns left over (the output layer: n_predicted) */
+        narrow_columns(r, w_in, w_out, w_out - w_out % 8, X, Wt, bias, Y, scratch, kernel);
 #endif
     (void)j0;
+    (void)scratch;
     for (; r < B; ++r) { /* the rows left over (all rows without SSE2): the row path's loops */
         const float *xr = X + (size_t)r * TC_MAX_WIDTH;
         float *yr = Y + (size_t)r * TC_MAX_WIDTH;
@@ -779,9 +827,6 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
     float *X = work, *Y = work + TC_BLOCK * TC_MAX_WIDTH, *act = Y + TC_BLOCK * TC_MAX_WIDTH;
     uint16_t *Xb = (uint16_t *)(act + TC_BLOCK * TC_MAX_M);
     int k0, r, l, j;
-#if !TC_HAVE_AVX2_KERNEL
-    (void)Xb;
-#endif
     for (k0 = 0; k0 < K; k0 += TC_BLOCK) {
         const int B = K - k0 < TC_BLOCK ? K - k0 : TC_BLOCK;
         for (r = 0; r < B; ++r) {
@@ -797,7 +842,7 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
                 layer_block_bf16(B, w_in, w_out, X, md->Wbf[l], md->b[l], Y, Xb);
             else
 #endif
-                layer_block(B, w_in, w_out, X, md->Wt[l], md->b[l], Y, kernel);
+                layer_block(B, w_in, w_out, X, md->Wt[l], md->b[l], Y, (float *)Xb, kernel);
             if (l < md->n_hidden)
                 for (r = 0; r < B; ++r)
                     tanh_copy(Y + (size_t)r * TC_MAX_WIDTH, X + (size_t)r * TC_MAX_WIDTH, (size_t)w_out, fast_tanh,

@@ -1,83 +1,111 @@
 """Native (C) TOAST controller against the torch one: ms per MPC step on the shipped models.
 
 One MPC step = SMPPI's command, x1*, the Jacobians and the Riccati gain (``ControllerUnit.step``
-at an MPC instant; the C unit's ``tc_controller_step``), plus torch's SMPPI command alone. Both
-run single-threaded (the C library has no threads; torch gets ``torch.set_num_threads(1)``), in
-one process, on the same state. Rows: the pendulum (K 1000, T 15) and the vehicle network
-(H 4, 4 x 64, K 10000, T 35, the race track's cost). The native controller runs twice on the
-same machine in the same run three times: "before" is its first forward path (rows one by one,
-libm's tanhf: ``set_forward(0)``), "blocked" the default (blocks of 32 rows, each layer a small
-GEMM, libm's tanhf; bit-identical to before), "fast tanh" blocked with tc_tanh_f32
-(``set_forward(2)``).
+at an MPC instant; the C unit's ``tc_controller_step``), plus torch's SMPPI command alone. Torch
+runs single-threaded (``torch.set_num_threads(1)``), in one process, on the same state. Rows: the
+pendulum (K 1000, T 15) and the vehicle network (H 4, 4 x 64, K 10000, T 35, the race track's
+cost). The native controller runs in several configurations on the same machine in the same
+run, their steps interleaved (one step of each in turn, so load changes hit all alike):
+"before" is its first forward path (rows one by one, libm's tanhf: ``set_forward(0)``),
+"blocked" the default (blocks of 32 rows, each layer a small GEMM, libm's tanhf; bit-identical to
+before), "fast tanh" blocked with tc_tanh_f32 (``set_forward(2)``), and the fast path with the
+AVX-512 kernel (the same bits), with 2 threads (the same bits), and with the opt-in bf16 kernel
+(hidden-to-hidden matmuls on bfloat16, float32 tanh; a precision trade-off) on 1 and 2 threads.
+Ratios are between columns of the same run. ``TOAST_BENCH_NATIVE_THREADS=N`` sets the thread
+count of the threaded columns (default 2).
 """
 from __future__ import annotations
 
 import math
+import os
 import statistics
 import time
 
 import numpy as np
 import torch
 
-from toast_controller.native import build_native_controller
+from toast_controller.native import build_native_controller, kernel_available
 from toast_controller.unit import ControllerConfig, build_controller
 
 CASES = (("pendulum", np.array([math.pi, 0.0]), "up"),
          ("vehicle", np.array([11.1, 0.0, 0.0, 0.0, 0.0, 0.0]), None))
+# column key, heading, set_forward mode, kernel, threads (0: the threaded count)
+NATIVE = (("before", "native before (rows)", 0, "avx2", 1),
+          ("blocked", "native blocked (default)", 1, "avx2", 1),
+          ("fast", "native fast tanh (AVX2, 1 thread)", 2, "avx2", 1),
+          ("fast512", "fast, AVX-512 kernel", 2, "avx512", 1),
+          ("fast_mt", "fast, threads", 2, "avx2", 0),
+          ("bf16", "fast, bf16 kernel", 2, "bf16", 1),
+          ("bf16_mt", "fast, bf16, threads", 2, "bf16", 0))
 
 
-def _time(fn, reps: int) -> float:
-    out = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        out.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(out)
+def _macs_per_command(model_path: str, K: int, T: int) -> float:
+    """The network's multiply-accumulates per SMPPI command (every Linear layer, K rows, T steps)."""
+    from toast_controller.model_file import load_model
+
+    net = load_model(model_path)
+    return float(sum(p.numel() for name, p in net.named_parameters() if name.endswith("weight")) * K * T)
 
 
 def run(quick: bool) -> dict:
     torch.set_num_threads(1)
-    rows = []
+    threads = int(os.environ.get("TOAST_BENCH_NATIVE_THREADS", "2"))
+    native = [v for v in NATIVE if v[3] != "bf16" or kernel_available("bf16")]
+    rows, notes = [], []
     for plant, x, target in CASES:
         model = f"scenarios/library/models/{plant}_mlp.pt"
         cfg = ControllerConfig(feedback="toast", seed=1)
         py = build_controller(plant, model, cfg, target=target)
-        nat = build_native_controller(plant, model, cfg, target=target)
-        before = build_native_controller(plant, model, cfg, target=target)
-        before.set_forward(0)
-        fast = build_native_controller(plant, model, cfg, target=target)
-        fast.set_forward(2)
+        units = {"py": py}
+        for key, _, mode, kernel, n in native:
+            unit = build_native_controller(plant, model, cfg, target=target)
+            unit.set_forward(mode)
+            unit.set_kernel(kernel)
+            unit.set_threads(n or threads)
+            units[key] = unit
         K, T = py.config.smppi.num_samples, py.config.smppi.horizon
         reps = (3 if quick else 10) if plant == "pendulum" else (2 if quick else 5)
-        clock = {"py": 0, "nat": 0, "before": 0, "fast": 0}
-        py.reset(0.0, x)
-        nat.reset(0.0, x)
-        before.reset(0.0, x)
-        fast.reset(0.0, x)
-
-        def mpc_step(unit, key):
-            def go():
+        clock = {key: 0 for key in units}
+        times: dict[str, list[float]] = {key: [] for key in units}
+        for unit in units.values():
+            unit.reset(0.0, x)
+        for rep in range(reps + 1):  # the first round: a warm-up (first-call costs)
+            for key, unit in units.items():
+                t0 = time.perf_counter()
                 unit.step(clock[key] * 0.1, x)  # every call is an MPC instant
                 clock[key] += 1
-            return go
-
-        mpc_step(py, "py")()  # warm-up (first-call costs)
-        mpc_step(nat, "nat")()
-        mpc_step(before, "before")()
-        mpc_step(fast, "fast")()
-        t_py = _time(mpc_step(py, "py"), reps)
-        t_before = _time(mpc_step(before, "before"), reps)
-        t_nat = _time(mpc_step(nat, "nat"), reps)
-        t_fast = _time(mpc_step(fast, "fast"), reps)
+                if rep:
+                    times[key].append((time.perf_counter() - t0) * 1e3)
+        ms = {key: statistics.median(v) for key, v in times.items()}
         x0 = torch.as_tensor(py._x0_rollout, dtype=torch.float64)
-        t_cmd = _time(lambda: py.smppi.command(x0), reps)
-        rows.append([f"{plant} K={K} T={T}", round(t_cmd, 2), round(t_py, 2), round(t_before, 2), round(t_nat, 2),
-                     round(t_fast, 2), round(t_py / t_nat, 2), round(t_before / t_nat, 2), round(t_before / t_fast, 2)])
-    return {"title": "ms per MPC step, native C vs torch (1 thread each)",
-            "columns": ["case", "torch SMPPI command", "torch MPC step", "native before (rows)",
-                        "native blocked (default)", "native blocked + fast tanh", "torch / native blocked",
-                        "before / blocked", "before / fast tanh"],
-            "rows": rows, "notes": _fmu_notes(quick)}
+        t_cmd = statistics.median([_timed(lambda: py.smppi.command(x0)) for _ in range(reps)])
+        row = [f"{plant} K={K} T={T}", round(t_cmd, 2), round(ms["py"], 2)]
+        row += [round(ms[key], 2) for key, *_ in native]
+        best = min((key for key, *_ in native), key=lambda k: ms[k])
+        row += [round(ms["py"] / ms["blocked"], 2), round(ms["py"] / ms["fast"], 2), round(ms["py"] / ms[best], 2),
+                best, round(ms["before"] / ms["fast"], 2), round(ms["fast"] / ms["fast512"], 2),
+                round(ms["fast"] / ms["fast_mt"], 2)]
+        if "bf16" in ms:
+            row += [round(ms["fast"] / ms["bf16"], 2), round(ms["bf16"] / ms["bf16_mt"], 2)]
+        rows.append(row)
+        macs = _macs_per_command(model, K, T)
+        notes.append(f"{plant}: {macs / 1e9:.3g} GMAC per command; " + ", ".join(
+            f"{key} {macs / ms[key] / 1e6:.1f} GMAC/s" for key, *_ in native if key not in ("before", "blocked")))
+    columns = ["case", "torch SMPPI command", "torch MPC step"] + [head for _, head, *_ in native]
+    columns += ["torch / native blocked", "torch / native fast", "torch / native best", "best",
+                "before / fast", "fast / AVX-512", f"fast / {threads} threads"]
+    if kernel_available("bf16"):
+        columns += ["fast / bf16", f"bf16 / bf16 {threads} threads"]
+    else:
+        notes.append("bf16 columns left out: this CPU has no AVX512_BF16")
+    return {"title": "ms per MPC step, native C vs torch (torch 1 thread; native as each column says)",
+            "columns": columns, "rows": rows, "notes": notes + _fmu_notes(quick)}
+
+
+def _timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return (time.perf_counter() - t0) * 1e3
 
 
 def _fmu_notes(quick: bool) -> list[str]:
