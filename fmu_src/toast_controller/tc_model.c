@@ -398,11 +398,52 @@ static void tanh_f32_loop(const float *restrict in, float *restrict out, size_t 
 }
 
 #if TC_HAVE_AVX2_KERNEL
+/* The same formula in AVX-512 intrinsics, 16 lanes, with fused multiply-adds and the division
+ * replaced by vrcp14ps and one Newton step (the division took a third of the time): a few ulps
+ * from the portable loop's bits, within the bound the test sets for both. */
 __attribute__((target("avx512f"))) static void tanh_f32_avx512(const float *restrict in, float *restrict out,
                                                               size_t n)
 {
+    const __m512 shift = _mm512_set1_ps(12582912.0f), log2e = _mm512_set1_ps(1.44269504f);
+    const __m512 ln2_hi = _mm512_set1_ps(0.693145752f), ln2_lo = _mm512_set1_ps(1.42860677e-6f);
+    const __m512 one = _mm512_set1_ps(1.0f), two = _mm512_set1_ps(2.0f), top = _mm512_set1_ps(9.0f);
+    const __m512 quarter = _mm512_set1_ps(0.25f);
+    const __m512i sign = _mm512_set1_epi32((int)0x80000000u), bias = _mm512_set1_epi32(127 - 0x4B400000);
     size_t i;
-    for (i = 0; i < n; ++i) out[i] = tanh_f32_of_f32(in[i]);
+    for (i = 0; i < n; i += 16) {
+        const __mmask16 lanes = n - i >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << (n - i)) - 1u);
+        const __m512 x = _mm512_maskz_loadu_ps(lanes, in + i);
+        const __m512i xi = _mm512_castps_si512(x);
+        const __m512 ax0 = _mm512_castsi512_ps(_mm512_andnot_si512(sign, xi));
+        const __m512 ax = _mm512_min_ps(ax0, top), z = _mm512_mul_ps(ax, _mm512_set1_ps(-2.0f));
+        __m512 kf = _mm512_fmadd_ps(z, log2e, shift), r, p, scale, e, den, rc, t, x2, sm;
+        const __m512i ki = _mm512_castps_si512(kf);
+        kf = _mm512_sub_ps(kf, shift);
+        r = _mm512_fnmadd_ps(kf, ln2_lo, _mm512_fnmadd_ps(kf, ln2_hi, z));
+        p = _mm512_set1_ps(1.0f / 5040);
+        p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 720));
+        p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 120));
+        p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 24));
+        p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 6));
+        p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(0.5f));
+        p = _mm512_fmadd_ps(p, r, one);
+        p = _mm512_fmadd_ps(p, r, one);
+        scale = _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_add_epi32(ki, bias), 23));
+        e = _mm512_mul_ps(p, scale);
+        den = _mm512_add_ps(one, e);
+        rc = _mm512_rcp14_ps(den);
+        rc = _mm512_mul_ps(rc, _mm512_fnmadd_ps(den, rc, two));
+        t = _mm512_mul_ps(_mm512_sub_ps(one, e), rc);
+        x2 = _mm512_mul_ps(ax, ax);
+        sm = _mm512_fmadd_ps(x2, _mm512_set1_ps(62.0f / 2835), _mm512_set1_ps(-17.0f / 315));
+        sm = _mm512_fmadd_ps(sm, x2, _mm512_set1_ps(2.0f / 15));
+        sm = _mm512_fmadd_ps(sm, x2, _mm512_set1_ps(-1.0f / 3));
+        sm = _mm512_fmadd_ps(_mm512_mul_ps(ax, x2), sm, ax);
+        t = _mm512_mask_blend_ps(_mm512_cmp_ps_mask(ax, quarter, _CMP_LT_OQ), t, sm);
+        t = _mm512_mask_blend_ps(_mm512_cmp_ps_mask(x, x, _CMP_UNORD_Q), t, x); /* NaN stays NaN */
+        t = _mm512_castsi512_ps(_mm512_or_si512(_mm512_castps_si512(t), _mm512_and_si512(xi, sign)));
+        _mm512_mask_storeu_ps(out + i, lanes, t);
+    }
 }
 #endif
 

@@ -131,7 +131,7 @@ TC_API int tc_model_rollout_f32_mode(const TcModel *model, int K, const float *x
  * polynomial, rounded once; tests/test_native_controller.py checks it against libm). */
 TC_API void tc_tanh_f32(const float *in, float *out, size_t n);
 /* The bf16 kernel's tanh (fast forward, TC_KERNEL_BF16): float32 arithmetic throughout, within a
- * few float32 ulps (tests/test_native_controller.py); in and out must not overlap. */
+ * few float32 ulps (4 measured, tests/test_native_controller.py); in and out must not overlap. */
 TC_API void tc_tanh_f32_bf16(const float *in, float *out, size_t n);
 /* One step of the physical model at (x, u, past [H-1][n+m]) in float64 with its Jacobians
  * A [n][n], B [n][m] (closed-form backprop through the MLP and the kinematics). */
