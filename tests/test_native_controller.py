@@ -308,19 +308,20 @@ def test_blocked_forward_is_bit_identical_to_rows_and_close_with_the_fast_tanh(p
                                                                                weights: dict[str, str]) -> None:
     """The batched forward (blocks of 32 rows, each layer a small GEMM) sums every output in the
     row path's order: with libm's tanhf it equals the row-by-row forward bit for bit with each of
-    its kernels (plain loops, SSE2, AVX2), also for a row count that is not a multiple of the block
+    its kernels (plain loops, SSE2, AVX2, AVX-512), also for a row count that is not a multiple of the block
     or of four; with tc_tanh_f32 it stays within float32 ulps."""
     model = load_model(MODELS[plant])
     x, a = _inputs(model, 1003, 1)
     m = NativeModel(weights[plant])
     rows, blocked, fast, plain, sse2 = (m.rollout(x, a, mode) for mode in (0, 1, 2, 3, 4))
-    assert np.array_equal(rows, blocked)  # with the AVX2 kernel where this CPU has AVX2
+    assert np.array_equal(rows, blocked)  # the default kernel: AVX-512 / AVX2 where the CPU has it
     assert np.array_equal(rows, plain) and np.array_equal(rows, sse2)  # the other two kernels
     np.testing.assert_allclose(fast, rows, rtol=1e-6, atol=4e-6)
     assert np.array_equal(m.rollout(x[:7], a[:7], 2), fast[:7])  # a block's rows do not see each other
-    # the AVX-512 kernel (and the AVX-512 build of tc_tanh_f32) where the CPU has it, else the
-    # AVX2 one it falls back to: the same bits with either tanh
+    # the AVX-512 and AVX2 kernels (and builds of tc_tanh_f32) by name, each where the CPU has
+    # it, else the narrower one it falls back to: the same bits with either tanh
     assert np.array_equal(m.rollout_kernel(x, a, "avx512"), rows)
+    assert np.array_equal(m.rollout_kernel(x, a, "avx2"), rows)
     assert np.array_equal(m.rollout_kernel(x, a, "avx512", fast_tanh=True), fast)
     assert np.array_equal(m.rollout_kernel(x, a, "avx2", fast_tanh=True), fast)
 

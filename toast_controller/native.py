@@ -396,7 +396,8 @@ class NativeController:
         self._check(self._lib.tc_controller_set_threads(self._ptr, int(n)))
 
     def set_kernel(self, kernel: str) -> None:
-        """The rollout's GEMM kernel (KERNELS; default "avx2"). "bf16" trades precision for speed
+        """The rollout's GEMM kernel (KERNELS; default "avx512", which falls back to AVX2 / SSE2 with
+        the same bits where the CPU lacks it). "bf16" trades precision for speed
         (tests/test_native_controller.py bounds the rollout and action error against float32)."""
         self._check(self._lib.tc_controller_set_kernel(self._ptr, KERNELS[kernel]))
 

@@ -84,8 +84,10 @@ void tc_model_predict_row_f32(const TcModel *model, const float *x, const float 
 #define TC_BLOCK_WORK (3 * TC_BLOCK * TC_MAX_WIDTH + TC_BLOCK * TC_MAX_M)
 void tc_model_rollout_block_f32(const TcModel *model, int K, const float *x, size_t x_stride, const float *a,
                                 size_t a_col, size_t a_row, float *out, float *work, int fast_tanh, int kernel);
-/* kernel: TC_KERNEL_* (tc_native.h). */
-#define TC_KERNEL_DEFAULT TC_KERNEL_AVX2
+/* kernel: TC_KERNEL_* (tc_native.h). The default: AVX-512 where the CPU has it, else AVX2, else
+ * SSE2 (the same bits; AVX-512 measured 1.1-1.4 x faster than AVX2 with the fast tanh on this
+ * Zen 4, no different with libm's tanhf: docs/benchmarks.md). */
+#define TC_KERNEL_DEFAULT TC_KERNEL_AVX512
 #define TC_DEFAULT_THREADS 1
 
 /* ---- linear algebra (tc_linalg.c), row-major double ------------------------------------------- */

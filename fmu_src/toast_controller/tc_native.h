@@ -122,7 +122,7 @@ TC_API int tc_model_rollout_f32(const TcModel *model, int K, const float *x, con
  * 1 = blocked GEMM with libm's tanhf (bit-identical to 0; the default of tc_model_rollout_f32 and
  * of the controller), 2 = blocked with tc_tanh_f32 (faster; correctly rounded on every point
  * tested, but it changes the float32 rounding the closed-loop equality with torch was measured
- * with: docs/controller.md). Modes 1 and 2 use the AVX2 kernel where the CPU has it; 3 and 4
+ * with: docs/controller.md). Modes 1 and 2 use the default kernel (AVX-512, else AVX2); 3 and 4
  * are mode 1 with the plain-loop and the SSE2 kernel (the tests check that all give the same bits). */
 TC_API int tc_model_rollout_f32_mode(const TcModel *model, int K, const float *x, const float *a, float *out,
                                      int mode);
@@ -176,7 +176,8 @@ TC_API int tc_controller_set_forward(TcController *c, int mode);
  * actions are bit-identical to one thread's for any count. */
 TC_API int tc_controller_set_threads(TcController *c, int n);
 /* The GEMM kernel of the blocked forward (modes 1 and 2), TC_KERNEL_*: plain loops, SSE2, AVX2
- * and AVX-512 give the same bits (each falls back to the next narrower one the CPU lacks);
+ * and AVX-512 (the default) give the same bits (each falls back to the next narrower one the
+ * CPU lacks);
  * TC_KERNEL_BF16 (the hidden-to-hidden layers' matmuls on bfloat16 inputs with float32 sums,
  * AVX512_BF16; with mode 2 the float32 tc_tanh_f32_bf16) is an opt-in precision trade-off,
  * refused where the CPU lacks the instructions. */

@@ -7,9 +7,10 @@ pendulum (K 1000, T 15) and the vehicle network (H 4, 4 x 64, K 10000, T 35, the
 cost). The native controller runs in several configurations on the same machine in the same
 run, their steps interleaved (one step of each in turn, so load changes hit all alike):
 "before" is its first forward path (rows one by one, libm's tanhf: ``set_forward(0)``),
-"blocked" the default (blocks of 32 rows, each layer a small GEMM, libm's tanhf; bit-identical to
-before), "fast tanh" blocked with tc_tanh_f32 (``set_forward(2)``), and the fast path with the
-AVX-512 kernel (the same bits), with 2 threads (the same bits), and with the opt-in bf16 kernel
+"blocked" the default (blocks of 32 rows, each layer a small GEMM, the AVX-512 kernel, libm's
+tanhf; bit-identical to before), "fast tanh" blocked with tc_tanh_f32 (``set_forward(2)``) and
+the AVX2 kernel, and the fast path with the AVX-512 kernel (the same bits), with 2 threads (the
+same bits), and with the opt-in bf16 kernel
 (hidden-to-hidden matmuls on bfloat16, float32 tanh; a precision trade-off) on 1 and 2 threads.
 Ratios are between columns of the same run. ``TOAST_BENCH_NATIVE_THREADS=N`` sets the thread
 count of the threaded columns (default 2).
@@ -31,7 +32,7 @@ CASES = (("pendulum", np.array([math.pi, 0.0]), "up"),
          ("vehicle", np.array([11.1, 0.0, 0.0, 0.0, 0.0, 0.0]), None))
 # column key, heading, set_forward mode, kernel, threads (0: the threaded count)
 NATIVE = (("before", "native before (rows)", 0, "avx2", 1),
-          ("blocked", "native blocked (default)", 1, "avx2", 1),
+          ("blocked", "native blocked (default: AVX-512 kernel)", 1, "avx512", 1),
           ("fast", "native fast tanh (AVX2, 1 thread)", 2, "avx2", 1),
           ("fast512", "fast, AVX-512 kernel", 2, "avx512", 1),
           ("fast_mt", "fast, threads", 2, "avx2", 0),
