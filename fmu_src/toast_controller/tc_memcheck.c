@@ -1,6 +1,7 @@
 /* Drives the native controller through a short closed loop and its error paths, for valgrind
  * memcheck (tests/test_native_controller.py):
- *   tc_memcheck WEIGHTS [COST_MAP]   (pendulum model: 2 states, 1 action; vehicle with a map) */
+ *   tc_memcheck WEIGHTS [COST_MAP]   (pendulum model: 2 states, 1 action; vehicle with a map)
+ * The closed loop runs its rollouts on two threads (the pool's start, restart and teardown). */
 #include <math.h>
 #include <stdio.h>
 #include <string.h>
@@ -45,6 +46,12 @@ int main(int argc, char **argv)
     }
     if (tc_controller_step(c, 0.0, x, u) == 0) /* before reset */
         return 1;
+    /* the rollout's thread pool: started, restarted with another count, refused, kept at 2 */
+    if (tc_controller_set_threads(c, 3) != 0 || tc_controller_set_threads(c, 2) != 0 ||
+        tc_controller_set_threads(c, 0) == 0 || tc_controller_set_kernel(c, 99) == 0) {
+        fprintf(stderr, "set_threads / set_kernel: %s\n", tc_controller_error(c));
+        return 1;
+    }
     if (tc_controller_reset(c, 0.0, x, 1) != 0)
         return 1;
     for (k = 0; k < 40; ++k) {

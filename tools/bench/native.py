@@ -53,6 +53,8 @@ def run(quick: bool) -> dict:
     threads = int(os.environ.get("TOAST_BENCH_NATIVE_THREADS", "2"))
     native = [v for v in NATIVE if v[3] != "bf16" or kernel_available("bf16")]
     rows, notes = [], []
+    cpu_figures: dict[str, dict[str, float]] = {}
+    wall_figures: dict[str, dict[str, float]] = {}
     for plant, x, target in CASES:
         model = f"scenarios/library/models/{plant}_mlp.pt"
         cfg = ControllerConfig(feedback="toast", seed=1)
@@ -68,16 +70,26 @@ def run(quick: bool) -> dict:
         reps = (3 if quick else 10) if plant == "pendulum" else (2 if quick else 5)
         clock = {key: 0 for key in units}
         times: dict[str, list[float]] = {key: [] for key in units}
+        cpu: dict[str, list[float]] = {key: [] for key in units}
         for unit in units.values():
             unit.reset(0.0, x)
         for rep in range(reps + 1):  # the first round: a warm-up (first-call costs)
             for key, unit in units.items():
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 unit.step(clock[key] * 0.1, x)  # every call is an MPC instant
                 clock[key] += 1
                 if rep:
                     times[key].append((time.perf_counter() - t0) * 1e3)
+                    cpu[key].append((time.process_time() - c0) * 1e3)
         ms = {key: statistics.median(v) for key, v in times.items()}
+        # the process's CPU time per step: on a shared machine it leaves out the time other jobs
+        # held the core (meaningful for the one-thread columns only: it sums all threads)
+        cpu_ms = {key: round(statistics.median(v), 2) for key, v in cpu.items()}
+        one_thread = ["py"] + [key for key, _, _, _, n in native if n == 1]
+        notes.append(f"{plant}: CPU ms per step (median; one-thread columns): " +
+                     ", ".join(f"{key} {cpu_ms[key]}" for key in one_thread))
+        cpu_figures[plant] = cpu_ms
+        wall_figures[plant] = {key: round(v, 2) for key, v in ms.items()}
         x0 = torch.as_tensor(py._x0_rollout, dtype=torch.float64)
         t_cmd = statistics.median([_timed(lambda: py.smppi.command(x0)) for _ in range(reps)])
         row = [f"{plant} K={K} T={T}", round(t_cmd, 2), round(ms["py"], 2)]
@@ -100,7 +112,8 @@ def run(quick: bool) -> dict:
     else:
         notes.append("bf16 columns left out: this CPU has no AVX512_BF16")
     return {"title": "ms per MPC step, native C vs torch (torch 1 thread; native as each column says)",
-            "columns": columns, "rows": rows, "notes": notes + _fmu_notes(quick)}
+            "columns": columns, "rows": rows, "notes": notes + _fmu_notes(quick),
+            "wall_ms": wall_figures, "cpu_ms": cpu_figures, "threads": threads, "load_average": os.getloadavg()}
 
 
 def _timed(fn) -> float:
