@@ -362,15 +362,15 @@ __attribute__((target("avx512f"))) static void tanh_avx512(const float *restrict
 
 /* The bf16 kernel's tanh, all in float32 (16 lanes per AVX-512 vector, against 8 float64 lanes:
  * its error, a few float32 ulps, is far below the bfloat16 rounding of the next layer's input).
- * |x| >= 1/4: (1 - e) / (1 + e) with e = e^(-2|x|) (in [2^-26, 0.61]: 1 - e loses nothing,
- * e^z by z = n ln2 + r and a degree-7 Taylor polynomial of e^r, 2^n in the exponent bits);
- * below, the odd Taylor series to x^9 (no cancellation). Branch-free: the loop vectorises.
- * NaN stays NaN, +-inf gives +-1, -0 stays -0. */
+ * tanh|x| = -m / (2 + m) with m = e^z - 1, z = -2|x| in [-18, 0]: z = n ln2 + r (|r| <= ln2 / 2),
+ * m = (e^r - 1) 2^n + (2^n - 1) with e^r - 1 a degree-7 Taylor polynomial without its constant
+ * (so no cancellation for small |x|: one formula for all), 2^n in the exponent bits.
+ * Branch-free: the loop vectorises. NaN stays NaN, +-inf gives +-1, -0 stays -0. */
 static float tanh_f32_of_f32(float x)
 {
     const float shift = 12582912.0f; /* 1.5 * 2^23: adding it rounds to an integer */
     const float log2e = 1.44269504f, ln2_hi = 0.693145752f, ln2_lo = 1.42860677e-6f;
-    float ax = fabsf(x), z, kf, r, p, scale, e, t, x2, sm;
+    float ax = fabsf(x), z, kf, r, q, scale, em1, t;
     uint32_t ki, bits;
     ax = ax > 9.0f ? 9.0f : ax; /* tanh(9) rounds to 1 */
     z = -2.0f * ax;
@@ -378,15 +378,12 @@ static float tanh_f32_of_f32(float x)
     memcpy(&ki, &kf, sizeof ki);
     kf -= shift;
     r = (z - kf * ln2_hi) - kf * ln2_lo;
-    p = 1.0f + r * (1.0f + r * (1.0f / 2 + r * (1.0f / 6 + r * (1.0f / 24 + r * (1.0f / 120 + r * (1.0f / 720 +
+    q = r * (1.0f + r * (1.0f / 2 + r * (1.0f / 6 + r * (1.0f / 24 + r * (1.0f / 120 + r * (1.0f / 720 +
         r * (1.0f / 5040)))))));
     bits = (ki - 0x4B400000u + 127u) << 23; /* n = ki's low bits - 2^22 (-26 <= n <= 0) */
     memcpy(&scale, &bits, sizeof scale);
-    e = p * scale;
-    t = (1.0f - e) / (1.0f + e);
-    x2 = ax * ax;
-    sm = ax + ax * x2 * (-1.0f / 3 + x2 * (2.0f / 15 + x2 * (-17.0f / 315 + x2 * (62.0f / 2835))));
-    t = ax < 0.25f ? sm : t;
+    em1 = q * scale + (scale - 1.0f);
+    t = -em1 / (2.0f + em1);
     t = x != x ? x : t;
     return copysignf(t, x);
 }
@@ -400,46 +397,39 @@ static void tanh_f32_loop(const float *restrict in, float *restrict out, size_t 
 #if TC_HAVE_AVX2_KERNEL
 /* The same formula in AVX-512 intrinsics, 16 lanes, with fused multiply-adds and the division
  * replaced by vrcp14ps and one Newton step (the division took a third of the time): a few ulps
- * from the portable loop's bits, within the bound the test sets for both. */
+ * from the portable loop's bits, within the bound the test sets. */
 __attribute__((target("avx512f"))) static void tanh_f32_avx512(const float *restrict in, float *restrict out,
                                                               size_t n)
 {
     const __m512 shift = _mm512_set1_ps(12582912.0f), log2e = _mm512_set1_ps(1.44269504f);
     const __m512 ln2_hi = _mm512_set1_ps(0.693145752f), ln2_lo = _mm512_set1_ps(1.42860677e-6f);
     const __m512 one = _mm512_set1_ps(1.0f), two = _mm512_set1_ps(2.0f), top = _mm512_set1_ps(9.0f);
-    const __m512 quarter = _mm512_set1_ps(0.25f);
     const __m512i sign = _mm512_set1_epi32((int)0x80000000u), bias = _mm512_set1_epi32(127 - 0x4B400000);
     size_t i;
     for (i = 0; i < n; i += 16) {
         const __mmask16 lanes = n - i >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << (n - i)) - 1u);
         const __m512 x = _mm512_maskz_loadu_ps(lanes, in + i);
         const __m512i xi = _mm512_castps_si512(x);
-        const __m512 ax0 = _mm512_castsi512_ps(_mm512_andnot_si512(sign, xi));
-        const __m512 ax = _mm512_min_ps(ax0, top), z = _mm512_mul_ps(ax, _mm512_set1_ps(-2.0f));
-        __m512 kf = _mm512_fmadd_ps(z, log2e, shift), r, p, scale, e, den, rc, t, x2, sm;
+        const __m512 ax = _mm512_min_ps(_mm512_castsi512_ps(_mm512_andnot_si512(sign, xi)), top);
+        const __m512 z = _mm512_mul_ps(ax, _mm512_set1_ps(-2.0f));
+        __m512 kf = _mm512_fmadd_ps(z, log2e, shift), r, q, scale, em1, den, rc, t;
         const __m512i ki = _mm512_castps_si512(kf);
         kf = _mm512_sub_ps(kf, shift);
         r = _mm512_fnmadd_ps(kf, ln2_lo, _mm512_fnmadd_ps(kf, ln2_hi, z));
-        p = _mm512_set1_ps(1.0f / 5040);
-        p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 720));
-        p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 120));
-        p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 24));
-        p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 6));
-        p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(0.5f));
-        p = _mm512_fmadd_ps(p, r, one);
-        p = _mm512_fmadd_ps(p, r, one);
+        q = _mm512_set1_ps(1.0f / 5040);
+        q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(1.0f / 720));
+        q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(1.0f / 120));
+        q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(1.0f / 24));
+        q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(1.0f / 6));
+        q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(0.5f));
+        q = _mm512_fmadd_ps(q, r, one);
+        q = _mm512_mul_ps(q, r);
         scale = _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_add_epi32(ki, bias), 23));
-        e = _mm512_mul_ps(p, scale);
-        den = _mm512_add_ps(one, e);
+        em1 = _mm512_fmadd_ps(q, scale, _mm512_sub_ps(scale, one));
+        den = _mm512_add_ps(two, em1);
         rc = _mm512_rcp14_ps(den);
         rc = _mm512_mul_ps(rc, _mm512_fnmadd_ps(den, rc, two));
-        t = _mm512_mul_ps(_mm512_sub_ps(one, e), rc);
-        x2 = _mm512_mul_ps(ax, ax);
-        sm = _mm512_fmadd_ps(x2, _mm512_set1_ps(62.0f / 2835), _mm512_set1_ps(-17.0f / 315));
-        sm = _mm512_fmadd_ps(sm, x2, _mm512_set1_ps(2.0f / 15));
-        sm = _mm512_fmadd_ps(sm, x2, _mm512_set1_ps(-1.0f / 3));
-        sm = _mm512_fmadd_ps(_mm512_mul_ps(ax, x2), sm, ax);
-        t = _mm512_mask_blend_ps(_mm512_cmp_ps_mask(ax, quarter, _CMP_LT_OQ), t, sm);
+        t = _mm512_mul_ps(_mm512_sub_ps(_mm512_setzero_ps(), em1), rc);
         t = _mm512_mask_blend_ps(_mm512_cmp_ps_mask(x, x, _CMP_UNORD_Q), t, x); /* NaN stays NaN */
         t = _mm512_castsi512_ps(_mm512_or_si512(_mm512_castps_si512(t), _mm512_and_si512(xi, sign)));
         _mm512_mask_storeu_ps(out + i, lanes, t);
