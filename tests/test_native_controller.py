@@ -337,7 +337,7 @@ def _vehicle_config(samples: int, horizon: int) -> ControllerConfig:
 @pytest.mark.parametrize("plant,mode,kernel", [("pendulum", 1, "avx2"), ("vehicle", 2, "avx2"),
                                                ("vehicle", 2, "bf16")])
 def test_threads_give_the_actions_of_one_thread_bit_for_bit(plant: str, mode: int, kernel: str) -> None:
-    """The rollout split among 2 or 3 threads (fixed parts at block boundaries, every sum in its
+    """The rollout split among 2 or 3 threads (fixed chunks of rows, every sum in its
     order) gives one thread's actions, costs and nominal sequences bit for bit, also for a sample
     count that is not a multiple of the block (1000, 1003) and with the bf16 kernel."""
     from toast_controller.native import kernel_available

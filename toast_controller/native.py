@@ -392,7 +392,7 @@ class NativeController:
 
     def set_threads(self, n: int) -> None:
         """Threads for the rollout of each SMPPI command (default 1); the actions are bit-identical
-        for any count (the samples are split in fixed parts, every sum keeps its order)."""
+        for any count (the samples are split in fixed chunks, every sum keeps its order)."""
         self._check(self._lib.tc_controller_set_threads(self._ptr, int(n)))
 
     def set_kernel(self, kernel: str) -> None:

@@ -109,7 +109,7 @@ int tc_cost_check(const TcCostConfig *cost, const TcCostMap *map, int n, char *e
 
 /* ---- thread pool (tc_pool.c) ----------------------------------------------------------------- */
 #define TC_MAX_THREADS 64
-typedef void (*TcPoolTask)(void *data, int part, int parts);
+typedef void (*TcPoolTask)(void *data, int chunk, int chunks, int thread);
 typedef struct {
     int n, started; /* threads including the caller; workers running */
     pthread_t *threads;
@@ -117,7 +117,7 @@ typedef struct {
     pthread_mutex_t mu;
     pthread_cond_t go, done;
     unsigned long generation;
-    int pending, stop;
+    int pending, stop, chunks, next;
     TcPoolTask task;
     void *data;
 } TcPool;
@@ -125,8 +125,9 @@ typedef struct {
 /* n threads in all (1: none started, tasks run in the caller); 0 ok, else the pool is left at 1. */
 int tc_pool_init(TcPool *pool, int n);
 void tc_pool_free(TcPool *pool);
-/* task(data, part, parts) for part 0 .. parts - 1, part 0 in the caller; returns when all are done. */
-void tc_pool_run(TcPool *pool, TcPoolTask task, void *data);
+/* task(data, chunk, chunks, thread) for chunk 0 .. chunks - 1, each taken by whichever thread is
+ * free (thread: 0 the caller, 1 .. n - 1 the workers); returns when all are done. */
+void tc_pool_run(TcPool *pool, TcPoolTask task, void *data, int chunks);
 
 /* ---- SMPPI (tc_smppi.c) ------------------------------------------------------------------------- */
 typedef struct {
@@ -151,7 +152,7 @@ typedef struct {
     float *eps, *act, *states, *x_rows, *a_rows, *q, *S_cost, *weights, *U, *A, *z, *gvec;
     int forward_mode; /* tc_model_rollout_f32_mode's: 0 row by row + libm tanhf, 1 blocked, 2 blocked + tc_tanh_f32 */
     int kernel;       /* the blocked forward's GEMM kernel (tc_model_rollout_block_f32) */
-    TcPool pool;      /* the rollout's threads: samples split in fixed parts */
+    TcPool pool;      /* the rollout's threads: chunks of samples taken as they come */
     float *thread_work; /* TC_BLOCK_WORK floats per thread (at least pool.n) */
     float x0[TC_MAX_N + 15 * (TC_MAX_N + TC_MAX_M)];
     int z_pending, shift_pending, commands;

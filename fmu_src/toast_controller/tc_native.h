@@ -172,8 +172,8 @@ TC_API int tc_controller_set_sequences(TcController *c, const double *U, const d
  * (default 1). The benchmark times all three in one run. */
 TC_API int tc_controller_set_forward(TcController *c, int mode);
 /* Threads for the rollout of each SMPPI command (1 .. 64; default 1, docs/benchmarks.md): the
- * samples are split into fixed parts at block boundaries, every sum stays in its order, so the
- * actions are bit-identical to one thread's for any count. */
+ * samples are split into fixed chunks of 128, which the threads take as they come; every sum
+ * stays in its order, so the actions are bit-identical to one thread's for any count. */
 TC_API int tc_controller_set_threads(TcController *c, int n);
 /* The GEMM kernel of the blocked forward (modes 1 and 2), TC_KERNEL_*: plain loops, SSE2, AVX2
  * and AVX-512 (the default) give the same bits (each falls back to the next narrower one the

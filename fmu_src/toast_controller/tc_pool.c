@@ -1,8 +1,9 @@
 /* A small thread pool per controller (no global state): n - 1 worker threads that wait on a
- * condition variable; tc_pool_run hands every thread, the caller included, one part of a task
- * and returns when all parts are done. The parts are fixed by their index, not by which thread
- * comes first, so a task that writes disjoint outputs per part gives the same bits for any
- * number of threads. */
+ * condition variable; tc_pool_run has every thread, the caller included, take the chunks of a
+ * task one at a time (a counter under the mutex) and returns when all are done. A chunk's work
+ * is fixed by its index, not by the thread that takes it, so a task that writes disjoint
+ * outputs per chunk gives the same bits for any number of threads; taking chunks as they come
+ * keeps a thread that the machine deschedules from holding the others up. */
 #include <stdlib.h>
 
 #include "tc_internal.h"
@@ -12,15 +13,27 @@ typedef struct {
     int part;
 } TcPoolArg;
 
+/* Chunks of the current task until none is left; the mutex is held on entry and on return. */
+static void take_chunks(TcPool *pool, int thread)
+{
+    const TcPoolTask task = pool->task;
+    void *data = pool->data;
+    const int chunks = pool->chunks;
+    while (pool->next < chunks) {
+        const int c = pool->next++;
+        pthread_mutex_unlock(&pool->mu);
+        task(data, c, chunks, thread);
+        pthread_mutex_lock(&pool->mu);
+    }
+}
+
 static void *worker(void *p)
 {
     const TcPoolArg *arg = (const TcPoolArg *)p;
     TcPool *pool = arg->pool;
     unsigned long seen = 0;
+    pthread_mutex_lock(&pool->mu);
     for (;;) {
-        TcPoolTask task;
-        void *data;
-        pthread_mutex_lock(&pool->mu);
         while (pool->generation == seen && !pool->stop)
             pthread_cond_wait(&pool->go, &pool->mu);
         if (pool->stop) {
@@ -28,14 +41,9 @@ static void *worker(void *p)
             return NULL;
         }
         seen = pool->generation;
-        task = pool->task;
-        data = pool->data;
-        pthread_mutex_unlock(&pool->mu);
-        task(data, arg->part, pool->n);
-        pthread_mutex_lock(&pool->mu);
+        take_chunks(pool, arg->part);
         if (--pool->pending == 0)
             pthread_cond_signal(&pool->done);
-        pthread_mutex_unlock(&pool->mu);
     }
 }
 
@@ -47,6 +55,8 @@ int tc_pool_init(TcPool *pool, int n)
     pool->generation = 0;
     pool->pending = 0;
     pool->stop = 0;
+    pool->chunks = 0;
+    pool->next = 0;
     pool->threads = NULL;
     pool->args = NULL;
     if (n <= 1)
@@ -115,21 +125,23 @@ void tc_pool_free(TcPool *pool)
     pool->started = 0;
 }
 
-void tc_pool_run(TcPool *pool, TcPoolTask task, void *data)
+void tc_pool_run(TcPool *pool, TcPoolTask task, void *data, int chunks)
 {
+    int c;
     if (pool->n <= 1) {
-        task(data, 0, 1);
+        for (c = 0; c < chunks; ++c)
+            task(data, c, chunks, 0);
         return;
     }
     pthread_mutex_lock(&pool->mu);
     pool->task = task;
     pool->data = data;
+    pool->chunks = chunks;
+    pool->next = 0;
     pool->pending = pool->n - 1;
     pool->generation += 1;
     pthread_cond_broadcast(&pool->go);
-    pthread_mutex_unlock(&pool->mu);
-    task(data, 0, pool->n);
-    pthread_mutex_lock(&pool->mu);
+    take_chunks(pool, 0);
     while (pool->pending > 0)
         pthread_cond_wait(&pool->done, &pool->mu);
     pthread_mutex_unlock(&pool->mu);

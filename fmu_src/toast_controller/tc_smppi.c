@@ -274,30 +274,32 @@ static float clampf(float v, float lo, float hi)
     return fminf(fmaxf(v, lo), hi);
 }
 
-/* Rows [lo, hi) of part `part` of `parts`: boundaries at multiples of the block, fixed by the
- * part's index, so every row goes through the same kernel path whatever the thread count. */
-static void part_rows(int K, int part, int parts, int *lo, int *hi)
+/* The rollout's chunks: TC_CHUNK_BLOCKS blocks of rows each (whatever the thread count, so
+ * every row goes through the same kernel path), taken by the threads as they come. */
+#define TC_CHUNK_BLOCKS 4
+
+static int chunk_count(int K)
 {
-    const long blocks = (K + TC_BLOCK - 1) / TC_BLOCK;
-    long b0 = blocks * part / parts, b1 = blocks * (part + 1) / parts;
-    *lo = (int)(b0 * TC_BLOCK < K ? b0 * TC_BLOCK : K);
-    *hi = (int)(b1 * TC_BLOCK < K ? b1 * TC_BLOCK : K);
+    const int rows = TC_CHUNK_BLOCKS * TC_BLOCK;
+    return (K + rows - 1) / rows;
 }
 
-/* The rollout of the rows of one part over the horizon and their costs S_cost[k]: the running
+/* The rollout of the rows of one chunk over the horizon and their costs S_cost[k]: the running
  * cost summed over t in order, then eps_eff' g (the perturbation term), then the smoothness
  * term; each row's sums in the same order as one thread would take them. */
-static void sample_costs(void *data, int part, int parts)
+static void sample_costs(void *data, int chunk, int chunks, int thread)
 {
     TcSmppi *s = (TcSmppi *)data;
     const int K = s->K, T = s->T, m = s->m, S = s->S;
     const TcSmppiConfig *cfg = &s->cfg;
     const float *act = s->act, *eps = s->eps;
-    float *Sc = s->S_cost, *q = s->q, *work = s->thread_work + (size_t)part * TC_BLOCK_WORK;
+    float *Sc = s->S_cost, *q = s->q, *work = s->thread_work + (size_t)thread * TC_BLOCK_WORK;
     float scratch[2 * TC_MAX_WIDTH], a_row[TC_MAX_M];
-    int lo, hi, t, j, k;
+    const int lo = chunk * TC_CHUNK_BLOCKS * TC_BLOCK;
+    const int hi = lo + TC_CHUNK_BLOCKS * TC_BLOCK < K ? lo + TC_CHUNK_BLOCKS * TC_BLOCK : K;
+    int t, j, k;
     size_t i;
-    part_rows(K, part, parts, &lo, &hi);
+    (void)chunks;
     if (hi <= lo)
         return;
     for (t = 0; t < T; ++t) {
@@ -431,7 +433,7 @@ void tc_smppi_command(TcSmppi *s, const double *x0, double *a0)
                 gv[t * m + j] = gj * (float)cfg->perturbation_weight;
             }
     }
-    tc_pool_run(&s->pool, sample_costs, s);
+    tc_pool_run(&s->pool, sample_costs, s, chunk_count(K));
     smin = INFINITY;
     sum = 0.0;
     for (k = 0; k < K; ++k) {
