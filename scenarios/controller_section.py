@@ -36,8 +36,7 @@ def controller_config(sc: "Scenario", kind: str, seed: int) -> Any:
     """The ControllerConfig of an SMPPI-family ``kind``: the table's fields over the plant's
     SMPPI settings (single fields override, so a partial table never inherits another plant's
     bounds); the feedback period is the scenario's step. UsageError naming the key otherwise."""
-    from toast_controller.smppi import SMPPIConfig
-    from toast_controller.unit import ControllerConfig, plant_smppi
+    from toast_controller.config import ControllerConfig, SMPPIConfig, plant_smppi
 
     params = dict(sc.controller.parameters)
     where = f"{sc.path}: controller.parameters"
@@ -78,7 +77,7 @@ def check(sc: "Scenario", kind: str) -> None:
         return
     if ct.model is None:
         raise UsageError(f"{where}.model: missing: controller {kind!r} needs a trained model file")
-    from toast_controller.unit import with_plant_defaults
+    from toast_controller.config import with_plant_defaults
 
     config = with_plant_defaults(controller_config(sc, kind, 0), spec)
     for name in ("low_gain", "high_gain"):
@@ -133,13 +132,25 @@ def _check_weights(where: str, Q: Any, R: Any, n: int, m: int) -> None:
 
 
 def _check_model(sc: "Scenario", config: Any) -> None:
-    """The model file loads and fits the plant (names, dt = the MPC period, history)."""
-    from toast_controller.model_file import ModelExpectation, ModelFileError, load_model
+    """The model file loads and fits the plant (names, dt = the MPC period, history). The native
+    implementation checks the record file its controller will load (cached: no torch then)."""
+    import tempfile
+
+    from toast_controller.model_expectation import ModelExpectation, ModelFileError, check_expectation
 
     spec = sc.plant_spec
+    expect = ModelExpectation(state_names=spec.model_states, action_names=spec.model_actions, dt=config.dt_mpc,
+                              history=spec.model_history)
     try:
-        load_model(sc.controller.model, ModelExpectation(state_names=spec.model_states, action_names=spec.model_actions,
-                                                         dt=config.dt_mpc, history=spec.model_history),
-                   dtype=config.torch_dtype)
+        if sc.controller.implementation == "native":
+            from toast_controller.export.native_weights import weights_spec
+            from toast_controller.native import model_weights
+
+            with tempfile.TemporaryDirectory(prefix="toast_check_") as tmp:
+                check_expectation(sc.controller.model, weights_spec(model_weights(sc.controller.model, tmp)), expect)
+        else:
+            from toast_controller.model_file import load_model
+
+            load_model(sc.controller.model, expect, dtype=config.torch_dtype)
     except (ModelFileError, OSError) as exc:
         raise UsageError(f"{sc.path}: controller.model: {exc}") from None

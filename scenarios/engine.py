@@ -117,10 +117,10 @@ def build_controller(scenario: Scenario, kind: str, seed: int) -> Any:
         low = np.array([b[0] for b in spec.action_bounds])
         high = np.array([b[1] for b in spec.action_bounds])
         return PDController(np.array(section.kp), spec.target(scenario.task), spec.angle_states, low, high)
-    from toast_controller.unit import build_controller as build_toast
-
-    if section.implementation == "native":  # the C library (toast_controller/native.py), same config
-        from toast_controller.native import build_native_controller as build_toast  # noqa: F811
+    if section.implementation == "native":  # the C library (toast_controller/native.py), same config, no torch
+        from toast_controller.native import build_native_controller as build_toast
+    else:
+        from toast_controller.unit import build_controller as build_toast  # type: ignore[assignment]
     # the swing tasks pick their target posture; a race's cost asks for its v_ref
     return build_toast(spec, section.model, controller_config(scenario, kind, seed),
                        target={"swing_up": "up", "swing_down": "down"}.get(scenario.task),

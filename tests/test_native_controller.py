@@ -186,8 +186,10 @@ def test_bad_configuration_and_inputs_are_refused_with_a_message(tmp_path) -> No
     from toast_controller.unit import with_plant_defaults
     from plant_models.registry import plant
 
+    from toast_controller.native import model_weights
+
     nat = build_native_controller("pendulum", MODELS["pendulum"], ControllerConfig(), work_dir=tmp_path)
-    model = NativeModel(tmp_path / "weights.bin")
+    model = NativeModel(model_weights(MODELS["pendulum"], tmp_path))
     # values SMPPIConfig / ControllerConfig would refuse in Python, handed to C past those checks
     cfg = with_plant_defaults(ControllerConfig(), plant("pendulum"))
     object.__setattr__(cfg.smppi, "num_samples", 0)
@@ -214,7 +216,7 @@ def test_bad_configuration_and_inputs_are_refused_with_a_message(tmp_path) -> No
     with pytest.raises(NativeError, match=r"T\*m\*K"):
         nat.inject_noise(np.zeros(3))
     bad = tmp_path / "bad.bin"
-    data = (tmp_path / "weights.bin").read_bytes()
+    data = model_weights(MODELS["pendulum"], tmp_path).read_bytes()
     bad.write_bytes(data[:-7])
     with pytest.raises(NativeError, match="truncated or corrupt|after the last record"):
         NativeModel(bad)

@@ -5,16 +5,23 @@ physical state from the leading columns of ``x`` (so augmented states with histo
 them work too) and ignores the action (the paper's costs are state costs; action smoothness is
 SMPPI's own term). Angles are wrapped to (-pi, pi] before squaring, so the cost measures the
 shortest angular distance to the target posture.
+
+Building a cost does not import torch (the native controller and the scenario checks read these
+objects' parameters in processes without it); a call imports it, and a tensor can only reach a
+call once torch is loaded.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from toast_controller.angles import wrap_angle
+
+if TYPE_CHECKING:
+    import torch
 
 TARGETS = ("up", "down")
 
@@ -55,6 +62,8 @@ class PendulumCost:
         _check_weight("theta_dot_weight", self.theta_dot_weight)
 
     def __call__(self, x: torch.Tensor, a: torch.Tensor | None = None) -> torch.Tensor:
+        import torch
+
         _check_state("PendulumCost", x, 2)
         err = wrap_angle(x[:, 0] - _check_target(self.target))
         w = x[:, 1]
@@ -125,10 +134,10 @@ class VehicleCost:
     outside: float = 10.0
 
     def __post_init__(self) -> None:
-        grid = torch.as_tensor(self.cost_map, dtype=torch.float64)
-        if grid.dim() != 2 or grid.shape[0] < 2 or grid.shape[1] < 2:
+        grid = np.asarray(self.cost_map, dtype=np.float64)
+        if grid.ndim != 2 or grid.shape[0] < 2 or grid.shape[1] < 2:
             raise ValueError(f"VehicleCost: cost_map must be a 2-D grid of at least 2x2 cells, got shape {tuple(grid.shape)}")
-        if not bool(torch.isfinite(grid).all()):
+        if not bool(np.isfinite(grid).all()):
             raise ValueError("VehicleCost: cost_map contains NaN or inf")
         for name in ("x_min", "y_min"):
             if not math.isfinite(float(getattr(self, name))):
@@ -149,11 +158,15 @@ class VehicleCost:
         key = (x.dtype, x.device)
         cache = self._cache  # type: ignore[attr-defined]
         if key not in cache:
-            cache[key] = self._grid.to(dtype=x.dtype, device=x.device)  # type: ignore[attr-defined]
+            import torch
+
+            cache[key] = torch.as_tensor(self._grid, dtype=x.dtype, device=x.device)  # type: ignore[attr-defined]
         return cache[key]
 
     def track_value(self, px: torch.Tensor, py: torch.Tensor) -> torch.Tensor:
         """M(px, py), bilinear between cell centres (clamped at the border cells), ``outside`` beyond."""
+        import torch
+
         grid = self._grid_like(px)
         rows, cols = grid.shape
         ppm = float(self.pixels_per_meter)
@@ -172,6 +185,8 @@ class VehicleCost:
         return torch.where(inside, m, torch.full_like(m, self.outside))
 
     def __call__(self, x: torch.Tensor, a: torch.Tensor | None = None) -> torch.Tensor:
+        import torch
+
         _check_state("VehicleCost", x, 6)
         vx, vy, px, py = x[:, 0], x[:, 1], x[:, 3], x[:, 4]
         m = self.track_value(px, py)

@@ -31,12 +31,11 @@ import numpy as np
 import torch
 
 from toast_controller.angles import wrap_angle
+from toast_controller.config import FEEDBACK_KINDS
 from toast_controller.jacobians import HISTORY_LINEARISATIONS, linearise, model_dtype, one_step_function
 from toast_controller.riccati import lqr_gain
 
 log = logging.getLogger(__name__)
-
-FEEDBACK_KINDS = ("none", "low_gain", "high_gain", "toast")
 
 
 def state_error(x: np.ndarray, reference: np.ndarray, angle_indices: Sequence[int]) -> np.ndarray:

@@ -19,32 +19,17 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
 
 from toast_controller.dynamics.neural import NeuralDynamics, NeuralModelSpec
+from toast_controller.model_expectation import ModelExpectation, ModelFileError, check_expectation  # noqa: F401
 
 FORMAT = "toast-neural-dynamics"
 VERSION = 1
-
-
-class ModelFileError(ValueError):
-    """A model file that is missing, unreadable, of another format, or does not fit its use."""
-
-
-@dataclass(frozen=True)
-class ModelExpectation:
-    """What the user of a model file needs; ``None`` fields are not checked."""
-
-    state_names: Sequence[str] | None = None
-    action_names: Sequence[str] | None = None
-    dt: float | None = None
-    history: int | None = None
 
 
 def dataset_sha256(*arrays: np.ndarray | torch.Tensor) -> str:
@@ -131,17 +116,3 @@ def load_model(path: str | Path, expect: ModelExpectation | None = None,
     model.source_path = str(path)  # type: ignore[attr-defined]
     model.eval()
     return model
-
-
-def check_expectation(path: Path, spec: NeuralModelSpec, expect: ModelExpectation) -> None:
-    problems = []
-    if expect.state_names is not None and tuple(expect.state_names) != spec.state_names:
-        problems.append(f"state_names are {list(spec.state_names)}, expected {list(expect.state_names)}")
-    if expect.action_names is not None and tuple(expect.action_names) != spec.action_names:
-        problems.append(f"action_names are {list(spec.action_names)}, expected {list(expect.action_names)}")
-    if expect.dt is not None and not math.isclose(spec.dt, expect.dt, rel_tol=1e-9, abs_tol=1e-12):
-        problems.append(f"dt is {spec.dt} s, expected {expect.dt} s (the MPC period dt1 must equal the model step)")
-    if expect.history is not None and spec.history != expect.history:
-        problems.append(f"history is H={spec.history}, expected H={expect.history}")
-    if problems:
-        raise ModelFileError(f"{path}: model does not match its use: " + "; ".join(problems))

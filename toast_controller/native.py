@@ -26,6 +26,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 SOURCE_DIR = REPO_ROOT / "fmu_src" / "toast_controller"
 BUILD_DIR = REPO_ROOT / "build" / "native"
 LIBRARY = BUILD_DIR / "libtoast_native.so"
+WEIGHTS_CACHE = BUILD_DIR / "weights"  # one record file per model file content (model_weights)
 
 MAX_N, MAX_M, ERR_LEN = 16, 4, 512
 FEEDBACK = {"none": 0, "low_gain": 1, "high_gain": 2, "toast": 3}
@@ -88,7 +89,10 @@ def _stale() -> bool:
 
 
 def ensure_library() -> Path:
-    """Build ``build/native/libtoast_native.so`` with CMake when missing or stale; returns its path."""
+    """Build ``build/native/libtoast_native.so`` with CMake when missing or stale; returns its path.
+    A fresh library is used as it is, so a read-only view of build/ (the vcan VM's) works."""
+    if not _stale():
+        return LIBRARY
     BUILD_DIR.mkdir(parents=True, exist_ok=True)
     with open(BUILD_DIR / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
@@ -128,6 +132,9 @@ def library() -> C.CDLL:
         "tc_controller_internals": (None, [VP, P(_Internals)]), "tc_controller_error": (C.c_char_p, [VP]),
         "tc_controller_sequences": (None, [VP, P(D), P(D)]),
         "tc_controller_set_sequences": (I, [VP, P(D), P(D)]),
+        "tc_controller_plan_due": (I, [VP, D]), "tc_controller_plan_start": (I, [VP, D, P(D)]),
+        "tc_controller_plan_compute": (I, [VP]), "tc_controller_plan_commit": (I, [VP]),
+        "tc_controller_feedback": (I, [VP, D, P(D), P(D)]),
     }
     for name, (res, args) in sigs.items():
         fn = getattr(lib, name)
@@ -358,6 +365,38 @@ class NativeController:
         self._check(self._lib.tc_controller_step(self._ptr, float(t), _dp(xs), _dp(u)))
         return u
 
+    # -- the MPC instant in phases (toast_controller/realtime.py runs plan_compute on a thread) --
+    def _state(self, what: str, x: Sequence[float]) -> np.ndarray:
+        xs = np.ascontiguousarray(x, dtype=np.float64).reshape(-1)
+        if xs.size != self.n:
+            raise NativeError(f"{what}: state must have {self.n} entries, got {xs.size}")
+        return xs
+
+    def plan_due(self, t: float) -> bool:
+        """Whether the schedule has an MPC instant due at ``t``."""
+        rc = self._lib.tc_controller_plan_due(self._ptr, float(t))
+        if rc < 0:
+            raise NativeError(f"plan_due: not reset, or t = {t!r} is outside the schedule's range")
+        return bool(rc)
+
+    def plan_start(self, t: float, x: Sequence[float]) -> None:
+        self._check(self._lib.tc_controller_plan_start(self._ptr, float(t), _dp(self._state("plan_start", x))))
+
+    def plan_compute(self) -> None:
+        """SMPPI, x1*, the Jacobians and Riccati for the started plan. ctypes releases the GIL for
+        the call, so a worker thread computes while the caller's thread runs the feedback."""
+        if self._lib.tc_controller_plan_compute(self._ptr) != 0:
+            raise NativeError("plan_compute: no plan started (or it is computed already)")
+
+    def plan_commit(self) -> None:
+        self._check(self._lib.tc_controller_plan_commit(self._ptr))
+
+    def feedback(self, t: float, x: Sequence[float]) -> np.ndarray:
+        """The 10 ms feedback on the current plan, without running an MPC instant that is due."""
+        u = np.zeros(self.m)
+        self._check(self._lib.tc_controller_feedback(self._ptr, float(t), _dp(self._state("feedback", x)), _dp(u)))
+        return u
+
     def set_forward(self, mode: int) -> None:
         """The forward path of rollouts and x1* (FORWARD_MODES; default 1, "blocked"; 2 adds the
         vectorised tanh: faster, a different float32 rounding than the one the equality with torch
@@ -398,16 +437,34 @@ class NativeController:
         return U, A
 
 
+def model_weights(model_path: str | Path, fallback_dir: str | Path) -> Path:
+    """The record file of a model file: from the cache ``build/native/weights`` (written there on
+    first use, which needs torch), or written into ``fallback_dir`` where the cache is read-only
+    (the VM's view of the repository) and holds no file for this model yet."""
+    from toast_controller.export.native_weights import cached_weights, write_weights
+
+    try:
+        WEIGHTS_CACHE.mkdir(parents=True, exist_ok=True)
+        return cached_weights(model_path, WEIGHTS_CACHE)
+    except OSError:
+        from toast_controller.model_expectation import ModelFileError
+
+        if not Path(model_path).is_file():
+            raise ModelFileError(f"{model_path}: model file not found") from None
+        return write_weights(model_path, Path(fallback_dir) / "weights.bin")
+
+
 def build_native_controller(plant: Any, model_path: str | Path, config: Any = None, *, target: str | None = None,
                             v_ref: float | None = None, cost_map: Any = None,
                             work_dir: str | Path | None = None) -> NativeController:
     """The native counterpart of :func:`toast_controller.unit.build_controller`: same plant defaults,
-    same cost factory; the model and the cost map are written as record files into ``work_dir``
-    (a temporary folder when None) and loaded by the C library."""
+    same cost factory; the model's record file comes from :func:`model_weights`, the cost map is
+    written into ``work_dir`` (a temporary folder when None), and the C library loads both. Imports
+    no torch once the model's record file is cached."""
+    from toast_controller.config import with_plant_defaults
     from toast_controller.costs import CostContext, VehicleCost
-    from toast_controller.export.native_weights import write_cost_map, write_weights
+    from toast_controller.export.native_weights import write_cost_map
     from toast_controller.factories import resolve
-    from toast_controller.unit import with_plant_defaults
 
     if isinstance(plant, str):
         from plant_models.registry import plant as registered_plant
@@ -419,7 +476,7 @@ def build_native_controller(plant: Any, model_path: str | Path, config: Any = No
             return build_native_controller(plant, model_path, config, target=target, v_ref=v_ref,
                                            cost_map=cost_map, work_dir=tmp)
     folder = Path(work_dir)
-    weights = write_weights(model_path, folder / "weights.bin")
+    weights = model_weights(model_path, folder)
     cost = resolve(plant.running_cost)(CostContext(target=target, horizon=config.smppi.horizon, v_ref=v_ref,
                                                    cost_map=cost_map))
     native_map = None

@@ -33,112 +33,11 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
+from toast_controller.config import SMPPIConfig
 from toast_controller.dynamics import BatchedDynamics
 
 RunningCost = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 TerminalCost = Callable[[torch.Tensor], torch.Tensor]
-
-
-@dataclass(frozen=True)
-class SMPPIConfig:
-    """SMPPI parameters. Defaults: the pendulum swing-up (K=1000, T=15) at a model step
-    dt = dt1 = 0.1 s, the command held for dt1 (TOAST's MPC period), cost th^2 + 0.1 th_dot^2.
-
-    Why these values (tuned on the analytic pendulum, 16 seeds, tests/test_smppi_controller.py):
-    a 1.5 s horizon on the unstable upright pendulum amplifies early action noise about 300-fold,
-    so the official example's Sigma = 1, lambda = 10 (made for a 50 ms step, 0.75 s horizon)
-    gives a noisy command: it swings up but wobbles 0.17-0.37 rad. A small control noise
-    (Sigma = 0.01, std 0.1 N m per command) keeps the rollouts near-linear and the weighted
-    update precise (|theta| < 0.06 rad held); the lifted control U still accumulates across
-    commands, so the swing-up (about 4.2 s from hanging) keeps its pumping. lambda = 0.3 with
-    gamma = 0.1 and W = 0.03 balance selection against the smoothness term; dt_a = 1 as in the
-    official code (dt_a only rescales U and its bounds). See docs/benchmarks.md "SMPPI".
-
-    Per-dimension values are tuples of length ``action_dim``; ``noise_sigma`` is the covariance of
-    the control noise: a tuple of variances (diagonal) or a tuple of rows (full, positive definite).
-    """
-
-    num_samples: int = 1000  # K
-    horizon: int = 15  # T, in model steps
-    action_min: tuple[float, ...] = (-2.0,)  # a_min (pendulum: max torque 2 N m)
-    action_max: tuple[float, ...] = (2.0,)  # a_max
-    control_min: tuple[float, ...] = (-8.0,)  # u_min, bound of the lifted control (action rate)
-    control_max: tuple[float, ...] = (8.0,)  # u_max
-    noise_sigma: tuple = (0.01,)  # Sigma (covariance of eps; std 0.1 N m per command at dt_a = 1)
-    noise_mu: tuple[float, ...] | None = None  # mu (None: zero mean)
-    temperature: float = 0.3  # lambda
-    perturbation_weight: float = 0.1  # gamma
-    smoothness_weight: tuple[float, ...] = (0.03,)  # diagonal of W
-    action_dt: float = 1.0  # dt_a, the action-integration step (official code: 1)
-    pure_noise_fraction: float = 0.01  # share of samples drawn around zero control (official: 1 %)
-    shift_nominal: bool = True  # shift U and A by one step before each command but the first
-
-    def __post_init__(self) -> None:
-        for name in ("num_samples", "horizon"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"SMPPIConfig.{name} must be an integer >= 1, got {v!r}")
-        for name in ("temperature", "action_dt"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ValueError(f"SMPPIConfig.{name} must be a finite positive number, got {v!r}")
-        g = self.perturbation_weight
-        if not isinstance(g, (int, float)) or not math.isfinite(g) or g < 0:
-            raise ValueError(f"SMPPIConfig.perturbation_weight must be finite and >= 0, got {g!r}")
-        f = self.pure_noise_fraction
-        if not isinstance(f, (int, float)) or not 0.0 <= f < 1.0:
-            raise ValueError(f"SMPPIConfig.pure_noise_fraction must be in [0, 1), got {f!r}")
-        m = len(self.action_min)
-        if m < 1:
-            raise ValueError("SMPPIConfig.action_min must have one entry per action (at least one), got ()")
-        for name in ("action_max", "control_min", "control_max", "smoothness_weight", "noise_sigma"):
-            if len(getattr(self, name)) != m:
-                raise ValueError(
-                    f"SMPPIConfig.{name} has {len(getattr(self, name))} entries, action_min has {m}"
-                )
-        if self.noise_mu is not None and len(self.noise_mu) != m:
-            raise ValueError(f"SMPPIConfig.noise_mu has {len(self.noise_mu)} entries, expected {m}")
-        if self.noise_mu is not None and not all(math.isfinite(v) for v in self.noise_mu):
-            raise ValueError(f"SMPPIConfig.noise_mu must be finite, got {self.noise_mu!r}")
-        for lo_name, hi_name in (("action_min", "action_max"), ("control_min", "control_max")):
-            for i, (lo, hi) in enumerate(zip(getattr(self, lo_name), getattr(self, hi_name))):
-                if math.isnan(lo) or math.isnan(hi) or not lo < hi:
-                    raise ValueError(
-                        f"SMPPIConfig: {lo_name}[{i}] = {lo!r} must be below {hi_name}[{i}] = {hi!r}"
-                    )
-        for i, w in enumerate(self.smoothness_weight):
-            if not math.isfinite(w) or w < 0:
-                raise ValueError(f"SMPPIConfig.smoothness_weight[{i}] must be finite and >= 0, got {w!r}")
-        self.noise_covariance()  # validates noise_sigma
-
-    @property
-    def action_dim(self) -> int:
-        return len(self.action_min)
-
-    @property
-    def num_pure_noise(self) -> int:
-        """How many of the K samples are pure noise (never all of them)."""
-        return min(int(round(self.pure_noise_fraction * self.num_samples)), self.num_samples - 1)
-
-    def noise_covariance(self) -> np.ndarray:
-        """Sigma as an [m, m] float64 array; raises if it is not a valid covariance."""
-        m = self.action_dim
-        rows = list(self.noise_sigma)
-        if all(isinstance(r, (int, float)) for r in rows):
-            cov = np.diag(np.asarray(rows, dtype=np.float64))
-        elif all(isinstance(r, (tuple, list)) and len(r) == m for r in rows):
-            cov = np.asarray(rows, dtype=np.float64)
-        else:
-            raise ValueError(
-                f"SMPPIConfig.noise_sigma must be {m} variances or {m} rows of {m}, got {self.noise_sigma!r}"
-            )
-        if not np.all(np.isfinite(cov)) or not np.allclose(cov, cov.T):
-            raise ValueError(f"SMPPIConfig.noise_sigma must be finite and symmetric, got {cov.tolist()}")
-        try:
-            np.linalg.cholesky(cov)
-        except np.linalg.LinAlgError:
-            raise ValueError(f"SMPPIConfig.noise_sigma must be positive definite, got {cov.tolist()}") from None
-        return cov
 
 
 class SMPPI:

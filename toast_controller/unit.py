@@ -20,76 +20,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 import torch
 
-from toast_controller.feedback import FEEDBACK_KINDS, Feedback, FeedbackOutput, FeedbackPlan, make_feedback
+from toast_controller.config import (FEEDBACK_KINDS, ControllerConfig, Matrix, matrix,  # noqa: F401
+                                     plant_smppi, with_plant_defaults)
+from toast_controller.feedback import Feedback, FeedbackOutput, FeedbackPlan, make_feedback
 from toast_controller.smppi import SMPPI, SMPPIConfig
 
 if TYPE_CHECKING:
     from plant_models.registry import PlantSpec
-
-Matrix = tuple[tuple[float, ...], ...]
-
-
-def _matrix(name: str, value: Sequence[float] | Sequence[Sequence[float]], size: int) -> np.ndarray:
-    """A diagonal (``size`` numbers) or a full ``size x size`` matrix from configuration."""
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.ndim == 1 and arr.size == size:
-        arr = np.diag(arr)
-    if arr.shape != (size, size) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"ControllerConfig.{name} must be {size} diagonal entries or a {size}x{size} matrix, "
-                         f"got {np.asarray(value).tolist()}")
-    return arr
-
-
-@dataclass(frozen=True)
-class ControllerConfig:
-    """Controller parameters. Defaults: the paper's periods dt1 = 0.1 s, dt2 = 0.01 s; SMPPI's own
-    Q, R and SMPPI left as None are the plant's (its description's ``paper_Q``, ``paper_R``, ``smppi``)
-    when built by :func:`build_controller`; a unit built directly runs SMPPIConfig's own defaults."""
-
-    feedback: str = "toast"  # none | low_gain | high_gain | toast
-    dt_mpc: float = 0.1  # dt1: SMPPI period, must equal the model step
-    dt_feedback: float = 0.01  # dt2: feedback period = the engine's step
-    Q: tuple | None = None  # TOAST state weight: diagonal or full matrix; None: the plant's paper_Q / paper_R
-    R: tuple | None = None  # TOAST action weight: diagonal or full matrix; None: the plant's paper_Q / paper_R
-    low_gain: Matrix | None = None  # fixed K (actions x states) for feedback "low_gain"
-    high_gain: Matrix | None = None  # fixed K for "high_gain"
-    gain_flip_angle: int | None = None  # cart-pole baselines: flip gain columns when cos(x[i]) < 0
-    gain_flip_columns: tuple[int, ...] = ()
-    gain_vehicle_frame: tuple[int, int, int] | None = None  # fixed gains: (px, py, yaw) -> vehicle-frame columns
-    history_linearisation: str = "zero_past"  # toast with a history model: zero_past (paper) | equal_lag
-    angle_states: tuple[int, ...] | None = None  # indices wrapped to (-pi, pi] in x - x~*; None: from the model
-    smppi: SMPPIConfig | None = None  # also gives the action bounds; None: the plant's (build_controller)
-    seed: int = 0  # seeds SMPPI's noise generator
-    dtype: str = "float32"  # SMPPI / model precision: float32 | float64
-    device: str = "cpu"
-
-    def __post_init__(self) -> None:
-        if self.feedback not in FEEDBACK_KINDS:
-            raise ValueError(f"ControllerConfig.feedback must be one of {', '.join(FEEDBACK_KINDS)}, got {self.feedback!r}")
-        for name in ("dt_mpc", "dt_feedback"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ValueError(f"ControllerConfig.{name} must be a positive number of seconds, got {v!r}")
-        ratio = self.dt_mpc / self.dt_feedback
-        if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
-            raise ValueError(f"ControllerConfig: dt_mpc ({self.dt_mpc} s) must be an integer multiple of "
-                             f"dt_feedback ({self.dt_feedback} s)")
-        if self.dtype not in ("float32", "float64"):
-            raise ValueError(f"ControllerConfig.dtype must be float32 or float64, got {self.dtype!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"ControllerConfig.seed must be a non-negative integer, got {self.seed!r}")
-        if self.feedback in ("low_gain", "high_gain") and getattr(self, self.feedback) is None:
-            raise ValueError(f"ControllerConfig: feedback {self.feedback!r} needs the matrix {self.feedback} "
-                             "(actions x states)")
-
-    @property
-    def torch_dtype(self) -> torch.dtype:
-        return torch.float32 if self.dtype == "float32" else torch.float64
 
 
 #: The keys of :meth:`ControllerUnit.internals` (the same for every feedback kind).
@@ -138,7 +80,7 @@ class ControllerUnit:
             if cfg.Q is None or cfg.R is None:
                 raise ValueError("ControllerConfig: feedback 'toast' needs Q and R (the paper's values are in each "
                                  "plant's description, plant_models/<plant>.py; build_controller fills them in)")
-            Q, R = _matrix("Q", cfg.Q, self.n), _matrix("R", cfg.R, self.m)
+            Q, R = matrix("Q", cfg.Q, self.n), matrix("R", cfg.R, self.m)
         self.feedback: Feedback = make_feedback(
             cfg.feedback, dynamics, action_low=self.action_low, action_high=self.action_high,
             dt_mpc=cfg.dt_mpc, dt_feedback=cfg.dt_feedback, angle_indices=self.angle_states, Q=Q, R=R,
@@ -360,21 +302,6 @@ def straight_ahead(x0: np.ndarray) -> np.ndarray:
     """Start actions (steer, v_des) of a car: straight ahead at the current speed (SMPPI's zero
     action, v_des = 0, would brake)."""
     return np.array([0.0, float(x0[0])])
-
-
-def with_plant_defaults(config: ControllerConfig | None, plant: "PlantSpec | ControlledPlant") -> ControllerConfig:
-    """Fill what the caller left open with the plant's own values (its description in
-    ``plant_models/<plant>.py``): Q and R the paper's, SMPPI the plant's settings."""
-    config = config if config is not None else ControllerConfig()
-    return replace(config, Q=plant.paper_Q if config.Q is None else config.Q,
-                   R=plant.paper_R if config.R is None else config.R,
-                   smppi=plant_smppi(plant) if config.smppi is None else config.smppi)
-
-
-def plant_smppi(plant: "PlantSpec | ControlledPlant", **overrides: object) -> SMPPIConfig:
-    """The SMPPI settings a plant's controller starts from, with single fields overridden (so a
-    partial table never inherits another plant's action bounds)."""
-    return SMPPIConfig(**{**plant.smppi, **overrides})
 
 
 def build_controller(plant: "PlantSpec | ControlledPlant | str", model_path: str | Path,

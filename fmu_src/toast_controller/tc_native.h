@@ -155,6 +155,18 @@ TC_API TcController *tc_controller_new(const TcModel *model, const TcCostMap *ma
 TC_API void tc_controller_free(TcController *c);
 TC_API int tc_controller_reset(TcController *c, double t0, const double *x0, int reseed);
 TC_API int tc_controller_step(TcController *c, double t, const double *x, double *u);
+/* The same in phases, for a caller that computes the plan on another thread (the real-time CAN
+ * node): plan_due says whether an MPC instant is due at t (1, 0; -1 before reset); plan_start takes
+ * the state and advances the schedule and history (caller's thread); plan_compute runs SMPPI, x1*,
+ * the Jacobians and Riccati and may run on any one thread meanwhile, while the caller goes on with
+ * feedback (and internals) on the current plan; plan_commit makes it current. No
+ * other plan_*, step or reset call may run during plan_compute. step = start + compute + commit
+ * when due, then feedback. */
+TC_API int tc_controller_plan_due(const TcController *c, double t);
+TC_API int tc_controller_plan_start(TcController *c, double t, const double *x);
+TC_API int tc_controller_plan_compute(TcController *c);
+TC_API int tc_controller_plan_commit(TcController *c);
+TC_API int tc_controller_feedback(TcController *c, double t, const double *x, double *u);
 /* Standard-normal draws [T][m][K] for the next MPC command instead of the controller's own
  * generator (the equality test injects what torch drew). */
 TC_API int tc_controller_inject_noise(TcController *c, const float *z, size_t count);

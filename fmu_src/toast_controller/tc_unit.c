@@ -3,12 +3,26 @@
  * the Python feedback predicts in the model's precision) and for toast the Jacobians at (x0*, u0*),
  * the rate conversion A~ = a A + (1 - a) I, B~ = a B (a = dt2/dt1) and the Riccati gain; every
  * call u = clip(u0* - K wrap(x - x~*(t))), x~* = (1 - s) x0* + s x1*, s = (t - t0)/dt1 in [0, 1].
- * History models record one (x0*, mean applied action) pair per period. */
+ * History models record one (x0*, mean applied action) pair per period.
+ *
+ * An MPC instant has three phases, so a real-time caller (the CAN node) can compute the plan on a
+ * worker thread while its 10 ms feedback goes on with the current one: plan_start (the schedule and
+ * the history, on the caller's thread), plan_compute (SMPPI, x1*, Jacobians, Riccati: touches only
+ * the SMPPI state and the pending plan), plan_commit (the pending plan becomes the current one).
+ * tc_controller_step runs the three in a row and then the feedback: the engine's and the FMU's
+ * deterministic schedule. */
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "tc_internal.h"
+
+typedef struct {
+    int fallback;
+    double t0, x0_star[TC_MAX_N], u0_star[TC_MAX_M], x1_star[TC_MAX_N], K[TC_MAX_M * TC_MAX_N];
+    double cost_min, cost_mean, ess; /* SMPPI's statistics of this command */
+    char error[TC_ERR_LEN];          /* the Riccati fallback's message, when fallback */
+} TcPlan;
 
 struct TcController {
     const TcModel *model;
@@ -17,17 +31,18 @@ struct TcController {
     int n, m, H;
     int n_angles, angles[TC_MAX_N];
     double action_low[TC_MAX_M], action_high[TC_MAX_M];
-    /* plan of the current period */
-    int has_plan, plan_fallback;
-    double plan_t0, x0_star[TC_MAX_N], u0_star[TC_MAX_M], x1_star[TC_MAX_N], K[TC_MAX_M * TC_MAX_N];
-    int has_last_valid;
+    /* plan of the current period, and the one plan_compute works on */
+    int has_plan, planning;
+    TcPlan plan, pending;
+    double pending_x[TC_MAX_N + 15 * (TC_MAX_N + TC_MAX_M)];
+    int has_last_valid; /* plan_compute's own: the last gain Riccati gave */
     double last_valid_K[TC_MAX_M * TC_MAX_N];
     /* the last output */
     int has_out;
     double reference[TC_MAX_N], error[TC_MAX_N], feedback_term[TC_MAX_M], u[TC_MAX_M];
     double t0, t_last;
     long mpc_count;
-    int mpc_updated, fallback_count, reset_done;
+    int mpc_updated, fresh_plan, fallback_count, reset_done; /* fresh_plan: committed since the last feedback */
     double past[15 * (TC_MAX_N + TC_MAX_M)];
     double applied_sum[TC_MAX_M];
     long applied_count;
@@ -313,11 +328,13 @@ int tc_controller_reset(TcController *c, double t0, const double *x0, int reseed
     tc_smppi_reset(&c->smppi, use_a0 ? a0 : NULL);
     c->has_last_valid = 0;
     c->has_plan = 0;
+    c->planning = 0;
     c->has_out = 0;
     c->t0 = t0;
     c->mpc_count = 0;
     c->t_last = -INFINITY;
     c->mpc_updated = 0;
+    c->fresh_plan = 0;
     c->fallback_count = 0;
     c->applied_count = 0;
     for (i = 0; i < c->m; ++i)
@@ -348,30 +365,31 @@ static void predict_f32(const TcController *c, const double *x0, const double *u
     for (i = 0; i < c->n; ++i) x1[i] = out[i];
 }
 
-static void plan_period(TcController *c, double t, const double *x, const double *u0)
+static void plan_period(TcController *c, TcPlan *p, double t, const double *x, const double *u0)
 {
     const int n = c->n, m = c->m;
     int i, j;
-    c->plan_t0 = t;
-    memcpy(c->x0_star, x, sizeof(double) * (size_t)n);
-    memcpy(c->u0_star, u0, sizeof(double) * (size_t)m);
-    predict_f32(c, x, u0, c->x1_star);
-    c->plan_fallback = 0;
-    memset(c->K, 0, sizeof c->K);
+    p->t0 = t;
+    memcpy(p->x0_star, x, sizeof(double) * (size_t)n);
+    memcpy(p->u0_star, u0, sizeof(double) * (size_t)m);
+    predict_f32(c, x, u0, p->x1_star);
+    p->fallback = 0;
+    p->error[0] = '\0';
+    memset(p->K, 0, sizeof p->K);
     if (c->cfg.feedback == TC_FEEDBACK_LOW_GAIN || c->cfg.feedback == TC_FEEDBACK_HIGH_GAIN) {
         const double *G = c->cfg.feedback == TC_FEEDBACK_LOW_GAIN ? c->cfg.low_gain : c->cfg.high_gain;
         const int *f = c->cfg.gain_vehicle_frame;
-        memcpy(c->K, G, sizeof(double) * (size_t)(m * n));
+        memcpy(p->K, G, sizeof(double) * (size_t)(m * n));
         if (c->cfg.gain_flip_angle >= 0 && cos(x[c->cfg.gain_flip_angle]) < 0.0)
             for (i = 0; i < m; ++i)
                 for (j = 0; j < c->cfg.n_gain_flip_columns; ++j)
-                    c->K[i * n + c->cfg.gain_flip_columns[j]] *= -1.0;
+                    p->K[i * n + c->cfg.gain_flip_columns[j]] *= -1.0;
         if (f[0] >= 0) {
             const double cy = cos(x[f[2]]), sy = sin(x[f[2]]);
             for (i = 0; i < m; ++i) {
-                double kx = c->K[i * n + f[0]], ky = c->K[i * n + f[1]];
-                c->K[i * n + f[0]] = cy * kx - sy * ky;
-                c->K[i * n + f[1]] = sy * kx + cy * ky;
+                double kx = p->K[i * n + f[0]], ky = p->K[i * n + f[1]];
+                p->K[i * n + f[0]] = cy * kx - sy * ky;
+                p->K[i * n + f[1]] = sy * kx + cy * ky;
             }
         }
     } else if (c->cfg.feedback == TC_FEEDBACK_TOAST) {
@@ -398,95 +416,161 @@ static void plan_period(TcController *c, double t, const double *x, const double
             tc_errorf(why, sizeof why, "linearisation point not finite");
         }
         if (ok) {
-            memcpy(c->K, Kg, sizeof(double) * (size_t)(m * n));
+            memcpy(p->K, Kg, sizeof(double) * (size_t)(m * n));
             memcpy(c->last_valid_K, Kg, sizeof(double) * (size_t)(m * n));
             c->has_last_valid = 1;
         } else {
             if (c->has_last_valid)
-                memcpy(c->K, c->last_valid_K, sizeof(double) * (size_t)(m * n));
-            c->plan_fallback = 1;
-            c->fallback_count += 1;
-            tc_errorf(c->last_error, sizeof c->last_error, "Riccati fallback at t = %g: %s; %s", t, why,
+                memcpy(p->K, c->last_valid_K, sizeof(double) * (size_t)(m * n));
+            p->fallback = 1;
+            tc_errorf(p->error, sizeof p->error, "Riccati fallback at t = %g: %s; %s", t, why,
                       c->has_last_valid ? "keeping the previous gain" : "no previous gain, using K = 0");
         }
     }
-    c->has_plan = 1;
 }
 
-static void run_mpc(TcController *c, double t, const double *x)
+/* The schedule: is an MPC instant due at t (to within tol)? */
+static int mpc_due(const TcController *c, double t)
 {
-    const int n = c->n, m = c->m, pd = n + m;
-    double x0r[TC_MAX_N + 15 * (TC_MAX_N + TC_MAX_M)], u0[TC_MAX_M];
+    return t >= c->t0 + (double)c->mpc_count * c->cfg.dt_mpc - 1e-6 * c->cfg.dt_feedback;
+}
+
+/* The checks every call at a time t does; 0 when t and x may be used. */
+static int check_call(TcController *c, const char *what, double t, const double *x)
+{
     int i;
+    if (x == NULL) {
+        tc_errorf(c->last_error, sizeof c->last_error, "%s: a state buffer is required", what);
+        return -1;
+    }
+    for (i = 0; i < c->n; ++i)
+        if (!isfinite(x[i])) {
+            tc_errorf(c->last_error, sizeof c->last_error, "%s: state[%d] = %g is not finite", what, i, x[i]);
+            return -1;
+        }
+    if (!isfinite(t)) {
+        tc_errorf(c->last_error, sizeof c->last_error, "%s: time must be finite, got %g", what, t);
+        return -1;
+    }
+    if (!c->reset_done) {
+        tc_errorf(c->last_error, sizeof c->last_error, "%s called before reset(t0, x0)", what);
+        return -1;
+    }
+    if (t < c->t_last) {
+        tc_errorf(c->last_error, sizeof c->last_error, "%s: time went backwards (%.17g after %.17g)", what, t,
+                  c->t_last);
+        return -1;
+    }
+    /* the schedule compares t with t0 + count * dt_mpc to within tol: doubles that far out must
+     * still resolve tol (found by the FMU fuzzer: a doStep at t = 1e300, or t0 = 1e20, made the
+     * period count below loop for ever) */
+    if (!time_resolved(c, t)) {
+        tc_errorf(c->last_error, sizeof c->last_error, "%s: t = %.17g must be below 2^52 x 1e-6 x dt_feedback in "
+                  "magnitude (the schedule's resolution)", what, t);
+        return -1;
+    }
+    return 0;
+}
+
+int tc_controller_plan_due(const TcController *c, double t)
+{
+    if (c == NULL || !c->reset_done || !isfinite(t) || !time_resolved(c, t))
+        return -1;
+    return mpc_due(c, t);
+}
+
+int tc_controller_plan_start(TcController *c, double t, const double *x)
+{
+    const int n = c == NULL ? 0 : c->n, m = c == NULL ? 0 : c->m, pd = n + m;
+    const double dt1 = c == NULL ? 0.0 : c->cfg.dt_mpc, tol = c == NULL ? 0.0 : 1e-6 * c->cfg.dt_feedback;
+    double skip;
+    int i;
+    if (c == NULL || check_call(c, "plan_start", t, x) != 0)
+        return -1;
+    if (c->planning) {
+        tc_errorf(c->last_error, sizeof c->last_error, "plan_start at t = %g: the plan started at t = %g is not "
+                  "committed yet", t, c->pending.t0);
+        return -1;
+    }
+    c->t_last = t;
     if (c->H > 1 && c->has_plan) {
         memmove(c->past + pd, c->past, sizeof(double) * (size_t)((c->H - 2) * pd));
         for (i = 0; i < n; ++i)
-            c->past[i] = c->x0_star[i];
+            c->past[i] = c->plan.x0_star[i];
         for (i = 0; i < m; ++i)
             c->past[n + i] = c->applied_sum[i] / (double)(c->applied_count > 0 ? c->applied_count : 1);
     }
     for (i = 0; i < m; ++i)
         c->applied_sum[i] = 0.0;
     c->applied_count = 0;
-    memcpy(x0r, x, sizeof(double) * (size_t)n);
+    memcpy(c->pending_x, x, sizeof(double) * (size_t)n);
     if (c->H > 1)
-        memcpy(x0r + n, c->past, sizeof(double) * (size_t)((c->H - 1) * pd));
-    tc_smppi_command(&c->smppi, x0r, u0);
-    plan_period(c, t, x, u0);
-    c->mpc_updated = 1;
+        memcpy(c->pending_x + n, c->past, sizeof(double) * (size_t)((c->H - 1) * pd));
+    c->pending.t0 = t;
+    /* periods skipped by a long step: jump to just below the next one, then count as before */
+    skip = floor((t + tol - c->t0) / dt1) - 2.0;
+    if (skip > (double)c->mpc_count) c->mpc_count = (long)skip;
+    while (c->t0 + (double)c->mpc_count * dt1 <= t + tol)
+        c->mpc_count += 1;
+    c->planning = 1;
+    return 0;
 }
 
-int tc_controller_step(TcController *c, double t, const double *x, double *u)
+int tc_controller_plan_compute(TcController *c)
 {
-    const int n = c == NULL ? 0 : c->n, m = c == NULL ? 0 : c->m;
-    double tol, dt1, s;
-    int i, j;
+    double u0[TC_MAX_M];
     if (c == NULL)
         return -1;
-    if (x == NULL || u == NULL) {
-        tc_errorf(c->last_error, sizeof c->last_error, "step: state and action buffers are required");
+    if (c->planning != 1) /* no error text: last_error belongs to the caller's thread meanwhile */
+        return -1;
+    tc_smppi_command(&c->smppi, c->pending_x, u0);
+    plan_period(c, &c->pending, c->pending.t0, c->pending_x, u0);
+    c->pending.cost_min = c->smppi.cost_min;
+    c->pending.cost_mean = c->smppi.cost_mean;
+    c->pending.ess = c->smppi.ess;
+    c->planning = 2;
+    return 0;
+}
+
+int tc_controller_plan_commit(TcController *c)
+{
+    if (c == NULL)
+        return -1;
+    if (c->planning != 2) {
+        tc_errorf(c->last_error, sizeof c->last_error, "plan_commit: %s", c->planning ? "the plan is not computed yet"
+                  : "no plan was started");
         return -1;
     }
-    for (i = 0; i < n; ++i)
-        if (!isfinite(x[i])) {
-            tc_errorf(c->last_error, sizeof c->last_error, "step: state[%d] = %g is not finite", i, x[i]);
-            return -1;
-        }
-    if (!isfinite(t)) {
-        tc_errorf(c->last_error, sizeof c->last_error, "step: time must be finite, got %g", t);
-        return -1;
+    c->plan = c->pending;
+    c->has_plan = 1;
+    c->planning = 0;
+    c->fresh_plan = 1;
+    if (c->plan.fallback) {
+        c->fallback_count += 1;
+        memcpy(c->last_error, c->plan.error, sizeof c->last_error);
     }
-    if (!c->reset_done) {
-        tc_errorf(c->last_error, sizeof c->last_error, "step called before reset(t0, x0)");
+    return 0;
+}
+
+int tc_controller_feedback(TcController *c, double t, const double *x, double *u)
+{
+    const int n = c == NULL ? 0 : c->n, m = c == NULL ? 0 : c->m;
+    const TcPlan *p = c == NULL ? NULL : &c->plan;
+    double s;
+    int i, j;
+    if (c == NULL || check_call(c, "feedback", t, x) != 0)
         return -1;
-    }
-    if (t < c->t_last) {
-        tc_errorf(c->last_error, sizeof c->last_error, "step: time went backwards (%.17g after %.17g)", t, c->t_last);
-        return -1;
-    }
-    tol = 1e-6 * c->cfg.dt_feedback;
-    dt1 = c->cfg.dt_mpc;
-    /* the schedule compares t with t0 + count * dt_mpc to within tol: doubles that far out must
-     * still resolve tol (found by the FMU fuzzer: a doStep at t = 1e300, or t0 = 1e20, made the
-     * period count below loop for ever) */
-    if (!time_resolved(c, t)) {
-        tc_errorf(c->last_error, sizeof c->last_error, "step: t = %.17g must be below 2^52 x 1e-6 x dt_feedback in "
-                  "magnitude (the schedule's resolution)", t);
+    if (u == NULL || !c->has_plan) {
+        tc_errorf(c->last_error, sizeof c->last_error, "feedback: %s", u == NULL ? "an action buffer is required"
+                  : "no plan committed yet");
         return -1;
     }
     c->t_last = t;
-    c->mpc_updated = 0;
-    if (t >= c->t0 + (double)c->mpc_count * dt1 - tol) {
-        /* periods skipped by a long step: jump to just below the next one, then count as before */
-        double skip = floor((t + tol - c->t0) / dt1) - 2.0;
-        run_mpc(c, t, x);
-        if (skip > (double)c->mpc_count) c->mpc_count = (long)skip;
-        while (c->t0 + (double)c->mpc_count * dt1 <= t + tol)
-            c->mpc_count += 1;
-    }
-    s = fmin(fmax((t - c->plan_t0) / dt1, 0.0), 1.0);
+    c->mpc_updated = c->fresh_plan; /* this output is the first on a new plan */
+    c->fresh_plan = 0;
+    s = fmin(fmax((t - p->t0) / c->cfg.dt_mpc, 0.0), 1.0);
     for (i = 0; i < n; ++i) {
-        c->reference[i] = (1.0 - s) * c->x0_star[i] + s * c->x1_star[i];
+        c->reference[i] = (1.0 - s) * p->x0_star[i] + s * p->x1_star[i];
         c->error[i] = x[i] - c->reference[i];
     }
     for (i = 0; i < c->n_angles; ++i)
@@ -494,15 +578,36 @@ int tc_controller_step(TcController *c, double t, const double *x, double *u)
     for (i = 0; i < m; ++i) {
         double fb = 0.0;
         for (j = 0; j < n; ++j)
-            fb += c->K[i * n + j] * c->error[j];
+            fb += p->K[i * n + j] * c->error[j];
         c->feedback_term[i] = -fb;
-        c->u[i] = fmin(fmax(c->u0_star[i] + c->feedback_term[i], c->action_low[i]), c->action_high[i]);
+        c->u[i] = fmin(fmax(p->u0_star[i] + c->feedback_term[i], c->action_low[i]), c->action_high[i]);
         c->applied_sum[i] += c->u[i];
         u[i] = c->u[i];
     }
     c->applied_count += 1;
     c->has_out = 1;
     return 0;
+}
+
+int tc_controller_step(TcController *c, double t, const double *x, double *u)
+{
+    if (c == NULL)
+        return -1;
+    if (x == NULL || u == NULL) {
+        tc_errorf(c->last_error, sizeof c->last_error, "step: state and action buffers are required");
+        return -1;
+    }
+    if (check_call(c, "step", t, x) != 0)
+        return -1;
+    if (c->planning) {
+        tc_errorf(c->last_error, sizeof c->last_error, "step: a plan started at t = %g is not committed (the "
+                  "plan_* calls and step do not mix)", c->pending.t0);
+        return -1;
+    }
+    if (mpc_due(c, t) && (tc_controller_plan_start(c, t, x) != 0 || tc_controller_plan_compute(c) != 0
+                          || tc_controller_plan_commit(c) != 0))
+        return -1;
+    return tc_controller_feedback(c, t, x, u);
 }
 
 int tc_controller_inject_noise(TcController *c, const float *z, size_t count)
@@ -531,26 +636,26 @@ void tc_controller_internals(const TcController *c, TcInternals *o)
     if (c == NULL || o == NULL)
         return;
     memset(o, 0, sizeof *o);
-    o->t_mpc = c->has_plan ? c->plan_t0 : NAN;
+    o->t_mpc = c->has_plan ? c->plan.t0 : NAN;
     o->mpc_updated = c->mpc_updated;
-    o->interp_s = c->has_plan ? fmin(fmax((c->t_last - c->plan_t0) / c->cfg.dt_mpc, 0.0), 1.0) : NAN;
+    o->interp_s = c->has_plan ? fmin(fmax((c->t_last - c->plan.t0) / c->cfg.dt_mpc, 0.0), 1.0) : NAN;
     for (i = 0; i < c->n; ++i) {
-        o->x0_star[i] = c->has_plan ? c->x0_star[i] : NAN;
-        o->x1_star[i] = c->has_plan ? c->x1_star[i] : NAN;
+        o->x0_star[i] = c->has_plan ? c->plan.x0_star[i] : NAN;
+        o->x1_star[i] = c->has_plan ? c->plan.x1_star[i] : NAN;
         o->reference[i] = c->has_out ? c->reference[i] : NAN;
         o->error[i] = c->has_out ? c->error[i] : NAN;
     }
     for (i = 0; i < c->m; ++i) {
-        o->u0_star[i] = c->has_plan ? c->u0_star[i] : NAN;
+        o->u0_star[i] = c->has_plan ? c->plan.u0_star[i] : NAN;
         o->feedback_term[i] = c->has_out ? c->feedback_term[i] : NAN;
         o->u[i] = c->has_out ? c->u[i] : NAN;
     }
     for (i = 0; i < c->n * c->m; ++i)
-        o->K[i] = c->has_plan ? c->K[i] : NAN;
-    o->mpc_cost_min = c->smppi.commands ? c->smppi.cost_min : NAN;
-    o->mpc_cost_mean = c->smppi.commands ? c->smppi.cost_mean : NAN;
-    o->mpc_effective_samples = c->smppi.commands ? c->smppi.ess : NAN;
-    o->riccati_fallback = c->has_plan && c->plan_fallback;
+        o->K[i] = c->has_plan ? c->plan.K[i] : NAN;
+    o->mpc_cost_min = c->has_plan ? c->plan.cost_min : NAN;
+    o->mpc_cost_mean = c->has_plan ? c->plan.cost_mean : NAN;
+    o->mpc_effective_samples = c->has_plan ? c->plan.ess : NAN;
+    o->riccati_fallback = c->has_plan && c->plan.fallback;
     o->riccati_fallback_count = c->fallback_count;
 }
 

@@ -17,11 +17,18 @@ for reading by eye ``state_names``, ``action_names``, ``features`` (comma-separa
 
 Cost map records: ``shape`` [rows, cols], ``cost`` (float32, row-major), ``x_min``, ``y_min``,
 ``pixels_per_meter`` (float64).
+
+Only writing a model's records needs torch (to read the model file). :func:`cached_weights` keeps
+one record file per model file content, so a process that finds it (a CAN node in the emulated
+VM, a sweep worker, a second run) builds the native controller without importing torch.
 """
 from __future__ import annotations
 
+import hashlib
+import os
 import re
 import struct
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +55,34 @@ def encode_records(records: list[tuple[str, str, Any]]) -> bytes:
             raise ValueError(f"record {name!r} has non-finite values")
         out += [struct.pack("<H", len(raw)), raw, struct.pack("<BI", code, arr.size), arr.tobytes()]
     return b"".join(out)
+
+
+def decode_records(data: bytes, where: str = "record file") -> dict[str, Any]:
+    """The records of :func:`encode_records`'s output by name (numbers as arrays, bytes as bytes);
+    ValueError naming ``where`` when the data is not such a file."""
+    if data[:len(MAGIC)] != MAGIC or len(data) < len(MAGIC) + 4:
+        raise ValueError(f"{where}: not a native record file (magic {data[:len(MAGIC)]!r})")
+    (count,), pos = struct.unpack_from("<I", data, len(MAGIC)), len(MAGIC) + 4
+    by_code = {code: (kind, dtype) for kind, (code, dtype) in _TYPES.items()}
+    out: dict[str, Any] = {}
+    try:
+        for _ in range(count):
+            (length,) = struct.unpack_from("<H", data, pos)
+            name = data[pos + 2:pos + 2 + length].decode("ascii")
+            code, size = struct.unpack_from("<BI", data, pos + 2 + length)
+            kind, dtype = by_code[code]
+            start = pos + 2 + length + 5
+            nbytes = size * np.dtype(dtype).itemsize
+            if start + nbytes > len(data):
+                raise ValueError(f"record {name!r} runs past the end")
+            raw = data[start:start + nbytes]
+            out[name] = raw if kind == "bytes" else np.frombuffer(raw, dtype=dtype).copy()
+            pos = start + nbytes
+    except (struct.error, KeyError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{where}: damaged record file ({type(exc).__name__}: {exc})") from None
+    if pos != len(data):
+        raise ValueError(f"{where}: {len(data) - pos} bytes after the last record")
+    return out
 
 
 def model_records(model: Any) -> list[tuple[str, str, Any]]:
@@ -113,3 +148,44 @@ def write_cost_map(track: Any, out: str | Path) -> Path:
         ("x_min", "float64", [float(track.x_min)]), ("y_min", "float64", [float(track.y_min)]),
         ("pixels_per_meter", "float64", [float(track.pixels_per_meter)])]))
     return out
+
+
+def cached_weights(model_file: str | Path, cache_dir: str | Path) -> Path:
+    """The record file of ``model_file`` in ``cache_dir``, written (with torch) only when no file
+    for the same content and format is there. The name carries the content's SHA-256, so an edited
+    or retrained model never meets a stale record file; the write goes through a temporary name, so
+    concurrent processes (sweep workers) never read half a file."""
+    model_file = Path(model_file)
+    try:
+        digest = hashlib.sha256(model_file.read_bytes()).hexdigest()
+    except OSError as exc:
+        from toast_controller.model_expectation import ModelFileError
+
+        raise ModelFileError(f"{model_file}: model file not readable ({exc.strerror or exc})") from None
+    out = Path(cache_dir) / f"{model_file.stem}-{digest[:20]}-v{FORMAT_VERSION}.bin"
+    if out.is_file():
+        return out
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    write_weights(model_file, tmp)
+    os.replace(tmp, out)
+    return out
+
+
+@dataclass(frozen=True)
+class WeightsSpec:
+    """What a weights record file says about its model, named as the model file's spec names it:
+    enough for :func:`toast_controller.model_expectation.check_expectation` without torch."""
+
+    state_names: tuple[str, ...]
+    action_names: tuple[str, ...]
+    dt: float
+    history: int
+
+
+def weights_spec(path: str | Path) -> WeightsSpec:
+    rec = decode_records(Path(path).read_bytes(), str(path))
+    try:
+        names = [tuple(rec[k].decode("ascii").split(",")) for k in ("state_names", "action_names")]
+        return WeightsSpec(*names, dt=float(rec["dt"][0]), history=int(rec["dims"][2]))
+    except (KeyError, IndexError) as exc:
+        raise ValueError(f"{path}: weights record file without {exc}") from None
