@@ -121,6 +121,7 @@ class Node:
         self.sent = 0
         self.steps = 0
         self.stopped_by: str | None = None
+        self.realtime: Any = None  # native controller: the RealTimeController (its plan timing goes into the summary)
 
     # -- units ------------------------------------------------------------------------------
     def _seeds(self) -> RunSeeds:
@@ -156,6 +157,11 @@ class Node:
             from scenarios.engine import build_controller
 
             controller = build_controller(self.sc, self.o.controller or self.sc.controller.kind, controller_seed)
+            if hasattr(controller, "plan_start"):  # the native controller: on a wall clock its MPC must not stall the
+                # 10 ms cycle: it runs on a worker thread (toast_controller/realtime.py)
+                from toast_controller.realtime import RealTimeController
+
+                controller = self.realtime = RealTimeController(controller)
         return ControllerAdapter("controller", controller, profile.states, profile.actions)
 
     # -- run --------------------------------------------------------------------------------
@@ -287,7 +293,8 @@ class Node:
                 "cpu_ms_per_cycle": round(1000 * self.cpu_s / max(self.cycles, 1), 3),
                 "events": dict(sorted(kinds.items())), "first_event_t": first,
                 "stopped_by": self.stopped_by, "error": error,
-                "files": {"mcap": "run.mcap", "can_log": "can.log"}}
+                "files": {"mcap": "run.mcap", "can_log": "can.log"},
+                **({"mpc": self.realtime.timing()} if self.realtime is not None else {})}
 
 
 def run_node(options: NodeOptions) -> dict[str, Any]:
