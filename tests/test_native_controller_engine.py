@@ -81,12 +81,14 @@ def test_controller_node_runs_the_native_controller(tmp_path: Path) -> None:
     import plant_models
     from scenarios.node import Node, NodeOptions
     from toast_controller.native import NativeController
+    from toast_controller.realtime import RealTimeController
 
     plant_models.ensure_fmu("Pendulum")
     group = f"239.74.{os.getpid() % 250}.{os.getpid() // 250 % 250 + 1}"
     common = dict(scenario=SCENARIO, interface="udp_multicast", channel=group, duration=3.0)
     ctrl = Node(NodeOptions(role="controller", out_dir=tmp_path / "ctrl", native=True, **common))
-    assert isinstance(ctrl._controller(0).controller, NativeController)
+    unit = ctrl._controller(0).controller
+    assert isinstance(unit, RealTimeController) and isinstance(unit.controller, NativeController)  # plans on a thread
     with pytest.raises(UsageError, match="--native"):
         Node(NodeOptions(role="plant", out_dir=tmp_path / "p2", native=True, **common))
     plant = subprocess.Popen([sys.executable, "-c", "import sys; from scenarios.cli import main; sys.exit(main())",
@@ -102,3 +104,4 @@ def test_controller_node_runs_the_native_controller(tmp_path: Path) -> None:
     for role, s in (("plant", s_plant), ("controller", s_ctrl)):
         assert s["error"] is None, (role, s)
         assert s["frames_sent"] > 0 and s["frames_received"] > 0, (role, s)
+    assert s_ctrl["mpc"]["plans"] >= 2, s_ctrl["mpc"]  # the worker's plans reached the feedback

@@ -3,8 +3,9 @@
 One session (tests/vcan_session.py) runs on a kernel vcan0 -- directly where the host has one,
 else inside the virtme-ng VM (tools/vcan_vm.py) -- and the tests below check what it left:
 candump's capture with kernel timestamps, each node's recording and summary. The controller node
-runs in its light mode (recorded TOAST feed-forward + fixed gain, no torch): the VM is emulated
-(no KVM) and cannot run torch in real time. What that covers: docs/integration.md.
+runs the real TOAST controller in C (`toast node controller --native`: SMPPI, Jacobians and
+Riccati on a worker thread, the feedback every 10 ms; no torch in the node, which the emulated VM
+could not import in minutes). What that covers: docs/integration.md.
 
 Tolerances (justified in docs/integration.md, "Cycle times"): the nodes sleep to absolute
 deadlines ``start + k h``, so the schedule cannot drift; what a loaded or emulated machine adds is
@@ -29,13 +30,16 @@ import pytest
 from tools import vcan_vm
 
 from scenarios.can import database as can_database, e2e  # noqa: E402
-from scenarios.can.database import MODE_SAFE  # noqa: E402
+from scenarios.can.database import MODE_NORMAL, MODE_SAFE  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 PROBE = vcan_vm.probe()
 pytestmark = [pytest.mark.vcan, pytest.mark.skipif(PROBE.mode is None, reason=f"no vcan0: {PROBE.reason}")]
 
-GAIN = (2.0, 0.3)  # the light mode's fixed K [u / theta, u / theta_dot]
+# K of the session's SMPPI: the emulated guest runs the C rollouts about 50x slower than the host
+# (a K = 1000 plan took 0.7-1.0 s there) and its two vCPUs are mostly taken by the two node loops,
+# so the worker thread gets little of them; with 200 samples a plan took 0.8 s there
+VM_SAMPLES = 200
 STATE_ID, CMD_ID = 0x100, 0x080  # PendulumState, PendulumCmd (scenarios/dbc/toast.dbc)
 LINE = re.compile(r"^\((\d+\.\d+)\) (\S+) ([0-9A-Fa-f]+)#([0-9A-Fa-f]*)$")
 
@@ -55,6 +59,8 @@ def _scenario(out: Path, model: Path) -> Path:
         [controller]
         kind = "toast"
         model = "{model}"
+        [controller.parameters.smppi]
+        num_samples = {VM_SAMPLES}
         [wind]
         profile = "none"
     """))
@@ -64,7 +70,7 @@ def _scenario(out: Path, model: Path) -> Path:
 @pytest.fixture(scope="module")
 def session():
     import plant_models
-    from scenarios.node import record_light
+    from toast_controller.native import ensure_library, model_weights
 
     # build/ rather than pytest's tmp folders: a long session must not be cleaned away by another
     # pytest run's tmp rotation, and it is kept for inspection after a failure
@@ -76,7 +82,10 @@ def session():
     shutil.copy2(plant_models.ensure_fmu("Pendulum"), out / "Pendulum.fmu")
     model = REPO / "scenarios" / "library" / "models" / "pendulum_mlp.pt"
     _scenario(out, model)
-    record_light(out / "scenario.toml", out / "playback.json", gain=list(GAIN))
+    # the C library and the model's record file, built here: the guest sees build/ read-only, and
+    # writing the record file there would need torch
+    ensure_library()
+    model_weights(model, out)
     result = vcan_vm.run([sys.executable, "tests/vcan_session.py", str(out)], out, timeout=1200)
     print(f"vcan session: mode {result.mode}, {result.seconds:.0f} s, exit {result.returncode}")
     (out / "runner.log").write_text(result.stdout)
@@ -90,6 +99,24 @@ def session():
             "marks": json.loads((out / "session.json").read_text())["marks"],
             "plant": json.loads((out / "plant" / "summary.json").read_text()),
             "controller": json.loads((out / "controller" / "summary.json").read_text())}
+
+
+def test_the_controller_node_ran_the_native_toast_controller(session):
+    """Its commands came from the C library's TOAST controller: every normal-mode step recorded the
+    plan it tracked (its MPC instant t_mpc) and the Riccati gain K. How many plans the worker
+    thread finished depends on the CPU the emulated guest gets (printed; the worker itself is
+    tested on the host, tests/test_native_realtime.py and the udp_multicast node test)."""
+    from mcap.reader import make_reader
+
+    mpc = session["controller"]["mpc"]
+    print("controller plans:", json.dumps(mpc))
+    assert mpc["plans"] >= 1, mpc
+    with open(session["out"] / "controller" / "run.mcap", "rb") as f:
+        internals = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/controller/internals"])]
+    normal = [i for i in internals if i.get("mode") == MODE_NORMAL]
+    assert normal, "no normal-mode step recorded"
+    assert all(len(i["K"]) == 2 and any(k != 0.0 for k in i["K"]) and math.isfinite(i["t_mpc"]) for i in normal)
+    assert len({i["t_mpc"] for i in normal}) <= mpc["plans"]  # no plan but the committed ones was tracked
 
 
 def _window(session, frame_id: int) -> np.ndarray:
@@ -158,6 +185,17 @@ def test_cycle_times_from_kernel_timestamps(session):
             kept_up += 1
             assert abs(np.median(gaps) - cycle) <= 0.1 * cycle, report
     print("cycle times:", json.dumps(report), f"({kept_up} of 2 senders kept the 10 ms cycle)")
+
+
+def test_the_controller_keeps_its_cycle_where_the_plant_keeps_its_own(session):
+    """Issue #14's criterion: the TOAST controller node, MPC included, is no slower than the plant
+    node. Where the plant node kept the DBC cycle (overruns in under 10 % of its steps), the
+    controller node must have too. (Where the emulated guest cannot run even the plant node at
+    10 ms, this says nothing; the test above still checks each sender's accounting.)"""
+    share = {node: session[node]["overruns"] / session[node]["cycles"] for node in ("plant", "controller")}
+    print("overrun share:", json.dumps({k: round(v, 3) for k, v in share.items()}))
+    if share["plant"] < 0.1:
+        assert share["controller"] < 0.1, share
 
 
 def test_every_stall_the_length_of_a_timeout_was_reported(session):

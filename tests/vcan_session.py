@@ -1,10 +1,11 @@
 """One CAN-level session on a kernel vcan0, run by tests/test_vcan_nodes.py (on the host when it has
 vcan, else inside the virtme-ng VM through tools/vcan_vm.py). Not a test module itself.
 
-  python3 tests/vcan_session.py OUT      # OUT holds scenario.toml, playback.json, Pendulum.fmu
+  python3 tests/vcan_session.py OUT      # OUT holds scenario.toml and Pendulum.fmu
 
-Starts `candump -L vcan0`, the controller node (light mode) and the plant node as separate
-processes, lets them run together for RUN_S seconds once both are up, stops the plant node
+Starts `candump -L vcan0`, the controller node (the native TOAST controller, `--native`: the C
+library, its MPC on a worker thread; the model's record file cached on the host beforehand, so
+the node imports no torch) and the plant node as separate processes, lets them run together for RUN_S seconds once both are up, stops the plant node
 (SIGTERM), lets the controller run on without its sensor frames for GAP_S, stops it (SIGTERM) and
 candump (SIGINT). Writes OUT/session.json with wall-clock (CLOCK_REALTIME, the clock of candump's
 kernel timestamps) marks and every exit status; the nodes write OUT/plant and OUT/controller.
@@ -46,7 +47,7 @@ def main(out: Path) -> int:
     marks: dict[str, float] = {}
     candump = subprocess.Popen(["candump", "-L", "vcan0"], stdout=open(out / "candump.log", "w"),
                                stderr=subprocess.PIPE)
-    controller, c_log = _node("controller", out, ["--light", str(out / "playback.json")])
+    controller, c_log = _node("controller", out, ["--native"])
     plant, p_log = _node("plant", out, ["--fmu", str(out / "Pendulum.fmu")])
     codes: dict[str, int | None] = {}
     try:
