@@ -101,3 +101,19 @@ def test_an_unwritable_cache_without_the_model_falls_back_to_the_run_folder(tmp_
     path = native.model_weights(MODEL, tmp_path / "run")
     assert path == tmp_path / "run" / "weights.bin"
     assert path.read_bytes() == write_weights(MODEL, tmp_path / "fresh.bin").read_bytes()
+
+
+def test_toast_run_native_imports_no_torch(tmp_path: Path) -> None:
+    """`toast run S --native` as a user runs it: the whole command, plot included, never imports
+    torch (python -X importtime lists every module a process imports)."""
+    from toast_controller.native import model_weights
+
+    model_weights(MODEL, tmp_path)
+    out = subprocess.run([sys.executable, "-X", "importtime", "-m", "scenarios.cli", "run", "pendulum_swingup_random_wind",
+                          "--native", "--quiet", "--out", str(tmp_path / "run")],
+                         cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    imported = {line.split("|")[-1].strip() for line in out.stderr.splitlines() if line.startswith("import time:")}
+    assert "scenarios.engine" in imported and "toast_controller.native" in imported
+    assert not {m for m in imported if m == "torch" or m.startswith("torch.")}
+    assert (tmp_path / "run" / "summary.json").is_file() and (tmp_path / "run" / "plot.png").is_file()

@@ -30,6 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller-fmu", type=Path, dest="controller_fmu",
                    help="drive this controller FMU (toast fmus export-controller) through fmpy instead of the "
                         "in-process controller")
+    p.add_argument("--native", action="store_true",
+                   help="run the SMPPI controller kinds in C (toast_controller/native.py, no torch once the model's "
+                        "record file is cached): the same as --set 'controller.implementation=\"native\"'")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="set",
                    help="override any scenario key, dotted path and a TOML value, repeatable; e.g. "
                         "--set controller.parameters.smppi.num_samples=1000 --set race.laps=3")
@@ -69,6 +72,10 @@ def main(args: argparse.Namespace) -> int:
         overrides["duration"] = args.duration
     for item in args.set:
         _set(overrides, item)
+    if args.native:
+        if args.controller_fmu is not None:
+            raise UsageError("--native and --controller-fmu: choose one (the FMU carries its own implementation)")
+        overrides.setdefault("controller", {})["implementation"] = "native"
     can = {k: v for k, v in (("interface", args.interface), ("channel", args.channel)) if v is not None}
     if args.realtime:
         can["realtime"] = True
