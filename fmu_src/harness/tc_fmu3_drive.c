@@ -14,6 +14,7 @@
 #include <string.h>
 
 #include "fmi3Functions.h"
+#include "harness_expect.h"
 
 static int errors_logged;
 
@@ -23,14 +24,6 @@ static void logger(fmi3InstanceEnvironment env, fmi3Status status, fmi3String ca
     if (status >= fmi3Error) ++errors_logged;
     fprintf(stderr, "[%s] %s\n", category, message);
 }
-
-#define EXPECT(cond)                                                                                  \
-    do {                                                                                              \
-        if (!(cond)) {                                                                                \
-            fprintf(stderr, "line %d: expected %s\n", __LINE__, #cond);                               \
-            failures++;                                                                               \
-        }                                                                                             \
-    } while (0)
 
 int main(int argc, char **argv)
 {

@@ -17,6 +17,7 @@
 #include <string.h>
 
 #include "fmi2Functions.h"
+#include "harness_expect.h"
 
 #define MAXV 16
 
@@ -99,14 +100,6 @@ static fmi2Component instantiate(Fmu *f, const char *name, const char *guid, con
     if (c != NULL && f->setup(c, fmi2False, 0.0, 0.0, fmi2False, 0.0) != fmi2OK) return NULL;
     return c;
 }
-
-#define EXPECT(cond)                                                                                  \
-    do {                                                                                              \
-        if (!(cond)) {                                                                                \
-            fprintf(stderr, "line %d: expected %s\n", __LINE__, #cond);                               \
-            failures++;                                                                               \
-        }                                                                                             \
-    } while (0)
 
 int main(int argc, char **argv)
 {
