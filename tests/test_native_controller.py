@@ -145,6 +145,33 @@ def test_closed_loop_swingup_action_equals_python(plant: str, steps: int, bound:
     assert abs(math.remainder(theta, 2 * math.pi)) < 0.15  # it did swing up
 
 
+@pytest.mark.parametrize("plant,steps", [("pendulum", 300), ("cartpole", 300)])
+def test_feedback_equals_python_at_the_native_operating_point(plant: str, steps: int) -> None:
+    """The feedback alone: at every MPC command of a native closed loop, Python's TOAST feedback
+    plans from the native unit's own (x0*, u0*); x1*, K and every action then agree to float64
+    rounding (both evaluate the float32 weights in float64 for x1* and the Jacobians)."""
+    cfg = ControllerConfig(feedback="toast", seed=1)
+    py = build_controller(plant, MODELS[plant], cfg, target="up")
+    nat = build_native_controller(plant, MODELS[plant], cfg, target="up")
+    sim, x = _plant(plant)
+    nat.reset(0.0, x)
+    worst_x1 = worst_K = worst_u = 0.0
+    plan = None
+    for k in range(steps):
+        t = k * 0.01
+        u = nat.step(t, x)
+        it = nat.internals()
+        if it["mpc_updated"]:
+            plan = py.feedback.plan(t, np.array(it["x0_star"]), np.array(it["u0_star"]))
+            worst_x1 = max(worst_x1, float(np.max(np.abs(plan.x1_star - it["x1_star"]))))
+            worst_K = max(worst_K, float(np.max(np.abs(plan.K.ravel() - it["K"]) / np.max(np.abs(plan.K)))))
+        assert plan is not None
+        worst_u = max(worst_u, float(np.max(np.abs(py.feedback.command(plan, t, x).u - u))))
+        with torch.no_grad():
+            x = sim(torch.tensor(x[None]), torch.tensor(u[None]))[0].numpy()
+    assert worst_x1 < 1e-12 and worst_K < 1e-9 and worst_u < 1e-9, (worst_x1, worst_K, worst_u)
+
+
 @pytest.mark.parametrize("feedback", ["none", "high_gain"])
 def test_fixed_gain_kinds_equal_python(feedback: str) -> None:
     gain = ((5.0, 1.0),)

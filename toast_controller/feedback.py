@@ -3,8 +3,9 @@
 Every kind works the same way (paper Algorithm 1, lines 3-11):
 
 - at each MPC update (time ``t0``) :meth:`Feedback.plan` takes ``x0*`` (the state SMPPI planned from)
-  and ``u0*`` (its first action), computes the reference ``x1* = F(x0*, u0*)`` with the same model,
-  and fixes the gain ``K`` for the coming period;
+  and ``u0*`` (its first action), computes the reference ``x1* = F(x0*, u0*)`` with the same model
+  (its weights evaluated in float64: :func:`~toast_controller.jacobians.float64_model`), and fixes
+  the gain ``K`` for the coming period;
 - every feedback period :meth:`Feedback.command` interpolates the reference (Eq. 14)
   ``x~* = (1 - s) x0* + s x1*``, ``s = (t - t0) / dt1`` (clipped to [0, 1]), and returns
   ``u = clip(u0* - K (x - x~*), a_min, a_max)`` (Eq. 13). Angle components of ``x - x~*`` are wrapped
@@ -31,7 +32,7 @@ import numpy as np
 import torch
 
 from toast_controller.angles import wrap_angle
-from toast_controller.jacobians import HISTORY_LINEARISATIONS, linearise, model_dtype, one_step_function
+from toast_controller.jacobians import HISTORY_LINEARISATIONS, float64_model, linearise, model_dtype, one_step_function
 from toast_controller.riccati import lqr_gain
 
 log = logging.getLogger(__name__)
@@ -102,8 +103,12 @@ class Feedback:
     dt_feedback: float
     angle_indices: tuple[int, ...] = ()
     kind: str = field(default="none", init=False)
+    #: the model x1* and the Jacobians are taken of: float32 weights evaluated in float64
+    #: (:func:`~toast_controller.jacobians.float64_model`)
+    model64: object = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
+        self.model64 = float64_model(self.dynamics)
         self.action_low = np.asarray(self.action_low, dtype=np.float64).reshape(-1)
         self.action_high = np.asarray(self.action_high, dtype=np.float64).reshape(-1)
         if self.action_low.shape != self.action_high.shape or np.any(self.action_low >= self.action_high):
@@ -123,14 +128,15 @@ class Feedback:
         return int(self.action_low.size)
 
     def predict(self, x0: np.ndarray, u0: np.ndarray, past: np.ndarray | None) -> np.ndarray:
-        """x1* = F(x0*, u0*): one forward pass of the model (no gradient), through the same one-step
-        map as the TOAST Jacobians (:func:`~toast_controller.jacobians.one_step_function`)."""
-        dtype = model_dtype(self.dynamics)
+        """x1* = F(x0*, u0*): one forward pass of the model (no gradient) in float64
+        (:attr:`model64`), through the same one-step map as the TOAST Jacobians
+        (:func:`~toast_controller.jacobians.one_step_function`)."""
+        dtype = model_dtype(self.model64)
         x = torch.as_tensor(np.asarray(x0, dtype=np.float64)).to(dtype)
         u = torch.as_tensor(np.asarray(u0, dtype=np.float64)).to(dtype)
         p = None if past is None else torch.as_tensor(np.asarray(past, dtype=np.float64)).to(dtype)
         with torch.no_grad():
-            y = one_step_function(self.dynamics, p)(x, u)
+            y = one_step_function(self.model64, p)(x, u)
         return y.to(torch.float64).numpy().copy()
 
     def gain(self, x0: np.ndarray, u0: np.ndarray, past: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -252,7 +258,7 @@ class ToastFeedback(Feedback):
         self.last_valid_K = None
 
     def gain(self, x0: np.ndarray, u0: np.ndarray, past: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, dict]:
-        lin = linearise(self.dynamics, x0, u0, past, history=self.history)
+        lin = linearise(self.model64, x0, u0, past, history=self.history)
         A_f, B_f = rate_convert(lin.A, lin.B, self.dt_feedback, self.dt_mpc)
         res = lqr_gain(A_f, B_f, self.Q, self.R)
         if res.ok:

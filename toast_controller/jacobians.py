@@ -26,6 +26,7 @@ explicit kinematics (Eq. 16), since both are torch ops.
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Callable
 
@@ -56,6 +57,20 @@ def model_dtype(dynamics: object) -> torch.dtype:
         for b in dynamics.buffers():
             return b.dtype
     return torch.float64
+
+
+def float64_model(dynamics: object) -> object:
+    """The model the feedback linearises and predicts with: a float64 copy of a torch model that
+    computes in float32 (the same float32 weights, evaluated in float64), else the model itself.
+
+    Why: the reference ``x1* = x0* + residual`` and the Jacobians feed float64 arithmetic (the
+    state error, the Riccati gain). In float32 the sum ``x0* + residual`` rounds to the ulp of the
+    state (2.4e-7 at theta = pi), which the cart-pole's gain of about 200 on theta turns into
+    5e-5 N of action; float64 keeps the network's own answer for its weights, once per MPC period
+    for the cost of a forward and a backward pass through a small network (docs/controller.md)."""
+    if isinstance(dynamics, torch.nn.Module) and model_dtype(dynamics) != torch.float64:
+        return copy.deepcopy(dynamics).to(torch.float64)
+    return dynamics
 
 
 HISTORY_LINEARISATIONS = ("zero_past", "equal_lag")

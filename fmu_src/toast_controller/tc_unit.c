@@ -1,6 +1,6 @@
 /* The controller unit (toast_controller/unit.py + feedback.py): SMPPI every dt_mpc, the feedback
- * every dt_feedback. At an MPC instant x0* = x, u0* = SMPPI(x0*), x1* = F(x0*, u0*) (float32, as
- * the Python feedback predicts in the model's precision) and for toast the Jacobians at (x0*, u0*),
+ * every dt_feedback. At an MPC instant x0* = x, u0* = SMPPI(x0*), x1* = F(x0*, u0*) and for toast the
+ * Jacobians at (x0*, u0*) (both in float64 over the float32 weights, as the Python feedback does),
  * the rate conversion A~ = a A + (1 - a) I, B~ = a B (a = dt2/dt1) and the Riccati gain; every
  * call u = clip(u0* - K wrap(x - x~*(t))), x~* = (1 - s) x0* + s x1*, s = (t - t0)/dt1 in [0, 1].
  * History models record one (x0*, mean applied action) pair per period. */
@@ -336,26 +336,27 @@ int tc_controller_reset(TcController *c, double t0, const double *x0, int reseed
     return 0;
 }
 
-/* x1* in the model's precision (float32), as Feedback.predict */
-static void predict_f32(const TcController *c, const double *x0, const double *u0, double *x1)
+/* x1* = F(x0*, u0*) and the Jacobians there: the float32 weights evaluated in float64, as
+ * Feedback.predict and ToastFeedback.gain do (jacobians.float64_model): in float32 the sum
+ * x0* + residual would round to the state's ulp, which the gain multiplies. The point is the
+ * measured state and u0* as they are (no cast), the past pairs as recorded. 0 when finite. */
+static int linearise_f64(const TcController *c, const double *x0, const double *u0, double *x1, double *A,
+                         double *B)
 {
-    float xf[TC_MAX_N], uf[TC_MAX_M], pf[15 * (TC_MAX_N + TC_MAX_M)], out[TC_MAX_N], scratch[2 * TC_MAX_WIDTH];
-    int i;
-    for (i = 0; i < c->n; ++i) xf[i] = (float)x0[i];
-    for (i = 0; i < c->m; ++i) uf[i] = (float)u0[i];
-    for (i = 0; i < (c->H - 1) * (c->n + c->m); ++i) pf[i] = (float)c->past[i];
-    tc_model_predict_row_f32(c->model, xf, uf, c->H > 1 ? pf : NULL, out, scratch, c->smppi.forward_mode == 2);
-    for (i = 0; i < c->n; ++i) x1[i] = out[i];
+    return tc_model_linearise(c->model, x0, u0, c->H > 1 ? c->past : NULL, c->cfg.history_linearisation, x1, A, B);
 }
 
 static void plan_period(TcController *c, double t, const double *x, const double *u0)
 {
     const int n = c->n, m = c->m;
-    int i, j;
+    double A[TC_MAX_N * TC_MAX_N], B[TC_MAX_N * TC_MAX_M];
+    int i, j, lin_ok;
     c->plan_t0 = t;
     memcpy(c->x0_star, x, sizeof(double) * (size_t)n);
     memcpy(c->u0_star, u0, sizeof(double) * (size_t)m);
-    predict_f32(c, x, u0, c->x1_star);
+    lin_ok = linearise_f64(c, x, u0, c->x1_star, A, B) == 0;
+    if (!lin_ok) /* x and u0 are checked finite before: not expected */
+        memcpy(c->x1_star, x, sizeof(double) * (size_t)n);
     c->plan_fallback = 0;
     memset(c->K, 0, sizeof c->K);
     if (c->cfg.feedback == TC_FEEDBACK_LOW_GAIN || c->cfg.feedback == TC_FEEDBACK_HIGH_GAIN) {
@@ -375,17 +376,9 @@ static void plan_period(TcController *c, double t, const double *x, const double
             }
         }
     } else if (c->cfg.feedback == TC_FEEDBACK_TOAST) {
-        double A[TC_MAX_N * TC_MAX_N], B[TC_MAX_N * TC_MAX_M], x1[TC_MAX_N], Kg[TC_MAX_M * TC_MAX_N];
-        double P[TC_MAX_N * TC_MAX_N], a = c->cfg.dt_feedback / c->cfg.dt_mpc;
-        float xf[TC_MAX_N], uf[TC_MAX_M];
-        double xd[TC_MAX_N], ud[TC_MAX_M], pd[15 * (TC_MAX_N + TC_MAX_M)];
+        double Kg[TC_MAX_M * TC_MAX_N], P[TC_MAX_N * TC_MAX_N], a = c->cfg.dt_feedback / c->cfg.dt_mpc;
         char why[TC_ERR_LEN];
-        int ok;
-        /* the linearisation point in the model's precision, as jacobians.linearise casts it */
-        for (i = 0; i < n; ++i) { xf[i] = (float)x[i]; xd[i] = xf[i]; }
-        for (i = 0; i < m; ++i) { uf[i] = (float)u0[i]; ud[i] = uf[i]; }
-        for (i = 0; i < (c->H - 1) * (n + m); ++i) pd[i] = (float)c->past[i];
-        ok = tc_model_linearise(c->model, xd, ud, c->H > 1 ? pd : NULL, c->cfg.history_linearisation, x1, A, B) == 0;
+        int ok = lin_ok;
         if (ok) {
             for (i = 0; i < n * n; ++i)
                 A[i] *= a;
