@@ -133,9 +133,12 @@ def _swing(plant: str, steps: int, feedback: str = "toast", resync: bool = True,
     return worst, x, commands
 
 
-# The cart-pole's bound is above the issue's 1e-5 (measured 3.8e-5 N of a +-10 N range): its TOAST
-# gain (about -196 on theta, -71 on theta_dot) multiplies float32 ulp differences of x1* and a 1e-6
-# relative difference of K (the C Jacobian is float64, torch's float32 autograd) -- docs/controller.md.
+# The feedback path is exact (x1*, K in float64 on both sides: the test above); what is left is
+# u0*: SMPPI's float32 rollouts round differently in C and torch (MKL's output-layer kernel, Sleef's
+# sin/cos), the 15-step rollouts and the weights amplify that to a few 1e-6 of u0*, and the feedback
+# multiplies a change of u0* by 1 + s K B (about 3.5 pendulum, 7 cart-pole). Measured at seed 3:
+# 7.9e-6 N m / 3.5e-5 N; seeds 1 and 5 give up to 3.7e-5 / 6.5e-5, and so does the Python unit
+# against itself with 1-ulp changes in half its rollouts' network outputs (docs/controller.md).
 @pytest.mark.parametrize("plant,steps,bound", [("pendulum", 500, 1e-5), ("cartpole", 600, 5e-5)])
 def test_closed_loop_swingup_action_equals_python(plant: str, steps: int, bound: float) -> None:
     worst, x, commands = _swing(plant, steps)
@@ -338,6 +341,28 @@ def test_blocked_forward_is_bit_identical_to_rows_and_close_with_the_fast_tanh(p
     assert np.array_equal(rows, plain) and np.array_equal(rows, sse2)  # the other two kernels
     np.testing.assert_allclose(fast, rows, rtol=1e-6, atol=4e-6)
     assert np.array_equal(m.rollout(x[:7], a[:7], 2), fast[:7])  # a block's rows do not see each other
+
+
+def test_controller_rollouts_default_to_the_fast_tanh_and_libm_stays_selectable() -> None:
+    """The controller's rollouts run forward mode 2 (blocked, tc_tanh_f32) unless told otherwise;
+    mode 1 (glibc's tanhf) still runs and differs from it by float32 rounding only."""
+    cfg = ControllerConfig(feedback="toast", seed=2)
+    default, fast, libm = (build_native_controller("pendulum", MODELS["pendulum"], cfg, target="up") for _ in range(3))
+    fast.set_forward(2)
+    libm.set_forward(1)
+    sim, x = _plant("pendulum")
+    for unit in (default, fast, libm):
+        unit.reset(0.0, x)
+    worst = 0.0
+    for k in range(40):
+        u, u_fast, u_libm = (unit.step(k * 0.01, x) for unit in (default, fast, libm))
+        assert np.array_equal(u, u_fast)
+        worst = max(worst, float(np.max(np.abs(u_libm - u))))
+        with torch.no_grad():
+            x = sim(torch.tensor(x[None]), torch.tensor(u[None]))[0].numpy()
+    assert 0.0 < worst < 1e-4, worst
+    with pytest.raises(NativeError, match="not 0, 1 or 2"):
+        default.set_forward(3)
 
 
 def test_times_the_schedule_cannot_resolve_are_refused() -> None:

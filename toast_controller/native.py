@@ -173,8 +173,8 @@ class NativeModel:
 
     def rollout(self, x: np.ndarray, a: np.ndarray, mode: int = 1) -> np.ndarray:
         """One float32 rollout step of K rows (NeuralDynamics.forward); ``mode`` the forward path
-        (FORWARD_MODES: 0 row by row + libm tanhf, 1 blocked + libm (the default, bit-identical to
-        0), 2 blocked + tc_tanh_f32)."""
+        (FORWARD_MODES: 0 row by row + libm tanhf, 1 blocked + libm (this call's default,
+        bit-identical to 0), 2 blocked + tc_tanh_f32 (the controller's default))."""
         x = np.ascontiguousarray(x, dtype=np.float32).reshape(-1, self.rollout_dim)
         a = np.ascontiguousarray(a, dtype=np.float32).reshape(-1, self.m)
         out = np.empty_like(x)
@@ -359,9 +359,9 @@ class NativeController:
         return u
 
     def set_forward(self, mode: int) -> None:
-        """The forward path of rollouts and x1* (FORWARD_MODES; default 1, "blocked"; 2 adds the
-        vectorised tanh: faster, a different float32 rounding than the one the equality with torch
-        was measured with)."""
+        """The forward path of SMPPI's rollouts (FORWARD_MODES; default 2, "blocked" with the
+        vectorised tanh, the fastest; 1 "blocked_libm" and 0 "rows_libm" use glibc's tanhf, as the
+        first version did). x1* and the Jacobians run in float64 whatever the mode."""
         self._check(self._lib.tc_controller_set_forward(self._ptr, int(mode)))
 
     def inject_noise(self, z: np.ndarray) -> None:

@@ -119,10 +119,10 @@ TC_API double tc_model_dt(const TcModel *model);
 /* Rollout step (NeuralDynamics.forward) in float32 for K rows: x [K][S], a [K][m] -> out [K][S]. */
 TC_API int tc_model_rollout_f32(const TcModel *model, int K, const float *x, const float *a, float *out);
 /* The same by path: mode 0 = row by row with libm's tanhf (the reference, the first version),
- * 1 = blocked GEMM with libm's tanhf (bit-identical to 0; the default of tc_model_rollout_f32 and
- * of the controller), 2 = blocked with tc_tanh_f32 (faster; correctly rounded on every point
- * tested, but it changes the float32 rounding the closed-loop equality with torch was measured
- * with: docs/controller.md). Modes 1 and 2 use the AVX2 kernel where the CPU has it; 3 and 4
+ * 1 = blocked GEMM with libm's tanhf (bit-identical to 0; the default of tc_model_rollout_f32),
+ * 2 = blocked with tc_tanh_f32 (the controller's default: 2-6 times faster than 1, within one ulp
+ * of the correctly rounded tanh, as torch's own float32 tanh; the closed-loop equality with torch
+ * is the same with 1 and 2: docs/controller.md). Modes 1 and 2 use the AVX2 kernel where the CPU has it; 3 and 4
  * are mode 1 with the plain-loop and the SSE2 kernel (the tests check that all give the same bits). */
 TC_API int tc_model_rollout_f32_mode(const TcModel *model, int K, const float *x, const float *a, float *out,
                                      int mode);
@@ -165,8 +165,8 @@ TC_API void tc_controller_sequences(const TcController *c, double *U, double *A)
 /* Overwrite the nominal sequences U, A [T][m] (rounded to float32): the equality test starts each
  * command from the Python controller's sequences, so rounding differences do not accumulate. */
 TC_API int tc_controller_set_sequences(TcController *c, const double *U, const double *A);
-/* The forward path of the controller's rollouts and x1*: 0, 1, 2 as tc_model_rollout_f32_mode
- * (default 1). The benchmark times all three in one run. */
+/* The forward path of the controller's rollouts: 0, 1, 2 as tc_model_rollout_f32_mode (default 2;
+ * x1* and the Jacobians are float64). The benchmark times all three in one run. */
 TC_API int tc_controller_set_forward(TcController *c, int mode);
 TC_API size_t tc_config_size(void);
 TC_API size_t tc_internals_size(void);

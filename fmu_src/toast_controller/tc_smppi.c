@@ -210,7 +210,7 @@ int tc_smppi_init(TcSmppi *s, const TcModel *model, const TcCostMap *map, const 
     s->A = s->U + T * (size_t)m;
     s->gvec = s->A + T * (size_t)m;
     s->work = s->gvec + T * (size_t)m;
-    s->forward_mode = 1; /* blocked, libm's tanhf: bit-identical to the row path (tc_native.h) */
+    s->forward_mode = 2; /* blocked, tc_tanh_f32: the fastest, and torch's tanh rounds as it does (tc_native.h) */
     tc_rng_seed(&s->rng, 0);
     tc_smppi_reset(s, NULL);
     return 0;

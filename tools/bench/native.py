@@ -6,9 +6,9 @@ run single-threaded (the C library has no threads; torch gets ``torch.set_num_th
 one process, on the same state. Rows: the pendulum (K 1000, T 15) and the vehicle network
 (H 4, 4 x 64, K 10000, T 35, the race track's cost). The native controller runs twice on the
 same machine in the same run three times: "before" is its first forward path (rows one by one,
-libm's tanhf: ``set_forward(0)``), "blocked" the default (blocks of 32 rows, each layer a small
-GEMM, libm's tanhf; bit-identical to before), "fast tanh" blocked with tc_tanh_f32
-(``set_forward(2)``).
+libm's tanhf: ``set_forward(0)``), "blocked" (blocks of 32 rows, each layer a small GEMM, libm's
+tanhf: ``set_forward(1)``; bit-identical to before), "fast tanh" blocked with tc_tanh_f32 (the
+default, ``set_forward(2)``).
 """
 from __future__ import annotations
 
@@ -43,6 +43,7 @@ def run(quick: bool) -> dict:
         cfg = ControllerConfig(feedback="toast", seed=1)
         py = build_controller(plant, model, cfg, target=target)
         nat = build_native_controller(plant, model, cfg, target=target)
+        nat.set_forward(1)
         before = build_native_controller(plant, model, cfg, target=target)
         before.set_forward(0)
         fast = build_native_controller(plant, model, cfg, target=target)
@@ -75,7 +76,7 @@ def run(quick: bool) -> dict:
                      round(t_fast, 2), round(t_py / t_nat, 2), round(t_before / t_nat, 2), round(t_before / t_fast, 2)])
     return {"title": "ms per MPC step, native C vs torch (1 thread each)",
             "columns": ["case", "torch SMPPI command", "torch MPC step", "native before (rows)",
-                        "native blocked (default)", "native blocked + fast tanh", "torch / native blocked",
+                        "native blocked (libm tanhf)", "native blocked + fast tanh (default)", "torch / native blocked",
                         "before / blocked", "before / fast tanh"],
             "rows": rows, "notes": _fmu_notes(quick)}
 
