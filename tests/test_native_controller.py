@@ -133,9 +133,12 @@ def _swing(plant: str, steps: int, feedback: str = "toast", resync: bool = True,
     return worst, x, commands
 
 
-# The cart-pole's bound is above the issue's 1e-5 (measured 3.8e-5 N of a +-10 N range): its TOAST
-# gain (about -196 on theta, -71 on theta_dot) multiplies float32 ulp differences of x1* and a 1e-6
-# relative difference of K (the C Jacobian is float64, torch's float32 autograd) -- docs/controller.md.
+# The feedback path is exact (x1*, K in float64 on both sides: the test above); what is left is
+# u0*: SMPPI's float32 rollouts round differently in C and torch (MKL's output-layer kernel, Sleef's
+# sin/cos), the 15-step rollouts and the weights amplify that to a few 1e-6 of u0*, and the feedback
+# multiplies a change of u0* by 1 + s K B (about 3.5 pendulum, 7 cart-pole). Measured at seed 3:
+# 7.9e-6 N m / 3.5e-5 N; seeds 1 and 5 give up to 3.7e-5 / 6.5e-5, and so does the Python unit
+# against itself with 1-ulp changes in half its rollouts' network outputs (docs/controller.md).
 @pytest.mark.parametrize("plant,steps,bound", [("pendulum", 500, 1e-5), ("cartpole", 600, 5e-5)])
 def test_closed_loop_swingup_action_equals_python(plant: str, steps: int, bound: float) -> None:
     worst, x, commands = _swing(plant, steps)
@@ -143,6 +146,33 @@ def test_closed_loop_swingup_action_equals_python(plant: str, steps: int, bound:
     assert worst < bound, worst
     theta = x[0] if plant == "pendulum" else x[2]
     assert abs(math.remainder(theta, 2 * math.pi)) < 0.15  # it did swing up
+
+
+@pytest.mark.parametrize("plant,steps", [("pendulum", 300), ("cartpole", 300)])
+def test_feedback_equals_python_at_the_native_operating_point(plant: str, steps: int) -> None:
+    """The feedback alone: at every MPC command of a native closed loop, Python's TOAST feedback
+    plans from the native unit's own (x0*, u0*); x1*, K and every action then agree to float64
+    rounding (both evaluate the float32 weights in float64 for x1* and the Jacobians)."""
+    cfg = ControllerConfig(feedback="toast", seed=1)
+    py = build_controller(plant, MODELS[plant], cfg, target="up")
+    nat = build_native_controller(plant, MODELS[plant], cfg, target="up")
+    sim, x = _plant(plant)
+    nat.reset(0.0, x)
+    worst_x1 = worst_K = worst_u = 0.0
+    plan = None
+    for k in range(steps):
+        t = k * 0.01
+        u = nat.step(t, x)
+        it = nat.internals()
+        if it["mpc_updated"]:
+            plan = py.feedback.plan(t, np.array(it["x0_star"]), np.array(it["u0_star"]))
+            worst_x1 = max(worst_x1, float(np.max(np.abs(plan.x1_star - it["x1_star"]))))
+            worst_K = max(worst_K, float(np.max(np.abs(plan.K.ravel() - it["K"]) / np.max(np.abs(plan.K)))))
+        assert plan is not None
+        worst_u = max(worst_u, float(np.max(np.abs(py.feedback.command(plan, t, x).u - u))))
+        with torch.no_grad():
+            x = sim(torch.tensor(x[None]), torch.tensor(u[None]))[0].numpy()
+    assert worst_x1 < 1e-12 and worst_K < 1e-9 and worst_u < 1e-9, (worst_x1, worst_K, worst_u)
 
 
 @pytest.mark.parametrize("feedback", ["none", "high_gain"])
@@ -313,6 +343,28 @@ def test_blocked_forward_is_bit_identical_to_rows_and_close_with_the_fast_tanh(p
     assert np.array_equal(rows, plain) and np.array_equal(rows, sse2)  # the other two kernels
     np.testing.assert_allclose(fast, rows, rtol=1e-6, atol=4e-6)
     assert np.array_equal(m.rollout(x[:7], a[:7], 2), fast[:7])  # a block's rows do not see each other
+
+
+def test_controller_rollouts_default_to_the_fast_tanh_and_libm_stays_selectable() -> None:
+    """The controller's rollouts run forward mode 2 (blocked, tc_tanh_f32) unless told otherwise;
+    mode 1 (glibc's tanhf) still runs and differs from it by float32 rounding only."""
+    cfg = ControllerConfig(feedback="toast", seed=2)
+    default, fast, libm = (build_native_controller("pendulum", MODELS["pendulum"], cfg, target="up") for _ in range(3))
+    fast.set_forward(2)
+    libm.set_forward(1)
+    sim, x = _plant("pendulum")
+    for unit in (default, fast, libm):
+        unit.reset(0.0, x)
+    worst = 0.0
+    for k in range(40):
+        u, u_fast, u_libm = (unit.step(k * 0.01, x) for unit in (default, fast, libm))
+        assert np.array_equal(u, u_fast)
+        worst = max(worst, float(np.max(np.abs(u_libm - u))))
+        with torch.no_grad():
+            x = sim(torch.tensor(x[None]), torch.tensor(u[None]))[0].numpy()
+    assert 0.0 < worst < 1e-4, worst
+    with pytest.raises(NativeError, match="not 0, 1 or 2"):
+        default.set_forward(3)
 
 
 def test_times_the_schedule_cannot_resolve_are_refused() -> None:
