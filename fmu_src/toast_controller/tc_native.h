@@ -119,10 +119,11 @@ TC_API double tc_model_dt(const TcModel *model);
 /* Rollout step (NeuralDynamics.forward) in float32 for K rows: x [K][S], a [K][m] -> out [K][S]. */
 TC_API int tc_model_rollout_f32(const TcModel *model, int K, const float *x, const float *a, float *out);
 /* The same by path: mode 0 = row by row with libm's tanhf (the reference, the first version),
- * 1 = blocked GEMM with libm's tanhf (bit-identical to 0; the default of tc_model_rollout_f32 and
- * of the controller), 2 = blocked with tc_tanh_f32 (faster; correctly rounded on every point
- * tested, but it changes the float32 rounding the closed-loop equality with torch was measured
- * with: docs/controller.md). Modes 1 and 2 use the default kernel (AVX-512, else AVX2); 3 and 4
+ * 1 = blocked GEMM with libm's tanhf (bit-identical to 0; the default of tc_model_rollout_f32),
+ * 2 = blocked with tc_tanh_f32 (the controller's default: 2-6 times faster than 1, within one ulp
+ * of the correctly rounded tanh, as torch's own float32 tanh; the closed-loop equality with torch
+ * is the same with 1 and 2: docs/controller.md). Modes 1 and 2 use the default kernel (AVX-512,
+ * else AVX2, else SSE2); 3 and 4
  * are mode 1 with the plain-loop and the SSE2 kernel (the tests check that all give the same bits). */
 TC_API int tc_model_rollout_f32_mode(const TcModel *model, int K, const float *x, const float *a, float *out,
                                      int mode);
@@ -158,6 +159,18 @@ TC_API TcController *tc_controller_new(const TcModel *model, const TcCostMap *ma
 TC_API void tc_controller_free(TcController *c);
 TC_API int tc_controller_reset(TcController *c, double t0, const double *x0, int reseed);
 TC_API int tc_controller_step(TcController *c, double t, const double *x, double *u);
+/* The same in phases, for a caller that computes the plan on another thread (the real-time CAN
+ * node): plan_due says whether an MPC instant is due at t (1, 0; -1 before reset); plan_start takes
+ * the state and advances the schedule and history (caller's thread); plan_compute runs SMPPI, x1*,
+ * the Jacobians and Riccati and may run on any one thread meanwhile, while the caller goes on with
+ * feedback (and internals) on the current plan; plan_commit makes it current. No
+ * other plan_*, step or reset call may run during plan_compute. step = start + compute + commit
+ * when due, then feedback. */
+TC_API int tc_controller_plan_due(const TcController *c, double t);
+TC_API int tc_controller_plan_start(TcController *c, double t, const double *x);
+TC_API int tc_controller_plan_compute(TcController *c);
+TC_API int tc_controller_plan_commit(TcController *c);
+TC_API int tc_controller_feedback(TcController *c, double t, const double *x, double *u);
 /* Standard-normal draws [T][m][K] for the next MPC command instead of the controller's own
  * generator (the equality test injects what torch drew). */
 TC_API int tc_controller_inject_noise(TcController *c, const float *z, size_t count);
@@ -168,8 +181,8 @@ TC_API void tc_controller_sequences(const TcController *c, double *U, double *A)
 /* Overwrite the nominal sequences U, A [T][m] (rounded to float32): the equality test starts each
  * command from the Python controller's sequences, so rounding differences do not accumulate. */
 TC_API int tc_controller_set_sequences(TcController *c, const double *U, const double *A);
-/* The forward path of the controller's rollouts and x1*: 0, 1, 2 as tc_model_rollout_f32_mode
- * (default 1). The benchmark times all three in one run. */
+/* The forward path of the controller's rollouts: 0, 1, 2 as tc_model_rollout_f32_mode (default 2;
+ * x1* and the Jacobians are float64). The benchmark times all three in one run. */
 TC_API int tc_controller_set_forward(TcController *c, int mode);
 /* Threads for the rollout of each SMPPI command (1 .. 64; default 1, docs/benchmarks.md): the
  * samples are split into fixed chunks of 128, which the threads take as they come; every sum
@@ -177,10 +190,9 @@ TC_API int tc_controller_set_forward(TcController *c, int mode);
 TC_API int tc_controller_set_threads(TcController *c, int n);
 /* The GEMM kernel of the blocked forward (modes 1 and 2), TC_KERNEL_*: plain loops, SSE2, AVX2
  * and AVX-512 (the default) give the same bits (each falls back to the next narrower one the
- * CPU lacks);
- * TC_KERNEL_BF16 (the hidden-to-hidden layers' matmuls on bfloat16 inputs with float32 sums,
- * AVX512_BF16; with mode 2 the float32 tc_tanh_f32_bf16) is an opt-in precision trade-off,
- * refused where the CPU lacks the instructions. */
+ * CPU lacks); TC_KERNEL_BF16 (the hidden-to-hidden layers' matmuls on bfloat16 inputs with
+ * float32 sums, AVX512_BF16; with mode 2 the float32 tc_tanh_f32_bf16) is an opt-in precision
+ * trade-off, refused where the CPU lacks the instructions. */
 enum { TC_KERNEL_PLAIN = 0, TC_KERNEL_SSE2 = 1, TC_KERNEL_AVX2 = 2, TC_KERNEL_AVX512 = 3, TC_KERNEL_BF16 = 4 };
 TC_API int tc_controller_set_kernel(TcController *c, int kernel);
 /* 1 when this CPU and build run `kernel` as itself (not a fallback). */

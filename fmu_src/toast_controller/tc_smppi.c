@@ -232,7 +232,7 @@ int tc_smppi_init(TcSmppi *s, const TcModel *model, const TcCostMap *map, const 
     s->U = s->weights + K;
     s->A = s->U + T * (size_t)m;
     s->gvec = s->A + T * (size_t)m;
-    s->forward_mode = 1; /* blocked, libm's tanhf: bit-identical to the row path (tc_native.h) */
+    s->forward_mode = 2; /* blocked, tc_tanh_f32: the fastest, and torch's tanh rounds as it does (tc_native.h) */
     s->kernel = TC_KERNEL_DEFAULT;
     tc_pool_init(&s->pool, 1); /* no threads: cannot fail */
     if (tc_smppi_set_threads(s, TC_DEFAULT_THREADS) != 0 && tc_smppi_set_threads(s, 1) != 0) {

@@ -7,11 +7,11 @@ pendulum (K 1000, T 15) and the vehicle network (H 4, 4 x 64, K 10000, T 35, the
 cost). The native controller runs in several configurations on the same machine in the same
 run, their steps interleaved (one step of each in turn, so load changes hit all alike):
 "before" is its first forward path (rows one by one, libm's tanhf: ``set_forward(0)``),
-"blocked" the default (blocks of 32 rows, each layer a small GEMM, the AVX-512 kernel, libm's
-tanhf; bit-identical to before), "fast tanh" blocked with tc_tanh_f32 (``set_forward(2)``) and
-the AVX2 kernel, and the fast path with the AVX-512 kernel (the same bits), with 2 threads (the
-same bits), and with the opt-in bf16 kernel
-(hidden-to-hidden matmuls on bfloat16, float32 tanh; a precision trade-off) on 1 and 2 threads.
+"blocked" (blocks of 32 rows, each layer a small GEMM, libm's tanhf: ``set_forward(1)``;
+bit-identical to before), "fast tanh" blocked with tc_tanh_f32 (``set_forward(2)``) with the
+AVX2 kernel and with the AVX-512 one (the same bits; the two together the default), the latter
+with 2 threads (the same bits), and the opt-in bf16 kernel (hidden-to-hidden matmuls on
+bfloat16, float32 tanh; a precision trade-off) on 1 and 2 threads.
 Ratios are between columns of the same run. ``TOAST_BENCH_NATIVE_THREADS=N`` sets the thread
 count of the threaded columns (default 2).
 """
@@ -32,10 +32,10 @@ CASES = (("pendulum", np.array([math.pi, 0.0]), "up"),
          ("vehicle", np.array([11.1, 0.0, 0.0, 0.0, 0.0, 0.0]), None))
 # column key, heading, set_forward mode, kernel, threads (0: the threaded count)
 NATIVE = (("before", "native before (rows)", 0, "avx2", 1),
-          ("blocked", "native blocked (default: AVX-512 kernel)", 1, "avx512", 1),
-          ("fast", "native fast tanh (AVX2, 1 thread)", 2, "avx2", 1),
-          ("fast512", "fast, AVX-512 kernel", 2, "avx512", 1),
-          ("fast_mt", "fast, threads", 2, "avx2", 0),
+          ("blocked", "native blocked, libm tanhf", 1, "avx512", 1),
+          ("fast", "native fast tanh, AVX2 kernel", 2, "avx2", 1),
+          ("fast512", "fast tanh, AVX-512 (default)", 2, "avx512", 1),
+          ("fast_mt", "fast, AVX-512, threads", 2, "avx512", 0),
           ("bf16", "fast, bf16 kernel", 2, "bf16", 1),
           ("bf16_mt", "fast, bf16, threads", 2, "bf16", 0))
 
@@ -95,20 +95,20 @@ def run(quick: bool) -> dict:
         row = [f"{plant} K={K} T={T}", round(t_cmd, 2), round(ms["py"], 2)]
         row += [round(ms[key], 2) for key, *_ in native]
         best = min((key for key, *_ in native), key=lambda k: ms[k])
-        row += [round(ms["py"] / ms["blocked"], 2), round(ms["py"] / ms["fast"], 2), round(ms["py"] / ms[best], 2),
+        row += [round(ms["py"] / ms["blocked"], 2), round(ms["py"] / ms["fast512"], 2), round(ms["py"] / ms[best], 2),
                 best, round(ms["before"] / ms["fast"], 2), round(ms["fast"] / ms["fast512"], 2),
-                round(ms["fast"] / ms["fast_mt"], 2)]
+                round(ms["fast512"] / ms["fast_mt"], 2)]
         if "bf16" in ms:
-            row += [round(ms["fast"] / ms["bf16"], 2), round(ms["bf16"] / ms["bf16_mt"], 2)]
+            row += [round(ms["fast512"] / ms["bf16"], 2), round(ms["bf16"] / ms["bf16_mt"], 2)]
         rows.append(row)
         macs = _macs_per_command(model, K, T)
         notes.append(f"{plant}: {macs / 1e9:.3g} GMAC per command; " + ", ".join(
             f"{key} {macs / ms[key] / 1e6:.1f} GMAC/s" for key, *_ in native if key not in ("before", "blocked")))
     columns = ["case", "torch SMPPI command", "torch MPC step"] + [head for _, head, *_ in native]
-    columns += ["torch / native blocked", "torch / native fast", "torch / native best", "best",
-                "before / fast", "fast / AVX-512", f"fast / {threads} threads"]
+    columns += ["torch / native blocked", "torch / native default", "torch / native best", "best",
+                "before / fast", "AVX2 / AVX-512", f"default / {threads} threads"]
     if kernel_available("bf16"):
-        columns += ["fast / bf16", f"bf16 / bf16 {threads} threads"]
+        columns += ["default / bf16", f"bf16 / bf16 {threads} threads"]
     else:
         notes.append("bf16 columns left out: this CPU has no AVX512_BF16")
     return {"title": "ms per MPC step, native C vs torch (torch 1 thread; native as each column says)",
