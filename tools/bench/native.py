@@ -83,7 +83,8 @@ def run(quick: bool) -> dict:
                     cpu[key].append((time.process_time() - c0) * 1e3)
         ms = {key: statistics.median(v) for key, v in times.items()}
         # the process's CPU time per step: on a shared machine it leaves out the time other jobs
-        # held the core (meaningful for the one-thread columns only: it sums all threads)
+        # held the core (meaningful for the one-thread columns only: it sums all threads, and a
+        # worker's time may be credited a step late, so quick runs can show CPU above wall)
         cpu_ms = {key: round(statistics.median(v), 2) for key, v in cpu.items()}
         one_thread = ["py"] + [key for key, _, _, _, n in native if n == 1]
         notes.append(f"{plant}: CPU ms per step (median; one-thread columns): " +
