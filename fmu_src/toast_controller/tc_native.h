@@ -122,7 +122,8 @@ TC_API int tc_model_rollout_f32(const TcModel *model, int K, const float *x, con
  * 1 = blocked GEMM with libm's tanhf (bit-identical to 0; the default of tc_model_rollout_f32),
  * 2 = blocked with tc_tanh_f32 (the controller's default: 2-6 times faster than 1, within one ulp
  * of the correctly rounded tanh, as torch's own float32 tanh; the closed-loop equality with torch
- * is the same with 1 and 2: docs/controller.md). Modes 1 and 2 use the AVX2 kernel where the CPU has it; 3 and 4
+ * is the same with 1 and 2: docs/controller.md). Modes 1 and 2 use the default kernel (AVX-512,
+ * else AVX2, else SSE2); 3 and 4
  * are mode 1 with the plain-loop and the SSE2 kernel (the tests check that all give the same bits). */
 TC_API int tc_model_rollout_f32_mode(const TcModel *model, int K, const float *x, const float *a, float *out,
                                      int mode);
@@ -130,6 +131,9 @@ TC_API int tc_model_rollout_f32_mode(const TcModel *model, int K, const float *x
  * vectorisable: computed in float64 with an exp
  * polynomial, rounded once; tests/test_native_controller.py checks it against libm). */
 TC_API void tc_tanh_f32(const float *in, float *out, size_t n);
+/* The bf16 kernel's tanh (fast forward, TC_KERNEL_BF16): float32 arithmetic throughout, within a
+ * few float32 ulps (4 measured, tests/test_native_controller.py); in and out must not overlap. */
+TC_API void tc_tanh_f32_bf16(const float *in, float *out, size_t n);
 /* One step of the physical model at (x, u, past [H-1][n+m]) in float64 with its Jacobians
  * A [n][n], B [n][m] (closed-form backprop through the MLP and the kinematics). */
 TC_API int tc_model_linearise(const TcModel *model, const double *x, const double *u, const double *past,
@@ -180,6 +184,22 @@ TC_API int tc_controller_set_sequences(TcController *c, const double *U, const d
 /* The forward path of the controller's rollouts: 0, 1, 2 as tc_model_rollout_f32_mode (default 2;
  * x1* and the Jacobians are float64). The benchmark times all three in one run. */
 TC_API int tc_controller_set_forward(TcController *c, int mode);
+/* Threads for the rollout of each SMPPI command (1 .. 64; default 1, docs/benchmarks.md): the
+ * samples are split into fixed chunks of 128, which the threads take as they come; every sum
+ * stays in its order, so the actions are bit-identical to one thread's for any count. */
+TC_API int tc_controller_set_threads(TcController *c, int n);
+/* The GEMM kernel of the blocked forward (modes 1 and 2), TC_KERNEL_*: plain loops, SSE2, AVX2
+ * and AVX-512 (the default) give the same bits (each falls back to the next narrower one the
+ * CPU lacks); TC_KERNEL_BF16 (the hidden-to-hidden layers' matmuls on bfloat16 inputs with
+ * float32 sums, AVX512_BF16; with mode 2 the float32 tc_tanh_f32_bf16) is an opt-in precision
+ * trade-off, refused where the CPU lacks the instructions. */
+enum { TC_KERNEL_PLAIN = 0, TC_KERNEL_SSE2 = 1, TC_KERNEL_AVX2 = 2, TC_KERNEL_AVX512 = 3, TC_KERNEL_BF16 = 4 };
+TC_API int tc_controller_set_kernel(TcController *c, int kernel);
+/* 1 when this CPU and build run `kernel` as itself (not a fallback). */
+TC_API int tc_kernel_available(int kernel);
+/* The blocked forward with an explicit tanh (0 libm's tanhf, 1 tc_tanh_f32) and kernel. */
+TC_API int tc_model_rollout_f32_kernel(const TcModel *model, int K, const float *x, const float *a, float *out,
+                                       int fast_tanh, int kernel);
 TC_API size_t tc_config_size(void);
 TC_API size_t tc_internals_size(void);
 
