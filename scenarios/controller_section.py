@@ -25,6 +25,8 @@ CONTROLLERS = SMPPI_CONTROLLERS + PYTHON_CONTROLLERS
 # [controller] implementation: the SMPPI kinds in Python (toast_controller.unit) or in C
 # (toast_controller.native, the library under the native controller FMU)
 IMPLEMENTATIONS = ("python", "native")
+# [controller.native] kernel: the C library's GEMM kernels (toast_controller.native.KERNELS)
+NATIVE_KERNELS = ("plain", "sse2", "avx2", "avx512", "bf16")
 ENGINE_OWNED = ("feedback", "seed", "smppi", "dt_feedback")  # set by the engine, not the table
 
 
@@ -92,12 +94,16 @@ def check(sc: "Scenario", kind: str) -> None:
         _check_weights(where, config.Q, config.R, spec.n, spec.m)
     _check_model(sc, config)
     if ct.implementation == "native":
-        _check_native(where, config, spec)
+        _check_native(where, config, spec, ct.native_kernel)
 
 
-def _check_native(where: str, config: Any, spec: Any) -> None:
+def _check_native(where: str, config: Any, spec: Any, kernel: str = "avx512") -> None:
     """What the C controller (toast_controller/native.py) cannot take of a configuration."""
-    from toast_controller.native import INITIAL_ACTIONS
+    from toast_controller.native import INITIAL_ACTIONS, KERNELS, kernel_available
+
+    assert tuple(KERNELS) == NATIVE_KERNELS, "NATIVE_KERNELS must list toast_controller.native.KERNELS"
+    if kernel == "bf16" and not kernel_available("bf16"):
+        raise UsageError(f"{where}.native.kernel: \"bf16\" needs a CPU with AVX512_BF16, which this one lacks")
 
     if config.dtype != "float32":
         raise UsageError(f"{where}.parameters.dtype: {config.dtype!r}: implementation = \"native\" computes in "

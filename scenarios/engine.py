@@ -122,9 +122,13 @@ def build_controller(scenario: Scenario, kind: str, seed: int) -> Any:
     else:
         from toast_controller.unit import build_controller as build_toast  # type: ignore[assignment]
     # the swing tasks pick their target posture; a race's cost asks for its v_ref
-    return build_toast(spec, section.model, controller_config(scenario, kind, seed),
-                       target={"swing_up": "up", "swing_down": "down"}.get(scenario.task),
-                       v_ref=scenario.race.v_ref if scenario.race is not None else None)
+    controller = build_toast(spec, section.model, controller_config(scenario, kind, seed),
+                             target={"swing_up": "up", "swing_down": "down"}.get(scenario.task),
+                             v_ref=scenario.race.v_ref if scenario.race is not None else None)
+    if section.implementation == "native":  # [controller.native]
+        controller.set_kernel(section.native_kernel)
+        controller.set_threads(section.native_threads)
+    return controller
 
 
 @dataclass

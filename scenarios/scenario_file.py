@@ -21,7 +21,8 @@ from scenarios.can.bus import INTERFACES
 from scenarios.can import database as can_database
 from scenarios.can.database import CanDatabase
 from scenarios import controller_section
-from scenarios.controller_section import CONTROLLERS, IMPLEMENTATIONS, PYTHON_CONTROLLERS, SMPPI_CONTROLLERS  # noqa: F401
+from scenarios.controller_section import (CONTROLLERS, IMPLEMENTATIONS, NATIVE_KERNELS, PYTHON_CONTROLLERS,  # noqa: F401
+                                         SMPPI_CONTROLLERS)
 from scenarios.errors import UsageError
 from scenarios.can.faults import KINDS as FAULT_KINDS
 from scenarios.can.faults import FaultSpec
@@ -60,6 +61,8 @@ class ControllerSection:
     value: tuple[float, ...] = ()  # constant: the command
     kp: tuple[float, ...] = ()  # pd: u = -kp . e - kd . e_dot (per state: gains on the state error)
     implementation: str = "python"  # SMPPI kinds: "python" (toast_controller.unit) or "native" (the C library)
+    native_kernel: str = "avx512"  # [controller.native] kernel: the C rollouts' GEMM (bf16: opt-in, lower precision)
+    native_threads: int = 1  # [controller.native] threads: the C rollouts' worker threads
 
 
 @dataclass(frozen=True)
@@ -364,8 +367,19 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
     if implementation not in IMPLEMENTATIONS:
         raise ct.error("implementation", f"unknown implementation {implementation!r} (known: "
                                          f"{', '.join(IMPLEMENTATIONS)})")
+    nt = ct.table("native")
+    native_kernel = nt.get("kernel", "str", "avx512")
+    if native_kernel not in NATIVE_KERNELS:
+        raise nt.error("kernel", f"unknown kernel {native_kernel!r} (known: {', '.join(NATIVE_KERNELS)})")
+    native_threads = nt.get("threads", "int", 1)
+    if not 1 <= native_threads <= 64:
+        raise nt.error("threads", f"must be 1 to 64, got {native_threads}")
+    if nt.data and implementation != "native":
+        raise nt.error(next(iter(nt.data)), "only for implementation = \"native\"")
+    nt.finish()
     ct.finish()
-    controller = ControllerSection(kind, model_path, controller_parameters, value, kp, implementation)
+    controller = ControllerSection(kind, model_path, controller_parameters, value, kp, implementation,
+                                   native_kernel, native_threads)
 
     # -- wind -------------------------------------------------------------------------------
     wt = top.table("wind")

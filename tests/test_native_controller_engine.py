@@ -105,3 +105,37 @@ def test_controller_node_runs_the_native_controller(tmp_path: Path) -> None:
         assert s["error"] is None, (role, s)
         assert s["frames_sent"] > 0 and s["frames_received"] > 0, (role, s)
     assert s_ctrl["mpc"]["plans"] >= 2, s_ctrl["mpc"]  # the worker's plans reached the feedback
+
+
+def test_the_native_table_picks_the_kernel_and_threads_and_refuses_bad_values() -> None:
+    """[controller.native] reaches the C controller: the float32 kernels and thread counts give the
+    same bits (tests/test_native_controller.py), bf16 a close but different command; bad values and
+    a table without the native implementation are refused naming the key."""
+    import math
+
+    import numpy as np
+
+    from scenarios import scenario_file
+    from scenarios.engine import build_controller
+    from toast_controller.native import kernel_available
+
+    def first_command(**native: object) -> np.ndarray:
+        sc = scenario_file.load(SCENARIO, check_controller=True,
+                                overrides={"controller": {"implementation": "native", "native": native}})
+        c = build_controller(sc, "toast", 3)
+        x = np.array([math.pi - 0.3, 0.5])
+        c.reset(0.0, x)
+        return c.step(0.0, x)
+
+    ref = first_command()
+    assert first_command(kernel="sse2", threads=2).tolist() == ref.tolist()
+    if kernel_available("bf16"):
+        bf16 = first_command(kernel="bf16")
+        assert bf16.tolist() != ref.tolist() and np.max(np.abs(bf16 - ref)) < 0.05  # of a +-2 N m range
+    for native, match in (({"kernel": "fast"}, "kernel: unknown kernel 'fast'"),
+                          ({"threads": 0}, "threads: must be 1 to 64"), ({"thread": 2}, "native.thread: unknown key")):
+        with pytest.raises(UsageError, match=match):
+            scenario_file.load(SCENARIO, check_controller=True,
+                               overrides={"controller": {"implementation": "native", "native": native}})
+    with pytest.raises(UsageError, match=r"controller.native.kernel: only for implementation = \"native\""):
+        scenario_file.load(SCENARIO, check_controller=True, overrides={"controller": {"native": {"kernel": "avx2"}}})
