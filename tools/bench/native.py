@@ -55,6 +55,7 @@ def run(quick: bool) -> dict:
     rows, notes = [], []
     cpu_figures: dict[str, dict[str, float]] = {}
     wall_figures: dict[str, dict[str, float]] = {}
+    pytorch_mppi_ms: dict[str, float] = {}
     for plant, x, target in CASES:
         model = f"scenarios/library/models/{plant}_mlp.pt"
         cfg = ControllerConfig(feedback="toast", seed=1)
@@ -93,7 +94,11 @@ def run(quick: bool) -> dict:
         wall_figures[plant] = {key: round(v, 2) for key, v in ms.items()}
         x0 = torch.as_tensor(py._x0_rollout, dtype=torch.float64)
         t_cmd = statistics.median([_timed(lambda: py.smppi.command(x0)) for _ in range(reps)])
-        row = [f"{plant} K={K} T={T}", round(t_cmd, 2), round(ms["py"], 2)]
+        theirs = _pytorch_mppi(py)
+        with torch.inference_mode():
+            theirs(x0.float())  # warm-up
+            t_theirs = statistics.median([_timed(lambda: theirs(x0.float())) for _ in range(reps)])
+        row = [f"{plant} K={K} T={T}", round(t_cmd, 2), round(t_theirs, 2), round(ms["py"], 2)]
         row += [round(ms[key], 2) for key, *_ in native]
         best = min((key for key, *_ in native), key=lambda k: ms[k])
         row += [round(ms["py"] / ms["blocked"], 2), round(ms["py"] / ms["fast512"], 2), round(ms["py"] / ms[best], 2),
@@ -101,20 +106,46 @@ def run(quick: bool) -> dict:
                 round(ms["fast512"] / ms["fast_mt"], 2)]
         if "bf16" in ms:
             row += [round(ms["fast512"] / ms["bf16"], 2), round(ms["bf16"] / ms["bf16_mt"], 2)]
+        row += [round(t_theirs / ms["fast512"], 2)]
         rows.append(row)
+        pytorch_mppi_ms[plant] = round(t_theirs, 2)
         macs = _macs_per_command(model, K, T)
         notes.append(f"{plant}: {macs / 1e9:.3g} GMAC per command; " + ", ".join(
             f"{key} {macs / ms[key] / 1e6:.1f} GMAC/s" for key, *_ in native if key not in ("before", "blocked")))
-    columns = ["case", "torch SMPPI command", "torch MPC step"] + [head for _, head, *_ in native]
+    columns = ["case", "torch SMPPI command", "pytorch_mppi command", "torch MPC step"] + [head for _, head, *_ in native]
     columns += ["torch / native blocked", "torch / native default", "torch / native best", "best",
                 "before / fast", "AVX2 / AVX-512", f"default / {threads} threads"]
     if kernel_available("bf16"):
         columns += ["default / bf16", f"bf16 / bf16 {threads} threads"]
-    else:
+    columns += ["pytorch_mppi command / native default MPC step"]
+    if not kernel_available("bf16"):
         notes.append("bf16 columns left out: this CPU has no AVX512_BF16")
     return {"title": "ms per MPC step, native C vs torch (torch 1 thread; native as each column says)",
             "columns": columns, "rows": rows, "notes": notes + _fmu_notes(quick),
-            "wall_ms": wall_figures, "cpu_ms": cpu_figures, "threads": threads, "load_average": os.getloadavg()}
+            "wall_ms": wall_figures, "cpu_ms": cpu_figures, "pytorch_mppi_command_ms": pytorch_mppi_ms, "threads": threads, "load_average": os.getloadavg()}
+
+
+def _pytorch_mppi(py) -> object:
+    """pytorch_mppi's SMPPI on the torch unit's own model, cost, K, T and noise: its ``command`` on
+    the same augmented start state. Its cost is called per step on K rows, so the race cost's
+    per-horizon-step discount (which needs all T*K rows at once) is left out: the same arithmetic
+    but for one multiply per row."""
+    import dataclasses
+
+    from pytorch_mppi import SMPPI as TheirSMPPI  # benchmark-only dependency
+
+    from toast_controller.costs import VehicleCost
+
+    cfg, dyn, cost = py.config.smppi, py.smppi.dynamics, py.smppi.running_cost
+    if isinstance(cost, VehicleCost):
+        cost = dataclasses.replace(cost, horizon=None)
+    ctl = TheirSMPPI(
+        lambda x, a: dyn(x, a), lambda x, a: cost(x, a), dyn.state_dim, torch.tensor(cfg.noise_covariance(), dtype=torch.float32),
+        num_samples=cfg.num_samples, horizon=cfg.horizon, lambda_=cfg.temperature,
+        u_min=torch.tensor(cfg.control_min), u_max=torch.tensor(cfg.control_max),
+        action_min=torch.tensor(cfg.action_min), action_max=torch.tensor(cfg.action_max),
+        w_action_seq_cost=cfg.smoothness_weight[0], delta_t=cfg.action_dt)
+    return ctl.command
 
 
 def _timed(fn) -> float:
