@@ -15,6 +15,7 @@ import subprocess
 import sys
 import tomllib
 from contextlib import contextmanager
+from functools import lru_cache
 from pathlib import Path
 from typing import Iterator
 
@@ -33,6 +34,19 @@ class FmuBuildError(RuntimeError):
     """The FMUs could not be configured or built; the message carries CMake's output tail."""
 
 
+def _spec_toml(path: Path) -> dict:
+    """A model.toml's content; parsed once per file version (a run asks for the plant's spec a few
+    dozen times, and the Vehicle's spec takes about 10 ms to parse)."""
+    st = path.stat()
+    return _parse_toml(str(path), st.st_mtime_ns, st.st_size)
+
+
+@lru_cache(maxsize=64)
+def _parse_toml(path: str, mtime_ns: int, size: int) -> dict:
+    with open(path, "rb") as f:
+        return tomllib.load(f)
+
+
 def model_specs() -> dict[str, Path]:
     """Model identifier -> its model.toml, for every model registered in fmu_src/CMakeLists.txt
     (a ``toast_add_fmu(<folder>)`` line: the one place that says which models are built)."""
@@ -42,8 +56,7 @@ def model_specs() -> dict[str, Path]:
         spec = FMU_SRC / folder / "model.toml"
         if not spec.is_file():
             continue  # CMake reports the missing spec when it configures
-        with spec.open("rb") as f:
-            ident = tomllib.load(f).get("model", {}).get("identifier")
+        ident = _spec_toml(spec).get("model", {}).get("identifier")
         if isinstance(ident, str):
             specs[ident] = spec
     return specs
@@ -63,8 +76,7 @@ def spec_variables(model: str) -> list[dict]:
 
 def variables_of(spec_path: Path) -> list[dict]:
     """The [[variable]] tables of one model.toml (any folder, a plugin's too), plus ``internal_step``."""
-    with Path(spec_path).open("rb") as f:
-        spec = tomllib.load(f)
+    spec = _spec_toml(Path(spec_path))
     variables = [dict(v) for v in spec.get("variable", [])]
     variables.append({"name": "internal_step", "causality": "parameter", "unit": "s",
                       "start": float(spec["model"].get("internal_step", 1e-3)),
