@@ -169,7 +169,7 @@ class Side:
                 sent.append(node.send(frame_id, data, stamp))
         return sent
 
-    def receive(self, t: float, frames: Iterable["can.Message"], inputs: np.ndarray) -> int:
+    def receive(self, t: float, frames: Iterable["can.Message"], inputs: "np.ndarray | list[float]") -> int:
         """Supervise the frames, write the valid ones' signals into ``inputs``; the fallback's mode
         for this step (normal only when every expected message came fresh)."""
         fresh = self.fresh
@@ -210,18 +210,17 @@ class PlantSide(Side):
         super().__init__(sc, link, node, db, emit, **kw)
         self.unit = unit
         self.n_act = len(sc.plant_spec.actions)
-        self._received = np.empty_like(unit.u)  # the step's received inputs, before the fallback decides
 
     def send(self, t: float) -> list["can.Message"]:
         return self.transmit(t, self.unit.y, MODE_NORMAL)
 
     def apply(self, t: float, frames: Iterable["can.Message"]) -> int:
         u = self.unit.u
-        received = self._received
-        received[:] = u
+        received = u.tolist()  # the step's received inputs, before the fallback decides (a list: no numpy per value)
         mode = self.receive(t, frames, received)
         if mode == MODE_NORMAL:
-            u[: self.n_act] = received[: self.n_act]
+            for i in range(self.n_act):
+                u[i] = received[i]
         elif mode == MODE_SAFE:
             u[: self.n_act] = self.safe
         return mode  # hold: the inputs keep the last command

@@ -101,6 +101,55 @@ def test_compiled_codec_raises_as_cantools_beyond_the_raw_range():
     assert type(ours.value) is type(theirs.value)
 
 
+@pytest.mark.parametrize("message", list(_messages()), ids=lambda m: m.name)
+def test_positional_encoder_encodes_as_cantools_in_any_signal_order(message):
+    codec = compile_message(message)
+    rng = random.Random(message.frame_id + 2)
+    for _ in range(500):
+        names = [s.name for s in message.signals]
+        rng.shuffle(names)
+        encode = codec.encoder(tuple(names))
+        values = {s.name: min(max(rng.choice([rng.uniform(s.minimum, s.maximum), s.minimum, s.maximum]), s.minimum),
+                              s.maximum) for s in message.signals}
+        assert encode(*[values[n] for n in names]) == message.encode(values, scaling=True, padding=False, strict=False)
+    with pytest.raises(ValueError):
+        codec.encoder(tuple(names[:-1]))  # every signal, once
+
+
+def test_tx_frame_is_the_dict_path_for_any_outputs():
+    """TxAdapter.frame (positional encoder) against its dict path: clamping, NaN, counter, mode, CRC."""
+    import numpy as np
+
+    from scenarios.can.adapter import TxAdapter
+
+    rng = random.Random(8)
+    for spec in DB.by_name.values():
+        sources = [(s, i) for i, s in enumerate(spec.signals)]
+        fast, ref = TxAdapter(spec, sources), TxAdapter(spec, sources)
+        assert fast._encode_frame is not None
+        for _ in range(300):
+            outputs = np.array([rng.choice([rng.uniform(-2, 2) * max(abs(s.minimum), abs(s.maximum)), float("nan"),
+                                            s.minimum, s.maximum]) for s in spec.signals.values()])
+            mode = rng.randrange(3)
+            assert fast.frame(outputs, mode) == ref._frame_dict(outputs, mode)
+            assert fast.counter == ref.counter
+
+
+def test_checked_memo_is_the_crc_verdict_and_decode():
+    rng = random.Random(9)
+    for spec in DB.by_name.values():
+        for _ in range(200):
+            payload = bytearray(rng.randrange(256) for _ in range(spec.length if rng.random() < 0.9 else 3))
+            if rng.random() < 0.5 and len(payload) == spec.length:
+                payload[0] = e2e.profile2_crc(payload, spec.data_id)
+            data = bytes(payload)
+            expected_ok = len(data) == spec.length and e2e.crc_ok(data, spec.data_id)
+            expected = spec.decode(data) if len(data) == spec.length else None
+            for _ in range(2):  # the first call computes, the second is the memo
+                ok, decoded = DB.checked(spec.frame_id, data)
+                assert ok == expected_ok and (decoded == expected if expected is not None else decoded is None)
+
+
 def test_sim_bus_is_a_python_can_bus_with_its_semantics():
     channel = private_channel()
     a, b, c = SimBus(channel), SimBus(channel), SimBus(channel, receive_own_messages=True)
@@ -130,6 +179,10 @@ def test_sim_bus_is_a_python_can_bus_with_its_semantics():
         while (m := c.recv(0.0)) is not None:
             received.append(m.arbitration_id)
         assert received == [0x11, 0x10, 0x12] + order
+        for fid in order:  # recv_all: everything waiting, in order, as recv(0.0) until None
+            a.send(can.Message(arbitration_id=fid, data=b"\x05", is_extended_id=False))
+        assert [(m.arbitration_id, bytes(m.data), m.is_rx) for m in c.recv_all()] == [(f, b"\x05", True) for f in order]
+        assert c.recv_all() == [] and [m.arbitration_id for m in b.recv_all()] == []  # b's filter passes only 0x10
     finally:
         for bus in (a, b, c):
             bus.shutdown()

@@ -31,6 +31,11 @@ class TxAdapter:
         self._ranges = [(s, i, self.spec.signals[s].minimum, self.spec.signals[s].maximum) for s, i in self.sources]
         codec = self.spec.codec  # the compiled encoder itself, or cantools' through the spec
         self._encode = codec.encode if codec is not None else self.spec.encode
+        # frame(): the payload from (CRC 0, counter, [mode,] the mapped signals) as positional values
+        names = ("CRC", "Counter", *((MODE_SIGNAL,) if self.spec.has_mode else ()), *(s for s, _ in self.sources))
+        self._encode_frame = None
+        if codec is not None and sorted(names) == sorted(s.name for s in codec.signals):  # each signal once
+            self._encode_frame = codec.encoder(names)
 
     def signals(self, outputs: np.ndarray) -> tuple[dict[str, float], list[str]]:
         """Physical signal values from the unit outputs, clamped to the DBC range.
@@ -51,7 +56,27 @@ class TxAdapter:
 
     def frame(self, outputs: np.ndarray, mode: int = MODE_NORMAL) -> tuple[bytearray, list[str]]:
         """``encode(*signals(outputs))`` in one go (no fault on the path): the payload and the
-        clamped signals."""
+        clamped signals; the values go to the compiled encoder positionally (no dict per frame)."""
+        encode = self._encode_frame
+        if encode is None:
+            return self._frame_dict(outputs, mode)
+        clamped: list[str] = []
+        floats = outputs.tolist()
+        values = []
+        for name, index, lo, hi in self._ranges:  # signals()' clamping
+            v = floats[index]
+            if not lo <= v <= hi:
+                clamped.append(name)
+                v = min(max(v, lo), hi) if v == v else min(max(0.0, lo), hi)
+            values.append(v)
+        self.counter = counter = (self.counter + 1) % e2e.COUNTER_MODULO if self.counter >= 0 else 0  # next_counter
+        spec = self.spec
+        payload = bytearray(encode(0, counter, mode, *values) if spec.has_mode else encode(0, counter, *values))
+        payload[0] = e2e.profile2_crc(payload, spec.data_id)  # e2e.protect, in place
+        return payload, clamped
+
+    def _frame_dict(self, outputs: np.ndarray, mode: int = MODE_NORMAL) -> tuple[bytearray, list[str]]:
+        """:meth:`frame` through the values dict (a message only cantools encodes)."""
         values, clamped = self.signals(outputs)
         spec = self.spec
         self.counter = e2e.next_counter(self.counter) if self.counter >= 0 else 0
@@ -94,6 +119,6 @@ class RxAdapter:
     def decode(self, payload: bytes | bytearray) -> dict[str, float]:
         return self.spec.decode(payload)
 
-    def write(self, decoded: dict[str, float], inputs: np.ndarray) -> None:
+    def write(self, decoded: dict[str, float], inputs: "np.ndarray | list[float]") -> None:
         for signal, index in self.targets:
             inputs[index] = decoded[signal]

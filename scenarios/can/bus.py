@@ -67,6 +67,7 @@ class BusNode:
             raise CanBusError(f"cannot open CAN bus {interface}:{channel}: {exc}") from exc
         self.interface = interface
         self._wall = interface not in SIMULATED
+        self._sim = isinstance(self.bus, sim_bus.SimBus)
 
     def send(self, frame_id: int, payload: bytes | bytearray, t: float) -> can.Message:
         msg = can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False, timestamp=t, is_rx=False)
@@ -75,6 +76,8 @@ class BusNode:
 
     def drain(self, expected: int = 0) -> list[can.Message]:
         """Every frame waiting for this node. On a kernel bus, wait briefly for `expected` frames."""
+        if self._sim:  # the in-process bus: everything waiting in one call (its frames are is_rx)
+            return self.bus.recv_all()  # type: ignore[attr-defined]
         out: list[can.Message] = []
         recv = self.bus.recv
         msg = recv(0.0)

@@ -100,6 +100,14 @@ class MessageCodec:
         """The payload; a raw value beyond its bit field goes to cantools, which raises as before."""
         return self._encode_fast(values)
 
+    def encoder(self, names: tuple[str, ...]) -> Callable[..., bytes]:
+        """An :meth:`encode` that takes the values of ``names`` (each of the message's signals once,
+        in any order) as positional arguments: ``encoder(names)(*values)`` is
+        ``encode(dict(zip(names, values)))`` without the dict (a transmitter's fixed signal order)."""
+        if sorted(names) != sorted(self._order):
+            raise ValueError(f"message {self.message.name}: the encoder needs each of {list(self._order)} once, got {list(names)}")
+        return _generated_encoder(self, self.message, tuple(names))
+
     def decode(self, payload: bytes | bytearray, decode_choices: bool = False) -> dict:
         """The physical values, in the DBC's signal order (cantools raises on a wrong length)."""
         if decode_choices:
@@ -166,14 +174,25 @@ class MessageCodec:
         return raw - (1 << s.length) if s.signed and raw >= 1 << (s.length - 1) else raw
 
 
-def _generated_encoder(codec: MessageCodec, message: Message) -> Callable[[dict], bytes]:
+def _generated_encoder(codec: MessageCodec, message: Message,
+                       names: tuple[str, ...] | None = None) -> Callable[..., bytes]:
     """``codec._encode_loop`` as straight-line Python for this message's layout (one function per
     message, its constants inlined: float literals are ``repr`` of cantools' own scale and offset,
-    so the arithmetic is the same), built once from the DBC like a namedtuple's class."""
-    lines = ["def encode(values):", "    little = big = 0"]
-    env: dict = {"_fallback": codec._fallback_encode, "_num": (int, float)}
+    so the arithmetic is the same), built once from the DBC like a namedtuple's class. With
+    ``names`` the function takes those signals' values as positional arguments instead of a dict."""
+    if names is None:
+        lines = ["def encode(values):"]
+        value_of = {name: f"values[{name!r}]" for name in codec._order}
+        fallback = "_fallback(values)"
+    else:
+        args = ", ".join(f"a{i}" for i in range(len(names)))
+        lines = [f"def encode({args}):"]
+        value_of = {name: f"a{i}" for i, name in enumerate(names)}
+        fallback = f"_fallback(dict(zip(_names, ({args},))))"
+    lines.append("    little = big = 0")
+    env: dict = {"_fallback": codec._fallback_encode, "_num": (int, float), "_names": names}
     for i, (name, kind, scale, offset, to_raw, lo, hi, mask, shift, is_big) in enumerate(codec._enc):
-        lines += [f"    v = values[{name!r}]", "    if not isinstance(v, _num):", "        return _fallback(values)"]
+        lines += [f"    v = {value_of[name]}", "    if not isinstance(v, _num):", f"        return {fallback}"]
         if kind is _ROUND:
             lines.append("    r = round(v)")
         elif kind is _LINEAR:
@@ -181,7 +200,7 @@ def _generated_encoder(codec: MessageCodec, message: Message) -> Callable[[dict]
         else:
             env[f"_to_raw{i}"] = to_raw
             lines.append(f"    r = _to_raw{i}(v)")
-        lines += [f"    if not {lo} <= r <= {hi}:", "        return _fallback(values)",
+        lines += [f"    if not {lo} <= r <= {hi}:", f"        return {fallback}",
                   f"    {'big' if is_big else 'little'} |= (r & {mask}) << {shift}"]
     n = codec.length
     lines += ["    if not big:", f"        return little.to_bytes({n}, 'little')",

@@ -67,6 +67,22 @@ class SimBus(BusABC):
                 return None
         return super().recv(timeout)
 
+    def recv_all(self) -> list[can.Message]:
+        """Every frame waiting now, in order, without waiting (as ``recv(0.0)`` until None): a
+        simulated node's receive for one step, without a call per frame."""
+        q = self._queue
+        if self._filters is None and self._open:
+            out = []
+            while not q.empty():
+                out.append(q.get_nowait())
+            return out
+        out = []
+        msg = self.recv(0.0)
+        while msg is not None:
+            out.append(msg)
+            msg = self.recv(0.0)
+        return out
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if not self._open:
             raise can.CanOperationError("Cannot operate on a closed bus")

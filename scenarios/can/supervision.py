@@ -53,6 +53,7 @@ class _Track:
     pending: int = 0  # consecutive OK frames still needed before the data is trusted (0: trusted)
     deadline_age: float = 0.0  # overdue beyond this age (deadline_factor x cycle + EPS), set by the Supervisor
     timeout_age: float = 0.0  # timed out from this age on (timeout_cycles x cycle - EPS)
+    limits: tuple = ()  # (name, minimum - EPS, maximum + EPS, SignalSpec) per payload signal, set by the Supervisor
 
 
 @dataclass
@@ -79,6 +80,8 @@ class Supervisor:
         for track in self.tracks.values():  # the same floats as computed per check
             track.deadline_age = config.deadline_factor * track.spec.cycle_s + EPS
             track.timeout_age = config.timeout_cycles * track.spec.cycle_s - EPS
+            track.limits = tuple((name, sig.minimum - EPS, sig.maximum + EPS, sig)
+                                 for name, sig in track.spec.signals.items())
         self._tracks = tuple(self.tracks.values())
         self.counts = SupervisionCounts()
 
@@ -92,7 +95,12 @@ class Supervisor:
             return None
         spec = track.spec
         track.received += 1
-        if len(payload) != spec.length or payload[0] != e2e.profile2_crc(payload, spec.data_id):
+        db, decoded = self.db, None
+        if db is not None:  # the verdict (and signals) the recorder's tap memoised for these bytes
+            ok, decoded = db.checked(frame_id, bytes(payload))
+        else:
+            ok = len(payload) == spec.length and payload[0] == e2e.profile2_crc(payload, spec.data_id)
+        if not ok:
             self.counts.crc_errors += 1
             track.rejected += 1
             if track.pending:
@@ -122,10 +130,11 @@ class Supervisor:
             if delta > 1:
                 self.counts.counter_errors += 1
                 self.emit(Event(t, "counter_jump", self.node, spec.name, f"{delta - 1} frame(s) lost"))
-        decoded = spec.decode(payload) if self.db is None else self.db.decode(spec.frame_id, bytes(payload))
-        for name, sig in spec.signals.items():
+        if decoded is None:  # no db, or its decode raised (it raises again here)
+            decoded = spec.decode(payload) if db is None else db.decode(spec.frame_id, bytes(payload))
+        for name, lo, hi, sig in track.limits:
             v = decoded[name]
-            if not sig.minimum - EPS <= v <= sig.maximum + EPS:
+            if not lo <= v <= hi:
                 self.counts.out_of_range += 1
                 track.rejected += 1
                 track.last_counter = counter

@@ -28,7 +28,6 @@ import foxglove.channels as fc
 import foxglove.messages as fg
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
-from scenarios.can import e2e
 from scenarios.can.database import CanDatabase, MessageSpec
 from scenarios.events import Event
 from scenarios.recording.candump import CandumpWriter
@@ -301,7 +300,7 @@ class BusTap:
                  observer: bool = True):
         self.recorder, self.db, self.cycles = recorder, db, cycles
         self.observer = observer
-        self._by_id, self._decode = db.by_id, db.decode
+        self._by_id, self._checked = db.by_id, db.checked
 
     def frames(self, t: float, msgs: list[can.Message]) -> None:
         for msg in msgs:
@@ -312,12 +311,8 @@ class BusTap:
         spec: MessageSpec | None = self._by_id.get(fid)
         if self.cycles is not None:
             self.cycles.on_frame(t, fid)
-        decoded, ok = None, False
-        if spec is not None:
-            data = msg.data
-            ok = len(data) == spec.length and data[0] == e2e.profile2_crc(data, spec.data_id)
-            try:
-                decoded = self._decode(fid, bytes(data))
-            except Exception:  # a payload the DBC cannot decode is still recorded raw
-                decoded = None
+        if spec is not None:  # CRC verdict and signals, memoised: the receiver's supervisor checks the same bytes
+            ok, decoded = self._checked(fid, bytes(msg.data))
+        else:
+            ok, decoded = False, None
         self.recorder.frame(t, msg, spec, decoded, ok, rx=True if self.observer else bool(msg.is_rx))
