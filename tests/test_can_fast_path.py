@@ -218,7 +218,10 @@ def test_candump_writer_writes_what_python_can_writes(tmp_path):
     theirs = io.StringIO()
     reference = can.CanutilsLogWriter(theirs, channel="vcan0")
     for i, (stamp, msg, rx) in enumerate(frames):
-        ours.write(stamp, msg, rx)
+        if i % 2 and not (msg.is_remote_frame or msg.is_error_frame):  # the recorder's per-id path
+            ours.write_data(stamp, ours.middle(msg.arbitration_id, msg.is_extended_id), msg.data.hex().upper(), rx)
+        else:
+            ours.write(stamp, msg, rx)
         if i == 100:
             ours.flush()
         ref = can.Message(timestamp=stamp, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
@@ -240,6 +243,44 @@ def test_decoded_template_gives_json_dumps_bytes():
             body.pop("CRC")
             body["crc_ok"] = ok
             assert fmt % (*[decoded[k] for k in names], "true" if ok else "false") == json.dumps(body)
+
+
+def test_recorder_frame_formats_give_json_dumps_bytes():
+    """The recorder's per-id formats (crc_ok filled in, values picked by itemgetter) against json.dumps."""
+    from scenarios.recording.recorder import _FrameOut
+
+    rng = random.Random(6)
+    for spec in DB.by_name.values():
+        out = _FrameOut.of(spec.frame_id, spec, decoded_template(spec), None)
+        assert out.head(8) == ('{"id":%d,"name":"%s","sender":"%s","dlc":8,"data":"' % (
+            spec.frame_id, spec.name, spec.sender)).encode()
+        for _ in range(300):
+            decoded = spec.decode(bytes(rng.randrange(256) for _ in range(spec.length)))
+            ok = rng.random() < 0.5
+            body = dict(decoded)
+            body.pop("CRC")
+            body["crc_ok"] = ok
+            assert out.formats[ok] % out.values(decoded) == json.dumps(body)
+
+
+def test_strict_json_encoder_is_json_encoder_and_recovers_after_errors():
+    from scenarios.recording.recorder import _STRICT_JSON, _StrictJson
+
+    enc = _StrictJson()
+    rng = random.Random(7)
+    for _ in range(300):
+        values = {"command": [rng.uniform(-5, 5)], "mode": rng.randrange(3), "K": [[rng.random()] * 2],
+                  "name": "é\"x", "flag": rng.random() < 0.5, "none": None}
+        assert enc.encode(values) == _STRICT_JSON.encode(values)
+        bad = {"a": [1.0, float("nan")]} if rng.random() < 0.5 else {"a": {1, 2}}
+        with pytest.raises((ValueError, TypeError)):
+            enc.encode(bad)
+    shared = [1.0]
+    assert enc.encode({"a": shared, "b": shared}) == '{"a": [1.0], "b": [1.0]}'  # not a cycle
+    cyclic: dict = {}
+    cyclic["self"] = cyclic
+    with pytest.raises(ValueError):
+        enc.encode(cyclic)
 
 
 def _recorded(out_dir, overrides: dict) -> tuple[bytes, list]:

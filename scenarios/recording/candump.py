@@ -40,12 +40,26 @@ class CandumpWriter:
         if msg.is_error_frame or msg.is_remote_frame or msg.is_fd:
             self._lines.append(self._by_python_can(timestamp, msg, rx))
             return
-        key = (msg.arbitration_id, msg.is_extended_id)
+        self._lines.append("(%f" % timestamp + self.middle(msg.arbitration_id, msg.is_extended_id)
+                           + (msg.data.hex().upper() if hexdata is None else hexdata) + (" R\n" if rx else " T\n"))
+
+    def middle(self, arbitration_id: int, extended: bool) -> str:
+        """A line's part between the stamp and the data, ``) vcan0 123#`` (made once per id)."""
+        key = (arbitration_id, extended)
         middle = self._middle.get(key)
-        if middle is None:  # ") vcan0 123#", once per id
-            middle = self._middle[key] = (self._ext if msg.is_extended_id else self._std) % msg.arbitration_id
-        self._lines.append("(%f" % timestamp + middle + (msg.data.hex().upper() if hexdata is None else hexdata)
-                           + (" R\n" if rx else " T\n"))
+        if middle is None:
+            middle = self._middle[key] = (self._ext if extended else self._std) % arbitration_id
+        return middle
+
+    def write_data(self, timestamp: float, middle: str, hexdata: str, rx: bool) -> None:
+        """:meth:`write` of a classic data frame whose :meth:`middle` and hex payload the caller has
+        (the recorder keeps them per id): the same line, without the frame's flag checks."""
+        first = self._first
+        if first is None:
+            first = self._first = timestamp or 0.0
+        if timestamp < first:
+            timestamp = first
+        self._lines.append("(%f%s%s%s" % (timestamp, middle, hexdata, " R\n" if rx else " T\n"))
 
     def _by_python_can(self, timestamp: float, msg: can.Message, rx: bool) -> str:
         out = io.StringIO()

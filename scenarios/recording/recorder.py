@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from operator import itemgetter
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Callable
 
 import can
 import foxglove
@@ -56,6 +56,33 @@ CAN_FRAME_SCHEMA = {
 }
 OPEN_OBJECT = {"type": "object", "additionalProperties": {"type": ["number", "array", "string", "boolean", "null"]}}
 _STRICT_JSON = json.JSONEncoder(allow_nan=False)  # json.dumps' output, raising on NaN / inf
+
+
+class _StrictJson:
+    """``_STRICT_JSON.encode`` for a dict, through one C encoder made once: JSONEncoder.encode
+    builds a new one on every call, which costs more than encoding a small dict. After an exception
+    (NaN, a value JSON cannot write) the encoder is made anew: its circular-reference markers may
+    hold the failed call's entries."""
+
+    def __init__(self) -> None:
+        self._make()
+
+    def _make(self) -> None:
+        e = _STRICT_JSON
+        make = json.encoder.c_make_encoder
+        self._c = None if make is None else make(
+            {}, e.default, json.encoder.encode_basestring_ascii, e.indent, e.key_separator, e.item_separator,
+            e.sort_keys, e.skipkeys, e.allow_nan)
+
+    def encode(self, values: dict) -> str:
+        c = self._c
+        if c is None:  # no C accelerator in this Python
+            return _STRICT_JSON.encode(values)
+        try:
+            return "".join(c(values, 0))
+        except BaseException:
+            self._make()
+            raise
 _LEVEL = {1: fg.LogLevel.Debug, 2: fg.LogLevel.Info, 3: fg.LogLevel.Warning, 4: fg.LogLevel.Error, 5: fg.LogLevel.Fatal}
 
 
@@ -112,22 +139,40 @@ class JsonRow:
         return json.dumps(dict(zip(self.names, values))).encode()
 
 
-@dataclass(frozen=True)
 class _FrameOut:
-    """What a frame id's records share: the start of its /can/frames JSON, its decoded template,
-    its /can/decoded channel's log call and topic."""
+    """What the records of one frame id share, prepared once: the start of its /can/frames JSON
+    (per DLC), its /can/decoded body as a format string with the CRC verdict filled in, the
+    decoded channel's log call and topic, and its candump line's middle (``) vcan0 100#``)."""
 
-    raw_prefix: bytes  # b'{"id":..,"name":"..","sender":"..","dlc":'
-    template: tuple[tuple[str, ...], str] | None
-    log: Any  # the decoded channel's log(bytes, log_time), None for an id without one
-    topic: str
+    __slots__ = ("raw_prefix", "heads", "template", "values", "formats", "log", "topic", "middle")
+
+    def __init__(self, frame_id: int, spec: MessageSpec | None, template: tuple[tuple[str, ...], str] | None,
+                 log: Any, middle: str = ""):
+        self.raw_prefix = b'{"id":%d,"name":"%s","sender":"%s","dlc":' % (
+            frame_id, spec.name.encode() if spec else b"", spec.sender.encode() if spec else b"")
+        self.heads: dict[int, bytes] = {}  # dlc -> raw_prefix + b'<dlc>,"data":"'
+        self.template = template
+        self.values: Callable[[dict], tuple] | None = None  # the template's values of a decoded dict, in order
+        self.formats: tuple[str, str] = ("", "")  # the template with crc_ok false / true
+        if template is not None:
+            names, fmt = template
+            self.values = itemgetter(*names) if len(names) > 1 else (lambda d, _n=names[0]: (d[_n],))
+            self.formats = (fmt[:-3] + "false}", fmt[:-3] + "true}")  # fmt ends with crc_ok's '%s}'
+        self.log = log
+        self.topic = f"/can/decoded/{spec.name}" if spec else ""
+        self.middle = middle
 
     @classmethod
     def of(cls, frame_id: int, spec: MessageSpec | None, template: tuple[tuple[str, ...], str] | None,
-           log: Any) -> "_FrameOut":
-        return cls(b'{"id":%d,"name":"%s","sender":"%s","dlc":' % (
-            frame_id, spec.name.encode() if spec else b"", spec.sender.encode() if spec else b""), template, log,
-            f"/can/decoded/{spec.name}" if spec else "")
+           log: Any, middle: str = "") -> "_FrameOut":
+        return cls(frame_id, spec, template, log, middle)
+
+    def head(self, dlc: int) -> bytes:
+        """``raw_prefix`` and the DLC, up to the data's opening quote."""
+        head = self.heads.get(dlc)
+        if head is None:
+            head = self.heads[dlc] = self.raw_prefix + b'%d,"data":"' % dlc
+        return head
 
 
 def _raw_log(channel: foxglove.Channel) -> Any:
@@ -175,10 +220,12 @@ class Recorder:
         self.ch_frames = self._json_channel("/can/frames", CAN_FRAME_SCHEMA)
         self.ch_decoded = {spec.frame_id: self._json_channel(f"/can/decoded/{spec.name}", decoded_schema(spec))
                            for spec in db.by_name.values()}
-        self._frame_out = {spec.frame_id: _FrameOut.of(spec.frame_id, spec, decoded_template(spec), self._log_decoded(spec))
+        self._frame_out = {spec.frame_id: _FrameOut.of(spec.frame_id, spec, decoded_template(spec), self._log_decoded(spec),
+                                                       self._can_log.middle(spec.frame_id, False))
                            for spec in db.by_name.values()}
         self._log_frames = _raw_log(self.ch_frames)
         self._last_t, self._last_ns = math.nan, 0
+        self._json = _StrictJson()
         self.ch_truth = self._json_channel("/plant/truth", {"title": "toast.PlantTruth", **OPEN_OBJECT})
         self.ch_internals = self._json_channel("/controller/internals", {"title": "toast.ControllerInternals", **OPEN_OBJECT})
         self._log_truth, self._log_internals = _raw_log(self.ch_truth), _raw_log(self.ch_internals)
@@ -201,7 +248,7 @@ class Recorder:
               rx: bool = True) -> None:
         """A frame seen on the bus: raw, decoded (if its id is in the DBC) and in can.log, stamped
         ``can_log_origin + t`` and marked received (R, ``rx``) or sent (T)."""
-        n = self._ns(t)
+        n = self._last_ns if t == self._last_t else self._ns(t)
         data = msg.data
         hexdata = data.hex().upper()
         out = self._frame_out.get(spec.frame_id) if spec is not None else None
@@ -209,12 +256,11 @@ class Recorder:
             out = _FrameOut.of(msg.arbitration_id, spec, None, self._log_decoded(spec) if spec else None)
         counts = self.counts
         # names come from the DBC (identifiers), so plain formatting is valid JSON and 4x faster than json.dumps
-        self._log_frames(out.raw_prefix + b'%d,"data":"%s"}' % (msg.dlc, hexdata.encode()), n)
+        self._log_frames(out.head(msg.dlc) + hexdata.encode() + b'"}', n)
         counts["/can/frames"] += 1
         if decoded is not None and out.log is not None:
-            if out.template is not None:  # json.dumps' bytes, formatted (decoded_template)
-                names, fmt = out.template
-                body = (fmt % (*[decoded[k] for k in names], "true" if crc_ok else "false")).encode()
+            if out.values is not None:  # json.dumps' bytes, formatted (decoded_template)
+                body = (out.formats[crc_ok] % out.values(decoded)).encode()
             else:
                 values = dict(decoded)
                 values.pop("CRC", None)
@@ -223,7 +269,10 @@ class Recorder:
             out.log(body, n)
             counts[out.topic] += 1
         # can.log gets the stable CAN_LOG_CHANNEL (not the private virtual channel) and the fixed origin
-        self._can_log.write(self.can_log_origin + t, msg, rx, hexdata)
+        if out.middle and msg.arbitration_id == spec.frame_id and not (msg.is_error_frame or msg.is_remote_frame or msg.is_fd or msg.is_extended_id):
+            self._can_log.write_data(self.can_log_origin + t, out.middle, hexdata, rx)
+        else:
+            self._can_log.write(self.can_log_origin + t, msg, rx, hexdata)
 
     def _ns(self, t: float) -> int:
         """``ns(t)``, remembered for the last t (a step logs several messages at one time)."""
@@ -246,7 +295,7 @@ class Recorder:
 
     def internals(self, t: float, values: dict[str, Any]) -> None:
         try:  # the same bytes as json.dumps(json_safe(values)) when every float is finite
-            data = _STRICT_JSON.encode(values)
+            data = self._json.encode(values)
         except ValueError:
             data = json.dumps(json_safe(values))
         self._log_internals(data.encode(), self._ns(t))

@@ -58,6 +58,9 @@ class Scene:
         self.cart = scene.cart_state is not None
         self._i_theta = plant.states.index(scene.angle_state)
         self._i_x = plant.states.index(scene.cart_state) if scene.cart_state is not None else None
+        # the transforms' constant parts, made once (foxglove's messages cannot be changed from Python)
+        self._identity = fg.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+        self._origin = fg.Vector3(x=0.0, y=0.0, z=0.0)
 
     def update(self, t: float) -> fg.SceneUpdate:
         """The entities (drawn relative to their moving frames, so they are sent rarely)."""
@@ -90,16 +93,15 @@ class Scene:
     def transforms(self, t: float, x) -> list[fg.FrameTransform]:
         ts = _ts(t)
         theta = float(x[self._i_theta])
-        identity = fg.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
         if self.cart:
             return [
                 fg.FrameTransform(timestamp=ts, parent_frame_id="world", child_frame_id="cart",
-                                  translation=fg.Vector3(x=float(x[self._i_x]), y=0.0, z=0.0), rotation=identity),
+                                  translation=fg.Vector3(x=float(x[self._i_x]), y=0.0, z=0.0), rotation=self._identity),
                 fg.FrameTransform(timestamp=ts, parent_frame_id="cart", child_frame_id="pole",
-                                  translation=fg.Vector3(x=0.0, y=0.0, z=0.0), rotation=_pole_rotation(theta)),
+                                  translation=self._origin, rotation=_pole_rotation(theta)),
             ]
         return [fg.FrameTransform(timestamp=ts, parent_frame_id="world", child_frame_id="pole",
-                                  translation=fg.Vector3(x=0.0, y=0.0, z=0.0), rotation=_pole_rotation(theta))]
+                                  translation=self._origin, rotation=_pole_rotation(theta))]
 
 
 def _mu_color(mu: float) -> fg.Color:
