@@ -88,8 +88,9 @@ class WindProfile:
         series = self._series
         if p == "random":
             k = t / self.dt
-            if abs(k - round(k)) < 1e-9 and 0 <= round(k) < len(series):
-                return float(series[int(round(k))])
+            r = round(k)  # an int
+            if abs(k - r) < 1e-9 and 0 <= r < len(series):
+                return float(series[r])
             return c.mean + self._amp * float(np.sin(2 * math.pi * self._freq * t + self._phase).sum())
         assert series is not None
         k = min(int(round(t / self.dt)), len(series) - 1)

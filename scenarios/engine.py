@@ -129,7 +129,10 @@ def build_controller(scenario: Scenario, kind: str, seed: int) -> Any:
 
 @dataclass
 class _Trace:
-    """The per-step arrays of a run (what RunResult and the summary are made of)."""
+    """The per-step arrays of a run (what RunResult and the summary are made of). The engine
+    hands each step's row over as Python lists (:meth:`step`) and they are written into the arrays
+    in blocks (:meth:`commit`): one numpy assignment per row and array costs about as much as a
+    frame's encoding, a block's assignment about as much as one."""
 
     times: np.ndarray
     states: np.ndarray
@@ -140,14 +143,51 @@ class _Trace:
     modes: np.ndarray  # the controller's fallback mode per step
     plant_modes: np.ndarray  # the plant's fallback mode per step (for its command input)
     gains: list = field(default_factory=list)  # the feedback gain K (row-major) of each MPC period
+    n_x: int = 0  # the plant's states: the first n_x outputs of a row, the monitored outputs after them
+    fixed_reference: np.ndarray | None = None  # the reference of a row that reports none (the task's target)
+    _rows: list = field(default_factory=list)  # the rows since the last commit
+    _next: int = 0  # the first step no commit has written
+
+    BLOCK = 256  # rows per commit
 
     @classmethod
-    def empty(cls, steps: int, h: float, spec: PlantSpec) -> "_Trace":
+    def empty(cls, steps: int, h: float, spec: PlantSpec, fixed_reference: np.ndarray | None = None) -> "_Trace":
         n, m = len(spec.states), len(spec.actions)
         return cls(np.arange(steps) * h, np.full((steps, n), np.nan), np.full((steps, m), np.nan),
                    np.full((steps, n), np.nan), np.full(steps, np.nan),
                    np.full((steps, len(spec.monitor_outputs)), np.nan), np.zeros(steps, dtype=int),
-                   np.zeros(steps, dtype=int))
+                   np.zeros(steps, dtype=int), n_x=n, fixed_reference=fixed_reference)
+
+    def step(self, outputs: list[float], actions: list[float], w: float, mode: int, plant_mode: int,
+             fixed: bool) -> None:
+        """The next step's row: the plant's outputs (states, then monitored outputs) and applied
+        actions as fresh lists, the wind, both fallback modes, and whether its reference is
+        ``fixed_reference`` (a controller's own reference is written at once: it may be a buffer
+        the controller reuses)."""
+        rows = self._rows
+        rows.append((outputs, actions, w, mode, plant_mode, fixed))
+        if len(rows) >= self.BLOCK:
+            self.commit()
+
+    def commit(self) -> None:
+        """Write the buffered rows into the arrays (the same float64 and int values as row by row)."""
+        rows = self._rows
+        if not rows:
+            return
+        k0 = self._next
+        k1 = k0 + len(rows)
+        outputs = np.array([r[0] for r in rows], dtype=float).reshape(len(rows), -1)
+        self.states[k0:k1] = outputs[:, :self.n_x]
+        self.monitors[k0:k1] = outputs[:, self.n_x:]
+        self.actions[k0:k1] = [r[1] for r in rows]
+        self.wind[k0:k1] = [r[2] for r in rows]
+        self.modes[k0:k1] = [r[3] for r in rows]
+        self.plant_modes[k0:k1] = [r[4] for r in rows]
+        fixed = [k0 + i for i, r in enumerate(rows) if r[5]]
+        if fixed:
+            self.references[fixed] = self.fixed_reference
+        self._next = k1
+        rows.clear()
 
 
 class Engine:
@@ -200,7 +240,7 @@ class Engine:
             race = self.race = Race(sc.race) if sc.race is not None else None
             plant = scenario_plant(sc, self._plant_fmu(), race)
             links = wire(sc, self.db)
-            trace = _Trace.empty(steps, h, spec)
+            trace = _Trace.empty(steps, h, spec, self._fixed_reference)
             scene = make_scene(spec, race)
             scene_every = int(round(sc.recorder.scene_period / h))
             flush_every = int(round(sc.recorder.flush_period / h))
@@ -221,11 +261,10 @@ class Engine:
                         if sc.can.realtime:
                             time.sleep(max(0.0, wall0 + t - time.perf_counter()))
                         w = set_wind(plant, spec, wind, t)
-                        x_true = plant.y[: spec.n].copy()
+                        y = plant.y.tolist()  # the plant's outputs at t (only its doStep changes them)
                         mode, plant_mode, command = self._exchange(t, h, plant, ctrl, tap)
-                        trace.plant_modes[k] = plant_mode
-                        self._observe(k, t, trace, x_true, w, mode, command, plant, ctrl, recorder, scene, scene_every,
-                                      flush_every)
+                        self._observe(k, t, trace, y, w, mode, plant_mode, command, plant, ctrl, recorder, scene,
+                                      scene_every, flush_every)
                         t4 = time.perf_counter()
                         if race is None:
                             plant.do_step(t, h)
@@ -257,6 +296,7 @@ class Engine:
                 if plant is not None:
                     plant.terminate()
                 ctrl.terminate()
+        trace.commit()  # the rows since the last block
         return self._finish(trace, k_done, time.perf_counter() - wall0, time.process_time() - cpu0, cycles, error)
 
     # -- the parts of a run ------------------------------------------------------------------
@@ -344,20 +384,17 @@ class Engine:
         tm["can"] += perf() - t0 - tap_s - unit_s
         return mode, plant_mode, cs.command
 
-    def _observe(self, k: int, t: float, trace: _Trace, x_true: np.ndarray, w: float, mode: int,
+    def _observe(self, k: int, t: float, trace: _Trace, y: list[float], w: float, mode: int, plant_mode: int,
                  command: np.ndarray, plant: FmuUnit, ctrl: ControllerAdapter, recorder: Recorder, scene: Any,
                  scene_every: int, flush_every: int) -> None:
-        """The step into the trace and the recording: plant truth, controller internals, the scene."""
+        """The step into the trace and the recording: plant truth, controller internals, the scene.
+        ``y``: the plant's outputs at t (states, then monitored outputs)."""
         spec = self.scenario.plant_spec
         n_x = spec.n
         perf = time.perf_counter
         t0 = perf()
-        monitors = plant.y[n_x:]
-        trace.states[k] = x_true
-        trace.monitors[k] = monitors
-        trace.actions[k] = plant.u[: spec.m]
-        trace.wind[k] = w
-        trace.modes[k] = mode
+        u = plant.u.tolist()
+        x_true = y[:n_x]
         ti = perf()
         internals = ctrl.internals() if mode == MODE_NORMAL else {}
         t_internals = perf() - ti
@@ -367,16 +404,15 @@ class Engine:
         ref = internals.get("reference")
         if ref is not None:
             trace.references[k] = ref
-        elif self._fixed_reference is not None:
-            trace.references[k] = self._fixed_reference
+        trace.step(y, u[: spec.m], w, mode, plant_mode, ref is None and self._fixed_reference is not None)
         row = self._truth_row(spec, plant)
         if row is not None:  # the plant's states, inputs, monitored outputs
-            recorder.truth_row(t, row, x_true.tolist() + plant.u.tolist() + monitors.tolist())
+            recorder.truth_row(t, row, x_true + u + y[n_x:])
         else:
             truth = {n: float(v) for n, v in zip(spec.states, x_true)}
-            for n, v in zip(plant.inputs, plant.u):
+            for n, v in zip(plant.inputs, u):
                 truth[n] = float(v)
-            for n, v in zip(spec.monitor_outputs, plant.y[n_x:]):
+            for n, v in zip(spec.monitor_outputs, y[n_x:]):
                 truth[n] = float(v)
             recorder.truth(t, truth)
         recorder.internals(t, {"command": command.tolist(), "mode": int(mode), **internals})
