@@ -244,9 +244,39 @@ class FmuUnit:
             self._step_tail = (fmi2True,)
             self._set_args = (comp, in_vr, n_in, in_buf)
             self._get_args = (comp, out_vr, n_out, out_buf)
-        self._direct = (names, funcs[names[0]], funcs[names[1]], funcs[names[2]], comp)
-        get_f = funcs[names[2]]
+        set_f, step_f, get_f = (self._bare(fmu, funcs[n], n) for n in names)
+        if set_f is not None and step_f is not None and get_f is not None:
+            # the constant arguments converted once, as ctypes converts them on every call
+            self._set_args = _converted(funcs[names[0]].argtypes, self._set_args)
+            self._get_args = _converted(funcs[names[2]].argtypes, self._get_args)
+            step_types = funcs[names[1]].argtypes
+            self._step_tail = _converted(step_types[3:], self._step_tail)
+            self._step_time = (step_types[1](), step_types[2]())  # t and h, set per call
+            comp = step_types[0].from_param(comp)
+        else:  # fmpy's functions themselves (they convert the arguments)
+            set_f, step_f, get_f = (funcs[n] for n in names)
+            self._step_time = None
+        self._direct = (names, set_f, step_f, get_f, comp)
         self._get_raw = lambda: self._checked(names[2], get_f(*self._get_args))
+
+    @staticmethod
+    def _bare(fmu: Any, declared: Any, name: str) -> Any:
+        """The FMI function ``name`` without argument types (ctypes then converts nothing: the
+        caller passes arguments converted as ``declared.argtypes`` would), with fmpy's result type;
+        None where that is not the same C function or fmpy checks results itself (errcheck)."""
+        import ctypes
+
+        dll = getattr(fmu, "dll", None)
+        if dll is None or getattr(declared, "errcheck", None) is not None or declared.argtypes is None:
+            return None
+        try:
+            bare = dll[name]
+        except (AttributeError, TypeError):
+            return None
+        if ctypes.cast(bare, ctypes.c_void_p).value != ctypes.cast(declared, ctypes.c_void_p).value:
+            return None
+        bare.restype = declared.restype
+        return bare
 
     @staticmethod
     def _checked(name: str, status: int) -> int:
@@ -265,7 +295,12 @@ class FmuUnit:
         terminate = self._terminate
         if terminate is not None:
             terminate.value = False  # an output argument: the FMU sets it
-        status = step_f(comp, t, h, *self._step_tail)
+        times = self._step_time
+        if times is None:
+            status = step_f(comp, t, h, *self._step_tail)
+        else:
+            times[0].value, times[1].value = t, h
+            status = step_f(comp, *times, *self._step_tail)
         if status > 1:
             self._initialized = False  # after an error only fmi*Reset or fmi*FreeInstance are allowed
             try:
@@ -328,6 +363,12 @@ class FmuUnit:
             except Exception:
                 pass
         shutil.rmtree(self._unzip, ignore_errors=True)
+
+
+def _converted(argtypes: Any, args: tuple) -> tuple:
+    """Each argument as ctypes converts it for a function with these argument types
+    (``argtype.from_param``), done once for arguments that never change."""
+    return tuple(at.from_param(a) for at, a in zip(argtypes, args))
 
 
 # ---------------------------------------------------------------------------------------------
