@@ -77,26 +77,14 @@ class CanDatabase:
         def _decode(frame_id: int, payload: bytes) -> dict[str, float]:
             return by_id[frame_id].decode(payload)
 
-        seen: dict[int, dict[bytes, tuple[bool, dict[str, float] | None]]] = {}  # per id: the last few payloads
-
+        @lru_cache(maxsize=256)
         def _checked(frame_id: int, payload: bytes) -> tuple[bool, dict[str, float] | None]:
-            memo = seen.get(frame_id)
-            if memo is None:
-                memo = seen[frame_id] = {}
-            else:
-                hit = memo.get(payload)
-                if hit is not None:
-                    return hit
-                if len(memo) >= 8:  # a step sees one or a few frames per id: older ones never come back
-                    memo.clear()
             spec = by_id[frame_id]
             ok = len(payload) == spec.length and payload[0] == e2e.profile2_crc(payload, spec.data_id)
             try:
-                decoded = spec.decode(payload)
+                return ok, spec.decode(payload)
             except Exception:  # a payload the DBC cannot decode (a wrong length): the caller decides
-                decoded = None
-            memo[payload] = result = (ok, decoded)
-            return result
+                return ok, None
 
         self._decode = _decode
         self._checked = _checked
@@ -142,10 +130,9 @@ class CanDatabase:
 
     def checked(self, frame_id: int, payload: bytes) -> tuple[bool, dict[str, float] | None]:
         """(length and E2E CRC right, :meth:`decode` or None where it raises) of a frame of a DBC
-        id, memoised for the last few payloads of each id (a plain dict: lru_cache's bookkeeping
-        costs more than a frame's CRC): the recorder's tap and the receiving node's supervisor see
-        the same bytes in one step, so the CRC and decode run once per frame. The dict is shared:
-        copy it before changing it."""
+        id, memoised: the recorder's tap and the receiving node's supervisor see the same bytes in
+        one step, so the CRC and decode run once per frame. The dict is shared: copy it before
+        changing it."""
         return self._checked(frame_id, payload)
 
     def encodable_range(self, message: str, signal: str) -> tuple[float, float]:
