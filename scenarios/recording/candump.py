@@ -29,6 +29,7 @@ class CandumpWriter:
         self._std = f") {escaped} %03X#"
         self._ext = f") {escaped} %08X#"
         self._middle: dict[tuple[int, bool], str] = {}
+        self._stamp_of, self._stamp = float("nan"), ""  # write_data's last timestamp and its "(%f" text
 
     def write(self, timestamp: float, msg: can.Message, rx: bool, hexdata: str | None = None) -> None:
         """One frame, stamped ``timestamp`` (s) and marked received (R) or sent (T); ``hexdata``:
@@ -59,7 +60,9 @@ class CandumpWriter:
             first = self._first = timestamp or 0.0
         if timestamp < first:
             timestamp = first
-        self._lines.append("(%f%s%s%s" % (timestamp, middle, hexdata, " R\n" if rx else " T\n"))
+        if timestamp != self._stamp_of or not timestamp:  # a step's frames share it: "%f" once (0.0 and -0.0 differ)
+            self._stamp_of, self._stamp = timestamp, "(%f" % timestamp
+        self._lines.append(self._stamp + middle + hexdata + (" R\n" if rx else " T\n"))
 
     def _by_python_can(self, timestamp: float, msg: can.Message, rx: bool) -> str:
         out = io.StringIO()
