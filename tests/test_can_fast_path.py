@@ -190,6 +190,35 @@ def test_sim_bus_is_a_python_can_bus_with_its_semantics():
         a.send(can.Message(arbitration_id=1, data=b"", is_extended_id=False))
 
 
+def test_frames_made_positionally_have_every_field_of_the_keyword_made_ones():
+    """SimBus' receiver copies and BusNode's sent frames (positional can.Message arguments, where
+    python-can's order is sim_bus.MESSAGE_FIELDS) against the same frames made with keywords."""
+    from scenarios.can import sim_bus
+
+    fields = [f for f in sim_bus.MESSAGE_FIELDS if f != "data"]
+    channel = private_channel()
+    a, b = SimBus(channel), SimBus(channel)
+    try:
+        sent = can.Message(timestamp=2.5, arbitration_id=0x1ABCDE, is_extended_id=True, channel="c0", dlc=12,
+                           data=bytearray(range(12)), is_fd=True, is_rx=False, bitrate_switch=True,
+                           error_state_indicator=True)
+        a.send(sent)
+        got = b.recv(0.0)
+        expected = {f: getattr(sent, f) for f in fields} | {"is_rx": True}
+        assert {f: getattr(got, f) for f in fields} == expected and got.data == sent.data and got.data is not sent.data
+    finally:
+        a.shutdown()
+        b.shutdown()
+    node = BusNode(BusConfig(INTERFACE), private_channel(), "n")
+    try:
+        payload = bytearray(b"\x01\x02\x03")
+        msg = node.send(0x123, payload, 0.75)
+        ref = can.Message(arbitration_id=0x123, data=payload, is_extended_id=False, timestamp=0.75, is_rx=False)
+        assert {f: getattr(msg, f) for f in fields} == {f: getattr(ref, f) for f in fields} and msg.data is payload
+    finally:
+        node.close()
+
+
 def test_private_virtual_channels_use_the_sim_bus_and_named_ones_python_can():
     nodes = open_nodes(BusConfig("virtual"), ["x", "y"])
     named = open_nodes(BusConfig("virtual", channel=private_channel()), ["x", "y"])

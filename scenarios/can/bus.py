@@ -70,7 +70,10 @@ class BusNode:
         self._sim = isinstance(self.bus, sim_bus.SimBus)
 
     def send(self, frame_id: int, payload: bytes | bytearray, t: float) -> can.Message:
-        msg = can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False, timestamp=t, is_rx=False)
+        if sim_bus.POSITIONAL_MESSAGE:  # the same Message, without the keywords' cost (sim_bus.MESSAGE_FIELDS)
+            msg = can.Message(t, frame_id, False, False, False, None, None, payload, False, False)
+        else:
+            msg = can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False, timestamp=t, is_rx=False)
         self.bus.send(msg)
         return msg
 
