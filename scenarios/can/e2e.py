@@ -1,7 +1,8 @@
 """AUTOSAR E2E profile 2 protection of a CAN payload (CRC in byte 0, alive counter in byte 1).
 
 The CRC is the profile's CRC-8H2F (polynomial 0x2F, initial value and final XOR 0xFF, not
-reflected) over bytes 1.. of the payload and then the data id, computed from a 256-entry table:
+reflected) over bytes 1.. of the payload and then the data id, computed from a 256-entry table
+(an 8-byte frame from a 65536-entry table of byte pairs):
 the same value as cantools' ``cantools.autosar.compute_profile2_crc`` (which runs crccheck bit by
 bit in pure Python, several times slower), checked for every data id and counter in
 tests/test_can_fast_path.py. This module also fixes how the testbed uses profile 2: one data id
@@ -27,10 +28,36 @@ def _crc8h2f_table() -> tuple[int, ...]:
 _TABLE = _crc8h2f_table()
 
 
+def _pair_table(table: tuple[int, ...]) -> bytes:
+    """The CRC after two bytes from ``crc``: ``pairs[(crc ^ first) << 8 | second]`` is
+    ``table[table[crc ^ first] ^ second]``. Row ``a`` is ``table`` read at ``table[a] ^ b`` for
+    every b: the identity row XORed with ``table[a]`` (one integer XOR) and translated by ``table``."""
+    as_bytes = bytes(table)
+    identity = int.from_bytes(bytes(range(256)), "big")
+    ones = int.from_bytes(b"\x01" * 256, "big")
+    return b"".join((identity ^ (ones * table[a])).to_bytes(256, "big").translate(as_bytes) for a in range(256))
+
+
+_PAIRS = _pair_table(_TABLE)  # 64 KiB
+
+
 def profile2_crc(payload: bytes | bytearray, data_id: int) -> int:
-    """The profile 2 CRC of a payload of at least 2 bytes: CRC-8H2F over payload[1:] + data id."""
-    if len(payload) < 2:
-        raise ValueError(f"E2E profile 2 needs at least 2 payload bytes, got {len(payload)}")
+    """The profile 2 CRC of a payload of at least 2 bytes: CRC-8H2F over payload[1:] + data id,
+    two bytes per lookup (the 8-byte frames' 7 bytes and data id in four)."""
+    n = len(payload)
+    if n < 2:
+        raise ValueError(f"E2E profile 2 needs at least 2 payload bytes, got {n}")
+    if n != 8 or not 0 <= data_id <= 0xFF:  # other lengths, and a data id cantools refuses, byte by byte
+        return _bytewise(payload, data_id)
+    pairs = _PAIRS
+    crc = pairs[(0xFF ^ payload[1]) << 8 | payload[2]]
+    crc = pairs[(crc ^ payload[3]) << 8 | payload[4]]
+    crc = pairs[(crc ^ payload[5]) << 8 | payload[6]]
+    return pairs[(crc ^ payload[7]) << 8 | data_id] ^ 0xFF
+
+
+def _bytewise(payload: bytes | bytearray, data_id: int) -> int:
+    """:func:`profile2_crc` one table lookup per byte (the reference for the pair table)."""
     table, crc = _TABLE, 0xFF
     for byte in payload[1:]:
         crc = table[crc ^ byte]
