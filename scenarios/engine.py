@@ -95,6 +95,14 @@ def git_commit() -> str:
 
 
 def versions() -> dict[str, str]:
+    """The versions of Python and the packages a recording depends on (its ``versions`` metadata)."""
+    return dict(_versions())
+
+
+@functools.lru_cache(maxsize=1)
+def _versions() -> dict[str, str]:
+    """Read once per process, as :func:`git_commit` (importlib.metadata scans sys.path for each
+    package: about 10 ms a run, inside the run's measured CPU time)."""
     import importlib.metadata as md
 
     out = {"python": platform.python_version()}
