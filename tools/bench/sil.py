@@ -3,12 +3,13 @@
 Rows (same process, same machine; best of `repeats` runs):
 - engine alone: the pendulum scenario with the constant controller (no computation), full
   recording (MCAP + can.log), CAN with E2E and supervision: the testbed's own overhead;
-- engine alone, baseline: the same run by the implementation before the fast CAN path (commit
-  BASELINE_REF: python-can's stock virtual bus, cantools encode/decode, crccheck's CRC, the
-  recorder's json.dumps and python-can's log writer), checked out into a temporary git worktree and
-  run in a child process by this command, so ``engine_alone_speedup_cpu`` compares two
-  implementations on the same machine at the same time (TOAST_BENCH_SIL_BASELINE=REF picks another
-  commit, =none skips it);
+- engine alone, baselines: the same run by earlier implementations, each checked out into a
+  temporary git worktree and run in a child process by this command: BASELINE_REF (before the fast
+  CAN path: python-can's stock virtual bus, cantools encode/decode, crccheck's CRC, the recorder's
+  json.dumps and python-can's log writer) and FAST_PATH_REF (the first fast CAN path), so
+  ``engine_alone_baselines`` compares implementations on the same machine at the same time
+  (TOAST_BENCH_SIL_BASELINE=REF[,REF...] picks others, =none skips them; the first is the one of
+  ``engine_alone_speedup_cpu``); ``machine`` says what ran it and the load average around it;
 - engine, direct coupling: the same without CAN (values copied), i.e. what CAN costs;
 - TOAST pendulum: the library's pendulum_swingup_random_wind under TOAST (SMPPI on the trained
   network every 100 ms, TOAST feedback every 10 ms);
@@ -31,6 +32,7 @@ from pathlib import Path
 
 SCENARIO = "pendulum_swingup_random_wind"
 BASELINE_REF = "b02dcfb"  # main before the fast CAN path (issue #11)
+FAST_PATH_REF = "b6bbc80"  # main with the first fast CAN path (issue #11, first pass), before the engine-speed pass
 CONST = {"controller": {"kind": "constant", "value": [0.0], "model": "models/pendulum_mlp.pt"}}
 
 # run in the baseline's checkout: a warm-up run (builds its FMU), then the timed runs' summaries
@@ -52,11 +54,31 @@ print("SUMMARIES " + json.dumps(out))
 """ % SCENARIO
 
 
-def _baseline_runs(repeats: int, duration: float) -> tuple[str, list[dict] | str]:
-    """The engine-alone summaries of the baseline commit (or why there are none)."""
-    ref = os.environ.get("TOAST_BENCH_SIL_BASELINE", BASELINE_REF)
-    if ref.lower() == "none":
-        return ref, "skipped (TOAST_BENCH_SIL_BASELINE=none)"
+def baseline_refs() -> list[str]:
+    """The commits to compare with: TOAST_BENCH_SIL_BASELINE (comma-separated; ``none``: none),
+    by default the implementation before the fast CAN path and the first fast path."""
+    value = os.environ.get("TOAST_BENCH_SIL_BASELINE", f"{BASELINE_REF},{FAST_PATH_REF}")
+    if value.strip().lower() == "none":
+        return []
+    return [ref.strip() for ref in value.split(",") if ref.strip()]
+
+
+def machine() -> dict:
+    """What the figures were measured on: CPU model and count, Python, and the load average."""
+    import platform
+
+    model = ""
+    try:
+        model = next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines()
+                      if ln.startswith("model name")), "")
+    except OSError:
+        pass
+    return {"cpu": model or platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+            "python": platform.python_version(), "load_average": [round(x, 2) for x in os.getloadavg()]}
+
+
+def _baseline_runs(repeats: int, duration: float, ref: str) -> tuple[str, list[dict] | str]:
+    """The engine-alone summaries of a baseline commit (or why there are none)."""
     root = Path(__file__).resolve().parents[2]
     with tempfile.TemporaryDirectory(prefix="toast_bench_baseline_") as tmp:
         tree = Path(tmp) / "tree"
@@ -112,7 +134,8 @@ def run(quick: bool = False) -> dict:
     engine_s = 5.0 if quick else 30.0
     toast_s = 4.0 if quick else 12.0
     const = CONST
-    ref, baseline = _baseline_runs(repeats, engine_s)
+    at_start = machine()
+    baselines = [_baseline_runs(repeats, engine_s, ref) for ref in baseline_refs()]
     rows = [
         _best("engine alone (constant controller, CAN + full recording)", repeats, engine_s, by_cpu=True,
               controller="constant", overrides=const),
@@ -122,11 +145,16 @@ def run(quick: bool = False) -> dict:
     toast_runs = _runs(1 if quick else 2, toast_s, controller="toast")
     rows += [_row("TOAST pendulum swing-up, random wind", max(toast_runs, key=lambda s: s["real_time_factor"])),
              _row("TOAST pendulum, first run of the process (as `toast run`)", toast_runs[0])]
-    base_row = None
-    if isinstance(baseline, list):
-        base_row = _row(f"engine alone, baseline {ref} (stock virtual bus, cantools, crccheck)",
-                        max(baseline, key=_cpu_factor))
-        rows.insert(1, base_row)
+    compared = []  # (ref, its row or why none)
+    for ref, baseline in baselines:
+        if isinstance(baseline, list):
+            row = _row(f"engine alone, baseline {ref}", max(baseline, key=_cpu_factor))
+            rows.insert(1 + sum(1 for _, r in compared if isinstance(r, dict)), row)
+            compared.append((ref, row))
+        else:
+            compared.append((ref, baseline))
+    base_row = compared[0][1] if compared and isinstance(compared[0][1], dict) else None
+    ref = compared[0][0] if compared else "none"
     direct, toast = rows[-3], rows[-2:]
     table = []
     for r in rows:
@@ -140,16 +168,23 @@ def run(quick: bool = False) -> dict:
         "notes": ["x real time = simulated seconds per wall second (best of the repeats; the engine-alone rows: "
                   "the repeat best by CPU); x real time (CPU) = per second of the running process's CPU time (robust "
                   "to other jobs on the machine); goals: engine alone >= 200x, TOAST pendulum >= 20x on two cores",
-                  (f"engine alone vs baseline {ref} (same command, same machine): "
-                   f"{rows[0]['rtf_cpu'] / base_row['rtf_cpu']:.2f}x by CPU time") if base_row else
-                  f"baseline: {baseline}",
+                  *[(f"engine alone vs baseline {r} (same command, same machine): "
+                     f"{rows[0]['rtf_cpu'] / b['rtf_cpu']:.2f}x by CPU time") if isinstance(b, dict) else
+                    f"baseline {r}: {b}" for r, b in compared],
+                  "baselines: TOAST_BENCH_SIL_BASELINE=REF[,REF...] (none: no baseline)",
                   "split from the engine's timers; the remainder of a step (loop, wind, metrics arrays) is not listed",
                   f"math library threads: {threads}"],
         "engine_alone_rtf": rows[0]["rtf"],
         "engine_alone_rtf_cpu": rows[0]["rtf_cpu"],
-        "engine_alone_baseline": ref if base_row is not None else baseline,
+        "engine_alone_baseline": ref if base_row is not None else (compared[0][1] if compared else "none"),
         "engine_alone_baseline_rtf_cpu": base_row["rtf_cpu"] if base_row else None,
         "engine_alone_speedup_cpu": round(rows[0]["rtf_cpu"] / base_row["rtf_cpu"], 2) if base_row else None,
+        # every baseline of this run: its CPU-time factor and ours divided by it (same command, same machine)
+        "engine_alone_baselines": [
+            {"ref": r, "rtf_cpu": b["rtf_cpu"], "speedup_cpu": round(rows[0]["rtf_cpu"] / b["rtf_cpu"], 2),
+             "split_us": b["split"]} if isinstance(b, dict) else {"ref": r, "error": b} for r, b in compared],
+        "engine_alone_us_per_step_cpu": round(1e6 / rows[0]["rtf_cpu"] * 0.01, 1),
+        "machine": {**at_start, "load_average_at_end": machine()["load_average"]},
         "toast_pendulum_rtf_cpu": toast[0]["rtf_cpu"],
         "toast_pendulum_first_run_rtf_cpu": toast[1]["rtf_cpu"],
         "engine_direct_rtf": direct["rtf"],
