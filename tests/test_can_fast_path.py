@@ -101,6 +101,55 @@ def test_compiled_codec_raises_as_cantools_beyond_the_raw_range():
     assert type(ours.value) is type(theirs.value)
 
 
+@pytest.mark.parametrize("message", list(_messages()), ids=lambda m: m.name)
+def test_positional_encoder_encodes_as_cantools_in_any_signal_order(message):
+    codec = compile_message(message)
+    rng = random.Random(message.frame_id + 2)
+    for _ in range(500):
+        names = [s.name for s in message.signals]
+        rng.shuffle(names)
+        encode = codec.encoder(tuple(names))
+        values = {s.name: min(max(rng.choice([rng.uniform(s.minimum, s.maximum), s.minimum, s.maximum]), s.minimum),
+                              s.maximum) for s in message.signals}
+        assert encode(*[values[n] for n in names]) == message.encode(values, scaling=True, padding=False, strict=False)
+    with pytest.raises(ValueError):
+        codec.encoder(tuple(names[:-1]))  # every signal, once
+
+
+def test_tx_frame_is_the_dict_path_for_any_outputs():
+    """TxAdapter.frame (positional encoder) against its dict path: clamping, NaN, counter, mode, CRC."""
+    import numpy as np
+
+    from scenarios.can.adapter import TxAdapter
+
+    rng = random.Random(8)
+    for spec in DB.by_name.values():
+        sources = [(s, i) for i, s in enumerate(spec.signals)]
+        fast, ref = TxAdapter(spec, sources), TxAdapter(spec, sources)
+        assert fast._encode_frame is not None
+        for _ in range(300):
+            outputs = np.array([rng.choice([rng.uniform(-2, 2) * max(abs(s.minimum), abs(s.maximum)), float("nan"),
+                                            s.minimum, s.maximum]) for s in spec.signals.values()])
+            mode = rng.randrange(3)
+            assert fast.frame(outputs, mode) == ref._frame_dict(outputs, mode)
+            assert fast.counter == ref.counter
+
+
+def test_checked_memo_is_the_crc_verdict_and_decode():
+    rng = random.Random(9)
+    for spec in DB.by_name.values():
+        for _ in range(200):
+            payload = bytearray(rng.randrange(256) for _ in range(spec.length if rng.random() < 0.9 else 3))
+            if rng.random() < 0.5 and len(payload) == spec.length:
+                payload[0] = e2e.profile2_crc(payload, spec.data_id)
+            data = bytes(payload)
+            expected_ok = len(data) == spec.length and e2e.crc_ok(data, spec.data_id)
+            expected = spec.decode(data) if len(data) == spec.length else None
+            for _ in range(2):  # the first call computes, the second is the memo
+                ok, decoded = DB.checked(spec.frame_id, data)
+                assert ok == expected_ok and (decoded == expected if expected is not None else decoded is None)
+
+
 def test_sim_bus_is_a_python_can_bus_with_its_semantics():
     channel = private_channel()
     a, b, c = SimBus(channel), SimBus(channel), SimBus(channel, receive_own_messages=True)
@@ -130,11 +179,44 @@ def test_sim_bus_is_a_python_can_bus_with_its_semantics():
         while (m := c.recv(0.0)) is not None:
             received.append(m.arbitration_id)
         assert received == [0x11, 0x10, 0x12] + order
+        for fid in order:  # recv_all: everything waiting, in order, as recv(0.0) until None
+            a.send(can.Message(arbitration_id=fid, data=b"\x05", is_extended_id=False))
+        assert [(m.arbitration_id, bytes(m.data), m.is_rx) for m in c.recv_all()] == [(f, b"\x05", True) for f in order]
+        assert c.recv_all() == [] and [m.arbitration_id for m in b.recv_all()] == []  # b's filter passes only 0x10
     finally:
         for bus in (a, b, c):
             bus.shutdown()
     with pytest.raises(can.CanOperationError):
         a.send(can.Message(arbitration_id=1, data=b"", is_extended_id=False))
+
+
+def test_frames_made_positionally_have_every_field_of_the_keyword_made_ones():
+    """SimBus' receiver copies and BusNode's sent frames (positional can.Message arguments, where
+    python-can's order is sim_bus.MESSAGE_FIELDS) against the same frames made with keywords."""
+    from scenarios.can import sim_bus
+
+    fields = [f for f in sim_bus.MESSAGE_FIELDS if f != "data"]
+    channel = private_channel()
+    a, b = SimBus(channel), SimBus(channel)
+    try:
+        sent = can.Message(timestamp=2.5, arbitration_id=0x1ABCDE, is_extended_id=True, channel="c0", dlc=12,
+                           data=bytearray(range(12)), is_fd=True, is_rx=False, bitrate_switch=True,
+                           error_state_indicator=True)
+        a.send(sent)
+        got = b.recv(0.0)
+        expected = {f: getattr(sent, f) for f in fields} | {"is_rx": True}
+        assert {f: getattr(got, f) for f in fields} == expected and got.data == sent.data and got.data is not sent.data
+    finally:
+        a.shutdown()
+        b.shutdown()
+    node = BusNode(BusConfig(INTERFACE), private_channel(), "n")
+    try:
+        payload = bytearray(b"\x01\x02\x03")
+        msg = node.send(0x123, payload, 0.75)
+        ref = can.Message(arbitration_id=0x123, data=payload, is_extended_id=False, timestamp=0.75, is_rx=False)
+        assert {f: getattr(msg, f) for f in fields} == {f: getattr(ref, f) for f in fields} and msg.data is payload
+    finally:
+        node.close()
 
 
 def test_private_virtual_channels_use_the_sim_bus_and_named_ones_python_can():
@@ -165,7 +247,10 @@ def test_candump_writer_writes_what_python_can_writes(tmp_path):
     theirs = io.StringIO()
     reference = can.CanutilsLogWriter(theirs, channel="vcan0")
     for i, (stamp, msg, rx) in enumerate(frames):
-        ours.write(stamp, msg, rx)
+        if i % 2 and not (msg.is_remote_frame or msg.is_error_frame):  # the recorder's per-id path
+            ours.write_data(stamp, ours.middle(msg.arbitration_id, msg.is_extended_id), msg.data.hex().upper(), rx)
+        else:
+            ours.write(stamp, msg, rx)
         if i == 100:
             ours.flush()
         ref = can.Message(timestamp=stamp, arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
@@ -187,6 +272,44 @@ def test_decoded_template_gives_json_dumps_bytes():
             body.pop("CRC")
             body["crc_ok"] = ok
             assert fmt % (*[decoded[k] for k in names], "true" if ok else "false") == json.dumps(body)
+
+
+def test_recorder_frame_formats_give_json_dumps_bytes():
+    """The recorder's per-id formats (crc_ok filled in, values picked by itemgetter) against json.dumps."""
+    from scenarios.recording.recorder import _FrameOut
+
+    rng = random.Random(6)
+    for spec in DB.by_name.values():
+        out = _FrameOut.of(spec.frame_id, spec, decoded_template(spec), None)
+        assert out.head(8) == ('{"id":%d,"name":"%s","sender":"%s","dlc":8,"data":"' % (
+            spec.frame_id, spec.name, spec.sender)).encode()
+        for _ in range(300):
+            decoded = spec.decode(bytes(rng.randrange(256) for _ in range(spec.length)))
+            ok = rng.random() < 0.5
+            body = dict(decoded)
+            body.pop("CRC")
+            body["crc_ok"] = ok
+            assert out.formats[ok] % out.values(decoded) == json.dumps(body)
+
+
+def test_strict_json_encoder_is_json_encoder_and_recovers_after_errors():
+    from scenarios.recording.recorder import _STRICT_JSON, _StrictJson
+
+    enc = _StrictJson()
+    rng = random.Random(7)
+    for _ in range(300):
+        values = {"command": [rng.uniform(-5, 5)], "mode": rng.randrange(3), "K": [[rng.random()] * 2],
+                  "name": "é\"x", "flag": rng.random() < 0.5, "none": None}
+        assert enc.encode(values) == _STRICT_JSON.encode(values)
+        bad = {"a": [1.0, float("nan")]} if rng.random() < 0.5 else {"a": {1, 2}}
+        with pytest.raises((ValueError, TypeError)):
+            enc.encode(bad)
+    shared = [1.0]
+    assert enc.encode({"a": shared, "b": shared}) == '{"a": [1.0], "b": [1.0]}'  # not a cycle
+    cyclic: dict = {}
+    cyclic["self"] = cyclic
+    with pytest.raises(ValueError):
+        enc.encode(cyclic)
 
 
 def _recorded(out_dir, overrides: dict) -> tuple[bytes, list]:
