@@ -221,8 +221,7 @@ def folder_identifier(folder: Path) -> str:
     spec = Path(folder) / "model.toml"
     if not spec.is_file():
         raise FmuBuildError(f"{folder}: no model.toml (an FMU folder holds model.toml and the model's *.c)")
-    with spec.open("rb") as f:
-        ident = tomllib.load(f).get("model", {}).get("identifier")
+    ident = _spec_toml(spec).get("model", {}).get("identifier")
     if not isinstance(ident, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", ident):
         raise FmuBuildError(f"{spec}: [model] identifier must be a C identifier, got {ident!r}")
     return ident
