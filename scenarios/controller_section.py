@@ -25,8 +25,6 @@ CONTROLLERS = SMPPI_CONTROLLERS + PYTHON_CONTROLLERS
 # [controller] implementation: the SMPPI kinds in Python (toast_controller.unit) or in C
 # (toast_controller.native, the library under the native controller FMU)
 IMPLEMENTATIONS = ("python", "native")
-# [controller.native] kernel: the C library's GEMM kernels (toast_controller.native.KERNELS)
-NATIVE_KERNELS = ("plain", "sse2", "avx2", "avx512", "bf16")
 ENGINE_OWNED = ("feedback", "seed", "smppi", "dt_feedback")  # set by the engine, not the table
 
 
@@ -99,9 +97,8 @@ def check(sc: "Scenario", kind: str) -> None:
 
 def _check_native(where: str, config: Any, spec: Any, kernel: str = "avx512") -> None:
     """What the C controller (toast_controller/native.py) cannot take of a configuration."""
-    from toast_controller.native import INITIAL_ACTIONS, KERNELS, kernel_available
+    from toast_controller.native import INITIAL_ACTIONS, kernel_available
 
-    assert tuple(KERNELS) == NATIVE_KERNELS, "NATIVE_KERNELS must list toast_controller.native.KERNELS"
     if kernel == "bf16" and not kernel_available("bf16"):
         raise UsageError(f"{where}.native.kernel: \"bf16\" needs a CPU with AVX512_BF16, which this one lacks")
 

@@ -21,8 +21,7 @@ from scenarios.can.bus import INTERFACES
 from scenarios.can import database as can_database
 from scenarios.can.database import CanDatabase
 from scenarios import controller_section
-from scenarios.controller_section import (CONTROLLERS, IMPLEMENTATIONS, NATIVE_KERNELS, PYTHON_CONTROLLERS,  # noqa: F401
-                                         SMPPI_CONTROLLERS)
+from scenarios.controller_section import CONTROLLERS, IMPLEMENTATIONS, PYTHON_CONTROLLERS, SMPPI_CONTROLLERS  # noqa: F401
 from scenarios.errors import UsageError
 from scenarios.can.faults import KINDS as FAULT_KINDS
 from scenarios.can.faults import FaultSpec
@@ -369,8 +368,10 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
                                          f"{', '.join(IMPLEMENTATIONS)})")
     nt = ct.table("native")
     native_kernel = nt.get("kernel", "str", "avx512")
-    if native_kernel not in NATIVE_KERNELS:
-        raise nt.error("kernel", f"unknown kernel {native_kernel!r} (known: {', '.join(NATIVE_KERNELS)})")
+    from toast_controller.native import KERNELS  # the C library's kernels (no library load, no torch)
+
+    if native_kernel not in KERNELS:
+        raise nt.error("kernel", f"unknown kernel {native_kernel!r} (known: {', '.join(KERNELS)})")
     native_threads = nt.get("threads", "int", 1)
     if not 1 <= native_threads <= 64:
         raise nt.error("threads", f"must be 1 to 64, got {native_threads}")
