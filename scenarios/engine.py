@@ -135,7 +135,10 @@ def build_controller(scenario: Scenario, kind: str, seed: int) -> Any:
                              v_ref=scenario.race.v_ref if scenario.race is not None else None)
     if section.implementation == "native":  # [controller.native]
         controller.set_kernel(section.native_kernel)
-        controller.set_threads(section.native_threads)
+        from toast_controller.native import auto_threads
+
+        threads = section.native_threads
+        controller.set_threads(auto_threads(controller.num_samples) if threads == "auto" else threads)
     return controller
 
 

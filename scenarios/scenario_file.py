@@ -61,7 +61,7 @@ class ControllerSection:
     kp: tuple[float, ...] = ()  # pd: u = -kp . e - kd . e_dot (per state: gains on the state error)
     implementation: str = "python"  # SMPPI kinds: "python" (toast_controller.unit) or "native" (the C library)
     native_kernel: str = "avx512"  # [controller.native] kernel: the C rollouts' GEMM (bf16: opt-in, lower precision)
-    native_threads: int = 1  # [controller.native] threads: the C rollouts' worker threads
+    native_threads: int | str = "auto"  # [controller.native] threads: the C rollouts' worker threads (or "auto")
 
 
 @dataclass(frozen=True)
@@ -372,9 +372,10 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
 
     if native_kernel not in KERNELS:
         raise nt.error("kernel", f"unknown kernel {native_kernel!r} (known: {', '.join(KERNELS)})")
-    native_threads = nt.get("threads", "int", 1)
-    if not 1 <= native_threads <= 64:
-        raise nt.error("threads", f"must be 1 to 64, got {native_threads}")
+    native_threads = nt.get("threads", "any", "auto")
+    if native_threads != "auto" and (isinstance(native_threads, bool) or not isinstance(native_threads, int)
+                                     or not 1 <= native_threads <= 64):
+        raise nt.error("threads", f"must be 1 to 64 or \"auto\", got {native_threads!r}")
     if nt.data and implementation != "native":
         raise nt.error(next(iter(nt.data)), "only for implementation = \"native\"")
     nt.finish()

@@ -132,10 +132,34 @@ def test_the_native_table_picks_the_kernel_and_threads_and_refuses_bad_values() 
     if kernel_available("bf16"):
         bf16 = first_command(kernel="bf16")
         assert bf16.tolist() != ref.tolist() and np.max(np.abs(bf16 - ref)) < 0.05  # of a +-2 N m range
+    assert first_command(threads="auto").tolist() == ref.tolist()
     for native, match in (({"kernel": "fast"}, "kernel: unknown kernel 'fast'"),
-                          ({"threads": 0}, "threads: must be 1 to 64"), ({"thread": 2}, "native.thread: unknown key")):
+                          ({"threads": 0}, "threads: must be 1 to 64 or \"auto\", got 0"),
+                          ({"threads": "many"}, "threads: must be 1 to 64 or \"auto\", got 'many'"),
+                          ({"threads": True}, "threads: must be 1 to 64"), ({"thread": 2}, "native.thread: unknown key")):
         with pytest.raises(UsageError, match=match):
             scenario_file.load(SCENARIO, check_controller=True,
                                overrides={"controller": {"implementation": "native", "native": native}})
     with pytest.raises(UsageError, match=r"controller.native.kernel: only for implementation = \"native\""):
         scenario_file.load(SCENARIO, check_controller=True, overrides={"controller": {"native": {"kernel": "avx2"}}})
+
+
+def test_auto_threads_follow_the_samples_the_cores_and_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``threads = "auto"`` (the default): one thread per 500 samples, no more than the cores this
+    process may use; TOAST_NATIVE_THREADS (what the sweep's workers get) overrides it and a bad
+    value is named."""
+    import os
+
+    from toast_controller.native import NativeError, auto_threads
+
+    monkeypatch.delenv("TOAST_NATIVE_THREADS", raising=False)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3})
+    assert [auto_threads(k) for k in (1, 500, 501, 1000, 10000)] == [1, 1, 2, 2, 4]
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})
+    assert auto_threads(10000) == 1
+    monkeypatch.setenv("TOAST_NATIVE_THREADS", "3")
+    assert auto_threads(1000) == 3
+    for bad in ("two", "0", "65"):
+        monkeypatch.setenv("TOAST_NATIVE_THREADS", bad)
+        with pytest.raises(NativeError, match=f"TOAST_NATIVE_THREADS={bad!r}: expected an integer 1 to 64"):
+            auto_threads(1000)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import ctypes as C
 import fcntl
 import math
+import os
 import subprocess
 import tempfile
 from dataclasses import dataclass
@@ -36,6 +37,27 @@ FORWARD_MODES = {"rows_libm": 0, "blocked_libm": 1, "blocked": 2}  # tc_model_ro
 # the blocked forward's GEMM kernels (TC_KERNEL_*): the first four give the same bits; bf16 is an
 # opt-in precision (hidden-to-hidden matmuls in bfloat16, float32 sums; AVX512_BF16 CPUs only)
 KERNELS = {"plain": 0, "sse2": 1, "avx2": 2, "avx512": 3, "bf16": 4}
+# threads = "auto": one rollout thread per this many samples, at most one per core this process
+# may use (measured on 2 cores: the pendulum's K = 1000 runs its MPC step 1.4 x faster on two)
+SAMPLES_PER_THREAD = 500
+THREADS_ENV = "TOAST_NATIVE_THREADS"  # overrides "auto" (the sweep's workers set it to 1)
+
+
+def auto_threads(num_samples: int) -> int:
+    """The thread count ``threads = "auto"`` means: ``TOAST_NATIVE_THREADS`` where set, else one
+    thread per SAMPLES_PER_THREAD samples, at most the cores this process may run on. The actions
+    are the same bits for any count, so this choice changes the speed only."""
+    env = os.environ.get(THREADS_ENV)
+    if env is not None:
+        try:
+            n = int(env)
+        except ValueError:
+            raise NativeError(f"{THREADS_ENV}={env!r}: expected an integer 1 to 64") from None
+        if not 1 <= n <= 64:
+            raise NativeError(f"{THREADS_ENV}={env!r}: expected an integer 1 to 64")
+        return n
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(cores, 64, -(-int(num_samples) // SAMPLES_PER_THREAD)))
 
 
 def kernel_available(kernel: str) -> bool:

@@ -62,6 +62,8 @@ def _run_on_dask(todo: list[Case], table: ResultsTable, runs_dir: str | None, sc
     if scheduler is None:
         os.environ.setdefault("OMP_NUM_THREADS", "1")  # inherited by the worker processes
         n = workers or os.cpu_count() or 1
+        if n > 1:  # the workers share the cores: a native controller's "auto" threads takes one each
+            os.environ.setdefault("TOAST_NATIVE_THREADS", "1")
         cluster = LocalCluster(n_workers=min(n, len(todo)), threads_per_worker=1, processes=True,
                                dashboard_address=None, silence_logs=logging.ERROR)
         client = Client(cluster)
