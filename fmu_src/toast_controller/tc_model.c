@@ -314,31 +314,41 @@ static float feature_f32(int op, float v)
 }
 
 /* ---- tanh ----------------------------------------------------------------------------------
- * tanh(x) = 1 - 2 / (e^(2|x|) + 1) with the sign of x, in float64 from a float32 argument and
- * rounded to float32 once: e^z by z = n ln2 + r, |r| <= ln2 / 2, a degree-10 Taylor polynomial of
- * e^r (remainder below 3e-13) and 2^n built in the exponent bits. Float64 makes the cancellation
- * of 1 - 2 / (e + 1) harmless down to |x| = 2^-12, below which tanh(x) rounds to x. No branches,
- * no calls: the compiler vectorises the loop (SSE2: two lanes). NaN stays NaN, +-inf gives +-1,
- * -0 stays -0. */
+ * tanh|x| = m / (m + 2) with m = e^(2|x|) - 1, in float64 from a float32 argument and rounded to
+ * float32 once (correctly rounded but for about one value in 10^5: the float64 error is near
+ * 1e-14). m without cancellation at any |x|: 2|x| = n ln2 / 16 + r, |r| <= ln2 / 32, n = 16 k + j,
+ * s = 2^k T[j] with T[j] = 2^(j / 16) (the table) and m = s (e^r - 1) + (s - 1), where e^r - 1
+ * is a degree-5 Taylor polynomial without its constant (remainder below 7e-12 of r) and s - 1 is
+ * exact. 2^k is added to T[j]'s exponent bits. No branches, no calls: the loop vectorises, and
+ * the AVX-512 loop below does the same operations with the table in two registers. NaN stays
+ * NaN, +-inf gives +-1, -0 stays -0. (One float64 division per value is what is left: cheaper
+ * than the degree-10 polynomial of the first version, 1.5 x faster.) */
+static const double tanh_table[16] = {
+    0x1.0000000000000p+0, 0x1.0b5586cf9890fp+0, 0x1.172b83c7d517bp+0, 0x1.2387a6e756238p+0,
+    0x1.306fe0a31b715p+0, 0x1.3dea64c123422p+0, 0x1.4bfdad5362a27p+0, 0x1.5ab07dd485429p+0,
+    0x1.6a09e667f3bcdp+0, 0x1.7a11473eb0187p+0, 0x1.8ace5422aa0dbp+0, 0x1.9c49182a3f090p+0,
+    0x1.ae89f995ad3adp+0, 0x1.c199bdd85529cp+0, 0x1.d5818dcfba487p+0, 0x1.ea4afa2a490dap+0};
+#define TANH_SHIFT 6755399441055744.0 /* 1.5 * 2^52: adding it rounds to an integer */
+#define TANH_INV 0x1.71547652b82fep+4 /* 16 / ln2 */
+#define TANH_HI 0x1.62e42fefa3800p-5  /* ln2 / 16, its last 10 bits zero: n * hi is exact */
+#define TANH_LO 0x1.ef35793c76730p-49 /* ln2 / 16 - hi */
+
 static double tanh_f64_of_f32(double x)
 {
-    const double shift = 6755399441055744.0; /* 1.5 * 2^52: adding it rounds to an integer */
-    const double log2e = 1.4426950408889634, ln2_hi = 0.6931471803691238, ln2_lo = 1.9082149292705877e-10;
-    double ax = fabs(x), z, kd, r, p, scale, e, t;
+    double ax = fabs(x), z, kd, r, q, s, m, t;
     uint64_t ki, bits;
     ax = ax > 10.0 ? 10.0 : ax; /* tanhf(10) rounds to 1 */
     z = 2.0 * ax;
-    kd = z * log2e + shift;
-    memcpy(&ki, &kd, sizeof ki);
-    kd -= shift;
-    r = (z - kd * ln2_hi) - kd * ln2_lo;
-    p = 1.0 + r * (1.0 + r * (1.0 / 2 + r * (1.0 / 6 + r * (1.0 / 24 + r * (1.0 / 120 + r * (1.0 / 720 +
-        r * (1.0 / 5040 + r * (1.0 / 40320 + r * (1.0 / 362880 + r * (1.0 / 3628800))))))))));
-    bits = (ki + 1023u) << 52; /* the low bits of ki hold n (0 <= n <= 29) */
-    memcpy(&scale, &bits, sizeof scale);
-    e = p * scale;
-    t = 1.0 - 2.0 / (e + 1.0);
-    t = ax < 0x1p-12 ? ax : t;
+    kd = z * TANH_INV + TANH_SHIFT;
+    memcpy(&ki, &kd, sizeof ki); /* the low bits of ki hold n (0 <= n <= 462) */
+    kd -= TANH_SHIFT;
+    r = (z - kd * TANH_HI) - kd * TANH_LO;
+    q = r * (1.0 + r * (1.0 / 2 + r * (1.0 / 6 + r * (1.0 / 24 + r * (1.0 / 120)))));
+    memcpy(&bits, &tanh_table[ki & 15u], sizeof bits);
+    bits += (ki >> 4) << 52; /* times 2^k: only k's bits survive the shift */
+    memcpy(&s, &bits, sizeof s);
+    m = s * q + (s - 1.0);
+    t = m / (m + 2.0);
     return copysign(t, x);
 }
 
@@ -349,14 +359,50 @@ __attribute__((target("avx2"))) static void tanh_avx2(const float *restrict in, 
     size_t i;
     for (i = 0; i < n; ++i) out[i] = (float)tanh_f64_of_f32((double)in[i]);
 }
-#endif
 
-#if TC_HAVE_AVX2_KERNEL
-/* and for AVX-512 (eight float64 lanes): the same bits again */
+/* eight float64 lanes of tanh_f64_of_f32: the same operations in the same order, the table
+ * lookup one two-register permute */
+__attribute__((target("avx512f"))) static inline __m512d tanh8_avx512(__m512d x, __m512d t_lo, __m512d t_hi)
+{
+    const __m512i abs_mask = _mm512_set1_epi64(0x7FFFFFFFFFFFFFFFLL);
+    const __m512d shift = _mm512_set1_pd(TANH_SHIFT), ten = _mm512_set1_pd(10.0), one = _mm512_set1_pd(1.0);
+    const __m512i xi = _mm512_castpd_si512(x);
+    __m512d ax = _mm512_castsi512_pd(_mm512_and_si512(xi, abs_mask)), z, kd, r, q, s, m, t;
+    __m512i ki, bits;
+    ax = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(ax, ten, _CMP_GT_OQ), ax, ten);
+    z = _mm512_mul_pd(_mm512_set1_pd(2.0), ax);
+    kd = _mm512_add_pd(_mm512_mul_pd(z, _mm512_set1_pd(TANH_INV)), shift);
+    ki = _mm512_castpd_si512(kd);
+    kd = _mm512_sub_pd(kd, shift);
+    r = _mm512_sub_pd(_mm512_sub_pd(z, _mm512_mul_pd(kd, _mm512_set1_pd(TANH_HI))),
+                      _mm512_mul_pd(kd, _mm512_set1_pd(TANH_LO)));
+    q = _mm512_add_pd(_mm512_set1_pd(1.0 / 24), _mm512_mul_pd(r, _mm512_set1_pd(1.0 / 120)));
+    q = _mm512_add_pd(_mm512_set1_pd(1.0 / 6), _mm512_mul_pd(r, q));
+    q = _mm512_add_pd(_mm512_set1_pd(1.0 / 2), _mm512_mul_pd(r, q));
+    q = _mm512_add_pd(one, _mm512_mul_pd(r, q));
+    q = _mm512_mul_pd(r, q);
+    bits = _mm512_castpd_si512(_mm512_permutex2var_pd(t_lo, ki, t_hi)); /* uses ki's low 4 bits */
+    bits = _mm512_add_epi64(bits, _mm512_slli_epi64(_mm512_srli_epi64(ki, 4), 52));
+    s = _mm512_castsi512_pd(bits);
+    m = _mm512_add_pd(_mm512_mul_pd(s, q), _mm512_sub_pd(s, one));
+    t = _mm512_div_pd(m, _mm512_add_pd(m, _mm512_set1_pd(2.0)));
+    /* copysign: t >= 0 or NaN; x's sign bit onto it */
+    return _mm512_castsi512_pd(_mm512_or_si512(_mm512_castpd_si512(t), _mm512_andnot_si512(abs_mask, xi)));
+}
+
+/* 16 floats per iteration (two independent halves), then 8, then one by one */
 __attribute__((target("avx512f"))) static void tanh_avx512(const float *restrict in, float *restrict out, size_t n)
 {
-    size_t i;
-    for (i = 0; i < n; ++i) out[i] = (float)tanh_f64_of_f32((double)in[i]);
+    const __m512d t_lo = _mm512_loadu_pd(tanh_table), t_hi = _mm512_loadu_pd(tanh_table + 8);
+    size_t i = 0;
+    for (; i + 16 <= n; i += 16) {
+        const __m512d a = _mm512_cvtps_pd(_mm256_loadu_ps(in + i)), b = _mm512_cvtps_pd(_mm256_loadu_ps(in + i + 8));
+        _mm256_storeu_ps(out + i, _mm512_cvtpd_ps(tanh8_avx512(a, t_lo, t_hi)));
+        _mm256_storeu_ps(out + i + 8, _mm512_cvtpd_ps(tanh8_avx512(b, t_lo, t_hi)));
+    }
+    for (; i + 8 <= n; i += 8)
+        _mm256_storeu_ps(out + i, _mm512_cvtpd_ps(tanh8_avx512(_mm512_cvtps_pd(_mm256_loadu_ps(in + i)), t_lo, t_hi)));
+    for (; i < n; ++i) out[i] = (float)tanh_f64_of_f32((double)in[i]); /* the same bits */
 }
 #endif
 
