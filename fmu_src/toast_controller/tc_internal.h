@@ -81,7 +81,11 @@ void tc_model_predict_row_f32(const TcModel *model, const float *x, const float 
  * tc_model_rollout_f32 writes them (history shifted). `work`: TC_BLOCK_WORK floats. The GEMM
  * kernel: see below. */
 #define TC_BLOCK 32
-#define TC_BLOCK_WORK (3 * TC_BLOCK * TC_MAX_WIDTH + TC_BLOCK * TC_MAX_M)
+/* The row stride of the block's buffers, in floats: one cache line more than the widest layer, so
+ * the rows of a block (and the same rows of the next buffer) fall into different L1 sets (with a
+ * stride of TC_MAX_WIDTH floats, 1 KiB, every fourth row shared one set) */
+#define TC_STRIDE (TC_MAX_WIDTH + 16)
+#define TC_BLOCK_WORK (3 * TC_BLOCK * TC_STRIDE + TC_BLOCK * TC_MAX_M)
 void tc_model_rollout_block_f32(const TcModel *model, int K, const float *x, size_t x_stride, const float *a,
                                 size_t a_col, size_t a_row, float *out, float *work, int fast_tanh, int kernel);
 /* kernel: TC_KERNEL_* (tc_native.h). The default: AVX-512 where the CPU has it, else AVX2, else

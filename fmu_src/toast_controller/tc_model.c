@@ -610,10 +610,10 @@ __attribute__((target("avx2"))) static int layer_block_avx2(int B, int w_in, int
 {
     int r = 0, i, j = 0;
     for (; r + 4 <= B; r += 4) {
-        const float *x0 = X + (size_t)r * TC_MAX_WIDTH, *x1 = x0 + TC_MAX_WIDTH, *x2 = x1 + TC_MAX_WIDTH,
-                    *x3 = x2 + TC_MAX_WIDTH;
-        float *y0 = Y + (size_t)r * TC_MAX_WIDTH, *y1 = y0 + TC_MAX_WIDTH, *y2 = y1 + TC_MAX_WIDTH,
-              *y3 = y2 + TC_MAX_WIDTH;
+        const float *x0 = X + (size_t)r * TC_STRIDE, *x1 = x0 + TC_STRIDE, *x2 = x1 + TC_STRIDE,
+                    *x3 = x2 + TC_STRIDE;
+        float *y0 = Y + (size_t)r * TC_STRIDE, *y1 = y0 + TC_STRIDE, *y2 = y1 + TC_STRIDE,
+              *y3 = y2 + TC_STRIDE;
         for (j = 0; j + 16 <= w_out; j += 16) {
             const __m256 b0 = _mm256_loadu_ps(bias + j), b1 = _mm256_loadu_ps(bias + j + 8);
             __m256 a00 = b0, a01 = b1, a10 = b0, a11 = b1, a20 = b0, a21 = b1, a30 = b0, a31 = b1;
@@ -654,10 +654,10 @@ __attribute__((target("avx512f"))) static int layer_block_avx512(int B, int w_in
 {
     int r = 0, i, j = 0;
     for (; r + 4 <= B; r += 4) {
-        const float *x0 = X + (size_t)r * TC_MAX_WIDTH, *x1 = x0 + TC_MAX_WIDTH, *x2 = x1 + TC_MAX_WIDTH,
-                    *x3 = x2 + TC_MAX_WIDTH;
-        float *y0 = Y + (size_t)r * TC_MAX_WIDTH, *y1 = y0 + TC_MAX_WIDTH, *y2 = y1 + TC_MAX_WIDTH,
-              *y3 = y2 + TC_MAX_WIDTH;
+        const float *x0 = X + (size_t)r * TC_STRIDE, *x1 = x0 + TC_STRIDE, *x2 = x1 + TC_STRIDE,
+                    *x3 = x2 + TC_STRIDE;
+        float *y0 = Y + (size_t)r * TC_STRIDE, *y1 = y0 + TC_STRIDE, *y2 = y1 + TC_STRIDE,
+              *y3 = y2 + TC_STRIDE;
         for (j = 0; j + 32 <= w_out; j += 32) {
             const __m512 b0 = _mm512_loadu_ps(bias + j), b1 = _mm512_loadu_ps(bias + j + 16);
             __m512 a00 = b0, a01 = b1, a10 = b0, a11 = b1, a20 = b0, a21 = b1, a30 = b0, a31 = b1;
@@ -702,9 +702,9 @@ __attribute__((target("avx512f,avx512bw,avx512bf16"))) static void layer_block_b
     const int B4 = (B + 3) & ~3, pairs = w_in / 2;
     int r, i, j;
     for (r = 0; r < B4; ++r) {
-        uint16_t *xb = Xb + (size_t)r * TC_MAX_WIDTH;
+        uint16_t *xb = Xb + (size_t)r * TC_STRIDE;
         if (r < B) {
-            const float *xr = X + (size_t)r * TC_MAX_WIDTH;
+            const float *xr = X + (size_t)r * TC_STRIDE;
             for (i = 0; i < w_in; i += 32) {
                 const __m512bh h = _mm512_cvtne2ps_pbh(_mm512_loadu_ps(xr + i + 16), _mm512_loadu_ps(xr + i));
                 _mm512_storeu_si512((void *)(xb + i), (__m512i)h);
@@ -714,10 +714,10 @@ __attribute__((target("avx512f,avx512bw,avx512bf16"))) static void layer_block_b
         }
     }
     for (r = 0; r < B4; r += 4) {
-        const uint16_t *x0 = Xb + (size_t)r * TC_MAX_WIDTH, *x1 = x0 + TC_MAX_WIDTH, *x2 = x1 + TC_MAX_WIDTH,
-                       *x3 = x2 + TC_MAX_WIDTH;
-        float *y0 = Y + (size_t)r * TC_MAX_WIDTH, *y1 = y0 + TC_MAX_WIDTH, *y2 = y1 + TC_MAX_WIDTH,
-              *y3 = y2 + TC_MAX_WIDTH;
+        const uint16_t *x0 = Xb + (size_t)r * TC_STRIDE, *x1 = x0 + TC_STRIDE, *x2 = x1 + TC_STRIDE,
+                       *x3 = x2 + TC_STRIDE;
+        float *y0 = Y + (size_t)r * TC_STRIDE, *y1 = y0 + TC_STRIDE, *y2 = y1 + TC_STRIDE,
+              *y3 = y2 + TC_STRIDE;
         for (j = 0; j < w_out; j += 32) {
             const __m512 b0 = _mm512_loadu_ps(bias + j), b1 = _mm512_loadu_ps(bias + j + 16);
             __m512 a00 = b0, a01 = b1, a10 = b0, a11 = b1, a20 = b0, a21 = b1, a30 = b0, a31 = b1;
@@ -789,14 +789,14 @@ static inline void narrow_body(int B, int w_in, int w_out, int j0, const float *
     int r, i, j;
     for (r = 0; r < B; ++r)
         for (i = 0; i < w_in; ++i)
-            Xt[(size_t)i * TC_BLOCK + (size_t)r] = X[(size_t)r * TC_MAX_WIDTH + (size_t)i];
+            Xt[(size_t)i * TC_BLOCK + (size_t)r] = X[(size_t)r * TC_STRIDE + (size_t)i];
     for (j = j0; j < w_out; ++j) {
         for (r = 0; r < B; ++r) acc[r] = bias[j];
         for (i = 0; i < w_in; ++i) {
             const float w = Wt[(size_t)i * (size_t)w_out + (size_t)j], *xt = Xt + (size_t)i * TC_BLOCK;
             for (r = 0; r < B; ++r) acc[r] += xt[r] * w;
         }
-        for (r = 0; r < B; ++r) Y[(size_t)r * TC_MAX_WIDTH + (size_t)j] = acc[r];
+        for (r = 0; r < B; ++r) Y[(size_t)r * TC_STRIDE + (size_t)j] = acc[r];
     }
 }
 
@@ -846,10 +846,10 @@ static void layer_block(int B, int w_in, int w_out, const float *X, const float 
 #endif
 #if defined(__SSE2__)
     for (; kernel > 0 && r + 4 <= B; r += 4) {
-        const float *x0 = X + (size_t)r * TC_MAX_WIDTH, *x1 = x0 + TC_MAX_WIDTH, *x2 = x1 + TC_MAX_WIDTH,
-                    *x3 = x2 + TC_MAX_WIDTH;
-        float *y0 = Y + (size_t)r * TC_MAX_WIDTH, *y1 = y0 + TC_MAX_WIDTH, *y2 = y1 + TC_MAX_WIDTH,
-              *y3 = y2 + TC_MAX_WIDTH;
+        const float *x0 = X + (size_t)r * TC_STRIDE, *x1 = x0 + TC_STRIDE, *x2 = x1 + TC_STRIDE,
+                    *x3 = x2 + TC_STRIDE;
+        float *y0 = Y + (size_t)r * TC_STRIDE, *y1 = y0 + TC_STRIDE, *y2 = y1 + TC_STRIDE,
+              *y3 = y2 + TC_STRIDE;
 #if TC_HAVE_AVX2_KERNEL
         j = r < rows_avx ? j0 : 0; /* the AVX2 / AVX-512 kernel did these rows' first j0 columns */
 #else
@@ -886,8 +886,8 @@ static void layer_block(int B, int w_in, int w_out, const float *X, const float 
     (void)j0;
     (void)scratch;
     for (; r < B; ++r) { /* the rows left over (all rows without SSE2): the row path's loops */
-        const float *xr = X + (size_t)r * TC_MAX_WIDTH;
-        float *yr = Y + (size_t)r * TC_MAX_WIDTH;
+        const float *xr = X + (size_t)r * TC_STRIDE;
+        float *yr = Y + (size_t)r * TC_STRIDE;
         for (j = 0; j < w_out; ++j) yr[j] = bias[j];
         for (i = 0; i < w_in; ++i) {
             const float xi = xr[i];
@@ -901,7 +901,7 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
                                 size_t a_col, size_t a_row, float *out, float *work, int fast_tanh, int kernel)
 {
     const int S = md->rollout_dim, n = md->n, m = md->m, pd = md->n + md->m;
-    float *X = work, *Y = work + TC_BLOCK * TC_MAX_WIDTH, *act = Y + TC_BLOCK * TC_MAX_WIDTH;
+    float *X = work, *Y = work + TC_BLOCK * TC_STRIDE, *act = Y + TC_BLOCK * TC_STRIDE;
     uint16_t *Xb = (uint16_t *)(act + TC_BLOCK * TC_MAX_M);
     int k0, r, l, j;
     for (k0 = 0; k0 < K; k0 += TC_BLOCK) {
@@ -910,7 +910,7 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
             const size_t k = (size_t)(k0 + r);
             const float *xk = x + k * x_stride;
             for (j = 0; j < m; ++j) act[r * TC_MAX_M + j] = a[(size_t)j * a_col + k * a_row];
-            input_row(md, xk, act + r * TC_MAX_M, md->history > 1 ? xk + n : NULL, X + (size_t)r * TC_MAX_WIDTH);
+            input_row(md, xk, act + r * TC_MAX_M, md->history > 1 ? xk + n : NULL, X + (size_t)r * TC_STRIDE);
         }
         for (l = 0; l <= md->n_hidden; ++l) {
             const int w_in = md->widths[l], w_out = md->widths[l + 1];
@@ -922,14 +922,14 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
                 layer_block(B, w_in, w_out, X, md->Wt[l], md->b[l], Y, (float *)Xb, kernel);
             if (l < md->n_hidden)
                 for (r = 0; r < B; ++r)
-                    tanh_copy(Y + (size_t)r * TC_MAX_WIDTH, X + (size_t)r * TC_MAX_WIDTH, (size_t)w_out, fast_tanh,
+                    tanh_copy(Y + (size_t)r * TC_STRIDE, X + (size_t)r * TC_STRIDE, (size_t)w_out, fast_tanh,
                               kernel);
         }
         for (r = 0; r < B; ++r) {
             const size_t k = (size_t)(k0 + r);
             const float *xk = x + k * x_stride;
             float *ok = out + k * (size_t)S;
-            output_row(md, xk, Y + (size_t)r * TC_MAX_WIDTH, ok);
+            output_row(md, xk, Y + (size_t)r * TC_STRIDE, ok);
             if (md->history > 1) {
                 memmove(ok + n + pd, xk + n, (size_t)(md->history - 2) * (size_t)pd * sizeof(float));
                 memcpy(ok + n, xk, (size_t)n * sizeof(float));

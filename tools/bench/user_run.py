@@ -35,6 +35,13 @@ def _one(flags: list[str], out: Path) -> dict[str, float]:
     return {"process_wall_s": wall, "rtf_wall": s["real_time_factor"], "rtf_cpu": s["sim_time_s"] / s["cpu_time_s"]}
 
 
+def _native_threads() -> int:
+    """What ``threads = "auto"`` resolves to for the scenario's K = 1000 in this environment."""
+    from toast_controller.native import auto_threads
+
+    return auto_threads(1000)
+
+
 def run(quick: bool) -> dict:
     repeats = 1 if quick else 3
     results: dict[str, list[dict[str, float]]] = {name: [] for name, _ in IMPLEMENTATIONS}
@@ -52,5 +59,7 @@ def run(quick: bool) -> dict:
             "rows": rows + [["native / python", round(ratio["process_wall_s"], 2), round(ratio["rtf_wall"], 2),
                              round(ratio["rtf_cpu"], 2)]],
             "notes": ["process wall: the whole command (imports, check, run, plot); real-time factor: the run loop",
-                      "the ratio row's process-wall entry is python / native (how much shorter the wait is)"],
+                      "the ratio row's process-wall entry is python / native (how much shorter the wait is)",
+                      f"native rollout threads: {_native_threads()} ([controller.native] threads = \"auto\", "
+                      "the default; the CPU factor sums every thread's time)"],
             "medians": med, "runs": results, "load_average": os.getloadavg()}
