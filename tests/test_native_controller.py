@@ -358,6 +358,37 @@ def test_blocked_forward_is_bit_identical_to_rows_and_close_with_the_fast_tanh(p
     assert np.array_equal(m.rollout_kernel(x, a, "avx2", fast_tanh=True), fast)
 
 
+def test_kernels_agree_bit_for_bit_on_odd_widths_and_block_tails(tmp_path) -> None:
+    """Layer widths that are not multiples of the kernels' 8 / 16 / 32 columns or of the 16 x 16
+    transpose tile (hidden 40 and 24: column tails in every GEMM kernel, a transpose tail in the
+    output layer), and row counts that leave 16 <= B < 32 rows in a block (a tile and a tail):
+    every float32 kernel gives the row path's bits."""
+    from toast_controller.dynamics.neural import NeuralDynamics, NeuralModelSpec
+    from toast_controller.model_file import save_model
+
+    torch.manual_seed(7)
+    spec = NeuralModelSpec(state_names=("theta", "theta_dot"), action_names=("u",),
+                           features=("sin(theta)", "cos(theta)", "theta_dot", "u"), predicted=("theta", "theta_dot"),
+                           dt=0.1, hidden=(40, 24), history=2, angle_states=("theta",))
+    net = NeuralDynamics(spec)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.normal_(0.0, 0.4)
+    path = save_model(tmp_path / "odd.pt", net, {"purpose": "kernel tails"})
+    m = NativeModel(write_weights(path, tmp_path / "odd.bin"))
+    rng = np.random.default_rng(3)  # rows of (x, past pairs) and actions
+    x = (rng.normal(size=(1000, m.rollout_dim)) * 2.0).astype(np.float32)
+    a = rng.normal(size=(1000, m.m)).astype(np.float32)
+    for rows_count in (50, 61, 1000):
+        xs, acts = x[:rows_count], a[:rows_count]
+        rows = m.rollout(xs, acts, 0)
+        for kernel in ("plain", "sse2", "avx2", "avx512"):
+            assert np.array_equal(m.rollout_kernel(xs, acts, kernel), rows), (kernel, rows_count)
+        fast = m.rollout_kernel(xs, acts, "plain", fast_tanh=True)
+        for kernel in ("sse2", "avx2", "avx512"):
+            assert np.array_equal(m.rollout_kernel(xs, acts, kernel, fast_tanh=True), fast), (kernel, rows_count)
+
+
 def _vehicle_config(samples: int, horizon: int) -> ControllerConfig:
     from plant_models.registry import plant
     from toast_controller.unit import plant_smppi

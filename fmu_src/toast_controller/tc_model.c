@@ -534,8 +534,8 @@ static void tanh_copy(const float *restrict src, float *restrict dst, size_t n, 
     for (i = 0; i < n; ++i) dst[i] = tanhf(src[i]);
 }
 
-/* The network's input row (features of the current and past pairs, normalised) into in[]. */
-static void input_row(const TcModel *md, const float *x, const float *a, const float *past, float *in)
+/* The network's input row before normalisation: the features of the current and past pairs. */
+static void input_features(const TcModel *md, const float *x, const float *a, const float *past, float *in)
 {
     const int n = md->n, nf = md->n_features, pd = md->n + md->m;
     int i, slot;
@@ -545,8 +545,45 @@ static void input_row(const TcModel *md, const float *x, const float *a, const f
             float val = slot == 0 ? (v < n ? x[v] : a[v - n]) : past[(slot - 1) * pd + v];
             in[slot * nf + i] = feature_f32(md->feature_op[i], val);
         }
-    for (i = 0; i < md->input_dim; ++i)
-        in[i] = (in[i] - md->input_mean[i]) / md->input_std[i];
+}
+
+/* (in - mean) / std over `rows` rows `stride` floats apart: the same IEEE operations at any
+ * vector width (a division per input was most of the input's cost in scalar code) */
+static inline void normalise_body(const TcModel *md, float *restrict in, int rows, size_t stride)
+{
+    const float *restrict mean = md->input_mean, *restrict sd = md->input_std;
+    const int d = md->input_dim;
+    int r, i;
+    for (r = 0; r < rows; ++r) {
+        float *restrict row = in + (size_t)r * stride;
+        for (i = 0; i < d; ++i) row[i] = (row[i] - mean[i]) / sd[i];
+    }
+}
+
+#if TC_HAVE_AVX2_KERNEL
+__attribute__((target("avx512f"))) static void normalise_avx512(const TcModel *md, float *in, int rows, size_t stride)
+{
+    normalise_body(md, in, rows, stride);
+}
+#endif
+
+static void normalise(const TcModel *md, float *in, int rows, size_t stride, int kernel)
+{
+#if TC_HAVE_AVX2_KERNEL
+    if (kernel >= TC_KERNEL_AVX512 && __builtin_cpu_supports("avx512f")) {
+        normalise_avx512(md, in, rows, stride);
+        return;
+    }
+#endif
+    (void)kernel;
+    normalise_body(md, in, rows, stride);
+}
+
+/* The network's input row (features of the current and past pairs, normalised) into in[]. */
+static void input_row(const TcModel *md, const float *x, const float *a, const float *past, float *in)
+{
+    input_features(md, x, a, past, in);
+    normalise_body(md, in, 1, 0);
 }
 
 /* x_next from the network's output row (residual, integrated and planar kinematics). */
@@ -782,14 +819,11 @@ int tc_kernel_available(int kernel)
  * TC_BLOCK), each output summed as the row path sums it (bias, then i = 0, 1, ...; separate
  * multiply and add): the same bits, without the scalar loop per row the few columns of the
  * output layer would take. */
-static inline void narrow_body(int B, int w_in, int w_out, int j0, const float *restrict X, const float *restrict Wt,
-                               const float *restrict bias, float *restrict Y, float *restrict Xt)
+static inline void narrow_sums(int B, int w_in, int w_out, int j0, const float *restrict Wt,
+                               const float *restrict bias, float *restrict Y, const float *restrict Xt)
 {
     float acc[TC_BLOCK];
     int r, i, j;
-    for (r = 0; r < B; ++r)
-        for (i = 0; i < w_in; ++i)
-            Xt[(size_t)i * TC_BLOCK + (size_t)r] = X[(size_t)r * TC_STRIDE + (size_t)i];
     for (j = j0; j < w_out; ++j) {
         for (r = 0; r < B; ++r) acc[r] = bias[j];
         for (i = 0; i < w_in; ++i) {
@@ -800,6 +834,16 @@ static inline void narrow_body(int B, int w_in, int w_out, int j0, const float *
     }
 }
 
+static inline void narrow_body(int B, int w_in, int w_out, int j0, const float *restrict X, const float *restrict Wt,
+                               const float *restrict bias, float *restrict Y, float *restrict Xt)
+{
+    int r, i;
+    for (r = 0; r < B; ++r)
+        for (i = 0; i < w_in; ++i)
+            Xt[(size_t)i * TC_BLOCK + (size_t)r] = X[(size_t)r * TC_STRIDE + (size_t)i];
+    narrow_sums(B, w_in, w_out, j0, Wt, bias, Y, Xt);
+}
+
 #if TC_HAVE_AVX2_KERNEL
 __attribute__((target("avx2"))) static void narrow_avx2(int B, int w_in, int w_out, int j0, const float *X,
                                                         const float *Wt, const float *bias, float *Y, float *Xt)
@@ -807,10 +851,49 @@ __attribute__((target("avx2"))) static void narrow_avx2(int B, int w_in, int w_o
     narrow_body(B, w_in, w_out, j0, X, Wt, bias, Y, Xt);
 }
 
+/* dst[c * TC_BLOCK + r] = src[r * TC_STRIDE + c] for a 16 x 16 tile, in registers: 32-bit and
+ * 64-bit unpacks within the 128-bit lanes, then two rounds of 128-bit lane shuffles (64
+ * shuffles against 256 scalar loads and stores) */
+__attribute__((target("avx512f"))) static void transpose16_avx512(const float *src, float *dst)
+{
+    __m512 t[16], u[16];
+    int k;
+    for (k = 0; k < 16; k += 2) {
+        const __m512 a = _mm512_loadu_ps(src + (size_t)k * TC_STRIDE), b = _mm512_loadu_ps(src + (size_t)(k + 1) * TC_STRIDE);
+        t[k] = _mm512_unpacklo_ps(a, b);
+        t[k + 1] = _mm512_unpackhi_ps(a, b);
+    }
+    for (k = 0; k < 16; k += 4) { /* rows k..k+3: u[k + c] holds columns c, c + 4, c + 8, c + 12 */
+        u[k] = _mm512_castpd_ps(_mm512_unpacklo_pd(_mm512_castps_pd(t[k]), _mm512_castps_pd(t[k + 2])));
+        u[k + 1] = _mm512_castpd_ps(_mm512_unpackhi_pd(_mm512_castps_pd(t[k]), _mm512_castps_pd(t[k + 2])));
+        u[k + 2] = _mm512_castpd_ps(_mm512_unpacklo_pd(_mm512_castps_pd(t[k + 1]), _mm512_castps_pd(t[k + 3])));
+        u[k + 3] = _mm512_castpd_ps(_mm512_unpackhi_pd(_mm512_castps_pd(t[k + 1]), _mm512_castps_pd(t[k + 3])));
+    }
+    for (k = 0; k < 4; ++k) { /* column k, k + 4, k + 8, k + 12 from the four row groups */
+        const __m512 v0 = _mm512_shuffle_f32x4(u[k], u[4 + k], 0x44), v1 = _mm512_shuffle_f32x4(u[k], u[4 + k], 0xEE);
+        const __m512 v2 = _mm512_shuffle_f32x4(u[8 + k], u[12 + k], 0x44);
+        const __m512 v3 = _mm512_shuffle_f32x4(u[8 + k], u[12 + k], 0xEE);
+        _mm512_storeu_ps(dst + (size_t)k * TC_BLOCK, _mm512_shuffle_f32x4(v0, v2, 0x88));
+        _mm512_storeu_ps(dst + (size_t)(k + 4) * TC_BLOCK, _mm512_shuffle_f32x4(v0, v2, 0xDD));
+        _mm512_storeu_ps(dst + (size_t)(k + 8) * TC_BLOCK, _mm512_shuffle_f32x4(v1, v3, 0x88));
+        _mm512_storeu_ps(dst + (size_t)(k + 12) * TC_BLOCK, _mm512_shuffle_f32x4(v1, v3, 0xDD));
+    }
+}
+
+/* the transpose in 16 x 16 tiles where they fit (the scalar transpose was most of the output
+ * layer's time), the rest element by element, then the same sums */
 __attribute__((target("avx512f"))) static void narrow_avx512(int B, int w_in, int w_out, int j0, const float *X,
                                                              const float *Wt, const float *bias, float *Y, float *Xt)
 {
-    narrow_body(B, w_in, w_out, j0, X, Wt, bias, Y, Xt);
+    const int r16 = B - B % 16, c16 = w_in - w_in % 16;
+    int r, i;
+    for (r = 0; r < r16; r += 16)
+        for (i = 0; i < c16; i += 16)
+            transpose16_avx512(X + (size_t)r * TC_STRIDE + (size_t)i, Xt + (size_t)i * TC_BLOCK + (size_t)r);
+    for (r = 0; r < B; ++r)
+        for (i = r < r16 ? c16 : 0; i < w_in; ++i)
+            Xt[(size_t)i * TC_BLOCK + (size_t)r] = X[(size_t)r * TC_STRIDE + (size_t)i];
+    narrow_sums(B, w_in, w_out, j0, Wt, bias, Y, Xt);
 }
 #endif
 
@@ -910,8 +993,9 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
             const size_t k = (size_t)(k0 + r);
             const float *xk = x + k * x_stride;
             for (j = 0; j < m; ++j) act[r * TC_MAX_M + j] = a[(size_t)j * a_col + k * a_row];
-            input_row(md, xk, act + r * TC_MAX_M, md->history > 1 ? xk + n : NULL, X + (size_t)r * TC_STRIDE);
+            input_features(md, xk, act + r * TC_MAX_M, md->history > 1 ? xk + n : NULL, X + (size_t)r * TC_STRIDE);
         }
+        normalise(md, X, B, TC_STRIDE, kernel);
         for (l = 0; l <= md->n_hidden; ++l) {
             const int w_in = md->widths[l], w_out = md->widths[l + 1];
 #if TC_HAVE_AVX2_KERNEL
