@@ -160,6 +160,8 @@ typedef struct {
     float *thread_work; /* TC_BLOCK_WORK floats per thread (at least pool.n) */
     float x0[TC_MAX_N + 15 * (TC_MAX_N + TC_MAX_M)];
     int z_pending, shift_pending, commands;
+    int noise_injected;  /* this command's eps came from tc_controller_inject_noise */
+    uint64_t noise_seed; /* this command's: each chunk of samples draws its own stream from it */
     double cost_min, cost_mean, ess;
     TcRng rng;
 } TcSmppi;

@@ -7,7 +7,10 @@
  *
  * Noise: standard normals from the controller's own generator (xoshiro256** seeded through
  * splitmix64, Box-Muller), or injected per command (tc_controller_inject_noise) -- the equality
- * test injects what torch.randn drew, since the two generators differ. */
+ * test injects what torch.randn drew, since the two generators differ. The controller's stream
+ * gives one seed per command; each chunk of samples (fixed, whatever the thread count) draws its
+ * own normals from a stream seeded by it and the chunk's index, so the noise, its colouring and
+ * both clips run in the threads with the rollout, the same bits for any thread count. */
 #include <float.h>
 #include <math.h>
 #include <stdlib.h>
@@ -284,9 +287,73 @@ static int chunk_count(int K)
     return (K + rows - 1) / rows;
 }
 
-/* The rollout of the rows of one chunk over the horizon and their costs S_cost[k]: the running
- * cost summed over t in order, then eps_eff' g (the perturbation term), then the smoothness
- * term; each row's sums in the same order as one thread would take them. */
+/* Steps 1-3 of a command for the samples [lo, hi): the noise (drawn from the chunk's own stream,
+ * or the injected one), coloured, around U for the guided samples, clipped to the control bounds;
+ * integrated into the actions, clipped; the effective noise after both clips. */
+static void sample_actions(TcSmppi *s, int chunk, int lo, int hi)
+{
+    const int K = s->K, T = s->T, m = s->m;
+    const TcSmppiConfig *cfg = &s->cfg;
+    const float dt_a = (float)cfg->action_dt;
+    float *eps = s->eps, *act = s->act;
+    const float *U = s->U, *A = s->A;
+    int t, j, k, r;
+    if (!s->noise_injected) {
+        TcRng rng;
+        tc_rng_seed(&rng, s->noise_seed ^ (0x9e3779b97f4a7c15ull * (uint64_t)(chunk + 1)));
+        for (t = 0; t < T; ++t)
+            for (j = 0; j < m; ++j) {
+                float *e = eps + ((size_t)t * m + j) * K;
+                for (k = lo; k < hi; ++k) e[k] = (float)tc_rng_normal(&rng);
+            }
+    }
+    for (t = 0; t < T; ++t) {
+        float *e = eps + (size_t)t * (size_t)m * (size_t)K;
+        if (s->diagonal) {
+            for (j = 0; j < m; ++j)
+                for (k = lo; k < hi; ++k)
+                    e[(size_t)j * K + k] *= s->noise_std[j];
+        } else {
+            for (k = lo; k < hi; ++k) {
+                float col[TC_MAX_M];
+                for (j = 0; j < m; ++j)
+                    col[j] = e[(size_t)j * K + k];
+                for (j = 0; j < m; ++j) {
+                    float acc = 0.0f;
+                    for (r = 0; r < m; ++r)
+                        acc += s->chol[j * m + r] * col[r];
+                    e[(size_t)j * K + k] = acc;
+                }
+            }
+        }
+        for (j = 0; j < m; ++j) {
+            float *ej = e + (size_t)j * K, u = U[t * m + j], mu = s->noise_mu[j];
+            const float clo = (float)cfg->control_min[j], chi = (float)cfg->control_max[j];
+            const int guided = s->n_guided < hi ? s->n_guided : hi;
+            if (cfg->has_noise_mu)
+                for (k = lo; k < hi; ++k) ej[k] += mu;
+            for (k = lo; k < guided; ++k) ej[k] += u;
+            for (k = lo; k < hi; ++k) ej[k] = clampf(ej[k], clo, chi);
+        }
+        for (j = 0; j < m; ++j) {
+            float *ej = e + (size_t)j * K, *aj = act + ((size_t)t * m + j) * K, Atj = A[t * m + j], u = U[t * m + j];
+            const float lo_a = (float)cfg->action_min[j], hi_a = (float)cfg->action_max[j];
+            for (k = lo; k < hi; ++k) {
+                float a = dt_a == 1.0f ? Atj + ej[k] : Atj + dt_a * ej[k];
+                aj[k] = clampf(a, lo_a, hi_a);
+                ej[k] = aj[k] - Atj;
+                if (dt_a != 1.0f)
+                    ej[k] /= dt_a;
+                ej[k] -= u;
+            }
+        }
+    }
+}
+
+/* One chunk: its samples' actions (sample_actions), then their rollout over the horizon and
+ * their costs S_cost[k]: the running cost summed over t in order, then eps_eff' g (the
+ * perturbation term), then the smoothness term; each row's sums in the same order as one thread
+ * would take them. */
 static void sample_costs(void *data, int chunk, int chunks, int thread)
 {
     TcSmppi *s = (TcSmppi *)data;
@@ -302,6 +369,7 @@ static void sample_costs(void *data, int chunk, int chunks, int thread)
     (void)chunks;
     if (hi <= lo)
         return;
+    sample_actions(s, chunk, lo, hi);
     for (t = 0; t < T; ++t) {
         float *xt = s->states + (size_t)t * (size_t)K * (size_t)S;
         const float *xp = t == 0 ? NULL : s->states + (size_t)(t - 1) * (size_t)K * (size_t)S;
@@ -360,66 +428,26 @@ void tc_smppi_command(TcSmppi *s, const double *x0, double *a0)
     const TcSmppiConfig *cfg = &s->cfg;
     const float dt_a = (float)cfg->action_dt;
     const size_t TMK = (size_t)T * (size_t)m * (size_t)K;
-    float *eps = s->eps, *act = s->act, *U = s->U, *A = s->A, *Sc = s->S_cost, *w = s->weights;
-    float lo[TC_MAX_M], hi[TC_MAX_M], clo[TC_MAX_M], chi[TC_MAX_M];
+    float *eps = s->eps, *U = s->U, *A = s->A, *Sc = s->S_cost, *w = s->weights;
+    float lo[TC_MAX_M], hi[TC_MAX_M];
     float big = FLT_MAX / 4.0f, smin, neg_inv_lambda;
     double sum, mean;
-    size_t i;
     int t, j, k, r;
     if (s->shift_pending && cfg->shift_nominal)
         shift(s);
     for (j = 0; j < m; ++j) {
-        lo[j] = (float)cfg->action_min[j]; hi[j] = (float)cfg->action_max[j];
-        clo[j] = (float)cfg->control_min[j]; chi[j] = (float)cfg->control_max[j];
+        lo[j] = (float)cfg->action_min[j];
+        hi[j] = (float)cfg->action_max[j];
     }
     for (j = 0; j < S; ++j)
         s->x0[j] = (float)x0[j];
-    /* 1. noise, coloured, around U for the guided samples, clipped to the control bounds */
+    /* 1.-3. noise, actions, effective noise: per chunk, in the threads (sample_actions) */
+    s->noise_injected = s->z_pending;
     if (s->z_pending) {
         memcpy(eps, s->z, TMK * sizeof(float));
         s->z_pending = 0;
     } else {
-        for (i = 0; i < TMK; ++i)
-            eps[i] = (float)tc_rng_normal(&s->rng);
-    }
-    for (t = 0; t < T; ++t) {
-        float *e = eps + (size_t)t * (size_t)m * (size_t)K;
-        if (s->diagonal) {
-            for (j = 0; j < m; ++j)
-                for (k = 0; k < K; ++k)
-                    e[(size_t)j * K + k] *= s->noise_std[j];
-        } else {
-            for (k = 0; k < K; ++k) {
-                float col[TC_MAX_M];
-                for (j = 0; j < m; ++j)
-                    col[j] = e[(size_t)j * K + k];
-                for (j = 0; j < m; ++j) {
-                    float acc = 0.0f;
-                    for (r = 0; r < m; ++r)
-                        acc += s->chol[j * m + r] * col[r];
-                    e[(size_t)j * K + k] = acc;
-                }
-            }
-        }
-        for (j = 0; j < m; ++j) {
-            float *ej = e + (size_t)j * K, u = U[t * m + j], mu = s->noise_mu[j];
-            if (cfg->has_noise_mu)
-                for (k = 0; k < K; ++k) ej[k] += mu;
-            for (k = 0; k < s->n_guided; ++k) ej[k] += u;
-            for (k = 0; k < K; ++k) ej[k] = clampf(ej[k], clo[j], chi[j]);
-        }
-        /* 2.-3. integrate, clip; effective noise after both clips */
-        for (j = 0; j < m; ++j) {
-            float *ej = e + (size_t)j * K, *aj = act + ((size_t)t * m + j) * K, Atj = A[t * m + j], u = U[t * m + j];
-            for (k = 0; k < K; ++k) {
-                float a = dt_a == 1.0f ? Atj + ej[k] : Atj + dt_a * ej[k];
-                aj[k] = clampf(a, lo[j], hi[j]);
-                ej[k] = aj[k] - Atj;
-                if (dt_a != 1.0f)
-                    ej[k] /= dt_a;
-                ej[k] -= u;
-            }
-        }
+        s->noise_seed = (uint64_t)next_u64(&s->rng);
     }
     /* 4. rollout; 5. running cost summed over the horizon in order; the perturbation and
      * smoothness terms: every sample's own, so the samples are split among the threads */
