@@ -272,9 +272,10 @@ static void shift(TcSmppi *s)
     s->shift_pending = 0;
 }
 
-static float clampf(float v, float lo, float hi)
+/* fminf(fmaxf(v, lo), hi) without the libm calls those compile to (NaN gives lo, as there) */
+static inline float clampf(float v, float lo, float hi)
 {
-    return fminf(fmaxf(v, lo), hi);
+    return v > lo ? (v < hi ? v : hi) : lo;
 }
 
 /* The rollout's chunks: TC_CHUNK_BLOCKS blocks of rows each (whatever the thread count, so
