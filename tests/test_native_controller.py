@@ -326,10 +326,14 @@ def test_tanh_against_libm_and_the_correctly_rounded_value() -> None:
     assert np.isnan(special[0]) and special[1] == 1.0 and special[2] == -1.0
     assert special[3] == 0.0 and np.signbit(special[3]) and not np.signbit(special[4])
     assert np.array_equal(tanh_f32(-x[:1000]), -tanh_f32(x[:1000]))  # odd
-    # the bf16 kernel's float32-arithmetic tanh: within 4 ulps (measured with the AVX-512 build:
-    # 4, 48 % of points exact; the portable loop's formula: 2), the same specials
-    f32 = tanh_f32(x, bf16=True)
-    assert _ulps(f32, exact).max() <= 4 and (_ulps(f32, exact) == 0).mean() > 0.4
+    # the bf16 kernel's float32-arithmetic tanh feeds bfloat16 inputs (8 significant bits): its
+    # relative error stays below 1e-4, 20 x below bfloat16's half ulp (measured 5.4e-5 with the
+    # AVX-512 build's degree-5 polynomial and vrcp14ps), the same specials
+    f32 = tanh_f32(x, bf16=True).astype(np.float64)
+    exact64 = np.tanh(x.astype(np.float64))
+    nonzero = exact64 != 0
+    assert np.max(np.abs(f32[nonzero] - exact64[nonzero]) / np.abs(exact64[nonzero])) < 1e-4
+    assert np.all(f32[~nonzero] == 0)
     special = tanh_f32(np.float32([np.nan, np.inf, -np.inf, -0.0, 0.0]), bf16=True)
     assert np.isnan(special[0]) and special[1] == 1.0 and special[2] == -1.0
     assert special[3] == 0.0 and np.signbit(special[3]) and not np.signbit(special[4])

@@ -354,10 +354,13 @@ static double tanh_f64_of_f32(double x)
 
 #if TC_HAVE_AVX2_KERNEL
 /* the same loop compiled for AVX2 (four float64 lanes): the same operations, the same bits */
-__attribute__((target("avx2"))) static void tanh_avx2(const float *restrict in, float *restrict out, size_t n)
+__attribute__((target("avx2"))) static void tanh_avx2(const float *restrict in, float *restrict out, size_t n,
+                                                      int rows, size_t stride)
 {
     size_t i;
-    for (i = 0; i < n; ++i) out[i] = (float)tanh_f64_of_f32((double)in[i]);
+    int r;
+    for (r = 0; r < rows; ++r, in += stride, out += stride)
+        for (i = 0; i < n; ++i) out[i] = (float)tanh_f64_of_f32((double)in[i]);
 }
 
 /* eight float64 lanes of tanh_f64_of_f32: the same operations in the same order, the table
@@ -390,19 +393,25 @@ __attribute__((target("avx512f"))) static inline __m512d tanh8_avx512(__m512d x,
     return _mm512_castsi512_pd(_mm512_or_si512(_mm512_castpd_si512(t), _mm512_andnot_si512(abs_mask, xi)));
 }
 
-/* 16 floats per iteration (two independent halves), then 8, then one by one */
-__attribute__((target("avx512f"))) static void tanh_avx512(const float *restrict in, float *restrict out, size_t n)
+/* 16 floats per iteration (two independent halves), then 8, then one by one; `rows` rows of n
+ * values `stride` floats apart */
+__attribute__((target("avx512f"))) static void tanh_avx512(const float *restrict in, float *restrict out, size_t n,
+                                                         int rows, size_t stride)
 {
     const __m512d t_lo = _mm512_loadu_pd(tanh_table), t_hi = _mm512_loadu_pd(tanh_table + 8);
-    size_t i = 0;
-    for (; i + 16 <= n; i += 16) {
-        const __m512d a = _mm512_cvtps_pd(_mm256_loadu_ps(in + i)), b = _mm512_cvtps_pd(_mm256_loadu_ps(in + i + 8));
-        _mm256_storeu_ps(out + i, _mm512_cvtpd_ps(tanh8_avx512(a, t_lo, t_hi)));
-        _mm256_storeu_ps(out + i + 8, _mm512_cvtpd_ps(tanh8_avx512(b, t_lo, t_hi)));
+    int row;
+    for (row = 0; row < rows; ++row, in += stride, out += stride) {
+        size_t i = 0;
+        for (; i + 16 <= n; i += 16) {
+            const __m512d a = _mm512_cvtps_pd(_mm256_loadu_ps(in + i)), b = _mm512_cvtps_pd(_mm256_loadu_ps(in + i + 8));
+            _mm256_storeu_ps(out + i, _mm512_cvtpd_ps(tanh8_avx512(a, t_lo, t_hi)));
+            _mm256_storeu_ps(out + i + 8, _mm512_cvtpd_ps(tanh8_avx512(b, t_lo, t_hi)));
+        }
+        for (; i + 8 <= n; i += 8)
+            _mm256_storeu_ps(out + i,
+                             _mm512_cvtpd_ps(tanh8_avx512(_mm512_cvtps_pd(_mm256_loadu_ps(in + i)), t_lo, t_hi)));
+        for (; i < n; ++i) out[i] = (float)tanh_f64_of_f32((double)in[i]); /* the same bits */
     }
-    for (; i + 8 <= n; i += 8)
-        _mm256_storeu_ps(out + i, _mm512_cvtpd_ps(tanh8_avx512(_mm512_cvtps_pd(_mm256_loadu_ps(in + i)), t_lo, t_hi)));
-    for (; i < n; ++i) out[i] = (float)tanh_f64_of_f32((double)in[i]); /* the same bits */
 }
 #endif
 
@@ -441,45 +450,43 @@ static void tanh_f32_loop(const float *restrict in, float *restrict out, size_t 
 }
 
 #if TC_HAVE_AVX2_KERNEL
-/* The same formula in AVX-512 intrinsics, 16 lanes, with fused multiply-adds and the division
- * replaced by vrcp14ps and one Newton step (the division took a third of the time): a few ulps
- * from the portable loop's bits, within the bound the test sets. */
+/* The bf16 kernel's tanh in AVX-512 intrinsics, 16 lanes, shortened to what a bfloat16 input
+ * needs: a degree-5 polynomial (remainder below 7e-6 of e^r - 1) and vrcp14ps for the division
+ * (relative error below 2^-14), fused multiply-adds: relative error below 1e-4, 20 x below the
+ * bfloat16 rounding of the next layer's input (half an ulp, 2e-3; the test bounds it). NaN stays
+ * NaN (vminps returns its second operand when one is NaN), +-inf gives +-1, -0 stays -0. */
 __attribute__((target("avx512f"))) static void tanh_f32_avx512(const float *restrict in, float *restrict out,
-                                                              size_t n)
+                                                              size_t n, int rows, size_t stride)
 {
     const __m512 shift = _mm512_set1_ps(12582912.0f), log2e = _mm512_set1_ps(1.44269504f);
     const __m512 ln2_hi = _mm512_set1_ps(0.693145752f), ln2_lo = _mm512_set1_ps(1.42860677e-6f);
     const __m512 one = _mm512_set1_ps(1.0f), two = _mm512_set1_ps(2.0f), top = _mm512_set1_ps(9.0f);
     const __m512i sign = _mm512_set1_epi32((int)0x80000000u), bias = _mm512_set1_epi32(127 - 0x4B400000);
     size_t i;
-    for (i = 0; i < n; i += 16) {
-        const __mmask16 lanes = n - i >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << (n - i)) - 1u);
-        const __m512 x = _mm512_maskz_loadu_ps(lanes, in + i);
-        const __m512i xi = _mm512_castps_si512(x);
-        const __m512 ax = _mm512_min_ps(_mm512_castsi512_ps(_mm512_andnot_si512(sign, xi)), top);
-        const __m512 z = _mm512_mul_ps(ax, _mm512_set1_ps(-2.0f));
-        __m512 kf = _mm512_fmadd_ps(z, log2e, shift), r, q, scale, em1, den, rc, t;
-        const __m512i ki = _mm512_castps_si512(kf);
-        kf = _mm512_sub_ps(kf, shift);
-        r = _mm512_fnmadd_ps(kf, ln2_lo, _mm512_fnmadd_ps(kf, ln2_hi, z));
-        q = _mm512_set1_ps(1.0f / 5040);
-        q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(1.0f / 720));
-        q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(1.0f / 120));
-        q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(1.0f / 24));
-        q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(1.0f / 6));
-        q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(0.5f));
-        q = _mm512_fmadd_ps(q, r, one);
-        q = _mm512_mul_ps(q, r);
-        scale = _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_add_epi32(ki, bias), 23));
-        em1 = _mm512_fmadd_ps(q, scale, _mm512_sub_ps(scale, one));
-        den = _mm512_add_ps(two, em1);
-        rc = _mm512_rcp14_ps(den);
-        rc = _mm512_mul_ps(rc, _mm512_fnmadd_ps(den, rc, two));
-        t = _mm512_mul_ps(_mm512_sub_ps(_mm512_setzero_ps(), em1), rc);
-        t = _mm512_mask_blend_ps(_mm512_cmp_ps_mask(x, x, _CMP_UNORD_Q), t, x); /* NaN stays NaN */
-        t = _mm512_castsi512_ps(_mm512_or_si512(_mm512_castps_si512(t), _mm512_and_si512(xi, sign)));
-        _mm512_mask_storeu_ps(out + i, lanes, t);
-    }
+    int row;
+    for (row = 0; row < rows; ++row, in += stride, out += stride)
+        for (i = 0; i < n; i += 16) {
+            const __mmask16 lanes = n - i >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << (n - i)) - 1u);
+            const __m512i xi = _mm512_castps_si512(_mm512_maskz_loadu_ps(lanes, in + i));
+            const __m512 ax = _mm512_min_ps(top, _mm512_castsi512_ps(_mm512_andnot_si512(sign, xi)));
+            const __m512 z = _mm512_mul_ps(ax, _mm512_set1_ps(-2.0f));
+            __m512 kf = _mm512_fmadd_ps(z, log2e, shift), r, q, scale, em1, t;
+            const __m512i ki = _mm512_castps_si512(kf);
+            kf = _mm512_sub_ps(kf, shift);
+            r = _mm512_fnmadd_ps(kf, ln2_lo, _mm512_fnmadd_ps(kf, ln2_hi, z));
+            q = _mm512_set1_ps(1.0f / 120);
+            q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(1.0f / 24));
+            q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(1.0f / 6));
+            q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(0.5f));
+            q = _mm512_fmadd_ps(q, r, one);
+            q = _mm512_mul_ps(q, r);
+            scale = _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_add_epi32(ki, bias), 23));
+            em1 = _mm512_fmadd_ps(q, scale, _mm512_sub_ps(scale, one));
+            t = _mm512_fnmadd_ps(em1, _mm512_rcp14_ps(_mm512_add_ps(two, em1)), _mm512_setzero_ps()); /* >= 0 */
+            /* t | (x & sign): x's sign onto t */
+            t = _mm512_castsi512_ps(_mm512_ternarylogic_epi32(_mm512_castps_si512(t), xi, sign, 0xF8));
+            _mm512_mask_storeu_ps(out + i, lanes, t);
+        }
 }
 #endif
 
@@ -488,50 +495,62 @@ void tc_tanh_f32_bf16(const float *in, float *out, size_t n)
     if (in == NULL || out == NULL || in == out) return;
 #if TC_HAVE_AVX2_KERNEL
     if (__builtin_cpu_supports("avx512f")) {
-        tanh_f32_avx512(in, out, n);
+        tanh_f32_avx512(in, out, n, 1, 0);
         return;
     }
 #endif
     tanh_f32_loop(in, out, n);
 }
 
-/* tanh_f64_of_f32 over n values with the widest vectors `kernel` allows (the same bits) */
-static void tanh_fast(const float *in, float *out, size_t n, int kernel)
+/* tanh_f64_of_f32 over `rows` rows of n values `stride` floats apart, with the widest vectors
+ * `kernel` allows (the same bits); one dispatch per layer of a block, not per row */
+static void tanh_fast(const float *in, float *out, size_t n, int rows, size_t stride, int kernel)
 {
     size_t i;
+    int r;
 #if TC_HAVE_AVX2_KERNEL
     if (in != out && kernel >= TC_KERNEL_AVX512 && __builtin_cpu_supports("avx512f")) {
-        tanh_avx512(in, out, n);
+        tanh_avx512(in, out, n, rows, stride);
         return;
     }
     if (in != out && kernel >= TC_KERNEL_AVX2 && __builtin_cpu_supports("avx2")) {
-        tanh_avx2(in, out, n);
+        tanh_avx2(in, out, n, rows, stride);
         return;
     }
 #endif
     (void)kernel;
-    for (i = 0; i < n; ++i) out[i] = (float)tanh_f64_of_f32((double)in[i]);
+    for (r = 0; r < rows; ++r, in += stride, out += stride)
+        for (i = 0; i < n; ++i) out[i] = (float)tanh_f64_of_f32((double)in[i]);
 }
 
 void tc_tanh_f32(const float *in, float *out, size_t n)
 {
     if (in == NULL || out == NULL) return;
-    tanh_fast(in, out, n, TC_KERNEL_AVX512);
+    tanh_fast(in, out, n, 1, 0, TC_KERNEL_AVX512);
 }
 
-/* dst = tanh(src), the two not overlapping (restrict: the loop vectorises without a check) */
-static void tanh_copy(const float *restrict src, float *restrict dst, size_t n, int fast, int kernel)
+/* dst = tanh(src) over `rows` rows of n values `stride` floats apart, the two not overlapping */
+static void tanh_rows(const float *restrict src, float *restrict dst, size_t n, int rows, size_t stride, int fast,
+                      int kernel)
 {
     size_t i;
+    int r;
+#if TC_HAVE_AVX2_KERNEL
+    if (fast && kernel == TC_KERNEL_BF16 && __builtin_cpu_supports("avx512f")) {
+        tanh_f32_avx512(src, dst, n, rows, stride);
+        return;
+    }
+#endif
     if (fast && kernel == TC_KERNEL_BF16) {
-        tc_tanh_f32_bf16(src, dst, n);
+        for (r = 0; r < rows; ++r) tc_tanh_f32_bf16(src + (size_t)r * stride, dst + (size_t)r * stride, n);
         return;
     }
     if (fast) {
-        tanh_fast(src, dst, n, kernel);
+        tanh_fast(src, dst, n, rows, stride, kernel);
         return;
     }
-    for (i = 0; i < n; ++i) dst[i] = tanhf(src[i]);
+    for (r = 0; r < rows; ++r, src += stride, dst += stride)
+        for (i = 0; i < n; ++i) dst[i] = tanhf(src[i]);
 }
 
 /* The network's input row before normalisation: the features of the current and past pairs. */
@@ -628,7 +647,7 @@ void tc_model_predict_row_f32(const TcModel *md, const float *x, const float *a,
                 out[j] += zi * row[j];
         }
         if (l < md->n_hidden)
-            tanh_copy(out, in, (size_t)w_out, fast_tanh, TC_KERNEL_DEFAULT);
+            tanh_rows(out, in, (size_t)w_out, 1, 0, fast_tanh, TC_KERNEL_DEFAULT);
     }
     output_row(md, x, out, x_next);
 }
@@ -1005,9 +1024,7 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
 #endif
                 layer_block(B, w_in, w_out, X, md->Wt[l], md->b[l], Y, (float *)Xb, kernel);
             if (l < md->n_hidden)
-                for (r = 0; r < B; ++r)
-                    tanh_copy(Y + (size_t)r * TC_STRIDE, X + (size_t)r * TC_STRIDE, (size_t)w_out, fast_tanh,
-                              kernel);
+                tanh_rows(Y, X, (size_t)w_out, B, TC_STRIDE, fast_tanh, kernel);
         }
         for (r = 0; r < B; ++r) {
             const size_t k = (size_t)(k0 + r);
