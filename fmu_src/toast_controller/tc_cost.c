@@ -94,6 +94,88 @@ void tc_cost_rows(const TcCostConfig *cost, const TcCostMap *map, int horizon, i
     }
 }
 
+/* ---- float64 (the SMPPI float64 path, tc_smppi_f64.c): the same costs in double, as torch
+ * evaluates them on float64 tensors (the map's cells are float32 in the record file and in the
+ * track's own grid: widened exactly) */
+
+static double remainder_f64(double a, double b)
+{
+    double r = fmod(a, b);
+    if (r != 0.0 && ((b < 0.0) != (r < 0.0)))
+        r += b;
+    return r;
+}
+
+static double wrap_cost_f64(double a)
+{
+    return TC_PI - remainder_f64(TC_PI - a, 2.0 * TC_PI);
+}
+
+static double bilinear_f64(const TcCostMap *map, double outside, double px, double py)
+{
+    const int rows = map->rows, cols = map->cols;
+    const double ppm = map->pixels_per_meter;
+    double fx = (px - map->x_min) * ppm - 0.5;
+    double fy = (py - map->y_min) * ppm - 0.5;
+    int inside = fx >= -0.5 && fx <= (double)cols - 0.5 && fy >= -0.5 && fy <= (double)rows - 0.5;
+    double j0, i0, wx, wy, m00, m01, m10, m11;
+    int i, j;
+    if (!inside)
+        return outside;
+    fx = fmin(fmax(fx, 0.0), (double)cols - 1.0);
+    fy = fmin(fmax(fy, 0.0), (double)rows - 1.0);
+    j0 = fmin(floor(fx), (double)(cols - 2));
+    i0 = fmin(floor(fy), (double)(rows - 2));
+    wx = fx - j0;
+    wy = fy - i0;
+    j = (int)j0;
+    i = (int)i0;
+    m00 = map->cost[(size_t)i * (size_t)cols + (size_t)j];
+    m01 = map->cost[(size_t)i * (size_t)cols + (size_t)j + 1];
+    m10 = map->cost[(size_t)(i + 1) * (size_t)cols + (size_t)j];
+    m11 = map->cost[(size_t)(i + 1) * (size_t)cols + (size_t)j + 1];
+    return (m00 * (1.0 - wx) + m01 * wx) * (1.0 - wy) + (m10 * (1.0 - wx) + m11 * wx) * wy;
+}
+
+void tc_cost_rows_f64(const TcCostConfig *cost, const TcCostMap *map, int t, int K, int S, const double *x,
+                      double *q)
+{
+    const double *p = cost->params;
+    int k;
+    if (cost->kind == TC_COST_PENDULUM) {
+        const double target = cost->target_down ? TC_PI : 0.0;
+        for (k = 0; k < K; ++k) {
+            const double *xk = x + (size_t)k * (size_t)S;
+            const double e = wrap_cost_f64(xk[0] - target);
+            q[k] = e * e * p[0] + p[1] * xk[1] * xk[1];
+        }
+    } else if (cost->kind == TC_COST_CARTPOLE) {
+        const double target = cost->target_down ? TC_PI : 0.0;
+        for (k = 0; k < K; ++k) {
+            const double *xk = x + (size_t)k * (size_t)S;
+            const double e = wrap_cost_f64(xk[2] - target);
+            double c = e * e * p[2];
+            c = c + p[0] * xk[0] * xk[0];
+            c = c + p[1] * xk[1] * xk[1];
+            q[k] = c + p[3] * xk[3] * xk[3];
+        }
+    } else {
+        const double disc = p[5] != 1.0 ? pow(p[5], (double)t) : 1.0;
+        for (k = 0; k < K; ++k) {
+            const double *xk = x + (size_t)k * (size_t)S;
+            const double vx = xk[0], vy = xk[1], m = bilinear_f64(map, p[10], xk[3], xk[4]);
+            double track = m * p[4], sigma, slip, crash, speed;
+            if (p[5] != 1.0)
+                track = track * disc;
+            sigma = -atan2(vy, fabs(vx));
+            slip = sigma * sigma + p[7] * (fabs(sigma) > p[6] ? 1.0 : 0.0);
+            crash = p[9] * (m >= p[8] ? 1.0 : 0.0);
+            speed = (vx - p[0]) * (vx - p[0]);
+            q[k] = p[1] * track + p[2] * speed + p[3] * slip + crash;
+        }
+    }
+}
+
 int tc_cost_check(const TcCostConfig *cost, const TcCostMap *map, int n, char *err, size_t err_len)
 {
     static const int n_params[3] = {2, 4, 11};

@@ -90,6 +90,14 @@ void tc_model_rollout_block_f32(const TcModel *model, int K, const float *x, siz
 #define TC_KERNEL_DEFAULT TC_KERNEL_AVX512
 #define TC_DEFAULT_THREADS 1
 
+/* ---- the float64 forward (tc_model_f64.c) ------------------------------------------------------
+ * x [n], a [m], past [H-1][n+m] (NULL for H = 1) -> x_next [n], in double over the widened float32
+ * weights; the rows version lays out its arguments as tc_model_rollout_block_f32 does. */
+void tc_model_predict_row_f64(const TcModel *model, const double *x, const double *a, const double *past,
+                              double *x_next);
+void tc_model_rollout_rows_f64(const TcModel *model, int K, const double *x, size_t x_stride, const double *a,
+                               size_t a_col, size_t a_row, double *out);
+
 /* ---- linear algebra (tc_linalg.c), row-major double ------------------------------------------- */
 int tc_lu_solve(int n, double *M, int nrhs, double *X); /* M X = B in place (X holds B); 0 ok */
 void tc_matmul(int r, int k, int c, const double *A, const double *B, double *C); /* C = A B */
@@ -105,6 +113,9 @@ struct TcCostMap {
 /* q[k] for the K rows x [K][S] at horizon index t (vehicle discount). */
 void tc_cost_rows(const TcCostConfig *cost, const TcCostMap *map, int horizon, int t, int K, int S,
                   const float *x, float *q);
+/* The same in float64 (tc_smppi_f64.c's rollouts). */
+void tc_cost_rows_f64(const TcCostConfig *cost, const TcCostMap *map, int t, int K, int S, const double *x,
+                      double *q);
 int tc_cost_check(const TcCostConfig *cost, const TcCostMap *map, int n, char *err, size_t err_len);
 
 /* ---- thread pool (tc_pool.c) ----------------------------------------------------------------- */
@@ -139,6 +150,13 @@ typedef struct {
 void tc_rng_seed(TcRng *rng, uint64_t seed);
 double tc_rng_normal(TcRng *rng);
 
+/* The float64 path's buffers (tc_smppi_f64.c), allocated when the controller is set to float64:
+ * the float32 ones in double, the same layouts. */
+typedef struct {
+    double *eps, *act, *z, *states, *q, *S_cost, *weights, *U, *A, *gvec;
+    double x0[TC_MAX_N + 15 * (TC_MAX_N + TC_MAX_M)];
+} TcSmppiF64;
+
 typedef struct {
     const TcModel *model;
     const TcCostMap *map;
@@ -158,6 +176,9 @@ typedef struct {
     int z_pending, shift_pending, commands;
     double cost_min, cost_mean, ess;
     TcRng rng;
+    int precision;    /* TC_PRECISION_*: which buffers (these float32 ones or f64's) command uses */
+    double chol64[TC_MAX_M * TC_MAX_M], sigma_inv64[TC_MAX_M * TC_MAX_M]; /* the float64 path's Sigma */
+    TcSmppiF64 *f64;  /* NULL until the precision is first set to float64 */
 } TcSmppi;
 
 /* n threads for the rollout (1: none); 0 ok, else -1 with one thread left. */
@@ -167,5 +188,11 @@ int tc_smppi_init(TcSmppi *s, const TcModel *model, const TcCostMap *map, const 
 void tc_smppi_free(TcSmppi *s);
 void tc_smppi_reset(TcSmppi *s, const double *initial_action);
 void tc_smppi_command(TcSmppi *s, const double *x0, double *a0);
+/* Float32 or float64 (TC_PRECISION_*) for the next commands: allocates the float64 buffers the
+ * first time, carries the nominal sequences over (rounded to float32 going back) and drops noise
+ * injected but not used yet. 0 ok, -1 bad value or out of memory (the precision unchanged). */
+int tc_smppi_set_precision(TcSmppi *s, int precision);
+void tc_smppi_command_f64(TcSmppi *s, const double *x0, double *a0);
+void tc_smppi_free_f64(TcSmppi *s);
 
 #endif

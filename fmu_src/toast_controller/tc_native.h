@@ -1,10 +1,12 @@
 /* The native TOAST controller: the C library under the controller FMU and the ctypes binding
  * (toast_controller/native.py). It reproduces toast_controller/unit.py + smppi.py + feedback.py
- * in float32 (model, SMPPI) and float64 (feedback, Jacobians, Riccati), without Python.
+ * in float32 (model, SMPPI; float64 on request: tc_controller_set_precision) and float64 (feedback,
+ * Jacobians, Riccati), without Python.
  *
  * Files: tc_format.c (the record file of the weights / cost map), tc_model.c (MLP forward, closed-
- * form Jacobians), tc_linalg.c (LU, discrete Riccati by doubling, spectral radius), tc_cost.c
- * (running costs), tc_smppi.c (SMPPI), tc_unit.c (schedule, feedback kinds, history).
+ * form Jacobians), tc_model_f64.c (the float64 forward), tc_linalg.c (LU, discrete Riccati by
+ * doubling, spectral radius), tc_cost.c (running costs), tc_smppi.c (SMPPI), tc_smppi_f64.c (its
+ * float64 path), tc_unit.c (schedule, feedback kinds, history).
  * No global mutable state: everything lives in the objects below. Errors: functions return 0 on
  * success and write a message into the caller's buffer (or the object's last_error). */
 #ifndef TC_NATIVE_H
@@ -134,6 +136,9 @@ TC_API void tc_tanh_f32(const float *in, float *out, size_t n);
 /* The bf16 kernel's tanh (fast forward, TC_KERNEL_BF16): float32 arithmetic throughout, within a
  * few float32 ulps (4 measured, tests/test_native_controller.py); in and out must not overlap. */
 TC_API void tc_tanh_f32_bf16(const float *in, float *out, size_t n);
+/* The rollout step in float64 (tc_model_f64.c: the float32 weights widened exactly, libm's sin, cos,
+ * tanh; what torch computes with the model .to(torch.float64)): x [K][S], a [K][m] -> out [K][S]. */
+TC_API int tc_model_rollout_f64(const TcModel *model, int K, const double *x, const double *a, double *out);
 /* One step of the physical model at (x, u, past [H-1][n+m]) in float64 with its Jacobians
  * A [n][n], B [n][m] (closed-form backprop through the MLP and the kinematics). */
 TC_API int tc_model_linearise(const TcModel *model, const double *x, const double *u, const double *past,
@@ -172,14 +177,18 @@ TC_API int tc_controller_plan_compute(TcController *c);
 TC_API int tc_controller_plan_commit(TcController *c);
 TC_API int tc_controller_feedback(TcController *c, double t, const double *x, double *u);
 /* Standard-normal draws [T][m][K] for the next MPC command instead of the controller's own
- * generator (the equality test injects what torch drew). */
+ * generator (the equality test injects what torch drew). In float64 precision the float32 values
+ * are widened; _f64 takes doubles (rounded to float32 in float32 precision). */
 TC_API int tc_controller_inject_noise(TcController *c, const float *z, size_t count);
+TC_API int tc_controller_inject_noise_f64(TcController *c, const double *z, size_t count);
 TC_API void tc_controller_internals(const TcController *c, TcInternals *out);
 TC_API const char *tc_controller_error(const TcController *c);
-/* The nominal sequences U, A [T][m] of the last command (float32 values as doubles). */
+/* The nominal sequences U, A [T][m] of the last command (in float32 precision float32 values as
+ * doubles). */
 TC_API void tc_controller_sequences(const TcController *c, double *U, double *A);
-/* Overwrite the nominal sequences U, A [T][m] (rounded to float32): the equality test starts each
- * command from the Python controller's sequences, so rounding differences do not accumulate. */
+/* Overwrite the nominal sequences U, A [T][m] (rounded to float32 in float32 precision): the
+ * equality test starts each command from the Python controller's sequences, so rounding
+ * differences do not accumulate. */
 TC_API int tc_controller_set_sequences(TcController *c, const double *U, const double *A);
 /* The forward path of the controller's rollouts: 0, 1, 2 as tc_model_rollout_f32_mode (default 2;
  * x1* and the Jacobians are float64). The benchmark times all three in one run. */
@@ -200,6 +209,16 @@ TC_API int tc_kernel_available(int kernel);
 /* The blocked forward with an explicit tanh (0 libm's tanhf, 1 tc_tanh_f32) and kernel. */
 TC_API int tc_model_rollout_f32_kernel(const TcModel *model, int K, const float *x, const float *a, float *out,
                                        int fast_tanh, int kernel);
+/* SMPPI's precision (TC_PRECISION_*): float32 (the default: the rollouts, costs, weights and
+ * command in float32, the sums over samples in float64) or float64 (all of SMPPI in double, as
+ * toast_controller/smppi.py with dtype float64: ControllerConfig(dtype="float64"); plain loops,
+ * several times slower, docs/controller.md). x1*, the Jacobians and Riccati are float64 in both.
+ * Between commands (not during plan_compute); the nominal sequences carry over (rounded to
+ * float32 going back), noise injected and not used yet is dropped. The float64 buffers (about
+ * twice the float32 ones) are allocated at the first switch: -1 with a message if they cannot be. */
+enum { TC_PRECISION_FLOAT32 = 0, TC_PRECISION_FLOAT64 = 1 };
+TC_API int tc_controller_set_precision(TcController *c, int precision);
+TC_API int tc_controller_precision(const TcController *c);
 TC_API size_t tc_config_size(void);
 TC_API size_t tc_internals_size(void);
 

@@ -69,6 +69,7 @@ double tc_rng_normal(TcRng *rng)
 void tc_smppi_free(TcSmppi *s)
 {
     tc_pool_free(&s->pool);
+    tc_smppi_free_f64(s);
     free(s->thread_work);
     free(s->eps);
     memset(s, 0, sizeof *s);
@@ -205,6 +206,8 @@ int tc_smppi_init(TcSmppi *s, const TcModel *model, const TcCostMap *map, const 
         for (j = 0; j < m; ++j) {
             s->chol[i * m + j] = (float)L[i * m + j];
             s->sigma_inv[i * m + j] = (float)inv[i * m + j];
+            s->chol64[i * m + j] = L[i * m + j];
+            s->sigma_inv64[i * m + j] = inv[i * m + j];
         }
     }
     {
@@ -252,6 +255,10 @@ void tc_smppi_reset(TcSmppi *s, const double *initial_action)
         for (j = 0; j < s->m; ++j) {
             s->U[t * s->m + j] = 0.0f;
             s->A[t * s->m + j] = initial_action ? (float)initial_action[j] : 0.0f;
+            if (s->f64 != NULL) {
+                s->f64->U[t * s->m + j] = 0.0;
+                s->f64->A[t * s->m + j] = initial_action ? initial_action[j] : 0.0;
+            }
         }
     s->shift_pending = 0;
     s->commands = 0;
@@ -366,6 +373,10 @@ void tc_smppi_command(TcSmppi *s, const double *x0, double *a0)
     double sum, mean;
     size_t i;
     int t, j, k, r;
+    if (s->precision == TC_PRECISION_FLOAT64) { /* tc_smppi_f64.c */
+        tc_smppi_command_f64(s, x0, a0);
+        return;
+    }
     if (s->shift_pending && cfg->shift_nominal)
         shift(s);
     for (j = 0; j < m; ++j) {

@@ -11,6 +11,7 @@
  * the SMPPI state and the pending plan), plan_commit (the pending plan becomes the current one).
  * tc_controller_step runs the three in a row and then the feedback: the engine's and the FMU's
  * deterministic schedule. */
+#include <float.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -88,6 +89,31 @@ int tc_controller_set_kernel(TcController *c, int kernel)
     }
     c->smppi.kernel = kernel;
     return 0;
+}
+
+int tc_controller_set_precision(TcController *c, int precision)
+{
+    if (c == NULL) return -1;
+    if (precision != TC_PRECISION_FLOAT32 && precision != TC_PRECISION_FLOAT64) {
+        snprintf(c->last_error, sizeof c->last_error, "set_precision: precision %d is not 0 (float32) or 1 (float64)",
+                 precision);
+        return -1;
+    }
+    if (c->planning == 1) {
+        snprintf(c->last_error, sizeof c->last_error, "set_precision: a plan is started and not computed yet");
+        return -1;
+    }
+    if (tc_smppi_set_precision(&c->smppi, precision) != 0) {
+        snprintf(c->last_error, sizeof c->last_error, "set_precision: out of memory for the float64 buffers "
+                 "(K = %d, T = %d)", c->smppi.K, c->smppi.T);
+        return -1;
+    }
+    return 0;
+}
+
+int tc_controller_precision(const TcController *c)
+{
+    return c == NULL ? -1 : c->smppi.precision;
 }
 
 size_t tc_internals_size(void) { return sizeof(TcInternals); }
@@ -647,7 +673,34 @@ int tc_controller_inject_noise(TcController *c, const float *z, size_t count)
             tc_errorf(c->last_error, sizeof c->last_error, "inject_noise: value %zu is not finite", i);
             return -1;
         }
-    memcpy(c->smppi.z, z, need * sizeof(float));
+    if (c->smppi.precision == TC_PRECISION_FLOAT64)
+        for (i = 0; i < count; ++i) c->smppi.f64->z[i] = (double)z[i];
+    else
+        memcpy(c->smppi.z, z, need * sizeof(float));
+    c->smppi.z_pending = 1;
+    return 0;
+}
+
+int tc_controller_inject_noise_f64(TcController *c, const double *z, size_t count)
+{
+    size_t need, i;
+    if (c == NULL)
+        return -1;
+    need = (size_t)c->smppi.T * (size_t)c->smppi.m * (size_t)c->smppi.K;
+    if (z == NULL || count != need) {
+        tc_errorf(c->last_error, sizeof c->last_error, "inject_noise: %zu values given, T*m*K = %zu expected", count, need);
+        return -1;
+    }
+    for (i = 0; i < count; ++i)
+        if (!isfinite(z[i]) || (c->smppi.precision == TC_PRECISION_FLOAT32 && fabs(z[i]) > FLT_MAX)) {
+            tc_errorf(c->last_error, sizeof c->last_error, "inject_noise: value %zu is not finite%s", i,
+                      isfinite(z[i]) ? " in float32" : "");
+            return -1;
+        }
+    if (c->smppi.precision == TC_PRECISION_FLOAT64)
+        memcpy(c->smppi.f64->z, z, need * sizeof(double));
+    else
+        for (i = 0; i < count; ++i) c->smppi.z[i] = (float)z[i];
     c->smppi.z_pending = 1;
     return 0;
 }
@@ -687,8 +740,13 @@ void tc_controller_sequences(const TcController *c, double *U, double *A)
     if (c == NULL)
         return;
     for (i = 0; i < c->smppi.T * c->smppi.m; ++i) {
-        if (U) U[i] = c->smppi.U[i];
-        if (A) A[i] = c->smppi.A[i];
+        if (c->smppi.precision == TC_PRECISION_FLOAT64) {
+            if (U) U[i] = c->smppi.f64->U[i];
+            if (A) A[i] = c->smppi.f64->A[i];
+        } else {
+            if (U) U[i] = c->smppi.U[i];
+            if (A) A[i] = c->smppi.A[i];
+        }
     }
 }
 
@@ -703,8 +761,13 @@ int tc_controller_set_sequences(TcController *c, const double *U, const double *
         return -1;
     }
     for (i = 0; i < len; ++i) {
-        c->smppi.U[i] = (float)U[i];
-        c->smppi.A[i] = (float)A[i];
+        if (c->smppi.precision == TC_PRECISION_FLOAT64) {
+            c->smppi.f64->U[i] = U[i];
+            c->smppi.f64->A[i] = A[i];
+        } else {
+            c->smppi.U[i] = (float)U[i];
+            c->smppi.A[i] = (float)A[i];
+        }
     }
     return 0;
 }
