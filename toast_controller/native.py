@@ -8,6 +8,9 @@ with CMake into ``build/native/`` of the checkout when it is missing or older th
 Noise: the native SMPPI draws from its own seeded generator (xoshiro256** + Box-Muller), which is
 not torch's; :meth:`NativeController.inject_noise` hands it the standard normals torch drew for the
 next command instead, which is how the equality tests run.
+
+Precision: SMPPI runs in float32 (the default) or, with ``ControllerConfig(dtype="float64")``, in
+float64 (:meth:`NativeController.set_precision`), as the Python unit does with the same setting.
 """
 from __future__ import annotations
 
@@ -36,6 +39,8 @@ FORWARD_MODES = {"rows_libm": 0, "blocked_libm": 1, "blocked": 2}  # tc_model_ro
 # the blocked forward's GEMM kernels (TC_KERNEL_*): the first four give the same bits; bf16 is an
 # opt-in precision (hidden-to-hidden matmuls in bfloat16, float32 sums; AVX512_BF16 CPUs only)
 KERNELS = {"plain": 0, "sse2": 1, "avx2": 2, "avx512": 3, "bf16": 4}
+# SMPPI's precision (TC_PRECISION_*), named as ControllerConfig.dtype names it
+PRECISIONS = {"float32": 0, "float64": 1}
 
 
 def kernel_available(kernel: str) -> bool:
@@ -142,6 +147,9 @@ def library() -> C.CDLL:
         "tc_controller_new": (VP, [VP, VP, P(_Config), C.c_char_p, S]), "tc_controller_free": (None, [VP]),
         "tc_controller_reset": (I, [VP, D, P(D), I]), "tc_controller_step": (I, [VP, D, P(D), P(D)]),
         "tc_controller_inject_noise": (I, [VP, P(C.c_float), S]),
+        "tc_controller_inject_noise_f64": (I, [VP, P(D), S]),
+        "tc_controller_set_precision": (I, [VP, I]), "tc_controller_precision": (I, [VP]),
+        "tc_model_rollout_f64": (I, [VP, I, P(D), P(D), P(D)]),
         "tc_controller_internals": (None, [VP, P(_Internals)]), "tc_controller_error": (C.c_char_p, [VP]),
         "tc_controller_sequences": (None, [VP, P(D), P(D)]),
         "tc_controller_set_sequences": (I, [VP, P(D), P(D)]),
@@ -202,6 +210,18 @@ class NativeModel:
             raise NativeError(f"rollout: {x.shape[0]} state rows but {a.shape[0]} action rows")
         if self._lib.tc_model_rollout_f32_mode(self._ptr, x.shape[0], _fp(x), _fp(a), _fp(out), int(mode)) != 0:
             raise NativeError("tc_model_rollout_f32 refused its arguments")
+        return out
+
+    def rollout_f64(self, x: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """One float64 rollout step of K rows (tc_model_f64.c: the float32 weights widened, what the
+        model computes after ``.to(torch.float64)``)."""
+        x = np.ascontiguousarray(x, dtype=np.float64).reshape(-1, self.rollout_dim)
+        a = np.ascontiguousarray(a, dtype=np.float64).reshape(-1, self.m)
+        if x.shape[0] != a.shape[0]:
+            raise NativeError(f"rollout: {x.shape[0]} state rows but {a.shape[0]} action rows")
+        out = np.empty_like(x)
+        if self._lib.tc_model_rollout_f64(self._ptr, x.shape[0], _dp(x), _dp(a), _dp(out)) != 0:
+            raise NativeError("tc_model_rollout_f64 refused its arguments")
         return out
 
     def rollout_kernel(self, x: np.ndarray, a: np.ndarray, kernel: str, fast_tanh: bool = False) -> np.ndarray:
@@ -367,6 +387,11 @@ class NativeController:
         if not self._ptr:
             raise NativeError(err.value.decode())
         self.num_samples, self.horizon = int(config.smppi.num_samples), int(config.smppi.horizon)
+        dtype = getattr(config, "dtype", "float32")
+        if dtype not in PRECISIONS:
+            raise NativeError(f"dtype {dtype!r}: the native controller computes in {' or '.join(PRECISIONS)}")
+        if dtype != "float32":
+            self.set_precision(dtype)
 
     def __del__(self) -> None:
         if getattr(self, "_ptr", None):
@@ -440,13 +465,33 @@ class NativeController:
         (tests/test_native_controller.py bounds the rollout and action error against float32)."""
         self._check(self._lib.tc_controller_set_kernel(self._ptr, KERNELS[kernel]))
 
+    def set_precision(self, precision: str) -> None:
+        """SMPPI in "float32" (the default) or "float64" (PRECISIONS): the rollouts, costs, weights
+        and command in double, as the Python unit with ``ControllerConfig(dtype="float64")``; call
+        between commands. The nominal sequences carry over, injected noise not used yet is dropped."""
+        if precision not in PRECISIONS:
+            raise NativeError(f"unknown precision {precision!r} (known: {', '.join(PRECISIONS)})")
+        self._check(self._lib.tc_controller_set_precision(self._ptr, PRECISIONS[precision]))
+
+    @property
+    def precision(self) -> str:
+        code = self._lib.tc_controller_precision(self._ptr)
+        return next(name for name, value in PRECISIONS.items() if value == code)
+
     def inject_noise(self, z: np.ndarray) -> None:
-        """Standard normals [T, m, K] for the next MPC command (what torch.randn drew)."""
+        """Standard normals [T, m, K] for the next MPC command (what torch.randn drew). A float64
+        array is handed over as doubles (what torch draws in float64: exact in float64 precision),
+        anything else as float32 (what it draws in float32)."""
+        if np.asarray(z).dtype == np.float64:
+            zd = np.ascontiguousarray(z, dtype=np.float64).reshape(-1)
+            self._check(self._lib.tc_controller_inject_noise_f64(self._ptr, _dp(zd), zd.size))
+            return
         zf = np.ascontiguousarray(z, dtype=np.float32).reshape(-1)
         self._check(self._lib.tc_controller_inject_noise(self._ptr, _fp(zf), zf.size))
 
     def set_sequences(self, U: np.ndarray, A: np.ndarray) -> None:
-        """Start the next command from these nominal sequences [T, m] (rounded to float32)."""
+        """Start the next command from these nominal sequences [T, m] (rounded to float32 in
+        float32 precision)."""
         Ud = np.ascontiguousarray(U, dtype=np.float64).reshape(-1)
         Ad = np.ascontiguousarray(A, dtype=np.float64).reshape(-1)
         if Ud.size != self.horizon * self.m or Ad.size != self.horizon * self.m:
@@ -496,8 +541,9 @@ def build_native_controller(plant: Any, model_path: str | Path, config: Any = No
                             work_dir: str | Path | None = None) -> NativeController:
     """The native counterpart of :func:`toast_controller.unit.build_controller`: same plant defaults,
     same cost factory; the model's record file comes from :func:`model_weights`, the cost map is
-    written into ``work_dir`` (a temporary folder when None), and the C library loads both. Imports
-    no torch once the model's record file is cached."""
+    written into ``work_dir`` (a temporary folder when None), and the C library loads both; SMPPI
+    runs in ``config.dtype`` (float32, or float64 as the Python unit's). Imports no torch once the
+    model's record file is cached."""
     from toast_controller.config import with_plant_defaults
     from toast_controller.costs import CostContext, VehicleCost
     from toast_controller.export.native_weights import write_cost_map
