@@ -101,10 +101,7 @@ def _check_native(where: str, config: Any, spec: Any, kernel: str = "avx512") ->
 
     if kernel == "bf16" and not kernel_available("bf16"):
         raise UsageError(f"{where}.native.kernel: \"bf16\" needs a CPU with AVX512_BF16, which this one lacks")
-
-    if config.dtype != "float32":
-        raise UsageError(f"{where}.parameters.dtype: {config.dtype!r}: implementation = \"native\" computes in "
-                         "float32 only")
+    # parameters.dtype: float32 or float64 (ControllerConfig checked it), both run natively
     if spec.initial_action not in INITIAL_ACTIONS:
         raise UsageError(f"{where}.implementation: the native controller has no initial action "
                          f"{spec.initial_action!r} (the {spec.name}'s)")

@@ -60,7 +60,7 @@ def test_native_fmu_of_another_plant_is_rejected(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("controller,expected", [
     ({"implementation": "fortran"}, "unknown implementation 'fortran'"),
-    ({"implementation": "native", "parameters": {"dtype": "float64"}}, "float32 only"),
+    ({"implementation": "native", "parameters": {"dtype": "float16"}}, "dtype must be float32 or float64"),
 ])
 def test_scenario_key_is_checked_at_load(tmp_path: Path, controller: dict, expected: str) -> None:
     with pytest.raises(UsageError, match=expected):
@@ -139,3 +139,24 @@ def test_the_native_table_picks_the_kernel_and_threads_and_refuses_bad_values() 
                                overrides={"controller": {"implementation": "native", "native": native}})
     with pytest.raises(UsageError, match=r"controller.native.kernel: only for implementation = \"native\""):
         scenario_file.load(SCENARIO, check_controller=True, overrides={"controller": {"native": {"kernel": "avx2"}}})
+
+
+def test_parameters_dtype_float64_runs_the_native_controller_in_float64() -> None:
+    """``[controller.parameters] dtype = "float64"`` (ControllerConfig.dtype, as for the Python unit)
+    makes the native controller run SMPPI in float64: a command other than float32's by rounding."""
+    import math
+
+    from scenarios import scenario_file
+    from scenarios.engine import build_controller
+
+    def first(dtype: str) -> tuple[str, np.ndarray]:
+        sc = scenario_file.load(SCENARIO, check_controller=True, overrides={
+            "controller": {"implementation": "native", "parameters": {"dtype": dtype}}})
+        c = build_controller(sc, "toast", 3)
+        x = np.array([math.pi - 0.3, 0.5])
+        c.reset(0.0, x)
+        return c.precision, c.step(0.0, x)
+
+    (p32, u32), (p64, u64) = first("float32"), first("float64")
+    assert (p32, p64) == ("float32", "float64")
+    assert u32.tolist() != u64.tolist() and np.max(np.abs(u64 - u32)) < 1e-3

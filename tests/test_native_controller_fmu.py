@@ -181,7 +181,7 @@ def _fmi3(path: Path, messages: list[str]):
 @pytest.mark.parametrize("name,kind,value,expected", [
     ("feedback", "string", "bogus", "parameter feedback = 'bogus', expected one of none, low_gain"),
     ("target", "string", "sideways", "parameter target = 'sideways', expected one of up, down"),
-    ("dtype", "string", "float64", "dtype = 'float64': the native controller computes in float32 only"),
+    ("dtype", "string", "float16", "parameter dtype = 'float16', expected one of float32, float64"),
     ("smppi_num_samples", "int", 0, "parameter smppi_num_samples = 0 is out of range"),
     ("smppi_horizon", "int", -3, "parameter smppi_horizon = -3 is out of range"),
     ("smppi_temperature", "float", -1.0, "temperature"),
@@ -229,12 +229,36 @@ def test_set_refusals_nonfinite_input_long_string_and_no_fmu_state(fmus) -> None
     f.freeInstance()
 
 
-def test_export_refuses_float64_and_a_mismatched_model(tmp_path: Path) -> None:
+def test_dtype_float64_runs_the_float64_path(fmus) -> None:
+    """The dtype parameter set to float64 runs SMPPI in float64 (tc_controller_set_precision): the
+    in-process native controller's float64 actions bit for bit, not its float32 ones."""
+    from toast_controller.native import build_native_controller
     from toast_controller.unit import ControllerConfig
 
-    with pytest.raises(ExportError, match="float32 only"):
-        build_native_controller_fmus(MODELS["pendulum"], "pendulum", {3: tmp_path / "a.fmu"},
-                                     config=ControllerConfig(dtype="float64"))
+    messages: list[str] = []
+    f, vr = _fmi3(fmus["pendulum"][3], messages)
+    f.setString([vr["dtype"]], ["float64"])
+    f.enterInitializationMode()
+    f.exitInitializationMode()
+    nat64, nat32 = (build_native_controller("pendulum", MODELS["pendulum"], ControllerConfig(dtype=d), target="up")
+                    for d in ("float64", "float32"))
+    x = np.array([math.pi, 0.0])
+    for unit in (nat64, nat32):
+        unit.reset(0.0, x)
+    differs = False
+    for k in range(25):
+        f.setFloat64([vr["theta"], vr["theta_dot"]], list(x))
+        f.doStep(k * H, H)
+        u = np.array(f.getFloat64([vr["u"]]))
+        np.testing.assert_array_equal(u, nat64.step(k * H, x))
+        differs |= not np.array_equal(u, nat32.step(k * H, x))
+        x = x + np.array([0.002, 0.01]) * (k + 1)
+    assert differs
+    f.terminate()
+    f.freeInstance()
+
+
+def test_export_refuses_a_mismatched_model(tmp_path: Path) -> None:
     with pytest.raises(ExportError):
         build_native_controller_fmus(MODELS["cartpole"], "pendulum", {3: tmp_path / "b.fmu"})
 

@@ -140,8 +140,6 @@ def prepare(model: str | Path, plant: str, config: Any | None = None, target: st
         raise ExportError(str(exc)) from exc
     config = with_plant_defaults(config, iface)
     _check_model(model, plant, config)
-    if config.dtype != "float32":
-        raise ExportError(f"controller config: dtype {config.dtype!r}: the native controller is float32 only")
     toml = spec_toml(plant, config, target)
     digest = hashlib.sha256(toml.encode() + model.read_bytes()).hexdigest()[:12]
     folder = BUILD_ROOT / f"{plant}_{digest}"

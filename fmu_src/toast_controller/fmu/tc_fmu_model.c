@@ -71,10 +71,11 @@ static const char *const GROUP_PREFIX[G_COUNT] = {
     "Q_", "R_", "low_gain_", "high_gain_", "smppi_action_min_", "smppi_action_max_",
     "smppi_control_min_", "smppi_control_max_", "smppi_noise_sigma_", "smppi_smoothness_weight_"};
 
-/* Applies the parameters in v onto cfg (cfg NULL: only checks them). n, m < 0: not known yet
- * (model_initialize), the group counts are checked for consistency only. Logs and returns 0 on a
- * bad value. */
-static int apply_parameters(const FmuInstance *inst, const ModelVariables *v, TcConfig *cfg, int n, int m)
+/* Applies the parameters in v onto cfg and *precision (cfg NULL: only checks them). n, m < 0:
+ * not known yet (model_initialize), the group counts are checked for consistency only. Logs and
+ * returns 0 on a bad value. */
+static int apply_parameters(const FmuInstance *inst, const ModelVariables *v, TcConfig *cfg, int *precision, int n,
+                            int m)
 {
     const FmuVariable *par[512];
     int n_par = collect(FMU_CAUSALITY_PARAMETER, par, 512), i, g, count[G_COUNT] = {0};
@@ -95,12 +96,14 @@ static int apply_parameters(const FmuInstance *inst, const ModelVariables *v, Tc
             }
             if (cfg != NULL && feedback) cfg->feedback = k;
             if (cfg != NULL && !feedback && cfg->cost.kind != TC_COST_VEHICLE) cfg->cost.target_down = k;
-        } else if (strcmp(name, "dtype") == 0) {
-            if (strcmp(STR(v, var), "float32") != 0) {
-                fmu_log(inst, FMU_ERROR, "controller FMU: parameter dtype = '%s': the native controller "
-                        "computes in float32 only", STR(v, var));
+        } else if (strcmp(name, "dtype") == 0) { /* SMPPI's precision (tc_controller_set_precision) */
+            const int f64 = strcmp(STR(v, var), "float64") == 0;
+            if (!f64 && strcmp(STR(v, var), "float32") != 0) {
+                fmu_log(inst, FMU_ERROR, "controller FMU: parameter dtype = '%s', expected one of float32, float64",
+                        STR(v, var));
                 return 0;
             }
+            if (precision != NULL) *precision = f64 ? TC_PRECISION_FLOAT64 : TC_PRECISION_FLOAT32;
         } else if (strcmp(name, "seed") == 0) {
             if (cfg != NULL) cfg->seed = (uint64_t)(int64_t)I32(v, var);
         } else if (strcmp(name, "torch_threads") == 0) {
@@ -223,7 +226,7 @@ static int read_config(const char *path, TcConfig *cfg, char *err, size_t err_le
 FmuStatus model_initialize(const FmuInstance *inst, ModelVariables *v, double x[])
 {
     (void)x;
-    return apply_parameters(inst, v, NULL, -1, -1) ? FMU_OK : FMU_ERROR;
+    return apply_parameters(inst, v, NULL, NULL, -1, -1) ? FMU_OK : FMU_ERROR;
 }
 
 void model_outputs(const FmuInstance *inst, ModelVariables *v, double t, const double x[])
@@ -266,7 +269,7 @@ FmuStatus model_start(FmuInstance *inst, ModelVariables *v)
     const FmuVariable *vars[64];
     TcConfig cfg;
     TcFmuData *d;
-    int history, rollout_dim, n_in, n_out;
+    int history, rollout_dim, n_in, n_out, precision = TC_PRECISION_FLOAT32;
 
     d = (TcFmuData *)calloc(1, sizeof *d);
     if (d == NULL) {
@@ -300,10 +303,14 @@ FmuStatus model_start(FmuInstance *inst, ModelVariables *v)
                 "actions (FMU and weights from different exports?)", n_in, n_out, d->n, d->m);
         goto fail;
     }
-    if (!apply_parameters(inst, v, &cfg, d->n, d->m)) goto fail;
+    if (!apply_parameters(inst, v, &cfg, &precision, d->n, d->m)) goto fail;
     d->ctl = tc_controller_new(d->model, d->map, &cfg, err, sizeof err);
     if (d->ctl == NULL) {
         fmu_log(inst, FMU_ERROR, "controller FMU: cannot build the controller: %s", err);
+        goto fail;
+    }
+    if (tc_controller_set_precision(d->ctl, precision) != 0) {
+        fmu_log(inst, FMU_ERROR, "controller FMU: %s", tc_controller_error(d->ctl));
         goto fail;
     }
     d->needs_reset = 1;
