@@ -1,8 +1,10 @@
 """The native (C) TOAST controller against the Python one: the model's forward pass, its Jacobians,
-the Riccati gain, and whole closed-loop swing-ups on the same inputs and noise (issue #14)."""
+the Riccati gain, and whole closed-loop swing-ups on the same inputs and noise (issue #14), in
+float32 and in float64 (ControllerConfig(dtype="float64") on both sides)."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -43,6 +45,20 @@ def test_forward_equals_torch_float32(plant: str, weights: dict[str, str]) -> No
     out = NativeModel(weights[plant]).rollout(x, a)
     assert out.shape == ref.shape
     np.testing.assert_allclose(out, ref, rtol=1e-6, atol=2e-6)  # a few float32 ulps
+
+
+@pytest.mark.parametrize("plant", list(MODELS))
+def test_forward_float64_equals_torch_float64(plant: str, weights: dict[str, str]) -> None:
+    """tc_model_f64.c against the model .to(torch.float64): the float32 weights widened on both
+    sides, so only float64 rounding is left (measured 1.8e-15 at most on states up to 13)."""
+    model = load_model(MODELS[plant], dtype=torch.float64)
+    x, a = _inputs(model, 500, 0)
+    x64, a64 = x.astype(np.float64) * 1.1, a.astype(np.float64) * 1.1  # not float32 values
+    with torch.no_grad():
+        ref = model(torch.tensor(x64), torch.tensor(a64)).numpy()
+    out = NativeModel(weights[plant]).rollout_f64(x64, a64)
+    assert out.dtype == np.float64 and out.shape == ref.shape
+    np.testing.assert_allclose(out, ref, rtol=0, atol=1e-13)
 
 
 @pytest.mark.parametrize("plant,history", [("pendulum", "zero_past"), ("cartpole", "zero_past"),
@@ -115,6 +131,7 @@ def _swing(plant: str, steps: int, feedback: str = "toast", resync: bool = True,
     nat.reset(0.0, x)
     s = py.config.smppi
     gen = torch.Generator().manual_seed(seed)  # the unit's generator draws the same sequence
+    dtype = py.config.torch_dtype  # float64 draws are other numbers than float32 ones: drawn as the unit does
     worst, commands = 0.0, 0
     for k in range(steps):
         t = k * 0.01
@@ -122,7 +139,7 @@ def _swing(plant: str, steps: int, feedback: str = "toast", resync: bool = True,
         u = py.step(t, x)
         if py.internals()["mpc_updated"]:
             commands += 1
-            nat.inject_noise(torch.randn((s.horizon, s.action_dim, s.num_samples), generator=gen).numpy())
+            nat.inject_noise(torch.randn((s.horizon, s.action_dim, s.num_samples), generator=gen, dtype=dtype).numpy())
             if resync:
                 nat.set_sequences(U, A)
         un = nat.step(t, x)
@@ -146,6 +163,104 @@ def test_closed_loop_swingup_action_equals_python(plant: str, steps: int, bound:
     assert worst < bound, worst
     theta = x[0] if plant == "pendulum" else x[2]
     assert abs(math.remainder(theta, 2 * math.pi)) < 0.15  # it did swing up
+
+
+# float64 on both sides (ControllerConfig(dtype="float64"): torch's SMPPI and model in float64, the
+# C controller's float64 path, the float64 noise torch drew injected): the same algorithm, so only
+# float64 rounding is left, amplified as float32's is. Measured max |du| over seeds 1, 3, 5:
+# pendulum 1.7e-14 / 2.6e-14 / 5.9e-14 N m, cart-pole 3.5e-12 / 4.0e-12 / 2.9e-12 N
+# (docs/controller.md); in float32 the same loops differ by up to 3.7e-5 / 6.5e-5.
+@pytest.mark.parametrize("seed", [1, 3, 5])
+@pytest.mark.parametrize("plant,steps", [("pendulum", 500), ("cartpole", 600)])
+def test_closed_loop_swingup_float64_action_equals_python_float64(plant: str, steps: int, seed: int) -> None:
+    worst, x, commands = _swing(plant, steps, seed=seed, dtype="float64")
+    assert commands == steps // 10
+    assert worst < 1e-9, worst
+    theta = x[0] if plant == "pendulum" else x[2]
+    assert abs(math.remainder(theta, 2 * math.pi)) < 0.15  # it did swing up
+
+
+def test_vehicle_float64_commands_equal_python_float64() -> None:
+    """The float64 path on the vehicle (history H = 4, planar kinematics, the track cost with its
+    discount, two actions, the straight-ahead start) at a small K and T: four MPC commands from
+    moving states with torch's float64 noise injected. The first command's u0* equals Python's to
+    float64 rounding (measured 5e-19). The gains differ by 2-7e-8 relative in float32 and float64
+    alike, also when Python plans from the C unit's own operating point: scipy's DARE solver
+    against the C doubling on the vehicle's ill-conditioned pair (positions and yaw are pure
+    integrators), not SMPPI. Through the feedback term that reaches the history's mean applied
+    action and so the later commands: measured |du0*| 3e-10, |dx1*| 2.6e-9; bounds about 30 times."""
+    cfg = replace(_vehicle_config(256, 10), dtype="float64")
+    py = build_controller("vehicle", MODELS["vehicle"], cfg)
+    nat = build_native_controller("vehicle", MODELS["vehicle"], cfg)
+    assert nat.precision == "float64"
+    s = py.config.smppi
+    gen = torch.Generator().manual_seed(cfg.seed)
+    x = np.array([11.1, 0.0, 0.0, 0.0, 0.0, 0.0])
+    py.reset(0.0, x)
+    nat.reset(0.0, x)
+    for k in range(40):  # four MPC periods, the feedback in between
+        t = k * cfg.dt_feedback
+        xs = x + np.array([0.01, 0.002, 0.001, 0.1, 0.02, 0.003]) * k
+        U, A = py.smppi.control_sequence.numpy(), py.smppi.action_sequence.numpy()
+        u = py.step(t, xs)
+        if py.internals()["mpc_updated"]:
+            nat.inject_noise(torch.randn((s.horizon, s.action_dim, s.num_samples), generator=gen,
+                                         dtype=torch.float64).numpy())
+            nat.set_sequences(U, A)
+        un = nat.step(t, xs)
+        ip, inn = py.internals(), nat.internals()
+        assert inn["mpc_updated"] == ip["mpc_updated"]
+        if k == 0:  # the same inputs: float64 rounding only
+            np.testing.assert_allclose(inn["u0_star"], ip["u0_star"], rtol=0, atol=1e-15)
+            assert math.isclose(inn["mpc_cost_min"], ip["mpc_cost_min"], rel_tol=1e-13)
+            assert math.isclose(inn["mpc_effective_samples"], ip["mpc_effective_samples"], rel_tol=1e-12)
+        # the feedback term K e carries the gains' difference: bounded by it (e is large here)
+        gain_part = 2e-6 * np.abs(ip["K"]).max() * np.abs(ip["error"]).sum()
+        np.testing.assert_allclose(un, u, rtol=0, atol=1e-8 + gain_part)
+        np.testing.assert_allclose(inn["u0_star"], ip["u0_star"], rtol=0, atol=1e-8)
+        np.testing.assert_allclose(inn["x1_star"], ip["x1_star"], rtol=0, atol=1e-7)
+        assert np.abs(np.subtract(inn["K"], ip["K"])).max() < 2e-6 * np.abs(ip["K"]).max()
+        assert math.isclose(inn["mpc_cost_min"], ip["mpc_cost_min"], rel_tol=1e-7)
+        assert math.isclose(inn["mpc_effective_samples"], ip["mpc_effective_samples"], rel_tol=1e-6)
+
+
+def test_precision_switch_threads_and_refusals() -> None:
+    """set_precision: float64 and back carry the nominal sequences over (rounded to float32 going
+    back); float64 actions do not depend on the thread count; bad values are refused with a
+    message; ControllerConfig.dtype picks the precision at build time."""
+    cfg = ControllerConfig(feedback="toast", seed=1)
+    nat = build_native_controller("pendulum", MODELS["pendulum"], cfg, target="up")
+    assert nat.precision == "float32"
+    with pytest.raises(NativeError, match="unknown precision"):
+        nat.set_precision("float16")
+    assert nat._lib.tc_controller_set_precision(nat._ptr, 7) != 0
+    assert "precision 7" in nat._lib.tc_controller_error(nat._ptr).decode()
+    x = np.array([math.pi, 0.0])
+    nat.reset(0.0, x)
+    nat.step(0.0, x)
+    U32, A32 = nat.sequences()
+    nat.set_precision("float64")
+    U64, A64 = nat.sequences()
+    assert np.array_equal(U32, U64) and np.array_equal(A32, A64)
+    nat.step(0.1, x)  # a float64 command from the float32 one's sequences
+    _, A64 = nat.sequences()
+    assert not np.array_equal(A64.astype(np.float32).astype(np.float64), A64)  # doubles, not float32 values
+    nat.set_precision("float32")
+    _, A32 = nat.sequences()
+    assert np.array_equal(A32, A64.astype(np.float32).astype(np.float64))
+    with pytest.raises(NativeError, match=r"T\*m\*K"):
+        nat.inject_noise(np.zeros(3, dtype=np.float64))
+    units = []
+    for threads in (1, 3):
+        u = build_native_controller("pendulum", MODELS["pendulum"], replace(cfg, dtype="float64"), target="up")
+        assert u.precision == "float64"
+        u.set_threads(threads)
+        u.reset(0.0, x)
+        units.append(u)
+    for k in range(3):
+        xs = x + 0.05 * k
+        a, b = (u.step(k * 0.1, xs) for u in units)
+        assert np.array_equal(a, b) and units[0].internals() == units[1].internals()
 
 
 @pytest.mark.parametrize("plant,steps", [("pendulum", 300), ("cartpole", 300)])
