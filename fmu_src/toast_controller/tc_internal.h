@@ -51,6 +51,10 @@ struct TcModel {
     int n_features, input_dim, n_predicted, n_hidden;
     int widths[TC_MAX_LAYERS + 2]; /* input_dim, hidden..., n_predicted */
     int feature_op[TC_MAX_WIDTH], feature_var[TC_MAX_WIDTH];
+    /* per network input (slot * n_features + feature): its op and where a rollout row holds its
+     * value (< rollout_dim: the row's state and past pairs; else the action, minus rollout_dim);
+     * inputs_identity: no sin / cos among them */
+    int input_op[TC_MAX_WIDTH], input_src[TC_MAX_WIDTH], inputs_identity;
     int predicted[TC_MAX_N];
     int n_integrated, integrated[TC_MAX_N][2];
     int has_planar, planar[6];

@@ -133,6 +133,14 @@ static int load_spec(TcModel *md, const TcRecordFile *f, char *err, size_t err_l
                       md->feature_op[i], md->feature_var[i]);
             return -1;
         }
+    md->inputs_identity = 1;
+    for (i = 0; i < md->input_dim; ++i) {
+        const int slot = i / md->n_features, v = md->feature_var[i % md->n_features];
+        md->input_op[i] = md->feature_op[i % md->n_features];
+        md->input_src[i] = slot == 0 ? (v < md->n ? v : md->rollout_dim + v - md->n)
+                                     : md->n + (slot - 1) * (md->n + md->m) + v;
+        md->inputs_identity &= md->input_op[i] == TC_FEAT_ID;
+    }
     if (count_of(f, "integrated", err, err_len, &n_int) != 0 || count_of(f, "planar", err, err_len, &n_planar) != 0 ||
         count_of(f, "angle_states", err, err_len, &n_ang) != 0)
         return -1;
@@ -564,6 +572,25 @@ static void input_features(const TcModel *md, const float *x, const float *a, co
             float val = slot == 0 ? (v < n ? x[v] : a[v - n]) : past[(slot - 1) * pd + v];
             in[slot * nf + i] = feature_f32(md->feature_op[i], val);
         }
+}
+
+/* input_features for the B rows of a block (row r's state and past pairs at x + r * x_stride, its
+ * action at act + r * TC_MAX_M) into X's rows, through the model's input table: the same values
+ * without the per-row slot and feature bookkeeping */
+static void input_features_block(const TcModel *md, int B, const float *x, size_t x_stride, const float *act,
+                                 float *X)
+{
+    const int d = md->input_dim, S = md->rollout_dim;
+    int r, i;
+    for (r = 0; r < B; ++r) {
+        const float *xr = x + (size_t)r * x_stride, *ar = act + (size_t)r * TC_MAX_M;
+        float *in = X + (size_t)r * TC_STRIDE;
+        for (i = 0; i < d; ++i) {
+            const int src = md->input_src[i];
+            const float val = src < S ? xr[src] : ar[src - S];
+            in[i] = md->inputs_identity ? val : feature_f32(md->input_op[i], val);
+        }
+    }
 }
 
 /* (in - mean) / std over `rows` rows `stride` floats apart: the same IEEE operations at any
@@ -1008,12 +1035,9 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
     int k0, r, l, j;
     for (k0 = 0; k0 < K; k0 += TC_BLOCK) {
         const int B = K - k0 < TC_BLOCK ? K - k0 : TC_BLOCK;
-        for (r = 0; r < B; ++r) {
-            const size_t k = (size_t)(k0 + r);
-            const float *xk = x + k * x_stride;
-            for (j = 0; j < m; ++j) act[r * TC_MAX_M + j] = a[(size_t)j * a_col + k * a_row];
-            input_features(md, xk, act + r * TC_MAX_M, md->history > 1 ? xk + n : NULL, X + (size_t)r * TC_STRIDE);
-        }
+        for (r = 0; r < B; ++r)
+            for (j = 0; j < m; ++j) act[r * TC_MAX_M + j] = a[(size_t)j * a_col + (size_t)(k0 + r) * a_row];
+        input_features_block(md, B, x + (size_t)k0 * x_stride, x_stride, act, X);
         normalise(md, X, B, TC_STRIDE, kernel);
         for (l = 0; l <= md->n_hidden; ++l) {
             const int w_in = md->widths[l], w_out = md->widths[l + 1];
