@@ -32,7 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "in-process controller")
     p.add_argument("--native", action="store_true",
                    help="run the SMPPI controller kinds in C (toast_controller/native.py, no torch once the model's "
-                        "record file is cached): the same as --set 'controller.implementation=\"native\"'")
+                        "record file is cached; the rollouts on one thread per 500 samples, at most one per core: "
+                        "[controller.native] threads, TOAST_NATIVE_THREADS): the same as --set "
+                        "'controller.implementation=\"native\"'")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="set",
                    help="override any scenario key, dotted path and a TOML value, repeatable; e.g. "
                         "--set controller.parameters.smppi.num_samples=1000 --set race.laps=3")
