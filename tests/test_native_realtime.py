@@ -3,8 +3,9 @@
 What is protected: ``step`` equals ``plan_start + plan_compute + plan_commit + feedback`` bit for
 bit (the engine's and the FMU's schedule did not change); the wrapper's only deviation from the
 synchronous controller is the step at an MPC instant, which runs the feedback on the previous
-plan while the new one computes; a plan computing on the worker never blocks ``step`` and an
-instant that falls meanwhile starts late, counted; misuse of the phases is refused with a message.
+plan while the new one computes (the first instant: the nominal first action, as no plan exists
+yet); a plan computing on the worker never blocks ``step``, not even the first, and an instant
+that falls meanwhile starts late, counted; misuse of the phases is refused with a message.
 """
 from __future__ import annotations
 
@@ -63,9 +64,11 @@ def test_the_wrapper_differs_only_at_mpc_instants_where_it_tracks_the_previous_p
         ur = rt.step(t, x)
         if rt._worker is not None:  # noqa: SLF001 - let the plan finish before the next step
             rt._worker.join()
-        if ur.tolist() != us.tolist():
+        if k == 0:  # no plan yet: the nominal sequence's first action (zero torque)
+            assert ur.tolist() == [0.0] and rt.plans == 0
+        elif ur.tolist() != us.tolist():
             differing.append(k)
-            assert k % 10 == 0 and k > 0, k  # an instant's step, after the first plan
+            assert k % 10 == 0, k  # an instant's step
             assert rt.internals()["t_mpc"] == pytest.approx(t - 0.1)  # still on the previous plan
         x = _plant_step(x, us)  # both see the synchronous loop's states
     assert len(differing) >= 10
@@ -78,17 +81,17 @@ def test_a_slow_plan_does_not_block_steps_and_a_due_instant_starts_late() -> Non
     rt = RealTimeController(_native(num_samples=100000))  # a plan of about a second on this CPU
     x = np.array([math.pi, 0.0])
     rt.reset(0.0, x)
-    for k in range(21):  # no sleeping: the plan started at k = 10 still computes at k = 20
-        rt.step(k * 0.01, x)
+    for k in range(11):  # no sleeping: the first plan, started at k = 0, still computes at k = 10
+        assert rt.step(k * 0.01, x).tolist() == [0.0]  # the nominal first action meanwhile
     worker = rt._worker  # noqa: SLF001
-    assert worker is not None and worker.is_alive() and rt.plans == 1
+    assert worker is not None and worker.is_alive() and rt.plans == 0
     worker.join()
-    rt.step(0.21, x)  # commits the plan of t = 0.1, then starts the instant of 0.2, late
-    assert rt.plans == 2 and rt.late_starts == 1
+    rt.step(0.11, x)  # commits the plan of t = 0, then starts the instant of 0.1, late
+    assert rt.plans == 1 and rt.late_starts == 1 and rt.internals()["t_mpc"] == pytest.approx(0.0)
     assert rt._worker is not None  # noqa: SLF001 - computing the late plan
     rt._worker.join()  # noqa: SLF001
-    rt.step(0.22, x)
-    assert rt.plans == 3 and rt.internals()["t_mpc"] == pytest.approx(0.21)  # the late plan's own instant
+    rt.step(0.12, x)
+    assert rt.plans == 2 and rt.internals()["t_mpc"] == pytest.approx(0.11)  # the late plan's own instant
     rt.close()
 
 

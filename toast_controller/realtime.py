@@ -13,8 +13,10 @@ What it costs, and reports: a plan arrives ``latency`` after its instant (the TO
 meanwhile tracks the previous plan, held at x1* past its period); an instant that falls while a
 plan is still computing starts at the first step after the commit (``late_starts``; the C
 schedule then jumps over the instants that passed). With a latency below one MPC period every plan
-starts on its instant. The first plan is computed in the first step (a controller without a plan
-has no command).
+starts on its instant. The first plan computes on the worker too: until it is committed the
+steps send the nominal sequence's first action (the plant's initial action, zero for the
+pendulum), so no step waits for an MPC, not even the first (in the emulated VM a plan takes most
+of a second).
 """
 from __future__ import annotations
 
@@ -34,6 +36,7 @@ class RealTimeController:
     def __init__(self, controller: NativeController) -> None:
         self.controller = controller
         self._worker: threading.Thread | None = None
+        self._hold = np.zeros(controller.m)  # set by reset: the nominal first action
         self._failure: BaseException | None = None
         self._started_at = 0.0
         self._late = False
@@ -45,6 +48,7 @@ class RealTimeController:
         self._join()
         self.controller.reset(t0, x0, reseed)
         self.plans, self.late_starts, self.latency_s, self._late = 0, 0, [], False
+        self._hold = np.array(self.controller.sequences()[1][0])  # what the steps send before a plan
 
     def step(self, t: float, x: Sequence[float]) -> np.ndarray:
         c = self.controller
@@ -53,19 +57,20 @@ class RealTimeController:
         if c.plan_due(t):
             if self._worker is not None:  # the instant stays due: the first step after the commit starts it
                 self._late = True
-                return c.feedback(t, x)
+                return self._output(t, x)
             if self._late:
                 self.late_starts += 1
                 self._late = False
             c.plan_start(t, x)
             self._started_at = time.perf_counter()
-            if self.plans == 0:  # nothing to track yet: the first plan in line
-                c.plan_compute()
-                self._commit()
-            else:
-                self._worker = threading.Thread(target=self._compute, name="toast-plan", daemon=True)
-                self._worker.start()
-        return c.feedback(t, x)
+            self._worker = threading.Thread(target=self._compute, name="toast-plan", daemon=True)
+            self._worker.start()
+        return self._output(t, x)
+
+    def _output(self, t: float, x: Sequence[float]) -> np.ndarray:
+        if self.plans == 0:  # nothing to track yet
+            return self._hold.copy()
+        return self.controller.feedback(t, x)
 
     def _compute(self) -> None:
         try:
@@ -97,9 +102,8 @@ class RealTimeController:
         return self.controller.internals()
 
     def timing(self) -> dict[str, Any]:
-        """Plans, late starts and the plans' latency (ms, the first plan's left out: it runs in the
-        step) for a node's summary."""
-        lat = np.array(self.latency_s[1:] if len(self.latency_s) > 1 else self.latency_s) * 1e3
+        """Plans, late starts and the plans' latency (ms) for a node's summary."""
+        lat = np.array(self.latency_s) * 1e3
         return {"plans": self.plans, "late_starts": self.late_starts,
                 "latency_ms_median": round(float(np.median(lat)), 3) if lat.size else None,
                 "latency_ms_max": round(float(lat.max()), 3) if lat.size else None}
