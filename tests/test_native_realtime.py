@@ -66,6 +66,7 @@ def test_the_wrapper_differs_only_at_mpc_instants_where_it_tracks_the_previous_p
             rt._worker.join()
         if k == 0:  # no plan yet: the nominal sequence's first action (zero torque)
             assert ur.tolist() == [0.0] and rt.plans == 0
+            assert rt.internals()["t_mpc"] is None and rt.internals()["u"] == [0.0]
         elif ur.tolist() != us.tolist():
             differing.append(k)
             assert k % 10 == 0, k  # an instant's step

@@ -114,9 +114,14 @@ def test_the_controller_node_ran_the_native_toast_controller(session):
     with open(session["out"] / "controller" / "run.mcap", "rb") as f:
         internals = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/controller/internals"])]
     normal = [i for i in internals if i.get("mode") == MODE_NORMAL]
-    assert normal, "no normal-mode step recorded"
-    assert all(len(i["K"]) == 2 and any(k != 0.0 for k in i["K"]) and math.isfinite(i["t_mpc"]) for i in normal)
-    assert len({i["t_mpc"] for i in normal}) <= mpc["plans"]  # no plan but the committed ones was tracked
+    planned = [i for i in normal if i["t_mpc"] is not None]
+    assert planned, "no normal-mode step tracked a plan"
+    # before the first plan committed (its latency) the node sent the nominal first action
+    waiting = normal[:normal.index(planned[0])]
+    assert all(i["t_mpc"] is None and i["u"] == [0.0] for i in waiting)
+    assert all(len(i["K"]) == 2 and any(k != 0.0 for k in i["K"]) and math.isfinite(i["t_mpc"]) for i in planned)
+    assert all(i["t_mpc"] is not None for i in normal[len(waiting):])  # a plan, once there, stays
+    assert len({i["t_mpc"] for i in planned}) <= mpc["plans"]  # no plan but the committed ones was tracked
 
 
 def _window(session, frame_id: int) -> np.ndarray:

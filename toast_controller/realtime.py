@@ -99,7 +99,12 @@ class RealTimeController:
             self._failure = None
 
     def internals(self) -> dict[str, Any]:
-        return self.controller.internals()
+        """The C unit's; before the first plan commits, ``t_mpc`` is None (no plan tracked) and ``u``
+        the nominal first action the step sent."""
+        d = self.controller.internals()
+        if self.plans == 0:
+            d.update(t_mpc=None, u=[float(v) for v in self._hold], mpc_updated=0.0)
+        return d
 
     def timing(self) -> dict[str, Any]:
         """Plans, late starts and the plans' latency (ms) for a node's summary."""
