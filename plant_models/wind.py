@@ -54,6 +54,7 @@ class WindProfile:
         self.seed = seed
         self.dt = dt
         self._series: np.ndarray | None = None
+        self._grid: list[float] | None = None  # random: the series as Python floats (speed's step-grid lookup)
         c = config
         if c.profile == "random":
             lo, hi = c.band
@@ -72,11 +73,18 @@ class WindProfile:
                 t = np.arange(a, min(steps, a + rows))[:, None] * dt
                 self._series[a:a + rows] = c.mean + self._amp * np.sin(
                     2 * math.pi * self._freq[None, :] * t + self._phase[None, :]).sum(axis=1)
+            self._grid = self._series.tolist()  # the same floats as float(series[r]), without numpy per call
         elif c.profile == "dryden":
             self._series = dryden_series(seed, int(math.ceil(duration / dt)) + 2, dt, c.windspeed_20ft, c.severity)
             self._series = c.mean + c.scale * self._series
 
     def speed(self, t: float) -> float:
+        grid = self._grid
+        if grid is not None:  # random, first: the engine asks on the step grid every step
+            k = t / self.dt
+            r = round(k)  # an int
+            if abs(k - r) < 1e-9 and 0 <= r < len(grid):
+                return grid[r]
         c = self.config
         p = c.profile
         if p == "none":
