@@ -34,15 +34,27 @@ class CycleStats:
     frames: dict[int, int] = field(default_factory=dict)
 
     def on_frame(self, t: float, frame_id: int) -> None:
-        self.frames[frame_id] = self.frames.get(frame_id, 0) + 1
-        prev = self.last.get(frame_id)
-        self.last[frame_id] = t
-        if prev is not None:
-            dt = t - prev
-            self.total[frame_id] = self.total.get(frame_id, 0.0) + dt
-            self.intervals[frame_id] = self.intervals.get(frame_id, 0) + 1
-            if dt > self.maximum.get(frame_id, -1.0):
-                self.maximum[frame_id] = dt
+        """One frame of ``frame_id`` at ``t`` (every frame on the bus: the fewest dict operations)."""
+        frames = self.frames
+        n = frames.get(frame_id)
+        if n is None:  # the id's first frame: no interval yet
+            frames[frame_id] = 1
+            self.last[frame_id] = t
+            return
+        frames[frame_id] = n + 1
+        last = self.last
+        dt = t - last[frame_id]
+        last[frame_id] = t
+        total = self.total
+        if frame_id in total:  # the same sums, in the same order, as total.get(id, 0.0) + dt
+            total[frame_id] += dt
+            self.intervals[frame_id] += 1
+        else:
+            total[frame_id] = 0.0 + dt
+            self.intervals[frame_id] = 1
+        maximum = self.maximum
+        if dt > maximum.get(frame_id, -1.0):
+            maximum[frame_id] = dt
 
     def cycle_ms(self, names: dict[int, str]) -> dict[str, dict[str, float]]:
         out = {}
