@@ -113,7 +113,7 @@ def wire(sc: "Scenario", db: CanDatabase) -> dict[str, Link]:
             tx[unit_name].setdefault(msg_name, []).append((signal, outputs.index(variable)))
         else:
             rx[unit_name].setdefault(msg_name, []).append((signal, inputs.index(variable)))
-    return {name: Link(name, [TxAdapter(db.message(m), src) for m, src in sorted(tx[name].items())],
+    return {name: Link(name, [TxAdapter(db.message(m), src, db=db) for m, src in sorted(tx[name].items())],
                        {db.message(m).frame_id: RxAdapter(db.message(m), dst) for m, dst in sorted(rx[name].items())})
             for name in ("plant", "controller")}
 

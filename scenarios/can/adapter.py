@@ -8,11 +8,15 @@ table; E2E checks and timeouts live in supervision.py, not here.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from scenarios.can import e2e
 from scenarios.can.database import MODE_NORMAL, MODE_SIGNAL, MessageSpec
+
+if TYPE_CHECKING:
+    from scenarios.can.database import CanDatabase
 
 
 @dataclass
@@ -22,6 +26,7 @@ class TxAdapter:
     spec: MessageSpec
     sources: list[tuple[str, int]]  # (signal, index into the unit's output vector)
     counter: int = field(default=-1)  # last counter sent; the first frame carries 0
+    db: "CanDatabase | None" = None  # given: frame() hands each frame's verdict and decoded values to its memo
 
     def __post_init__(self) -> None:
         mapped = {s for s, _ in self.sources}
@@ -34,8 +39,12 @@ class TxAdapter:
         # frame(): the payload from (CRC 0, counter, [mode,] the mapped signals) as positional values
         names = ("CRC", "Counter", *((MODE_SIGNAL,) if self.spec.has_mode else ()), *(s for s, _ in self.sources))
         self._encode_frame = None
+        self._seed = None  # db.seed, where the frame's decoded CRC is the CRC byte itself
         if codec is not None and sorted(names) == sorted(s.name for s in codec.signals):  # each signal once
-            self._encode_frame = codec.encoder(names)
+            ints = names[:len(names) - len(self.sources)]  # CRC, Counter, Mode: always ints
+            self._encode_frame = codec.encoder_decoded(names, ints)
+            if self.db is not None and codec.plain("CRC"):
+                self._seed = self.db.seed
 
     def signals(self, outputs: np.ndarray) -> tuple[dict[str, float], list[str]]:
         """Physical signal values from the unit outputs, clamped to the DBC range.
@@ -56,7 +65,10 @@ class TxAdapter:
 
     def frame(self, outputs: np.ndarray, mode: int = MODE_NORMAL) -> tuple[bytearray, list[str]]:
         """``encode(*signals(outputs))`` in one go (no fault on the path): the payload and the
-        clamped signals; the values go to the compiled encoder positionally (no dict per frame)."""
+        clamped signals; the values go to the compiled encoder positionally (no dict per frame),
+        and with ``db`` the frame's verdict (valid) and decoded values, which the encoder has from
+        the raw values, go to its memo (``CanDatabase.seed``): no CRC check or decode of the
+        transmitter's own bytes afterwards."""
         encode = self._encode_frame
         if encode is None:
             return self._frame_dict(outputs, mode)
@@ -71,8 +83,12 @@ class TxAdapter:
             values.append(v)
         self.counter = counter = (self.counter + 1) % e2e.COUNTER_MODULO if self.counter >= 0 else 0  # next_counter
         spec = self.spec
-        payload = bytearray(encode(0, counter, mode, *values) if spec.has_mode else encode(0, counter, *values))
-        payload[0] = e2e.profile2_crc(payload, spec.data_id)  # e2e.protect, in place
+        data, decoded = encode(0, counter, mode, *values) if spec.has_mode else encode(0, counter, *values)
+        payload = bytearray(data)
+        payload[0] = crc = e2e.profile2_crc(payload, spec.data_id)  # e2e.protect, in place
+        if decoded is not None and self._seed is not None:  # what the tap and the receiver would compute
+            decoded["CRC"] = crc
+            self._seed(spec.frame_id, bytes(payload), decoded)
         return payload, clamped
 
     def _frame_dict(self, outputs: np.ndarray, mode: int = MODE_NORMAL) -> tuple[bytearray, list[str]]:

@@ -100,13 +100,32 @@ class MessageCodec:
         """The payload; a raw value beyond its bit field goes to cantools, which raises as before."""
         return self._encode_fast(values)
 
-    def encoder(self, names: tuple[str, ...]) -> Callable[..., bytes]:
+    def encoder(self, names: tuple[str, ...], ints: tuple[str, ...] = ()) -> Callable[..., bytes]:
         """An :meth:`encode` that takes the values of ``names`` (each of the message's signals once,
         in any order) as positional arguments: ``encoder(names)(*values)`` is
-        ``encode(dict(zip(names, values)))`` without the dict (a transmitter's fixed signal order)."""
+        ``encode(dict(zip(names, values)))`` without the dict (a transmitter's fixed signal order).
+        ``ints``: signals the caller always passes as Python ints (the E2E CRC, counter and mode),
+        whose ``round`` and type check are left out (an int is its own round; the raw range is
+        still checked)."""
+        self._check_names(names)
+        return _generated_encoder(self, self.message, tuple(names), frozenset(ints))
+
+    def encoder_decoded(self, names: tuple[str, ...], ints: tuple[str, ...] = ()) -> Callable[..., tuple]:
+        """:meth:`encoder` that also gives the frame's :meth:`decode`, from the raw values it
+        encoded (a raw value in its bit field decodes to itself, so ``raw * scale + offset`` is
+        the decoder's own arithmetic): ``(payload, decoded)``; ``decoded`` is None where cantools
+        encoded the frame (a value beyond its bit field)."""
+        self._check_names(names)
+        return _generated_encoder(self, self.message, tuple(names), frozenset(ints), decoded=True)
+
+    def _check_names(self, names: tuple[str, ...]) -> None:
         if sorted(names) != sorted(self._order):
             raise ValueError(f"message {self.message.name}: the encoder needs each of {list(self._order)} once, got {list(names)}")
-        return _generated_encoder(self, self.message, tuple(names))
+
+    def plain(self, name: str) -> bool:
+        """Whether a signal's physical value is its raw integer itself (scale 1, offset 0, ints)."""
+        s = next(s for s in self.signals if s.name == name)
+        return _plain(s)
 
     def decode(self, payload: bytes | bytearray, decode_choices: bool = False) -> dict:
         """The physical values, in the DBC's signal order (cantools raises on a wrong length)."""
@@ -174,12 +193,20 @@ class MessageCodec:
         return raw - (1 << s.length) if s.signed and raw >= 1 << (s.length - 1) else raw
 
 
-def _generated_encoder(codec: MessageCodec, message: Message,
-                       names: tuple[str, ...] | None = None) -> Callable[..., bytes]:
+def _plain(s: SignalLayout) -> bool:
+    """The decoder gives the raw integer itself (no float arithmetic)."""
+    return type(s.scale) is int and type(s.offset) is int and s.scale == 1 and s.offset == 0
+
+
+def _generated_encoder(codec: MessageCodec, message: Message, names: tuple[str, ...] | None = None,
+                       ints: frozenset[str] = frozenset(), decoded: bool = False) -> Callable[..., bytes]:
     """``codec._encode_loop`` as straight-line Python for this message's layout (one function per
     message, its constants inlined: float literals are ``repr`` of cantools' own scale and offset,
     so the arithmetic is the same), built once from the DBC like a namedtuple's class. With
-    ``names`` the function takes those signals' values as positional arguments instead of a dict."""
+    ``names`` the function takes those signals' values as positional arguments instead of a dict;
+    the signals in ``ints`` are passed as ints (no ``round``, no type check). With ``decoded`` it
+    returns ``(payload, decode(payload))``, the decoded values made from the raw values (the
+    generated decoder's expressions), or ``(payload, None)`` where cantools encoded."""
     if names is None:
         lines = ["def encode(values):"]
         value_of = {name: f"values[{name!r}]" for name in codec._order}
@@ -189,22 +216,32 @@ def _generated_encoder(codec: MessageCodec, message: Message,
         lines = [f"def encode({args}):"]
         value_of = {name: f"a{i}" for i, name in enumerate(names)}
         fallback = f"_fallback(dict(zip(_names, ({args},))))"
+    if decoded:
+        fallback = f"({fallback}, None)"
     lines.append("    little = big = 0")
     env: dict = {"_fallback": codec._fallback_encode, "_num": (int, float), "_names": names}
     for i, (name, kind, scale, offset, to_raw, lo, hi, mask, shift, is_big) in enumerate(codec._enc):
-        lines += [f"    v = {value_of[name]}", "    if not isinstance(v, _num):", f"        return {fallback}"]
-        if kind is _ROUND:
-            lines.append("    r = round(v)")
-        elif kind is _LINEAR:
-            lines.append(f"    r = round((v - {offset!r}) / {scale!r})")
+        trusted = name in ints and kind in (_ROUND, _LINEAR) and scale == 1 and offset == 0
+        if trusted:  # round(v) and round((v - 0) / 1) of an int are the int itself
+            lines.append(f"    r{i} = {value_of[name]}")
         else:
-            env[f"_to_raw{i}"] = to_raw
-            lines.append(f"    r = _to_raw{i}(v)")
-        lines += [f"    if not {lo} <= r <= {hi}:", f"        return {fallback}",
-                  f"    {'big' if is_big else 'little'} |= (r & {mask}) << {shift}"]
+            lines += [f"    v = {value_of[name]}", "    if not isinstance(v, _num):", f"        return {fallback}"]
+            if kind is _ROUND:
+                lines.append(f"    r{i} = round(v)")
+            elif kind is _LINEAR:
+                lines.append(f"    r{i} = round((v - {offset!r}) / {scale!r})")
+            else:
+                env[f"_to_raw{i}"] = to_raw
+                lines.append(f"    r{i} = _to_raw{i}(v)")
+        lines += [f"    if not {lo} <= r{i} <= {hi}:", f"        return {fallback}",
+                  f"    {'big' if is_big else 'little'} |= (r{i} & {mask}) << {shift}"]
     n = codec.length
-    lines += ["    if not big:", f"        return little.to_bytes({n}, 'little')",
-              f"    return (int.from_bytes(little.to_bytes({n}, 'little'), 'big') | big).to_bytes({n}, 'big')"]
+    ret = ""
+    if decoded:  # the generated decoder's values, of the raw values just encoded (a raw value in range decodes to itself)
+        ret = ", {" + ", ".join(f"{s.name!r}: " + (f"r{i}" if _plain(s) else f"r{i} * {s.scale!r} + {s.offset!r}")
+                                for i, s in enumerate(codec.signals)) + "}"
+    lines += ["    if not big:", f"        return little.to_bytes({n}, 'little'){ret}",
+              f"    return (int.from_bytes(little.to_bytes({n}, 'little'), 'big') | big).to_bytes({n}, 'big'){ret}"]
     exec(compile("\n".join(lines), f"<codec {message.name}.encode>", "exec"), env)
     return env["encode"]
 
@@ -221,8 +258,7 @@ def _generated_decoder(codec: MessageCodec) -> Callable[[bytes | bytearray], dic
         lines.append(f"    r{i} = (w_{'big' if s.big_endian else 'little'} >> {s.shift}) & {s.mask}")
         if s.signed:
             lines += [f"    if r{i} >= {1 << (s.length - 1)}:", f"        r{i} -= {1 << s.length}"]
-        plain = type(s.scale) is int and type(s.offset) is int and s.scale == 1 and s.offset == 0
-        values.append(f"{s.name!r}: " + (f"r{i}" if plain else f"r{i} * {s.scale!r} + {s.offset!r}"))
+        values.append(f"{s.name!r}: " + (f"r{i}" if _plain(s) else f"r{i} * {s.scale!r} + {s.offset!r}"))
     lines.append("    return {" + ", ".join(values) + "}")
     env: dict = {"_fallback": codec._fallback_decode}
     exec(compile("\n".join(lines), f"<codec {codec.message.name}.decode>", "exec"), env)

@@ -77,17 +77,10 @@ class CanDatabase:
         def _decode(frame_id: int, payload: bytes) -> dict[str, float]:
             return by_id[frame_id].decode(payload)
 
-        @lru_cache(maxsize=256)
-        def _checked(frame_id: int, payload: bytes) -> tuple[bool, dict[str, float] | None]:
-            spec = by_id[frame_id]
-            ok = len(payload) == spec.length and payload[0] == e2e.profile2_crc(payload, spec.data_id)
-            try:
-                return ok, spec.decode(payload)
-            except Exception:  # a payload the DBC cannot decode (a wrong length): the caller decides
-                return ok, None
-
         self._decode = _decode
-        self._checked = _checked
+        # checked's memo: (frame id, payload) -> (valid, decoded); a pure function of the bytes, so
+        # any policy (here: cleared when full) gives the same values
+        self._memo: dict[tuple[int, bytes], tuple[bool, dict[str, float] | None]] = {}
 
     def _spec(self, msg: Message) -> MessageSpec:
         where = f"{self.path}: message {msg.name}"
@@ -128,12 +121,36 @@ class CanDatabase:
         same bytes in one step). The returned dict is shared: copy it before changing it."""
         return self._decode(frame_id, payload)
 
+    MEMO_SIZE = 256  # frames whose verdict is kept
+
     def checked(self, frame_id: int, payload: bytes) -> tuple[bool, dict[str, float] | None]:
         """(length and E2E CRC right, :meth:`decode` or None where it raises) of a frame of a DBC
         id, memoised: the recorder's tap and the receiving node's supervisor see the same bytes in
-        one step, so the CRC and decode run once per frame. The dict is shared: copy it before
-        changing it."""
-        return self._checked(frame_id, payload)
+        one step, so the CRC and decode run once per frame (a transmitter that has both already
+        gives them, :meth:`seed`). The dict is shared: copy it before changing it."""
+        hit = self._memo.get((frame_id, payload))
+        return hit if hit is not None else self._check(frame_id, payload)
+
+    def _check(self, frame_id: int, payload: bytes) -> tuple[bool, dict[str, float] | None]:
+        spec = self.by_id[frame_id]
+        ok = len(payload) == spec.length and payload[0] == e2e.profile2_crc(payload, spec.data_id)
+        try:
+            hit = ok, spec.decode(payload)
+        except Exception:  # a payload the DBC cannot decode (a wrong length): the caller decides
+            hit = ok, None
+        self._remember(frame_id, payload, hit)
+        return hit
+
+    def _remember(self, frame_id: int, payload: bytes, hit: tuple[bool, dict[str, float] | None]) -> None:
+        memo = self._memo
+        if len(memo) >= self.MEMO_SIZE:
+            memo.clear()
+        memo[frame_id, payload] = hit
+
+    def seed(self, frame_id: int, payload: bytes, decoded: dict[str, float]) -> None:
+        """What :meth:`checked` gives for a frame its transmitter has just made: valid (its own
+        length and CRC) and its decoded values (``MessageCodec.encoder_decoded``)."""
+        self._remember(frame_id, payload, (True, decoded))
 
     def encodable_range(self, message: str, signal: str) -> tuple[float, float]:
         """The physical values the signal's bit field can carry (raw integer range x scale +
