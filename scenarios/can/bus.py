@@ -68,8 +68,11 @@ class BusNode:
         self.interface = interface
         self._wall = interface not in SIMULATED
         self._sim = isinstance(self.bus, sim_bus.SimBus)
+        if self._sim and sim_bus.POSITIONAL_MESSAGE:  # the in-process bus makes the frame and its copies at once
+            self.send = self.bus.send_data  # type: ignore[method-assign]
 
     def send(self, frame_id: int, payload: bytes | bytearray, t: float) -> can.Message:
+        """Send a classic data frame (standard id) stamped ``t``; returns the Message sent."""
         if sim_bus.POSITIONAL_MESSAGE:  # the same Message, without the keywords' cost (sim_bus.MESSAGE_FIELDS)
             msg = can.Message(t, frame_id, False, False, False, None, None, payload, False, False)
         else:

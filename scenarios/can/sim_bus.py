@@ -70,6 +70,24 @@ class SimBus(BusABC):
                                    error_state_indicator=msg.error_state_indicator, check=False)
             peer._queue.put(copy)
 
+    def send_data(self, arbitration_id: int, data: bytearray, timestamp: float) -> can.Message:
+        """:meth:`send` of a new classic data frame (standard id, ``data`` as its payload, stamped
+        ``timestamp``; ``is_rx`` False), which it returns: the frame a node sends and the copies its
+        peers receive, made from the arguments (the same fields as ``send`` reads back from the
+        sender's Message). Needs :data:`POSITIONAL_MESSAGE`."""
+        if not self._open:
+            raise can.CanOperationError("Cannot operate on a closed bus")
+        message = can.Message
+        msg = message(timestamp, arbitration_id, False, False, False, None, None, data, False, False)
+        stamp = timestamp if self.preserve_timestamps else time.time()
+        dlc = msg.dlc
+        for peer in self._peers:
+            if peer is self and not self.receive_own_messages:
+                continue
+            peer._queue.put(message(stamp, arbitration_id, False, False, False, None, dlc, bytearray(data), False, True,
+                                    False, False))
+        return msg
+
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """The next waiting frame (filters applied); without one, wait up to ``timeout``."""
         q = self._queue
