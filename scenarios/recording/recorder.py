@@ -60,18 +60,17 @@ _STRICT_JSON = json.JSONEncoder(allow_nan=False)  # json.dumps' output, raising 
 
 class _StrictJson:
     """``_STRICT_JSON.encode`` for a dict, through one C encoder made once: JSONEncoder.encode
-    builds a new one on every call, which costs more than encoding a small dict. After an exception
-    (NaN, a value JSON cannot write) the encoder is made anew: its circular-reference markers may
-    hold the failed call's entries."""
+    builds a new one on every call, which costs more than encoding a small dict. That encoder keeps
+    no circular-reference markers (a dict per call, an entry per container: about 40 % of a small
+    dict's encoding); a cycle then ends in RecursionError, and only then is the value encoded again
+    by ``_STRICT_JSON`` itself, which names it as json.dumps does (ValueError). The bytes are the
+    same: the markers only decide whether a cycle raises."""
 
     def __init__(self) -> None:
-        self._make()
-
-    def _make(self) -> None:
         e = _STRICT_JSON
         make = json.encoder.c_make_encoder
         self._c = None if make is None else make(
-            {}, e.default, json.encoder.encode_basestring_ascii, e.indent, e.key_separator, e.item_separator,
+            None, e.default, json.encoder.encode_basestring_ascii, e.indent, e.key_separator, e.item_separator,
             e.sort_keys, e.skipkeys, e.allow_nan)
 
     def encode(self, values: dict) -> str:
@@ -80,9 +79,10 @@ class _StrictJson:
             return _STRICT_JSON.encode(values)
         try:
             return "".join(c(values, 0))
-        except BaseException:
-            self._make()
-            raise
+        except RecursionError:  # a cycle (or nesting deeper than the recursion limit)
+            return _STRICT_JSON.encode(values)
+
+
 _LEVEL = {1: fg.LogLevel.Debug, 2: fg.LogLevel.Info, 3: fg.LogLevel.Warning, 4: fg.LogLevel.Error, 5: fg.LogLevel.Fatal}
 
 
@@ -249,14 +249,15 @@ class Recorder:
         """A frame seen on the bus: raw, decoded (if its id is in the DBC) and in can.log, stamped
         ``can_log_origin + t`` and marked received (R, ``rx``) or sent (T)."""
         n = self._last_ns if t == self._last_t else self._ns(t)
-        data = msg.data
-        hexdata = data.hex().upper()
+        hexdata = msg.data.hex().upper()
         out = self._frame_out.get(spec.frame_id) if spec is not None else None
         if out is None:
             out = _FrameOut.of(msg.arbitration_id, spec, None, self._log_decoded(spec) if spec else None)
         counts = self.counts
         # names come from the DBC (identifiers), so plain formatting is valid JSON and 4x faster than json.dumps
-        self._log_frames(out.head(msg.dlc) + hexdata.encode() + b'"}', n)
+        dlc = msg.dlc
+        head = out.heads.get(dlc)
+        self._log_frames((head if head is not None else out.head(dlc)) + hexdata.encode() + b'"}', n)
         counts["/can/frames"] += 1
         if decoded is not None and out.log is not None:
             if out.values is not None:  # json.dumps' bytes, formatted (decoded_template)
@@ -352,16 +353,18 @@ class BusTap:
         self._by_id, self._checked = db.by_id, db.checked
 
     def frames(self, t: float, msgs: list[can.Message]) -> None:
+        """:meth:`frame` of each (one call for a step's frames of one sender)."""
+        by_id, checked, cycles, record = self._by_id, self._checked, self.cycles, self.recorder.frame
+        observer = self.observer
         for msg in msgs:
-            self.frame(t, msg)
+            fid = msg.arbitration_id
+            spec = by_id.get(fid)
+            if cycles is not None:
+                cycles.on_frame(t, fid)
+            ok, decoded = checked(fid, bytes(msg.data)) if spec is not None else (False, None)
+            record(t, msg, spec, decoded, ok, True if observer else bool(msg.is_rx))
 
     def frame(self, t: float, msg: can.Message) -> None:
-        fid = msg.arbitration_id
-        spec: MessageSpec | None = self._by_id.get(fid)
-        if self.cycles is not None:
-            self.cycles.on_frame(t, fid)
-        if spec is not None:  # CRC verdict and signals, memoised: the receiver's supervisor checks the same bytes
-            ok, decoded = self._checked(fid, bytes(msg.data))
-        else:
-            ok, decoded = False, None
-        self.recorder.frame(t, msg, spec, decoded, ok, rx=True if self.observer else bool(msg.is_rx))
+        """One frame: decoded by the DBC, its CRC verdict and signals memoised (the receiver's
+        supervisor checks the same bytes), recorded."""
+        self.frames(t, (msg,))
