@@ -116,6 +116,80 @@ def test_positional_encoder_encodes_as_cantools_in_any_signal_order(message):
         codec.encoder(tuple(names[:-1]))  # every signal, once
 
 
+@pytest.mark.parametrize("message", list(_messages()), ids=lambda m: m.name)
+def test_encoder_with_decoded_values_is_cantools_encode_and_decode(message):
+    """encoder_decoded: the bytes of cantools' encode, and the decoded values (from the raw values
+    it encoded) those of cantools' decode of those bytes, key order and types included; the
+    int-passed signals (the E2E fields) give the same bytes as through round()."""
+    codec = compile_message(message)
+    rng = random.Random(message.frame_id + 3)
+    names = [s.name for s in message.signals]
+    ints = tuple(s.name for s in message.signals if s.scale == 1 and s.offset == 0)
+    for _ in range(500):
+        rng.shuffle(names)
+        encode = codec.encoder_decoded(tuple(names), ints)
+        values = {}
+        for s in message.signals:
+            v = min(max(rng.choice([rng.uniform(s.minimum, s.maximum), s.minimum, s.maximum]), s.minimum), s.maximum)
+            values[s.name] = int(round(v)) if s.name in ints else v
+        payload, decoded = encode(*[values[n] for n in names])
+        assert payload == message.encode(values, scaling=True, padding=False, strict=False)
+        assert _same(decoded, message.decode(payload, decode_choices=False, scaling=True))
+    cmd = DB.message("PendulumCmd").codec
+    names = ("CRC", "Counter", "Mode", "u")
+    with pytest.raises(OverflowError):  # beyond the raw range: cantools' encode, which raises as before
+        cmd.encoder_decoded(names, names[:3])(0, 1, 0, 40.0)
+
+
+def test_transmitted_frames_seed_the_memo_with_what_checking_them_gives():
+    """A transmitter with the database hands each frame's verdict and decoded values to
+    CanDatabase.checked's memo; they are what checking and decoding the bytes give."""
+    import numpy as np
+
+    from scenarios.can.adapter import TxAdapter
+
+    db = can_database.CanDatabase()
+    rng = random.Random(9)
+    for spec in db.by_name.values():
+        sources = [(s, i) for i, s in enumerate(spec.signals)]
+        tx = TxAdapter(spec, sources, db=db)
+        for _ in range(300):
+            outputs = np.array([rng.choice([rng.uniform(-1, 1) * max(abs(s.minimum), abs(s.maximum)), float("nan")])
+                                for s in spec.signals.values()])
+            payload, _ = tx.frame(outputs, rng.randrange(3))
+            seeded = db._memo[spec.frame_id, bytes(payload)]
+            db._memo.clear()
+            assert seeded[0] is True and _same(seeded[1], spec.message.decode(bytes(payload), decode_choices=False))
+            assert db.checked(spec.frame_id, bytes(payload)) == seeded
+
+
+def test_sim_bus_send_data_is_send_of_the_same_frame():
+    """SimBus.send_data (BusNode.send's in-process path) against send() of the Message BusNode
+    made before: the same sent Message, the same copies received, every field."""
+    fields = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel", "dlc",
+              "is_fd", "is_rx", "bitrate_switch", "error_state_indicator")
+    for own in (False, True):
+        channel = private_channel()
+        a, b = SimBus(channel, receive_own_messages=own), SimBus(channel)
+        try:
+            payload = bytearray(b"\x01\x02\x03")
+            ref = can.Message(arbitration_id=0x123, data=payload, is_extended_id=False, timestamp=0.75, is_rx=False)
+            a.send(ref)
+            expected = [b.recv(0.0)] + ([a.recv(0.0)] if own else [])
+            sent = a.send_data(0x123, payload, 0.75)
+            got = [b.recv(0.0)] + ([a.recv(0.0)] if own else [])
+            assert {f: getattr(sent, f) for f in fields} == {f: getattr(ref, f) for f in fields} and sent.data is payload
+            for g, e in zip(got, expected):
+                assert {f: getattr(g, f) for f in fields} == {f: getattr(e, f) for f in fields}
+                assert g.data == e.data and g.data is not payload
+            assert b.recv(0.0) is None and a.recv(0.0) is None
+        finally:
+            a.shutdown()
+            b.shutdown()
+    with pytest.raises(can.CanOperationError):
+        a.send_data(1, bytearray(), 0.0)
+
+
 def test_tx_frame_is_the_dict_path_for_any_outputs():
     """TxAdapter.frame (positional encoder) against its dict path: clamping, NaN, counter, mode, CRC."""
     import numpy as np
