@@ -23,47 +23,49 @@ from plant_models.registry import PlantSpec
 from toast_controller.angles import wrap_angle
 
 
+class _Cycle:
+    """One id's frame count, last stamp, sum and count of intervals, and longest interval."""
+
+    __slots__ = ("frames", "last", "total", "intervals", "maximum")
+
+    def __init__(self, t: float):
+        self.frames, self.last, self.total, self.intervals, self.maximum = 1, t, 0.0, 0, -1.0
+
+
 @dataclass
 class CycleStats:
-    """Frame intervals per id as seen on the bus (the recorder's tap)."""
+    """Frame intervals per id as seen on the bus (the recorder's tap): one record per id, so a
+    frame costs one dict lookup."""
 
-    last: dict[int, float] = field(default_factory=dict)
-    total: dict[int, float] = field(default_factory=dict)
-    maximum: dict[int, float] = field(default_factory=dict)
-    intervals: dict[int, int] = field(default_factory=dict)
-    frames: dict[int, int] = field(default_factory=dict)
+    per_id: dict[int, _Cycle] = field(default_factory=dict)
 
     def on_frame(self, t: float, frame_id: int) -> None:
-        """One frame of ``frame_id`` at ``t`` (every frame on the bus: the fewest dict operations)."""
-        frames = self.frames
-        n = frames.get(frame_id)
-        if n is None:  # the id's first frame: no interval yet
-            frames[frame_id] = 1
-            self.last[frame_id] = t
+        c = self.per_id.get(frame_id)
+        if c is None:  # the id's first frame: no interval yet
+            self.per_id[frame_id] = _Cycle(t)
             return
-        frames[frame_id] = n + 1
-        last = self.last
-        dt = t - last[frame_id]
-        last[frame_id] = t
-        total = self.total
-        if frame_id in total:  # the same sums, in the same order, as total.get(id, 0.0) + dt
-            total[frame_id] += dt
-            self.intervals[frame_id] += 1
-        else:
-            total[frame_id] = 0.0 + dt
-            self.intervals[frame_id] = 1
-        maximum = self.maximum
-        if dt > maximum.get(frame_id, -1.0):
-            maximum[frame_id] = dt
+        c.frames += 1
+        dt = t - c.last
+        c.last = t
+        c.total += dt
+        c.intervals += 1
+        if dt > c.maximum:
+            c.maximum = dt
+
+    @property
+    def frames(self) -> dict[int, int]:
+        """Frames per id."""
+        return {fid: c.frames for fid, c in self.per_id.items()}
 
     def cycle_ms(self, names: dict[int, str]) -> dict[str, dict[str, float]]:
         out = {}
-        for fid in sorted(self.frames):
-            n = self.intervals.get(fid, 0)
+        for fid in sorted(self.per_id):
+            c = self.per_id[fid]
+            n = c.intervals
             out[names.get(fid, f"0x{fid:X}")] = {
-                "mean": round(1000 * self.total[fid] / n, 6) if n else math.nan,
-                "max": round(1000 * self.maximum[fid], 6) if n else math.nan,
-                "frames": self.frames[fid],
+                "mean": round(1000 * c.total / n, 6) if n else math.nan,
+                "max": round(1000 * c.maximum, 6) if n else math.nan,
+                "frames": c.frames,
             }
         return out
 
