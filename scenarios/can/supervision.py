@@ -88,17 +88,19 @@ class Supervisor:
     def receive(self, t: float, frame_id: int, payload: bytes | bytearray) -> dict[str, float] | None:
         """Check one frame; the decoded signals when it is valid, None when it is rejected."""
         track = self.tracks.get(frame_id)
-        self.counts.frames += 1
+        counts = self.counts
+        counts.frames += 1
         if track is None:
-            self.counts.unknown += 1
+            counts.unknown += 1
             self.emit(Event(t, "unknown_frame", self.node, f"0x{frame_id:X}"))
             return None
         spec = track.spec
         track.received += 1
-        db, decoded = self.db, None
+        db = self.db
         if db is not None:  # the verdict (and signals) the recorder's tap memoised for these bytes
             ok, decoded = db.checked(frame_id, bytes(payload))
         else:
+            decoded = None
             ok = len(payload) == spec.length and payload[0] == e2e.profile2_crc(payload, spec.data_id)
         if not ok:
             self.counts.crc_errors += 1
@@ -111,8 +113,9 @@ class Supervisor:
             return None
         counter = payload[1] & 0x0F  # e2e.counter_of
         cfg = self.config
-        if track.last_counter is not None and not track.resync:
-            delta = (counter - track.last_counter) % e2e.COUNTER_MODULO  # e2e.counter_delta
+        last = track.last_counter
+        if last is not None and not track.resync:
+            delta = (counter - last) % e2e.COUNTER_MODULO  # e2e.counter_delta
             if delta == 0:
                 self.counts.counter_errors += 1
                 track.rejected += 1
