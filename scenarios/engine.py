@@ -156,6 +156,7 @@ class _Trace:
     plant_modes: np.ndarray  # the plant's fallback mode per step (for its command input)
     gains: list = field(default_factory=list)  # the feedback gain K (row-major) of each MPC period
     n_x: int = 0  # the plant's states: the first n_x outputs of a row, the monitored outputs after them
+    n_u: int = 0  # the plant's actions: the first n_u inputs
     fixed_reference: np.ndarray | None = None  # the reference of a row that reports none (the task's target)
     _rows: list = field(default_factory=list)  # the rows since the last commit
     _next: int = 0  # the first step no commit has written
@@ -168,7 +169,7 @@ class _Trace:
         return cls(np.arange(steps) * h, np.full((steps, n), np.nan), np.full((steps, m), np.nan),
                    np.full((steps, n), np.nan), np.full(steps, np.nan),
                    np.full((steps, len(spec.monitor_outputs)), np.nan), np.zeros(steps, dtype=int),
-                   np.zeros(steps, dtype=int), n_x=n, fixed_reference=fixed_reference)
+                   np.zeros(steps, dtype=int), n_x=n, n_u=m, fixed_reference=fixed_reference)
 
     def step(self, outputs: list[float], actions: list[float], w: float, mode: int, plant_mode: int,
              fixed: bool) -> None:
@@ -268,16 +269,16 @@ class Engine:
                 ctrl.setup(0.0, sc.duration)
                 pbar = self._progress_bar()
                 with frozen_heap():  # the collector leaves the pre-run heap alone (scenarios/heap.py)
+                    realtime = sc.can.realtime
                     for k in range(steps):
                         t = k * h
-                        if sc.can.realtime:
+                        if realtime:
                             time.sleep(max(0.0, wall0 + t - time.perf_counter()))
                         w = set_wind(plant, spec, wind, t)
                         y = plant.y.tolist()  # the plant's outputs at t (only its doStep changes them)
-                        mode, plant_mode, command = self._exchange(t, h, plant, ctrl, tap)
-                        self._observe(k, t, trace, y, w, mode, plant_mode, command, plant, ctrl, recorder, scene,
-                                      scene_every, flush_every)
-                        t4 = time.perf_counter()
+                        mode, plant_mode, command, t3 = self._exchange(t, h, plant, ctrl, tap)
+                        t4 = self._observe(k, t, trace, y, w, mode, plant_mode, command, plant, ctrl, recorder, scene,
+                                           scene_every, flush_every, t3)
                         if race is None:
                             plant.do_step(t, h)
                         else:
@@ -363,10 +364,11 @@ class Engine:
         return Sides(plant_side, ctrl_side, list(nodes.values()))
 
     def _exchange(self, t: float, h: float, plant: FmuUnit, ctrl: ControllerAdapter,
-                  tap: BusTap) -> tuple[int, int, np.ndarray]:
+                  tap: BusTap) -> tuple[int, int, np.ndarray, float]:
         """Sensor values to the controller, the command back to the plant: over the bus (the
         sides' step logic, every frame to the recorder's tap) or, with coupling = "direct", copied.
-        Returns the controller's mode, the plant's mode and the command."""
+        Returns the controller's mode, the plant's mode, the command and the time it ended
+        (``time.perf_counter``: where the next timer starts)."""
         perf, tm = time.perf_counter, self.timing
         t0 = perf()
         if self.sides is None:
@@ -377,7 +379,7 @@ class Engine:
             plant.u[: len(ctrl.y)] = ctrl.y
             tm["can"] += t1 - t0
             tm["controller"] += t2 - t1
-            return MODE_NORMAL, MODE_NORMAL, ctrl.y
+            return MODE_NORMAL, MODE_NORMAL, ctrl.y, perf()
         ps, cs = self.sides.plant, self.sides.controller
         unit0 = cs.unit_s
         sent = ps.send(t)
@@ -393,18 +395,19 @@ class Engine:
         tap_s, unit_s = (tb - ta) + (td - tc), cs.unit_s - unit0
         tm["recorder"] += tap_s
         tm["controller"] += unit_s
-        tm["can"] += perf() - t0 - tap_s - unit_s
-        return mode, plant_mode, cs.command
+        end = perf()
+        tm["can"] += end - t0 - tap_s - unit_s
+        return mode, plant_mode, cs.command, end
 
     def _observe(self, k: int, t: float, trace: _Trace, y: list[float], w: float, mode: int, plant_mode: int,
                  command: np.ndarray, plant: FmuUnit, ctrl: ControllerAdapter, recorder: Recorder, scene: Any,
-                 scene_every: int, flush_every: int) -> None:
+                 scene_every: int, flush_every: int, t0: float) -> float:
         """The step into the trace and the recording: plant truth, controller internals, the scene.
-        ``y``: the plant's outputs at t (states, then monitored outputs)."""
+        ``y``: the plant's outputs at t (states, then monitored outputs); ``t0``: when the exchange
+        ended (``time.perf_counter``), where this timer starts. Returns when it ended."""
         spec = self.scenario.plant_spec
-        n_x = spec.n
+        n_x, m = trace.n_x, trace.n_u
         perf = time.perf_counter
-        t0 = perf()
         u = plant.u.tolist()
         x_true = y[:n_x]
         ti = perf()
@@ -416,8 +419,8 @@ class Engine:
         ref = internals.get("reference")
         if ref is not None:
             trace.references[k] = ref
-        trace.step(y, u[: spec.m], w, mode, plant_mode, ref is None and self._fixed_reference is not None)
-        row = self._truth_row(spec, plant)
+        trace.step(y, u[:m], w, mode, plant_mode, ref is None and trace.fixed_reference is not None)
+        row = self._truth[0] if self._truth is not None else self._truth_row(spec, plant)
         if row is not None:  # the plant's states, inputs, monitored outputs
             recorder.truth_row(t, row, x_true + u + y[n_x:])
         else:
@@ -435,7 +438,9 @@ class Engine:
                            scene.transforms(t, x_true))
         if k % flush_every == flush_every - 1:
             recorder.flush()
-        self.timing["recorder"] += perf() - t0 - t_internals
+        end = perf()
+        self.timing["recorder"] += end - t0 - t_internals
+        return end
 
     def _truth_row(self, spec: PlantSpec, plant: FmuUnit) -> JsonRow | None:
         """The /plant/truth row format, built on the first step; None when a name repeats (an
