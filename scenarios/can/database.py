@@ -138,19 +138,19 @@ class CanDatabase:
             hit = ok, spec.decode(payload)
         except Exception:  # a payload the DBC cannot decode (a wrong length): the caller decides
             hit = ok, None
-        self._remember(frame_id, payload, hit)
-        return hit
-
-    def _remember(self, frame_id: int, payload: bytes, hit: tuple[bool, dict[str, float] | None]) -> None:
         memo = self._memo
         if len(memo) >= self.MEMO_SIZE:
             memo.clear()
         memo[frame_id, payload] = hit
+        return hit
 
     def seed(self, frame_id: int, payload: bytes, decoded: dict[str, float]) -> None:
         """What :meth:`checked` gives for a frame its transmitter has just made: valid (its own
         length and CRC) and its decoded values (``MessageCodec.encoder_decoded``)."""
-        self._remember(frame_id, payload, (True, decoded))
+        memo = self._memo
+        if len(memo) >= self.MEMO_SIZE:
+            memo.clear()
+        memo[frame_id, payload] = (True, decoded)
 
     def encodable_range(self, message: str, signal: str) -> tuple[float, float]:
         """The physical values the signal's bit field can carry (raw integer range x scale +
