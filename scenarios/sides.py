@@ -151,13 +151,13 @@ class Side:
             for frame_id, payload in faults.release(t):
                 sent.append(node.send(frame_id, payload, stamp))
         for adapter in self.link.tx:
-            name = adapter.spec.name
             if faults is None:
                 payload, clamped = adapter.frame(outputs, mode)
                 if clamped:
-                    self.emit(Event(stamp, "tx_clamped", self.name, name, ", ".join(clamped)))
+                    self.emit(Event(stamp, "tx_clamped", self.name, adapter.spec.name, ", ".join(clamped)))
                 sent.append(node.send(adapter.spec.frame_id, payload, stamp))
                 continue
+            name = adapter.spec.name
             values, clamped = adapter.signals(outputs)
             if clamped:
                 self.emit(Event(stamp, "tx_clamped", self.name, name, ", ".join(clamped)))

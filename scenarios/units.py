@@ -253,6 +253,7 @@ class FmuUnit:
             self._step_tail = _converted(step_types[3:], self._step_tail)
             self._step_time = (step_types[1](), step_types[2]())  # t and h, set per call
             comp = step_types[0].from_param(comp)
+            self._step_args = (comp, *self._step_time, *self._step_tail)  # t and h in place: one tuple for every call
         else:  # fmpy's functions themselves (they convert the arguments)
             set_f, step_f, get_f = (funcs[n] for n in names)
             self._step_time = None
@@ -300,7 +301,7 @@ class FmuUnit:
             status = step_f(comp, t, h, *self._step_tail)
         else:
             times[0].value, times[1].value = t, h
-            status = step_f(comp, *times, *self._step_tail)
+            status = step_f(*self._step_args)
         if status > 1:
             self._initialized = False  # after an error only fmi*Reset or fmi*FreeInstance are allowed
             try:
