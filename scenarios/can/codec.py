@@ -198,6 +198,18 @@ def _plain(s: SignalLayout) -> bool:
     return type(s.scale) is int and type(s.offset) is int and s.scale == 1 and s.offset == 0
 
 
+def _physical(s: SignalLayout, raw: str) -> str:
+    """The decoder's expression of a signal's value from its raw integer ``raw``: cantools'
+    ``raw * scale + offset``, the raw integer itself for a plain signal, and without ``+ 0`` where
+    adding an int 0 cannot change the value: x + 0 is x for every int and for every float but
+    -0.0, and raw * scale is never -0.0 for a positive scale (0 * scale is +0.0)."""
+    if _plain(s):
+        return raw
+    if type(s.offset) is int and s.offset == 0 and s.scale > 0:
+        return f"{raw} * {s.scale!r}"
+    return f"{raw} * {s.scale!r} + {s.offset!r}"
+
+
 def _generated_encoder(codec: MessageCodec, message: Message, names: tuple[str, ...] | None = None,
                        ints: frozenset[str] = frozenset(), decoded: bool = False) -> Callable[..., bytes]:
     """``codec._encode_loop`` as straight-line Python for this message's layout (one function per
@@ -224,12 +236,14 @@ def _generated_encoder(codec: MessageCodec, message: Message, names: tuple[str, 
         trusted = name in ints and kind in (_ROUND, _LINEAR) and scale == 1 and offset == 0
         if trusted:  # round(v) and round((v - 0) / 1) of an int are the int itself
             lines.append(f"    r{i} = {value_of[name]}")
-        else:
-            lines += [f"    v = {value_of[name]}", "    if not isinstance(v, _num):", f"        return {fallback}"]
+        else:  # a float first: isinstance's tuple check only for the other types
+            lines += [f"    v = {value_of[name]}", "    if type(v) is not float and not isinstance(v, _num):",
+                      f"        return {fallback}"]
             if kind is _ROUND:
                 lines.append(f"    r{i} = round(v)")
-            elif kind is _LINEAR:
-                lines.append(f"    r{i} = round((v - {offset!r}) / {scale!r})")
+            elif kind is _LINEAR:  # v - 0 is v itself for an int offset 0 (ints and floats, -0.0 included)
+                shifted = "v" if type(offset) is int and offset == 0 else f"(v - {offset!r})"
+                lines.append(f"    r{i} = round({shifted} / {scale!r})")
             else:
                 env[f"_to_raw{i}"] = to_raw
                 lines.append(f"    r{i} = _to_raw{i}(v)")
@@ -238,8 +252,7 @@ def _generated_encoder(codec: MessageCodec, message: Message, names: tuple[str, 
     n = codec.length
     ret = ""
     if decoded:  # the generated decoder's values, of the raw values just encoded (a raw value in range decodes to itself)
-        ret = ", {" + ", ".join(f"{s.name!r}: " + (f"r{i}" if _plain(s) else f"r{i} * {s.scale!r} + {s.offset!r}")
-                                for i, s in enumerate(codec.signals)) + "}"
+        ret = ", {" + ", ".join(f"{s.name!r}: {_physical(s, f'r{i}')}" for i, s in enumerate(codec.signals)) + "}"
     lines += ["    if not big:", f"        return little.to_bytes({n}, 'little'){ret}",
               f"    return (int.from_bytes(little.to_bytes({n}, 'little'), 'big') | big).to_bytes({n}, 'big'){ret}"]
     exec(compile("\n".join(lines), f"<codec {message.name}.encode>", "exec"), env)
@@ -258,7 +271,7 @@ def _generated_decoder(codec: MessageCodec) -> Callable[[bytes | bytearray], dic
         lines.append(f"    r{i} = (w_{'big' if s.big_endian else 'little'} >> {s.shift}) & {s.mask}")
         if s.signed:
             lines += [f"    if r{i} >= {1 << (s.length - 1)}:", f"        r{i} -= {1 << s.length}"]
-        values.append(f"{s.name!r}: " + (f"r{i}" if _plain(s) else f"r{i} * {s.scale!r} + {s.offset!r}"))
+        values.append(f"{s.name!r}: {_physical(s, f'r{i}')}")
     lines.append("    return {" + ", ".join(values) + "}")
     env: dict = {"_fallback": codec._fallback_decode}
     exec(compile("\n".join(lines), f"<codec {codec.message.name}.decode>", "exec"), env)
