@@ -199,14 +199,28 @@ def test_tx_frame_is_the_dict_path_for_any_outputs():
     rng = random.Random(8)
     for spec in DB.by_name.values():
         sources = [(s, i) for i, s in enumerate(spec.signals)]
-        fast, ref = TxAdapter(spec, sources), TxAdapter(spec, sources)
-        assert fast._encode_frame is not None
+        fast, positional, ref = TxAdapter(spec, sources), TxAdapter(spec, sources), TxAdapter(spec, sources)
+        assert fast._encode_frame is not None and fast._compiled is not None  # every DBC message compiles
         for _ in range(300):
             outputs = np.array([rng.choice([rng.uniform(-2, 2) * max(abs(s.minimum), abs(s.maximum)), float("nan"),
-                                            s.minimum, s.maximum]) for s in spec.signals.values()])
+                                            s.minimum, s.maximum, 0, -0.0]) for s in spec.signals.values()])
             mode = rng.randrange(3)
-            assert fast.frame(outputs, mode) == ref._frame_dict(outputs, mode)
-            assert fast.counter == ref.counter
+            expected = ref._frame_dict(outputs, mode)
+            assert fast.frame(outputs, mode) == expected and positional._frame_positional(outputs, mode) == expected
+            assert fast.counter == ref.counter == positional.counter
+
+
+def test_compiled_frame_leaves_a_value_beyond_its_bit_field_to_cantools():
+    """compile_frame's function returns None for a value its bit field cannot carry (the adapter
+    then encodes through cantools, which raises as before); a message it does not cover gives None."""
+    from scenarios.can.tx_frame import compile_frame
+
+    spec = DB.message("PendulumCmd")
+    frame = compile_frame(spec, [("u", 0)], [("u", 0, -1e9, 1e9)], None)
+    assert frame([40.0], 0, 0) is None and frame([1.0], 0, 0) is not None
+    assert compile_frame(spec, [("u", 0)], [("u", 0, -10.0, 10.0)], None)([40.0], 0, 0)[1] == ["u"]
+    short = can_database.MessageSpec(**{**spec.__dict__, "length": 3})
+    assert compile_frame(short, [("u", 0)], [("u", 0, -10.0, 10.0)], None) is None
 
 
 def test_checked_memo_is_the_crc_verdict_and_decode():

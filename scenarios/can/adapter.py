@@ -14,6 +14,7 @@ import numpy as np
 
 from scenarios.can import e2e
 from scenarios.can.database import MODE_NORMAL, MODE_SIGNAL, MessageSpec
+from scenarios.can.tx_frame import compile_frame
 
 if TYPE_CHECKING:
     from scenarios.can.database import CanDatabase
@@ -45,6 +46,8 @@ class TxAdapter:
             self._encode_frame = codec.encoder_decoded(names, ints)
             if self.db is not None and codec.plain("CRC"):
                 self._seed = self.db.seed
+        # frame(): all of it in one generated function where the message allows (tx_frame.py)
+        self._compiled = compile_frame(self.spec, self.sources, self._ranges, self.db.seed if self.db else None)
 
     def signals(self, outputs: np.ndarray) -> tuple[dict[str, float], list[str]]:
         """Physical signal values from the unit outputs, clamped to the DBC range.
@@ -65,10 +68,22 @@ class TxAdapter:
 
     def frame(self, outputs: np.ndarray, mode: int = MODE_NORMAL) -> tuple[bytearray, list[str]]:
         """``encode(*signals(outputs))`` in one go (no fault on the path): the payload and the
-        clamped signals; the values go to the compiled encoder positionally (no dict per frame),
-        and with ``db`` the frame's verdict (valid) and decoded values, which the encoder has from
-        the raw values, go to its memo (``CanDatabase.seed``): no CRC check or decode of the
-        transmitter's own bytes afterwards."""
+        clamped signals, through the message's compiled frame function (``tx_frame.py``), else
+        :meth:`_frame_positional`. With ``db`` the frame's verdict (valid) and decoded values go
+        to its memo (``CanDatabase.seed``): no CRC check or decode of the transmitter's own bytes
+        afterwards."""
+        compiled = self._compiled
+        if compiled is not None:
+            counter = (self.counter + 1) % e2e.COUNTER_MODULO if self.counter >= 0 else 0  # next_counter
+            out = compiled(outputs.tolist(), counter, mode)
+            if out is not None:
+                self.counter = counter
+                return out
+        return self._frame_positional(outputs, mode)  # also a value beyond its bit field (cantools raises)
+
+    def _frame_positional(self, outputs: np.ndarray, mode: int = MODE_NORMAL) -> tuple[bytearray, list[str]]:
+        """:meth:`frame` through the positional encoder and the CRC function (the reference for
+        the compiled frame function; the path of a message it does not cover)."""
         encode = self._encode_frame
         if encode is None:
             return self._frame_dict(outputs, mode)

@@ -198,7 +198,7 @@ def _plain(s: SignalLayout) -> bool:
     return type(s.scale) is int and type(s.offset) is int and s.scale == 1 and s.offset == 0
 
 
-def _physical(s: SignalLayout, raw: str) -> str:
+def physical(s: SignalLayout, raw: str) -> str:
     """The decoder's expression of a signal's value from its raw integer ``raw``: cantools'
     ``raw * scale + offset``, the raw integer itself for a plain signal, and without ``+ 0`` where
     adding an int 0 cannot change the value: x + 0 is x for every int and for every float but
@@ -231,7 +231,27 @@ def _generated_encoder(codec: MessageCodec, message: Message, names: tuple[str, 
     if decoded:
         fallback = f"({fallback}, None)"
     lines.append("    little = big = 0")
-    env: dict = {"_fallback": codec._fallback_encode, "_num": (int, float), "_names": names}
+    env: dict = {"_fallback": codec._fallback_encode, "_names": names}
+    lines += encode_lines(codec, value_of, ints, fallback, env)
+    n = codec.length
+    ret = ""
+    if decoded:  # the generated decoder's values, of the raw values just encoded (a raw value in range decodes to itself)
+        ret = ", {" + ", ".join(f"{s.name!r}: {physical(s, f'r{i}')}" for i, s in enumerate(codec.signals)) + "}"
+    lines += ["    if not big:", f"        return little.to_bytes({n}, 'little'){ret}",
+              f"    return (int.from_bytes(little.to_bytes({n}, 'little'), 'big') | big).to_bytes({n}, 'big'){ret}"]
+    exec(compile("\n".join(lines), f"<codec {message.name}.encode>", "exec"), env)
+    return env["encode"]
+
+
+def encode_lines(codec: MessageCodec, value_of: dict[str, str], ints: frozenset[str], fallback: str,
+                 env: dict) -> list[str]:
+    """The generated encoder's body for each signal, for a function that generates more around it
+    (``scenarios/can/tx_frame.py``): the raw value ``r<i>`` of signal i (cantools' scaling) from the
+    expression ``value_of[name]``, its range check (else ``return <fallback>``) and its bits OR-ed
+    into ``little`` or ``big`` (both start at 0). ``ints``: signals whose expression is always an
+    int (no round, no type check). Names the lines use go into ``env``."""
+    env["_num"] = (int, float)
+    lines = []
     for i, (name, kind, scale, offset, to_raw, lo, hi, mask, shift, is_big) in enumerate(codec._enc):
         trusted = name in ints and kind in (_ROUND, _LINEAR) and scale == 1 and offset == 0
         if trusted:  # round(v) and round((v - 0) / 1) of an int are the int itself
@@ -249,14 +269,7 @@ def _generated_encoder(codec: MessageCodec, message: Message, names: tuple[str, 
                 lines.append(f"    r{i} = _to_raw{i}(v)")
         lines += [f"    if not {lo} <= r{i} <= {hi}:", f"        return {fallback}",
                   f"    {'big' if is_big else 'little'} |= (r{i} & {mask}) << {shift}"]
-    n = codec.length
-    ret = ""
-    if decoded:  # the generated decoder's values, of the raw values just encoded (a raw value in range decodes to itself)
-        ret = ", {" + ", ".join(f"{s.name!r}: {_physical(s, f'r{i}')}" for i, s in enumerate(codec.signals)) + "}"
-    lines += ["    if not big:", f"        return little.to_bytes({n}, 'little'){ret}",
-              f"    return (int.from_bytes(little.to_bytes({n}, 'little'), 'big') | big).to_bytes({n}, 'big'){ret}"]
-    exec(compile("\n".join(lines), f"<codec {message.name}.encode>", "exec"), env)
-    return env["encode"]
+    return lines
 
 
 def _generated_decoder(codec: MessageCodec) -> Callable[[bytes | bytearray], dict]:
@@ -271,7 +284,7 @@ def _generated_decoder(codec: MessageCodec) -> Callable[[bytes | bytearray], dic
         lines.append(f"    r{i} = (w_{'big' if s.big_endian else 'little'} >> {s.shift}) & {s.mask}")
         if s.signed:
             lines += [f"    if r{i} >= {1 << (s.length - 1)}:", f"        r{i} -= {1 << s.length}"]
-        values.append(f"{s.name!r}: {_physical(s, f'r{i}')}")
+        values.append(f"{s.name!r}: {physical(s, f'r{i}')}")
     lines.append("    return {" + ", ".join(values) + "}")
     env: dict = {"_fallback": codec._fallback_decode}
     exec(compile("\n".join(lines), f"<codec {codec.message.name}.decode>", "exec"), env)

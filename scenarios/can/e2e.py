@@ -56,6 +56,20 @@ def profile2_crc(payload: bytes | bytearray, data_id: int) -> int:
     return pairs[(crc ^ payload[7]) << 8 | data_id] ^ 0xFF
 
 
+def crc8_lines(payload: str, data_id: int, out: str = "crc") -> tuple[list[str], dict]:
+    """:func:`profile2_crc` of an 8-byte payload as source lines for a generated function
+    (``scenarios/can/tx_frame.py``): ``<out> = profile2_crc(<payload>, data_id)``, the same four
+    pair-table lookups without the call and its checks, and the names they use. The data id must be
+    0..255 (the byte-wise path's other case)."""
+    if not 0 <= data_id <= 0xFF:
+        raise ValueError(f"data id {data_id} is not a byte")
+    b = payload
+    return [f"    {out} = _PAIRS[(0xFF ^ {b}[1]) << 8 | {b}[2]]",
+            f"    {out} = _PAIRS[({out} ^ {b}[3]) << 8 | {b}[4]]",
+            f"    {out} = _PAIRS[({out} ^ {b}[5]) << 8 | {b}[6]]",
+            f"    {out} = _PAIRS[({out} ^ {b}[7]) << 8 | {data_id}] ^ 0xFF"], {"_PAIRS": _PAIRS}
+
+
 def _bytewise(payload: bytes | bytearray, data_id: int) -> int:
     """:func:`profile2_crc` one table lookup per byte (the reference for the pair table)."""
     table, crc = _TABLE, 0xFF
