@@ -157,8 +157,9 @@ def test_transmitted_frames_seed_the_memo_with_what_checking_them_gives():
             outputs = np.array([rng.choice([rng.uniform(-1, 1) * max(abs(s.minimum), abs(s.maximum)), float("nan")])
                                 for s in spec.signals.values()])
             payload, _ = tx.frame(outputs, rng.randrange(3))
-            seeded = db._memo[spec.frame_id, bytes(payload)]
-            db._memo.clear()
+            kept, seeded = db._last[spec.frame_id]
+            assert kept == payload
+            db._last.clear()
             assert seeded[0] is True and _same(seeded[1], spec.message.decode(bytes(payload), decode_choices=False))
             assert db.checked(spec.frame_id, bytes(payload)) == seeded
 
@@ -233,9 +234,12 @@ def test_checked_memo_is_the_crc_verdict_and_decode():
             data = bytes(payload)
             expected_ok = len(data) == spec.length and e2e.crc_ok(data, spec.data_id)
             expected = spec.decode(data) if len(data) == spec.length else None
-            for _ in range(2):  # the first call computes, the second is the memo
-                ok, decoded = DB.checked(spec.frame_id, data)
+            for lookup in (data, payload, bytes(payload)):  # the first computes, then the memo (bytes or bytearray)
+                ok, decoded = DB.checked(spec.frame_id, lookup)
                 assert ok == expected_ok and (decoded == expected if expected is not None else decoded is None)
+            if payload:
+                payload[-1] ^= 0xFF  # the caller's bytearray changed afterwards: not what the memo kept
+                assert DB.checked(spec.frame_id, data) == (ok, decoded)
 
 
 def test_sim_bus_is_a_python_can_bus_with_its_semantics():

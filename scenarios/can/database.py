@@ -78,9 +78,9 @@ class CanDatabase:
             return by_id[frame_id].decode(payload)
 
         self._decode = _decode
-        # checked's memo: (frame id, payload) -> (valid, decoded); a pure function of the bytes, so
-        # any policy (here: cleared when full) gives the same values
-        self._memo: dict[tuple[int, bytes], tuple[bool, dict[str, float] | None]] = {}
+        # checked's memo: per frame id its last payload and verdict (valid, decoded); a pure function
+        # of the bytes, so what it keeps decides only what is computed again, never a value
+        self._last: dict[int, tuple[bytes, tuple[bool, dict[str, float] | None]]] = {}
 
     def _spec(self, msg: Message) -> MessageSpec:
         where = f"{self.path}: message {msg.name}"
@@ -121,15 +121,16 @@ class CanDatabase:
         same bytes in one step). The returned dict is shared: copy it before changing it."""
         return self._decode(frame_id, payload)
 
-    MEMO_SIZE = 256  # frames whose verdict is kept
-
-    def checked(self, frame_id: int, payload: bytes) -> tuple[bool, dict[str, float] | None]:
+    def checked(self, frame_id: int, payload: bytes | bytearray) -> tuple[bool, dict[str, float] | None]:
         """(length and E2E CRC right, :meth:`decode` or None where it raises) of a frame of a DBC
-        id, memoised: the recorder's tap and the receiving node's supervisor see the same bytes in
-        one step, so the CRC and decode run once per frame (a transmitter that has both already
-        gives them, :meth:`seed`). The dict is shared: copy it before changing it."""
-        hit = self._memo.get((frame_id, payload))
-        return hit if hit is not None else self._check(frame_id, payload)
+        id, memoised per id for its last payload: the recorder's tap and the receiving node's
+        supervisor see the same bytes in one step, so the CRC and decode run once per frame (a
+        transmitter that has both already gives them, :meth:`seed`). ``payload`` is compared, not
+        kept (a bytearray needs no copy to look up). The dict is shared: copy it before changing it."""
+        last = self._last.get(frame_id)
+        if last is not None and last[0] == payload:
+            return last[1]
+        return self._check(frame_id, bytes(payload))
 
     def _check(self, frame_id: int, payload: bytes) -> tuple[bool, dict[str, float] | None]:
         spec = self.by_id[frame_id]
@@ -138,19 +139,13 @@ class CanDatabase:
             hit = ok, spec.decode(payload)
         except Exception:  # a payload the DBC cannot decode (a wrong length): the caller decides
             hit = ok, None
-        memo = self._memo
-        if len(memo) >= self.MEMO_SIZE:
-            memo.clear()
-        memo[frame_id, payload] = hit
+        self._last[frame_id] = (payload, hit)
         return hit
 
     def seed(self, frame_id: int, payload: bytes, decoded: dict[str, float]) -> None:
         """What :meth:`checked` gives for a frame its transmitter has just made: valid (its own
         length and CRC) and its decoded values (``MessageCodec.encoder_decoded``)."""
-        memo = self._memo
-        if len(memo) >= self.MEMO_SIZE:
-            memo.clear()
-        memo[frame_id, payload] = (True, decoded)
+        self._last[frame_id] = (payload, (True, decoded))
 
     def encodable_range(self, message: str, signal: str) -> tuple[float, float]:
         """The physical values the signal's bit field can carry (raw integer range x scale +

@@ -98,7 +98,7 @@ class Supervisor:
         track.received += 1
         db = self.db
         if db is not None:  # the verdict (and signals) the recorder's tap memoised for these bytes
-            ok, decoded = db.checked(frame_id, bytes(payload))
+            ok, decoded = db.checked(frame_id, payload)
         else:
             decoded = None
             ok = len(payload) == spec.length and payload[0] == e2e.profile2_crc(payload, spec.data_id)

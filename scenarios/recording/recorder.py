@@ -361,7 +361,7 @@ class BusTap:
             spec = by_id.get(fid)
             if cycles is not None:
                 cycles.on_frame(t, fid)
-            ok, decoded = checked(fid, bytes(msg.data)) if spec is not None else (False, None)
+            ok, decoded = checked(fid, msg.data) if spec is not None else (False, None)
             record(t, msg, spec, decoded, ok, True if observer else bool(msg.is_rx))
 
     def frame(self, t: float, msg: can.Message) -> None:
