@@ -254,6 +254,9 @@ def encode_lines(codec: MessageCodec, value_of: dict[str, str], ints: frozenset[
     lines = []
     for i, (name, kind, scale, offset, to_raw, lo, hi, mask, shift, is_big) in enumerate(codec._enc):
         trusted = name in ints and kind in (_ROUND, _LINEAR) and scale == 1 and offset == 0
+        if trusted and value_of[name] == "0" and lo <= 0 <= hi:  # a constant 0 (the CRC before it is known)
+            lines.append(f"    r{i} = 0")
+            continue
         if trusted:  # round(v) and round((v - 0) / 1) of an int are the int itself
             lines.append(f"    r{i} = {value_of[name]}")
         else:  # a float first: isinstance's tuple check only for the other types
