@@ -113,7 +113,7 @@ def wire(sc: "Scenario", db: CanDatabase) -> dict[str, Link]:
             tx[unit_name].setdefault(msg_name, []).append((signal, outputs.index(variable)))
         else:
             rx[unit_name].setdefault(msg_name, []).append((signal, inputs.index(variable)))
-    return {name: Link(name, [TxAdapter(db.message(m), src) for m, src in sorted(tx[name].items())],
+    return {name: Link(name, [TxAdapter(db.message(m), src, db=db) for m, src in sorted(tx[name].items())],
                        {db.message(m).frame_id: RxAdapter(db.message(m), dst) for m, dst in sorted(rx[name].items())})
             for name in ("plant", "controller")}
 
@@ -151,13 +151,13 @@ class Side:
             for frame_id, payload in faults.release(t):
                 sent.append(node.send(frame_id, payload, stamp))
         for adapter in self.link.tx:
-            name = adapter.spec.name
             if faults is None:
                 payload, clamped = adapter.frame(outputs, mode)
                 if clamped:
-                    self.emit(Event(stamp, "tx_clamped", self.name, name, ", ".join(clamped)))
+                    self.emit(Event(stamp, "tx_clamped", self.name, adapter.spec.name, ", ".join(clamped)))
                 sent.append(node.send(adapter.spec.frame_id, payload, stamp))
                 continue
+            name = adapter.spec.name
             values, clamped = adapter.signals(outputs)
             if clamped:
                 self.emit(Event(stamp, "tx_clamped", self.name, name, ", ".join(clamped)))

@@ -253,6 +253,7 @@ class FmuUnit:
             self._step_tail = _converted(step_types[3:], self._step_tail)
             self._step_time = (step_types[1](), step_types[2]())  # t and h, set per call
             comp = step_types[0].from_param(comp)
+            self._step_args = (comp, *self._step_time, *self._step_tail)  # t and h in place: one tuple for every call
         else:  # fmpy's functions themselves (they convert the arguments)
             set_f, step_f, get_f = (funcs[n] for n in names)
             self._step_time = None
@@ -300,7 +301,7 @@ class FmuUnit:
             status = step_f(comp, t, h, *self._step_tail)
         else:
             times[0].value, times[1].value = t, h
-            status = step_f(comp, *times, *self._step_tail)
+            status = step_f(*self._step_args)
         if status > 1:
             self._initialized = False  # after an error only fmi*Reset or fmi*FreeInstance are allowed
             try:
@@ -407,12 +408,15 @@ class ControllerAdapter:
                 else:
                     self.controller.reset(t, x)
                 self._started = True
-            out = np.asarray(self.controller.step(t, x), dtype=float).reshape(-1)
+            out = np.asarray(self.controller.step(t, x), dtype=float)
+            if out.ndim != 1:
+                out = out.reshape(-1)
         except Exception as exc:
             raise UnitError(self.name, "step", t, f"{type(exc).__name__}: {exc}") from exc
-        if out.shape != self.y.shape or not all(map(math.isfinite, out.tolist())):
-            raise UnitError(self.name, "step", t, f"returned {out.tolist()}, expected {len(self.y)} finite action(s)")
-        self.y[:] = out
+        values = out.tolist()
+        if len(values) != len(self.y) or not all(map(math.isfinite, values)):
+            raise UnitError(self.name, "step", t, f"returned {values}, expected {len(self.y)} finite action(s)")
+        self.y[...] = out  # the same copy as y[:] = out, without the slice (a third of its cost)
 
     def internals(self) -> dict[str, Any]:
         return self.controller.internals()

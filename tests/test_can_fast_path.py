@@ -116,6 +116,81 @@ def test_positional_encoder_encodes_as_cantools_in_any_signal_order(message):
         codec.encoder(tuple(names[:-1]))  # every signal, once
 
 
+@pytest.mark.parametrize("message", list(_messages()), ids=lambda m: m.name)
+def test_encoder_with_decoded_values_is_cantools_encode_and_decode(message):
+    """encoder_decoded: the bytes of cantools' encode, and the decoded values (from the raw values
+    it encoded) those of cantools' decode of those bytes, key order and types included; the
+    int-passed signals (the E2E fields) give the same bytes as through round()."""
+    codec = compile_message(message)
+    rng = random.Random(message.frame_id + 3)
+    names = [s.name for s in message.signals]
+    ints = tuple(s.name for s in message.signals if s.scale == 1 and s.offset == 0)
+    for _ in range(500):
+        rng.shuffle(names)
+        encode = codec.encoder_decoded(tuple(names), ints)
+        values = {}
+        for s in message.signals:
+            v = min(max(rng.choice([rng.uniform(s.minimum, s.maximum), s.minimum, s.maximum]), s.minimum), s.maximum)
+            values[s.name] = int(round(v)) if s.name in ints else v
+        payload, decoded = encode(*[values[n] for n in names])
+        assert payload == message.encode(values, scaling=True, padding=False, strict=False)
+        assert _same(decoded, message.decode(payload, decode_choices=False, scaling=True))
+    cmd = DB.message("PendulumCmd").codec
+    names = ("CRC", "Counter", "Mode", "u")
+    with pytest.raises(OverflowError):  # beyond the raw range: cantools' encode, which raises as before
+        cmd.encoder_decoded(names, names[:3])(0, 1, 0, 40.0)
+
+
+def test_transmitted_frames_seed_the_memo_with_what_checking_them_gives():
+    """A transmitter with the database hands each frame's verdict and decoded values to
+    CanDatabase.checked's memo; they are what checking and decoding the bytes give."""
+    import numpy as np
+
+    from scenarios.can.adapter import TxAdapter
+
+    db = can_database.CanDatabase()
+    rng = random.Random(9)
+    for spec in db.by_name.values():
+        sources = [(s, i) for i, s in enumerate(spec.signals)]
+        tx = TxAdapter(spec, sources, db=db)
+        for _ in range(300):
+            outputs = np.array([rng.choice([rng.uniform(-1, 1) * max(abs(s.minimum), abs(s.maximum)), float("nan")])
+                                for s in spec.signals.values()])
+            payload, _ = tx.frame(outputs, rng.randrange(3))
+            kept, seeded = db._last[spec.frame_id]
+            assert kept == payload
+            db._last.clear()
+            assert seeded[0] is True and _same(seeded[1], spec.message.decode(bytes(payload), decode_choices=False))
+            assert db.checked(spec.frame_id, bytes(payload)) == seeded
+
+
+def test_sim_bus_send_data_is_send_of_the_same_frame():
+    """SimBus.send_data (BusNode.send's in-process path) against send() of the Message BusNode
+    made before: the same sent Message, the same copies received, every field."""
+    fields = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel", "dlc",
+              "is_fd", "is_rx", "bitrate_switch", "error_state_indicator")
+    for own in (False, True):
+        channel = private_channel()
+        a, b = SimBus(channel, receive_own_messages=own), SimBus(channel)
+        try:
+            payload = bytearray(b"\x01\x02\x03")
+            ref = can.Message(arbitration_id=0x123, data=payload, is_extended_id=False, timestamp=0.75, is_rx=False)
+            a.send(ref)
+            expected = [b.recv(0.0)] + ([a.recv(0.0)] if own else [])
+            sent = a.send_data(0x123, payload, 0.75)
+            got = [b.recv(0.0)] + ([a.recv(0.0)] if own else [])
+            assert {f: getattr(sent, f) for f in fields} == {f: getattr(ref, f) for f in fields} and sent.data is payload
+            for g, e in zip(got, expected):
+                assert {f: getattr(g, f) for f in fields} == {f: getattr(e, f) for f in fields}
+                assert g.data == e.data and g.data is not payload
+            assert b.recv(0.0) is None and a.recv(0.0) is None
+        finally:
+            a.shutdown()
+            b.shutdown()
+    with pytest.raises(can.CanOperationError):
+        a.send_data(1, bytearray(), 0.0)
+
+
 def test_tx_frame_is_the_dict_path_for_any_outputs():
     """TxAdapter.frame (positional encoder) against its dict path: clamping, NaN, counter, mode, CRC."""
     import numpy as np
@@ -125,14 +200,28 @@ def test_tx_frame_is_the_dict_path_for_any_outputs():
     rng = random.Random(8)
     for spec in DB.by_name.values():
         sources = [(s, i) for i, s in enumerate(spec.signals)]
-        fast, ref = TxAdapter(spec, sources), TxAdapter(spec, sources)
-        assert fast._encode_frame is not None
+        fast, positional, ref = TxAdapter(spec, sources), TxAdapter(spec, sources), TxAdapter(spec, sources)
+        assert fast._encode_frame is not None and fast._compiled is not None  # every DBC message compiles
         for _ in range(300):
             outputs = np.array([rng.choice([rng.uniform(-2, 2) * max(abs(s.minimum), abs(s.maximum)), float("nan"),
-                                            s.minimum, s.maximum]) for s in spec.signals.values()])
+                                            s.minimum, s.maximum, 0, -0.0]) for s in spec.signals.values()])
             mode = rng.randrange(3)
-            assert fast.frame(outputs, mode) == ref._frame_dict(outputs, mode)
-            assert fast.counter == ref.counter
+            expected = ref._frame_dict(outputs, mode)
+            assert fast.frame(outputs, mode) == expected and positional._frame_positional(outputs, mode) == expected
+            assert fast.counter == ref.counter == positional.counter
+
+
+def test_compiled_frame_leaves_a_value_beyond_its_bit_field_to_cantools():
+    """compile_frame's function returns None for a value its bit field cannot carry (the adapter
+    then encodes through cantools, which raises as before); a message it does not cover gives None."""
+    from scenarios.can.tx_frame import compile_frame
+
+    spec = DB.message("PendulumCmd")
+    frame = compile_frame(spec, [("u", 0)], [("u", 0, -1e9, 1e9)], None)
+    assert frame([40.0], 0, 0) is None and frame([1.0], 0, 0) is not None
+    assert compile_frame(spec, [("u", 0)], [("u", 0, -10.0, 10.0)], None)([40.0], 0, 0)[1] == ["u"]
+    short = can_database.MessageSpec(**{**spec.__dict__, "length": 3})
+    assert compile_frame(short, [("u", 0)], [("u", 0, -10.0, 10.0)], None) is None
 
 
 def test_checked_memo_is_the_crc_verdict_and_decode():
@@ -145,9 +234,12 @@ def test_checked_memo_is_the_crc_verdict_and_decode():
             data = bytes(payload)
             expected_ok = len(data) == spec.length and e2e.crc_ok(data, spec.data_id)
             expected = spec.decode(data) if len(data) == spec.length else None
-            for _ in range(2):  # the first call computes, the second is the memo
-                ok, decoded = DB.checked(spec.frame_id, data)
+            for lookup in (data, payload, bytes(payload)):  # the first computes, then the memo (bytes or bytearray)
+                ok, decoded = DB.checked(spec.frame_id, lookup)
                 assert ok == expected_ok and (decoded == expected if expected is not None else decoded is None)
+            if payload:
+                payload[-1] ^= 0xFF  # the caller's bytearray changed afterwards: not what the memo kept
+                assert DB.checked(spec.frame_id, data) == (ok, decoded)
 
 
 def test_sim_bus_is_a_python_can_bus_with_its_semantics():

@@ -8,11 +8,16 @@ table; E2E checks and timeouts live in supervision.py, not here.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from scenarios.can import e2e
 from scenarios.can.database import MODE_NORMAL, MODE_SIGNAL, MessageSpec
+from scenarios.can.tx_frame import compile_frame
+
+if TYPE_CHECKING:
+    from scenarios.can.database import CanDatabase
 
 
 @dataclass
@@ -22,6 +27,7 @@ class TxAdapter:
     spec: MessageSpec
     sources: list[tuple[str, int]]  # (signal, index into the unit's output vector)
     counter: int = field(default=-1)  # last counter sent; the first frame carries 0
+    db: "CanDatabase | None" = None  # given: frame() hands each frame's verdict and decoded values to its memo
 
     def __post_init__(self) -> None:
         mapped = {s for s, _ in self.sources}
@@ -34,8 +40,14 @@ class TxAdapter:
         # frame(): the payload from (CRC 0, counter, [mode,] the mapped signals) as positional values
         names = ("CRC", "Counter", *((MODE_SIGNAL,) if self.spec.has_mode else ()), *(s for s, _ in self.sources))
         self._encode_frame = None
+        self._seed = None  # db.seed, where the frame's decoded CRC is the CRC byte itself
         if codec is not None and sorted(names) == sorted(s.name for s in codec.signals):  # each signal once
-            self._encode_frame = codec.encoder(names)
+            ints = names[:len(names) - len(self.sources)]  # CRC, Counter, Mode: always ints
+            self._encode_frame = codec.encoder_decoded(names, ints)
+            if self.db is not None and codec.plain("CRC"):
+                self._seed = self.db.seed
+        # frame(): all of it in one generated function where the message allows (tx_frame.py)
+        self._compiled = compile_frame(self.spec, self.sources, self._ranges, self.db.seed if self.db else None)
 
     def signals(self, outputs: np.ndarray) -> tuple[dict[str, float], list[str]]:
         """Physical signal values from the unit outputs, clamped to the DBC range.
@@ -56,7 +68,22 @@ class TxAdapter:
 
     def frame(self, outputs: np.ndarray, mode: int = MODE_NORMAL) -> tuple[bytearray, list[str]]:
         """``encode(*signals(outputs))`` in one go (no fault on the path): the payload and the
-        clamped signals; the values go to the compiled encoder positionally (no dict per frame)."""
+        clamped signals, through the message's compiled frame function (``tx_frame.py``), else
+        :meth:`_frame_positional`. With ``db`` the frame's verdict (valid) and decoded values go
+        to its memo (``CanDatabase.seed``): no CRC check or decode of the transmitter's own bytes
+        afterwards."""
+        compiled = self._compiled
+        if compiled is not None:
+            counter = (self.counter + 1) % e2e.COUNTER_MODULO if self.counter >= 0 else 0  # next_counter
+            out = compiled(outputs.tolist(), counter, mode)
+            if out is not None:
+                self.counter = counter
+                return out
+        return self._frame_positional(outputs, mode)  # also a value beyond its bit field (cantools raises)
+
+    def _frame_positional(self, outputs: np.ndarray, mode: int = MODE_NORMAL) -> tuple[bytearray, list[str]]:
+        """:meth:`frame` through the positional encoder and the CRC function (the reference for
+        the compiled frame function; the path of a message it does not cover)."""
         encode = self._encode_frame
         if encode is None:
             return self._frame_dict(outputs, mode)
@@ -71,8 +98,12 @@ class TxAdapter:
             values.append(v)
         self.counter = counter = (self.counter + 1) % e2e.COUNTER_MODULO if self.counter >= 0 else 0  # next_counter
         spec = self.spec
-        payload = bytearray(encode(0, counter, mode, *values) if spec.has_mode else encode(0, counter, *values))
-        payload[0] = e2e.profile2_crc(payload, spec.data_id)  # e2e.protect, in place
+        data, decoded = encode(0, counter, mode, *values) if spec.has_mode else encode(0, counter, *values)
+        payload = bytearray(data)
+        payload[0] = crc = e2e.profile2_crc(payload, spec.data_id)  # e2e.protect, in place
+        if decoded is not None and self._seed is not None:  # what the tap and the receiver would compute
+            decoded["CRC"] = crc
+            self._seed(spec.frame_id, bytes(payload), decoded)
         return payload, clamped
 
     def _frame_dict(self, outputs: np.ndarray, mode: int = MODE_NORMAL) -> tuple[bytearray, list[str]]:

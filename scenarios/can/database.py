@@ -77,17 +77,10 @@ class CanDatabase:
         def _decode(frame_id: int, payload: bytes) -> dict[str, float]:
             return by_id[frame_id].decode(payload)
 
-        @lru_cache(maxsize=256)
-        def _checked(frame_id: int, payload: bytes) -> tuple[bool, dict[str, float] | None]:
-            spec = by_id[frame_id]
-            ok = len(payload) == spec.length and payload[0] == e2e.profile2_crc(payload, spec.data_id)
-            try:
-                return ok, spec.decode(payload)
-            except Exception:  # a payload the DBC cannot decode (a wrong length): the caller decides
-                return ok, None
-
         self._decode = _decode
-        self._checked = _checked
+        # checked's memo: per frame id its last payload and verdict (valid, decoded); a pure function
+        # of the bytes, so what it keeps decides only what is computed again, never a value
+        self._last: dict[int, tuple[bytes, tuple[bool, dict[str, float] | None]]] = {}
 
     def _spec(self, msg: Message) -> MessageSpec:
         where = f"{self.path}: message {msg.name}"
@@ -128,12 +121,31 @@ class CanDatabase:
         same bytes in one step). The returned dict is shared: copy it before changing it."""
         return self._decode(frame_id, payload)
 
-    def checked(self, frame_id: int, payload: bytes) -> tuple[bool, dict[str, float] | None]:
+    def checked(self, frame_id: int, payload: bytes | bytearray) -> tuple[bool, dict[str, float] | None]:
         """(length and E2E CRC right, :meth:`decode` or None where it raises) of a frame of a DBC
-        id, memoised: the recorder's tap and the receiving node's supervisor see the same bytes in
-        one step, so the CRC and decode run once per frame. The dict is shared: copy it before
-        changing it."""
-        return self._checked(frame_id, payload)
+        id, memoised per id for its last payload: the recorder's tap and the receiving node's
+        supervisor see the same bytes in one step, so the CRC and decode run once per frame (a
+        transmitter that has both already gives them, :meth:`seed`). ``payload`` is compared, not
+        kept (a bytearray needs no copy to look up). The dict is shared: copy it before changing it."""
+        last = self._last.get(frame_id)
+        if last is not None and last[0] == payload:
+            return last[1]
+        return self._check(frame_id, bytes(payload))
+
+    def _check(self, frame_id: int, payload: bytes) -> tuple[bool, dict[str, float] | None]:
+        spec = self.by_id[frame_id]
+        ok = len(payload) == spec.length and payload[0] == e2e.profile2_crc(payload, spec.data_id)
+        try:
+            hit = ok, spec.decode(payload)
+        except Exception:  # a payload the DBC cannot decode (a wrong length): the caller decides
+            hit = ok, None
+        self._last[frame_id] = (payload, hit)
+        return hit
+
+    def seed(self, frame_id: int, payload: bytes, decoded: dict[str, float]) -> None:
+        """What :meth:`checked` gives for a frame its transmitter has just made: valid (its own
+        length and CRC) and its decoded values (``MessageCodec.encoder_decoded``)."""
+        self._last[frame_id] = (payload, (True, decoded))
 
     def encodable_range(self, message: str, signal: str) -> tuple[float, float]:
         """The physical values the signal's bit field can carry (raw integer range x scale +
