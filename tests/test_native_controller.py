@@ -388,7 +388,8 @@ def test_library_links_no_python_or_torch() -> None:
 
 def test_memcheck_clean_over_a_short_closed_loop(weights: dict[str, str]) -> None:
     """valgrind memcheck over fmu_src/toast_controller/tc_memcheck.c: config refusal, step before
-    reset, 40 closed-loop steps (4 MPC periods, TOAST gain), a non-finite state, free."""
+    reset, 40 closed-loop steps (4 MPC periods, TOAST gain), a non-finite state, free; then
+    helgrind and drd over the same driver, whose rollouts run on two threads."""
     import shutil
     import subprocess
 
@@ -403,6 +404,12 @@ def test_memcheck_clean_over_a_short_closed_loop(weights: dict[str, str]) -> Non
                           weights["pendulum"]], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "fallbacks 0" in res.stdout
+    # the same loop runs its rollouts on the pool's two threads: no data race, no lock misuse
+    # (helgrind and drd; the pool returns without waiting for a worker that took no chunk)
+    for tool in ("helgrind", "drd"):
+        res = subprocess.run([valgrind, f"--tool={tool}", "--error-exitcode=99", "-q", str(BUILD_DIR / "tc_memcheck"),
+                              weights["pendulum"]], capture_output=True, text=True, timeout=300)
+        assert res.returncode == 0, (tool, res.stdout + res.stderr)
 
 
 def _ulps(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -136,7 +136,7 @@ typedef struct {
     pthread_mutex_t mu;
     pthread_cond_t go, done;
     unsigned long generation;
-    int pending, stop, chunks, next;
+    int in_flight, stop, chunks, next; /* in_flight: chunks taken and not finished */
     TcPoolTask task;
     void *data;
 } TcPool;
@@ -145,7 +145,8 @@ typedef struct {
 int tc_pool_init(TcPool *pool, int n);
 void tc_pool_free(TcPool *pool);
 /* task(data, chunk, chunks, thread) for chunk 0 .. chunks - 1, each taken by whichever thread is
- * free (thread: 0 the caller, 1 .. n - 1 the workers); returns when all are done. */
+ * free (thread: 0 the caller, 1 .. n - 1 the workers); returns when all are done, without waiting
+ * for a worker that took none (one the machine has not scheduled yet). */
 void tc_pool_run(TcPool *pool, TcPoolTask task, void *data, int chunks);
 
 /* ---- SMPPI (tc_smppi.c) ------------------------------------------------------------------------- */

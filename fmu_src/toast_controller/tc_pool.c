@@ -2,8 +2,10 @@
  * condition variable; tc_pool_run has every thread, the caller included, take the chunks of a
  * task one at a time (a counter under the mutex) and returns when all are done. A chunk's work
  * is fixed by its index, not by the thread that takes it, so a task that writes disjoint
- * outputs per chunk gives the same bits for any number of threads; taking chunks as they come
- * keeps a thread that the machine deschedules from holding the others up. */
+ * outputs per chunk gives the same bits for any number of threads; taking chunks as they come,
+ * and waiting only for the chunks in flight (not for every worker to have woken), keeps a thread
+ * that the machine deschedules from holding the others up: on a core another process holds, a
+ * worker may wake a time slice late, and then finds nothing left to take. */
 #include <stdlib.h>
 
 #include "tc_internal.h"
@@ -16,14 +18,16 @@ typedef struct {
 /* Chunks of the current task until none is left; the mutex is held on entry and on return. */
 static void take_chunks(TcPool *pool, int thread)
 {
-    const TcPoolTask task = pool->task;
-    void *data = pool->data;
-    const int chunks = pool->chunks;
-    while (pool->next < chunks) {
-        const int c = pool->next++;
+    while (pool->next < pool->chunks) {
+        const TcPoolTask task = pool->task;
+        void *data = pool->data;
+        const int chunks = pool->chunks, c = pool->next++;
+        pool->in_flight += 1;
         pthread_mutex_unlock(&pool->mu);
         task(data, c, chunks, thread);
         pthread_mutex_lock(&pool->mu);
+        if (--pool->in_flight == 0 && pool->next >= pool->chunks)
+            pthread_cond_signal(&pool->done);
     }
 }
 
@@ -41,9 +45,7 @@ static void *worker(void *p)
             return NULL;
         }
         seen = pool->generation;
-        take_chunks(pool, arg->part);
-        if (--pool->pending == 0)
-            pthread_cond_signal(&pool->done);
+        take_chunks(pool, arg->part); /* none left when it woke late: back to waiting */
     }
 }
 
@@ -53,7 +55,7 @@ int tc_pool_init(TcPool *pool, int n)
     pool->n = 1;
     pool->started = 0;
     pool->generation = 0;
-    pool->pending = 0;
+    pool->in_flight = 0;
     pool->stop = 0;
     pool->chunks = 0;
     pool->next = 0;
@@ -138,11 +140,10 @@ void tc_pool_run(TcPool *pool, TcPoolTask task, void *data, int chunks)
     pool->data = data;
     pool->chunks = chunks;
     pool->next = 0;
-    pool->pending = pool->n - 1;
     pool->generation += 1;
     pthread_cond_broadcast(&pool->go);
     take_chunks(pool, 0);
-    while (pool->pending > 0)
+    while (pool->in_flight > 0)
         pthread_cond_wait(&pool->done, &pool->mu);
     pthread_mutex_unlock(&pool->mu);
 }
