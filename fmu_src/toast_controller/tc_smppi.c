@@ -370,6 +370,7 @@ static void sample_costs(void *data, int chunk, int chunks, int thread)
     const float *act = s->act, *eps = s->eps;
     float *Sc = s->S_cost, *q = s->q, *work = s->thread_work + (size_t)thread * TC_BLOCK_WORK;
     float scratch[2 * TC_MAX_WIDTH], a_row[TC_MAX_M];
+    double acc[TC_CHUNK_BLOCKS * TC_BLOCK];
     const int lo = chunk * TC_CHUNK_BLOCKS * TC_BLOCK;
     const int hi = lo + TC_CHUNK_BLOCKS * TC_BLOCK < K ? lo + TC_CHUNK_BLOCKS * TC_BLOCK : K;
     int t, j, k;
@@ -407,26 +408,31 @@ static void sample_costs(void *data, int chunk, int chunks, int thread)
         else
             for (k = lo; k < hi; ++k) Sc[k] += q[k];
     }
+    /* the two sums per sample, the samples innermost (each sample's terms in the same order as a
+     * loop over its own (t, j) would add them, over contiguous rows of eps and act) */
     if (cfg->perturbation_weight != 0.0) { /* S += eps_eff' g */
         const float *gv = s->gvec;
-        for (k = lo; k < hi; ++k) {
-            double acc = 0.0;
-            for (i = 0; i < (size_t)T * (size_t)m; ++i)
-                acc += (double)eps[i * (size_t)K + (size_t)k] * (double)gv[i];
-            Sc[k] += (float)acc;
+        for (k = lo; k < hi; ++k) acc[k - lo] = 0.0;
+        for (i = 0; i < (size_t)T * (size_t)m; ++i) {
+            const float *ei = eps + i * (size_t)K;
+            const double g = (double)gv[i];
+            for (k = lo; k < hi; ++k) acc[k - lo] += (double)ei[k] * g;
         }
+        for (k = lo; k < hi; ++k) Sc[k] += (float)acc[k - lo];
     }
     if (T > 1) {
-        for (k = lo; k < hi; ++k) {
-            double acc = 0.0;
-            for (t = 0; t + 1 < T; ++t)
-                for (j = 0; j < m; ++j) {
-                    float d = act[((size_t)(t + 1) * m + j) * K + k] - act[((size_t)t * m + j) * K + k];
+        for (k = lo; k < hi; ++k) acc[k - lo] = 0.0;
+        for (t = 0; t + 1 < T; ++t)
+            for (j = 0; j < m; ++j) {
+                const float *a1 = act + ((size_t)(t + 1) * m + j) * K, *a0 = act + ((size_t)t * m + j) * K;
+                const double w = (double)(float)cfg->smoothness_weight[j];
+                for (k = lo; k < hi; ++k) {
+                    float d = a1[k] - a0[k];
                     d = d * d;
-                    acc += (double)d * (double)(float)cfg->smoothness_weight[j];
+                    acc[k - lo] += (double)d * w;
                 }
-            Sc[k] += (float)acc;
-        }
+            }
+        for (k = lo; k < hi; ++k) Sc[k] += (float)acc[k - lo];
     }
 }
 
