@@ -498,16 +498,24 @@ __attribute__((target("avx512f"))) static void tanh_f32_avx512(const float *rest
 }
 #endif
 
-void tc_tanh_f32_bf16(const float *in, float *out, size_t n)
+/* the bf16 kernel's tanh over `rows` rows of n values `stride` floats apart: AVX-512 where the
+ * CPU has it (the bf16 kernel needs it anyway), else the portable formula */
+static void tanh_bf16(const float *in, float *out, size_t n, int rows, size_t stride)
 {
-    if (in == NULL || out == NULL || in == out) return;
+    int r;
 #if TC_HAVE_AVX2_KERNEL
     if (__builtin_cpu_supports("avx512f")) {
-        tanh_f32_avx512(in, out, n, 1, 0);
+        tanh_f32_avx512(in, out, n, rows, stride);
         return;
     }
 #endif
-    tanh_f32_loop(in, out, n);
+    for (r = 0; r < rows; ++r) tanh_f32_loop(in + (size_t)r * stride, out + (size_t)r * stride, n);
+}
+
+void tc_tanh_f32_bf16(const float *in, float *out, size_t n)
+{
+    if (in == NULL || out == NULL || in == out) return;
+    tanh_bf16(in, out, n, 1, 0);
 }
 
 /* tanh_f64_of_f32 over `rows` rows of n values `stride` floats apart, with the widest vectors
@@ -543,14 +551,8 @@ static void tanh_rows(const float *restrict src, float *restrict dst, size_t n, 
 {
     size_t i;
     int r;
-#if TC_HAVE_AVX2_KERNEL
-    if (fast && kernel == TC_KERNEL_BF16 && __builtin_cpu_supports("avx512f")) {
-        tanh_f32_avx512(src, dst, n, rows, stride);
-        return;
-    }
-#endif
     if (fast && kernel == TC_KERNEL_BF16) {
-        for (r = 0; r < rows; ++r) tc_tanh_f32_bf16(src + (size_t)r * stride, dst + (size_t)r * stride, n);
+        tanh_bf16(src, dst, n, rows, stride);
         return;
     }
     if (fast) {
@@ -561,35 +563,29 @@ static void tanh_rows(const float *restrict src, float *restrict dst, size_t n, 
         for (i = 0; i < n; ++i) dst[i] = tanhf(src[i]);
 }
 
-/* The network's input row before normalisation: the features of the current and past pairs. */
+/* The network's input row before normalisation: the features of the current and past pairs,
+ * through the model's input table (input_src: the state below n, the past pairs below
+ * rollout_dim, the action above) */
 static void input_features(const TcModel *md, const float *x, const float *a, const float *past, float *in)
 {
-    const int n = md->n, nf = md->n_features, pd = md->n + md->m;
-    int i, slot;
-    for (slot = 0; slot < md->history; ++slot)
-        for (i = 0; i < nf; ++i) {
-            int v = md->feature_var[i];
-            float val = slot == 0 ? (v < n ? x[v] : a[v - n]) : past[(slot - 1) * pd + v];
-            in[slot * nf + i] = feature_f32(md->feature_op[i], val);
-        }
+    const int d = md->input_dim, n = md->n, S = md->rollout_dim;
+    int i;
+    for (i = 0; i < d; ++i) {
+        const int src = md->input_src[i];
+        const float val = src < n ? x[src] : src < S ? past[src - n] : a[src - S];
+        in[i] = md->inputs_identity ? val : feature_f32(md->input_op[i], val);
+    }
 }
 
-/* input_features for the B rows of a block (row r's state and past pairs at x + r * x_stride, its
- * action at act + r * TC_MAX_M) into X's rows, through the model's input table: the same values
- * without the per-row slot and feature bookkeeping */
+/* input_features for the B rows of a block: row r's state and past pairs at x + r * x_stride, its
+ * action at act + r * TC_MAX_M, its inputs into X's row r */
 static void input_features_block(const TcModel *md, int B, const float *x, size_t x_stride, const float *act,
                                  float *X)
 {
-    const int d = md->input_dim, S = md->rollout_dim;
-    int r, i;
+    int r;
     for (r = 0; r < B; ++r) {
-        const float *xr = x + (size_t)r * x_stride, *ar = act + (size_t)r * TC_MAX_M;
-        float *in = X + (size_t)r * TC_STRIDE;
-        for (i = 0; i < d; ++i) {
-            const int src = md->input_src[i];
-            const float val = src < S ? xr[src] : ar[src - S];
-            in[i] = md->inputs_identity ? val : feature_f32(md->input_op[i], val);
-        }
+        const float *xr = x + (size_t)r * x_stride;
+        input_features(md, xr, act + (size_t)r * TC_MAX_M, xr + md->n, X + (size_t)r * TC_STRIDE);
     }
 }
 

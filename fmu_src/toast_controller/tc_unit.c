@@ -658,16 +658,22 @@ int tc_controller_step(TcController *c, double t, const double *x, double *u)
     return tc_controller_feedback(c, t, x, u);
 }
 
-int tc_controller_inject_noise(TcController *c, const float *z, size_t count)
+/* inject_noise's count check (both precisions): 0 when z holds the T*m*K values of a command */
+static int check_noise_count(TcController *c, const void *z, size_t count)
 {
-    size_t need, i;
-    if (c == NULL)
-        return -1;
-    need = (size_t)c->smppi.T * (size_t)c->smppi.m * (size_t)c->smppi.K;
+    const size_t need = (size_t)c->smppi.T * (size_t)c->smppi.m * (size_t)c->smppi.K;
     if (z == NULL || count != need) {
         tc_errorf(c->last_error, sizeof c->last_error, "inject_noise: %zu values given, T*m*K = %zu expected", count, need);
         return -1;
     }
+    return 0;
+}
+
+int tc_controller_inject_noise(TcController *c, const float *z, size_t count)
+{
+    size_t i;
+    if (c == NULL || check_noise_count(c, z, count) != 0)
+        return -1;
     for (i = 0; i < count; ++i)
         if (!isfinite(z[i])) {
             tc_errorf(c->last_error, sizeof c->last_error, "inject_noise: value %zu is not finite", i);
@@ -676,21 +682,16 @@ int tc_controller_inject_noise(TcController *c, const float *z, size_t count)
     if (c->smppi.precision == TC_PRECISION_FLOAT64)
         for (i = 0; i < count; ++i) c->smppi.f64->z[i] = (double)z[i];
     else
-        memcpy(c->smppi.z, z, need * sizeof(float));
+        memcpy(c->smppi.z, z, count * sizeof(float));
     c->smppi.z_pending = 1;
     return 0;
 }
 
 int tc_controller_inject_noise_f64(TcController *c, const double *z, size_t count)
 {
-    size_t need, i;
-    if (c == NULL)
+    size_t i;
+    if (c == NULL || check_noise_count(c, z, count) != 0)
         return -1;
-    need = (size_t)c->smppi.T * (size_t)c->smppi.m * (size_t)c->smppi.K;
-    if (z == NULL || count != need) {
-        tc_errorf(c->last_error, sizeof c->last_error, "inject_noise: %zu values given, T*m*K = %zu expected", count, need);
-        return -1;
-    }
     for (i = 0; i < count; ++i)
         if (!isfinite(z[i]) || (c->smppi.precision == TC_PRECISION_FLOAT32 && fabs(z[i]) > FLT_MAX)) {
             tc_errorf(c->last_error, sizeof c->last_error, "inject_noise: value %zu is not finite%s", i,
@@ -698,7 +699,7 @@ int tc_controller_inject_noise_f64(TcController *c, const double *z, size_t coun
             return -1;
         }
     if (c->smppi.precision == TC_PRECISION_FLOAT64)
-        memcpy(c->smppi.f64->z, z, need * sizeof(double));
+        memcpy(c->smppi.f64->z, z, count * sizeof(double));
     else
         for (i = 0; i < count; ++i) c->smppi.z[i] = (float)z[i];
     c->smppi.z_pending = 1;
