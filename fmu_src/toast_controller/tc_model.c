@@ -463,37 +463,41 @@ static void tanh_f32_loop(const float *restrict in, float *restrict out, size_t 
  * (relative error below 2^-14), fused multiply-adds: relative error below 1e-4, 20 x below the
  * bfloat16 rounding of the next layer's input (half an ulp, 2e-3; the test bounds it). NaN stays
  * NaN (vminps returns its second operand when one is NaN), +-inf gives +-1, -0 stays -0. */
-__attribute__((target("avx512f"))) static void tanh_f32_avx512(const float *restrict in, float *restrict out,
-                                                              size_t n, int rows, size_t stride)
+__attribute__((target("avx512f"))) static inline __m512 tanh16_bf16(__m512 x)
 {
     const __m512 shift = _mm512_set1_ps(12582912.0f), log2e = _mm512_set1_ps(1.44269504f);
     const __m512 ln2_hi = _mm512_set1_ps(0.693145752f), ln2_lo = _mm512_set1_ps(1.42860677e-6f);
     const __m512 one = _mm512_set1_ps(1.0f), two = _mm512_set1_ps(2.0f), top = _mm512_set1_ps(9.0f);
     const __m512i sign = _mm512_set1_epi32((int)0x80000000u), bias = _mm512_set1_epi32(127 - 0x4B400000);
+    const __m512i xi = _mm512_castps_si512(x);
+    const __m512 ax = _mm512_min_ps(top, _mm512_castsi512_ps(_mm512_andnot_si512(sign, xi)));
+    const __m512 z = _mm512_mul_ps(ax, _mm512_set1_ps(-2.0f));
+    __m512 kf = _mm512_fmadd_ps(z, log2e, shift), r, q, scale, em1, t;
+    const __m512i ki = _mm512_castps_si512(kf);
+    kf = _mm512_sub_ps(kf, shift);
+    r = _mm512_fnmadd_ps(kf, ln2_lo, _mm512_fnmadd_ps(kf, ln2_hi, z));
+    q = _mm512_set1_ps(1.0f / 120);
+    q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(1.0f / 24));
+    q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(1.0f / 6));
+    q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(0.5f));
+    q = _mm512_fmadd_ps(q, r, one);
+    q = _mm512_mul_ps(q, r);
+    scale = _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_add_epi32(ki, bias), 23));
+    em1 = _mm512_fmadd_ps(q, scale, _mm512_sub_ps(scale, one));
+    t = _mm512_fnmadd_ps(em1, _mm512_rcp14_ps(_mm512_add_ps(two, em1)), _mm512_setzero_ps()); /* >= 0 */
+    /* t | (x & sign): x's sign onto t */
+    return _mm512_castsi512_ps(_mm512_ternarylogic_epi32(_mm512_castps_si512(t), xi, sign, 0xF8));
+}
+
+__attribute__((target("avx512f"))) static void tanh_f32_avx512(const float *restrict in, float *restrict out,
+                                                              size_t n, int rows, size_t stride)
+{
     size_t i;
     int row;
     for (row = 0; row < rows; ++row, in += stride, out += stride)
         for (i = 0; i < n; i += 16) {
             const __mmask16 lanes = n - i >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << (n - i)) - 1u);
-            const __m512i xi = _mm512_castps_si512(_mm512_maskz_loadu_ps(lanes, in + i));
-            const __m512 ax = _mm512_min_ps(top, _mm512_castsi512_ps(_mm512_andnot_si512(sign, xi)));
-            const __m512 z = _mm512_mul_ps(ax, _mm512_set1_ps(-2.0f));
-            __m512 kf = _mm512_fmadd_ps(z, log2e, shift), r, q, scale, em1, t;
-            const __m512i ki = _mm512_castps_si512(kf);
-            kf = _mm512_sub_ps(kf, shift);
-            r = _mm512_fnmadd_ps(kf, ln2_lo, _mm512_fnmadd_ps(kf, ln2_hi, z));
-            q = _mm512_set1_ps(1.0f / 120);
-            q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(1.0f / 24));
-            q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(1.0f / 6));
-            q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(0.5f));
-            q = _mm512_fmadd_ps(q, r, one);
-            q = _mm512_mul_ps(q, r);
-            scale = _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_add_epi32(ki, bias), 23));
-            em1 = _mm512_fmadd_ps(q, scale, _mm512_sub_ps(scale, one));
-            t = _mm512_fnmadd_ps(em1, _mm512_rcp14_ps(_mm512_add_ps(two, em1)), _mm512_setzero_ps()); /* >= 0 */
-            /* t | (x & sign): x's sign onto t */
-            t = _mm512_castsi512_ps(_mm512_ternarylogic_epi32(_mm512_castps_si512(t), xi, sign, 0xF8));
-            _mm512_mask_storeu_ps(out + i, lanes, t);
+            _mm512_mask_storeu_ps(out + i, lanes, tanh16_bf16(_mm512_maskz_loadu_ps(lanes, in + i)));
         }
 }
 #endif
@@ -766,20 +770,14 @@ __attribute__((target("avx512f"))) static int layer_block_avx512(int B, int w_in
     return r;
 }
 
-/* TC_KERNEL_BF16 on one layer (w_in, w_out multiples of 32): the block's rows rounded to
- * bfloat16 (round to nearest even) into Xb (rows padded to a multiple of four with zeros), then
- * Y = bias + Xb Wbf with vdpbf16ps: four rows by 32 columns in eight 512-bit float32
- * accumulators, each step adding the products of one pair of inputs (exact products, float32
- * sums). Not the float32 kernels' bits: an opt-in precision (tests/test_native_controller.py
- * bounds its error against float32). */
-__attribute__((target("avx512f,avx512bw,avx512bf16"))) static void layer_block_bf16(int B, int w_in, int w_out,
-                                                                                   const float *X,
-                                                                                   const uint16_t *Wbf,
-                                                                                   const float *bias, float *Y,
-                                                                                   uint16_t *Xb)
+/* TC_KERNEL_BF16 (hidden-to-hidden layers, w_in and w_out multiples of 32): the layer's float
+ * input rows rounded to bfloat16 (round to nearest even) into Xb, the rows past B up to a
+ * multiple of four zeros. */
+__attribute__((target("avx512f,avx512bw,avx512bf16"))) static void rows_to_bf16(int B, int w_in, const float *X,
+                                                                                uint16_t *Xb)
 {
-    const int B4 = (B + 3) & ~3, pairs = w_in / 2;
-    int r, i, j;
+    const int B4 = (B + 3) & ~3;
+    int r, i;
     for (r = 0; r < B4; ++r) {
         uint16_t *xb = Xb + (size_t)r * TC_STRIDE;
         if (r < B) {
@@ -792,42 +790,72 @@ __attribute__((target("avx512f,avx512bw,avx512bf16"))) static void layer_block_b
             memset(xb, 0, sizeof(uint16_t) * (size_t)w_in);
         }
     }
-    for (r = 0; r < B4; r += 4) {
-        const uint16_t *x0 = Xb + (size_t)r * TC_STRIDE, *x1 = x0 + TC_STRIDE, *x2 = x1 + TC_STRIDE,
-                       *x3 = x2 + TC_STRIDE;
-        float *y0 = Y + (size_t)r * TC_STRIDE, *y1 = y0 + TC_STRIDE, *y2 = y1 + TC_STRIDE,
-              *y3 = y2 + TC_STRIDE;
-        for (j = 0; j < w_out; j += 32) {
-            const __m512 b0 = _mm512_loadu_ps(bias + j), b1 = _mm512_loadu_ps(bias + j + 16);
-            __m512 a00 = b0, a01 = b1, a10 = b0, a11 = b1, a20 = b0, a21 = b1, a30 = b0, a31 = b1;
-            const uint16_t *w = Wbf + (size_t)j * 2;
-            for (i = 0; i < pairs; ++i, w += (size_t)w_out * 2) {
-                const __m512bh w0 = (__m512bh)_mm512_loadu_si512((const void *)w);
-                const __m512bh w1 = (__m512bh)_mm512_loadu_si512((const void *)(w + 32));
-                uint32_t p;
-                __m512bh v;
-                memcpy(&p, x0 + 2 * i, sizeof p);
-                v = (__m512bh)_mm512_set1_epi32((int)p);
-                a00 = _mm512_dpbf16_ps(a00, v, w0);
-                a01 = _mm512_dpbf16_ps(a01, v, w1);
-                memcpy(&p, x1 + 2 * i, sizeof p);
-                v = (__m512bh)_mm512_set1_epi32((int)p);
-                a10 = _mm512_dpbf16_ps(a10, v, w0);
-                a11 = _mm512_dpbf16_ps(a11, v, w1);
-                memcpy(&p, x2 + 2 * i, sizeof p);
-                v = (__m512bh)_mm512_set1_epi32((int)p);
-                a20 = _mm512_dpbf16_ps(a20, v, w0);
-                a21 = _mm512_dpbf16_ps(a21, v, w1);
-                memcpy(&p, x3 + 2 * i, sizeof p);
-                v = (__m512bh)_mm512_set1_epi32((int)p);
-                a30 = _mm512_dpbf16_ps(a30, v, w0);
-                a31 = _mm512_dpbf16_ps(a31, v, w1);
-            }
-            _mm512_storeu_ps(y0 + j, a00); _mm512_storeu_ps(y0 + j + 16, a01);
-            _mm512_storeu_ps(y1 + j, a10); _mm512_storeu_ps(y1 + j + 16, a11);
-            _mm512_storeu_ps(y2 + j, a20); _mm512_storeu_ps(y2 + j + 16, a21);
-            _mm512_storeu_ps(y3 + j, a30); _mm512_storeu_ps(y3 + j + 16, a31);
+}
+
+/* What bf16_gemm does with a layer's sums: hand them on as they are (float rows), through the
+ * bf16 kernel's tanh (float rows, for a float32 layer next), or through that tanh rounded to
+ * bfloat16 (the next bf16 layer's input rows: no float pass in between) */
+enum { BF16_SUMS = 0, BF16_TANH = 1, BF16_TANH_BF16 = 2 };
+
+/* Rows r..r+3, columns j..j+16 NV of bias + Xb Wbf: one float32 accumulator per row and 16
+ * columns, each step adding the exact products of one pair of inputs (vdpbf16ps), the pairs in
+ * order; then `out` (above) into Y or Yb. NV (2 or 4) is a constant where this is inlined. */
+__attribute__((target("avx512f,avx512bw,avx512bf16"), always_inline)) static inline void
+bf16_tile(const int NV, int w_in, int w_out, int r, int j, const uint16_t *Xb, const uint16_t *Wbf,
+          const float *bias, int out, float *Y, uint16_t *Yb)
+{
+    __m512 acc[4][4];
+    const uint16_t *w = Wbf + (size_t)j * 2;
+    const int pairs = w_in / 2;
+    int i, c, q;
+    for (c = 0; c < NV; ++c) {
+        const __m512 b = _mm512_loadu_ps(bias + j + 16 * c);
+        for (q = 0; q < 4; ++q) acc[q][c] = b;
+    }
+    for (i = 0; i < pairs; ++i, w += (size_t)w_out * 2) {
+        __m512bh wv[4];
+        for (c = 0; c < NV; ++c) wv[c] = (__m512bh)_mm512_loadu_si512((const void *)(w + 32 * c));
+        for (q = 0; q < 4; ++q) {
+            uint32_t p;
+            __m512bh v;
+            memcpy(&p, Xb + (size_t)(r + q) * TC_STRIDE + 2 * (size_t)i, sizeof p);
+            v = (__m512bh)_mm512_set1_epi32((int)p);
+            for (c = 0; c < NV; ++c) acc[q][c] = _mm512_dpbf16_ps(acc[q][c], v, wv[c]);
         }
+    }
+    for (q = 0; q < 4; ++q) {
+        if (out == BF16_TANH_BF16) {
+            uint16_t *yb = Yb + (size_t)(r + q) * TC_STRIDE + j;
+            for (c = 0; c < NV; c += 2) {
+                const __m512bh h = _mm512_cvtne2ps_pbh(tanh16_bf16(acc[q][c + 1]), tanh16_bf16(acc[q][c]));
+                _mm512_storeu_si512((void *)(yb + 16 * c), (__m512i)h);
+            }
+        } else {
+            float *y = Y + (size_t)(r + q) * TC_STRIDE + j;
+            for (c = 0; c < NV; ++c)
+                _mm512_storeu_ps(y + 16 * c, out == BF16_TANH ? tanh16_bf16(acc[q][c]) : acc[q][c]);
+        }
+    }
+}
+
+/* One bf16 layer over the block's B rows (Xb from rows_to_bf16 or from the previous layer's
+ * BF16_TANH_BF16, rows padded to a multiple of four): tiles of four rows by 64 columns (16
+ * accumulators, four weight vectors per pair of inputs), the last 32 columns of an odd count of
+ * 32 by 32. Not the float32 kernels' bits: an opt-in precision (tests/test_native_controller.py
+ * bounds its error against float32). The tanh, where fused here, is tanh_f32_avx512's to the bit. */
+__attribute__((target("avx512f,avx512bw,avx512bf16"))) static void bf16_layer_block(int B, int w_in, int w_out,
+                                                                                    const uint16_t *Xb,
+                                                                                    const uint16_t *Wbf,
+                                                                                    const float *bias, int out,
+                                                                                    float *Y, uint16_t *Yb)
+{
+    const int B4 = (B + 3) & ~3;
+    int r, j;
+    for (r = 0; r < B4; r += 4) {
+        for (j = 0; j + 64 <= w_out; j += 64)
+            bf16_tile(4, w_in, w_out, r, j, Xb, Wbf, bias, out, Y, Yb);
+        if (j < w_out)
+            bf16_tile(2, w_in, w_out, r, j, Xb, Wbf, bias, out, Y, Yb);
     }
 }
 #endif
@@ -1027,22 +1055,40 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
 {
     const int S = md->rollout_dim, n = md->n, m = md->m, pd = md->n + md->m;
     float *X = work, *Y = work + TC_BLOCK * TC_STRIDE, *act = Y + TC_BLOCK * TC_STRIDE;
-    uint16_t *Xb = (uint16_t *)(act + TC_BLOCK * TC_MAX_M);
-    int k0, r, l, j;
+    /* two bfloat16 row buffers in the last third of work (a bf16 layer's input and output) */
+    float *scratch = act + TC_BLOCK * TC_MAX_M; /* the float kernels' scratch (the same floats) */
+    uint16_t *Xb = (uint16_t *)scratch, *Xb_next = Xb + TC_BLOCK * TC_STRIDE, *tmp;
+    int k0, r, l, j, in_bf16;
     for (k0 = 0; k0 < K; k0 += TC_BLOCK) {
         const int B = K - k0 < TC_BLOCK ? K - k0 : TC_BLOCK;
         for (r = 0; r < B; ++r)
             for (j = 0; j < m; ++j) act[r * TC_MAX_M + j] = a[(size_t)j * a_col + (size_t)(k0 + r) * a_row];
         input_features_block(md, B, x + (size_t)k0 * x_stride, x_stride, act, X);
         normalise(md, X, B, TC_STRIDE, kernel);
+        in_bf16 = 0; /* the layer's input: X (float) or Xb (bfloat16, from the previous bf16 layer) */
         for (l = 0; l <= md->n_hidden; ++l) {
             const int w_in = md->widths[l], w_out = md->widths[l + 1];
 #if TC_HAVE_AVX2_KERNEL
-            if (kernel == TC_KERNEL_BF16 && md->Wbf[l] != NULL)
-                layer_block_bf16(B, w_in, w_out, X, md->Wbf[l], md->b[l], Y, Xb);
-            else
+            if (kernel == TC_KERNEL_BF16 && md->Wbf[l] != NULL) { /* a hidden layer: tanh follows */
+                const int next_bf16 = md->Wbf[l + 1] != NULL;
+                if (!in_bf16)
+                    rows_to_bf16(B, w_in, X, Xb);
+                if (!fast_tanh) { /* libm's tanhf on the float sums */
+                    bf16_layer_block(B, w_in, w_out, Xb, md->Wbf[l], md->b[l], BF16_SUMS, Y, NULL);
+                    tanh_rows(Y, X, (size_t)w_out, B, TC_STRIDE, 0, kernel);
+                    in_bf16 = 0;
+                } else if (next_bf16) {
+                    bf16_layer_block(B, w_in, w_out, Xb, md->Wbf[l], md->b[l], BF16_TANH_BF16, NULL, Xb_next);
+                    tmp = Xb, Xb = Xb_next, Xb_next = tmp;
+                    in_bf16 = 1;
+                } else {
+                    bf16_layer_block(B, w_in, w_out, Xb, md->Wbf[l], md->b[l], BF16_TANH, X, NULL);
+                    in_bf16 = 0;
+                }
+                continue;
+            }
 #endif
-                layer_block(B, w_in, w_out, X, md->Wt[l], md->b[l], Y, (float *)Xb, kernel);
+            layer_block(B, w_in, w_out, X, md->Wt[l], md->b[l], Y, scratch, kernel);
             if (l < md->n_hidden)
                 tanh_rows(Y, X, (size_t)w_out, B, TC_STRIDE, fast_tanh, kernel);
         }
