@@ -625,6 +625,54 @@ static void normalise(const TcModel *md, float *in, int rows, size_t stride, int
     normalise_body(md, in, rows, stride);
 }
 
+#if TC_HAVE_AVX2_KERNEL
+/* input_features_block and normalise in one AVX-512 pass, for a model whose inputs are the
+ * rollout row's values as they are (no sin / cos), at most 32 of them from a row of at most 32
+ * floats: each row's state and past pairs in two registers, its actions in a third, the inputs
+ * picked out by two permutes per 16 inputs (the table, input_src, turned into lane indices
+ * once per block), then (v - mean) / std as normalise_body computes it (the same bits). */
+static int inputs_permutable(const TcModel *md)
+{
+    return md->inputs_identity && md->input_dim <= 32 && md->rollout_dim <= 32 && md->m <= 16;
+}
+
+__attribute__((target("avx512f"))) static void inputs_block_avx512(const TcModel *md, int B, const float *x,
+                                                                  size_t x_stride, const float *act, float *X)
+{
+    const int d = md->input_dim, S = md->rollout_dim, nv = (d + 15) / 16;
+    const __mmask16 row_lo = S >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << S) - 1u);
+    const __mmask16 row_hi = S > 16 ? (__mmask16)((1u << (S - 16)) - 1u) : 0, act_lanes = (__mmask16)((1u << md->m) - 1u);
+    int32_t idx[32] = {0};
+    __m512i lane[2];
+    __m512 mean[2], sd[2];
+    __mmask16 from_act[2] = {0, 0}, lanes[2];
+    int i, v, r;
+    for (i = 0; i < d; ++i) {
+        const int src = md->input_src[i];
+        idx[i] = src < S ? src : src - S;
+        if (src >= S) from_act[i / 16] |= (__mmask16)(1u << (i % 16));
+    }
+    for (v = 0; v < nv; ++v) {
+        const int left = d - 16 * v;
+        lanes[v] = left >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << left) - 1u);
+        lane[v] = _mm512_loadu_si512((const void *)(idx + 16 * v));
+        mean[v] = _mm512_maskz_loadu_ps(lanes[v], md->input_mean + 16 * v);
+        sd[v] = _mm512_mask_loadu_ps(_mm512_set1_ps(1.0f), lanes[v], md->input_std + 16 * v);
+    }
+    for (r = 0; r < B; ++r) {
+        const float *xr = x + (size_t)r * x_stride;
+        const __m512 lo = _mm512_maskz_loadu_ps(row_lo, xr), hi = _mm512_maskz_loadu_ps(row_hi, xr + 16);
+        const __m512 a = _mm512_maskz_loadu_ps(act_lanes, act + (size_t)r * TC_MAX_M);
+        float *out = X + (size_t)r * TC_STRIDE;
+        for (v = 0; v < nv; ++v) {
+            __m512 in = _mm512_permutex2var_ps(lo, lane[v], hi);
+            in = _mm512_mask_permutexvar_ps(in, from_act[v], lane[v], a);
+            _mm512_mask_storeu_ps(out + 16 * v, lanes[v], _mm512_div_ps(_mm512_sub_ps(in, mean[v]), sd[v]));
+        }
+    }
+}
+#endif
+
 /* The network's input row (features of the current and past pairs, normalised) into in[]. */
 static void input_row(const TcModel *md, const float *x, const float *a, const float *past, float *in)
 {
@@ -1063,8 +1111,15 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
         const int B = K - k0 < TC_BLOCK ? K - k0 : TC_BLOCK;
         for (r = 0; r < B; ++r)
             for (j = 0; j < m; ++j) act[r * TC_MAX_M + j] = a[(size_t)j * a_col + (size_t)(k0 + r) * a_row];
-        input_features_block(md, B, x + (size_t)k0 * x_stride, x_stride, act, X);
-        normalise(md, X, B, TC_STRIDE, kernel);
+#if TC_HAVE_AVX2_KERNEL
+        if (kernel >= TC_KERNEL_AVX512 && inputs_permutable(md) && __builtin_cpu_supports("avx512f")) {
+            inputs_block_avx512(md, B, x + (size_t)k0 * x_stride, x_stride, act, X);
+        } else
+#endif
+        {
+            input_features_block(md, B, x + (size_t)k0 * x_stride, x_stride, act, X);
+            normalise(md, X, B, TC_STRIDE, kernel);
+        }
         in_bf16 = 0; /* the layer's input: X (float) or Xb (bfloat16, from the previous bf16 layer) */
         for (l = 0; l <= md->n_hidden; ++l) {
             const int w_in = md->widths[l], w_out = md->widths[l + 1];
