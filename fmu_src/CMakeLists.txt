@@ -177,7 +177,7 @@ if(TOAST_CONTROLLER_FMU_DIR)
                 RESOURCES "${TOAST_CONTROLLER_FMU_DIR}/resources" NO_HARNESS
                 SOURCES "${_tc}/tc_format.c" "${_tc}/tc_model.c" "${_tc}/tc_linalg.c" "${_tc}/tc_cost.c"
                         "${_tc}/tc_smppi.c" "${_tc}/tc_unit.c" "${_tc}/tc_pool.c"
-                        "${_tc}/tc_model_f64.c" "${_tc}/tc_smppi_f64.c"
+                        "${_tc}/tc_model_f64.c" "${_tc}/tc_smppi_f64.c" "${_tc}/tc_noise.c"
                 INCLUDES "${_tc}" LIBS Threads::Threads
                 OPTIONS -ffp-contract=off -fno-trapping-math -DTC_API=)  # as libtoast_native's flags; export fmi* only
   # the C master valgrind runs over the FMI 2 controller and a plant (tests/test_native_controller_fmu.py)

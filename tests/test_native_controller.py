@@ -484,18 +484,23 @@ def test_blocked_forward_is_bit_identical_to_rows_and_close_with_the_fast_tanh(p
     assert np.array_equal(m.rollout_kernel(x, a, "avx2", fast_tanh=True), fast)
 
 
-def test_kernels_agree_bit_for_bit_on_odd_widths_and_block_tails(tmp_path) -> None:
+@pytest.mark.parametrize("features,history", [(("sin(theta)", "cos(theta)", "theta_dot", "u"), 2),
+                                              (("theta", "theta_dot", "u"), 6)])
+def test_kernels_agree_bit_for_bit_on_odd_widths_and_block_tails(tmp_path, features: tuple[str, ...],
+                                                                 history: int) -> None:
     """Layer widths that are not multiples of the kernels' 8 / 16 / 32 columns or of the 16 x 16
     transpose tile (hidden 40 and 24: column tails in every GEMM kernel, a transpose tail in the
     output layer), and row counts that leave 16 <= B < 32 rows in a block (a tile and a tail):
-    every float32 kernel gives the row path's bits."""
+    every float32 kernel gives the row path's bits. Inputs with sin / cos, and inputs as they are
+    from a long history (18 inputs from a row of 17 floats: AVX-512's permuted inputs, both of its
+    registers)."""
     from toast_controller.dynamics.neural import NeuralDynamics, NeuralModelSpec
     from toast_controller.model_file import save_model
 
     torch.manual_seed(7)
     spec = NeuralModelSpec(state_names=("theta", "theta_dot"), action_names=("u",),
-                           features=("sin(theta)", "cos(theta)", "theta_dot", "u"), predicted=("theta", "theta_dot"),
-                           dt=0.1, hidden=(40, 24), history=2, angle_states=("theta",))
+                           features=features, predicted=("theta", "theta_dot"),
+                           dt=0.1, hidden=(40, 24), history=history, angle_states=("theta",))
     net = NeuralDynamics(spec)
     with torch.no_grad():
         for p in net.parameters():

@@ -80,6 +80,15 @@ def tanh_f32(x: np.ndarray, bf16: bool = False) -> np.ndarray:
     return out.reshape(np.shape(x))
 
 
+def normals_f32(seed: int, n: int, wide: bool = True) -> np.ndarray:
+    """n of the float32 SMPPI's standard normals from the stream seeded with ``seed`` (each of a
+    chunk's noise rows is drawn so), by the AVX-512 loop or the scalar one: what the tests check
+    the generator's bits and distribution with."""
+    out = np.empty(n, np.float32)
+    library().tc_normals_f32(seed, _fp(out), n, int(wide))
+    return out
+
+
 class NativeError(RuntimeError):
     """The C library refused a call; the message is its own."""
 
@@ -159,6 +168,7 @@ def library() -> C.CDLL:
         "tc_model_rollout_f32_mode": (I, [VP, I, P(C.c_float), P(C.c_float), P(C.c_float), I]),
         "tc_tanh_f32": (None, [P(C.c_float), P(C.c_float), S]),
         "tc_tanh_f32_bf16": (None, [P(C.c_float), P(C.c_float), S]),
+        "tc_normals_f32": (None, [C.c_uint64, P(C.c_float), S, I]),
         "tc_controller_set_forward": (I, [VP, I]), "tc_controller_set_threads": (I, [VP, I]),
         "tc_controller_set_kernel": (I, [VP, I]), "tc_kernel_available": (I, [I]),
         "tc_model_rollout_f32_kernel": (I, [VP, I, P(C.c_float), P(C.c_float), P(C.c_float), I, I]),

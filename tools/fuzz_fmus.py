@@ -37,7 +37,7 @@ MODELS = {"Pendulum": "pendulum", "Cartpole": "cartpole", "Vehicle": "vehicle"}
 # SMPPI (K 32, T 5) so that an MPC doStep costs little, its resources passed by the build.
 CONTROLLER = "ToastControllerNative"
 CONTROLLER_SOURCES = ["fmu/tc_fmu_model.c", "tc_format.c", "tc_model.c", "tc_linalg.c", "tc_cost.c", "tc_smppi.c",
-                      "tc_unit.c", "tc_pool.c", "tc_model_f64.c", "tc_smppi_f64.c"]
+                      "tc_unit.c", "tc_pool.c", "tc_model_f64.c", "tc_smppi_f64.c", "tc_noise.c"]
 VERSIONS = (3, 2)
 CFLAGS = ["-std=c99", "-g", "-O1", "-fno-omit-frame-pointer", "-Wall", "-Wextra", "-Wpedantic", "-Werror",
           "-fsanitize=fuzzer,address,undefined", "-fno-sanitize-recover=undefined"]

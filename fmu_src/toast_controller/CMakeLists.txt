@@ -18,7 +18,7 @@ set(TOAST_NATIVE_SOURCES
     "${CMAKE_CURRENT_SOURCE_DIR}/tc_linalg.c" "${CMAKE_CURRENT_SOURCE_DIR}/tc_cost.c"
     "${CMAKE_CURRENT_SOURCE_DIR}/tc_smppi.c" "${CMAKE_CURRENT_SOURCE_DIR}/tc_unit.c"
     "${CMAKE_CURRENT_SOURCE_DIR}/tc_pool.c" "${CMAKE_CURRENT_SOURCE_DIR}/tc_model_f64.c"
-    "${CMAKE_CURRENT_SOURCE_DIR}/tc_smppi_f64.c")
+    "${CMAKE_CURRENT_SOURCE_DIR}/tc_smppi_f64.c" "${CMAKE_CURRENT_SOURCE_DIR}/tc_noise.c")
 # -ffp-contract=off: no fused multiply-add, so every float32 operation rounds as torch's does;
 # -fno-trapping-math: FP operations may be speculated (no value changes: IEEE rounding, no
 # reassociation), which lets the compiler vectorise the branch-free tanh loop

@@ -149,7 +149,7 @@ void tc_pool_free(TcPool *pool);
  * for a worker that took none (one the machine has not scheduled yet). */
 void tc_pool_run(TcPool *pool, TcPoolTask task, void *data, int chunks);
 
-/* ---- SMPPI (tc_smppi.c) ------------------------------------------------------------------------- */
+/* ---- random numbers (tc_noise.c) --------------------------------------------------------------- */
 typedef struct {
     uint64_t s[4];
     int has_spare;
@@ -157,7 +157,14 @@ typedef struct {
 } TcRng;
 
 void tc_rng_seed(TcRng *rng, uint64_t seed);
+uint64_t tc_rng_next(TcRng *rng);
+/* one standard normal (libm's log, sin, cos; a spare kept for the next call) */
 double tc_rng_normal(TcRng *rng);
+/* n standard normals into z, in pairs of one (u1, u2) each (an odd n drops the last sine),
+ * libm-free: the same bits with wide (AVX-512, where the CPU has it) or without */
+void tc_rng_normals_f32(TcRng *rng, float *z, size_t n, int wide);
+
+/* ---- SMPPI (tc_smppi.c) ------------------------------------------------------------------------- */
 
 /* The float64 path's buffers (tc_smppi_f64.c), allocated when the controller is set to float64:
  * the float32 ones in double, the same layouts. */

@@ -136,6 +136,10 @@ TC_API void tc_tanh_f32(const float *in, float *out, size_t n);
 /* The bf16 kernel's tanh (fast forward, TC_KERNEL_BF16): float32 arithmetic throughout, within a
  * few float32 ulps (4 measured, tests/test_native_controller.py); in and out must not overlap. */
 TC_API void tc_tanh_f32_bf16(const float *in, float *out, size_t n);
+/* The float32 SMPPI's normals (tc_noise.c): n of them from the stream seeded with `seed`, with
+ * the AVX-512 loop (wide != 0, where the CPU has it) or the scalar one; the same bits either way
+ * (tests/test_native_controller.py checks that, and the distribution). */
+TC_API void tc_normals_f32(uint64_t seed, float *out, size_t n, int wide);
 /* The rollout step in float64 (tc_model_f64.c: the float32 weights widened exactly, libm's sin, cos,
  * tanh; what torch computes with the model .to(torch.float64)): x [K][S], a [K][m] -> out [K][S]. */
 TC_API int tc_model_rollout_f64(const TcModel *model, int K, const double *x, const double *a, double *out);

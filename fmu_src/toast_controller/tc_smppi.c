@@ -5,11 +5,12 @@
  * weighted update) and the softmax normaliser accumulate in float64: torch's BLAS sums in float32
  * in an order of its own, so the closest one can get to it is the exact value.
  *
- * Noise: standard normals from the controller's own generator (xoshiro256** seeded through
- * splitmix64, Box-Muller), or injected per command (tc_controller_inject_noise) -- the equality
+ * Noise: standard normals from the controller's own generator (tc_noise.c: xoshiro256** seeded
+ * through splitmix64, Box-Muller), or injected per command (tc_controller_inject_noise) -- the equality
  * test injects what torch.randn drew, since the two generators differ. The controller's stream
  * gives one seed per command; each chunk of samples (fixed, whatever the thread count) draws its
- * own normals from a stream seeded by it and the chunk's index, so the noise, its colouring and
+ * own normals from a stream seeded by it and the chunk's index (each row of the chunk, one (t, j),
+ * in pairs of its own), so the noise, its colouring and
  * both clips run in the threads with the rollout, the same bits for any thread count. */
 #include <float.h>
 #include <math.h>
@@ -17,57 +18,6 @@
 #include <string.h>
 
 #include "tc_internal.h"
-
-static uint64_t splitmix64(uint64_t *x)
-{
-    uint64_t z = (*x += 0x9e3779b97f4a7c15ull);
-    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
-    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
-    return z ^ (z >> 31);
-}
-
-void tc_rng_seed(TcRng *rng, uint64_t seed)
-{
-    int i;
-    for (i = 0; i < 4; ++i)
-        rng->s[i] = splitmix64(&seed);
-    rng->has_spare = 0;
-    rng->spare = 0.0;
-}
-
-static uint64_t rotl(uint64_t x, int k)
-{
-    return (x << k) | (x >> (64 - k));
-}
-
-static uint64_t next_u64(TcRng *r)
-{
-    uint64_t result = rotl(r->s[1] * 5, 7) * 9, t = r->s[1] << 17;
-    r->s[2] ^= r->s[0];
-    r->s[3] ^= r->s[1];
-    r->s[1] ^= r->s[2];
-    r->s[0] ^= r->s[3];
-    r->s[2] ^= t;
-    r->s[3] = rotl(r->s[3], 45);
-    return result;
-}
-
-double tc_rng_normal(TcRng *rng)
-{
-    double u1, u2, rad;
-    if (rng->has_spare) {
-        rng->has_spare = 0;
-        return rng->spare;
-    }
-    do
-        u1 = (double)(next_u64(rng) >> 11) * 0x1.0p-53;
-    while (u1 <= 0.0);
-    u2 = (double)(next_u64(rng) >> 11) * 0x1.0p-53;
-    rad = sqrt(-2.0 * log(u1));
-    rng->spare = rad * sin(2.0 * TC_PI * u2);
-    rng->has_spare = 1;
-    return rad * cos(2.0 * TC_PI * u2);
-}
 
 void tc_smppi_free(TcSmppi *s)
 {
@@ -310,10 +260,9 @@ static void sample_actions(TcSmppi *s, int chunk, int lo, int hi)
         TcRng rng;
         tc_rng_seed(&rng, s->noise_seed ^ (0x9e3779b97f4a7c15ull * (uint64_t)(chunk + 1)));
         for (t = 0; t < T; ++t)
-            for (j = 0; j < m; ++j) {
-                float *e = eps + ((size_t)t * m + j) * K;
-                for (k = lo; k < hi; ++k) e[k] = (float)tc_rng_normal(&rng);
-            }
+            for (j = 0; j < m; ++j)
+                tc_rng_normals_f32(&rng, eps + ((size_t)t * m + j) * K + lo, (size_t)(hi - lo),
+                                   s->kernel >= TC_KERNEL_AVX512);
     }
     for (t = 0; t < T; ++t) {
         float *e = eps + (size_t)t * (size_t)m * (size_t)K;
@@ -465,7 +414,7 @@ void tc_smppi_command(TcSmppi *s, const double *x0, double *a0)
         memcpy(eps, s->z, TMK * sizeof(float));
         s->z_pending = 0;
     } else {
-        s->noise_seed = (uint64_t)next_u64(&s->rng);
+        s->noise_seed = (uint64_t)tc_rng_next(&s->rng);
     }
     /* 4. rollout; 5. running cost summed over the horizon in order; the perturbation and
      * smoothness terms: every sample's own, so the samples are split among the threads */
