@@ -169,6 +169,7 @@ def library() -> C.CDLL:
         "tc_tanh_f32": (None, [P(C.c_float), P(C.c_float), S]),
         "tc_tanh_f32_bf16": (None, [P(C.c_float), P(C.c_float), S]),
         "tc_normals_f32": (None, [C.c_uint64, P(C.c_float), S, I]),
+        "tc_cost_eval_f32": (I, [P(_Cost), VP, I, I, I, P(C.c_float), P(C.c_float), I]),
         "tc_controller_set_forward": (I, [VP, I]), "tc_controller_set_threads": (I, [VP, I]),
         "tc_controller_set_kernel": (I, [VP, I]), "tc_kernel_available": (I, [I]),
         "tc_model_rollout_f32_kernel": (I, [VP, I, P(C.c_float), P(C.c_float), P(C.c_float), I, I]),
@@ -294,6 +295,36 @@ class NativeCostMap:
         if getattr(self, "_ptr", None):
             self._lib.tc_cost_map_free(self._ptr)
             self._ptr = None
+
+
+class NativeCost:
+    """A running cost (a toast_controller.costs object) as the C float32 SMPPI evaluates it; a
+    VehicleCost's map written into ``work_dir`` and loaded. What the tests compare the C cost's
+    loops with each other and with the torch cost."""
+
+    def __init__(self, cost: Any, work_dir: str | Path) -> None:
+        from toast_controller.costs import VehicleCost
+        from toast_controller.export.native_weights import write_cost_map
+
+        self._lib = library()
+        self._cost = _cost_struct(cost)
+        self._map = None
+        if isinstance(cost, VehicleCost):
+            grid = type("Grid", (), {"cost": np.asarray(cost.cost_map), "x_min": cost.x_min, "y_min": cost.y_min,
+                                     "pixels_per_meter": cost.pixels_per_meter})
+            self._map = NativeCostMap(write_cost_map(grid, Path(work_dir) / "cost_map.bin"))
+
+    def rows(self, x: np.ndarray, t: int = 0, wide: bool = True) -> np.ndarray:
+        """q [K] of the rows x [K][S] at horizon index t (the vehicle's discount)."""
+        x = np.ascontiguousarray(x, dtype=np.float32)
+        if x.ndim != 2:
+            raise NativeError(f"cost rows: x must be [K][S], got shape {x.shape}")
+        q = np.empty(x.shape[0], np.float32)
+        rc = self._lib.tc_cost_eval_f32(C.byref(self._cost), self._map._ptr if self._map else None, t, x.shape[0],
+                                        x.shape[1], _fp(x), _fp(q), int(wide))
+        if rc != 0:
+            raise NativeError(f"tc_cost_eval_f32 refused rows of shape {x.shape}")
+        return q
 
 
 @dataclass(frozen=True)

@@ -118,9 +118,10 @@ struct TcCostMap {
     float *cost;
 };
 
-/* q[k] for the K rows x [K][S] at horizon index t (vehicle discount). */
-void tc_cost_rows(const TcCostConfig *cost, const TcCostMap *map, int horizon, int t, int K, int S,
-                  const float *x, float *q);
+/* q[k] for the K rows x [K][S] at horizon index t (vehicle discount); wide: the vehicle's rows
+ * 16 at a time with AVX-512 where the CPU has it (the same bits) */
+void tc_cost_rows(const TcCostConfig *cost, const TcCostMap *map, int t, int K, int S, const float *x, float *q,
+                  int wide);
 /* The same in float64 (tc_smppi_f64.c's rollouts). */
 void tc_cost_rows_f64(const TcCostConfig *cost, const TcCostMap *map, int t, int K, int S, const double *x,
                       double *q);

@@ -136,6 +136,11 @@ TC_API void tc_tanh_f32(const float *in, float *out, size_t n);
 /* The bf16 kernel's tanh (fast forward, TC_KERNEL_BF16): float32 arithmetic throughout, within a
  * few float32 ulps (4 measured, tests/test_native_controller.py); in and out must not overlap. */
 TC_API void tc_tanh_f32_bf16(const float *in, float *out, size_t n);
+/* The float32 running cost (tc_cost.c) of K rows x [K][S] at horizon index t into q [K], the
+ * vehicle's rows with the AVX-512 loop (wide != 0, where the CPU has it) or the scalar one (the
+ * same bits; tests/test_native_cost.py). -1 for bad arguments (a vehicle cost needs the map). */
+TC_API int tc_cost_eval_f32(const TcCostConfig *cost, const TcCostMap *map, int t, int K, int S, const float *x,
+                            float *q, int wide);
 /* The float32 SMPPI's normals (tc_noise.c): n of them from the stream seeded with `seed`, with
  * the AVX-512 loop (wide != 0, where the CPU has it) or the scalar one; the same bits either way
  * (tests/test_native_controller.py checks that, and the distribution). */

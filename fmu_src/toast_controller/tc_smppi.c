@@ -351,7 +351,7 @@ static void sample_costs(void *data, int chunk, int chunks, int thread)
                 }
             }
         }
-        tc_cost_rows(&s->cost, s->map, T, t, hi - lo, S, xt + (size_t)lo * S, q + lo);
+        tc_cost_rows(&s->cost, s->map, t, hi - lo, S, xt + (size_t)lo * S, q + lo, s->kernel >= TC_KERNEL_AVX512);
         if (t == 0)
             memcpy(Sc + lo, q + lo, sizeof(float) * (size_t)(hi - lo));
         else
