@@ -449,8 +449,8 @@ def test_tanh_against_libm_and_the_correctly_rounded_value() -> None:
     assert special[3] == 0.0 and np.signbit(special[3]) and not np.signbit(special[4])
     assert np.array_equal(tanh_f32(-x[:1000]), -tanh_f32(x[:1000]))  # odd
     # the bf16 kernel's float32-arithmetic tanh feeds bfloat16 inputs (8 significant bits): its
-    # relative error stays below 1e-4, 20 x below bfloat16's half ulp (measured 5.4e-5 with the
-    # AVX-512 build's degree-5 polynomial and vrcp14ps), the same specials
+    # relative error stays below 1e-4, 20 x below bfloat16's half ulp (measured 5.7e-5 with the
+    # AVX-512 build's clamped rational and vrcp14ps), the same specials
     f32 = tanh_f32(x, bf16=True).astype(np.float64)
     exact64 = np.tanh(x.astype(np.float64))
     nonzero = exact64 != 0

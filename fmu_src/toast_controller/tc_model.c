@@ -459,34 +459,37 @@ static void tanh_f32_loop(const float *restrict in, float *restrict out, size_t 
 
 #if TC_HAVE_AVX2_KERNEL
 /* The bf16 kernel's tanh in AVX-512 intrinsics, 16 lanes, shortened to what a bfloat16 input
- * needs: a degree-5 polynomial (remainder below 7e-6 of e^r - 1) and vrcp14ps for the division
- * (relative error below 2^-14), fused multiply-adds: relative error below 1e-4, 20 x below the
- * bfloat16 rounding of the next layer's input (half an ulp, 2e-3; the test bounds it). NaN stays
- * NaN (vminps returns its second operand when one is NaN), +-inf gives +-1, -0 stays -0. */
+ * needs: x clamped to [-5.5, 5.5], then x P(x^2) / Q(x^2) with P quadratic and Q cubic in x^2
+ * (a rational fitted to the relative error of tanh on [0, 5.5]: below 4.1e-6 in float64), the
+ * division by vrcp14ps (relative error below 2^-14); beyond 5.5 exactly +-1 (tanh(5.5) is
+ * 1 - 3.3e-5). Relative error below 1e-4, 20 x below the bfloat16 rounding of the next layer's
+ * input (half an ulp, 2e-3; the test bounds it). 15 operations per 16 values (the exp-based
+ * formula took 20). NaN stays NaN (vmaxps / vminps return their second operand, x, when it is
+ * NaN), +-inf gives +-1, -0 stays -0. */
+#define TANH_BF16_CLAMP 5.5f
+#define TANH_BF16_A0 0.999995975f
+#define TANH_BF16_A1 0.115750623f
+#define TANH_BF16_A2 0.00157607086f
+#define TANH_BF16_B1 0.449054322f
+#define TANH_BF16_B2 0.0179644200f
+#define TANH_BF16_B3 6.02902057e-05f
+
 __attribute__((target("avx512f"))) static inline __m512 tanh16_bf16(__m512 x)
 {
-    const __m512 shift = _mm512_set1_ps(12582912.0f), log2e = _mm512_set1_ps(1.44269504f);
-    const __m512 ln2_hi = _mm512_set1_ps(0.693145752f), ln2_lo = _mm512_set1_ps(1.42860677e-6f);
-    const __m512 one = _mm512_set1_ps(1.0f), two = _mm512_set1_ps(2.0f), top = _mm512_set1_ps(9.0f);
-    const __m512i sign = _mm512_set1_epi32((int)0x80000000u), bias = _mm512_set1_epi32(127 - 0x4B400000);
-    const __m512i xi = _mm512_castps_si512(x);
-    const __m512 ax = _mm512_min_ps(top, _mm512_castsi512_ps(_mm512_andnot_si512(sign, xi)));
-    const __m512 z = _mm512_mul_ps(ax, _mm512_set1_ps(-2.0f));
-    __m512 kf = _mm512_fmadd_ps(z, log2e, shift), r, q, scale, em1, t;
-    const __m512i ki = _mm512_castps_si512(kf);
-    kf = _mm512_sub_ps(kf, shift);
-    r = _mm512_fnmadd_ps(kf, ln2_lo, _mm512_fnmadd_ps(kf, ln2_hi, z));
-    q = _mm512_set1_ps(1.0f / 120);
-    q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(1.0f / 24));
-    q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(1.0f / 6));
-    q = _mm512_fmadd_ps(q, r, _mm512_set1_ps(0.5f));
-    q = _mm512_fmadd_ps(q, r, one);
-    q = _mm512_mul_ps(q, r);
-    scale = _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_add_epi32(ki, bias), 23));
-    em1 = _mm512_fmadd_ps(q, scale, _mm512_sub_ps(scale, one));
-    t = _mm512_fnmadd_ps(em1, _mm512_rcp14_ps(_mm512_add_ps(two, em1)), _mm512_setzero_ps()); /* >= 0 */
-    /* t | (x & sign): x's sign onto t */
-    return _mm512_castsi512_ps(_mm512_ternarylogic_epi32(_mm512_castps_si512(t), xi, sign, 0xF8));
+    const __m512 c = _mm512_set1_ps(TANH_BF16_CLAMP), one = _mm512_set1_ps(1.0f);
+    const __m512i sign = _mm512_set1_epi32((int)0x80000000u);
+    const __m512 xc = _mm512_min_ps(c, _mm512_max_ps(_mm512_set1_ps(-TANH_BF16_CLAMP), x));
+    const __m512 x2 = _mm512_mul_ps(xc, xc);
+    const __mmask16 beyond = _mm512_cmp_ps_mask(_mm512_castsi512_ps(_mm512_andnot_si512(sign, _mm512_castps_si512(x))),
+                                                c, _CMP_GT_OQ);
+    __m512 p = _mm512_fmadd_ps(_mm512_set1_ps(TANH_BF16_A2), x2, _mm512_set1_ps(TANH_BF16_A1));
+    __m512 q = _mm512_fmadd_ps(_mm512_set1_ps(TANH_BF16_B3), x2, _mm512_set1_ps(TANH_BF16_B2));
+    p = _mm512_mul_ps(_mm512_fmadd_ps(p, x2, _mm512_set1_ps(TANH_BF16_A0)), xc);
+    q = _mm512_fmadd_ps(_mm512_fmadd_ps(q, x2, _mm512_set1_ps(TANH_BF16_B1)), x2, one);
+    p = _mm512_mul_ps(p, _mm512_rcp14_ps(q));
+    /* beyond the clamp: 1 with x's sign (sign ? x : one, bit by bit) */
+    return _mm512_mask_mov_ps(p, beyond, _mm512_castsi512_ps(_mm512_ternarylogic_epi32(
+                                             _mm512_castps_si512(one), _mm512_castps_si512(x), sign, 0xD8)));
 }
 
 __attribute__((target("avx512f"))) static void tanh_f32_avx512(const float *restrict in, float *restrict out,
