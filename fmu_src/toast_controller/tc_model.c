@@ -683,8 +683,96 @@ static void input_row(const TcModel *md, const float *x, const float *a, const f
     normalise_body(md, in, 1, 0);
 }
 
+/* sin and cos of a float angle (the planar kinematics' yaw), rounded to float: reduced by k pi / 2
+ * in double (k the nearest integer to 2 x / pi; pi / 2 in two parts, the first of 33 bits, so
+ * k pi_hi is exact for |k| < 2^20), Taylor polynomials on |r| <= pi / 4 (sin to r^11, cos to
+ * r^12: remainders below 1e-11), the quadrant's swap and signs. Plain IEEE operations: the block's
+ * AVX-512 twin (sincos_rows_avx512) gives the same bits. Beyond |x| = 2^19 (no yaw a rollout
+ * reaches) libm's sin and cos in double. libm's sinf / cosf were 1.5 % of a vehicle command. */
+#define SC_2_PI 0x1.45f306dc9c883p-1
+#define SC_PIO2_HI 0x1.921fb544p0
+#define SC_PIO2_LO 0x1.0b4611a626331p-34
+#define SC_BIG 524288.0
+
+static void sincos_of_f32(float xf, float *sn, float *cs)
+{
+    const double x = (double)xf;
+    double k, r, r2, sp, cp, sv, cv;
+    int q;
+    if (!(fabs(x) < SC_BIG)) { /* also NaN */
+        *sn = (float)sin(x);
+        *cs = (float)cos(x);
+        return;
+    }
+    k = nearbyint(x * SC_2_PI);
+    r = (x - k * SC_PIO2_HI) - k * SC_PIO2_LO;
+    r2 = r * r;
+    sp = -1.0 / 39916800;
+    sp = sp * r2 + 1.0 / 362880;
+    sp = sp * r2 - 1.0 / 5040;
+    sp = sp * r2 + 1.0 / 120;
+    sp = sp * r2 - 1.0 / 6;
+    sv = r + r * r2 * sp;
+    cp = 1.0 / 479001600;
+    cp = cp * r2 - 1.0 / 3628800;
+    cp = cp * r2 + 1.0 / 40320;
+    cp = cp * r2 - 1.0 / 720;
+    cp = cp * r2 + 1.0 / 24;
+    cv = (1.0 - 0.5 * r2) + r2 * r2 * cp;
+    q = (int)((long long)k & 3);
+    *sn = (float)(q == 0 ? sv : q == 1 ? cv : q == 2 ? -sv : -cv);
+    *cs = (float)(q == 0 ? cv : q == 1 ? -sv : q == 2 ? -cv : sv);
+}
+
+#if TC_HAVE_AVX2_KERNEL
+/* sincos_of_f32 on n angles, eight lanes at a time (lanes at or beyond 2^19, or NaN, by the
+ * scalar function itself); n a multiple of 8 or the tail done by the scalar function */
+__attribute__((target("avx512f"))) static void sincos_rows_avx512(const float *x, float *sn, float *cs, int n)
+{
+    const __m512i sign = _mm512_set1_epi64((long long)0x8000000000000000ull);
+    int i = 0, l;
+    for (; i + 8 <= n; i += 8) {
+        const __m512d xd = _mm512_cvtps_pd(_mm256_loadu_ps(x + i));
+        const __mmask8 ok = _mm512_cmp_pd_mask(_mm512_abs_pd(xd), _mm512_set1_pd(SC_BIG), _CMP_LT_OQ);
+        const __m512d k = _mm512_roundscale_pd(_mm512_mul_pd(xd, _mm512_set1_pd(SC_2_PI)),
+                                               _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+        const __m512d r = _mm512_sub_pd(_mm512_sub_pd(xd, _mm512_mul_pd(k, _mm512_set1_pd(SC_PIO2_HI))),
+                                        _mm512_mul_pd(k, _mm512_set1_pd(SC_PIO2_LO)));
+        const __m512d r2 = _mm512_mul_pd(r, r);
+        __m512d sp = _mm512_set1_pd(-1.0 / 39916800), cp = _mm512_set1_pd(1.0 / 479001600), sv, cv, sq, cq;
+        __m512i q;
+        __mmask8 odd, sneg, cneg;
+        sp = _mm512_add_pd(_mm512_mul_pd(sp, r2), _mm512_set1_pd(1.0 / 362880));
+        sp = _mm512_sub_pd(_mm512_mul_pd(sp, r2), _mm512_set1_pd(1.0 / 5040));
+        sp = _mm512_add_pd(_mm512_mul_pd(sp, r2), _mm512_set1_pd(1.0 / 120));
+        sp = _mm512_sub_pd(_mm512_mul_pd(sp, r2), _mm512_set1_pd(1.0 / 6));
+        sv = _mm512_add_pd(r, _mm512_mul_pd(_mm512_mul_pd(r, r2), sp));
+        cp = _mm512_sub_pd(_mm512_mul_pd(cp, r2), _mm512_set1_pd(1.0 / 3628800));
+        cp = _mm512_add_pd(_mm512_mul_pd(cp, r2), _mm512_set1_pd(1.0 / 40320));
+        cp = _mm512_sub_pd(_mm512_mul_pd(cp, r2), _mm512_set1_pd(1.0 / 720));
+        cp = _mm512_add_pd(_mm512_mul_pd(cp, r2), _mm512_set1_pd(1.0 / 24));
+        cv = _mm512_add_pd(_mm512_sub_pd(_mm512_set1_pd(1.0), _mm512_mul_pd(_mm512_set1_pd(0.5), r2)),
+                           _mm512_mul_pd(_mm512_mul_pd(r2, r2), cp));
+        q = _mm512_cvtepi32_epi64(_mm512_cvtpd_epi32(k)); /* k is an integer: exact */
+        odd = _mm512_test_epi64_mask(q, _mm512_set1_epi64(1));
+        sneg = _mm512_test_epi64_mask(q, _mm512_set1_epi64(2));
+        cneg = _mm512_test_epi64_mask(_mm512_add_epi64(q, _mm512_set1_epi64(1)), _mm512_set1_epi64(2));
+        sq = _mm512_mask_blend_pd(odd, sv, cv);
+        cq = _mm512_mask_blend_pd(odd, cv, sv);
+        sq = _mm512_castsi512_pd(_mm512_mask_xor_epi64(_mm512_castpd_si512(sq), sneg, _mm512_castpd_si512(sq), sign));
+        cq = _mm512_castsi512_pd(_mm512_mask_xor_epi64(_mm512_castpd_si512(cq), cneg, _mm512_castpd_si512(cq), sign));
+        _mm256_storeu_ps(sn + i, _mm512_cvtpd_ps(sq));
+        _mm256_storeu_ps(cs + i, _mm512_cvtpd_ps(cq));
+        if (ok != 0xFF)
+            for (l = 0; l < 8; ++l)
+                if (!(ok & (1u << l))) sincos_of_f32(x[i + l], sn + i + l, cs + i + l);
+    }
+    for (; i < n; ++i) sincos_of_f32(x[i], sn + i, cs + i);
+}
+#endif
+
 /* x_next from the network's output row (residual, integrated and planar kinematics). */
-static void output_row(const TcModel *md, const float *x, const float *net, float *x_next)
+static void output_row_sc(const TcModel *md, const float *x, const float *net, float *x_next, float s, float c)
 {
     int j;
     for (j = 0; j < md->n_predicted; ++j) {
@@ -699,11 +787,19 @@ static void output_row(const TcModel *md, const float *x, const float *net, floa
     if (md->has_planar) {
         const int *P = md->planar;
         float vx = x[P[0]], vy = x[P[1]], r = x[P[2]], yaw = x[P[5]];
-        float c = cosf(yaw), s = sinf(yaw);
         x_next[P[3]] = x[P[3]] + (c * vx - s * vy) * md->dt_f;
         x_next[P[4]] = x[P[4]] + (s * vx + c * vy) * md->dt_f;
         x_next[P[5]] = yaw + r * md->dt_f;
     }
+}
+
+/* output_row_sc with the yaw's sin and cos computed here (the row path) */
+static void output_row(const TcModel *md, const float *x, const float *net, float *x_next)
+{
+    float s = 0.0f, c = 1.0f;
+    if (md->has_planar)
+        sincos_of_f32(x[md->planar[5]], &s, &c);
+    output_row_sc(md, x, net, x_next, s, c);
 }
 
 /* x [n], a [m], past [H-1][n+m] (NULL for H = 1) -> x_next [n]. */
@@ -1109,6 +1205,7 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
     /* two bfloat16 row buffers in the last third of work (a bf16 layer's input and output) */
     float *scratch = act + TC_BLOCK * TC_MAX_M; /* the float kernels' scratch (the same floats) */
     uint16_t *Xb = (uint16_t *)scratch, *Xb_next = Xb + TC_BLOCK * TC_STRIDE, *tmp;
+    float yaw[TC_BLOCK], yaw_s[TC_BLOCK] = {0}, yaw_c[TC_BLOCK] = {0};
     int k0, r, l, j, in_bf16;
     for (k0 = 0; k0 < K; k0 += TC_BLOCK) {
         const int B = K - k0 < TC_BLOCK ? K - k0 : TC_BLOCK;
@@ -1150,11 +1247,20 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
             if (l < md->n_hidden)
                 tanh_rows(Y, X, (size_t)w_out, B, TC_STRIDE, fast_tanh, kernel);
         }
+        if (md->has_planar) { /* the rows' yaw sin and cos */
+            for (r = 0; r < B; ++r) yaw[r] = x[(size_t)(k0 + r) * x_stride + (size_t)md->planar[5]];
+#if TC_HAVE_AVX2_KERNEL
+            if (kernel >= TC_KERNEL_AVX512 && __builtin_cpu_supports("avx512f"))
+                sincos_rows_avx512(yaw, yaw_s, yaw_c, B);
+            else
+#endif
+                for (r = 0; r < B; ++r) sincos_of_f32(yaw[r], yaw_s + r, yaw_c + r);
+        }
         for (r = 0; r < B; ++r) {
             const size_t k = (size_t)(k0 + r);
             const float *xk = x + k * x_stride;
             float *ok = out + k * (size_t)S;
-            output_row(md, xk, Y + (size_t)r * TC_STRIDE, ok);
+            output_row_sc(md, xk, Y + (size_t)r * TC_STRIDE, ok, yaw_s[r], yaw_c[r]);
             if (md->history > 1) {
                 memmove(ok + n + pd, xk + n, (size_t)(md->history - 2) * (size_t)pd * sizeof(float));
                 memcpy(ok + n, xk, (size_t)n * sizeof(float));
