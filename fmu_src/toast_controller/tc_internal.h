@@ -184,11 +184,11 @@ typedef struct {
     float chol[TC_MAX_M * TC_MAX_M];
     float sigma_inv[TC_MAX_M * TC_MAX_M];
     float noise_mu[TC_MAX_M];
-    float *eps, *act, *states, *x_rows, *a_rows, *q, *S_cost, *weights, *U, *A, *z, *gvec;
+    float *eps, *act, *q, *S_cost, *weights, *U, *A, *z, *gvec;
     int forward_mode; /* tc_model_rollout_f32_mode's: 0 row by row + libm tanhf, 1 blocked, 2 blocked + tc_tanh_f32 */
     int kernel;       /* the blocked forward's GEMM kernel (tc_model_rollout_block_f32) */
     TcPool pool;      /* the rollout's threads: chunks of samples taken as they come */
-    float *thread_work; /* TC_BLOCK_WORK floats per thread (at least pool.n) */
+    float *thread_work; /* per thread (at least pool.n): the forward's TC_BLOCK_WORK floats and its chunk's states */
     float x0[TC_MAX_N + 15 * (TC_MAX_N + TC_MAX_M)];
     int z_pending, shift_pending, commands;
     int noise_injected;  /* this command's eps came from tc_controller_inject_noise */

@@ -28,6 +28,19 @@ void tc_smppi_free(TcSmppi *s)
     memset(s, 0, sizeof *s);
 }
 
+/* The rollout's chunks: TC_CHUNK_BLOCKS blocks of rows each (whatever the thread count, so
+ * every row goes through the same kernel path), taken by the threads as they come. */
+#define TC_CHUNK_BLOCKS 4
+#define TC_CHUNK_ROWS (TC_CHUNK_BLOCKS * TC_BLOCK)
+
+/* Floats of a thread's work: the forward's block buffers, then its chunk's predicted states at
+ * two horizon steps (the one being predicted and the one before: the rollout keeps no more, so
+ * a chunk's states stay in the core's cache instead of streaming T K S floats through memory) */
+static size_t thread_work_floats(const TcSmppi *s)
+{
+    return TC_BLOCK_WORK + 2 * (size_t)TC_CHUNK_ROWS * (size_t)s->S;
+}
+
 int tc_smppi_set_threads(TcSmppi *s, int n)
 {
     float *work;
@@ -35,7 +48,7 @@ int tc_smppi_set_threads(TcSmppi *s, int n)
         return -1;
     if (n == s->pool.n && s->thread_work != NULL)
         return 0;
-    work = malloc(sizeof(float) * TC_BLOCK_WORK * (size_t)n);
+    work = malloc(sizeof(float) * thread_work_floats(s) * (size_t)n);
     if (work == NULL)
         return -1;
     /* the workers hold the pool's address: it is stopped and started in place */
@@ -75,7 +88,7 @@ int tc_smppi_init(TcSmppi *s, const TcModel *model, const TcCostMap *map, const 
 {
     const int m = model->m;
     double L[TC_MAX_M * TC_MAX_M], inv[TC_MAX_M * TC_MAX_M], C[TC_MAX_M * TC_MAX_M];
-    size_t K, T, S, total;
+    size_t K, T, total;
     int i, j, off_diag = 0;
     memset(s, 0, sizeof *s);
     if (cfg->num_samples < 1 || cfg->num_samples > 10000000 || cfg->horizon < 1 || cfg->horizon > 10000) {
@@ -172,8 +185,8 @@ int tc_smppi_init(TcSmppi *s, const TcModel *model, const TcCostMap *map, const 
             pure = cfg->num_samples - 1;
         s->n_guided = cfg->num_samples - (int)pure;
     }
-    K = (size_t)s->K; T = (size_t)s->T; S = (size_t)s->S;
-    total = 3 * T * (size_t)m * K + T * K * S + 3 * K + 3 * T * (size_t)m;
+    K = (size_t)s->K; T = (size_t)s->T;
+    total = 3 * T * (size_t)m * K + 3 * K + 3 * T * (size_t)m;
     s->eps = malloc(total * sizeof(float));
     if (s->eps == NULL) {
         tc_errorf(err, err_len, "smppi: out of memory for K = %d, T = %d", s->K, s->T);
@@ -181,8 +194,7 @@ int tc_smppi_init(TcSmppi *s, const TcModel *model, const TcCostMap *map, const 
     }
     s->act = s->eps + T * (size_t)m * K;
     s->z = s->act + T * (size_t)m * K;
-    s->states = s->z + T * (size_t)m * K;
-    s->q = s->states + T * K * S;
+    s->q = s->z + T * (size_t)m * K;
     s->S_cost = s->q + K;
     s->weights = s->S_cost + K;
     s->U = s->weights + K;
@@ -235,14 +247,9 @@ static inline float clampf(float v, float lo, float hi)
     return v > lo ? (v < hi ? v : hi) : lo;
 }
 
-/* The rollout's chunks: TC_CHUNK_BLOCKS blocks of rows each (whatever the thread count, so
- * every row goes through the same kernel path), taken by the threads as they come. */
-#define TC_CHUNK_BLOCKS 4
-
 static int chunk_count(int K)
 {
-    const int rows = TC_CHUNK_BLOCKS * TC_BLOCK;
-    return (K + rows - 1) / rows;
+    return (K + TC_CHUNK_ROWS - 1) / TC_CHUNK_ROWS;
 }
 
 /* Steps 1-3 of a command for the samples [lo, hi): the noise (drawn from the chunk's own stream,
@@ -317,7 +324,8 @@ static void sample_costs(void *data, int chunk, int chunks, int thread)
     const int K = s->K, T = s->T, m = s->m, S = s->S;
     const TcSmppiConfig *cfg = &s->cfg;
     const float *act = s->act, *eps = s->eps;
-    float *Sc = s->S_cost, *q = s->q, *work = s->thread_work + (size_t)thread * TC_BLOCK_WORK;
+    float *Sc = s->S_cost, *q = s->q, *work = s->thread_work + (size_t)thread * thread_work_floats(s);
+    float *states[2]; /* the chunk's rows at steps t and t - 1, alternating (thread_work_floats) */
     float scratch[2 * TC_MAX_WIDTH], a_row[TC_MAX_M];
     double acc[TC_CHUNK_BLOCKS * TC_BLOCK];
     const int lo = chunk * TC_CHUNK_BLOCKS * TC_BLOCK;
@@ -327,18 +335,20 @@ static void sample_costs(void *data, int chunk, int chunks, int thread)
     (void)chunks;
     if (hi <= lo)
         return;
+    states[0] = work + TC_BLOCK_WORK;
+    states[1] = states[0] + (size_t)TC_CHUNK_ROWS * (size_t)S;
     sample_actions(s, chunk, lo, hi);
     for (t = 0; t < T; ++t) {
-        float *xt = s->states + (size_t)t * (size_t)K * (size_t)S;
-        const float *xp = t == 0 ? NULL : s->states + (size_t)(t - 1) * (size_t)K * (size_t)S;
+        float *xt = states[t & 1]; /* row k of the chunk at xt + (k - lo) S */
+        const float *xp = t == 0 ? NULL : states[(t - 1) & 1];
         if (s->forward_mode > 0) {
-            tc_model_rollout_block_f32(s->model, hi - lo, xp ? xp + (size_t)lo * S : s->x0, xp ? (size_t)S : 0,
-                                       act + (size_t)t * m * K + lo, (size_t)K, 1, xt + (size_t)lo * S, work,
+            tc_model_rollout_block_f32(s->model, hi - lo, xp ? xp : s->x0, xp ? (size_t)S : 0,
+                                       act + (size_t)t * m * K + lo, (size_t)K, 1, xt, work,
                                        s->forward_mode == 2, s->kernel);
         } else {
             for (k = lo; k < hi; ++k) { /* the reference path: row by row, libm's tanhf */
-                const float *xk = xp ? xp + (size_t)k * S : s->x0;
-                float *ok = xt + (size_t)k * S;
+                const float *xk = xp ? xp + (size_t)(k - lo) * S : s->x0;
+                float *ok = xt + (size_t)(k - lo) * S;
                 for (j = 0; j < m; ++j)
                     a_row[j] = act[((size_t)t * m + j) * K + k];
                 tc_model_predict_row_f32(s->model, xk, a_row, s->model->history > 1 ? xk + s->model->n : NULL, ok,
@@ -351,7 +361,7 @@ static void sample_costs(void *data, int chunk, int chunks, int thread)
                 }
             }
         }
-        tc_cost_rows(&s->cost, s->map, t, hi - lo, S, xt + (size_t)lo * S, q + lo, s->kernel >= TC_KERNEL_AVX512);
+        tc_cost_rows(&s->cost, s->map, t, hi - lo, S, xt, q + lo, s->kernel >= TC_KERNEL_AVX512);
         if (t == 0)
             memcpy(Sc + lo, q + lo, sizeof(float) * (size_t)(hi - lo));
         else
