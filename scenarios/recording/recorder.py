@@ -31,6 +31,7 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from scenarios.can.database import CanDatabase, MessageSpec
 from scenarios.events import Event
 from scenarios.recording.candump import CandumpWriter
+from scenarios.recording.number_text import number_texts
 
 if TYPE_CHECKING:
     from scenarios.metrics import CycleStats
@@ -124,16 +125,26 @@ def decoded_template(spec: MessageSpec) -> tuple[tuple[str, ...], str] | None:
 
 class JsonRow:
     """``json.dumps(dict(zip(names, values)))`` for a fixed list of unique names and float values,
-    as one format string (a step's plant truth); values that are not finite go through json.dumps
-    (JSON writes NaN there), so the bytes are the same either way."""
+    as one format string (a step's plant truth): the values' texts from :func:`number_texts` (one
+    call instead of a ``repr`` per value), else each value's ``%r``; values that are not finite go
+    through json.dumps (JSON writes NaN there), so the bytes are the same either way."""
 
     def __init__(self, names: list[str] | tuple[str, ...]):
         if len(set(names)) != len(names):
             raise ValueError(f"repeated names in {names}")
         self.names = tuple(names)
-        self._fmt = "{" + ", ".join(json.dumps(n).replace("%", "%%") + ": %r" for n in self.names) + "}"
+        keys = [json.dumps(n).replace("%", "%%") for n in self.names]
+        self._fmt = "{" + ", ".join(k + ": %r" for k in keys) + "}"
+        self._bfmt = ("{" + ", ".join(k + ": %s" for k in keys) + "}").encode()  # json.dumps' keys are ASCII
 
     def dumps(self, values: list[float]) -> bytes:
+        texts = number_texts(values)
+        if texts is not None:
+            return self._bfmt % tuple(texts)
+        return self.dumps_reference(values)
+
+    def dumps_reference(self, values: list[float]) -> bytes:
+        """:meth:`dumps` by ``repr`` (the path of the values :func:`number_texts` leaves alone)."""
         if all(map(math.isfinite, values)):
             return (self._fmt % tuple(values)).encode()
         return json.dumps(dict(zip(self.names, values))).encode()
@@ -144,7 +155,7 @@ class _FrameOut:
     (per DLC), its /can/decoded body as a format string with the CRC verdict filled in, the
     decoded channel's log call and topic, and its candump line's middle (``) vcan0 100#``)."""
 
-    __slots__ = ("raw_prefix", "heads", "template", "values", "formats", "log", "topic", "middle")
+    __slots__ = ("raw_prefix", "heads", "template", "values", "formats", "bformats", "log", "topic", "middle")
 
     def __init__(self, frame_id: int, spec: MessageSpec | None, template: tuple[tuple[str, ...], str] | None,
                  log: Any, middle: str = ""):
@@ -154,10 +165,12 @@ class _FrameOut:
         self.template = template
         self.values: Callable[[dict], tuple] | None = None  # the template's values of a decoded dict, in order
         self.formats: tuple[str, str] = ("", "")  # the template with crc_ok false / true
+        self.bformats: tuple[bytes, bytes] = (b"", b"")  # the same as bytes, %s for the values' texts
         if template is not None:
             names, fmt = template
             self.values = itemgetter(*names) if len(names) > 1 else (lambda d, _n=names[0]: (d[_n],))
             self.formats = (fmt[:-3] + "false}", fmt[:-3] + "true}")  # fmt ends with crc_ok's '%s}'
+            self.bformats = tuple(f.replace(": %r", ": %s").encode() for f in self.formats)  # type: ignore[assignment]
         self.log = log
         self.topic = f"/can/decoded/{spec.name}" if spec else ""
         self.middle = middle
@@ -261,7 +274,10 @@ class Recorder:
         counts["/can/frames"] += 1
         if decoded is not None and out.log is not None:
             if out.values is not None:  # json.dumps' bytes, formatted (decoded_template)
-                body = (out.formats[crc_ok] % out.values(decoded)).encode()
+                values = out.values(decoded)
+                texts = number_texts(values)
+                body = (out.bformats[crc_ok] % tuple(texts) if texts is not None
+                        else (out.formats[crc_ok] % values).encode())
             else:
                 values = dict(decoded)
                 values.pop("CRC", None)
