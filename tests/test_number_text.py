@@ -1,7 +1,7 @@
 """number_texts (orjson's shortest float text) against repr, the reference the recordings' JSON was
 written with: where it answers it must give repr's bytes for every value, and it must answer for
 the plain-decimal range the engine's values live in (else the fast path is never taken). Also the
-recorder's truth row and decoded bodies through it against json.dumps."""
+recorder's truth row through it against json.dumps."""
 from __future__ import annotations
 
 import json
@@ -9,8 +9,6 @@ import math
 import os
 import random
 import struct
-
-import pytest
 
 from scenarios.recording.number_text import number_texts
 from scenarios.recording.recorder import JsonRow
@@ -68,9 +66,10 @@ def test_edge_cases_are_repr_or_declined():
 def test_not_numbers_are_declined():
     import numpy as np
 
-    for values in ([True], [False, 1.0], [None], ["1.0"], ["a,b"], [[1.0]], [[1.0, 2.0]], [{"a": 1}], [],
-                   [np.float64(1.5)], [np.int64(3)], [2**64]):
+    for values in ([True], [False, 1.0], [None], ["1.0"], ["a,b"], [[1.0, 2.0]], [{"a": 1}], [],
+                   [np.float64(1.5)], [np.int64(3)], [2**64], [1.0, [2.0, 3.0]]):
         assert number_texts(values) is None, values
+    assert number_texts([[1.5], 2.0]) == [b"[1.5]", b"2.0"]  # json.dumps' text of a list of one
 
 
 def test_random_doubles_of_every_magnitude():
@@ -98,25 +97,3 @@ def test_json_row_is_json_dumps():
         want = json.dumps(dict(zip(names, values))).encode()
         assert row.dumps(values) == want
         assert row.dumps_reference(values) == want
-
-
-@pytest.mark.parametrize("crc_ok", [False, True])
-def test_decoded_body_fast_path_is_json_dumps(crc_ok):
-    """The /can/decoded body by number_texts (bformats) against json.dumps, for every DBC message."""
-    from scenarios.can import database as can_database
-    from scenarios.recording.recorder import _FrameOut, decoded_template
-
-    db = can_database.load()
-    rng = random.Random(11)
-    for spec in db.by_name.values():
-        out = _FrameOut.of(spec.frame_id, spec, decoded_template(spec), None)
-        for _ in range(2000):
-            decoded = spec.decode(bytes(rng.randrange(256) for _ in range(spec.length)))
-            values = out.values(decoded)
-            texts = number_texts(values)
-            body = dict(decoded)
-            body.pop("CRC")
-            body["crc_ok"] = crc_ok
-            if texts is not None:
-                assert out.bformats[crc_ok] % tuple(texts) == json.dumps(body).encode()
-            assert (out.formats[crc_ok] % values).encode() == json.dumps(body).encode()

@@ -8,7 +8,7 @@ and zero, they write them the same way. Elsewhere they differ (orjson: ``0.00001
 for NaN, ``true``; repr: ``1e-05``, ``1e+16``, ``nan``, ``True``), so :func:`number_texts` looks at
 orjson's text and gives up (None: the caller formats by its reference path) on anything but plain
 decimals outside that range's edge: an exponent, ``null``/``true``/``false``, a string, a decimal
-below 1e-4 (``0.0000...``), or a nested list. tests/test_number_text.py checks the texts against
+below 1e-4 (``0.0000...``), or a nested list of more than one. tests/test_number_text.py checks the texts against
 ``repr`` on millions of random doubles of every magnitude and the edge cases.
 """
 from __future__ import annotations
@@ -34,6 +34,5 @@ def number_texts(values: Sequence[float | int]) -> list[bytes] | None:
     if _E in text or _N in text or _QUOTE in text or text.find(b"0.0000") >= 0:
         return None
     parts = text[1:-1].split(b",")
-    if len(parts) != len(values) or text.find(b"[", 1) >= 0:  # a nested list (or an empty one)
-        return None
-    return parts
+    # a nested list of two or more: more parts (one of one, [x], is json.dumps' text of it too)
+    return parts if len(parts) == len(values) else None

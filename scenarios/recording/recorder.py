@@ -155,7 +155,7 @@ class _FrameOut:
     (per DLC), its /can/decoded body as a format string with the CRC verdict filled in, the
     decoded channel's log call and topic, and its candump line's middle (``) vcan0 100#``)."""
 
-    __slots__ = ("raw_prefix", "heads", "template", "values", "formats", "bformats", "log", "topic", "middle")
+    __slots__ = ("raw_prefix", "heads", "template", "values", "formats", "log", "topic", "middle")
 
     def __init__(self, frame_id: int, spec: MessageSpec | None, template: tuple[tuple[str, ...], str] | None,
                  log: Any, middle: str = ""):
@@ -165,12 +165,10 @@ class _FrameOut:
         self.template = template
         self.values: Callable[[dict], tuple] | None = None  # the template's values of a decoded dict, in order
         self.formats: tuple[str, str] = ("", "")  # the template with crc_ok false / true
-        self.bformats: tuple[bytes, bytes] = (b"", b"")  # the same as bytes, %s for the values' texts
         if template is not None:
             names, fmt = template
             self.values = itemgetter(*names) if len(names) > 1 else (lambda d, _n=names[0]: (d[_n],))
             self.formats = (fmt[:-3] + "false}", fmt[:-3] + "true}")  # fmt ends with crc_ok's '%s}'
-            self.bformats = tuple(f.replace(": %r", ": %s").encode() for f in self.formats)  # type: ignore[assignment]
         self.log = log
         self.topic = f"/can/decoded/{spec.name}" if spec else ""
         self.middle = middle
@@ -274,10 +272,7 @@ class Recorder:
         counts["/can/frames"] += 1
         if decoded is not None and out.log is not None:
             if out.values is not None:  # json.dumps' bytes, formatted (decoded_template)
-                values = out.values(decoded)
-                texts = number_texts(values)
-                body = (out.bformats[crc_ok] % tuple(texts) if texts is not None
-                        else (out.formats[crc_ok] % values).encode())
+                body = (out.formats[crc_ok] % out.values(decoded)).encode()
             else:
                 values = dict(decoded)
                 values.pop("CRC", None)
