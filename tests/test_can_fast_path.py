@@ -191,6 +191,37 @@ def test_sim_bus_send_data_is_send_of_the_same_frame():
         a.send_data(1, bytearray(), 0.0)
 
 
+@pytest.mark.parametrize("direct", [True, False])
+@pytest.mark.parametrize("kind", [bytearray, bytes])
+def test_sim_bus_send_data_frames_are_the_constructors(direct, kind, monkeypatch):
+    """send_data's frames made without the constructor (DIRECT_MESSAGE) against python-can's
+    constructor with the same arguments, every slot; with a payload that is no bytearray, and with
+    the direct path switched off, the constructor itself. The installed python-can qualifies."""
+    import scenarios.can.sim_bus as sim_bus
+
+    assert sim_bus.DIRECT_MESSAGE  # python-can 4.x as pinned: the fast path is the one measured
+    monkeypatch.setattr(sim_bus, "DIRECT_MESSAGE", direct)
+    slots = [s for s in can.Message.__slots__ if s != "__weakref__"]
+    channel = private_channel()
+    a, b = SimBus(channel), SimBus(channel)
+    try:
+        for n in (0, 1, 8):
+            payload = kind(range(n))
+            sent = a.send_data(0x7F0 + n, payload, 0.01 * n)
+            got = b.recv(0.0)
+            ref_sent = can.Message(0.01 * n, 0x7F0 + n, False, False, False, None, None, payload, False, False)
+            ref_got = can.Message(0.01 * n, 0x7F0 + n, False, False, False, None, n, bytearray(payload), False, True,
+                                  False, False)
+            for m, ref in ((sent, ref_sent), (got, ref_got)):
+                assert type(m) is can.Message
+                assert {k: getattr(m, k) for k in slots} == {k: getattr(ref, k) for k in slots}
+                assert type(m.data) is bytearray
+            assert (sent.data is payload) == (kind is bytearray) and got.data is not sent.data
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
 def test_tx_frame_is_the_dict_path_for_any_outputs():
     """TxAdapter.frame (positional encoder) against its dict path: clamping, NaN, counter, mode, CRC."""
     import numpy as np

@@ -29,7 +29,20 @@ INTERFACE = "toast_virtual"
 MESSAGE_FIELDS = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel",
                   "dlc", "data", "is_fd", "is_rx", "bitrate_switch", "error_state_indicator")
 POSITIONAL_MESSAGE = tuple(inspect.signature(can.Message).parameters)[:len(MESSAGE_FIELDS)] == MESSAGE_FIELDS
+#: The names python-can 4.x's ``Message.__init__`` uses: it assigns its fields, makes ``data`` a
+#: bytearray, sets ``dlc`` (``len(data)`` when None) and calls ``_check`` only with ``check=True``.
+_INIT_NAMES = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel",
+               "is_fd", "is_rx", "bitrate_switch", "error_state_indicator", "bytearray", "data", "isinstance",
+               "TypeError", "type", "len", "dlc", "_check")
+#: Where the installed python-can's Message is that (no ``__new__`` of its own, an ``__init__`` that
+#: names nothing else), :meth:`SimBus.send_data` makes its classic data frames as the constructor
+#: does, by ``object.__new__`` and the same twelve assignments, without the constructor's call
+#: (its 13 parameters' binding: about a third of a Message's cost); otherwise by the constructor.
+DIRECT_MESSAGE = (POSITIONAL_MESSAGE and can.Message.__new__ is object.__new__ and type(can.Message) is type
+                  and getattr(can.Message.__init__, "__code__", None) is not None
+                  and can.Message.__init__.__code__.co_names == _INIT_NAMES)
 
+_new = object.__new__
 _channels: dict[Any, list["SimBus"]] = {}
 _lock = threading.Lock()
 
@@ -78,14 +91,32 @@ class SimBus(BusABC):
         if not self._open:
             raise can.CanOperationError("Cannot operate on a closed bus")
         message = can.Message
-        msg = message(timestamp, arbitration_id, False, False, False, None, None, data, False, False)
+        if not DIRECT_MESSAGE or not isinstance(data, bytearray):
+            msg = message(timestamp, arbitration_id, False, False, False, None, None, data, False, False)
+            stamp = timestamp if self.preserve_timestamps else time.time()
+            dlc = msg.dlc
+            for peer in self._peers:
+                if peer is self and not self.receive_own_messages:
+                    continue
+                peer._queue.put(message(stamp, arbitration_id, False, False, False, None, dlc, bytearray(data), False,
+                                        True, False, False))
+            return msg
+        # Message(timestamp, arbitration_id, False, False, False, None, None, data, False, False) (DIRECT_MESSAGE)
+        msg = _new(message)
+        msg.timestamp, msg.arbitration_id, msg.is_extended_id, msg.is_remote_frame = timestamp, arbitration_id, False, False
+        msg.is_error_frame = msg.is_fd = msg.is_rx = msg.bitrate_switch = msg.error_state_indicator = False
+        msg.channel, msg.data, msg.dlc = None, data, len(data)
         stamp = timestamp if self.preserve_timestamps else time.time()
         dlc = msg.dlc
         for peer in self._peers:
             if peer is self and not self.receive_own_messages:
                 continue
-            peer._queue.put(message(stamp, arbitration_id, False, False, False, None, dlc, bytearray(data), False, True,
-                                    False, False))
+            # Message(stamp, arbitration_id, False, False, False, None, dlc, bytearray(data), False, True, False, False)
+            copy = _new(message)
+            copy.timestamp, copy.arbitration_id, copy.is_extended_id, copy.is_remote_frame = stamp, arbitration_id, False, False
+            copy.is_error_frame = copy.is_fd = copy.bitrate_switch = copy.error_state_indicator = False
+            copy.channel, copy.is_rx, copy.data, copy.dlc = None, True, bytearray(data), dlc
+            peer._queue.put(copy)
         return msg
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
