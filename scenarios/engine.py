@@ -278,7 +278,7 @@ class Engine:
                         if realtime:
                             time.sleep(max(0.0, wall0 + t - time.perf_counter()))
                         w = set_wind(plant, spec, wind, t)
-                        y = plant.y.tolist()  # the plant's outputs at t (only its doStep changes them)
+                        y = plant.y_values  # the plant's outputs at t, a fresh list (only its doStep changes them)
                         mode, plant_mode, command, t3 = self._exchange(t, h, plant, ctrl, tap)
                         t4 = self._observe(k, t, trace, y, w, mode, plant_mode, command, plant, ctrl, recorder, scene,
                                            scene_every, flush_every, t3)

@@ -141,7 +141,7 @@ class Side:
         self.fallback = Fallback(self.name, hold_time(sc, link), self.safe, emit)
         self.fresh: set[int] = set()
 
-    def transmit(self, t: float, outputs: np.ndarray, mode: int) -> list["can.Message"]:
+    def transmit(self, t: float, outputs: "np.ndarray | list[float]", mode: int) -> list["can.Message"]:
         """Encode and send this step's frames (the injector may drop, delay, corrupt, override or
         silence them, or release delayed ones); returns what went on the bus."""
         faults, node, sent = self.faults, self.node, []
@@ -209,10 +209,12 @@ class PlantSide(Side):
                  unit: "Unit", **kw):
         super().__init__(sc, link, node, db, emit, **kw)
         self.unit = unit
+        self._listed = hasattr(unit, "y_values")  # FmuUnit: y as a list, kept where y changes
         self.n_act = len(sc.plant_spec.actions)
 
     def send(self, t: float) -> list["can.Message"]:
-        return self.transmit(t, self.unit.y, MODE_NORMAL)
+        unit = self.unit  # an FmuUnit has its outputs as a list already (y_values)
+        return self.transmit(t, unit.y_values if self._listed else unit.y, MODE_NORMAL)
 
     def apply(self, t: float, frames: Iterable["can.Message"]) -> int:
         u = self.unit.u

@@ -83,6 +83,7 @@ class FmuUnit:
         self._get_what = "get outputs " + ", ".join(self.outputs)
         self.u = np.zeros(len(inputs))
         self.y = np.zeros(len(outputs))
+        self.y_values: list[float] = self.y.tolist()  # y as a list, made where y changes (the engine's row, the sensor frames)
         for i, n in enumerate(inputs):
             start = self.variables[n].start
             self.u[i] = float(start) if start is not None else 0.0
@@ -319,6 +320,7 @@ class FmuUnit:
         self._call(self._get_what, t, self._get_raw)
         if not self._shared:
             self.y[:] = self._out_buf
+        self.y_values = self.y.tolist()
 
     def do_step(self, t: float, h: float) -> None:
         u = self.u
@@ -328,7 +330,8 @@ class FmuUnit:
             raise UnitError(self.name, f"input {', '.join(bad)}", t, "not a finite number; the FMU was not stepped")
         if self._direct is not None:
             self._do_step_direct(t, h, values)
-            if not all(map(math.isfinite, self.y.tolist())):
+            self.y_values = outputs = self.y.tolist()
+            if not all(map(math.isfinite, outputs)):
                 bad = [f"{n} = {self.y[i]}" for i, n in enumerate(self.outputs) if not math.isfinite(self.y[i])]
                 raise UnitError(self.name, f"output {', '.join(bad)}", t + h, "not a finite number")
             return
@@ -343,7 +346,7 @@ class FmuUnit:
         if terminate:
             raise UnitError(self.name, "doStep", t, "the FMU asked to terminate the simulation")
         self._read(t + h)
-        if not all(map(math.isfinite, self.y.tolist())):
+        if not all(map(math.isfinite, self.y_values)):
             bad = [f"{n} = {self.y[i]}" for i, n in enumerate(self.outputs) if not math.isfinite(self.y[i])]
             raise UnitError(self.name, f"output {', '.join(bad)}", t + h, "not a finite number")
 

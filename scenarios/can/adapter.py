@@ -47,9 +47,9 @@ class TxAdapter:
             if self.db is not None and codec.plain("CRC"):
                 self._seed = self.db.seed
         # frame(): all of it in one generated function where the message allows (tx_frame.py)
-        self._compiled = compile_frame(self.spec, self.sources, self._ranges, self.db.seed if self.db else None)
+        self._compiled = compile_frame(self.spec, self.sources, self._ranges, self.db.memo if self.db else None)
 
-    def signals(self, outputs: np.ndarray) -> tuple[dict[str, float], list[str]]:
+    def signals(self, outputs: "np.ndarray | list[float]") -> tuple[dict[str, float], list[str]]:
         """Physical signal values from the unit outputs, clamped to the DBC range.
 
         Returns the values and the names of the signals that had to be clamped (or were NaN,
@@ -57,7 +57,7 @@ class TxAdapter:
         """
         values: dict[str, float] = {}
         clamped: list[str] = []
-        floats = outputs.tolist()  # the Python floats float(outputs[i]) gives, in one call
+        floats = outputs if type(outputs) is list else outputs.tolist()  # the floats float(outputs[i]) gives, in one call
         for name, index, lo, hi in self._ranges:
             v = floats[index]
             if not lo <= v <= hi:  # also catches NaN
@@ -66,7 +66,7 @@ class TxAdapter:
             values[name] = v
         return values, clamped
 
-    def frame(self, outputs: np.ndarray, mode: int = MODE_NORMAL) -> tuple[bytearray, list[str]]:
+    def frame(self, outputs: "np.ndarray | list[float]", mode: int = MODE_NORMAL) -> tuple[bytearray, list[str]]:
         """``encode(*signals(outputs))`` in one go (no fault on the path): the payload and the
         clamped signals, through the message's compiled frame function (``tx_frame.py``), else
         :meth:`_frame_positional`. With ``db`` the frame's verdict (valid) and decoded values go
@@ -75,11 +75,11 @@ class TxAdapter:
         compiled = self._compiled
         if compiled is not None:
             counter = (self.counter + 1) % e2e.COUNTER_MODULO if self.counter >= 0 else 0  # next_counter
-            out = compiled(outputs.tolist(), counter, mode)
+            out = compiled(outputs if type(outputs) is list else outputs.tolist(), counter, mode)
             if out is not None:
                 self.counter = counter
                 return out
-        return self._frame_positional(outputs, mode)  # also a value beyond its bit field (cantools raises)
+        return self._frame_positional(np.asarray(outputs, dtype=float), mode)  # also a value beyond its bit field (cantools raises)
 
     def _frame_positional(self, outputs: np.ndarray, mode: int = MODE_NORMAL) -> tuple[bytearray, list[str]]:
         """:meth:`frame` through the positional encoder and the CRC function (the reference for

@@ -70,6 +70,8 @@ class BusNode:
         self._sim = isinstance(self.bus, sim_bus.SimBus)
         if self._sim and sim_bus.POSITIONAL_MESSAGE:  # the in-process bus makes the frame and its copies at once
             self.send = self.bus.send_data  # type: ignore[method-assign]
+        if self._sim:  # drain's in-process path itself (no call in between)
+            self.drain = self.bus.recv_all  # type: ignore[method-assign]
 
     def send(self, frame_id: int, payload: bytes | bytearray, t: float) -> can.Message:
         """Send a classic data frame (standard id) stamped ``t``; returns the Message sent."""

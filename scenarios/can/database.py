@@ -79,8 +79,11 @@ class CanDatabase:
 
         self._decode = _decode
         # checked's memo: per frame id its last payload and verdict (valid, decoded); a pure function
-        # of the bytes, so what it keeps decides only what is computed again, never a value
-        self._last: dict[int, tuple[bytes, tuple[bool, dict[str, float] | None]]] = {}
+        # of the bytes, so what it keeps decides only what is computed again, never a value. Public
+        # for the hot paths that look it up inline (BusTap, Supervisor: ``memo.get(id)``, its payload
+        # compared with the frame's) or write a transmitter's entry (tx_frame), as checked and seed do.
+        self.memo: dict[int, tuple[bytes, tuple[bool, dict[str, float] | None]]] = {}
+        self._last = self.memo
 
     def _spec(self, msg: Message) -> MessageSpec:
         where = f"{self.path}: message {msg.name}"

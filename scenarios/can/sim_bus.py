@@ -129,9 +129,10 @@ class SimBus(BusABC):
                 return None
         return super().recv(timeout)
 
-    def recv_all(self) -> list[can.Message]:
+    def recv_all(self, expected: int = 0) -> list[can.Message]:
         """Every frame waiting now, in order, without waiting (as ``recv(0.0)`` until None): a
-        simulated node's receive for one step, without a call per frame."""
+        simulated node's receive for one step, without a call per frame. ``expected`` (BusNode.drain's
+        argument, which this is on the in-process bus) changes nothing: what was sent is here."""
         q = self._queue
         if self._filters is None and self._open:
             out = []

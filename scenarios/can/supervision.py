@@ -98,7 +98,8 @@ class Supervisor:
         track.received += 1
         db = self.db
         if db is not None:  # the verdict (and signals) the recorder's tap memoised for these bytes
-            ok, decoded = db.checked(frame_id, payload)
+            last = db.memo.get(frame_id)  # db.checked, its memo's hit looked up here
+            ok, decoded = last[1] if last is not None and last[0] == payload else db.checked(frame_id, payload)
         else:
             decoded = None
             ok = len(payload) == spec.length and payload[0] == e2e.profile2_crc(payload, spec.data_id)

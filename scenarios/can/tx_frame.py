@@ -26,12 +26,12 @@ FrameFunction = Callable[[list, int, int], "tuple[bytearray, list[str]] | None"]
 
 
 def compile_frame(spec: MessageSpec, sources: list[tuple[str, int]],
-                  ranges: list[tuple[str, int, float, float]], seed: Callable | None) -> FrameFunction | None:
+                  ranges: list[tuple[str, int, float, float]], memo: dict | None) -> FrameFunction | None:
     """The frame function of one transmit adapter, or None where the message is not one it covers.
 
     ``sources``: (signal, index into the unit's outputs); ``ranges``: (signal, index, minimum,
-    maximum) in the adapter's clamping order; ``seed``: ``CanDatabase.seed`` (or None), called with
-    the frame id, the payload bytes and the decoded values. The function takes the outputs as a
+    maximum) in the adapter's clamping order; ``memo``: ``CanDatabase.memo`` (or None), which gets
+    the frame's entry as ``CanDatabase.seed`` writes it (the payload bytes, valid, the decoded values). The function takes the outputs as a
     list of floats, the frame's counter and mode, and returns the payload and the clamped signals.
     """
     codec = spec.codec
@@ -45,7 +45,7 @@ def compile_frame(spec: MessageSpec, sources: list[tuple[str, int]],
     e2e_fields = {"CRC": "0", "Counter": "counter", **({MODE_SIGNAL: "mode"} if spec.has_mode else {})}
     if set(e2e_fields) | {s for s, _ in sources} != set(layout) or len(sources) + len(e2e_fields) != len(layout):
         return None  # each signal once: the E2E fields and the mapped ones
-    env: dict = {"_seed": seed}
+    env: dict = {"_memo": memo}
     lines = ["def frame(floats, counter, mode):", "    clamped = []"]
     value_of = dict(e2e_fields)
     for k, (name, index, lo, hi) in enumerate(ranges):  # TxAdapter.signals' clamping, in its order
@@ -61,10 +61,10 @@ def compile_frame(spec: MessageSpec, sources: list[tuple[str, int]],
     env.update(crc_env)
     lines += ["    b = little.to_bytes(8, 'little')", *crc_lines,
               "    data = (little | crc).to_bytes(8, 'little')"]  # the CRC's byte was 0
-    if seed is not None:  # the decoded values: the decoder's expressions of the raw values (the CRC's is crc)
+    if memo is not None:  # the decoded values: the decoder's expressions of the raw values (the CRC's is crc)
         values = ", ".join(f"{s.name!r}: " + ("crc" if s.name == "CRC" else physical(s, f"r{i}"))
                            for i, s in enumerate(codec.signals))
-        lines.append(f"    _seed({spec.frame_id}, data, {{{values}}})")
+        lines.append(f"    _memo[{spec.frame_id}] = (data, (True, {{{values}}}))  # CanDatabase.seed")
     lines.append("    return bytearray(data), clamped")
     exec(compile("\n".join(lines), f"<tx_frame {spec.name}>", "exec"), env)
     return env["frame"]

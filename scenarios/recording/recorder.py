@@ -361,18 +361,23 @@ class BusTap:
                  observer: bool = True):
         self.recorder, self.db, self.cycles = recorder, db, cycles
         self.observer = observer
-        self._by_id, self._checked = db.by_id, db.checked
+        self._by_id, self._checked, self._memo = db.by_id, db.checked, db.memo
 
     def frames(self, t: float, msgs: list[can.Message]) -> None:
         """:meth:`frame` of each (one call for a step's frames of one sender)."""
         by_id, checked, cycles, record = self._by_id, self._checked, self.cycles, self.recorder.frame
-        observer = self.observer
+        memo, observer = self._memo, self.observer
         for msg in msgs:
             fid = msg.arbitration_id
             spec = by_id.get(fid)
             if cycles is not None:
                 cycles.on_frame(t, fid)
-            ok, decoded = checked(fid, msg.data) if spec is not None else (False, None)
+            if spec is not None:  # checked(fid, data), its memo's hit looked up here
+                data = msg.data
+                last = memo.get(fid)
+                ok, decoded = last[1] if last is not None and last[0] == data else checked(fid, data)
+            else:
+                ok, decoded = False, None
             record(t, msg, spec, decoded, ok, True if observer else bool(msg.is_rx))
 
     def frame(self, t: float, msg: can.Message) -> None:
