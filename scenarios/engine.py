@@ -23,6 +23,7 @@ import platform
 import subprocess
 import time
 from dataclasses import dataclass, field
+from itertools import chain
 from pathlib import Path
 from typing import Any, Callable
 
@@ -186,22 +187,29 @@ class _Trace:
             self.commit()
 
     def commit(self) -> None:
-        """Write the buffered rows into the arrays (the same float64 and int values as row by row)."""
+        """Write the buffered rows into the arrays (the same float64 and int values as row by row).
+        Each column goes through ``np.fromiter`` with its count (a C loop setting each value as an
+        assignment does): ``np.array`` of a list of lists inspects every element for its shape and
+        type first, which cost about as much as the rest of a step's recording."""
         rows = self._rows
         if not rows:
             return
+        n = len(rows)
         k0 = self._next
-        k1 = k0 + len(rows)
-        outputs = np.array([r[0] for r in rows], dtype=float).reshape(len(rows), -1)
+        k1 = k0 + n
+        outs, acts, ws, modes, plant_modes, fixed = zip(*rows)
+        width = len(outs[0])
+        outputs = np.fromiter(chain.from_iterable(outs), dtype=float, count=n * width).reshape(n, width)
         self.states[k0:k1] = outputs[:, :self.n_x]
         self.monitors[k0:k1] = outputs[:, self.n_x:]
-        self.actions[k0:k1] = [r[1] for r in rows]
-        self.wind[k0:k1] = [r[2] for r in rows]
-        self.modes[k0:k1] = [r[3] for r in rows]
-        self.plant_modes[k0:k1] = [r[4] for r in rows]
-        fixed = [k0 + i for i, r in enumerate(rows) if r[5]]
-        if fixed:
-            self.references[fixed] = self.fixed_reference
+        self.actions[k0:k1] = np.fromiter(chain.from_iterable(acts), dtype=float, count=n * self.n_u).reshape(n, self.n_u)
+        self.wind[k0:k1] = np.fromiter(ws, dtype=float, count=n)
+        self.modes[k0:k1] = np.fromiter(modes, dtype=self.modes.dtype, count=n)
+        self.plant_modes[k0:k1] = np.fromiter(plant_modes, dtype=self.plant_modes.dtype, count=n)
+        if all(fixed):  # the usual case: every row's reference is the fixed one
+            self.references[k0:k1] = self.fixed_reference
+        elif any(fixed):
+            self.references[[k0 + i for i, f in enumerate(fixed) if f]] = self.fixed_reference
         self._next = k1
         rows.clear()
 
@@ -411,7 +419,7 @@ class Engine:
         spec = self.scenario.plant_spec
         n_x, m = trace.n_x, trace.n_u
         perf = time.perf_counter
-        u = plant.u.tolist()
+        u = plant.u_view.tolist()  # plant.u.tolist()
         x_true = y[:n_x]
         ti = perf()
         internals = ctrl.internals() if mode == MODE_NORMAL else {}

@@ -169,7 +169,7 @@ class Side:
                 sent.append(node.send(frame_id, data, stamp))
         return sent
 
-    def receive(self, t: float, frames: Iterable["can.Message"], inputs: "np.ndarray | list[float]") -> int:
+    def receive(self, t: float, frames: Iterable["can.Message"], inputs: "np.ndarray | memoryview | list[float]") -> int:
         """Supervise the frames, write the valid ones' signals into ``inputs``; the fallback's mode
         for this step (normal only when every expected message came fresh)."""
         fresh = self.fresh
@@ -198,7 +198,7 @@ def set_wind(plant: "Unit", spec: "PlantSpec", wind: "WindProfile", t: float) ->
     if spec.wind_input is None:
         return 0.0
     w = wind.speed(t)
-    plant.u[len(spec.actions)] = w
+    plant.u_view[len(spec.actions)] = w  # plant.u[...] = w
     return w
 
 
@@ -217,14 +217,15 @@ class PlantSide(Side):
         return self.transmit(t, unit.y_values if self._listed else unit.y, MODE_NORMAL)
 
     def apply(self, t: float, frames: Iterable["can.Message"]) -> int:
-        u = self.unit.u
-        received = u.tolist()  # the step's received inputs, before the fallback decides (a list: no numpy per value)
+        unit = self.unit
+        view = unit.u_view  # u's memory (element writes without numpy's indexing)
+        received = view.tolist()  # the step's received inputs, before the fallback decides (a list: no numpy per value)
         mode = self.receive(t, frames, received)
         if mode == MODE_NORMAL:
             for i in range(self.n_act):
-                u[i] = received[i]
+                view[i] = received[i]
         elif mode == MODE_SAFE:
-            u[: self.n_act] = self.safe
+            unit.u[: self.n_act] = self.safe
         return mode  # hold: the inputs keep the last command
 
 
@@ -241,7 +242,7 @@ class ControllerSide(Side):
         self.unit_s = 0.0  # wall time spent in the controller's own steps
 
     def decide(self, t: float, frames: Iterable["can.Message"]) -> int:
-        self.mode = mode = self.receive(t, frames, self.unit.u)
+        self.mode = mode = self.receive(t, frames, self.unit.u_view)  # into unit.u, through its memoryview
         if mode == MODE_NORMAL:
             t0 = time.perf_counter()
             self.unit.do_step(t, self.h)

@@ -39,6 +39,10 @@ class Unit(Protocol):
     outputs: tuple[str, ...]
     u: np.ndarray
     y: np.ndarray
+    # memoryviews of u and y (the same float64 memory): the per-step element writes and tolist()
+    # through the buffer protocol cost a third to a half of numpy's indexing
+    u_view: memoryview
+    y_view: memoryview
 
     def setup(self, t0: float, t_stop: float) -> None: ...
     def do_step(self, t: float, h: float) -> None: ...
@@ -83,6 +87,7 @@ class FmuUnit:
         self._get_what = "get outputs " + ", ".join(self.outputs)
         self.u = np.zeros(len(inputs))
         self.y = np.zeros(len(outputs))
+        self.u_view, self.y_view = memoryview(self.u), memoryview(self.y)  # Unit: u and y never replaced, only written
         self.y_values: list[float] = self.y.tolist()  # y as a list, made where y changes (the engine's row, the sensor frames)
         for i, n in enumerate(inputs):
             start = self.variables[n].start
@@ -320,17 +325,17 @@ class FmuUnit:
         self._call(self._get_what, t, self._get_raw)
         if not self._shared:
             self.y[:] = self._out_buf
-        self.y_values = self.y.tolist()
+        self.y_values = self.y_view.tolist()
 
     def do_step(self, t: float, h: float) -> None:
         u = self.u
-        values = u.tolist()
+        values = self.u_view.tolist()
         if not all(map(math.isfinite, values)):
             bad = [f"{n} = {u[i]}" for i, n in enumerate(self.inputs) if not math.isfinite(u[i])]
             raise UnitError(self.name, f"input {', '.join(bad)}", t, "not a finite number; the FMU was not stepped")
         if self._direct is not None:
             self._do_step_direct(t, h, values)
-            self.y_values = outputs = self.y.tolist()
+            self.y_values = outputs = self.y_view.tolist()
             if not all(map(math.isfinite, outputs)):
                 bad = [f"{n} = {self.y[i]}" for i, n in enumerate(self.outputs) if not math.isfinite(self.y[i])]
                 raise UnitError(self.name, f"output {', '.join(bad)}", t + h, "not a finite number")
@@ -389,6 +394,7 @@ class ControllerAdapter:
         self.inputs, self.outputs = tuple(states), tuple(actions)
         self.u = np.zeros(len(states))
         self.y = np.zeros(len(actions))
+        self.u_view, self.y_view = memoryview(self.u), memoryview(self.y)  # Unit: u and y never replaced, only written
         self._started = False
         self._reseed = True
 
@@ -419,7 +425,9 @@ class ControllerAdapter:
         values = out.tolist()
         if len(values) != len(self.y) or not all(map(math.isfinite, values)):
             raise UnitError(self.name, "step", t, f"returned {values}, expected {len(self.y)} finite action(s)")
-        self.y[...] = out  # the same copy as y[:] = out, without the slice (a third of its cost)
+        y_view = self.y_view  # the same copy as y[:] = out, element by element through the buffer (a fifth of its cost)
+        for i, v in enumerate(values):
+            y_view[i] = v
 
     def internals(self) -> dict[str, Any]:
         return self.controller.internals()

@@ -150,6 +150,6 @@ class RxAdapter:
     def decode(self, payload: bytes | bytearray) -> dict[str, float]:
         return self.spec.decode(payload)
 
-    def write(self, decoded: dict[str, float], inputs: "np.ndarray | list[float]") -> None:
+    def write(self, decoded: dict[str, float], inputs: "np.ndarray | memoryview | list[float]") -> None:
         for signal, index in self.targets:
             inputs[index] = decoded[signal]
