@@ -471,3 +471,18 @@ def test_python_can_opens_the_sim_bus_by_its_interface_name():
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def test_recorder_ns_is_int_of_round():
+    """recorder.ns (float.__round__ directly) against int(round(t * 1e9)): ties, negatives, ints,
+    numpy floats, and random stamps."""
+    import numpy as np
+
+    from scenarios.recording.recorder import ns
+
+    rng = random.Random(12)
+    stamps = [0, 1, 7, 0.0, -0.0, 0.01, 1.5, 2.5e-9, 3.5e-9, -1.25, -2.5e-9, np.float64(2.5e-9), np.float64(1.5)]
+    stamps += [rng.uniform(-1e4, 1e4) for _ in range(20000)] + [k * 0.01 for k in range(5000)]
+    for t in stamps:
+        got = ns(t)
+        assert type(got) is int and got == int(round(t * 1e9)), t

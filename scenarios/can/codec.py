@@ -250,7 +250,7 @@ def encode_lines(codec: MessageCodec, value_of: dict[str, str], ints: frozenset[
     expression ``value_of[name]``, its range check (else ``return <fallback>``) and its bits OR-ed
     into ``little`` or ``big`` (both start at 0). ``ints``: signals whose expression is always an
     int (no round, no type check). Names the lines use go into ``env``."""
-    env["_num"] = (int, float)
+    env["_num"], env["_fround"] = (int, float), float.__round__
     lines = []
     for i, (name, kind, scale, offset, to_raw, lo, hi, mask, shift, is_big) in enumerate(codec._enc):
         trusted = name in ints and kind in (_ROUND, _LINEAR) and scale == 1 and offset == 0
@@ -259,17 +259,19 @@ def encode_lines(codec: MessageCodec, value_of: dict[str, str], ints: frozenset[
             continue
         if trusted:  # round(v) and round((v - 0) / 1) of an int are the int itself
             lines.append(f"    r{i} = {value_of[name]}")
-        else:  # a float first: isinstance's tuple check only for the other types
+        elif kind is _ROUND or kind is _LINEAR:
+            # a float first (isinstance's tuple check only for the other types), rounded by
+            # float.__round__, the method round() looks up for it (the lookup costs more than the rounding)
+            # v - 0 is v itself for an int offset 0 (ints and floats, -0.0 included)
+            shifted = "v" if kind is _ROUND else (
+                f"v / {scale!r}" if type(offset) is int and offset == 0 else f"(v - {offset!r}) / {scale!r}")
+            lines += [f"    v = {value_of[name]}", "    if type(v) is float:", f"        r{i} = _fround({shifted})",
+                      "    elif isinstance(v, _num):", f"        r{i} = round({shifted})",
+                      "    else:", f"        return {fallback}"]
+        else:
+            env[f"_to_raw{i}"] = to_raw
             lines += [f"    v = {value_of[name]}", "    if type(v) is not float and not isinstance(v, _num):",
-                      f"        return {fallback}"]
-            if kind is _ROUND:
-                lines.append(f"    r{i} = round(v)")
-            elif kind is _LINEAR:  # v - 0 is v itself for an int offset 0 (ints and floats, -0.0 included)
-                shifted = "v" if type(offset) is int and offset == 0 else f"(v - {offset!r})"
-                lines.append(f"    r{i} = round({shifted} / {scale!r})")
-            else:
-                env[f"_to_raw{i}"] = to_raw
-                lines.append(f"    r{i} = _to_raw{i}(v)")
+                      f"        return {fallback}", f"    r{i} = _to_raw{i}(v)"]
         lines += [f"    if not {lo} <= r{i} <= {hi}:", f"        return {fallback}",
                   f"    {'big' if is_big else 'little'} |= (r{i} & {mask}) << {shift}"]
     return lines

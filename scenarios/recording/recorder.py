@@ -88,7 +88,12 @@ _LEVEL = {1: fg.LogLevel.Debug, 2: fg.LogLevel.Info, 3: fg.LogLevel.Warning, 4: 
 
 
 def ns(t: float) -> int:
-    return int(round(t * 1e9))
+    """``int(round(t * 1e9))``; t * 1e9 is a float, rounded by float.__round__ itself (round()'s
+    lookup of that method costs more than the rounding)."""
+    return _fround(t * 1e9)
+
+
+_fround = float.__round__
 
 
 def _timestamp(t: float) -> fg.Timestamp:
