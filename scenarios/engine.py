@@ -375,7 +375,7 @@ class Engine:
         return Sides(plant_side, ctrl_side, list(nodes.values()))
 
     def _exchange(self, t: float, h: float, plant: FmuUnit, ctrl: ControllerAdapter,
-                  tap: BusTap) -> tuple[int, int, np.ndarray, float]:
+                  tap: BusTap) -> tuple[int, int, list[float], float]:
         """Sensor values to the controller, the command back to the plant: over the bus (the
         sides' step logic, every frame to the recorder's tap) or, with coupling = "direct", copied.
         Returns the controller's mode, the plant's mode, the command and the time it ended
@@ -390,7 +390,7 @@ class Engine:
             plant.u[: len(ctrl.y)] = ctrl.y
             tm["can"] += t1 - t0
             tm["controller"] += t2 - t1
-            return MODE_NORMAL, MODE_NORMAL, ctrl.y, perf()
+            return MODE_NORMAL, MODE_NORMAL, ctrl.y_view.tolist(), perf()
         ps, cs = self.sides.plant, self.sides.controller
         unit0 = cs.unit_s
         sent = ps.send(t)
@@ -408,10 +408,10 @@ class Engine:
         tm["controller"] += unit_s
         end = perf()
         tm["can"] += end - t0 - tap_s - unit_s
-        return mode, plant_mode, cs.command, end
+        return mode, plant_mode, cs.command_values, end
 
     def _observe(self, k: int, t: float, trace: _Trace, y: list[float], w: float, mode: int, plant_mode: int,
-                 command: np.ndarray, plant: FmuUnit, ctrl: ControllerAdapter, recorder: Recorder, scene: Any,
+                 command: list[float], plant: FmuUnit, ctrl: ControllerAdapter, recorder: Recorder, scene: Any,
                  scene_every: int, flush_every: int, t0: float) -> float:
         """The step into the trace and the recording: plant truth, controller internals, the scene.
         ``y``: the plant's outputs at t (states, then monitored outputs); ``t0``: when the exchange
@@ -441,7 +441,7 @@ class Engine:
             for n, v in zip(spec.monitor_outputs, y[n_x:]):
                 truth[n] = float(v)
             recorder.truth(t, truth)
-        recorder.internals(t, {"command": command.tolist(), "mode": int(mode), **internals})
+        recorder.internals(t, {"command": command, "mode": int(mode), **internals})
         if scene.draws_plan and internals.get("mpc_updated") and hasattr(ctrl.controller, "planned_states"):
             scene.plan(ctrl.controller.planned_states())
         if k % scene_every == 0:

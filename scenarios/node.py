@@ -244,7 +244,7 @@ class Node:
                         mode = side.decide(t, bus.collect(set(link.rx), deadline))
                         self._sent(tap, side.send(t))
                         internals = unit.internals() if mode == MODE_NORMAL else {}
-                        rec.internals(elapsed(t), {"command": side.command.tolist(), "mode": int(mode),
+                        rec.internals(elapsed(t), {"command": side.command_values, "mode": int(mode),
                                                    "t_sim": t, **internals})
                     self.busy_s += perf() - tw
                     if self.cycles % FLUSH_EVERY == 0:

@@ -237,9 +237,16 @@ class ControllerSide(Side):
                  unit: "Unit", **kw):
         super().__init__(sc, link, node, db, emit, **kw)
         self.unit, self.h = unit, sc.step
-        self.command = np.zeros(len(sc.plant_spec.actions))
+        # the command sent (the last one in hold mode) as floats: the frame's and the recording's
+        # values, without an array copy per step
+        self.command_values: list[float] = [0.0] * len(sc.plant_spec.actions)
         self.mode = MODE_NORMAL
         self.unit_s = 0.0  # wall time spent in the controller's own steps
+
+    @property
+    def command(self) -> np.ndarray:
+        """The command sent, as an array (a new one per read)."""
+        return np.array(self.command_values, dtype=float)
 
     def decide(self, t: float, frames: Iterable["can.Message"]) -> int:
         self.mode = mode = self.receive(t, frames, self.unit.u_view)  # into unit.u, through its memoryview
@@ -247,13 +254,13 @@ class ControllerSide(Side):
             t0 = time.perf_counter()
             self.unit.do_step(t, self.h)
             self.unit_s += time.perf_counter() - t0
-            self.command = self.unit.y.copy()
+            self.command_values = self.unit.y_view.tolist()  # unit.y's floats
         elif mode == MODE_SAFE:
-            self.command = self.safe.copy()
+            self.command_values = self.safe.tolist()
         return mode
 
     def send(self, t: float) -> list["can.Message"]:
-        return self.transmit(t, self.command, self.mode)
+        return self.transmit(t, self.command_values, self.mode)
 
 
 @dataclass
