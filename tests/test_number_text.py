@@ -97,3 +97,31 @@ def test_json_row_is_json_dumps():
         want = json.dumps(dict(zip(names, values))).encode()
         assert row.dumps(values) == want
         assert row.dumps_reference(values) == want
+
+
+def test_decoded_bodies_by_number_texts_are_json_dumps():
+    """The recorder's /can/decoded body through number_texts (bformats, for messages of two or more
+    payload signals) against json.dumps, for every DBC message, both CRC verdicts."""
+    from scenarios.can import database as can_database
+    from scenarios.recording.recorder import _FrameOut, decoded_template
+
+    db = can_database.load()
+    rng = random.Random(11)
+    fast = 0
+    for spec in db.by_name.values():
+        out = _FrameOut.of(spec.frame_id, spec, decoded_template(spec), None)
+        assert (out.bformats is not None) == (len(spec.signals) >= 2)
+        for _ in range(1000):
+            decoded = spec.decode(bytes(rng.randrange(256) for _ in range(spec.length)))
+            values = out.values(decoded)
+            for crc_ok in (False, True):
+                body = dict(decoded)
+                body.pop("CRC")
+                body["crc_ok"] = crc_ok
+                want = json.dumps(body).encode()
+                texts = number_texts(values) if out.bformats is not None else None
+                if texts is not None:
+                    fast += 1
+                    assert out.bformats[crc_ok] % tuple(texts) == want
+                assert (out.formats[crc_ok] % values).encode() == want
+    assert fast > 0

@@ -158,9 +158,12 @@ class JsonRow:
 class _FrameOut:
     """What the records of one frame id share, prepared once: the start of its /can/frames JSON
     (per DLC), its /can/decoded body as a format string with the CRC verdict filled in, the
-    decoded channel's log call and topic, and its candump line's middle (``) vcan0 100#``)."""
+    decoded channel's log call and topic, and its candump line's middle (``) vcan0 100#``). A message
+    of two or more payload signals formats its values by :func:`number_texts` (``bformats``): orjson's
+    one call costs less than ``repr`` of two scaled values (raw x scale: a third take dtoa's long path),
+    more than that of one."""
 
-    __slots__ = ("raw_prefix", "heads", "template", "values", "formats", "log", "topic", "middle")
+    __slots__ = ("raw_prefix", "heads", "template", "values", "formats", "bformats", "log", "topic", "middle")
 
     def __init__(self, frame_id: int, spec: MessageSpec | None, template: tuple[tuple[str, ...], str] | None,
                  log: Any, middle: str = ""):
@@ -170,10 +173,13 @@ class _FrameOut:
         self.template = template
         self.values: Callable[[dict], tuple] | None = None  # the template's values of a decoded dict, in order
         self.formats: tuple[str, str] = ("", "")  # the template with crc_ok false / true
+        self.bformats: tuple[bytes, bytes] | None = None  # the same for number_texts' values (bytes, %s each)
         if template is not None:
             names, fmt = template
             self.values = itemgetter(*names) if len(names) > 1 else (lambda d, _n=names[0]: (d[_n],))
             self.formats = (fmt[:-3] + "false}", fmt[:-3] + "true}")  # fmt ends with crc_ok's '%s}'
+            if spec is not None and len(spec.signals) >= 2:  # repr of two scaled values costs more than orjson's call
+                self.bformats = tuple(f.replace(": %r", ": %s").encode() for f in self.formats)  # type: ignore[assignment]
         self.log = log
         self.topic = f"/can/decoded/{spec.name}" if spec else ""
         self.middle = middle
@@ -277,7 +283,10 @@ class Recorder:
         counts["/can/frames"] += 1
         if decoded is not None and out.log is not None:
             if out.values is not None:  # json.dumps' bytes, formatted (decoded_template)
-                body = (out.formats[crc_ok] % out.values(decoded)).encode()
+                values = out.values(decoded)
+                texts = number_texts(values) if out.bformats is not None else None
+                body = (out.bformats[crc_ok] % tuple(texts) if texts is not None  # type: ignore[index]
+                        else (out.formats[crc_ok] % values).encode())
             else:
                 values = dict(decoded)
                 values.pop("CRC", None)
