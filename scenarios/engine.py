@@ -23,6 +23,7 @@ import platform
 import subprocess
 import time
 from dataclasses import dataclass, field
+from itertools import chain
 from pathlib import Path
 from typing import Any, Callable
 
@@ -186,22 +187,29 @@ class _Trace:
             self.commit()
 
     def commit(self) -> None:
-        """Write the buffered rows into the arrays (the same float64 and int values as row by row)."""
+        """Write the buffered rows into the arrays (the same float64 and int values as row by row).
+        Each column goes through ``np.fromiter`` with its count (a C loop setting each value as an
+        assignment does): ``np.array`` of a list of lists inspects every element for its shape and
+        type first, which cost about as much as the rest of a step's recording."""
         rows = self._rows
         if not rows:
             return
+        n = len(rows)
         k0 = self._next
-        k1 = k0 + len(rows)
-        outputs = np.array([r[0] for r in rows], dtype=float).reshape(len(rows), -1)
+        k1 = k0 + n
+        outs, acts, ws, modes, plant_modes, fixed = zip(*rows)
+        width = len(outs[0])
+        outputs = np.fromiter(chain.from_iterable(outs), dtype=float, count=n * width).reshape(n, width)
         self.states[k0:k1] = outputs[:, :self.n_x]
         self.monitors[k0:k1] = outputs[:, self.n_x:]
-        self.actions[k0:k1] = [r[1] for r in rows]
-        self.wind[k0:k1] = [r[2] for r in rows]
-        self.modes[k0:k1] = [r[3] for r in rows]
-        self.plant_modes[k0:k1] = [r[4] for r in rows]
-        fixed = [k0 + i for i, r in enumerate(rows) if r[5]]
-        if fixed:
-            self.references[fixed] = self.fixed_reference
+        self.actions[k0:k1] = np.fromiter(chain.from_iterable(acts), dtype=float, count=n * self.n_u).reshape(n, self.n_u)
+        self.wind[k0:k1] = np.fromiter(ws, dtype=float, count=n)
+        self.modes[k0:k1] = np.fromiter(modes, dtype=self.modes.dtype, count=n)
+        self.plant_modes[k0:k1] = np.fromiter(plant_modes, dtype=self.plant_modes.dtype, count=n)
+        if all(fixed):  # the usual case: every row's reference is the fixed one
+            self.references[k0:k1] = self.fixed_reference
+        elif any(fixed):
+            self.references[[k0 + i for i, f in enumerate(fixed) if f]] = self.fixed_reference
         self._next = k1
         rows.clear()
 
@@ -278,7 +286,7 @@ class Engine:
                         if realtime:
                             time.sleep(max(0.0, wall0 + t - time.perf_counter()))
                         w = set_wind(plant, spec, wind, t)
-                        y = plant.y.tolist()  # the plant's outputs at t (only its doStep changes them)
+                        y = plant.y_values  # the plant's outputs at t, a fresh list (only its doStep changes them)
                         mode, plant_mode, command, t3 = self._exchange(t, h, plant, ctrl, tap)
                         t4 = self._observe(k, t, trace, y, w, mode, plant_mode, command, plant, ctrl, recorder, scene,
                                            scene_every, flush_every, t3)
@@ -367,7 +375,7 @@ class Engine:
         return Sides(plant_side, ctrl_side, list(nodes.values()))
 
     def _exchange(self, t: float, h: float, plant: FmuUnit, ctrl: ControllerAdapter,
-                  tap: BusTap) -> tuple[int, int, np.ndarray, float]:
+                  tap: BusTap) -> tuple[int, int, list[float], float]:
         """Sensor values to the controller, the command back to the plant: over the bus (the
         sides' step logic, every frame to the recorder's tap) or, with coupling = "direct", copied.
         Returns the controller's mode, the plant's mode, the command and the time it ended
@@ -382,7 +390,7 @@ class Engine:
             plant.u[: len(ctrl.y)] = ctrl.y
             tm["can"] += t1 - t0
             tm["controller"] += t2 - t1
-            return MODE_NORMAL, MODE_NORMAL, ctrl.y, perf()
+            return MODE_NORMAL, MODE_NORMAL, ctrl.y_view.tolist(), perf()
         ps, cs = self.sides.plant, self.sides.controller
         unit0 = cs.unit_s
         sent = ps.send(t)
@@ -400,10 +408,10 @@ class Engine:
         tm["controller"] += unit_s
         end = perf()
         tm["can"] += end - t0 - tap_s - unit_s
-        return mode, plant_mode, cs.command, end
+        return mode, plant_mode, cs.command_values, end
 
     def _observe(self, k: int, t: float, trace: _Trace, y: list[float], w: float, mode: int, plant_mode: int,
-                 command: np.ndarray, plant: FmuUnit, ctrl: ControllerAdapter, recorder: Recorder, scene: Any,
+                 command: list[float], plant: FmuUnit, ctrl: ControllerAdapter, recorder: Recorder, scene: Any,
                  scene_every: int, flush_every: int, t0: float) -> float:
         """The step into the trace and the recording: plant truth, controller internals, the scene.
         ``y``: the plant's outputs at t (states, then monitored outputs); ``t0``: when the exchange
@@ -411,7 +419,7 @@ class Engine:
         spec = self.scenario.plant_spec
         n_x, m = trace.n_x, trace.n_u
         perf = time.perf_counter
-        u = plant.u.tolist()
+        u = plant.u_view.tolist()  # plant.u.tolist()
         x_true = y[:n_x]
         ti = perf()
         internals = ctrl.internals() if mode == MODE_NORMAL else {}
@@ -433,7 +441,7 @@ class Engine:
             for n, v in zip(spec.monitor_outputs, y[n_x:]):
                 truth[n] = float(v)
             recorder.truth(t, truth)
-        recorder.internals(t, {"command": command.tolist(), "mode": int(mode), **internals})
+        recorder.internals(t, {"command": command, "mode": int(mode), **internals})
         if scene.draws_plan and internals.get("mpc_updated") and hasattr(ctrl.controller, "planned_states"):
             scene.plan(ctrl.controller.planned_states())
         if k % scene_every == 0:

@@ -141,7 +141,7 @@ class Side:
         self.fallback = Fallback(self.name, hold_time(sc, link), self.safe, emit)
         self.fresh: set[int] = set()
 
-    def transmit(self, t: float, outputs: np.ndarray, mode: int) -> list["can.Message"]:
+    def transmit(self, t: float, outputs: "np.ndarray | list[float]", mode: int) -> list["can.Message"]:
         """Encode and send this step's frames (the injector may drop, delay, corrupt, override or
         silence them, or release delayed ones); returns what went on the bus."""
         faults, node, sent = self.faults, self.node, []
@@ -169,7 +169,7 @@ class Side:
                 sent.append(node.send(frame_id, data, stamp))
         return sent
 
-    def receive(self, t: float, frames: Iterable["can.Message"], inputs: "np.ndarray | list[float]") -> int:
+    def receive(self, t: float, frames: Iterable["can.Message"], inputs: "np.ndarray | memoryview | list[float]") -> int:
         """Supervise the frames, write the valid ones' signals into ``inputs``; the fallback's mode
         for this step (normal only when every expected message came fresh)."""
         fresh = self.fresh
@@ -198,7 +198,7 @@ def set_wind(plant: "Unit", spec: "PlantSpec", wind: "WindProfile", t: float) ->
     if spec.wind_input is None:
         return 0.0
     w = wind.speed(t)
-    plant.u[len(spec.actions)] = w
+    plant.u_view[len(spec.actions)] = w  # plant.u[...] = w
     return w
 
 
@@ -209,20 +209,23 @@ class PlantSide(Side):
                  unit: "Unit", **kw):
         super().__init__(sc, link, node, db, emit, **kw)
         self.unit = unit
+        self._listed = hasattr(unit, "y_values")  # FmuUnit: y as a list, kept where y changes
         self.n_act = len(sc.plant_spec.actions)
 
     def send(self, t: float) -> list["can.Message"]:
-        return self.transmit(t, self.unit.y, MODE_NORMAL)
+        unit = self.unit  # an FmuUnit has its outputs as a list already (y_values)
+        return self.transmit(t, unit.y_values if self._listed else unit.y, MODE_NORMAL)
 
     def apply(self, t: float, frames: Iterable["can.Message"]) -> int:
-        u = self.unit.u
-        received = u.tolist()  # the step's received inputs, before the fallback decides (a list: no numpy per value)
+        unit = self.unit
+        view = unit.u_view  # u's memory (element writes without numpy's indexing)
+        received = view.tolist()  # the step's received inputs, before the fallback decides (a list: no numpy per value)
         mode = self.receive(t, frames, received)
         if mode == MODE_NORMAL:
             for i in range(self.n_act):
-                u[i] = received[i]
+                view[i] = received[i]
         elif mode == MODE_SAFE:
-            u[: self.n_act] = self.safe
+            unit.u[: self.n_act] = self.safe
         return mode  # hold: the inputs keep the last command
 
 
@@ -234,23 +237,30 @@ class ControllerSide(Side):
                  unit: "Unit", **kw):
         super().__init__(sc, link, node, db, emit, **kw)
         self.unit, self.h = unit, sc.step
-        self.command = np.zeros(len(sc.plant_spec.actions))
+        # the command sent (the last one in hold mode) as floats: the frame's and the recording's
+        # values, without an array copy per step
+        self.command_values: list[float] = [0.0] * len(sc.plant_spec.actions)
         self.mode = MODE_NORMAL
         self.unit_s = 0.0  # wall time spent in the controller's own steps
 
+    @property
+    def command(self) -> np.ndarray:
+        """The command sent, as an array (a new one per read)."""
+        return np.array(self.command_values, dtype=float)
+
     def decide(self, t: float, frames: Iterable["can.Message"]) -> int:
-        self.mode = mode = self.receive(t, frames, self.unit.u)
+        self.mode = mode = self.receive(t, frames, self.unit.u_view)  # into unit.u, through its memoryview
         if mode == MODE_NORMAL:
             t0 = time.perf_counter()
             self.unit.do_step(t, self.h)
             self.unit_s += time.perf_counter() - t0
-            self.command = self.unit.y.copy()
+            self.command_values = self.unit.y_view.tolist()  # unit.y's floats
         elif mode == MODE_SAFE:
-            self.command = self.safe.copy()
+            self.command_values = self.safe.tolist()
         return mode
 
     def send(self, t: float) -> list["can.Message"]:
-        return self.transmit(t, self.command, self.mode)
+        return self.transmit(t, self.command_values, self.mode)
 
 
 @dataclass

@@ -31,6 +31,7 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from scenarios.can.database import CanDatabase, MessageSpec
 from scenarios.events import Event
 from scenarios.recording.candump import CandumpWriter
+from scenarios.recording.number_text import number_texts
 
 if TYPE_CHECKING:
     from scenarios.metrics import CycleStats
@@ -87,7 +88,12 @@ _LEVEL = {1: fg.LogLevel.Debug, 2: fg.LogLevel.Info, 3: fg.LogLevel.Warning, 4: 
 
 
 def ns(t: float) -> int:
-    return int(round(t * 1e9))
+    """``int(round(t * 1e9))``; t * 1e9 is a float, rounded by float.__round__ itself (round()'s
+    lookup of that method costs more than the rounding)."""
+    return _fround(t * 1e9)
+
+
+_fround = float.__round__
 
 
 def _timestamp(t: float) -> fg.Timestamp:
@@ -124,16 +130,26 @@ def decoded_template(spec: MessageSpec) -> tuple[tuple[str, ...], str] | None:
 
 class JsonRow:
     """``json.dumps(dict(zip(names, values)))`` for a fixed list of unique names and float values,
-    as one format string (a step's plant truth); values that are not finite go through json.dumps
-    (JSON writes NaN there), so the bytes are the same either way."""
+    as one format string (a step's plant truth): the values' texts from :func:`number_texts` (one
+    call instead of a ``repr`` per value), else each value's ``%r``; values that are not finite go
+    through json.dumps (JSON writes NaN there), so the bytes are the same either way."""
 
     def __init__(self, names: list[str] | tuple[str, ...]):
         if len(set(names)) != len(names):
             raise ValueError(f"repeated names in {names}")
         self.names = tuple(names)
-        self._fmt = "{" + ", ".join(json.dumps(n).replace("%", "%%") + ": %r" for n in self.names) + "}"
+        keys = [json.dumps(n).replace("%", "%%") for n in self.names]
+        self._fmt = "{" + ", ".join(k + ": %r" for k in keys) + "}"
+        self._bfmt = ("{" + ", ".join(k + ": %s" for k in keys) + "}").encode()  # json.dumps' keys are ASCII
 
     def dumps(self, values: list[float]) -> bytes:
+        texts = number_texts(values)
+        if texts is not None:
+            return self._bfmt % tuple(texts)
+        return self.dumps_reference(values)
+
+    def dumps_reference(self, values: list[float]) -> bytes:
+        """:meth:`dumps` by ``repr`` (the path of the values :func:`number_texts` leaves alone)."""
         if all(map(math.isfinite, values)):
             return (self._fmt % tuple(values)).encode()
         return json.dumps(dict(zip(self.names, values))).encode()
@@ -142,9 +158,12 @@ class JsonRow:
 class _FrameOut:
     """What the records of one frame id share, prepared once: the start of its /can/frames JSON
     (per DLC), its /can/decoded body as a format string with the CRC verdict filled in, the
-    decoded channel's log call and topic, and its candump line's middle (``) vcan0 100#``)."""
+    decoded channel's log call and topic, and its candump line's middle (``) vcan0 100#``). A message
+    of two or more payload signals formats its values by :func:`number_texts` (``bformats``): orjson's
+    one call costs less than ``repr`` of two scaled values (raw x scale: a third take dtoa's long path),
+    more than that of one."""
 
-    __slots__ = ("raw_prefix", "heads", "template", "values", "formats", "log", "topic", "middle")
+    __slots__ = ("raw_prefix", "heads", "template", "values", "formats", "bformats", "log", "topic", "middle")
 
     def __init__(self, frame_id: int, spec: MessageSpec | None, template: tuple[tuple[str, ...], str] | None,
                  log: Any, middle: str = ""):
@@ -154,10 +173,13 @@ class _FrameOut:
         self.template = template
         self.values: Callable[[dict], tuple] | None = None  # the template's values of a decoded dict, in order
         self.formats: tuple[str, str] = ("", "")  # the template with crc_ok false / true
+        self.bformats: tuple[bytes, bytes] | None = None  # the same for number_texts' values (bytes, %s each)
         if template is not None:
             names, fmt = template
             self.values = itemgetter(*names) if len(names) > 1 else (lambda d, _n=names[0]: (d[_n],))
             self.formats = (fmt[:-3] + "false}", fmt[:-3] + "true}")  # fmt ends with crc_ok's '%s}'
+            if spec is not None and len(spec.signals) >= 2:  # repr of two scaled values costs more than orjson's call
+                self.bformats = tuple(f.replace(": %r", ": %s").encode() for f in self.formats)  # type: ignore[assignment]
         self.log = log
         self.topic = f"/can/decoded/{spec.name}" if spec else ""
         self.middle = middle
@@ -261,7 +283,10 @@ class Recorder:
         counts["/can/frames"] += 1
         if decoded is not None and out.log is not None:
             if out.values is not None:  # json.dumps' bytes, formatted (decoded_template)
-                body = (out.formats[crc_ok] % out.values(decoded)).encode()
+                values = out.values(decoded)
+                texts = number_texts(values) if out.bformats is not None else None
+                body = (out.bformats[crc_ok] % tuple(texts) if texts is not None  # type: ignore[index]
+                        else (out.formats[crc_ok] % values).encode())
             else:
                 values = dict(decoded)
                 values.pop("CRC", None)
@@ -350,18 +375,23 @@ class BusTap:
                  observer: bool = True):
         self.recorder, self.db, self.cycles = recorder, db, cycles
         self.observer = observer
-        self._by_id, self._checked = db.by_id, db.checked
+        self._by_id, self._checked, self._memo = db.by_id, db.checked, db.memo
 
     def frames(self, t: float, msgs: list[can.Message]) -> None:
         """:meth:`frame` of each (one call for a step's frames of one sender)."""
         by_id, checked, cycles, record = self._by_id, self._checked, self.cycles, self.recorder.frame
-        observer = self.observer
+        memo, observer = self._memo, self.observer
         for msg in msgs:
             fid = msg.arbitration_id
             spec = by_id.get(fid)
             if cycles is not None:
                 cycles.on_frame(t, fid)
-            ok, decoded = checked(fid, msg.data) if spec is not None else (False, None)
+            if spec is not None:  # checked(fid, data), its memo's hit looked up here
+                data = msg.data
+                last = memo.get(fid)
+                ok, decoded = last[1] if last is not None and last[0] == data else checked(fid, data)
+            else:
+                ok, decoded = False, None
             record(t, msg, spec, decoded, ok, True if observer else bool(msg.is_rx))
 
     def frame(self, t: float, msg: can.Message) -> None:
