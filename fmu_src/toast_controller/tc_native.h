@@ -133,8 +133,10 @@ TC_API int tc_model_rollout_f32_mode(const TcModel *model, int K, const float *x
  * vectorisable: computed in float64 with an exp
  * polynomial, rounded once; tests/test_native_controller.py checks it against libm). */
 TC_API void tc_tanh_f32(const float *in, float *out, size_t n);
-/* The bf16 kernel's tanh (fast forward, TC_KERNEL_BF16): float32 arithmetic throughout, within a
- * few float32 ulps (4 measured, tests/test_native_controller.py); in and out must not overlap. */
+/* The bf16 kernel's tanh (fast forward, TC_KERNEL_BF16), float32 arithmetic throughout: with
+ * AVX-512 (the bf16 kernel's own) a clamped rational, relative error below 1e-4 (5.7e-5 measured,
+ * tests/test_native_controller.py); elsewhere an exp-based formula within a few float32 ulps. In
+ * and out must not overlap. */
 TC_API void tc_tanh_f32_bf16(const float *in, float *out, size_t n);
 /* The float32 running cost (tc_cost.c) of K rows x [K][S] at horizon index t into q [K], the
  * vehicle's rows with the AVX-512 loop (wide != 0, where the CPU has it) or the scalar one (the
