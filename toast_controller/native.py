@@ -297,22 +297,28 @@ class NativeCostMap:
             self._ptr = None
 
 
+def cost_map_of(cost: Any, folder: str | Path) -> NativeCostMap | None:
+    """A VehicleCost's map written into ``folder`` (cost_map.bin) and loaded by the C library;
+    None for a cost without a map."""
+    from toast_controller.costs import VehicleCost
+    from toast_controller.export.native_weights import write_cost_map
+
+    if not isinstance(cost, VehicleCost):
+        return None
+    grid = type("Grid", (), {"cost": np.asarray(cost.cost_map), "x_min": cost.x_min, "y_min": cost.y_min,
+                             "pixels_per_meter": cost.pixels_per_meter})
+    return NativeCostMap(write_cost_map(grid, Path(folder) / "cost_map.bin"))
+
+
 class NativeCost:
     """A running cost (a toast_controller.costs object) as the C float32 SMPPI evaluates it; a
     VehicleCost's map written into ``work_dir`` and loaded. What the tests compare the C cost's
     loops with each other and with the torch cost."""
 
     def __init__(self, cost: Any, work_dir: str | Path) -> None:
-        from toast_controller.costs import VehicleCost
-        from toast_controller.export.native_weights import write_cost_map
-
         self._lib = library()
         self._cost = _cost_struct(cost)
-        self._map = None
-        if isinstance(cost, VehicleCost):
-            grid = type("Grid", (), {"cost": np.asarray(cost.cost_map), "x_min": cost.x_min, "y_min": cost.y_min,
-                                     "pixels_per_meter": cost.pixels_per_meter})
-            self._map = NativeCostMap(write_cost_map(grid, Path(work_dir) / "cost_map.bin"))
+        self._map = cost_map_of(cost, work_dir)
 
     def rows(self, x: np.ndarray, t: int = 0, wide: bool = True) -> np.ndarray:
         """q [K] of the rows x [K][S] at horizon index t (the vehicle's discount)."""
@@ -608,8 +614,7 @@ def build_native_controller(plant: Any, model_path: str | Path, config: Any = No
     runs in ``config.dtype`` (float32, or float64 as the Python unit's). Imports no torch once the
     model's record file is cached."""
     from toast_controller.config import with_plant_defaults
-    from toast_controller.costs import CostContext, VehicleCost
-    from toast_controller.export.native_weights import write_cost_map
+    from toast_controller.costs import CostContext
     from toast_controller.factories import resolve
 
     if isinstance(plant, str):
@@ -625,11 +630,7 @@ def build_native_controller(plant: Any, model_path: str | Path, config: Any = No
     weights = model_weights(model_path, folder)
     cost = resolve(plant.running_cost)(CostContext(target=target, horizon=config.smppi.horizon, v_ref=v_ref,
                                                    cost_map=cost_map))
-    native_map = None
-    if isinstance(cost, VehicleCost):
-        grid = type("Grid", (), {"cost": np.asarray(cost.cost_map), "x_min": cost.x_min, "y_min": cost.y_min,
-                                 "pixels_per_meter": cost.pixels_per_meter})
-        native_map = NativeCostMap(write_cost_map(grid, folder / "cost_map.bin"))
+    native_map = cost_map_of(cost, folder)
     model = NativeModel(weights)
     if not math.isclose(model.dt, config.dt_mpc, rel_tol=1e-9):
         raise NativeError(f"model step dt = {model.dt} s differs from dt_mpc = {config.dt_mpc} s")

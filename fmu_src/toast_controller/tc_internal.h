@@ -90,6 +90,11 @@ void tc_model_predict_row_f32(const TcModel *model, const float *x, const float 
  * stride of TC_MAX_WIDTH floats, 1 KiB, every fourth row shared one set) */
 #define TC_STRIDE (TC_MAX_WIDTH + 16)
 #define TC_BLOCK_WORK (3 * TC_BLOCK * TC_STRIDE + TC_BLOCK * TC_MAX_M)
+/* SMPPI's chunks of samples (tc_smppi.c, tc_smppi_f64.c): TC_CHUNK_BLOCKS blocks of rows each,
+ * whatever the thread count (so every row goes through the same kernel path and draws the same
+ * noise), taken by the threads as they come */
+#define TC_CHUNK_BLOCKS 4
+#define TC_CHUNK_ROWS (TC_CHUNK_BLOCKS * TC_BLOCK)
 void tc_model_rollout_block_f32(const TcModel *model, int K, const float *x, size_t x_stride, const float *a,
                                 size_t a_col, size_t a_row, float *out, float *work, int fast_tanh, int kernel);
 /* kernel: TC_KERNEL_* (tc_native.h). The default: AVX-512 where the CPU has it, else AVX2, else

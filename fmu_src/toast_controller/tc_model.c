@@ -1202,8 +1202,8 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
 {
     const int S = md->rollout_dim, n = md->n, m = md->m, pd = md->n + md->m;
     float *X = work, *Y = work + TC_BLOCK * TC_STRIDE, *act = Y + TC_BLOCK * TC_STRIDE;
-    /* two bfloat16 row buffers in the last third of work (a bf16 layer's input and output) */
-    float *scratch = act + TC_BLOCK * TC_MAX_M; /* the float kernels' scratch (the same floats) */
+    float *scratch = act + TC_BLOCK * TC_MAX_M; /* the last third of work: the float kernels' scratch, */
+    /* or two bfloat16 row buffers in the same floats (a bf16 layer's input and output) */
     uint16_t *Xb = (uint16_t *)scratch, *Xb_next = Xb + TC_BLOCK * TC_STRIDE, *tmp;
     float yaw[TC_BLOCK], yaw_s[TC_BLOCK] = {0}, yaw_c[TC_BLOCK] = {0};
     int k0, r, l, j, in_bf16;

@@ -28,11 +28,6 @@ void tc_smppi_free(TcSmppi *s)
     memset(s, 0, sizeof *s);
 }
 
-/* The rollout's chunks: TC_CHUNK_BLOCKS blocks of rows each (whatever the thread count, so
- * every row goes through the same kernel path), taken by the threads as they come. */
-#define TC_CHUNK_BLOCKS 4
-#define TC_CHUNK_ROWS (TC_CHUNK_BLOCKS * TC_BLOCK)
-
 /* Floats of a thread's work: the forward's block buffers, then its chunk's predicted states at
  * two horizon steps (the one being predicted and the one before: the rollout keeps no more, so
  * a chunk's states stay in the core's cache instead of streaming T K S floats through memory) */
@@ -327,9 +322,9 @@ static void sample_costs(void *data, int chunk, int chunks, int thread)
     float *Sc = s->S_cost, *q = s->q, *work = s->thread_work + (size_t)thread * thread_work_floats(s);
     float *states[2]; /* the chunk's rows at steps t and t - 1, alternating (thread_work_floats) */
     float scratch[2 * TC_MAX_WIDTH], a_row[TC_MAX_M];
-    double acc[TC_CHUNK_BLOCKS * TC_BLOCK];
-    const int lo = chunk * TC_CHUNK_BLOCKS * TC_BLOCK;
-    const int hi = lo + TC_CHUNK_BLOCKS * TC_BLOCK < K ? lo + TC_CHUNK_BLOCKS * TC_BLOCK : K;
+    double acc[TC_CHUNK_ROWS];
+    const int lo = chunk * TC_CHUNK_ROWS;
+    const int hi = lo + TC_CHUNK_ROWS < K ? lo + TC_CHUNK_ROWS : K;
     int t, j, k;
     size_t i;
     (void)chunks;

@@ -19,9 +19,6 @@
 
 #include "tc_internal.h"
 
-/* the rows of a chunk as tc_smppi.c's (TC_CHUNK_BLOCKS * TC_BLOCK) */
-#define TC_F64_CHUNK (4 * TC_BLOCK)
-
 void tc_smppi_free_f64(TcSmppi *s)
 {
     if (s->f64 != NULL) {
@@ -109,7 +106,7 @@ static void sample_costs_f64(void *data, int chunk, int chunks, int thread)
     const TcSmppiConfig *cfg = &s->cfg;
     const double *act = f->act, *eps = f->eps;
     double *Sc = f->S_cost, *q = f->q;
-    const int lo = chunk * TC_F64_CHUNK, hi = lo + TC_F64_CHUNK < K ? lo + TC_F64_CHUNK : K;
+    const int lo = chunk * TC_CHUNK_ROWS, hi = lo + TC_CHUNK_ROWS < K ? lo + TC_CHUNK_ROWS : K;
     int t, j, k;
     size_t i;
     (void)chunks;
@@ -223,7 +220,7 @@ void tc_smppi_command_f64(TcSmppi *s, const double *x0, double *a0)
                     gj += U[t * m + r] * s->sigma_inv64[r * m + j];
                 f->gvec[t * m + j] = gj * cfg->perturbation_weight;
             }
-    tc_pool_run(&s->pool, sample_costs_f64, s, (K + TC_F64_CHUNK - 1) / TC_F64_CHUNK);
+    tc_pool_run(&s->pool, sample_costs_f64, s, (K + TC_CHUNK_ROWS - 1) / TC_CHUNK_ROWS);
     smin = INFINITY;
     sum = 0.0;
     for (k = 0; k < K; ++k) {
