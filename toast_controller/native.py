@@ -37,9 +37,10 @@ FEEDBACK = {"none": 0, "low_gain": 1, "high_gain": 2, "toast": 3}
 HISTORY = {"zero_past": 0, "equal_lag": 1}
 INITIAL_ACTIONS = {None: 0, "toast_controller.unit:straight_ahead": 1}
 FORWARD_MODES = {"rows_libm": 0, "blocked_libm": 1, "blocked": 2}  # tc_model_rollout_f32_mode
-# the blocked forward's GEMM kernels (TC_KERNEL_*): the first four give the same bits; bf16 is an
-# opt-in precision (hidden-to-hidden matmuls in bfloat16, float32 sums; AVX512_BF16 CPUs only)
-KERNELS = {"plain": 0, "sse2": 1, "avx2": 2, "avx512": 3, "bf16": 4}
+# the blocked forward's GEMM kernels (TC_KERNEL_*): the first four give the same bits; bf16 and int8
+# are opt-in precisions (hidden-to-hidden matmuls in bfloat16 with float32 sums, AVX512_BF16 CPUs
+# only; or on tanh values gridded to 1/127 and int8 weights with int32 sums, AVX512_VNNI only)
+KERNELS = {"plain": 0, "sse2": 1, "avx2": 2, "avx512": 3, "bf16": 4, "int8": 5}
 # SMPPI's precision (TC_PRECISION_*), named as ControllerConfig.dtype names it
 PRECISIONS = {"float32": 0, "float64": 1}
 # threads = "auto": one rollout thread per this many samples, at most one per core this process
@@ -67,8 +68,19 @@ def auto_threads(num_samples: int) -> int:
 
 def kernel_available(kernel: str) -> bool:
     """Whether this CPU runs ``kernel`` itself (the float32 ones otherwise fall back to a narrower
-    one with the same bits; bf16 is refused)."""
+    one with the same bits; bf16 and int8 are refused)."""
     return bool(library().tc_kernel_available(KERNELS[kernel]))
+
+
+def tanh_u8(x: np.ndarray) -> np.ndarray:
+    """The int8 kernel's inputs (tc_tanh_u8): tanh of every value on a grid of 1/127, as the bytes
+    127 tanh + 128 rounded to nearest."""
+    if not kernel_available("int8"):
+        raise NativeError("tanh_u8: this CPU has no AVX512_VNNI (the int8 kernel's)")
+    xs = np.ascontiguousarray(x, dtype=np.float32).reshape(-1)
+    out = np.empty(xs.shape, np.uint8)
+    library().tc_tanh_u8(_fp(xs), out.ctypes.data_as(C.POINTER(C.c_uint8)), xs.size)
+    return out.reshape(np.shape(x))
 
 
 def tanh_f32(x: np.ndarray, bf16: bool = False) -> np.ndarray:
@@ -168,6 +180,7 @@ def library() -> C.CDLL:
         "tc_model_rollout_f32_mode": (I, [VP, I, P(C.c_float), P(C.c_float), P(C.c_float), I]),
         "tc_tanh_f32": (None, [P(C.c_float), P(C.c_float), S]),
         "tc_tanh_f32_bf16": (None, [P(C.c_float), P(C.c_float), S]),
+        "tc_tanh_u8": (None, [P(C.c_float), P(C.c_uint8), S]),
         "tc_normals_f32": (None, [C.c_uint64, P(C.c_float), S, I]),
         "tc_cost_eval_f32": (I, [P(_Cost), VP, I, I, I, P(C.c_float), P(C.c_float), I]),
         "tc_controller_set_forward": (I, [VP, I]), "tc_controller_set_threads": (I, [VP, I]),

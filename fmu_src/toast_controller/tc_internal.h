@@ -69,9 +69,24 @@ struct TcModel {
      * as vdpbf16ps takes them), round to nearest even, for the hidden-to-hidden layers whose
      * width is a multiple of 32; NULL elsewhere (those layers stay float32) */
     uint16_t *Wbf[TC_MAX_LAYERS + 1];
+    /* TC_KERNEL_INT8's integer layers: the bf16 layers in int8 (TC_INT_U8S8: [w_in / 4][w_out][4]
+     * bytes, quads along the input as vpdpbusd takes them; inputs tanh values times 127, offset by
+     * 128 into unsigned bytes) and the first layer, where a bf16 layer follows, in int16
+     * (TC_INT_S16: [ceil(w_in / 2)][w_out][2], pairs along the input as vpdpwssd takes them, an odd
+     * input's partner weight 0; inputs on a grid of 2^-10). Each output column scaled by its own
+     * max |w| over the largest integer (127, or the int16 that keeps the int32 sums exact);
+     * int_mult[j] = that scale times the inputs' grid step, int_offset[j] (int8: -128 times the
+     * column's integer sum, what the byte offset adds; int16: 0); int_steps: 32-bit input
+     * words per row. NULL / 0 elsewhere. */
+    int int_kind[TC_MAX_LAYERS + 1], int_steps[TC_MAX_LAYERS + 1];
+    void *Wint[TC_MAX_LAYERS + 1];
+    float *int_mult[TC_MAX_LAYERS + 1];
+    int32_t *int_offset[TC_MAX_LAYERS + 1];
     float *storage;
     uint16_t *bf_storage;
+    void *int_storage;
 };
+enum { TC_INT_NONE = 0, TC_INT_U8S8 = 1, TC_INT_S16 = 2 };
 
 /* Per-row float32 forward scratch: 2 * TC_MAX_WIDTH floats. `fast_tanh`: tc_tanh_f32's tanh
  * (else libm's tanhf, the reference path). */

@@ -29,6 +29,7 @@ void tc_model_free(TcModel *model)
         return;
     free(model->storage);
     free(model->bf_storage);
+    free(model->int_storage);
     free(model);
 }
 
@@ -233,6 +234,66 @@ static int pack_bf16(TcModel *md)
     return 0;
 }
 
+/* TC_KERNEL_INT8's grid for the first layer's inputs (normalised): 2^-10 */
+#define I16_SCALE 1024.0f
+
+/* TcModel's integer layers for TC_KERNEL_INT8 (tc_internal.h): per output column, its scale
+ * max |w| / the largest integer (1 for a column of zeros), each weight w / scale rounded to
+ * nearest even. int16's largest integer keeps every int32 sum exact: w_in * 32767 * it < 2^31. */
+static int pack_int(TcModel *md)
+{
+    size_t total = 0, bytes[TC_MAX_LAYERS + 1];
+    unsigned char *p;
+    int l, i, j;
+    for (l = 0; l <= md->n_hidden; ++l) {
+        const int w_in = md->widths[l], w_out = md->widths[l + 1];
+        md->int_kind[l] = bf16_layer(md, l) ? TC_INT_U8S8
+                          : l == 0 && md->n_hidden >= 1 && bf16_layer(md, 1) ? TC_INT_S16 : TC_INT_NONE;
+        md->int_steps[l] = md->int_kind[l] == TC_INT_U8S8 ? w_in / 4 : md->int_kind[l] == TC_INT_S16 ? (w_in + 1) / 2 : 0;
+        bytes[l] = md->int_kind[l] == TC_INT_NONE ? 0 : 8 * (size_t)w_out + 4 * (size_t)md->int_steps[l] * (size_t)w_out;
+        total += bytes[l];
+    }
+    if (total == 0)
+        return 0;
+    md->int_storage = calloc(1, total);
+    if (md->int_storage == NULL)
+        return -1;
+    p = (unsigned char *)md->int_storage;
+    for (l = 0; l <= md->n_hidden; ++l) {
+        const int w_in = md->widths[l], w_out = md->widths[l + 1], kind = md->int_kind[l];
+        const double top = kind == TC_INT_U8S8 ? 127.0 : floor(2147483647.0 / (32767.0 * (double)w_in));
+        const double grid = kind == TC_INT_U8S8 ? 1.0 / 127.0 : 1.0 / (double)I16_SCALE;
+        if (kind == TC_INT_NONE)
+            continue;
+        /* every block is a multiple of 32 bytes (w_out a multiple of 32): 4-byte alignment holds */
+        md->int_mult[l] = (float *)(void *)p;
+        md->int_offset[l] = (int32_t *)(void *)(p + 4 * (size_t)w_out); /* int16: zeros (calloc) */
+        md->Wint[l] = p + 8 * (size_t)w_out;
+        p += bytes[l];
+        for (j = 0; j < w_out; ++j) {
+            const float *row = md->W[l] + (size_t)j * (size_t)w_in;
+            double big = 0.0, scale;
+            int32_t sum = 0;
+            for (i = 0; i < w_in; ++i)
+                big = fabs((double)row[i]) > big ? fabs((double)row[i]) : big;
+            scale = big > 0.0 ? big / top : 1.0;
+            for (i = 0; i < w_in; ++i) {
+                double q = nearbyint((double)row[i] / scale);
+                q = q > top ? top : q < -top ? -top : q;
+                if (kind == TC_INT_U8S8)
+                    ((int8_t *)md->Wint[l])[((size_t)(i / 4) * (size_t)w_out + (size_t)j) * 4 + (size_t)(i % 4)] = (int8_t)q;
+                else
+                    ((int16_t *)md->Wint[l])[((size_t)(i / 2) * (size_t)w_out + (size_t)j) * 2 + (size_t)(i % 2)] = (int16_t)q;
+                sum += (int32_t)q;
+            }
+            md->int_mult[l][j] = (float)(scale * grid);
+            if (kind == TC_INT_U8S8)
+                md->int_offset[l][j] = -128 * sum;
+        }
+    }
+    return 0;
+}
+
 TcModel *tc_model_load(const char *path, char *err, size_t err_len)
 {
     TcRecordFile f;
@@ -288,7 +349,7 @@ TcModel *tc_model_load(const char *path, char *err, size_t err_len)
             for (k = 0; k < w_in; ++k)
                 md->Wt[i][(size_t)k * (size_t)w_out + (size_t)j] = md->W[i][(size_t)j * (size_t)w_in + (size_t)k];
     }
-    if (pack_bf16(md) != 0) {
+    if (pack_bf16(md) != 0 || pack_int(md) != 0) {
         snprintf(msg, sizeof msg, "out of memory");
         goto fail;
     }
@@ -558,7 +619,7 @@ static void tanh_rows(const float *restrict src, float *restrict dst, size_t n, 
 {
     size_t i;
     int r;
-    if (fast && kernel == TC_KERNEL_BF16) {
+    if (fast && (kernel == TC_KERNEL_BF16 || kernel == TC_KERNEL_INT8)) {
         tanh_bf16(src, dst, n, rows, stride);
         return;
     }
@@ -1007,6 +1068,322 @@ __attribute__((target("avx512f,avx512bw,avx512bf16"))) static void bf16_layer_bl
 }
 #endif
 
+/* TC_KERNEL_INT8's inputs: tanh(x) as the unsigned byte 127 tanh(x) + 128 rounded to nearest
+ * (even), i.e. tanh on a grid of 1/127. The tanh is a clamped rational made for that grid:
+ * x P(x^2) / Q(x^2), P and Q quadratic, fitted for the absolute error on [0, 5.5] (7.4e-5 in
+ * float32, 50 x below the grid's half step of 3.9e-3; beyond 5.5 it is its value there, 1 +
+ * 4e-5, byte 255), the division by vrcp14ps, 127 folded into P and 128 into the last
+ * multiply-add: 12 operations per 16 values against 20 for bf16's tanh and the conversion. A NaN
+ * gives -1 (byte 1): the int8 kernel carries no NaN through its hidden layers. */
+#define TANH_U8_CLAMP 5.5f
+#define TANH_U8_A0 (127.0f * 0.9996853470802307f)
+#define TANH_U8_A1 (127.0f * 0.10005246847867966f)
+#define TANH_U8_A2 (127.0f * 0.0006084119668230414f)
+#define TANH_U8_B1 0.4325438439846039f
+#define TANH_U8_B2 0.012153343297541142f
+
+__attribute__((target("avx512f"))) static inline __m128i tanh_u8_16(__m512 x)
+{
+    const __m512 xc = _mm512_min_ps(_mm512_max_ps(x, _mm512_set1_ps(-TANH_U8_CLAMP)), _mm512_set1_ps(TANH_U8_CLAMP));
+    const __m512 x2 = _mm512_mul_ps(xc, xc);
+    const __m512 p = _mm512_mul_ps(_mm512_fmadd_ps(_mm512_fmadd_ps(_mm512_set1_ps(TANH_U8_A2), x2,
+                                                                   _mm512_set1_ps(TANH_U8_A1)),
+                                                   x2, _mm512_set1_ps(TANH_U8_A0)),
+                                   xc);
+    const __m512 q = _mm512_fmadd_ps(_mm512_fmadd_ps(_mm512_set1_ps(TANH_U8_B2), x2, _mm512_set1_ps(TANH_U8_B1)), x2,
+                                     _mm512_set1_ps(1.0f));
+    const __m512 v = _mm512_fmadd_ps(p, _mm512_rcp14_ps(q), _mm512_set1_ps(128.0f));
+    return _mm512_cvtepi32_epi8(_mm512_cvtps_epi32(v));
+}
+
+/* tanh_u8_16 over the block's B rows of w_in floats (a multiple of 16) into bytes, the rows past
+ * B up to a multiple of four the byte of 0 */
+__attribute__((target("avx512f"))) static void rows_tanh_u8(int B, int w_in, const float *X, uint8_t *Xu)
+{
+    const int B4 = (B + 3) & ~3;
+    int r, i;
+    for (r = 0; r < B4; ++r) {
+        uint8_t *xu = Xu + (size_t)r * TC_STRIDE;
+        if (r < B) {
+            const float *xr = X + (size_t)r * TC_STRIDE;
+            for (i = 0; i < w_in; i += 16)
+                _mm_storeu_si128((__m128i *)(void *)(xu + i), tanh_u8_16(_mm512_loadu_ps(xr + i)));
+        } else {
+            memset(xu, 128, (size_t)w_in);
+        }
+    }
+}
+
+void tc_tanh_u8(const float *in, uint8_t *out, size_t n)
+{
+    float pad[16];
+    uint8_t bytes[16];
+    size_t i;
+    if (in == NULL || out == NULL || !tc_kernel_available(TC_KERNEL_INT8))
+        return;
+    for (i = 0; i < n; i += 16) {
+        const size_t k = n - i < 16 ? n - i : 16;
+        memset(pad, 0, sizeof pad);
+        memcpy(pad, in + i, k * sizeof(float));
+        rows_tanh_u8(1, 16, pad, bytes);
+        memcpy(out + i, bytes, k);
+    }
+}
+
+/* The integer tiles of TC_KERNEL_INT8: rows r..r+3 by 64 columns, 16 int32 accumulators, each
+ * step adding the exact products of 32 bits of a row's inputs (broadcast) with the step's weights
+ * for those columns: four unsigned bytes times four signed ones (vpdpbusd, the hidden layers) or
+ * two int16 times two int16 (vpdpwssd, the first layer), the steps in order. In assembly: GCC
+ * kept moving the accumulators between registers, or spilling the weight vectors, whatever the C
+ * looked like. acc[4 q + c]: row q, columns 16 c .., starting at init[16 c ..] (and stored there
+ * at the end); steps >= 1; the rows x_stride bytes apart. */
+__attribute__((target("avx512f,avx512vnni"))) static void int_loop_u8s8(__m512i *acc, const int32_t *init, const void *w, size_t w_step,
+                                                                   const void *x0, size_t x_stride, long steps)
+{
+    const char *x1 = (const char *)x0 + x_stride, *x2 = x1 + x_stride, *x3 = x2 + x_stride;
+    __asm__ volatile(
+        "vmovdqu64 0(%[init]), %%zmm0\n\t"
+        "vmovdqu64 64(%[init]), %%zmm1\n\t"
+        "vmovdqu64 128(%[init]), %%zmm2\n\t"
+        "vmovdqu64 192(%[init]), %%zmm3\n\t"
+        "vmovdqa64 %%zmm0, %%zmm4\n\t"
+        "vmovdqa64 %%zmm1, %%zmm5\n\t"
+        "vmovdqa64 %%zmm2, %%zmm6\n\t"
+        "vmovdqa64 %%zmm3, %%zmm7\n\t"
+        "vmovdqa64 %%zmm0, %%zmm8\n\t"
+        "vmovdqa64 %%zmm1, %%zmm9\n\t"
+        "vmovdqa64 %%zmm2, %%zmm10\n\t"
+        "vmovdqa64 %%zmm3, %%zmm11\n\t"
+        "vmovdqa64 %%zmm0, %%zmm12\n\t"
+        "vmovdqa64 %%zmm1, %%zmm13\n\t"
+        "vmovdqa64 %%zmm2, %%zmm14\n\t"
+        "vmovdqa64 %%zmm3, %%zmm15\n\t"
+        "1:\n\t"
+        "vmovdqu64 0(%[w]), %%zmm16\n\t"
+        "vmovdqu64 64(%[w]), %%zmm17\n\t"
+        "vmovdqu64 128(%[w]), %%zmm18\n\t"
+        "vmovdqu64 192(%[w]), %%zmm19\n\t"
+        "add %[ws], %[w]\n\t"
+        "vpbroadcastd (%[x0]), %%zmm20\n\t"
+        "vpdpbusd %%zmm16, %%zmm20, %%zmm0\n\t"
+        "vpdpbusd %%zmm17, %%zmm20, %%zmm1\n\t"
+        "vpdpbusd %%zmm18, %%zmm20, %%zmm2\n\t"
+        "vpdpbusd %%zmm19, %%zmm20, %%zmm3\n\t"
+        "vpbroadcastd (%[x1]), %%zmm20\n\t"
+        "vpdpbusd %%zmm16, %%zmm20, %%zmm4\n\t"
+        "vpdpbusd %%zmm17, %%zmm20, %%zmm5\n\t"
+        "vpdpbusd %%zmm18, %%zmm20, %%zmm6\n\t"
+        "vpdpbusd %%zmm19, %%zmm20, %%zmm7\n\t"
+        "vpbroadcastd (%[x2]), %%zmm20\n\t"
+        "vpdpbusd %%zmm16, %%zmm20, %%zmm8\n\t"
+        "vpdpbusd %%zmm17, %%zmm20, %%zmm9\n\t"
+        "vpdpbusd %%zmm18, %%zmm20, %%zmm10\n\t"
+        "vpdpbusd %%zmm19, %%zmm20, %%zmm11\n\t"
+        "vpbroadcastd (%[x3]), %%zmm20\n\t"
+        "vpdpbusd %%zmm16, %%zmm20, %%zmm12\n\t"
+        "vpdpbusd %%zmm17, %%zmm20, %%zmm13\n\t"
+        "vpdpbusd %%zmm18, %%zmm20, %%zmm14\n\t"
+        "vpdpbusd %%zmm19, %%zmm20, %%zmm15\n\t"
+        "add $4, %[x0]\n\t"
+        "add $4, %[x1]\n\t"
+        "add $4, %[x2]\n\t"
+        "add $4, %[x3]\n\t"
+        "dec %[n]\n\t"
+        "jnz 1b\n\t"
+        "vmovdqu64 %%zmm0, 0(%[acc])\n\t"
+        "vmovdqu64 %%zmm1, 64(%[acc])\n\t"
+        "vmovdqu64 %%zmm2, 128(%[acc])\n\t"
+        "vmovdqu64 %%zmm3, 192(%[acc])\n\t"
+        "vmovdqu64 %%zmm4, 256(%[acc])\n\t"
+        "vmovdqu64 %%zmm5, 320(%[acc])\n\t"
+        "vmovdqu64 %%zmm6, 384(%[acc])\n\t"
+        "vmovdqu64 %%zmm7, 448(%[acc])\n\t"
+        "vmovdqu64 %%zmm8, 512(%[acc])\n\t"
+        "vmovdqu64 %%zmm9, 576(%[acc])\n\t"
+        "vmovdqu64 %%zmm10, 640(%[acc])\n\t"
+        "vmovdqu64 %%zmm11, 704(%[acc])\n\t"
+        "vmovdqu64 %%zmm12, 768(%[acc])\n\t"
+        "vmovdqu64 %%zmm13, 832(%[acc])\n\t"
+        "vmovdqu64 %%zmm14, 896(%[acc])\n\t"
+        "vmovdqu64 %%zmm15, 960(%[acc])\n\t"
+        : [w] "+r"(w), [x0] "+r"(x0), [x1] "+r"(x1), [x2] "+r"(x2), [x3] "+r"(x3), [n] "+r"(steps)
+        : [acc] "r"(acc), [init] "r"(init), [ws] "r"(w_step)
+        : "memory", "cc", "xmm0", "xmm1", "xmm2", "xmm3", "xmm4", "xmm5", "xmm6", "xmm7", "xmm8", "xmm9", "xmm10", "xmm11", "xmm12", "xmm13", "xmm14", "xmm15", "xmm16", "xmm17", "xmm18", "xmm19", "xmm20");
+}
+
+__attribute__((target("avx512f,avx512vnni"))) static void int_loop_s16(__m512i *acc, const int32_t *init, const void *w, size_t w_step,
+                                                                   const void *x0, size_t x_stride, long steps)
+{
+    const char *x1 = (const char *)x0 + x_stride, *x2 = x1 + x_stride, *x3 = x2 + x_stride;
+    __asm__ volatile(
+        "vmovdqu64 0(%[init]), %%zmm0\n\t"
+        "vmovdqu64 64(%[init]), %%zmm1\n\t"
+        "vmovdqu64 128(%[init]), %%zmm2\n\t"
+        "vmovdqu64 192(%[init]), %%zmm3\n\t"
+        "vmovdqa64 %%zmm0, %%zmm4\n\t"
+        "vmovdqa64 %%zmm1, %%zmm5\n\t"
+        "vmovdqa64 %%zmm2, %%zmm6\n\t"
+        "vmovdqa64 %%zmm3, %%zmm7\n\t"
+        "vmovdqa64 %%zmm0, %%zmm8\n\t"
+        "vmovdqa64 %%zmm1, %%zmm9\n\t"
+        "vmovdqa64 %%zmm2, %%zmm10\n\t"
+        "vmovdqa64 %%zmm3, %%zmm11\n\t"
+        "vmovdqa64 %%zmm0, %%zmm12\n\t"
+        "vmovdqa64 %%zmm1, %%zmm13\n\t"
+        "vmovdqa64 %%zmm2, %%zmm14\n\t"
+        "vmovdqa64 %%zmm3, %%zmm15\n\t"
+        "1:\n\t"
+        "vmovdqu64 0(%[w]), %%zmm16\n\t"
+        "vmovdqu64 64(%[w]), %%zmm17\n\t"
+        "vmovdqu64 128(%[w]), %%zmm18\n\t"
+        "vmovdqu64 192(%[w]), %%zmm19\n\t"
+        "add %[ws], %[w]\n\t"
+        "vpbroadcastd (%[x0]), %%zmm20\n\t"
+        "vpdpwssd %%zmm16, %%zmm20, %%zmm0\n\t"
+        "vpdpwssd %%zmm17, %%zmm20, %%zmm1\n\t"
+        "vpdpwssd %%zmm18, %%zmm20, %%zmm2\n\t"
+        "vpdpwssd %%zmm19, %%zmm20, %%zmm3\n\t"
+        "vpbroadcastd (%[x1]), %%zmm20\n\t"
+        "vpdpwssd %%zmm16, %%zmm20, %%zmm4\n\t"
+        "vpdpwssd %%zmm17, %%zmm20, %%zmm5\n\t"
+        "vpdpwssd %%zmm18, %%zmm20, %%zmm6\n\t"
+        "vpdpwssd %%zmm19, %%zmm20, %%zmm7\n\t"
+        "vpbroadcastd (%[x2]), %%zmm20\n\t"
+        "vpdpwssd %%zmm16, %%zmm20, %%zmm8\n\t"
+        "vpdpwssd %%zmm17, %%zmm20, %%zmm9\n\t"
+        "vpdpwssd %%zmm18, %%zmm20, %%zmm10\n\t"
+        "vpdpwssd %%zmm19, %%zmm20, %%zmm11\n\t"
+        "vpbroadcastd (%[x3]), %%zmm20\n\t"
+        "vpdpwssd %%zmm16, %%zmm20, %%zmm12\n\t"
+        "vpdpwssd %%zmm17, %%zmm20, %%zmm13\n\t"
+        "vpdpwssd %%zmm18, %%zmm20, %%zmm14\n\t"
+        "vpdpwssd %%zmm19, %%zmm20, %%zmm15\n\t"
+        "add $4, %[x0]\n\t"
+        "add $4, %[x1]\n\t"
+        "add $4, %[x2]\n\t"
+        "add $4, %[x3]\n\t"
+        "dec %[n]\n\t"
+        "jnz 1b\n\t"
+        "vmovdqu64 %%zmm0, 0(%[acc])\n\t"
+        "vmovdqu64 %%zmm1, 64(%[acc])\n\t"
+        "vmovdqu64 %%zmm2, 128(%[acc])\n\t"
+        "vmovdqu64 %%zmm3, 192(%[acc])\n\t"
+        "vmovdqu64 %%zmm4, 256(%[acc])\n\t"
+        "vmovdqu64 %%zmm5, 320(%[acc])\n\t"
+        "vmovdqu64 %%zmm6, 384(%[acc])\n\t"
+        "vmovdqu64 %%zmm7, 448(%[acc])\n\t"
+        "vmovdqu64 %%zmm8, 512(%[acc])\n\t"
+        "vmovdqu64 %%zmm9, 576(%[acc])\n\t"
+        "vmovdqu64 %%zmm10, 640(%[acc])\n\t"
+        "vmovdqu64 %%zmm11, 704(%[acc])\n\t"
+        "vmovdqu64 %%zmm12, 768(%[acc])\n\t"
+        "vmovdqu64 %%zmm13, 832(%[acc])\n\t"
+        "vmovdqu64 %%zmm14, 896(%[acc])\n\t"
+        "vmovdqu64 %%zmm15, 960(%[acc])\n\t"
+        : [w] "+r"(w), [x0] "+r"(x0), [x1] "+r"(x1), [x2] "+r"(x2), [x3] "+r"(x3), [n] "+r"(steps)
+        : [acc] "r"(acc), [init] "r"(init), [ws] "r"(w_step)
+        : "memory", "cc", "xmm0", "xmm1", "xmm2", "xmm3", "xmm4", "xmm5", "xmm6", "xmm7", "xmm8", "xmm9", "xmm10", "xmm11", "xmm12", "xmm13", "xmm14", "xmm15", "xmm16", "xmm17", "xmm18", "xmm19", "xmm20");
+}
+
+/* What an integer layer does with its int32 sums: y = bias + mult * sums, handed on as float sums
+ * (INT_SUMS), through the bf16 kernel's tanh as floats (INT_TANH: a float32 layer next), or
+ * through tanh_u8_16 as the next int8 layer's bytes (INT_TANH_U8) */
+enum { INT_SUMS = 0, INT_TANH = 1, INT_TANH_U8 = 2 };
+
+/* the tile's last part. Not inlined: its constants (the tanh's) would stay in registers across the
+ * loop, which then spilled. */
+__attribute__((target("avx512f,avx512bw"), noinline)) static void int_tile_out(int NV, const __m512i *acc, int r, int j,
+                                                                               const float *mult, const float *bias,
+                                                                               int out, float *Y, uint8_t *Yu)
+{
+    int c, q;
+    for (q = 0; q < 4; ++q)
+        for (c = 0; c < NV; ++c) {
+            const __m512 y = _mm512_fmadd_ps(_mm512_cvtepi32_ps(acc[4 * q + c]), _mm512_loadu_ps(mult + j + 16 * c),
+                                             _mm512_loadu_ps(bias + j + 16 * c));
+            if (out == INT_TANH_U8)
+                _mm_storeu_si128((__m128i *)(void *)(Yu + (size_t)(r + q) * TC_STRIDE + j + 16 * c), tanh_u8_16(y));
+            else
+                _mm512_storeu_ps(Y + (size_t)(r + q) * TC_STRIDE + j + 16 * c, out == INT_TANH ? tanh16_bf16(y) : y);
+        }
+}
+
+/* One integer layer over the block's B rows, rows padded to a multiple of four: the input rows X8
+ * (TC_STRIDE bytes apart: bytes from rows_tanh_u8 or the previous int8 layer, or int16 pairs from
+ * rows_to_i16) times W ([steps][w_out][4 bytes]), the int32 sums starting at `offset`;
+ * tiles of four rows by 64 columns, the last 32 of an odd count of 32 by a plain loop. */
+__attribute__((target("avx512f,avx512bw,avx512vnni"))) static void int_layer_block(int B, int steps, int w_out,
+                                                                                   int s16, const void *X8,
+                                                                                   const void *W,
+                                                                                   const int32_t *offset,
+                                                                                   const float *mult,
+                                                                                   const float *bias, int out,
+                                                                                   float *Y, uint8_t *Yu)
+{
+    const int B4 = (B + 3) & ~3;
+    const unsigned char *x = (const unsigned char *)X8, *w = (const unsigned char *)W;
+    __m512i acc[16];
+    int r, j, c, q, i;
+    for (r = 0; r < B4; r += 4) {
+        for (j = 0; j < w_out; j += 64) {
+            const int NV = w_out - j >= 64 ? 4 : 2;
+            if (NV == 4) {
+                if (s16)
+                    int_loop_s16(acc, offset + j, w + (size_t)j * 4, (size_t)w_out * 4, x + (size_t)r * TC_STRIDE, TC_STRIDE,
+                                 steps);
+                else
+                    int_loop_u8s8(acc, offset + j, w + (size_t)j * 4, (size_t)w_out * 4, x + (size_t)r * TC_STRIDE,
+                                  TC_STRIDE, steps);
+            } else {
+                for (c = 0; c < 2; ++c) {
+                    const __m512i o = _mm512_loadu_si512((const void *)(offset + j + 16 * c));
+                    for (q = 0; q < 4; ++q) acc[4 * q + c] = o;
+                }
+                for (i = 0; i < steps; ++i) {
+                    const unsigned char *wi = w + ((size_t)i * (size_t)w_out + (size_t)j) * 4;
+                    for (q = 0; q < 4; ++q) {
+                        uint32_t p;
+                        __m512i v;
+                        memcpy(&p, x + (size_t)(r + q) * TC_STRIDE + 4 * (size_t)i, sizeof p);
+                        v = _mm512_set1_epi32((int)p);
+                        for (c = 0; c < 2; ++c) {
+                            const __m512i wv = _mm512_loadu_si512((const void *)(wi + 64 * c));
+                            acc[4 * q + c] = s16 ? _mm512_dpwssd_epi32(acc[4 * q + c], v, wv)
+                                                 : _mm512_dpbusd_epi32(acc[4 * q + c], v, wv);
+                        }
+                    }
+                }
+            }
+            int_tile_out(NV, acc, r, j, mult, bias, out, Y, Yu);
+        }
+    }
+}
+
+/* The first layer's float inputs (normalised) to int16 on a grid of 1 / I16_SCALE, within
+ * +-32767 (the grid's range, +-32 standard deviations, clamped beyond; a NaN gives -32767): rows
+ * of 2 ceil(w_in / 2) values TC_STRIDE bytes apart, the odd input's partner and the rows past B
+ * up to a multiple of four zeros. */
+__attribute__((target("avx512f,avx512bw,avx512vl"))) static void rows_to_i16(int B, int w_in, const float *X, int16_t *Xw)
+{
+    const int B4 = (B + 3) & ~3, w2 = (w_in + 1) & ~1;
+    int r, i;
+    for (r = 0; r < B4; ++r) {
+        int16_t *xw = (int16_t *)(void *)((char *)Xw + (size_t)r * TC_STRIDE);
+        if (r < B) {
+            const float *xr = X + (size_t)r * TC_STRIDE;
+            for (i = 0; i < w2; i += 16) {
+                const __mmask16 in = w_in - i >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << (w_in - i)) - 1u);
+                const __mmask16 store = w2 - i >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << (w2 - i)) - 1u);
+                __m512 v = _mm512_mul_ps(_mm512_maskz_loadu_ps(in, xr + i), _mm512_set1_ps(I16_SCALE));
+                v = _mm512_min_ps(_mm512_max_ps(v, _mm512_set1_ps(-32767.0f)), _mm512_set1_ps(32767.0f));
+                _mm256_mask_storeu_epi16(xw + i, store, _mm512_cvtepi32_epi16(_mm512_cvtps_epi32(v)));
+            }
+        } else {
+            memset(xw, 0, sizeof(int16_t) * (size_t)w2);
+        }
+    }
+}
+
 int tc_kernel_available(int kernel)
 {
     switch (kernel) {
@@ -1026,6 +1403,9 @@ int tc_kernel_available(int kernel)
     case TC_KERNEL_BF16:
         return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
                __builtin_cpu_supports("avx512bf16");
+    case TC_KERNEL_INT8:
+        return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
+               __builtin_cpu_supports("avx512vl") && __builtin_cpu_supports("avx512vnni");
 #endif
     default:
         return 0;
@@ -1242,9 +1622,34 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
                 }
                 continue;
             }
+            if (kernel == TC_KERNEL_INT8 && md->int_kind[l] != TC_INT_NONE) { /* the same, on integers */
+                uint8_t *Xu = (uint8_t *)Xb, *Xu_next = (uint8_t *)Xb_next;
+                const int next_u8 = md->int_kind[l + 1] == TC_INT_U8S8;
+                /* (the sums where libm's tanhf is asked for: below, or for the next layer's grid) */
+                const int out = !fast_tanh ? INT_SUMS : next_u8 ? INT_TANH_U8 : INT_TANH;
+                const void *in;
+                if (md->int_kind[l] == TC_INT_S16) { /* the first layer: its inputs to int16 in Xb_next */
+                    rows_to_i16(B, w_in, X, (int16_t *)(void *)Xu_next);
+                    in = Xu_next;
+                } else {
+                    if (!in_bf16) /* a float layer's sums (Y) to this layer's grid */
+                        rows_tanh_u8(B, w_in, Y, Xu);
+                    in = Xu;
+                }
+                int_layer_block(B, md->int_steps[l], w_out, md->int_kind[l] == TC_INT_S16, in, md->Wint[l],
+                                md->int_offset[l], md->int_mult[l], md->b[l], out, out == INT_TANH ? X : Y,
+                                in == (const void *)Xu ? Xu_next : Xu);
+                in_bf16 = out == INT_TANH_U8;
+                if (in_bf16 && in == (const void *)Xu)
+                    tmp = Xb, Xb = Xb_next, Xb_next = tmp;
+                if (out == INT_SUMS && !next_u8 && l < md->n_hidden) /* libm's tanhf, a float layer next */
+                    tanh_rows(Y, X, (size_t)w_out, B, TC_STRIDE, 0, kernel);
+                continue;
+            }
 #endif
             layer_block(B, w_in, w_out, X, md->Wt[l], md->b[l], Y, scratch, kernel);
-            if (l < md->n_hidden)
+            /* (an int8 layer next takes the sums in Y to its grid itself) */
+            if (l < md->n_hidden && !(kernel == TC_KERNEL_INT8 && md->int_kind[l + 1] == TC_INT_U8S8))
                 tanh_rows(Y, X, (size_t)w_out, B, TC_STRIDE, fast_tanh, kernel);
         }
         if (md->has_planar) { /* the rows' yaw sin and cos */
@@ -1304,7 +1709,7 @@ int tc_model_rollout_f32_kernel(const TcModel *md, int K, const float *x, const 
 {
     float *work;
     if (md == NULL || K < 0 || (K > 0 && (x == NULL || a == NULL || out == NULL)) || (fast_tanh != 0 && fast_tanh != 1) ||
-        kernel < TC_KERNEL_PLAIN || kernel > TC_KERNEL_BF16 || (kernel == TC_KERNEL_BF16 && !tc_kernel_available(kernel)))
+        kernel < TC_KERNEL_PLAIN || kernel > TC_KERNEL_INT8 || (kernel >= TC_KERNEL_BF16 && !tc_kernel_available(kernel)))
         return -1;
     work = (float *)malloc(sizeof(float) * TC_BLOCK_WORK);
     if (work == NULL) return -1;

@@ -138,6 +138,10 @@ TC_API void tc_tanh_f32(const float *in, float *out, size_t n);
  * tests/test_native_controller.py); elsewhere an exp-based formula within a few float32 ulps. In
  * and out must not overlap. */
 TC_API void tc_tanh_f32_bf16(const float *in, float *out, size_t n);
+/* The int8 kernel's inputs (TC_KERNEL_INT8): tanh(in[i]) on a grid of 1/127 as the byte
+ * 127 tanh + 128 rounded to nearest, by a clamped rational of absolute error below 1e-4 (7.4e-5
+ * measured; the tests bound it); nothing where the CPU lacks AVX512_VNNI. */
+TC_API void tc_tanh_u8(const float *in, uint8_t *out, size_t n);
 /* The float32 running cost (tc_cost.c) of K rows x [K][S] at horizon index t into q [K], the
  * vehicle's rows with the AVX-512 loop (wide != 0, where the CPU has it) or the scalar one (the
  * same bits; tests/test_native_cost.py). -1 for bad arguments (a vehicle cost needs the map). */
@@ -211,9 +215,11 @@ TC_API int tc_controller_set_threads(TcController *c, int n);
 /* The GEMM kernel of the blocked forward (modes 1 and 2), TC_KERNEL_*: plain loops, SSE2, AVX2
  * and AVX-512 (the default) give the same bits (each falls back to the next narrower one the
  * CPU lacks); TC_KERNEL_BF16 (the hidden-to-hidden layers' matmuls on bfloat16 inputs with
- * float32 sums, AVX512_BF16; with mode 2 the float32 tc_tanh_f32_bf16) is an opt-in precision
- * trade-off, refused where the CPU lacks the instructions. */
-enum { TC_KERNEL_PLAIN = 0, TC_KERNEL_SSE2 = 1, TC_KERNEL_AVX2 = 2, TC_KERNEL_AVX512 = 3, TC_KERNEL_BF16 = 4 };
+ * float32 sums, AVX512_BF16; with mode 2 the float32 tc_tanh_f32_bf16) and TC_KERNEL_INT8 (the
+ * same layers on tanh values quantised to 1/127 and int8 weights, int32 sums, AVX512_VNNI; the
+ * same tanh) are opt-in precision trade-offs, refused where the CPU lacks the instructions. */
+enum { TC_KERNEL_PLAIN = 0, TC_KERNEL_SSE2 = 1, TC_KERNEL_AVX2 = 2, TC_KERNEL_AVX512 = 3, TC_KERNEL_BF16 = 4,
+       TC_KERNEL_INT8 = 5 };
 TC_API int tc_controller_set_kernel(TcController *c, int kernel);
 /* 1 when this CPU and build run `kernel` as itself (not a fallback). */
 TC_API int tc_kernel_available(int kernel);

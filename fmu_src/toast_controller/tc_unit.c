@@ -79,12 +79,13 @@ int tc_controller_set_threads(TcController *c, int n)
 int tc_controller_set_kernel(TcController *c, int kernel)
 {
     if (c == NULL) return -1;
-    if (kernel < TC_KERNEL_PLAIN || kernel > TC_KERNEL_BF16) {
-        snprintf(c->last_error, sizeof c->last_error, "set_kernel: kernel %d is not 0 .. 4", kernel);
+    if (kernel < TC_KERNEL_PLAIN || kernel > TC_KERNEL_INT8) {
+        snprintf(c->last_error, sizeof c->last_error, "set_kernel: kernel %d is not 0 .. 5", kernel);
         return -1;
     }
-    if (kernel == TC_KERNEL_BF16 && !tc_kernel_available(kernel)) {
-        snprintf(c->last_error, sizeof c->last_error, "set_kernel: this CPU or build has no AVX512_BF16");
+    if (kernel >= TC_KERNEL_BF16 && !tc_kernel_available(kernel)) {
+        snprintf(c->last_error, sizeof c->last_error, "set_kernel: this CPU or build has no %s",
+                 kernel == TC_KERNEL_BF16 ? "AVX512_BF16" : "AVX512_VNNI");
         return -1;
     }
     c->smppi.kernel = kernel;
