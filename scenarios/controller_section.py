@@ -99,8 +99,9 @@ def _check_native(where: str, config: Any, spec: Any, kernel: str = "avx512") ->
     """What the C controller (toast_controller/native.py) cannot take of a configuration."""
     from toast_controller.native import INITIAL_ACTIONS, kernel_available
 
-    if kernel == "bf16" and not kernel_available("bf16"):
-        raise UsageError(f"{where}.native.kernel: \"bf16\" needs a CPU with AVX512_BF16, which this one lacks")
+    needs = {"bf16": "AVX512_BF16", "int8": "AVX512_VNNI"}
+    if kernel in needs and not kernel_available(kernel):
+        raise UsageError(f"{where}.native.kernel: \"{kernel}\" needs a CPU with {needs[kernel]}, which this one lacks")
     # parameters.dtype: float32 or float64 (ControllerConfig checked it), both run natively
     if spec.initial_action not in INITIAL_ACTIONS:
         raise UsageError(f"{where}.implementation: the native controller has no initial action "

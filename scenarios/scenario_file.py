@@ -60,7 +60,7 @@ class ControllerSection:
     value: tuple[float, ...] = ()  # constant: the command
     kp: tuple[float, ...] = ()  # pd: u = -kp . e - kd . e_dot (per state: gains on the state error)
     implementation: str = "python"  # SMPPI kinds: "python" (toast_controller.unit) or "native" (the C library)
-    native_kernel: str = "avx512"  # [controller.native] kernel: the C rollouts' GEMM (bf16: opt-in, lower precision)
+    native_kernel: str = "avx512"  # [controller.native] kernel: the C rollouts' GEMM (bf16, int8: opt-in, lower precision)
     native_threads: int | str = "auto"  # [controller.native] threads: the C rollouts' worker threads (or "auto")
 
 

@@ -1073,32 +1073,50 @@ __attribute__((target("avx512f,avx512bw,avx512bf16"))) static void bf16_layer_bl
  * x P(x^2) / Q(x^2), P and Q quadratic, fitted for the absolute error on [0, 5.5] (7.4e-5 in
  * float32, 50 x below the grid's half step of 3.9e-3; beyond 5.5 it is its value there, 1 +
  * 4e-5, byte 255), the division by vrcp14ps, 127 folded into P and 128 into the last
- * multiply-add: 12 operations per 16 values against 20 for bf16's tanh and the conversion. A NaN
- * gives -1 (byte 1): the int8 kernel carries no NaN through its hidden layers. */
-#define TANH_U8_CLAMP 5.5f
-#define TANH_U8_A0 (127.0f * 0.9996853470802307f)
-#define TANH_U8_A1 (127.0f * 0.10005246847867966f)
-#define TANH_U8_A2 (127.0f * 0.0006084119668230414f)
-#define TANH_U8_B1 0.4325438439846039f
-#define TANH_U8_B2 0.012153343297541142f
+ * multiply-add: 11 operations per 16 values against 20 for bf16's tanh and the conversion. A NaN
+ * gives a byte like any other input (255 on the Zen 4 measured): the int8 kernel carries no NaN
+ * through its hidden layers. */
+#define TANH_INT_CLAMP 5.5f
+#define TANH_INT_A0 0.9996853470802307f
+#define TANH_INT_A1 0.10005246847867966f
+#define TANH_INT_A2 0.0006084119668230414f
+#define TANH_INT_B1 0.4325438439846039f
+#define TANH_INT_B2 0.012153343297541142f
 
-__attribute__((target("avx512f"))) static inline __m128i tanh_u8_16(__m512 x)
+__attribute__((target("avx512f,avx512dq"))) static inline __m128i tanh_u8_16(__m512 x)
 {
-    const __m512 xc = _mm512_min_ps(_mm512_max_ps(x, _mm512_set1_ps(-TANH_U8_CLAMP)), _mm512_set1_ps(TANH_U8_CLAMP));
+    /* x's sign times min(|x|, the clamp) in one vrangeps (imm 2: the smaller absolute value, the
+     * first operand's sign) */
+    const __m512 xc = _mm512_range_ps(x, _mm512_set1_ps(TANH_INT_CLAMP), 2);
     const __m512 x2 = _mm512_mul_ps(xc, xc);
-    const __m512 p = _mm512_mul_ps(_mm512_fmadd_ps(_mm512_fmadd_ps(_mm512_set1_ps(TANH_U8_A2), x2,
-                                                                   _mm512_set1_ps(TANH_U8_A1)),
-                                                   x2, _mm512_set1_ps(TANH_U8_A0)),
+    const __m512 p = _mm512_mul_ps(_mm512_fmadd_ps(_mm512_fmadd_ps(_mm512_set1_ps(127.0f * TANH_INT_A2), x2,
+                                                                   _mm512_set1_ps(127.0f * TANH_INT_A1)),
+                                                   x2, _mm512_set1_ps(127.0f * TANH_INT_A0)),
                                    xc);
-    const __m512 q = _mm512_fmadd_ps(_mm512_fmadd_ps(_mm512_set1_ps(TANH_U8_B2), x2, _mm512_set1_ps(TANH_U8_B1)), x2,
+    const __m512 q = _mm512_fmadd_ps(_mm512_fmadd_ps(_mm512_set1_ps(TANH_INT_B2), x2, _mm512_set1_ps(TANH_INT_B1)), x2,
                                      _mm512_set1_ps(1.0f));
     const __m512 v = _mm512_fmadd_ps(p, _mm512_rcp14_ps(q), _mm512_set1_ps(128.0f));
     return _mm512_cvtepi32_epi8(_mm512_cvtps_epi32(v));
 }
+/* tanh_u8_16's rational as floats, the int8 kernel's tanh before its float output layer: absolute
+ * error 7.4e-5 (the bf16 kernel's tanh: relative 5.7e-5, 15 operations against 9). A NaN gives a
+ * number like any other input. */
+__attribute__((target("avx512f,avx512dq"))) static inline __m512 tanh16_int(__m512 x)
+{
+    const __m512 xc = _mm512_range_ps(x, _mm512_set1_ps(TANH_INT_CLAMP), 2);
+    const __m512 x2 = _mm512_mul_ps(xc, xc);
+    const __m512 p = _mm512_mul_ps(_mm512_fmadd_ps(_mm512_fmadd_ps(_mm512_set1_ps(TANH_INT_A2), x2,
+                                                                   _mm512_set1_ps(TANH_INT_A1)),
+                                                   x2, _mm512_set1_ps(TANH_INT_A0)),
+                                   xc);
+    const __m512 q = _mm512_fmadd_ps(_mm512_fmadd_ps(_mm512_set1_ps(TANH_INT_B2), x2, _mm512_set1_ps(TANH_INT_B1)), x2,
+                                     _mm512_set1_ps(1.0f));
+    return _mm512_mul_ps(p, _mm512_rcp14_ps(q));
+}
 
 /* tanh_u8_16 over the block's B rows of w_in floats (a multiple of 16) into bytes, the rows past
  * B up to a multiple of four the byte of 0 */
-__attribute__((target("avx512f"))) static void rows_tanh_u8(int B, int w_in, const float *X, uint8_t *Xu)
+__attribute__((target("avx512f,avx512dq"))) static void rows_tanh_u8(int B, int w_in, const float *X, uint8_t *Xu)
 {
     const int B4 = (B + 3) & ~3;
     int r, i;
@@ -1286,13 +1304,13 @@ __attribute__((target("avx512f,avx512vnni"))) static void int_loop_s16(__m512i *
 }
 
 /* What an integer layer does with its int32 sums: y = bias + mult * sums, handed on as float sums
- * (INT_SUMS), through the bf16 kernel's tanh as floats (INT_TANH: a float32 layer next), or
+ * (INT_SUMS), through tanh16_int as floats (INT_TANH: a float32 layer next), or
  * through tanh_u8_16 as the next int8 layer's bytes (INT_TANH_U8) */
 enum { INT_SUMS = 0, INT_TANH = 1, INT_TANH_U8 = 2 };
 
-/* the tile's last part. Not inlined: its constants (the tanh's) would stay in registers across the
- * loop, which then spilled. */
-__attribute__((target("avx512f,avx512bw"), noinline)) static void int_tile_out(int NV, const __m512i *acc, int r, int j,
+/* the tile's last part (inlined with `out` a constant: the tanh's constants stay in the registers
+ * the loop's assembly leaves alone) */
+__attribute__((target("avx512f,avx512bw,avx512dq"), always_inline)) static inline void int_tile_out(int NV, const __m512i *acc, int r, int j,
                                                                                const float *mult, const float *bias,
                                                                                int out, float *Y, uint8_t *Yu)
 {
@@ -1304,7 +1322,7 @@ __attribute__((target("avx512f,avx512bw"), noinline)) static void int_tile_out(i
             if (out == INT_TANH_U8)
                 _mm_storeu_si128((__m128i *)(void *)(Yu + (size_t)(r + q) * TC_STRIDE + j + 16 * c), tanh_u8_16(y));
             else
-                _mm512_storeu_ps(Y + (size_t)(r + q) * TC_STRIDE + j + 16 * c, out == INT_TANH ? tanh16_bf16(y) : y);
+                _mm512_storeu_ps(Y + (size_t)(r + q) * TC_STRIDE + j + 16 * c, out == INT_TANH ? tanh16_int(y) : y);
         }
 }
 
@@ -1312,13 +1330,9 @@ __attribute__((target("avx512f,avx512bw"), noinline)) static void int_tile_out(i
  * (TC_STRIDE bytes apart: bytes from rows_tanh_u8 or the previous int8 layer, or int16 pairs from
  * rows_to_i16) times W ([steps][w_out][4 bytes]), the int32 sums starting at `offset`;
  * tiles of four rows by 64 columns, the last 32 of an odd count of 32 by a plain loop. */
-__attribute__((target("avx512f,avx512bw,avx512vnni"))) static void int_layer_block(int B, int steps, int w_out,
-                                                                                   int s16, const void *X8,
-                                                                                   const void *W,
-                                                                                   const int32_t *offset,
-                                                                                   const float *mult,
-                                                                                   const float *bias, int out,
-                                                                                   float *Y, uint8_t *Yu)
+__attribute__((target("avx512f,avx512bw,avx512dq,avx512vnni"), always_inline)) static inline void
+int_layer_body(int B, int steps, int w_out, int s16, const void *X8, const void *W, const int32_t *offset,
+               const float *mult, const float *bias, const int out, float *Y, uint8_t *Yu)
 {
     const int B4 = (B + 3) & ~3;
     const unsigned char *x = (const unsigned char *)X8, *w = (const unsigned char *)W;
@@ -1357,6 +1371,23 @@ __attribute__((target("avx512f,avx512bw,avx512vnni"))) static void int_layer_blo
             int_tile_out(NV, acc, r, j, mult, bias, out, Y, Yu);
         }
     }
+}
+
+/* int_layer_body with `out` a constant, one copy per kind of output */
+__attribute__((target("avx512f,avx512bw,avx512dq,avx512vnni"))) static void int_layer_block(int B, int steps, int w_out,
+                                                                                          int s16, const void *X8,
+                                                                                          const void *W,
+                                                                                          const int32_t *offset,
+                                                                                          const float *mult,
+                                                                                          const float *bias, int out,
+                                                                                          float *Y, uint8_t *Yu)
+{
+    if (out == INT_TANH_U8)
+        int_layer_body(B, steps, w_out, s16, X8, W, offset, mult, bias, INT_TANH_U8, Y, Yu);
+    else if (out == INT_TANH)
+        int_layer_body(B, steps, w_out, s16, X8, W, offset, mult, bias, INT_TANH, Y, Yu);
+    else
+        int_layer_body(B, steps, w_out, s16, X8, W, offset, mult, bias, INT_SUMS, Y, Yu);
 }
 
 /* The first layer's float inputs (normalised) to int16 on a grid of 1 / I16_SCALE, within
@@ -1405,7 +1436,8 @@ int tc_kernel_available(int kernel)
                __builtin_cpu_supports("avx512bf16");
     case TC_KERNEL_INT8:
         return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
-               __builtin_cpu_supports("avx512vl") && __builtin_cpu_supports("avx512vnni");
+               __builtin_cpu_supports("avx512vl") && __builtin_cpu_supports("avx512dq") &&
+               __builtin_cpu_supports("avx512vnni");
 #endif
     default:
         return 0;
@@ -1477,10 +1509,9 @@ __attribute__((target("avx512f"))) static void transpose16_avx512(const float *s
     }
 }
 
-/* the transpose in 16 x 16 tiles where they fit (the scalar transpose was most of the output
- * layer's time), the rest element by element, then the same sums */
-__attribute__((target("avx512f"))) static void narrow_avx512(int B, int w_in, int w_out, int j0, const float *X,
-                                                             const float *Wt, const float *bias, float *Y, float *Xt)
+/* X's B rows of w_in as lanes (Xt [w_in][TC_BLOCK]): in 16 x 16 tiles where they fit (the scalar
+ * transpose was most of the output layer's time), the rest element by element */
+__attribute__((target("avx512f"))) static void rows_as_lanes(int B, int w_in, const float *X, float *Xt)
 {
     const int r16 = B - B % 16, c16 = w_in - w_in % 16;
     int r, i;
@@ -1490,7 +1521,50 @@ __attribute__((target("avx512f"))) static void narrow_avx512(int B, int w_in, in
     for (r = 0; r < B; ++r)
         for (i = r < r16 ? c16 : 0; i < w_in; ++i)
             Xt[(size_t)i * TC_BLOCK + (size_t)r] = X[(size_t)r * TC_STRIDE + (size_t)i];
+}
+
+/* the rows as lanes, then the same sums */
+__attribute__((target("avx512f"))) static void narrow_avx512(int B, int w_in, int w_out, int j0, const float *X,
+                                                             const float *Wt, const float *bias, float *Y, float *Xt)
+{
+    rows_as_lanes(B, w_in, X, Xt);
     narrow_sums(B, w_in, w_out, j0, Wt, bias, Y, Xt);
+}
+
+/* TC_KERNEL_INT8's output layer (w_out below 16): the rows as lanes, then each output's sum with
+ * fused multiply-adds, four outputs by TC_BLOCK rows in eight registers (narrow_sums keeps the
+ * float32 kernels' bits: a separate multiply and add, one output at a time through memory, three
+ * times the operations). */
+__attribute__((target("avx512f"))) static void output_fma_avx512(int B, int w_in, int w_out, const float *X,
+                                                                 const float *Wt, const float *bias, float *Y,
+                                                                 float *Xt)
+{
+    const __mmask16 m0 = B >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << B) - 1u);
+    const __mmask16 m1 = B >= 32 ? (__mmask16)0xFFFF : B > 16 ? (__mmask16)((1u << (B - 16)) - 1u) : (__mmask16)0;
+    float out[4][TC_BLOCK];
+    int j0, c, i, r;
+    rows_as_lanes(B, w_in, X, Xt);
+    for (j0 = 0; j0 < w_out; j0 += 4) {
+        const int nj = w_out - j0 < 4 ? w_out - j0 : 4;
+        __m512 a[4][2];
+        for (c = 0; c < 4; ++c) a[c][0] = a[c][1] = _mm512_set1_ps(c < nj ? bias[j0 + c] : 0.0f);
+        for (i = 0; i < w_in; ++i) {
+            const __m512 x0 = _mm512_maskz_loadu_ps(m0, Xt + (size_t)i * TC_BLOCK);
+            const __m512 x1 = _mm512_maskz_loadu_ps(m1, Xt + (size_t)i * TC_BLOCK + 16);
+            const float *w = Wt + (size_t)i * (size_t)w_out + (size_t)j0;
+            for (c = 0; c < nj; ++c) {
+                const __m512 wc = _mm512_set1_ps(w[c]);
+                a[c][0] = _mm512_fmadd_ps(x0, wc, a[c][0]);
+                a[c][1] = _mm512_fmadd_ps(x1, wc, a[c][1]);
+            }
+        }
+        for (c = 0; c < nj; ++c) {
+            _mm512_storeu_ps(out[c], a[c][0]);
+            _mm512_storeu_ps(out[c] + 16, a[c][1]);
+        }
+        for (r = 0; r < B; ++r)
+            for (c = 0; c < nj; ++c) Y[(size_t)r * TC_STRIDE + (size_t)(j0 + c)] = out[c][r];
+    }
 }
 #endif
 
@@ -1644,6 +1718,12 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
                     tmp = Xb, Xb = Xb_next, Xb_next = tmp;
                 if (out == INT_SUMS && !next_u8 && l < md->n_hidden) /* libm's tanhf, a float layer next */
                     tanh_rows(Y, X, (size_t)w_out, B, TC_STRIDE, 0, kernel);
+                continue;
+            }
+#endif
+#if TC_HAVE_AVX2_KERNEL
+            if (kernel == TC_KERNEL_INT8 && l == md->n_hidden && w_out < 16 && B <= TC_BLOCK) {
+                output_fma_avx512(B, w_in, w_out, X, md->Wt[l], md->b[l], Y, scratch);
                 continue;
             }
 #endif
