@@ -529,15 +529,15 @@ def _vehicle_config(samples: int, horizon: int) -> ControllerConfig:
 
 
 @pytest.mark.parametrize("plant,mode,kernel", [("pendulum", 1, "avx2"), ("vehicle", 2, "avx2"),
-                                               ("vehicle", 2, "bf16")])
+                                               ("vehicle", 2, "bf16"), ("vehicle", 2, "int8")])
 def test_threads_give_the_actions_of_one_thread_bit_for_bit(plant: str, mode: int, kernel: str) -> None:
     """The rollout split among 2 or 3 threads (fixed chunks of rows, every sum in its
     order) gives one thread's actions, costs and nominal sequences bit for bit, also for a sample
-    count that is not a multiple of the block (1000, 1003) and with the bf16 kernel."""
+    count that is not a multiple of the block (1000, 1003) and with the bf16 and int8 kernels."""
     from toast_controller.native import kernel_available
 
-    if kernel == "bf16" and not kernel_available("bf16"):
-        pytest.skip("this CPU has no AVX512_BF16")
+    if kernel in ("bf16", "int8") and not kernel_available(kernel):
+        pytest.skip(f"this CPU lacks the {kernel} kernel's instructions")
     if plant == "pendulum":
         cfg, x, target = ControllerConfig(feedback="toast", seed=1), np.array([math.pi, 0.0]), "up"
     else:
@@ -613,6 +613,119 @@ def test_bf16_kernel_accuracy_against_float32(weights: dict[str, str]) -> None:
             nat.reset(0.0, x0)
             u.append(nat.step(0.0, x0))
         assert np.all(np.abs(u[1] - u[0]) < 1e-3 * sigma), (seed, u)
+
+
+def _int8_or_skip() -> None:
+    from toast_controller.native import kernel_available
+
+    if not kernel_available("int8"):
+        pytest.skip("this CPU has no AVX512_VNNI (the int8 kernel's)")
+
+
+def test_tanh_u8_is_tanh_on_the_byte_grid() -> None:
+    """The int8 kernel's inputs: tanh on a grid of 1/127 as the bytes 127 tanh + 128. Its clamped
+    rational (absolute error 7.4e-5) gives round(127 tanh(x)) + 128 except next to the grid's
+    midpoints: never more than one byte off, for 0.27 % of 2e6 values spread over [-8, 8]; the
+    saturated ends are the bytes 1 and 255, and the grid is odd about 128."""
+    from toast_controller.native import tanh_u8
+
+    _int8_or_skip()
+    x = np.linspace(-8.0, 8.0, 2_000_001, dtype=np.float32)
+    ours = tanh_u8(x).astype(np.int64)
+    exact = np.round(127.0 * np.tanh(x.astype(np.float64))).astype(np.int64) + 128
+    assert np.abs(ours - exact).max() <= 1
+    assert (ours != exact).mean() < 0.005
+    # where it is off, the exact value sits within 1e-4 (in tanh) of a grid midpoint
+    off = ours != exact
+    frac = 127.0 * np.tanh(x[off].astype(np.float64))
+    assert np.all(np.abs(np.abs(frac - np.floor(frac)) - 0.5) < 127.0 * 1e-4)
+    special = tanh_u8(np.float32([np.inf, -np.inf, 0.0, -0.0, 1e30, -1e30]))
+    assert special.tolist() == [255, 1, 128, 128, 255, 1]
+    assert np.array_equal(256 - tanh_u8(x[:100_000]).astype(np.int64), tanh_u8(-x[:100_000]).astype(np.int64))
+
+
+def test_int8_kernel_is_the_quantisation_it_documents(weights: dict[str, str]) -> None:
+    """The int8 kernel computes the network its header describes: the first layer on inputs
+    gridded to 2^-10 (clamped to +-32767 steps) times int16 weights, the hidden layers on tanh
+    values gridded to 1/127 times int8 weights, each output column scaled by its own max |w| over
+    the largest integer (127; for int16 the one that keeps the int32 sums exact). An emulation of
+    exactly that in torch float64 (the exact tanh, the torch model's own features and kinematics)
+    stands for an independent reference: one step from 2000 starts, the kernel is three times
+    closer to it (RMS over the rows) than float32 is; the rest is the rational tanh's rare
+    one-byte flips next to a grid midpoint (tests above)."""
+    _int8_or_skip()
+    m = NativeModel(weights["vehicle"])
+    model = load_model(MODELS["vehicle"], dtype=torch.float64)
+    x, acts = _vehicle_rollout_starts(m, 2000, 1, 0)
+    linear = [layer for layer in model.net if isinstance(layer, torch.nn.Linear)]
+
+    def scaled(w: torch.Tensor, top: float) -> torch.Tensor:
+        scale = w.abs().amax(1, keepdim=True) / top
+        return torch.round(w / scale) * scale
+
+    hooks = []
+    for i, layer in enumerate(linear[:-1]):
+        if i == 0:
+            top = float(np.floor((2**31 - 1) / (32767 * layer.weight.shape[1])))
+            layer.weight.data = scaled(layer.weight.data, top)
+            hooks.append(layer.register_forward_pre_hook(
+                lambda mod, inp: (torch.clamp(torch.round(inp[0] * 1024), -32767, 32767) / 1024,)))
+        else:
+            layer.weight.data = scaled(layer.weight.data, 127.0)
+            hooks.append(layer.register_forward_pre_hook(lambda mod, inp: (torch.round(inp[0] * 127) / 127,)))
+    with torch.no_grad():
+        emulated = model(torch.tensor(x, dtype=torch.float64), torch.tensor(acts[0], dtype=torch.float64)).numpy()
+    for h in hooks:
+        h.remove()
+
+    def rms(a: np.ndarray) -> np.ndarray:
+        return np.sqrt(((a - emulated)[:, :3] ** 2).mean(axis=0))  # vx, vy, r: what the network predicts
+
+    int8 = rms(m.rollout_kernel(x, acts[0], "int8", fast_tanh=True))
+    f32 = rms(m.rollout_kernel(x, acts[0], "avx2", fast_tanh=True))
+    assert np.all(int8 < f32 / 2), (int8, f32)  # measured 3.8e-4 / 1.0e-4 / 1.1e-4 against 1.2e-3 / 3.2e-4 / 3.6e-4
+
+
+def test_int8_kernel_accuracy_against_float32(weights: dict[str, str]) -> None:
+    """The opt-in int8 kernel (above) against the float32 fast forward (AVX2 kernel, tc_tanh_f32)
+    on the vehicle network, as the bf16 test does, with the same inputs:
+    1. one step: its RMS deviation from float32 stays below half the model's own test RMSE (its
+       sidecar) in every predicted state, i.e. it adds at most 12 % to the model's error in
+       quadrature (measured: vx 0.34, vy 0.12, r 0.23 of it);
+    2. open-loop rollouts over the horizon (35 steps, 2000 samples): the worst state error at the
+       last step, measured vx 0.039 m/s, vy 0.016 m/s, r 0.0097 rad/s, px 0.19 m, py 0.16 m, yaw
+       0.013 rad (3-4 x the bf16 kernel's); bounds about twice;
+    3. the chosen action of one SMPPI command (K 10000, T 35, the same noise): |du0| measured up to
+       2.1e-3 noise sigmas over seeds 1-5 (6e-5 rad of steer); bound 5e-3 sigma.
+    Closed-loop equivalence on the race: docs/race/README.md."""
+    import json
+
+    _int8_or_skip()
+    m = NativeModel(weights["vehicle"])
+    T = 35
+    x, acts = _vehicle_rollout_starts(m, 2000, T, 0)
+    sidecar = json.loads(open(MODELS["vehicle"] + ".json").read())
+    test_rmse = np.array(sidecar["metadata"]["test_rmse"][:3])  # vx, vy, r: the network's outputs
+    xf, xi = x.copy(), x.copy()
+    for t in range(T):
+        xf = m.rollout_kernel(xf, acts[t], "avx2", fast_tanh=True)
+        xi = m.rollout_kernel(xi, acts[t], "int8", fast_tanh=True)
+        if t == 0:
+            one_step = np.sqrt(((xi - xf)[:, :3] ** 2).mean(axis=0))
+            assert np.all(one_step > 0) and np.all(one_step < 0.5 * test_rmse), (one_step, test_rmse)
+    err = np.abs(xi[:, :m.n] - xf[:, :m.n]).max(axis=0)
+    assert np.all(err < [0.08, 0.032, 0.02, 0.4, 0.32, 0.027]), err
+    sigma = np.array([0.03, 0.5])
+    x0 = np.array([11.1, 0.0, 0.0, 0.0, 0.0, 0.0])
+    for seed in (1, 3):
+        u = []
+        for kernel in ("avx2", "int8"):
+            nat = build_native_controller("vehicle", MODELS["vehicle"], ControllerConfig(feedback="toast", seed=seed))
+            nat.set_forward(2)
+            nat.set_kernel(kernel)
+            nat.reset(0.0, x0)
+            u.append(nat.step(0.0, x0))
+        assert np.all(np.abs(u[1] - u[0]) < 5e-3 * sigma), (seed, u)
 
 
 def test_controller_rollouts_default_to_the_fast_tanh_and_libm_stays_selectable() -> None:

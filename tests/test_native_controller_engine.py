@@ -109,7 +109,7 @@ def test_controller_node_runs_the_native_controller(tmp_path: Path) -> None:
 
 def test_the_native_table_picks_the_kernel_and_threads_and_refuses_bad_values() -> None:
     """[controller.native] reaches the C controller: the float32 kernels and thread counts give the
-    same bits (tests/test_native_controller.py), bf16 a close but different command; bad values and
+    same bits (tests/test_native_controller.py), bf16 and int8 a close but different command; bad values and
     a table without the native implementation are refused naming the key."""
     import math
 
@@ -129,9 +129,10 @@ def test_the_native_table_picks_the_kernel_and_threads_and_refuses_bad_values() 
 
     ref = first_command()
     assert first_command(kernel="sse2", threads=2).tolist() == ref.tolist()
-    if kernel_available("bf16"):
-        bf16 = first_command(kernel="bf16")
-        assert bf16.tolist() != ref.tolist() and np.max(np.abs(bf16 - ref)) < 0.05  # of a +-2 N m range
+    for reduced in ("bf16", "int8"):
+        if kernel_available(reduced):
+            u = first_command(kernel=reduced)
+            assert u.tolist() != ref.tolist() and np.max(np.abs(u - ref)) < 0.05, reduced  # of a +-2 N m range
     assert first_command(threads="auto").tolist() == ref.tolist()
     for native, match in (({"kernel": "fast"}, "kernel: unknown kernel 'fast'"),
                           ({"threads": 0}, "threads: must be 1 to 64 or \"auto\", got 0"),
