@@ -11,7 +11,8 @@ run, their steps interleaved (one step of each in turn, so load changes hit all 
 bit-identical to before), "fast tanh" blocked with tc_tanh_f32 (``set_forward(2)``) with the
 AVX2 kernel and with the AVX-512 one (the same bits; the two together the default), the latter
 with 2 threads (the same bits), and the opt-in bf16 kernel (hidden-to-hidden matmuls on
-bfloat16, float32 tanh; a precision trade-off) on 1 and 2 threads.
+bfloat16, float32 tanh) and int8 kernel (the first layer on int16, the hidden ones on int8, int32
+sums) on 1 and 2 threads: precision trade-offs (tests/test_native_controller.py bounds them).
 Ratios are between columns of the same run. ``TOAST_BENCH_NATIVE_THREADS=N`` sets the thread
 count of the threaded columns (default 2).
 """
@@ -37,7 +38,10 @@ NATIVE = (("before", "native before (rows)", 0, "avx2", 1),
           ("fast512", "fast tanh, AVX-512 (default)", 2, "avx512", 1),
           ("fast_mt", "fast, AVX-512, threads", 2, "avx512", 0),
           ("bf16", "fast, bf16 kernel", 2, "bf16", 1),
-          ("bf16_mt", "fast, bf16, threads", 2, "bf16", 0))
+          ("bf16_mt", "fast, bf16, threads", 2, "bf16", 0),
+          ("int8", "fast, int8 kernel", 2, "int8", 1),
+          ("int8_mt", "fast, int8, threads", 2, "int8", 0))
+REDUCED = {"bf16": "AVX512_BF16", "int8": "AVX512_VNNI"}  # the opt-in precisions, and what they need
 
 
 def _macs_per_command(model_path: str, K: int, T: int) -> float:
@@ -51,7 +55,7 @@ def _macs_per_command(model_path: str, K: int, T: int) -> float:
 def run(quick: bool) -> dict:
     torch.set_num_threads(1)
     threads = int(os.environ.get("TOAST_BENCH_NATIVE_THREADS", "2"))
-    native = [v for v in NATIVE if v[3] != "bf16" or kernel_available("bf16")]
+    native = [v for v in NATIVE if v[3] not in REDUCED or kernel_available(v[3])]
     rows, notes = [], []
     cpu_figures: dict[str, dict[str, float]] = {}
     wall_figures: dict[str, dict[str, float]] = {}
@@ -104,8 +108,9 @@ def run(quick: bool) -> dict:
         row += [round(ms["py"] / ms["blocked"], 2), round(ms["py"] / ms["fast512"], 2), round(ms["py"] / ms[best], 2),
                 best, round(ms["before"] / ms["fast"], 2), round(ms["fast"] / ms["fast512"], 2),
                 round(ms["fast512"] / ms["fast_mt"], 2)]
-        if "bf16" in ms:
-            row += [round(ms["fast512"] / ms["bf16"], 2), round(ms["bf16"] / ms["bf16_mt"], 2)]
+        for reduced in REDUCED:
+            if reduced in ms:
+                row += [round(ms["fast512"] / ms[reduced], 2), round(ms[reduced] / ms[f"{reduced}_mt"], 2)]
         row += [round(t_theirs / ms["fast512"], 2)]
         rows.append(row)
         pytorch_mppi_ms[plant] = round(t_theirs, 2)
@@ -115,11 +120,12 @@ def run(quick: bool) -> dict:
     columns = ["case", "torch SMPPI command", "pytorch_mppi command", "torch MPC step"] + [head for _, head, *_ in native]
     columns += ["torch / native blocked", "torch / native default", "torch / native best", "best",
                 "before / fast", "AVX2 / AVX-512", f"default / {threads} threads"]
-    if kernel_available("bf16"):
-        columns += ["default / bf16", f"bf16 / bf16 {threads} threads"]
+    for reduced, needs in REDUCED.items():
+        if kernel_available(reduced):
+            columns += [f"default / {reduced}", f"{reduced} / {reduced} {threads} threads"]
+        else:
+            notes.append(f"{reduced} columns left out: this CPU has no {needs}")
     columns += ["pytorch_mppi command / native default MPC step"]
-    if not kernel_available("bf16"):
-        notes.append("bf16 columns left out: this CPU has no AVX512_BF16")
     return {"title": "ms per MPC step, native C vs torch (torch 1 thread; native as each column says)",
             "columns": columns, "rows": rows, "notes": notes + _fmu_notes(quick),
             "wall_ms": wall_figures, "cpu_ms": cpu_figures, "pytorch_mppi_command_ms": pytorch_mppi_ms, "threads": threads, "load_average": os.getloadavg()}
