@@ -82,6 +82,9 @@ struct TcModel {
     void *Wint[TC_MAX_LAYERS + 1];
     float *int_mult[TC_MAX_LAYERS + 1];
     int32_t *int_offset[TC_MAX_LAYERS + 1];
+    /* TC_KERNEL_INT8's output layer where it has at most four outputs: its weights [4][w_in] and
+     * bias [4], the outputs past n_predicted zero (the last hidden layer's tiles compute it) */
+    float *out4;
     float *storage;
     uint16_t *bf_storage;
     void *int_storage;

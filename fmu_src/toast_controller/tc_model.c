@@ -30,6 +30,7 @@ void tc_model_free(TcModel *model)
     free(model->storage);
     free(model->bf_storage);
     free(model->int_storage);
+    free(model->out4);
     free(model);
 }
 
@@ -289,6 +290,17 @@ static int pack_int(TcModel *md)
             md->int_mult[l][j] = (float)(scale * grid);
             if (kind == TC_INT_U8S8)
                 md->int_offset[l][j] = -128 * sum;
+        }
+    }
+    l = md->n_hidden;
+    if (md->widths[l + 1] <= 4 && md->int_kind[l - 1] != TC_INT_NONE) { /* the output layer, padded to four */
+        const int w_in = md->widths[l], n_out = md->widths[l + 1];
+        md->out4 = calloc((size_t)(4 * w_in + 4), sizeof(float));
+        if (md->out4 == NULL)
+            return -1;
+        for (j = 0; j < n_out; ++j) {
+            memcpy(md->out4 + (size_t)j * (size_t)w_in, md->W[l] + (size_t)j * (size_t)w_in, sizeof(float) * (size_t)w_in);
+            md->out4[4 * w_in + j] = md->b[l][j];
         }
     }
     return 0;
@@ -1304,22 +1316,48 @@ __attribute__((target("avx512f,avx512vnni"))) static void int_loop_s16(__m512i *
 }
 
 /* What an integer layer does with its int32 sums: y = bias + mult * sums, handed on as float sums
- * (INT_SUMS), through tanh16_int as floats (INT_TANH: a float32 layer next), or
- * through tanh_u8_16 as the next int8 layer's bytes (INT_TANH_U8) */
-enum { INT_SUMS = 0, INT_TANH = 1, INT_TANH_U8 = 2 };
+ * (INT_SUMS), through tanh16_int as floats (INT_TANH: a float32 layer next), through
+ * tanh_u8_16 as the next int8 layer's bytes (INT_TANH_U8), or through tanh16_int into the
+ * output layer, computed here where it has at most four outputs (INT_OUT: TcModel.out4; its
+ * sums by fused multiply-adds in 16 lanes per row and output, then added across the lanes) */
+enum { INT_SUMS = 0, INT_TANH = 1, INT_TANH_U8 = 2, INT_OUT = 3 };
+
+/* 16 vectors to one whose lane 4 L + t is the sum of v[4 t + L]'s lanes: halves, quarters, pairs
+ * and single lanes added in a tree of shuffles (45 operations for 16 sums) */
+__attribute__((target("avx512f"))) static inline __m512 sum16_avx512(const __m512 *v)
+{
+    __m512 a[8], b[4], c[2];
+    int i;
+    for (i = 0; i < 8; ++i) /* lanes 0-7: v[2i]'s eight partial sums, 8-15: v[2i + 1]'s */
+        a[i] = _mm512_add_ps(_mm512_shuffle_f32x4(v[2 * i], v[2 * i + 1], 0x44),
+                             _mm512_shuffle_f32x4(v[2 * i], v[2 * i + 1], 0xEE));
+    for (i = 0; i < 4; ++i) /* 128-bit lane L: v[4i + L]'s four */
+        b[i] = _mm512_add_ps(_mm512_shuffle_f32x4(a[2 * i], a[2 * i + 1], 0x88),
+                             _mm512_shuffle_f32x4(a[2 * i], a[2 * i + 1], 0xDD));
+    for (i = 0; i < 2; ++i) /* lane L: v[8i + L]'s two, then v[8i + 4 + L]'s two */
+        c[i] = _mm512_add_ps(_mm512_shuffle_ps(b[2 * i], b[2 * i + 1], 0x44), _mm512_shuffle_ps(b[2 * i], b[2 * i + 1], 0xEE));
+    return _mm512_add_ps(_mm512_shuffle_ps(c[0], c[1], 0x88), _mm512_shuffle_ps(c[0], c[1], 0xDD));
+}
 
 /* the tile's last part (inlined with `out` a constant: the tanh's constants stay in the registers
  * the loop's assembly leaves alone) */
 __attribute__((target("avx512f,avx512bw,avx512dq"), always_inline)) static inline void int_tile_out(int NV, const __m512i *acc, int r, int j,
                                                                                const float *mult, const float *bias,
-                                                                               int out, float *Y, uint8_t *Yu)
+                                                                               int out, float *Y, uint8_t *Yu,
+                                                                               const float *out4, int w_out,
+                                                                               __m512 *part)
 {
-    int c, q;
+    int c, q, o;
     for (q = 0; q < 4; ++q)
         for (c = 0; c < NV; ++c) {
             const __m512 y = _mm512_fmadd_ps(_mm512_cvtepi32_ps(acc[4 * q + c]), _mm512_loadu_ps(mult + j + 16 * c),
                                              _mm512_loadu_ps(bias + j + 16 * c));
-            if (out == INT_TANH_U8)
+            if (out == INT_OUT) {
+                const __m512 h = tanh16_int(y);
+                for (o = 0; o < 4; ++o)
+                    part[4 * q + o] = _mm512_fmadd_ps(h, _mm512_loadu_ps(out4 + (size_t)o * (size_t)w_out + j + 16 * c),
+                                                      part[4 * q + o]);
+            } else if (out == INT_TANH_U8)
                 _mm_storeu_si128((__m128i *)(void *)(Yu + (size_t)(r + q) * TC_STRIDE + j + 16 * c), tanh_u8_16(y));
             else
                 _mm512_storeu_ps(Y + (size_t)(r + q) * TC_STRIDE + j + 16 * c, out == INT_TANH ? tanh16_int(y) : y);
@@ -1332,13 +1370,16 @@ __attribute__((target("avx512f,avx512bw,avx512dq"), always_inline)) static inlin
  * tiles of four rows by 64 columns, the last 32 of an odd count of 32 by a plain loop. */
 __attribute__((target("avx512f,avx512bw,avx512dq,avx512vnni"), always_inline)) static inline void
 int_layer_body(int B, int steps, int w_out, int s16, const void *X8, const void *W, const int32_t *offset,
-               const float *mult, const float *bias, const int out, float *Y, uint8_t *Yu)
+               const float *mult, const float *bias, const int out, float *Y, uint8_t *Yu, const float *out4)
 {
     const int B4 = (B + 3) & ~3;
     const unsigned char *x = (const unsigned char *)X8, *w = (const unsigned char *)W;
     __m512i acc[16];
+    __m512 part[16];
     int r, j, c, q, i;
     for (r = 0; r < B4; r += 4) {
+        if (out == INT_OUT)
+            for (i = 0; i < 16; ++i) part[i] = _mm512_setzero_ps();
         for (j = 0; j < w_out; j += 64) {
             const int NV = w_out - j >= 64 ? 4 : 2;
             if (NV == 4) {
@@ -1368,7 +1409,14 @@ int_layer_body(int B, int steps, int w_out, int s16, const void *X8, const void 
                     }
                 }
             }
-            int_tile_out(NV, acc, r, j, mult, bias, out, Y, Yu);
+            int_tile_out(NV, acc, r, j, mult, bias, out, Y, Yu, out4, w_out, part);
+        }
+        if (out == INT_OUT) { /* the four rows' outputs: bias + the sum of the lanes */
+            float sums[16];
+            int o;
+            _mm512_storeu_ps(sums, sum16_avx512(part));
+            for (q = 0; q < 4; ++q)
+                for (o = 0; o < 4; ++o) Y[(size_t)(r + q) * TC_STRIDE + (size_t)o] = out4[4 * w_out + o] + sums[4 * o + q];
         }
     }
 }
@@ -1380,14 +1428,17 @@ __attribute__((target("avx512f,avx512bw,avx512dq,avx512vnni"))) static void int_
                                                                                           const int32_t *offset,
                                                                                           const float *mult,
                                                                                           const float *bias, int out,
-                                                                                          float *Y, uint8_t *Yu)
+                                                                                          float *Y, uint8_t *Yu,
+                                                                                          const float *out4)
 {
     if (out == INT_TANH_U8)
-        int_layer_body(B, steps, w_out, s16, X8, W, offset, mult, bias, INT_TANH_U8, Y, Yu);
+        int_layer_body(B, steps, w_out, s16, X8, W, offset, mult, bias, INT_TANH_U8, Y, Yu, out4);
+    else if (out == INT_OUT)
+        int_layer_body(B, steps, w_out, s16, X8, W, offset, mult, bias, INT_OUT, Y, Yu, out4);
     else if (out == INT_TANH)
-        int_layer_body(B, steps, w_out, s16, X8, W, offset, mult, bias, INT_TANH, Y, Yu);
+        int_layer_body(B, steps, w_out, s16, X8, W, offset, mult, bias, INT_TANH, Y, Yu, out4);
     else
-        int_layer_body(B, steps, w_out, s16, X8, W, offset, mult, bias, INT_SUMS, Y, Yu);
+        int_layer_body(B, steps, w_out, s16, X8, W, offset, mult, bias, INT_SUMS, Y, Yu, out4);
 }
 
 /* The first layer's float inputs (normalised) to int16 on a grid of 1 / I16_SCALE, within
@@ -1699,8 +1750,10 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
             if (kernel == TC_KERNEL_INT8 && md->int_kind[l] != TC_INT_NONE) { /* the same, on integers */
                 uint8_t *Xu = (uint8_t *)Xb, *Xu_next = (uint8_t *)Xb_next;
                 const int next_u8 = md->int_kind[l + 1] == TC_INT_U8S8;
-                /* (the sums where libm's tanhf is asked for: below, or for the next layer's grid) */
-                const int out = !fast_tanh ? INT_SUMS : next_u8 ? INT_TANH_U8 : INT_TANH;
+                /* (the sums where libm's tanhf is asked for: below, or for the next layer's grid; the
+                 * output layer fused into this one where it comes next and has at most 4 outputs) */
+                const int fused = fast_tanh && l + 1 == md->n_hidden && md->out4 != NULL;
+                const int out = !fast_tanh ? INT_SUMS : next_u8 ? INT_TANH_U8 : fused ? INT_OUT : INT_TANH;
                 const void *in;
                 if (md->int_kind[l] == TC_INT_S16) { /* the first layer: its inputs to int16 in Xb_next */
                     rows_to_i16(B, w_in, X, (int16_t *)(void *)Xu_next);
@@ -1712,12 +1765,14 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
                 }
                 int_layer_block(B, md->int_steps[l], w_out, md->int_kind[l] == TC_INT_S16, in, md->Wint[l],
                                 md->int_offset[l], md->int_mult[l], md->b[l], out, out == INT_TANH ? X : Y,
-                                in == (const void *)Xu ? Xu_next : Xu);
+                                in == (const void *)Xu ? Xu_next : Xu, md->out4);
                 in_bf16 = out == INT_TANH_U8;
                 if (in_bf16 && in == (const void *)Xu)
                     tmp = Xb, Xb = Xb_next, Xb_next = tmp;
                 if (out == INT_SUMS && !next_u8 && l < md->n_hidden) /* libm's tanhf, a float layer next */
                     tanh_rows(Y, X, (size_t)w_out, B, TC_STRIDE, 0, kernel);
+                if (out == INT_OUT) /* the output layer is done: its sums are in Y */
+                    l += 1;
                 continue;
             }
 #endif
