@@ -712,39 +712,62 @@ static int inputs_permutable(const TcModel *md)
     return md->inputs_identity && md->input_dim <= 32 && md->rollout_dim <= 32 && md->m <= 16;
 }
 
-__attribute__((target("avx512f"))) static void inputs_block_avx512(const TcModel *md, int B, const float *x,
-                                                                  size_t x_stride, const float *act, float *X)
-{
-    const int d = md->input_dim, S = md->rollout_dim, nv = (d + 15) / 16;
-    const __mmask16 row_lo = S >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << S) - 1u);
-    const __mmask16 row_hi = S > 16 ? (__mmask16)((1u << (S - 16)) - 1u) : 0, act_lanes = (__mmask16)((1u << md->m) - 1u);
-    int32_t idx[32] = {0};
+/* inputs_block_avx512's lane tables, made once per block */
+typedef struct {
     __m512i lane[2];
     __m512 mean[2], sd[2];
-    __mmask16 from_act[2] = {0, 0}, lanes[2];
-    int i, v, r;
+    __mmask16 from_act[2], lanes[2], row_lo, row_hi, act_lanes;
+    int nv;
+} InputLanes;
+
+__attribute__((target("avx512f"), always_inline)) static inline void input_lanes(const TcModel *md, InputLanes *L)
+{
+    const int d = md->input_dim, S = md->rollout_dim;
+    int32_t idx[32] = {0};
+    int i, v;
+    L->nv = (d + 15) / 16;
+    L->row_lo = S >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << S) - 1u);
+    L->row_hi = S > 16 ? (__mmask16)((1u << (S - 16)) - 1u) : 0;
+    L->act_lanes = (__mmask16)((1u << md->m) - 1u);
+    L->from_act[0] = L->from_act[1] = 0;
     for (i = 0; i < d; ++i) {
         const int src = md->input_src[i];
         idx[i] = src < S ? src : src - S;
-        if (src >= S) from_act[i / 16] |= (__mmask16)(1u << (i % 16));
+        if (src >= S) L->from_act[i / 16] |= (__mmask16)(1u << (i % 16));
     }
-    for (v = 0; v < nv; ++v) {
+    for (v = 0; v < L->nv; ++v) {
         const int left = d - 16 * v;
-        lanes[v] = left >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << left) - 1u);
-        lane[v] = _mm512_loadu_si512((const void *)(idx + 16 * v));
-        mean[v] = _mm512_maskz_loadu_ps(lanes[v], md->input_mean + 16 * v);
-        sd[v] = _mm512_mask_loadu_ps(_mm512_set1_ps(1.0f), lanes[v], md->input_std + 16 * v);
+        L->lanes[v] = left >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << left) - 1u);
+        L->lane[v] = _mm512_loadu_si512((const void *)(idx + 16 * v));
+        L->mean[v] = _mm512_maskz_loadu_ps(L->lanes[v], md->input_mean + 16 * v);
+        L->sd[v] = _mm512_mask_loadu_ps(_mm512_set1_ps(1.0f), L->lanes[v], md->input_std + 16 * v);
     }
+}
+
+/* one row's normalised inputs, 16 per vector (the lanes past input_dim 0) */
+__attribute__((target("avx512f"), always_inline)) static inline void input_vectors(const InputLanes *L, const float *xr,
+                                                                                  const float *ar, __m512 *out)
+{
+    const __m512 lo = _mm512_maskz_loadu_ps(L->row_lo, xr), hi = _mm512_maskz_loadu_ps(L->row_hi, xr + 16);
+    const __m512 a = _mm512_maskz_loadu_ps(L->act_lanes, ar);
+    int v;
+    for (v = 0; v < L->nv; ++v) {
+        __m512 in = _mm512_permutex2var_ps(lo, L->lane[v], hi);
+        in = _mm512_mask_permutexvar_ps(in, L->from_act[v], L->lane[v], a);
+        out[v] = _mm512_maskz_div_ps(L->lanes[v], _mm512_sub_ps(in, L->mean[v]), L->sd[v]);
+    }
+}
+
+__attribute__((target("avx512f"))) static void inputs_block_avx512(const TcModel *md, int B, const float *x,
+                                                                  size_t x_stride, const float *act, float *X)
+{
+    InputLanes L;
+    __m512 in[2];
+    int v, r;
+    input_lanes(md, &L);
     for (r = 0; r < B; ++r) {
-        const float *xr = x + (size_t)r * x_stride;
-        const __m512 lo = _mm512_maskz_loadu_ps(row_lo, xr), hi = _mm512_maskz_loadu_ps(row_hi, xr + 16);
-        const __m512 a = _mm512_maskz_loadu_ps(act_lanes, act + (size_t)r * TC_MAX_M);
-        float *out = X + (size_t)r * TC_STRIDE;
-        for (v = 0; v < nv; ++v) {
-            __m512 in = _mm512_permutex2var_ps(lo, lane[v], hi);
-            in = _mm512_mask_permutexvar_ps(in, from_act[v], lane[v], a);
-            _mm512_mask_storeu_ps(out + 16 * v, lanes[v], _mm512_div_ps(_mm512_sub_ps(in, mean[v]), sd[v]));
-        }
+        input_vectors(&L, x + (size_t)r * x_stride, act + (size_t)r * TC_MAX_M, in);
+        for (v = 0; v < L.nv; ++v) _mm512_mask_storeu_ps(X + (size_t)r * TC_STRIDE + 16 * v, L.lanes[v], in[v]);
     }
 }
 #endif
@@ -1445,6 +1468,13 @@ __attribute__((target("avx512f,avx512bw,avx512dq,avx512vnni"))) static void int_
  * +-32767 (the grid's range, +-32 standard deviations, clamped beyond; a NaN gives -32767): rows
  * of 2 ceil(w_in / 2) values TC_STRIDE bytes apart, the odd input's partner and the rows past B
  * up to a multiple of four zeros. */
+__attribute__((target("avx512f,avx512bw,avx512vl"), always_inline)) static inline __m256i i16_of16(__m512 v)
+{
+    v = _mm512_mul_ps(v, _mm512_set1_ps(I16_SCALE));
+    v = _mm512_min_ps(_mm512_max_ps(v, _mm512_set1_ps(-32767.0f)), _mm512_set1_ps(32767.0f));
+    return _mm512_cvtepi32_epi16(_mm512_cvtps_epi32(v));
+}
+
 __attribute__((target("avx512f,avx512bw,avx512vl"))) static void rows_to_i16(int B, int w_in, const float *X, int16_t *Xw)
 {
     const int B4 = (B + 3) & ~3, w2 = (w_in + 1) & ~1;
@@ -1456,9 +1486,32 @@ __attribute__((target("avx512f,avx512bw,avx512vl"))) static void rows_to_i16(int
             for (i = 0; i < w2; i += 16) {
                 const __mmask16 in = w_in - i >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << (w_in - i)) - 1u);
                 const __mmask16 store = w2 - i >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << (w2 - i)) - 1u);
-                __m512 v = _mm512_mul_ps(_mm512_maskz_loadu_ps(in, xr + i), _mm512_set1_ps(I16_SCALE));
-                v = _mm512_min_ps(_mm512_max_ps(v, _mm512_set1_ps(-32767.0f)), _mm512_set1_ps(32767.0f));
-                _mm256_mask_storeu_epi16(xw + i, store, _mm512_cvtepi32_epi16(_mm512_cvtps_epi32(v)));
+                _mm256_mask_storeu_epi16(xw + i, store, i16_of16(_mm512_maskz_loadu_ps(in, xr + i)));
+            }
+        } else {
+            memset(xw, 0, sizeof(int16_t) * (size_t)w2);
+        }
+    }
+}
+
+/* inputs_block_avx512 and rows_to_i16 in one pass (the same int16 values) */
+__attribute__((target("avx512f,avx512bw,avx512vl"))) static void inputs_block_i16(const TcModel *md, int B, const float *x,
+                                                                                size_t x_stride, const float *act,
+                                                                                int16_t *Xw)
+{
+    const int B4 = (B + 3) & ~3, d = md->input_dim, w2 = (d + 1) & ~1;
+    InputLanes L;
+    __m512 in[2];
+    int v, r;
+    input_lanes(md, &L);
+    for (r = 0; r < B4; ++r) {
+        int16_t *xw = (int16_t *)(void *)((char *)Xw + (size_t)r * TC_STRIDE);
+        if (r < B) {
+            input_vectors(&L, x + (size_t)r * x_stride, act + (size_t)r * TC_MAX_M, in);
+            for (v = 0; v < L.nv; ++v) {
+                const int left = w2 - 16 * v;
+                _mm256_mask_storeu_epi16(xw + 16 * v, left >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << left) - 1u),
+                                         i16_of16(in[v]));
             }
         } else {
             memset(xw, 0, sizeof(int16_t) * (size_t)w2);
@@ -1711,13 +1764,18 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
     /* or two bfloat16 row buffers in the same floats (a bf16 layer's input and output) */
     uint16_t *Xb = (uint16_t *)scratch, *Xb_next = Xb + TC_BLOCK * TC_STRIDE, *tmp;
     float yaw[TC_BLOCK], yaw_s[TC_BLOCK] = {0}, yaw_c[TC_BLOCK] = {0};
-    int k0, r, l, j, in_bf16;
+    int k0, r, l, j, in_bf16, inputs_i16;
     for (k0 = 0; k0 < K; k0 += TC_BLOCK) {
         const int B = K - k0 < TC_BLOCK ? K - k0 : TC_BLOCK;
         for (r = 0; r < B; ++r)
             for (j = 0; j < m; ++j) act[r * TC_MAX_M + j] = a[(size_t)j * a_col + (size_t)(k0 + r) * a_row];
+        inputs_i16 = 0;
 #if TC_HAVE_AVX2_KERNEL
-        if (kernel >= TC_KERNEL_AVX512 && inputs_permutable(md) && __builtin_cpu_supports("avx512f")) {
+        if (kernel == TC_KERNEL_INT8 && md->int_kind[0] == TC_INT_S16 && inputs_permutable(md)) {
+            /* the first layer's int16 inputs in one pass (where int_layer_block looks for them) */
+            inputs_block_i16(md, B, x + (size_t)k0 * x_stride, x_stride, act, (int16_t *)(void *)Xb_next);
+            inputs_i16 = 1;
+        } else if (kernel >= TC_KERNEL_AVX512 && inputs_permutable(md) && __builtin_cpu_supports("avx512f")) {
             inputs_block_avx512(md, B, x + (size_t)k0 * x_stride, x_stride, act, X);
         } else
 #endif
@@ -1756,7 +1814,8 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
                 const int out = !fast_tanh ? INT_SUMS : next_u8 ? INT_TANH_U8 : fused ? INT_OUT : INT_TANH;
                 const void *in;
                 if (md->int_kind[l] == TC_INT_S16) { /* the first layer: its inputs to int16 in Xb_next */
-                    rows_to_i16(B, w_in, X, (int16_t *)(void *)Xu_next);
+                    if (!inputs_i16)
+                        rows_to_i16(B, w_in, X, (int16_t *)(void *)Xu_next);
                     in = Xu_next;
                 } else {
                     if (!in_bf16) /* a float layer's sums (Y) to this layer's grid */
