@@ -78,6 +78,12 @@ def run(quick: bool) -> dict:
         cpu: dict[str, list[float]] = {key: [] for key in units}
         for unit in units.values():
             unit.reset(0.0, x)
+        theirs = _pytorch_mppi(py)
+        # torch's SMPPI command alone and pytorch_mppi's, timed in the same rounds as the units (on
+        # the torch unit's augmented start state, there once it has stepped), so the machine's load
+        # and speed state (it moves between a fast and a slow one) touch all alike
+        commands = {"torch_command": lambda x0: py.smppi.command(x0), "pytorch_mppi": lambda x0: theirs(x0.float())}
+        command_ms: dict[str, list[float]] = {key: [] for key in commands}
         for rep in range(reps + 1):  # the first round: a warm-up (first-call costs)
             for key, unit in units.items():
                 t0, c0 = time.perf_counter(), time.process_time()
@@ -86,6 +92,12 @@ def run(quick: bool) -> dict:
                 if rep:
                     times[key].append((time.perf_counter() - t0) * 1e3)
                     cpu[key].append((time.process_time() - c0) * 1e3)
+            x0 = torch.as_tensor(py._x0_rollout, dtype=torch.float64)
+            for key, fn in commands.items():
+                with torch.inference_mode():
+                    t = _timed(lambda: fn(x0))
+                if rep:
+                    command_ms[key].append(t)
         ms = {key: statistics.median(v) for key, v in times.items()}
         # the process's CPU time per step: on a shared machine it leaves out the time other jobs
         # held the core (meaningful for the one-thread columns only: it sums all threads, and a
@@ -96,12 +108,7 @@ def run(quick: bool) -> dict:
                      ", ".join(f"{key} {cpu_ms[key]}" for key in one_thread))
         cpu_figures[plant] = cpu_ms
         wall_figures[plant] = {key: round(v, 2) for key, v in ms.items()}
-        x0 = torch.as_tensor(py._x0_rollout, dtype=torch.float64)
-        t_cmd = statistics.median([_timed(lambda: py.smppi.command(x0)) for _ in range(reps)])
-        theirs = _pytorch_mppi(py)
-        with torch.inference_mode():
-            theirs(x0.float())  # warm-up
-            t_theirs = statistics.median([_timed(lambda: theirs(x0.float())) for _ in range(reps)])
+        t_cmd, t_theirs = (statistics.median(command_ms[key]) for key in ("torch_command", "pytorch_mppi"))
         row = [f"{plant} K={K} T={T}", round(t_cmd, 2), round(t_theirs, 2), round(ms["py"], 2)]
         row += [round(ms[key], 2) for key, *_ in native]
         best = min((key for key, *_ in native), key=lambda k: ms[k])
@@ -111,7 +118,7 @@ def run(quick: bool) -> dict:
         for reduced in REDUCED:
             if reduced in ms:
                 row += [round(ms["fast512"] / ms[reduced], 2), round(ms[reduced] / ms[f"{reduced}_mt"], 2)]
-        row += [round(t_theirs / ms["fast512"], 2)]
+        row += [round(t_theirs / ms["fast512"], 2), round(t_theirs / ms[best], 2)]
         rows.append(row)
         pytorch_mppi_ms[plant] = round(t_theirs, 2)
         macs = _macs_per_command(model, K, T)
@@ -125,7 +132,7 @@ def run(quick: bool) -> dict:
             columns += [f"default / {reduced}", f"{reduced} / {reduced} {threads} threads"]
         else:
             notes.append(f"{reduced} columns left out: this CPU has no {needs}")
-    columns += ["pytorch_mppi command / native default MPC step"]
+    columns += ["pytorch_mppi command / native default MPC step", "pytorch_mppi command / native best MPC step"]
     return {"title": "ms per MPC step, native C vs torch (torch 1 thread; native as each column says)",
             "columns": columns, "rows": rows, "notes": notes + _fmu_notes(quick),
             "wall_ms": wall_figures, "cpu_ms": cpu_figures, "pytorch_mppi_command_ms": pytorch_mppi_ms, "threads": threads, "load_average": os.getloadavg()}
