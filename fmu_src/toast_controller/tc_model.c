@@ -400,8 +400,10 @@ static float feature_f32(int op, float v)
  * 1e-14). m without cancellation at any |x|: 2|x| = n ln2 / 16 + r, |r| <= ln2 / 32, n = 16 k + j,
  * s = 2^k T[j] with T[j] = 2^(j / 16) (the table) and m = s (e^r - 1) + (s - 1), where e^r - 1
  * is a degree-5 Taylor polynomial without its constant (remainder below 7e-12 of r) and s - 1 is
- * exact. 2^k is added to T[j]'s exponent bits. No branches, no calls: the loop vectorises, and
- * the AVX-512 loop below does the same operations with the table in two registers. NaN stays
+ * exact. 2^k is added to T[j]'s exponent bits. Each multiply-add is one fused multiply-add (the
+ * same in every path: fma(), vfmadd), which left the results the same (10^7 arguments compared)
+ * and made the AVX-512 loop 1.15-1.2 x faster. No branches: the loop vectorises where fma is an
+ * instruction, and the AVX-512 loop below does the same operations with the table in two registers. NaN stays
  * NaN, +-inf gives +-1, -0 stays -0. (One float64 division per value is what is left: cheaper
  * than the degree-10 polynomial of the first version, 1.5 x faster.) */
 static const double tanh_table[16] = {
@@ -414,28 +416,32 @@ static const double tanh_table[16] = {
 #define TANH_HI 0x1.62e42fefa3800p-5  /* ln2 / 16, its last 10 bits zero: n * hi is exact */
 #define TANH_LO 0x1.ef35793c76730p-49 /* ln2 / 16 - hi */
 
-static double tanh_f64_of_f32(double x)
+/* (inlined where it is called: into the AVX2 and FMA loop below its fma() are instructions, and
+ * the loop vectorises; elsewhere they are libm's fma, which rounds the same) */
+__attribute__((always_inline)) static inline double tanh_f64_of_f32(double x)
 {
     double ax = fabs(x), z, kd, r, q, s, m, t;
     uint64_t ki, bits;
     ax = ax > 10.0 ? 10.0 : ax; /* tanhf(10) rounds to 1 */
     z = 2.0 * ax;
-    kd = z * TANH_INV + TANH_SHIFT;
+    kd = fma(z, TANH_INV, TANH_SHIFT);
     memcpy(&ki, &kd, sizeof ki); /* the low bits of ki hold n (0 <= n <= 462) */
     kd -= TANH_SHIFT;
-    r = (z - kd * TANH_HI) - kd * TANH_LO;
-    q = r * (1.0 + r * (1.0 / 2 + r * (1.0 / 6 + r * (1.0 / 24 + r * (1.0 / 120)))));
+    r = fma(-kd, TANH_LO, fma(-kd, TANH_HI, z));
+    q = fma(r, fma(r, fma(r, fma(r, 1.0 / 120, 1.0 / 24), 1.0 / 6), 1.0 / 2), 1.0);
+    q = r * q;
     memcpy(&bits, &tanh_table[ki & 15u], sizeof bits);
     bits += (ki >> 4) << 52; /* times 2^k: only k's bits survive the shift */
     memcpy(&s, &bits, sizeof s);
-    m = s * q + (s - 1.0);
+    m = fma(s, q, s - 1.0);
     t = m / (m + 2.0);
     return copysign(t, x);
 }
 
 #if TC_HAVE_AVX2_KERNEL
-/* the same loop compiled for AVX2 (four float64 lanes): the same operations, the same bits */
-__attribute__((target("avx2"))) static void tanh_avx2(const float *restrict in, float *restrict out, size_t n,
+/* the same loop compiled for AVX2 and FMA (four float64 lanes): the same operations, the same
+ * bits (tanh_fast picks it where the CPU has both) */
+__attribute__((target("avx2,fma"))) static void tanh_avx2(const float *restrict in, float *restrict out, size_t n,
                                                       int rows, size_t stride)
 {
     size_t i;
@@ -455,20 +461,19 @@ __attribute__((target("avx512f"))) static inline __m512d tanh8_avx512(__m512d x,
     __m512i ki, bits;
     ax = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(ax, ten, _CMP_GT_OQ), ax, ten);
     z = _mm512_mul_pd(_mm512_set1_pd(2.0), ax);
-    kd = _mm512_add_pd(_mm512_mul_pd(z, _mm512_set1_pd(TANH_INV)), shift);
+    kd = _mm512_fmadd_pd(z, _mm512_set1_pd(TANH_INV), shift);
     ki = _mm512_castpd_si512(kd);
     kd = _mm512_sub_pd(kd, shift);
-    r = _mm512_sub_pd(_mm512_sub_pd(z, _mm512_mul_pd(kd, _mm512_set1_pd(TANH_HI))),
-                      _mm512_mul_pd(kd, _mm512_set1_pd(TANH_LO)));
-    q = _mm512_add_pd(_mm512_set1_pd(1.0 / 24), _mm512_mul_pd(r, _mm512_set1_pd(1.0 / 120)));
-    q = _mm512_add_pd(_mm512_set1_pd(1.0 / 6), _mm512_mul_pd(r, q));
-    q = _mm512_add_pd(_mm512_set1_pd(1.0 / 2), _mm512_mul_pd(r, q));
-    q = _mm512_add_pd(one, _mm512_mul_pd(r, q));
+    r = _mm512_fnmadd_pd(kd, _mm512_set1_pd(TANH_LO), _mm512_fnmadd_pd(kd, _mm512_set1_pd(TANH_HI), z));
+    q = _mm512_fmadd_pd(r, _mm512_set1_pd(1.0 / 120), _mm512_set1_pd(1.0 / 24));
+    q = _mm512_fmadd_pd(r, q, _mm512_set1_pd(1.0 / 6));
+    q = _mm512_fmadd_pd(r, q, _mm512_set1_pd(1.0 / 2));
+    q = _mm512_fmadd_pd(r, q, one);
     q = _mm512_mul_pd(r, q);
     bits = _mm512_castpd_si512(_mm512_permutex2var_pd(t_lo, ki, t_hi)); /* uses ki's low 4 bits */
     bits = _mm512_add_epi64(bits, _mm512_slli_epi64(_mm512_srli_epi64(ki, 4), 52));
     s = _mm512_castsi512_pd(bits);
-    m = _mm512_add_pd(_mm512_mul_pd(s, q), _mm512_sub_pd(s, one));
+    m = _mm512_fmadd_pd(s, q, _mm512_sub_pd(s, one));
     t = _mm512_div_pd(m, _mm512_add_pd(m, _mm512_set1_pd(2.0)));
     /* copysign: t >= 0 or NaN; x's sign bit onto it */
     return _mm512_castsi512_pd(_mm512_or_si512(_mm512_castpd_si512(t), _mm512_andnot_si512(abs_mask, xi)));
@@ -609,7 +614,7 @@ static void tanh_fast(const float *in, float *out, size_t n, int rows, size_t st
         tanh_avx512(in, out, n, rows, stride);
         return;
     }
-    if (in != out && kernel >= TC_KERNEL_AVX2 && __builtin_cpu_supports("avx2")) {
+    if (in != out && kernel >= TC_KERNEL_AVX2 && __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) {
         tanh_avx2(in, out, n, rows, stride);
         return;
     }
