@@ -36,6 +36,27 @@ def machine_description() -> str:
     return f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} cpus, Python {platform.python_version()}".replace("  ", " ")
 
 
+def cpu_ticks(stat: Path = Path("/proc/stat")) -> list[int] | None:
+    """The machine's CPU time so far by kind (/proc/stat's "cpu" line: user, nice, system, idle,
+    iowait, irq, softirq, steal, ...), or None where there is no such file."""
+    try:
+        line = stat.read_text().splitlines()[0].split()
+    except (OSError, IndexError):
+        return None
+    return [int(v) for v in line[1:]] if line and line[0] == "cpu" else None
+
+
+def steal_fraction(before: list[int] | None, after: list[int] | None) -> float | None:
+    """The share of the machine's CPU time that the hypervisor gave to others between two
+    cpu_ticks() readings (steal, the eighth field): on a shared virtual machine the same code runs
+    that much slower, which is why figures of one run are compared only with each other."""
+    if before is None or after is None or len(before) < 8 or len(after) < 8:
+        return None
+    delta = [b - a for a, b in zip(before[:8], after[:8])]
+    total = sum(delta)
+    return delta[7] / total if total > 0 else None
+
+
 def format_table(columns: list[str], rows: list[list[object]]) -> str:
     def cell(v: object) -> str:
         return f"{v:.4g}" if isinstance(v, float) else str(v)
@@ -52,12 +73,18 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"unknown benchmark {args.name!r}; available: {', '.join(available()) or 'none'} "
                          "(benchmarks are the tools.bench package of the source checkout)")
     module = importlib.import_module(f"tools.bench.{args.name}")
+    ticks = cpu_ticks()
     result = module.run(quick=args.quick)
     result.setdefault("machine", machine_description())
+    steal = steal_fraction(ticks, cpu_ticks())
+    result["cpu_steal_fraction"] = None if steal is None else round(steal, 4)
     print(f"{result.get('title', args.name)}  [{result['machine']}]")
     print(format_table(result["columns"], result["rows"]))
     for note in result.get("notes", []):
         print(f"  {note}")
+    if steal is not None:
+        print(f"  host steal time during the run: {100 * steal:.1f} % of the machine's CPU time (the hypervisor's "
+              "other guests; absolute figures slow down with it, ratios within the run much less)")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
