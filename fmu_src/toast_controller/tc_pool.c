@@ -6,7 +6,9 @@
  * and waiting only for the chunks in flight (not for every worker to have woken), keeps a thread
  * that the machine deschedules from holding the others up: on a core another process holds, a
  * worker may wake a time slice late, and then finds nothing left to take. */
+#define _POSIX_C_SOURCE 200112L /* clock_gettime */
 #include <stdlib.h>
+#include <time.h>
 
 #include "tc_internal.h"
 
@@ -14,6 +16,40 @@ typedef struct {
     TcPool *pool;
     int part;
 } TcPoolArg;
+
+/* How long a waiting thread keeps polling before it sleeps on the condition variable. A sleeping
+ * thread's core goes idle, and in a virtual machine an idle virtual CPU is halted: waking it takes
+ * the hypervisor's IPI and a host time slice, which on a contended host was milliseconds (the
+ * vehicle's command on two threads, paced as in the race: median 77-84 ms, 42-64 ms with the
+ * worker polling; docs/benchmarks.md). After a task of at least TC_POOL_POLL_CHUNKS chunks a
+ * worker polls up to TC_POOL_SPIN_NS for the next one (the race's commands come 10-30 ms apart);
+ * after a smaller one it sleeps at once (the pendulum's K = 1000, eight chunks a command 0.5 ms
+ * apart: polling gained nothing there and doubled the run's CPU time). The caller polls up to
+ * that long for the chunks still in flight (at most one per worker). */
+#define TC_POOL_SPIN_NS 20000000L
+#define TC_POOL_POLL_CHUNKS 16
+
+static long elapsed_ns(const struct timespec *t0)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (long)(t.tv_sec - t0->tv_sec) * 1000000000L + (t.tv_nsec - t0->tv_nsec);
+}
+
+/* One round of polling: the mutex let go for a while (64 pause instructions) and taken again;
+ * 0 once TC_POOL_SPIN_NS have passed since t0 (checked every 64th round). */
+static int poll_round(TcPool *pool, const struct timespec *t0, int *round)
+{
+    int k;
+    pthread_mutex_unlock(&pool->mu);
+    for (k = 0; k < 64; ++k) {
+#if defined(__x86_64__) || defined(__i386__)
+        __builtin_ia32_pause();
+#endif
+    }
+    pthread_mutex_lock(&pool->mu);
+    return (++*round & 63) != 0 || elapsed_ns(t0) <= TC_POOL_SPIN_NS;
+}
 
 /* Chunks of the current task until none is left; the mutex is held on entry and on return. */
 static void take_chunks(TcPool *pool, int thread)
@@ -38,6 +74,14 @@ static void *worker(void *p)
     unsigned long seen = 0;
     pthread_mutex_lock(&pool->mu);
     for (;;) {
+        {
+            struct timespec t0;
+            int round = 0;
+            clock_gettime(CLOCK_MONOTONIC, &t0);
+            while (pool->chunks >= TC_POOL_POLL_CHUNKS && pool->generation == seen && !pool->stop &&
+                   poll_round(pool, &t0, &round)) {
+            }
+        }
         while (pool->generation == seen && !pool->stop)
             pthread_cond_wait(&pool->go, &pool->mu);
         if (pool->stop) {
@@ -143,6 +187,13 @@ void tc_pool_run(TcPool *pool, TcPoolTask task, void *data, int chunks)
     pool->generation += 1;
     pthread_cond_broadcast(&pool->go);
     take_chunks(pool, 0);
+    {
+        struct timespec t0;
+        int round = 0;
+        clock_gettime(CLOCK_MONOTONIC, &t0);
+        while (pool->in_flight > 0 && poll_round(pool, &t0, &round)) {
+        }
+    }
     while (pool->in_flight > 0)
         pthread_cond_wait(&pool->done, &pool->mu);
     pthread_mutex_unlock(&pool->mu);
