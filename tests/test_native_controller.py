@@ -584,8 +584,8 @@ def test_bf16_kernel_accuracy_against_float32(weights: dict[str, str]) -> None:
        the worst state error at the last step (3.5 s ahead), measured on these inputs vx 0.0145 m/s,
        vy 0.0035 m/s, r 0.0023 rad/s, px 0.046 m, py 0.042 m, yaw 0.0046 rad; bounds about twice.
     2. the chosen action of one SMPPI command (K 10000, T 35, the same noise): |du0| measured up
-       to 2.6e-6 rad steer and 7e-5 m/s v_des over seeds 1-5, i.e. below 1.5e-4 noise sigmas
-       (0.03 rad, 0.5 m/s); bound 1e-3 sigma.
+       to 5.9e-6 rad steer and 9.7e-5 m/s v_des over seeds 1-5 (the C generator's noise since
+       tc_noise.c), i.e. below 2e-4 noise sigmas (0.03 rad, 0.5 m/s); bound 1e-3 sigma.
     Closed-loop equivalence on the race is not tested here (docs/benchmarks.md)."""
     from toast_controller.native import kernel_available
 
