@@ -1194,154 +1194,88 @@ void tc_tanh_u8(const float *in, uint8_t *out, size_t n)
  * two int16 times two int16 (vpdpwssd, the first layer), the steps in order. In assembly: GCC
  * kept moving the accumulators between registers, or spilling the weight vectors, whatever the C
  * looked like. acc[4 q + c]: row q, columns 16 c .., starting at init[16 c ..] (and stored there
- * at the end); steps >= 1; the rows x_stride bytes apart. */
-__attribute__((target("avx512f,avx512vnni"))) static void int_loop_u8s8(__m512i *acc, const int32_t *init, const void *w, size_t w_step,
-                                                                   const void *x0, size_t x_stride, long steps)
-{
-    const char *x1 = (const char *)x0 + x_stride, *x2 = x1 + x_stride, *x3 = x2 + x_stride;
-    __asm__ volatile(
-        "vmovdqu64 0(%[init]), %%zmm0\n\t"
-        "vmovdqu64 64(%[init]), %%zmm1\n\t"
-        "vmovdqu64 128(%[init]), %%zmm2\n\t"
-        "vmovdqu64 192(%[init]), %%zmm3\n\t"
-        "vmovdqa64 %%zmm0, %%zmm4\n\t"
-        "vmovdqa64 %%zmm1, %%zmm5\n\t"
-        "vmovdqa64 %%zmm2, %%zmm6\n\t"
-        "vmovdqa64 %%zmm3, %%zmm7\n\t"
-        "vmovdqa64 %%zmm0, %%zmm8\n\t"
-        "vmovdqa64 %%zmm1, %%zmm9\n\t"
-        "vmovdqa64 %%zmm2, %%zmm10\n\t"
-        "vmovdqa64 %%zmm3, %%zmm11\n\t"
-        "vmovdqa64 %%zmm0, %%zmm12\n\t"
-        "vmovdqa64 %%zmm1, %%zmm13\n\t"
-        "vmovdqa64 %%zmm2, %%zmm14\n\t"
-        "vmovdqa64 %%zmm3, %%zmm15\n\t"
-        "1:\n\t"
-        "vmovdqu64 0(%[w]), %%zmm16\n\t"
-        "vmovdqu64 64(%[w]), %%zmm17\n\t"
-        "vmovdqu64 128(%[w]), %%zmm18\n\t"
-        "vmovdqu64 192(%[w]), %%zmm19\n\t"
-        "add %[ws], %[w]\n\t"
-        "vpbroadcastd (%[x0]), %%zmm20\n\t"
-        "vpdpbusd %%zmm16, %%zmm20, %%zmm0\n\t"
-        "vpdpbusd %%zmm17, %%zmm20, %%zmm1\n\t"
-        "vpdpbusd %%zmm18, %%zmm20, %%zmm2\n\t"
-        "vpdpbusd %%zmm19, %%zmm20, %%zmm3\n\t"
-        "vpbroadcastd (%[x1]), %%zmm20\n\t"
-        "vpdpbusd %%zmm16, %%zmm20, %%zmm4\n\t"
-        "vpdpbusd %%zmm17, %%zmm20, %%zmm5\n\t"
-        "vpdpbusd %%zmm18, %%zmm20, %%zmm6\n\t"
-        "vpdpbusd %%zmm19, %%zmm20, %%zmm7\n\t"
-        "vpbroadcastd (%[x2]), %%zmm20\n\t"
-        "vpdpbusd %%zmm16, %%zmm20, %%zmm8\n\t"
-        "vpdpbusd %%zmm17, %%zmm20, %%zmm9\n\t"
-        "vpdpbusd %%zmm18, %%zmm20, %%zmm10\n\t"
-        "vpdpbusd %%zmm19, %%zmm20, %%zmm11\n\t"
-        "vpbroadcastd (%[x3]), %%zmm20\n\t"
-        "vpdpbusd %%zmm16, %%zmm20, %%zmm12\n\t"
-        "vpdpbusd %%zmm17, %%zmm20, %%zmm13\n\t"
-        "vpdpbusd %%zmm18, %%zmm20, %%zmm14\n\t"
-        "vpdpbusd %%zmm19, %%zmm20, %%zmm15\n\t"
-        "add $4, %[x0]\n\t"
-        "add $4, %[x1]\n\t"
-        "add $4, %[x2]\n\t"
-        "add $4, %[x3]\n\t"
-        "dec %[n]\n\t"
-        "jnz 1b\n\t"
-        "vmovdqu64 %%zmm0, 0(%[acc])\n\t"
-        "vmovdqu64 %%zmm1, 64(%[acc])\n\t"
-        "vmovdqu64 %%zmm2, 128(%[acc])\n\t"
-        "vmovdqu64 %%zmm3, 192(%[acc])\n\t"
-        "vmovdqu64 %%zmm4, 256(%[acc])\n\t"
-        "vmovdqu64 %%zmm5, 320(%[acc])\n\t"
-        "vmovdqu64 %%zmm6, 384(%[acc])\n\t"
-        "vmovdqu64 %%zmm7, 448(%[acc])\n\t"
-        "vmovdqu64 %%zmm8, 512(%[acc])\n\t"
-        "vmovdqu64 %%zmm9, 576(%[acc])\n\t"
-        "vmovdqu64 %%zmm10, 640(%[acc])\n\t"
-        "vmovdqu64 %%zmm11, 704(%[acc])\n\t"
-        "vmovdqu64 %%zmm12, 768(%[acc])\n\t"
-        "vmovdqu64 %%zmm13, 832(%[acc])\n\t"
-        "vmovdqu64 %%zmm14, 896(%[acc])\n\t"
-        "vmovdqu64 %%zmm15, 960(%[acc])\n\t"
-        : [w] "+r"(w), [x0] "+r"(x0), [x1] "+r"(x1), [x2] "+r"(x2), [x3] "+r"(x3), [n] "+r"(steps)
-        : [acc] "r"(acc), [init] "r"(init), [ws] "r"(w_step)
-        : "memory", "cc", "xmm0", "xmm1", "xmm2", "xmm3", "xmm4", "xmm5", "xmm6", "xmm7", "xmm8", "xmm9", "xmm10", "xmm11", "xmm12", "xmm13", "xmm14", "xmm15", "xmm16", "xmm17", "xmm18", "xmm19", "xmm20");
-}
+ * at the end); steps >= 1; the rows x_stride bytes apart. One body for both: the instruction is
+ * the macro's parameter. */
+#define INT_LOOP(NAME, INSN)                                                                        \
+    __attribute__((target("avx512f,avx512vnni"))) static void NAME(__m512i *acc, const int32_t *init,       \
+                                                                   const void *w, size_t w_step,          \
+                                                                   const void *x0, size_t x_stride,       \
+                                                                   long steps)                            \
+    {                                                                                                \
+        const char *x1 = (const char *)x0 + x_stride, *x2 = x1 + x_stride, *x3 = x2 + x_stride;      \
+        __asm__ volatile(                                                                            \
+            "vmovdqu64 0(%[init]), %%zmm0\n\t"                                                              \
+            "vmovdqu64 64(%[init]), %%zmm1\n\t"                                                             \
+            "vmovdqu64 128(%[init]), %%zmm2\n\t"                                                            \
+            "vmovdqu64 192(%[init]), %%zmm3\n\t"                                                            \
+            "vmovdqa64 %%zmm0, %%zmm4\n\t"                                                                  \
+            "vmovdqa64 %%zmm1, %%zmm5\n\t"                                                                  \
+            "vmovdqa64 %%zmm2, %%zmm6\n\t"                                                                  \
+            "vmovdqa64 %%zmm3, %%zmm7\n\t"                                                                  \
+            "vmovdqa64 %%zmm0, %%zmm8\n\t"                                                                  \
+            "vmovdqa64 %%zmm1, %%zmm9\n\t"                                                                  \
+            "vmovdqa64 %%zmm2, %%zmm10\n\t"                                                                 \
+            "vmovdqa64 %%zmm3, %%zmm11\n\t"                                                                 \
+            "vmovdqa64 %%zmm0, %%zmm12\n\t"                                                                 \
+            "vmovdqa64 %%zmm1, %%zmm13\n\t"                                                                 \
+            "vmovdqa64 %%zmm2, %%zmm14\n\t"                                                                 \
+            "vmovdqa64 %%zmm3, %%zmm15\n\t"                                                                 \
+            "1:\n\t"                                                                                        \
+            "vmovdqu64 0(%[w]), %%zmm16\n\t"                                                                \
+            "vmovdqu64 64(%[w]), %%zmm17\n\t"                                                               \
+            "vmovdqu64 128(%[w]), %%zmm18\n\t"                                                              \
+            "vmovdqu64 192(%[w]), %%zmm19\n\t"                                                              \
+            "add %[ws], %[w]\n\t"                                                                           \
+            "vpbroadcastd (%[x0]), %%zmm20\n\t"                                                             \
+            INSN " %%zmm16, %%zmm20, %%zmm0\n\t"                                                            \
+            INSN " %%zmm17, %%zmm20, %%zmm1\n\t"                                                            \
+            INSN " %%zmm18, %%zmm20, %%zmm2\n\t"                                                            \
+            INSN " %%zmm19, %%zmm20, %%zmm3\n\t"                                                            \
+            "vpbroadcastd (%[x1]), %%zmm20\n\t"                                                             \
+            INSN " %%zmm16, %%zmm20, %%zmm4\n\t"                                                            \
+            INSN " %%zmm17, %%zmm20, %%zmm5\n\t"                                                            \
+            INSN " %%zmm18, %%zmm20, %%zmm6\n\t"                                                            \
+            INSN " %%zmm19, %%zmm20, %%zmm7\n\t"                                                            \
+            "vpbroadcastd (%[x2]), %%zmm20\n\t"                                                             \
+            INSN " %%zmm16, %%zmm20, %%zmm8\n\t"                                                            \
+            INSN " %%zmm17, %%zmm20, %%zmm9\n\t"                                                            \
+            INSN " %%zmm18, %%zmm20, %%zmm10\n\t"                                                           \
+            INSN " %%zmm19, %%zmm20, %%zmm11\n\t"                                                           \
+            "vpbroadcastd (%[x3]), %%zmm20\n\t"                                                             \
+            INSN " %%zmm16, %%zmm20, %%zmm12\n\t"                                                           \
+            INSN " %%zmm17, %%zmm20, %%zmm13\n\t"                                                           \
+            INSN " %%zmm18, %%zmm20, %%zmm14\n\t"                                                           \
+            INSN " %%zmm19, %%zmm20, %%zmm15\n\t"                                                           \
+            "add $4, %[x0]\n\t"                                                                             \
+            "add $4, %[x1]\n\t"                                                                             \
+            "add $4, %[x2]\n\t"                                                                             \
+            "add $4, %[x3]\n\t"                                                                             \
+            "dec %[n]\n\t"                                                                                  \
+            "jnz 1b\n\t"                                                                                    \
+            "vmovdqu64 %%zmm0, 0(%[acc])\n\t"                                                               \
+            "vmovdqu64 %%zmm1, 64(%[acc])\n\t"                                                              \
+            "vmovdqu64 %%zmm2, 128(%[acc])\n\t"                                                             \
+            "vmovdqu64 %%zmm3, 192(%[acc])\n\t"                                                             \
+            "vmovdqu64 %%zmm4, 256(%[acc])\n\t"                                                             \
+            "vmovdqu64 %%zmm5, 320(%[acc])\n\t"                                                             \
+            "vmovdqu64 %%zmm6, 384(%[acc])\n\t"                                                             \
+            "vmovdqu64 %%zmm7, 448(%[acc])\n\t"                                                             \
+            "vmovdqu64 %%zmm8, 512(%[acc])\n\t"                                                             \
+            "vmovdqu64 %%zmm9, 576(%[acc])\n\t"                                                             \
+            "vmovdqu64 %%zmm10, 640(%[acc])\n\t"                                                            \
+            "vmovdqu64 %%zmm11, 704(%[acc])\n\t"                                                            \
+            "vmovdqu64 %%zmm12, 768(%[acc])\n\t"                                                            \
+            "vmovdqu64 %%zmm13, 832(%[acc])\n\t"                                                            \
+            "vmovdqu64 %%zmm14, 896(%[acc])\n\t"                                                            \
+            "vmovdqu64 %%zmm15, 960(%[acc])\n\t"                                                            \
+            : [w] "+r"(w), [x0] "+r"(x0), [x1] "+r"(x1), [x2] "+r"(x2), [x3] "+r"(x3), [n] "+r"(steps) \
+            : [acc] "r"(acc), [init] "r"(init), [ws] "r"(w_step)                                        \
+            : "memory", "cc", "xmm0", "xmm1", "xmm2", "xmm3", "xmm4", "xmm5", "xmm6", "xmm7", "xmm8", "xmm9", "xmm10", "xmm11", "xmm12", "xmm13", "xmm14", "xmm15", "xmm16", "xmm17", "xmm18", "xmm19", "xmm20"); \
+    }
 
-__attribute__((target("avx512f,avx512vnni"))) static void int_loop_s16(__m512i *acc, const int32_t *init, const void *w, size_t w_step,
-                                                                   const void *x0, size_t x_stride, long steps)
-{
-    const char *x1 = (const char *)x0 + x_stride, *x2 = x1 + x_stride, *x3 = x2 + x_stride;
-    __asm__ volatile(
-        "vmovdqu64 0(%[init]), %%zmm0\n\t"
-        "vmovdqu64 64(%[init]), %%zmm1\n\t"
-        "vmovdqu64 128(%[init]), %%zmm2\n\t"
-        "vmovdqu64 192(%[init]), %%zmm3\n\t"
-        "vmovdqa64 %%zmm0, %%zmm4\n\t"
-        "vmovdqa64 %%zmm1, %%zmm5\n\t"
-        "vmovdqa64 %%zmm2, %%zmm6\n\t"
-        "vmovdqa64 %%zmm3, %%zmm7\n\t"
-        "vmovdqa64 %%zmm0, %%zmm8\n\t"
-        "vmovdqa64 %%zmm1, %%zmm9\n\t"
-        "vmovdqa64 %%zmm2, %%zmm10\n\t"
-        "vmovdqa64 %%zmm3, %%zmm11\n\t"
-        "vmovdqa64 %%zmm0, %%zmm12\n\t"
-        "vmovdqa64 %%zmm1, %%zmm13\n\t"
-        "vmovdqa64 %%zmm2, %%zmm14\n\t"
-        "vmovdqa64 %%zmm3, %%zmm15\n\t"
-        "1:\n\t"
-        "vmovdqu64 0(%[w]), %%zmm16\n\t"
-        "vmovdqu64 64(%[w]), %%zmm17\n\t"
-        "vmovdqu64 128(%[w]), %%zmm18\n\t"
-        "vmovdqu64 192(%[w]), %%zmm19\n\t"
-        "add %[ws], %[w]\n\t"
-        "vpbroadcastd (%[x0]), %%zmm20\n\t"
-        "vpdpwssd %%zmm16, %%zmm20, %%zmm0\n\t"
-        "vpdpwssd %%zmm17, %%zmm20, %%zmm1\n\t"
-        "vpdpwssd %%zmm18, %%zmm20, %%zmm2\n\t"
-        "vpdpwssd %%zmm19, %%zmm20, %%zmm3\n\t"
-        "vpbroadcastd (%[x1]), %%zmm20\n\t"
-        "vpdpwssd %%zmm16, %%zmm20, %%zmm4\n\t"
-        "vpdpwssd %%zmm17, %%zmm20, %%zmm5\n\t"
-        "vpdpwssd %%zmm18, %%zmm20, %%zmm6\n\t"
-        "vpdpwssd %%zmm19, %%zmm20, %%zmm7\n\t"
-        "vpbroadcastd (%[x2]), %%zmm20\n\t"
-        "vpdpwssd %%zmm16, %%zmm20, %%zmm8\n\t"
-        "vpdpwssd %%zmm17, %%zmm20, %%zmm9\n\t"
-        "vpdpwssd %%zmm18, %%zmm20, %%zmm10\n\t"
-        "vpdpwssd %%zmm19, %%zmm20, %%zmm11\n\t"
-        "vpbroadcastd (%[x3]), %%zmm20\n\t"
-        "vpdpwssd %%zmm16, %%zmm20, %%zmm12\n\t"
-        "vpdpwssd %%zmm17, %%zmm20, %%zmm13\n\t"
-        "vpdpwssd %%zmm18, %%zmm20, %%zmm14\n\t"
-        "vpdpwssd %%zmm19, %%zmm20, %%zmm15\n\t"
-        "add $4, %[x0]\n\t"
-        "add $4, %[x1]\n\t"
-        "add $4, %[x2]\n\t"
-        "add $4, %[x3]\n\t"
-        "dec %[n]\n\t"
-        "jnz 1b\n\t"
-        "vmovdqu64 %%zmm0, 0(%[acc])\n\t"
-        "vmovdqu64 %%zmm1, 64(%[acc])\n\t"
-        "vmovdqu64 %%zmm2, 128(%[acc])\n\t"
-        "vmovdqu64 %%zmm3, 192(%[acc])\n\t"
-        "vmovdqu64 %%zmm4, 256(%[acc])\n\t"
-        "vmovdqu64 %%zmm5, 320(%[acc])\n\t"
-        "vmovdqu64 %%zmm6, 384(%[acc])\n\t"
-        "vmovdqu64 %%zmm7, 448(%[acc])\n\t"
-        "vmovdqu64 %%zmm8, 512(%[acc])\n\t"
-        "vmovdqu64 %%zmm9, 576(%[acc])\n\t"
-        "vmovdqu64 %%zmm10, 640(%[acc])\n\t"
-        "vmovdqu64 %%zmm11, 704(%[acc])\n\t"
-        "vmovdqu64 %%zmm12, 768(%[acc])\n\t"
-        "vmovdqu64 %%zmm13, 832(%[acc])\n\t"
-        "vmovdqu64 %%zmm14, 896(%[acc])\n\t"
-        "vmovdqu64 %%zmm15, 960(%[acc])\n\t"
-        : [w] "+r"(w), [x0] "+r"(x0), [x1] "+r"(x1), [x2] "+r"(x2), [x3] "+r"(x3), [n] "+r"(steps)
-        : [acc] "r"(acc), [init] "r"(init), [ws] "r"(w_step)
-        : "memory", "cc", "xmm0", "xmm1", "xmm2", "xmm3", "xmm4", "xmm5", "xmm6", "xmm7", "xmm8", "xmm9", "xmm10", "xmm11", "xmm12", "xmm13", "xmm14", "xmm15", "xmm16", "xmm17", "xmm18", "xmm19", "xmm20");
-}
+INT_LOOP(int_loop_u8s8, "vpdpbusd")
+INT_LOOP(int_loop_s16, "vpdpwssd")
+#undef INT_LOOP
 
 /* What an integer layer does with its int32 sums: y = bias + mult * sums, handed on as float sums
  * (INT_SUMS), through tanh16_int as floats (INT_TANH: a float32 layer next), through
