@@ -576,6 +576,17 @@ def _vehicle_rollout_starts(model: NativeModel, K: int, T: int, seed: int) -> tu
     return x, acts
 
 
+def _first_vehicle_action(kernel: str, seed: int) -> np.ndarray:
+    """The first action of a vehicle SMPPI command (K 10000, T 35, the fast forward) with `kernel`,
+    from a car at 11.1 m/s; the same noise for every kernel of a seed."""
+    x0 = np.array([11.1, 0.0, 0.0, 0.0, 0.0, 0.0])
+    nat = build_native_controller("vehicle", MODELS["vehicle"], ControllerConfig(feedback="toast", seed=seed))
+    nat.set_forward(2)
+    nat.set_kernel(kernel)
+    nat.reset(0.0, x0)
+    return nat.step(0.0, x0)
+
+
 def test_bf16_kernel_accuracy_against_float32(weights: dict[str, str]) -> None:
     """The opt-in bf16 kernel (hidden-to-hidden matmuls on bfloat16 inputs, float32 sums; the
     first and the output layer float32; with the fast forward its float32 tanh) against the
@@ -603,15 +614,8 @@ def test_bf16_kernel_accuracy_against_float32(weights: dict[str, str]) -> None:
             assert err.max() > 0  # the bf16 path does round
     assert np.all(err < [0.03, 0.008, 0.005, 0.09, 0.09, 0.01]), err
     sigma = np.array([0.03, 0.5])
-    x0 = np.array([11.1, 0.0, 0.0, 0.0, 0.0, 0.0])
     for seed in (1, 3):
-        u = []
-        for kernel in ("avx2", "bf16"):
-            nat = build_native_controller("vehicle", MODELS["vehicle"], ControllerConfig(feedback="toast", seed=seed))
-            nat.set_forward(2)
-            nat.set_kernel(kernel)
-            nat.reset(0.0, x0)
-            u.append(nat.step(0.0, x0))
+        u = [_first_vehicle_action(kernel, seed) for kernel in ("avx2", "bf16")]
         assert np.all(np.abs(u[1] - u[0]) < 1e-3 * sigma), (seed, u)
 
 
@@ -716,15 +720,8 @@ def test_int8_kernel_accuracy_against_float32(weights: dict[str, str]) -> None:
     err = np.abs(xi[:, :m.n] - xf[:, :m.n]).max(axis=0)
     assert np.all(err < [0.08, 0.032, 0.02, 0.4, 0.32, 0.027]), err
     sigma = np.array([0.03, 0.5])
-    x0 = np.array([11.1, 0.0, 0.0, 0.0, 0.0, 0.0])
     for seed in (1, 3):
-        u = []
-        for kernel in ("avx2", "int8"):
-            nat = build_native_controller("vehicle", MODELS["vehicle"], ControllerConfig(feedback="toast", seed=seed))
-            nat.set_forward(2)
-            nat.set_kernel(kernel)
-            nat.reset(0.0, x0)
-            u.append(nat.step(0.0, x0))
+        u = [_first_vehicle_action(kernel, seed) for kernel in ("avx2", "int8")]
         assert np.all(np.abs(u[1] - u[0]) < 5e-3 * sigma), (seed, u)
 
 
