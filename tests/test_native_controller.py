@@ -325,6 +325,31 @@ def test_schedule_runs_smppi_every_mpc_period() -> None:
     assert nat.internals()["interp_s"] == 0.0
 
 
+@pytest.mark.parametrize("plant", ["pendulum", "cartpole"])
+def test_internals_are_the_c_units_fields(plant: str) -> None:
+    """internals() reads the C unit's struct in one unpack: the same values, keys and order as the
+    struct's fields read one by one through ctypes (n and m entries of each array)."""
+    import ctypes
+
+    from toast_controller.native import _Internals
+
+    nat = build_native_controller(plant, MODELS[plant], ControllerConfig(feedback="toast", seed=1), target="up")
+    _, x = _plant(plant)
+    nat.reset(0.0, x)
+    n, m = nat.n, nat.m
+    sizes = {"x0_star": n, "u0_star": m, "x1_star": n, "K": n * m, "reference": n, "error": n,
+             "feedback_term": m, "u": m}
+    for k in range(12):
+        nat.step(k * 0.01, x)
+        o = _Internals()
+        nat._lib.tc_controller_internals(nat._ptr, ctypes.byref(o))
+        want = {name: ([float(v) for v in getattr(o, name)[:sizes[name]]] if name in sizes else float(getattr(o, name)))
+                for name, _ in _Internals._fields_}
+        got = nat.internals()
+        assert list(got) == list(want) and got == want
+        assert all(type(v) is float for v in got.values() if not isinstance(v, list))
+
+
 def test_bad_configuration_and_inputs_are_refused_with_a_message(tmp_path) -> None:
     from toast_controller.costs import PendulumCost
     from toast_controller.native import NativeController

@@ -10,8 +10,8 @@ import os
 import random
 import struct
 
-from scenarios.recording.number_text import number_texts
-from scenarios.recording.recorder import JsonRow
+from scenarios.recording.number_text import FlatDictJson, number_texts
+from scenarios.recording.recorder import JsonRow, json_safe
 
 EDGES = [0.0, -0.0, 1e-4, -1e-4, 1.0000000000000002e-4, 9.999999999999999e-05, 1e-5, 1e16, 9999999999999998.0,
          1e15, 123456789012345.6, 1e16 - 2, 1.2345678901234567e16, 5e-324, 2.2250738585072014e-308,
@@ -125,3 +125,50 @@ def test_decoded_bodies_by_number_texts_are_json_dumps():
                     assert out.bformats[crc_ok] % tuple(texts) == want
                 assert (out.formats[crc_ok] % values).encode() == want
     assert fast > 0
+
+
+def _random_value(rng: random.Random) -> object:
+    kind = rng.randrange(5)
+    if kind == 0:
+        return rng.choice(EDGES + [True, False, None, 10.00001, -0.00001, 1.5e-5])
+    if kind == 1:
+        return rng.choice((-1, 1)) * 10 ** rng.uniform(-12, 20)
+    if kind == 2:
+        return rng.uniform(-2e-4, 2e-4)
+    return rng.uniform(-100, 100)
+
+
+def test_flat_dict_json_is_json_dumps_of_json_safe():
+    """The internals' encoder: where it answers, json.dumps(json_safe(d)) byte for byte (numbers of
+    every magnitude, NaN / inf, booleans, None, lists and lists of lists, keys with an "e" or a
+    digit, which the exponent check counts); it answers for the internals' numbers."""
+    rng = random.Random(5)
+    enc = FlatDictJson()
+    answered = 0
+    for _ in range(40000):
+        d = {}
+        for j in range(rng.randrange(1, 9)):
+            key = rng.choice(("command", "mode", "e", "ee1", "x0_star", "K", "err", "t_mpc")) + str(j)
+            roll = rng.random()
+            if roll < 0.5:
+                d[key] = _random_value(rng)
+            elif roll < 0.9:
+                d[key] = [_random_value(rng) for _ in range(rng.randrange(4))]
+            else:
+                d[key] = [[_random_value(rng) for _ in range(rng.randrange(3))] for _ in range(2)]
+        got = enc.dumps(d)
+        if got is not None:
+            answered += 1
+            assert got == json.dumps(json_safe(d)).encode(), d
+    assert answered == 40000  # every dict of numbers, lists, booleans and None
+
+
+def test_flat_dict_json_declines_what_it_cannot_write_alike():
+    import numpy as np
+
+    enc = FlatDictJson()
+    for d in ({"a": "text"}, {"a": {"b": 1.0}}, {1: 2.0}, {"a,b": 1.0}, {"a:b": 1.0}, {'a"': 1.0},
+              {"a\\b": 1.0}, {"\u00e9": 1.0}, {"a\nb": 1.0}, {"a": np.float64(1.5)}, {"a": 2**64},
+              {"a": [1.0, "x"]}):
+        assert enc.dumps(d) is None, d
+    assert enc.dumps({}) == b"{}" and enc.dumps({"a": []}) == b'{"a": []}'

@@ -18,6 +18,7 @@ import ctypes as C
 import fcntl
 import math
 import os
+import struct
 import subprocess
 import tempfile
 from dataclasses import dataclass
@@ -137,6 +138,20 @@ class _Internals(C.Structure):
                 ("error", C.c_double * MAX_N), ("feedback_term", C.c_double * MAX_M), ("u", C.c_double * MAX_M),
                 ("mpc_cost_min", C.c_double), ("mpc_cost_mean", C.c_double), ("mpc_effective_samples", C.c_double),
                 ("riccati_fallback", C.c_int32), ("riccati_fallback_count", C.c_int32)]
+
+
+def _struct_layout(cls: type[C.Structure], counts: dict[str, int]) -> struct.Struct:
+    """A struct.Struct that unpacks, in one call, the first ``counts[name]`` values of each array
+    field of ``cls`` (all of a scalar field) into one flat tuple: a ctypes attribute read per field
+    cost several times that."""
+    fmt, at = "=", 0
+    for name, ctype in cls._fields_:
+        offset, size = getattr(cls, name).offset, C.sizeof(ctype)
+        simple = ctype._type_ if hasattr(ctype, "_length_") else ctype  # a simple type's _type_ is its struct code
+        count = counts.get(name, 1)
+        fmt += "x" * (offset - at) + f"{count}{simple._type_}"
+        at = offset + count * C.sizeof(simple)
+    return struct.Struct(fmt + "x" * (C.sizeof(cls) - at))
 
 
 def _stale() -> bool:
@@ -468,6 +483,18 @@ class NativeController:
                                                 C.byref(self._cfg), err, ERR_LEN)
         if not self._ptr:
             raise NativeError(err.value.decode())
+        self._internals = _Internals()  # internals()' buffer, filled by the C unit per call
+        self._internals_ref = C.byref(self._internals)
+        n, m = model.n, model.m
+        counts = {"x0_star": n, "u0_star": m, "x1_star": n, "K": n * m, "reference": n, "error": n,
+                  "feedback_term": m, "u": m}
+        self._internals_struct = _struct_layout(_Internals, counts)
+        parts, at = [], 0  # each key's index (a scalar) or slice (an array) in the unpacked tuple
+        for name, _ in _Internals._fields_:
+            count = counts.get(name)
+            parts.append((name, at if count is None else slice(at, at + count)))
+            at += 1 if count is None else count
+        self._internals_parts = tuple(parts)
         self.num_samples, self.horizon = int(config.smppi.num_samples), int(config.smppi.horizon)
         dtype = getattr(config, "dtype", "float32")
         if dtype not in PRECISIONS:
@@ -582,17 +609,9 @@ class NativeController:
 
     def internals(self) -> dict[str, Any]:
         """ControllerUnit.internals()'s keys that the C unit tracks."""
-        o = _Internals()
-        self._lib.tc_controller_internals(self._ptr, C.byref(o))
-        n, m = self.n, self.m
-        vec = lambda arr, k: [float(v) for v in arr[:k]]  # noqa: E731
-        return {"t_mpc": o.t_mpc, "mpc_updated": float(o.mpc_updated), "interp_s": o.interp_s,
-                "x0_star": vec(o.x0_star, n), "u0_star": vec(o.u0_star, m), "x1_star": vec(o.x1_star, n),
-                "K": vec(o.K, n * m), "reference": vec(o.reference, n), "error": vec(o.error, n),
-                "feedback_term": vec(o.feedback_term, m), "u": vec(o.u, m), "mpc_cost_min": o.mpc_cost_min,
-                "mpc_cost_mean": o.mpc_cost_mean, "mpc_effective_samples": o.mpc_effective_samples,
-                "riccati_fallback": float(o.riccati_fallback),
-                "riccati_fallback_count": float(o.riccati_fallback_count)}
+        self._lib.tc_controller_internals(self._ptr, self._internals_ref)
+        v = self._internals_struct.unpack_from(self._internals)
+        return {key: (list(v[part]) if type(part) is slice else float(v[part])) for key, part in self._internals_parts}
 
     def sequences(self) -> tuple[np.ndarray, np.ndarray]:
         """(U, A) [T, m] of the last command."""

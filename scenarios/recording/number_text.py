@@ -13,6 +13,7 @@ below 1e-4 (``0.0000...``), or a nested list of more than one. tests/test_number
 """
 from __future__ import annotations
 
+import re
 from typing import Sequence
 
 import orjson
@@ -36,3 +37,57 @@ def number_texts(values: Sequence[float | int]) -> list[bytes] | None:
     parts = text[1:-1].split(b",")
     # a nested list of two or more: more parts (one of one, [x], is json.dumps' text of it too)
     return parts if len(parts) == len(values) else None
+
+
+def _repr_numbers(text: bytes) -> bytes:
+    """orjson's compact JSON with every number it writes other than repr (an exponent, or a decimal
+    below 1e-4: ``1e-5``, ``0.00001``) in repr's text. orjson's digits are the shortest that read
+    back as the value, so ``repr(float(digits))`` is repr's text of the value itself."""
+    parts = text.split(b",")  # no string holds a comma here (FlatDictJson checked the keys)
+    for i, part in enumerate(parts):
+        tail = part[part.rfind(b":") + 1:]  # the key and its colon off
+        num = tail.lstrip(b"[").rstrip(b"]}")
+        if num.startswith((b"0.0000", b"-0.0000")) or (_E in num and num not in (b"true", b"false")):
+            start = len(part) - len(tail) + len(tail) - len(tail.lstrip(b"["))
+            parts[i] = part[:start] + repr(float(num)).encode() + part[start + len(num):]
+    return b",".join(parts)
+
+
+class FlatDictJson:
+    """``json.dumps(json_safe(values)).encode()`` of a dict of numbers, lists of numbers, booleans and
+    None (the controller internals), by orjson: about a fifth of the json module's time for the
+    TOAST unit's twenty numbers, most of that ``float.__repr__``'s bignum path.
+
+    orjson writes such a dict as json.dumps does but for the separators (``,`` and ``:`` without
+    the space), NaN / inf (``null``: json_safe's text for them too) and the numbers it writes with
+    an exponent or as a decimal below 1e-4; those are put back through ``repr``. Anything else
+    (a string value, a nested dict, a key that is no plain printable ASCII name, a number orjson
+    refuses) gives None, and the caller encodes by the json module."""
+
+    def __init__(self) -> None:
+        # per key tuple seen: None (not plain names) or how many b"e" the keys' text holds
+        self._keys: dict[tuple, int | None] = {}
+
+    @staticmethod
+    def _key_es(keys: tuple) -> int | None:
+        if all(type(k) is str and k.isascii() and k.isprintable() and not any(c in k for c in '",:\\')
+               for k in keys):
+            return sum(k.count("e") for k in keys)
+        return None
+
+    def dumps(self, values: dict) -> bytes | None:
+        keys = tuple(values)
+        es = self._keys.get(keys, -1)
+        if es == -1:
+            es = self._keys[keys] = self._key_es(keys)
+        if es is None:
+            return None
+        try:
+            text = _dumps(values)
+        except TypeError:  # orjson.JSONEncodeError: a type it does not write (numpy scalars, big ints)
+            return None
+        if text.count(b'"') != 2 * len(keys):  # a string value or a nested dict's keys
+            return None
+        if text.count(b"e") != es or text.find(b"0.0000") >= 0:  # an exponent, a small decimal, true / false
+            text = _repr_numbers(text)
+        return text.replace(b",", b", ").replace(b":", b": ")

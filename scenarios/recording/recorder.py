@@ -31,7 +31,7 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from scenarios.can.database import CanDatabase, MessageSpec
 from scenarios.events import Event
 from scenarios.recording.candump import CandumpWriter
-from scenarios.recording.number_text import number_texts
+from scenarios.recording.number_text import FlatDictJson, number_texts
 
 if TYPE_CHECKING:
     from scenarios.metrics import CycleStats
@@ -248,6 +248,7 @@ class Recorder:
         self._log_frames = _raw_log(self.ch_frames)
         self._last_t, self._last_ns = math.nan, 0
         self._json = _StrictJson()
+        self._flat_json = FlatDictJson()
         self.ch_truth = self._json_channel("/plant/truth", {"title": "toast.PlantTruth", **OPEN_OBJECT})
         self.ch_internals = self._json_channel("/controller/internals", {"title": "toast.ControllerInternals", **OPEN_OBJECT})
         self._log_truth, self._log_internals = _raw_log(self.ch_truth), _raw_log(self.ch_internals)
@@ -320,11 +321,15 @@ class Recorder:
         self.counts["/plant/truth"] += 1
 
     def internals(self, t: float, values: dict[str, Any]) -> None:
-        try:  # the same bytes as json.dumps(json_safe(values)) when every float is finite
-            data = self._json.encode(values)
-        except ValueError:
-            data = json.dumps(json_safe(values))
-        self._log_internals(data.encode(), self._ns(t))
+        """``json.dumps(json_safe(values))``: by orjson where it gives those bytes (FlatDictJson), else
+        by the json module."""
+        data = self._flat_json.dumps(values)
+        if data is None:
+            try:  # the same bytes as json.dumps(json_safe(values)) when every float is finite
+                data = self._json.encode(values).encode()
+            except ValueError:
+                data = json.dumps(json_safe(values)).encode()
+        self._log_internals(data, self._ns(t))
         self.counts["/controller/internals"] += 1
 
     def event(self, ev: Event) -> None:
