@@ -36,6 +36,7 @@ from scenarios.recording.number_text import FlatDictJson, number_texts
 if TYPE_CHECKING:
     from scenarios.metrics import CycleStats
 
+MCAP_ZSTD_LEVEL = 1  # run.mcap's chunk compression level
 CAN_LOG_CHANNEL = "vcan0"  # candump channel name written to can.log (stable across runs)
 # can.log's timestamps: this fixed origin plus the recorded time (simulated time in the engine, the
 # node's elapsed time in node mode), so a run's can.log stays byte-identical and can-utils sees
@@ -228,7 +229,11 @@ class Recorder:
         self.can_log_path = out_dir / "can.log"
         self.db = db
         self.ctx = foxglove.Context()
-        options = MCAPWriteOptions(chunk_size=chunk_size, compression=MCAPCompression.Zstd, profile="")
+        # zstd level 1 on the writing thread: a tenth fewer instructions per engine step than the
+        # default (level 3, a compression thread per CPU), and smaller files for these 128 KB
+        # chunks (docs/benchmarks.md, "SIL engine")
+        options = MCAPWriteOptions(chunk_size=chunk_size, compression=MCAPCompression.Zstd, profile="",
+                                   compression_level=MCAP_ZSTD_LEVEL, compression_threads=0)
         self.writer = foxglove.open_mcap(str(self.mcap_path), allow_overwrite=True, context=self.ctx,
                                          writer_options=options)
         self._can_log = CandumpWriter(self.can_log_path, channel=CAN_LOG_CHANNEL)
