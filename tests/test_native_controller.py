@@ -153,10 +153,14 @@ def _swing(plant: str, steps: int, feedback: str = "toast", resync: bool = True,
 # The feedback path is exact (x1*, K in float64 on both sides: the test above); what is left is
 # u0*: SMPPI's float32 rollouts round differently in C and torch (MKL's output-layer kernel, Sleef's
 # sin/cos), the 15-step rollouts and the weights amplify that to a few 1e-6 of u0*, and the feedback
-# multiplies a change of u0* by 1 + s K B (about 3.5 pendulum, 7 cart-pole). Measured at seed 3:
-# 7.9e-6 N m / 3.5e-5 N; seeds 1 and 5 give up to 3.7e-5 / 6.5e-5, and so does the Python unit
-# against itself with 1-ulp changes in half its rollouts' network outputs (docs/controller.md).
-@pytest.mark.parametrize("plant,steps,bound", [("pendulum", 500, 1e-5), ("cartpole", 600, 5e-5)])
+# multiplies a change of u0* by 1 + s K B (about 3.5 pendulum, 7 cart-pole). The Python unit
+# against itself with 1-ulp changes in half its rollouts' network outputs reaches 5.0e-5 N m /
+# 3.6e-5 N over seeds 1, 3, 5 (docs/controller.md, "the floor"). Measured at seeds 3 / 1 / 5 with
+# the float32 tanh (within 3 ulps) and tc_model.c's sin / cos for the features: 9.9e-6, 4.8e-5,
+# 1.1e-5 N m and 5.8e-5, 3.8e-5, 6.5e-5 N; with a correctly rounded tanh and glibc's sinf / cosf
+# they were 7.9e-6, 3.7e-5, 1.5e-5 N m and 3.5e-5, 3.4e-5, 6.5e-5 N. The bounds: those seeds'
+# largest, rounded up.
+@pytest.mark.parametrize("plant,steps,bound", [("pendulum", 500, 4e-5), ("cartpole", 600, 7e-5)])
 def test_closed_loop_swingup_action_equals_python(plant: str, steps: int, bound: float) -> None:
     worst, x, commands = _swing(plant, steps)
     assert commands == steps // 10
@@ -446,10 +450,11 @@ def _ulps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def test_tanh_against_libm_and_the_correctly_rounded_value() -> None:
-    """tc_tanh_f32 (the rollouts' vectorisable tanh) on 3.2 million floats: a dense grid over
-    [-12, 12], random normals, tiny values around the 2^-12 switch, and the specials. Reference:
-    tanh in float64 rounded to float32 (correctly rounded but for double rounding); glibc's
-    tanhf is checked on the same points for comparison."""
+    """tc_tanh_f32 (the rollouts' vectorisable tanh, float32 arithmetic) on 3.2 million floats: a
+    dense grid over [-12, 12], random normals, tiny values, and the specials. Reference: tanh in
+    float64 rounded to float32; within 3 ulps of it (measured: 3, at |x| of 0.01 to 0.1, where
+    m + 2 and the division round on top of e^2x - 1), nine in ten values exact; glibc's tanhf
+    is checked on the same points for comparison."""
     import ctypes
     import ctypes.util
 
@@ -462,13 +467,13 @@ def test_tanh_against_libm_and_the_correctly_rounded_value() -> None:
                         np.float32([0.0, 2.0 ** -12, 2.0 ** -13, 1e-30, 1e-40, 9.0, 9.1, 10.0, 1e30, 3.4e38])])
     ours = tanh_f32(x)
     exact = np.tanh(x.astype(np.float64)).astype(np.float32)
-    assert _ulps(ours, exact).max() <= 1
-    assert (_ulps(ours, exact) == 0).mean() > 0.999
+    assert _ulps(ours, exact).max() <= 3
+    assert (_ulps(ours, exact) <= 1).mean() > 0.99 and (_ulps(ours, exact) == 0).mean() > 0.9
     libm = ctypes.CDLL(ctypes.util.find_library("m"))
     libm.tanhf.restype, libm.tanhf.argtypes = ctypes.c_float, [ctypes.c_float]
     sample = x[::37]
     glibc = np.array([libm.tanhf(float(v)) for v in sample], dtype=np.float32)
-    assert _ulps(ours[::37], glibc).max() <= 2  # glibc's tanhf is itself within 2 ulps of exact
+    assert _ulps(ours[::37], glibc).max() <= 4  # glibc's tanhf is itself within 2 ulps of exact
     special = tanh_f32(np.float32([np.nan, np.inf, -np.inf, -0.0, 0.0]))
     assert np.isnan(special[0]) and special[1] == 1.0 and special[2] == -1.0
     assert special[3] == 0.0 and np.signbit(special[3]) and not np.signbit(special[4])

@@ -389,114 +389,198 @@ double tc_model_dt(const TcModel *model)
     return model == NULL ? NAN : model->dt;
 }
 
-static float feature_f32(int op, float v)
-{
-    return op == TC_FEAT_SIN ? sinf(v) : op == TC_FEAT_COS ? cosf(v) : v;
-}
+/* sin and cos of a float angle (the planar kinematics' yaw, the sin / cos features), rounded to float: reduced by k pi / 2
+ * in double (k the nearest integer to 2 x / pi; pi / 2 in two parts, the first of 33 bits, so
+ * k pi_hi is exact for |k| < 2^20), Taylor polynomials on |r| <= pi / 4 (sin to r^11, cos to
+ * r^12: remainders below 1e-11), the quadrant's swap and signs. Plain IEEE operations: the block's
+ * AVX-512 twin (sincos_rows_avx512) gives the same bits. Beyond |x| = 2^19 (no yaw a rollout
+ * reaches) libm's sin and cos in double. libm's sinf / cosf were 1.5 % of a vehicle command and a
+ * tenth of the pendulum's forward. */
+#define SC_2_PI 0x1.45f306dc9c883p-1
+#define SC_PIO2_HI 0x1.921fb544p0
+#define SC_PIO2_LO 0x1.0b4611a626331p-34
+#define SC_BIG 524288.0
 
-/* ---- tanh ----------------------------------------------------------------------------------
- * tanh|x| = m / (m + 2) with m = e^(2|x|) - 1, in float64 from a float32 argument and rounded to
- * float32 once (correctly rounded but for about one value in 10^5: the float64 error is near
- * 1e-14). m without cancellation at any |x|: 2|x| = n ln2 / 16 + r, |r| <= ln2 / 32, n = 16 k + j,
- * s = 2^k T[j] with T[j] = 2^(j / 16) (the table) and m = s (e^r - 1) + (s - 1), where e^r - 1
- * is a degree-5 Taylor polynomial without its constant (remainder below 7e-12 of r) and s - 1 is
- * exact. 2^k is added to T[j]'s exponent bits. Each multiply-add is one fused multiply-add (the
- * same in every path: fma(), vfmadd), which left the results the same (10^7 arguments compared)
- * and made the AVX-512 loop 1.15-1.2 x faster. No branches: the loop vectorises where fma is an
- * instruction, and the AVX-512 loop below does the same operations with the table in two registers. NaN stays
- * NaN, +-inf gives +-1, -0 stays -0. (One float64 division per value is what is left: cheaper
- * than the degree-10 polynomial of the first version, 1.5 x faster.) */
-static const double tanh_table[16] = {
-    0x1.0000000000000p+0, 0x1.0b5586cf9890fp+0, 0x1.172b83c7d517bp+0, 0x1.2387a6e756238p+0,
-    0x1.306fe0a31b715p+0, 0x1.3dea64c123422p+0, 0x1.4bfdad5362a27p+0, 0x1.5ab07dd485429p+0,
-    0x1.6a09e667f3bcdp+0, 0x1.7a11473eb0187p+0, 0x1.8ace5422aa0dbp+0, 0x1.9c49182a3f090p+0,
-    0x1.ae89f995ad3adp+0, 0x1.c199bdd85529cp+0, 0x1.d5818dcfba487p+0, 0x1.ea4afa2a490dap+0};
-#define TANH_SHIFT 6755399441055744.0 /* 1.5 * 2^52: adding it rounds to an integer */
-#define TANH_INV 0x1.71547652b82fep+4 /* 16 / ln2 */
-#define TANH_HI 0x1.62e42fefa3800p-5  /* ln2 / 16, its last 10 bits zero: n * hi is exact */
-#define TANH_LO 0x1.ef35793c76730p-49 /* ln2 / 16 - hi */
-
-/* (inlined where it is called: into the AVX2 and FMA loop below its fma() are instructions, and
- * the loop vectorises; elsewhere they are libm's fma, which rounds the same) */
-__attribute__((always_inline)) static inline double tanh_f64_of_f32(double x)
+static void sincos_of_f32(float xf, float *sn, float *cs)
 {
-    double ax = fabs(x), z, kd, r, q, s, m, t;
-    uint64_t ki, bits;
-    ax = ax > 10.0 ? 10.0 : ax; /* tanhf(10) rounds to 1 */
-    z = 2.0 * ax;
-    kd = fma(z, TANH_INV, TANH_SHIFT);
-    memcpy(&ki, &kd, sizeof ki); /* the low bits of ki hold n (0 <= n <= 462) */
-    kd -= TANH_SHIFT;
-    r = fma(-kd, TANH_LO, fma(-kd, TANH_HI, z));
-    q = fma(r, fma(r, fma(r, fma(r, 1.0 / 120, 1.0 / 24), 1.0 / 6), 1.0 / 2), 1.0);
-    q = r * q;
-    memcpy(&bits, &tanh_table[ki & 15u], sizeof bits);
-    bits += (ki >> 4) << 52; /* times 2^k: only k's bits survive the shift */
-    memcpy(&s, &bits, sizeof s);
-    m = fma(s, q, s - 1.0);
-    t = m / (m + 2.0);
-    return copysign(t, x);
+    const double x = (double)xf;
+    double k, r, r2, sp, cp, sv, cv;
+    int q;
+    if (!(fabs(x) < SC_BIG)) { /* also NaN */
+        *sn = (float)sin(x);
+        *cs = (float)cos(x);
+        return;
+    }
+    k = nearbyint(x * SC_2_PI);
+    r = (x - k * SC_PIO2_HI) - k * SC_PIO2_LO;
+    r2 = r * r;
+    sp = -1.0 / 39916800;
+    sp = sp * r2 + 1.0 / 362880;
+    sp = sp * r2 - 1.0 / 5040;
+    sp = sp * r2 + 1.0 / 120;
+    sp = sp * r2 - 1.0 / 6;
+    sv = r + r * r2 * sp;
+    cp = 1.0 / 479001600;
+    cp = cp * r2 - 1.0 / 3628800;
+    cp = cp * r2 + 1.0 / 40320;
+    cp = cp * r2 - 1.0 / 720;
+    cp = cp * r2 + 1.0 / 24;
+    cv = (1.0 - 0.5 * r2) + r2 * r2 * cp;
+    q = (int)((long long)k & 3);
+    *sn = (float)(q == 0 ? sv : q == 1 ? cv : q == 2 ? -sv : -cv);
+    *cs = (float)(q == 0 ? cv : q == 1 ? -sv : q == 2 ? -cv : sv);
 }
 
 #if TC_HAVE_AVX2_KERNEL
-/* the same loop compiled for AVX2 and FMA (four float64 lanes): the same operations, the same
- * bits (tanh_fast picks it where the CPU has both) */
+/* sincos_of_f32 on n angles, eight lanes at a time (lanes at or beyond 2^19, or NaN, by the
+ * scalar function itself); n a multiple of 8 or the tail done by the scalar function */
+__attribute__((target("avx512f"))) static void sincos_rows_avx512(const float *x, float *sn, float *cs, int n)
+{
+    const __m512i sign = _mm512_set1_epi64((long long)0x8000000000000000ull);
+    int i = 0, l;
+    for (; i + 8 <= n; i += 8) {
+        const __m512d xd = _mm512_cvtps_pd(_mm256_loadu_ps(x + i));
+        const __mmask8 ok = _mm512_cmp_pd_mask(_mm512_abs_pd(xd), _mm512_set1_pd(SC_BIG), _CMP_LT_OQ);
+        const __m512d k = _mm512_roundscale_pd(_mm512_mul_pd(xd, _mm512_set1_pd(SC_2_PI)),
+                                               _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+        const __m512d r = _mm512_sub_pd(_mm512_sub_pd(xd, _mm512_mul_pd(k, _mm512_set1_pd(SC_PIO2_HI))),
+                                        _mm512_mul_pd(k, _mm512_set1_pd(SC_PIO2_LO)));
+        const __m512d r2 = _mm512_mul_pd(r, r);
+        __m512d sp = _mm512_set1_pd(-1.0 / 39916800), cp = _mm512_set1_pd(1.0 / 479001600), sv, cv, sq, cq;
+        __m512i q;
+        __mmask8 odd, sneg, cneg;
+        sp = _mm512_add_pd(_mm512_mul_pd(sp, r2), _mm512_set1_pd(1.0 / 362880));
+        sp = _mm512_sub_pd(_mm512_mul_pd(sp, r2), _mm512_set1_pd(1.0 / 5040));
+        sp = _mm512_add_pd(_mm512_mul_pd(sp, r2), _mm512_set1_pd(1.0 / 120));
+        sp = _mm512_sub_pd(_mm512_mul_pd(sp, r2), _mm512_set1_pd(1.0 / 6));
+        sv = _mm512_add_pd(r, _mm512_mul_pd(_mm512_mul_pd(r, r2), sp));
+        cp = _mm512_sub_pd(_mm512_mul_pd(cp, r2), _mm512_set1_pd(1.0 / 3628800));
+        cp = _mm512_add_pd(_mm512_mul_pd(cp, r2), _mm512_set1_pd(1.0 / 40320));
+        cp = _mm512_sub_pd(_mm512_mul_pd(cp, r2), _mm512_set1_pd(1.0 / 720));
+        cp = _mm512_add_pd(_mm512_mul_pd(cp, r2), _mm512_set1_pd(1.0 / 24));
+        cv = _mm512_add_pd(_mm512_sub_pd(_mm512_set1_pd(1.0), _mm512_mul_pd(_mm512_set1_pd(0.5), r2)),
+                           _mm512_mul_pd(_mm512_mul_pd(r2, r2), cp));
+        q = _mm512_cvtepi32_epi64(_mm512_cvtpd_epi32(k)); /* k is an integer: exact */
+        odd = _mm512_test_epi64_mask(q, _mm512_set1_epi64(1));
+        sneg = _mm512_test_epi64_mask(q, _mm512_set1_epi64(2));
+        cneg = _mm512_test_epi64_mask(_mm512_add_epi64(q, _mm512_set1_epi64(1)), _mm512_set1_epi64(2));
+        sq = _mm512_mask_blend_pd(odd, sv, cv);
+        cq = _mm512_mask_blend_pd(odd, cv, sv);
+        sq = _mm512_castsi512_pd(_mm512_mask_xor_epi64(_mm512_castpd_si512(sq), sneg, _mm512_castpd_si512(sq), sign));
+        cq = _mm512_castsi512_pd(_mm512_mask_xor_epi64(_mm512_castpd_si512(cq), cneg, _mm512_castpd_si512(cq), sign));
+        _mm256_storeu_ps(sn + i, _mm512_cvtpd_ps(sq));
+        _mm256_storeu_ps(cs + i, _mm512_cvtpd_ps(cq));
+        if (ok != 0xFF)
+            for (l = 0; l < 8; ++l)
+                if (!(ok & (1u << l))) sincos_of_f32(x[i + l], sn + i + l, cs + i + l);
+    }
+    for (; i < n; ++i) sincos_of_f32(x[i], sn + i, cs + i);
+}
+#endif
+
+static float feature_f32(int op, float v)
+{
+    float sn, cs;
+    if (op == TC_FEAT_ID)
+        return v;
+    sincos_of_f32(v, &sn, &cs);
+    return op == TC_FEAT_SIN ? sn : cs;
+}
+
+/* ---- tanh ----------------------------------------------------------------------------------
+ * The float32 rollouts' tanh, in float32 arithmetic (16 lanes per AVX-512 vector; a float64
+ * version, correctly rounded, took twice the time and was a third of the pendulum's forward):
+ * tanh|x| = m / (m + 2) with m = e^(2|x|) - 1 and 2|x| clamped to 18 (tanh(9) rounds to 1).
+ * m without cancellation at small |x|: 2|x| = n ln2 + r, |r| <= ln2 / 2, s = 2^n (in the
+ * exponent bits), m = s (e^r - 1) + (s - 1), where e^r - 1 is its Taylor polynomial to r^7
+ * (remainder below 2^-25 of it) and s - 1 is exact where it matters (n <= 24). Every multiply-add
+ * is one fused multiply-add and the division is IEEE's, in the scalar function (fmaf), the AVX2
+ * loop (the scalar function vectorised) and the AVX-512 one alike: the same bits in every path.
+ * Within 2 float32 ulps of tanh (tested on 3.2 million arguments). NaN stays NaN, +-inf gives
+ * +-1, -0 stays -0. No branches. */
+#define TANH_SHIFT 12582912.0f       /* 1.5 * 2^23: adding it rounds to an integer */
+#define TANH_LOG2E 0x1.715476p+0f    /* 1 / ln2 */
+#define TANH_LN2_HI 0x1.62e400p-1f   /* ln2, its last 10 bits zero: n * hi is exact */
+#define TANH_LN2_LO 0x1.7f7d1cp-20f  /* ln2 - hi */
+
+/* (inlined where it is called: into the AVX2 and FMA loop below its fmaf() are instructions, and
+ * the loop vectorises; elsewhere they are libm's fmaf, which rounds the same) */
+__attribute__((always_inline)) static inline float tanh32(float x)
+{
+    float ax = fabsf(x), z, kf, r, q, s, m;
+    uint32_t ki, bits;
+    ax = ax > 9.0f ? 9.0f : ax;
+    z = 2.0f * ax;
+    kf = fmaf(z, TANH_LOG2E, TANH_SHIFT);
+    memcpy(&ki, &kf, sizeof ki); /* the low bits of ki hold n (0 <= n <= 26) */
+    kf -= TANH_SHIFT;
+    r = fmaf(-kf, TANH_LN2_LO, fmaf(-kf, TANH_LN2_HI, z));
+    q = fmaf(r, fmaf(r, fmaf(r, fmaf(r, fmaf(r, fmaf(r, 1.0f / 5040, 1.0f / 720), 1.0f / 120), 1.0f / 24),
+                               1.0f / 6), 0.5f), 1.0f);
+    q = r * q;
+    bits = (ki - 0x4B400000u + 127u) << 23;
+    memcpy(&s, &bits, sizeof s);
+    m = fmaf(s, q, s - 1.0f);
+    return copysignf(m / (m + 2.0f), x);
+}
+
+#if TC_HAVE_AVX2_KERNEL
+/* the same loop compiled for AVX2 and FMA (eight lanes): the same operations, the same bits
+ * (tanh_fast picks it where the CPU has both) */
 __attribute__((target("avx2,fma"))) static void tanh_avx2(const float *restrict in, float *restrict out, size_t n,
                                                       int rows, size_t stride)
 {
     size_t i;
     int r;
     for (r = 0; r < rows; ++r, in += stride, out += stride)
-        for (i = 0; i < n; ++i) out[i] = (float)tanh_f64_of_f32((double)in[i]);
+        for (i = 0; i < n; ++i) out[i] = tanh32(in[i]);
 }
 
-/* eight float64 lanes of tanh_f64_of_f32: the same operations in the same order, the table
- * lookup one two-register permute */
-__attribute__((target("avx512f"))) static inline __m512d tanh8_avx512(__m512d x, __m512d t_lo, __m512d t_hi)
+/* sixteen lanes of tanh32: the same operations in the same order */
+__attribute__((target("avx512f"))) static inline __m512 tanh16_avx512(__m512 x)
 {
-    const __m512i abs_mask = _mm512_set1_epi64(0x7FFFFFFFFFFFFFFFLL);
-    const __m512d shift = _mm512_set1_pd(TANH_SHIFT), ten = _mm512_set1_pd(10.0), one = _mm512_set1_pd(1.0);
-    const __m512i xi = _mm512_castpd_si512(x);
-    __m512d ax = _mm512_castsi512_pd(_mm512_and_si512(xi, abs_mask)), z, kd, r, q, s, m, t;
-    __m512i ki, bits;
-    ax = _mm512_mask_blend_pd(_mm512_cmp_pd_mask(ax, ten, _CMP_GT_OQ), ax, ten);
-    z = _mm512_mul_pd(_mm512_set1_pd(2.0), ax);
-    kd = _mm512_fmadd_pd(z, _mm512_set1_pd(TANH_INV), shift);
-    ki = _mm512_castpd_si512(kd);
-    kd = _mm512_sub_pd(kd, shift);
-    r = _mm512_fnmadd_pd(kd, _mm512_set1_pd(TANH_LO), _mm512_fnmadd_pd(kd, _mm512_set1_pd(TANH_HI), z));
-    q = _mm512_fmadd_pd(r, _mm512_set1_pd(1.0 / 120), _mm512_set1_pd(1.0 / 24));
-    q = _mm512_fmadd_pd(r, q, _mm512_set1_pd(1.0 / 6));
-    q = _mm512_fmadd_pd(r, q, _mm512_set1_pd(1.0 / 2));
-    q = _mm512_fmadd_pd(r, q, one);
-    q = _mm512_mul_pd(r, q);
-    bits = _mm512_castpd_si512(_mm512_permutex2var_pd(t_lo, ki, t_hi)); /* uses ki's low 4 bits */
-    bits = _mm512_add_epi64(bits, _mm512_slli_epi64(_mm512_srli_epi64(ki, 4), 52));
-    s = _mm512_castsi512_pd(bits);
-    m = _mm512_fmadd_pd(s, q, _mm512_sub_pd(s, one));
-    t = _mm512_div_pd(m, _mm512_add_pd(m, _mm512_set1_pd(2.0)));
+    const __m512i abs_mask = _mm512_set1_epi32(0x7FFFFFFF);
+    const __m512 shift = _mm512_set1_ps(TANH_SHIFT), one = _mm512_set1_ps(1.0f);
+    const __m512i xi = _mm512_castps_si512(x);
+    __m512 ax = _mm512_castsi512_ps(_mm512_and_si512(xi, abs_mask)), z, kf, r, q, s, m, t;
+    __m512i ki;
+    ax = _mm512_mask_blend_ps(_mm512_cmp_ps_mask(ax, _mm512_set1_ps(9.0f), _CMP_GT_OQ), ax, _mm512_set1_ps(9.0f));
+    z = _mm512_mul_ps(_mm512_set1_ps(2.0f), ax);
+    kf = _mm512_fmadd_ps(z, _mm512_set1_ps(TANH_LOG2E), shift);
+    ki = _mm512_castps_si512(kf);
+    kf = _mm512_sub_ps(kf, shift);
+    r = _mm512_fnmadd_ps(kf, _mm512_set1_ps(TANH_LN2_LO), _mm512_fnmadd_ps(kf, _mm512_set1_ps(TANH_LN2_HI), z));
+    q = _mm512_fmadd_ps(r, _mm512_set1_ps(1.0f / 5040), _mm512_set1_ps(1.0f / 720));
+    q = _mm512_fmadd_ps(r, q, _mm512_set1_ps(1.0f / 120));
+    q = _mm512_fmadd_ps(r, q, _mm512_set1_ps(1.0f / 24));
+    q = _mm512_fmadd_ps(r, q, _mm512_set1_ps(1.0f / 6));
+    q = _mm512_fmadd_ps(r, q, _mm512_set1_ps(0.5f));
+    q = _mm512_fmadd_ps(r, q, one);
+    q = _mm512_mul_ps(r, q);
+    s = _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_add_epi32(ki, _mm512_set1_epi32((int)(127u - 0x4B400000u))), 23));
+    m = _mm512_fmadd_ps(s, q, _mm512_sub_ps(s, one));
+    t = _mm512_div_ps(m, _mm512_add_ps(m, _mm512_set1_ps(2.0f)));
     /* copysign: t >= 0 or NaN; x's sign bit onto it */
-    return _mm512_castsi512_pd(_mm512_or_si512(_mm512_castpd_si512(t), _mm512_andnot_si512(abs_mask, xi)));
+    return _mm512_castsi512_ps(_mm512_or_si512(_mm512_castps_si512(t), _mm512_andnot_si512(abs_mask, xi)));
 }
 
-/* 16 floats per iteration (two independent halves), then 8, then one by one; `rows` rows of n
- * values `stride` floats apart */
+/* 32 floats per iteration (two independent halves), then 16, then a masked tail; `rows` rows of
+ * n values `stride` floats apart */
 __attribute__((target("avx512f"))) static void tanh_avx512(const float *restrict in, float *restrict out, size_t n,
                                                          int rows, size_t stride)
 {
-    const __m512d t_lo = _mm512_loadu_pd(tanh_table), t_hi = _mm512_loadu_pd(tanh_table + 8);
     int row;
     for (row = 0; row < rows; ++row, in += stride, out += stride) {
         size_t i = 0;
-        for (; i + 16 <= n; i += 16) {
-            const __m512d a = _mm512_cvtps_pd(_mm256_loadu_ps(in + i)), b = _mm512_cvtps_pd(_mm256_loadu_ps(in + i + 8));
-            _mm256_storeu_ps(out + i, _mm512_cvtpd_ps(tanh8_avx512(a, t_lo, t_hi)));
-            _mm256_storeu_ps(out + i + 8, _mm512_cvtpd_ps(tanh8_avx512(b, t_lo, t_hi)));
+        for (; i + 32 <= n; i += 32) {
+            const __m512 a = _mm512_loadu_ps(in + i), b = _mm512_loadu_ps(in + i + 16);
+            _mm512_storeu_ps(out + i, tanh16_avx512(a));
+            _mm512_storeu_ps(out + i + 16, tanh16_avx512(b));
         }
-        for (; i + 8 <= n; i += 8)
-            _mm256_storeu_ps(out + i,
-                             _mm512_cvtpd_ps(tanh8_avx512(_mm512_cvtps_pd(_mm256_loadu_ps(in + i)), t_lo, t_hi)));
-        for (; i < n; ++i) out[i] = (float)tanh_f64_of_f32((double)in[i]); /* the same bits */
+        for (; i < n; i += 16) {
+            const __mmask16 lanes = n - i >= 16 ? (__mmask16)0xFFFF : (__mmask16)((1u << (n - i)) - 1u);
+            _mm512_mask_storeu_ps(out + i, lanes, tanh16_avx512(_mm512_maskz_loadu_ps(lanes, in + i)));
+        }
     }
 }
 #endif
@@ -603,7 +687,7 @@ void tc_tanh_f32_bf16(const float *in, float *out, size_t n)
     tanh_bf16(in, out, n, 1, 0);
 }
 
-/* tanh_f64_of_f32 over `rows` rows of n values `stride` floats apart, with the widest vectors
+/* tanh32 over `rows` rows of n values `stride` floats apart, with the widest vectors
  * `kernel` allows (the same bits); one dispatch per layer of a block, not per row */
 static void tanh_fast(const float *in, float *out, size_t n, int rows, size_t stride, int kernel)
 {
@@ -621,7 +705,7 @@ static void tanh_fast(const float *in, float *out, size_t n, int rows, size_t st
 #endif
     (void)kernel;
     for (r = 0; r < rows; ++r, in += stride, out += stride)
-        for (i = 0; i < n; ++i) out[i] = (float)tanh_f64_of_f32((double)in[i]);
+        for (i = 0; i < n; ++i) out[i] = tanh32(in[i]);
 }
 
 void tc_tanh_f32(const float *in, float *out, size_t n)
@@ -665,9 +749,35 @@ static void input_features(const TcModel *md, const float *x, const float *a, co
 /* input_features for the B rows of a block: row r's state and past pairs at x + r * x_stride, its
  * action at act + r * TC_MAX_M, its inputs into X's row r */
 static void input_features_block(const TcModel *md, int B, const float *x, size_t x_stride, const float *act,
-                                 float *X)
+                                 float *X, int kernel)
 {
     int r;
+#if TC_HAVE_AVX2_KERNEL
+    /* sin / cos features: input by input over the block's rows, eight lanes at a time (the same
+     * bits as feature_f32); an input of the angle the previous one took reuses its sin and cos */
+    if (!md->inputs_identity && kernel >= TC_KERNEL_AVX512 && __builtin_cpu_supports("avx512f")) {
+        const int S = md->rollout_dim; /* below S: the row's state and past pairs */
+        float ang[TC_BLOCK], sn[TC_BLOCK], cs[TC_BLOCK];
+        int i, last = -1;
+        for (i = 0; i < md->input_dim; ++i) {
+            const int src = md->input_src[i], op = md->input_op[i];
+            for (r = 0; r < B; ++r) {
+                const float *xr = x + (size_t)r * x_stride;
+                ang[r] = src < S ? xr[src] : act[(size_t)r * TC_MAX_M + src - S];
+            }
+            if (op == TC_FEAT_ID) {
+                for (r = 0; r < B; ++r) X[(size_t)r * TC_STRIDE + i] = ang[r];
+                continue;
+            }
+            if (src != last)
+                sincos_rows_avx512(ang, sn, cs, B);
+            last = src;
+            for (r = 0; r < B; ++r) X[(size_t)r * TC_STRIDE + i] = op == TC_FEAT_SIN ? sn[r] : cs[r];
+        }
+        return;
+    }
+#endif
+    (void)kernel;
     for (r = 0; r < B; ++r) {
         const float *xr = x + (size_t)r * x_stride;
         input_features(md, xr, act + (size_t)r * TC_MAX_M, xr + md->n, X + (size_t)r * TC_STRIDE);
@@ -783,94 +893,6 @@ static void input_row(const TcModel *md, const float *x, const float *a, const f
     input_features(md, x, a, past, in);
     normalise_body(md, in, 1, 0);
 }
-
-/* sin and cos of a float angle (the planar kinematics' yaw), rounded to float: reduced by k pi / 2
- * in double (k the nearest integer to 2 x / pi; pi / 2 in two parts, the first of 33 bits, so
- * k pi_hi is exact for |k| < 2^20), Taylor polynomials on |r| <= pi / 4 (sin to r^11, cos to
- * r^12: remainders below 1e-11), the quadrant's swap and signs. Plain IEEE operations: the block's
- * AVX-512 twin (sincos_rows_avx512) gives the same bits. Beyond |x| = 2^19 (no yaw a rollout
- * reaches) libm's sin and cos in double. libm's sinf / cosf were 1.5 % of a vehicle command. */
-#define SC_2_PI 0x1.45f306dc9c883p-1
-#define SC_PIO2_HI 0x1.921fb544p0
-#define SC_PIO2_LO 0x1.0b4611a626331p-34
-#define SC_BIG 524288.0
-
-static void sincos_of_f32(float xf, float *sn, float *cs)
-{
-    const double x = (double)xf;
-    double k, r, r2, sp, cp, sv, cv;
-    int q;
-    if (!(fabs(x) < SC_BIG)) { /* also NaN */
-        *sn = (float)sin(x);
-        *cs = (float)cos(x);
-        return;
-    }
-    k = nearbyint(x * SC_2_PI);
-    r = (x - k * SC_PIO2_HI) - k * SC_PIO2_LO;
-    r2 = r * r;
-    sp = -1.0 / 39916800;
-    sp = sp * r2 + 1.0 / 362880;
-    sp = sp * r2 - 1.0 / 5040;
-    sp = sp * r2 + 1.0 / 120;
-    sp = sp * r2 - 1.0 / 6;
-    sv = r + r * r2 * sp;
-    cp = 1.0 / 479001600;
-    cp = cp * r2 - 1.0 / 3628800;
-    cp = cp * r2 + 1.0 / 40320;
-    cp = cp * r2 - 1.0 / 720;
-    cp = cp * r2 + 1.0 / 24;
-    cv = (1.0 - 0.5 * r2) + r2 * r2 * cp;
-    q = (int)((long long)k & 3);
-    *sn = (float)(q == 0 ? sv : q == 1 ? cv : q == 2 ? -sv : -cv);
-    *cs = (float)(q == 0 ? cv : q == 1 ? -sv : q == 2 ? -cv : sv);
-}
-
-#if TC_HAVE_AVX2_KERNEL
-/* sincos_of_f32 on n angles, eight lanes at a time (lanes at or beyond 2^19, or NaN, by the
- * scalar function itself); n a multiple of 8 or the tail done by the scalar function */
-__attribute__((target("avx512f"))) static void sincos_rows_avx512(const float *x, float *sn, float *cs, int n)
-{
-    const __m512i sign = _mm512_set1_epi64((long long)0x8000000000000000ull);
-    int i = 0, l;
-    for (; i + 8 <= n; i += 8) {
-        const __m512d xd = _mm512_cvtps_pd(_mm256_loadu_ps(x + i));
-        const __mmask8 ok = _mm512_cmp_pd_mask(_mm512_abs_pd(xd), _mm512_set1_pd(SC_BIG), _CMP_LT_OQ);
-        const __m512d k = _mm512_roundscale_pd(_mm512_mul_pd(xd, _mm512_set1_pd(SC_2_PI)),
-                                               _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
-        const __m512d r = _mm512_sub_pd(_mm512_sub_pd(xd, _mm512_mul_pd(k, _mm512_set1_pd(SC_PIO2_HI))),
-                                        _mm512_mul_pd(k, _mm512_set1_pd(SC_PIO2_LO)));
-        const __m512d r2 = _mm512_mul_pd(r, r);
-        __m512d sp = _mm512_set1_pd(-1.0 / 39916800), cp = _mm512_set1_pd(1.0 / 479001600), sv, cv, sq, cq;
-        __m512i q;
-        __mmask8 odd, sneg, cneg;
-        sp = _mm512_add_pd(_mm512_mul_pd(sp, r2), _mm512_set1_pd(1.0 / 362880));
-        sp = _mm512_sub_pd(_mm512_mul_pd(sp, r2), _mm512_set1_pd(1.0 / 5040));
-        sp = _mm512_add_pd(_mm512_mul_pd(sp, r2), _mm512_set1_pd(1.0 / 120));
-        sp = _mm512_sub_pd(_mm512_mul_pd(sp, r2), _mm512_set1_pd(1.0 / 6));
-        sv = _mm512_add_pd(r, _mm512_mul_pd(_mm512_mul_pd(r, r2), sp));
-        cp = _mm512_sub_pd(_mm512_mul_pd(cp, r2), _mm512_set1_pd(1.0 / 3628800));
-        cp = _mm512_add_pd(_mm512_mul_pd(cp, r2), _mm512_set1_pd(1.0 / 40320));
-        cp = _mm512_sub_pd(_mm512_mul_pd(cp, r2), _mm512_set1_pd(1.0 / 720));
-        cp = _mm512_add_pd(_mm512_mul_pd(cp, r2), _mm512_set1_pd(1.0 / 24));
-        cv = _mm512_add_pd(_mm512_sub_pd(_mm512_set1_pd(1.0), _mm512_mul_pd(_mm512_set1_pd(0.5), r2)),
-                           _mm512_mul_pd(_mm512_mul_pd(r2, r2), cp));
-        q = _mm512_cvtepi32_epi64(_mm512_cvtpd_epi32(k)); /* k is an integer: exact */
-        odd = _mm512_test_epi64_mask(q, _mm512_set1_epi64(1));
-        sneg = _mm512_test_epi64_mask(q, _mm512_set1_epi64(2));
-        cneg = _mm512_test_epi64_mask(_mm512_add_epi64(q, _mm512_set1_epi64(1)), _mm512_set1_epi64(2));
-        sq = _mm512_mask_blend_pd(odd, sv, cv);
-        cq = _mm512_mask_blend_pd(odd, cv, sv);
-        sq = _mm512_castsi512_pd(_mm512_mask_xor_epi64(_mm512_castpd_si512(sq), sneg, _mm512_castpd_si512(sq), sign));
-        cq = _mm512_castsi512_pd(_mm512_mask_xor_epi64(_mm512_castpd_si512(cq), cneg, _mm512_castpd_si512(cq), sign));
-        _mm256_storeu_ps(sn + i, _mm512_cvtpd_ps(sq));
-        _mm256_storeu_ps(cs + i, _mm512_cvtpd_ps(cq));
-        if (ok != 0xFF)
-            for (l = 0; l < 8; ++l)
-                if (!(ok & (1u << l))) sincos_of_f32(x[i + l], sn + i + l, cs + i + l);
-    }
-    for (; i < n; ++i) sincos_of_f32(x[i], sn + i, cs + i);
-}
-#endif
 
 /* x_next from the network's output row (residual, integrated and planar kinematics). */
 static void output_row_sc(const TcModel *md, const float *x, const float *net, float *x_next, float s, float c)
@@ -1719,7 +1741,7 @@ void tc_model_rollout_block_f32(const TcModel *md, int K, const float *x, size_t
         } else
 #endif
         {
-            input_features_block(md, B, x + (size_t)k0 * x_stride, x_stride, act, X);
+            input_features_block(md, B, x + (size_t)k0 * x_stride, x_stride, act, X, kernel);
             normalise(md, X, B, TC_STRIDE, kernel);
         }
         in_bf16 = 0; /* the layer's input: X (float) or Xb (bfloat16, from the previous bf16 layer) */
