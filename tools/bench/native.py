@@ -14,7 +14,8 @@ with 2 threads (the same bits), and the opt-in bf16 kernel (hidden-to-hidden mat
 bfloat16, float32 tanh) and int8 kernel (the first layer on int16, the hidden ones on int8, int32
 sums) on 1 and 2 threads: precision trade-offs (tests/test_native_controller.py bounds them).
 Ratios are between columns of the same run. ``TOAST_BENCH_NATIVE_THREADS=N`` sets the thread
-count of the threaded columns (default 2).
+count of the threaded columns (default 2). After the rounds the threaded columns run once more
+each alone, paced as the scenarios call them (``paced_wall_ms``, PACED_GAP_S).
 """
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ import time
 import numpy as np
 import torch
 
-from toast_controller.native import build_native_controller, kernel_available
+from toast_controller.native import NativeController, build_native_controller, kernel_available
 from toast_controller.unit import ControllerConfig, build_controller
 
 CASES = (("pendulum", np.array([math.pi, 0.0]), "up"),
@@ -42,6 +43,13 @@ NATIVE = (("before", "native before (rows)", 0, "avx2", 1),
           ("int8", "fast, int8 kernel", 2, "int8", 1),
           ("int8_mt", "fast, int8, threads", 2, "int8", 0))
 REDUCED = {"bf16": "AVX512_BF16", "int8": "AVX512_VNNI"}  # the opt-in precisions, and what they need
+# Paced commands: the threaded columns once more, each alone, commands back to back with a busy gap
+# between them, as the scenarios call them (the engine's work between two MPC instants: about
+# 10 ms of wall time in the vehicle race at twice real time, about 1 ms in the pendulum SIL). In
+# the interleaved rounds a threaded unit's workers have slept through the other columns' steps,
+# and on a contended host waking them costs milliseconds (docs/benchmarks.md).
+PACED_GAP_S = {"pendulum": 0.001, "vehicle": 0.010}
+PACED_COMMANDS = {"pendulum": 40, "vehicle": 10}
 
 
 def _macs_per_command(model_path: str, K: int, T: int) -> float:
@@ -60,6 +68,7 @@ def run(quick: bool) -> dict:
     cpu_figures: dict[str, dict[str, float]] = {}
     wall_figures: dict[str, dict[str, float]] = {}
     pytorch_mppi_ms: dict[str, float] = {}
+    paced_figures: dict[str, dict[str, float]] = {}
     for plant, x, target in CASES:
         model = f"scenarios/library/models/{plant}_mlp.pt"
         cfg = ControllerConfig(feedback="toast", seed=1)
@@ -99,6 +108,11 @@ def run(quick: bool) -> dict:
                 if rep:
                     command_ms[key].append(t)
         ms = {key: statistics.median(v) for key, v in times.items()}
+        paced = {key: _paced_ms(units[key], x, clock[key], PACED_GAP_S[plant], 3 if quick else PACED_COMMANDS[plant])
+                 for key, *_, n in native if n == 0}
+        paced_figures[plant] = {key: round(v, 2) for key, v in paced.items()}
+        notes.append(f"{plant}: wall ms per step, paced ({PACED_GAP_S[plant] * 1e3:g} ms busy gap, the threaded columns "
+                     "alone, median): " + ", ".join(f"{key} {v:.2f}" for key, v in paced.items()))
         # the process's CPU time per step: on a shared machine it leaves out the time other jobs
         # held the core (meaningful for the one-thread columns only: it sums all threads, and a
         # worker's time may be credited a step late, so quick runs can show CPU above wall)
@@ -135,7 +149,7 @@ def run(quick: bool) -> dict:
     columns += ["pytorch_mppi command / native default MPC step", "pytorch_mppi command / native best MPC step"]
     return {"title": "ms per MPC step, native C vs torch (torch 1 thread; native as each column says)",
             "columns": columns, "rows": rows, "notes": notes + _fmu_notes(quick),
-            "wall_ms": wall_figures, "cpu_ms": cpu_figures, "pytorch_mppi_command_ms": pytorch_mppi_ms, "threads": threads, "load_average": os.getloadavg()}
+            "wall_ms": wall_figures, "cpu_ms": cpu_figures, "paced_wall_ms": paced_figures, "pytorch_mppi_command_ms": pytorch_mppi_ms, "threads": threads, "load_average": os.getloadavg()}
 
 
 def _pytorch_mppi(py) -> object:
@@ -159,6 +173,22 @@ def _pytorch_mppi(py) -> object:
         action_min=torch.tensor(cfg.action_min), action_max=torch.tensor(cfg.action_max),
         w_action_seq_cost=cfg.smoothness_weight[0], delta_t=cfg.action_dt)
     return ctl.command
+
+
+def _paced_ms(unit: NativeController, x: np.ndarray, clock: int, gap_s: float, commands: int) -> float:
+    """Median wall ms of ``commands`` MPC steps of one unit, each after ``gap_s`` of busy waiting
+    (the caller's own work between two MPC instants; sleeping instead would leave the core idle,
+    which the engine never does)."""
+    ms = []
+    for i in range(commands + 1):  # the first: the workers wake from the interleaved rounds
+        end = time.perf_counter() + gap_s
+        while time.perf_counter() < end:
+            pass
+        t0 = time.perf_counter()
+        unit.step((clock + i) * 0.1, x)
+        if i:
+            ms.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(ms)
 
 
 def _timed(fn) -> float:
