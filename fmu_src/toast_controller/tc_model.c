@@ -544,7 +544,7 @@ __attribute__((target("avx512f"))) static inline __m512 tanh16_avx512(__m512 x)
     const __m512i xi = _mm512_castps_si512(x);
     __m512 ax = _mm512_castsi512_ps(_mm512_and_si512(xi, abs_mask)), z, kf, r, q, s, m, t;
     __m512i ki;
-    ax = _mm512_mask_blend_ps(_mm512_cmp_ps_mask(ax, _mm512_set1_ps(9.0f), _CMP_GT_OQ), ax, _mm512_set1_ps(9.0f));
+    ax = _mm512_min_ps(_mm512_set1_ps(9.0f), ax); /* ax > 9 ? 9 : ax, NaN included (vminps: the second if unordered) */
     z = _mm512_mul_ps(_mm512_set1_ps(2.0f), ax);
     kf = _mm512_fmadd_ps(z, _mm512_set1_ps(TANH_LOG2E), shift);
     ki = _mm512_castps_si512(kf);
