@@ -87,7 +87,7 @@ def run(quick: bool) -> dict:
         cpu: dict[str, list[float]] = {key: [] for key in units}
         for unit in units.values():
             unit.reset(0.0, x)
-        theirs = _pytorch_mppi(py)
+        theirs = pytorch_mppi_command(py)
         # torch's SMPPI command alone and pytorch_mppi's, timed in the same rounds as the units (on
         # the torch unit's augmented start state, there once it has stepped), so the machine's load
         # and speed state (it moves between a fast and a slow one) touch all alike
@@ -108,7 +108,7 @@ def run(quick: bool) -> dict:
                 if rep:
                     command_ms[key].append(t)
         ms = {key: statistics.median(v) for key, v in times.items()}
-        paced = {key: _paced_ms(units[key], x, clock[key], PACED_GAP_S[plant], 3 if quick else PACED_COMMANDS[plant])
+        paced = {key: paced_ms(units[key], x, clock[key], PACED_GAP_S[plant], 3 if quick else PACED_COMMANDS[plant])
                  for key, *_, n in native if n == 0}
         paced_figures[plant] = {key: round(v, 2) for key, v in paced.items()}
         notes.append(f"{plant}: wall ms per step, paced ({PACED_GAP_S[plant] * 1e3:g} ms busy gap, the threaded columns "
@@ -152,7 +152,7 @@ def run(quick: bool) -> dict:
             "wall_ms": wall_figures, "cpu_ms": cpu_figures, "paced_wall_ms": paced_figures, "pytorch_mppi_command_ms": pytorch_mppi_ms, "threads": threads, "load_average": os.getloadavg()}
 
 
-def _pytorch_mppi(py) -> object:
+def pytorch_mppi_command(py) -> object:
     """pytorch_mppi's SMPPI on the torch unit's own model, cost, K, T and noise: its ``command`` on
     the same augmented start state. Its cost is called per step on K rows, so the race cost's
     per-horizon-step discount (which needs all T*K rows at once) is left out: the same arithmetic
@@ -175,7 +175,7 @@ def _pytorch_mppi(py) -> object:
     return ctl.command
 
 
-def _paced_ms(unit: NativeController, x: np.ndarray, clock: int, gap_s: float, commands: int) -> float:
+def paced_ms(unit: NativeController, x: np.ndarray, clock: int, gap_s: float, commands: int) -> float:
     """Median wall ms of ``commands`` MPC steps of one unit, each after ``gap_s`` of busy waiting
     (the caller's own work between two MPC instants; sleeping instead would leave the core idle,
     which the engine never does)."""

@@ -23,6 +23,7 @@ import os
 import statistics
 import time
 
+import numpy as np
 import torch
 
 from toast_controller.costs import PendulumCost
@@ -256,6 +257,50 @@ def _compare(name, dyn_ours, dyn_plain, cost, cfg, x0, reps, macs_per_step=None,
     return row
 
 
+def _native_row(reps: int) -> dict:
+    """The shipped vehicle model with the race's cost (scenarios/library/models/vehicle_mlp.pt,
+    K 10000, T 35): the native C controller's MPC step (SMPPI plus x1*, the Jacobians and the
+    Riccati gain; float32, its default kernel, one thread) against pytorch_mppi's command alone on
+    the torch unit's model and cost (tools/bench/native.py builds both), interleaved; and the opt-in
+    int8 kernel on two threads, paced as the race calls it (``int8_2_threads_paced_ms``)."""
+    from tools.bench.native import PACED_GAP_S, paced_ms, pytorch_mppi_command
+
+    from toast_controller.native import build_native_controller, kernel_available
+    from toast_controller.unit import ControllerConfig, build_controller
+
+    model, cfg = "scenarios/library/models/vehicle_mlp.pt", ControllerConfig(feedback="toast", seed=1)
+    x = np.array([11.1, 0.0, 0.0, 0.0, 0.0, 0.0])
+    py = build_controller("vehicle", model, cfg, target=None)
+    ours = build_native_controller("vehicle", model, cfg, target=None)
+    ours.set_threads(1)
+    py.reset(0.0, x)
+    ours.reset(0.0, x)
+    py.step(0.0, x)  # the torch unit's augmented start state, which pytorch_mppi starts from
+    theirs = pytorch_mppi_command(py)
+    x0 = torch.as_tensor(py._x0_rollout, dtype=torch.float32)
+    t_ours, t_theirs = [], []
+    for rep in range(reps + 1):  # the first round: a warm-up
+        t0 = time.perf_counter()
+        ours.step(rep * 0.1, x)
+        t1 = time.perf_counter()
+        with torch.inference_mode():
+            theirs(x0)
+        t2 = time.perf_counter()
+        if rep:
+            t_ours.append((t1 - t0) * 1e3)
+            t_theirs.append((t2 - t1) * 1e3)
+    row = {"case": "vehicle, shipped model: native C MPC step (float32, 1 thread)", "K": 10000, "T": 35,
+           "ours_ms": statistics.median(t_ours), "pytorch_mppi_ms": statistics.median(t_theirs)}
+    row["speedup_vs_pytorch_mppi"] = row["pytorch_mppi_ms"] / row["ours_ms"]
+    if kernel_available("int8"):
+        fast = build_native_controller("vehicle", model, cfg, target=None)
+        fast.set_kernel("int8")
+        fast.set_threads(2)
+        fast.reset(0.0, x)
+        row["int8_2_threads_paced_ms"] = paced_ms(fast, x, 0, PACED_GAP_S["vehicle"], max(4, 2 * reps))
+    return row
+
+
 def run(quick: bool) -> dict:
     if os.environ.get("TOAST_BENCH_THREADS"):
         torch.set_num_threads(int(os.environ["TOAST_BENCH_THREADS"]))
@@ -298,6 +343,8 @@ def run(quick: bool) -> dict:
     rows.append(_compare("K=10000, T=35, zero-cost model (controller only)", hold, hold,
                          vehicle_cost, veh_cfg, x_veh, max(4, reps // 4)))
 
+    rows.append(_native_row(max(3, reps // 8)))
+
     for r in rows:
         if "ours_gmacs" in r:
             r["fraction_of_matmul_peak"] = r["ours_gmacs"] / r["matmul_peak_gmacs"]
@@ -314,6 +361,11 @@ def run(quick: bool) -> dict:
             "speedup_same_callable gives pytorch_mppi our FusedMLP model too (controller overhead only)",
             "GMAC/s = network multiply-accumulates per command / time; matmul peak = the same addmm shapes alone",
             "medians of interleaved blocks; pytorch_mppi 0.9.1 SMPPI, same bounds, sigma, lambda, W, dt_a",
-        ],
+            "the last row: the native C controller (toast_controller.native) on the shipped vehicle model and the "
+            "race's cost against pytorch_mppi on the same model and cost (tools/bench/native.py); its figures "
+            "also give int8_2_threads_paced_ms (the opt-in int8 kernel, two threads, commands 10 ms apart)",
+        ] + ([f"native int8 on two threads, paced: {rows[-1]['int8_2_threads_paced_ms']:.1f} ms per MPC step "
+              f"(pytorch_mppi / it = {rows[-1]['pytorch_mppi_ms'] / rows[-1]['int8_2_threads_paced_ms']:.1f})"]
+             if "int8_2_threads_paced_ms" in rows[-1] else []),
         "figures": rows,
     }
