@@ -13,7 +13,6 @@ below 1e-4 (``0.0000...``), or a nested list of more than one. tests/test_number
 """
 from __future__ import annotations
 
-import re
 from typing import Sequence
 
 import orjson
@@ -48,7 +47,7 @@ def _repr_numbers(text: bytes) -> bytes:
         tail = part[part.rfind(b":") + 1:]  # the key and its colon off
         num = tail.lstrip(b"[").rstrip(b"]}")
         if num.startswith((b"0.0000", b"-0.0000")) or (_E in num and num not in (b"true", b"false")):
-            start = len(part) - len(tail) + len(tail) - len(tail.lstrip(b"["))
+            start = len(part) - len(tail.lstrip(b"["))  # where num starts
             parts[i] = part[:start] + repr(float(num)).encode() + part[start + len(num):]
     return b",".join(parts)
 
@@ -79,6 +78,8 @@ class FlatDictJson:
         keys = tuple(values)
         es = self._keys.get(keys, -1)
         if es == -1:
+            if len(self._keys) >= 64:  # a unit whose keys keep changing: the cache stays small
+                self._keys.clear()
             es = self._keys[keys] = self._key_es(keys)
         if es is None:
             return None
