@@ -146,7 +146,7 @@ def _struct_layout(cls: type[C.Structure], counts: dict[str, int]) -> struct.Str
     cost several times that."""
     fmt, at = "=", 0
     for name, ctype in cls._fields_:
-        offset, size = getattr(cls, name).offset, C.sizeof(ctype)
+        offset = getattr(cls, name).offset
         simple = ctype._type_ if hasattr(ctype, "_length_") else ctype  # a simple type's _type_ is its struct code
         count = counts.get(name, 1)
         fmt += "x" * (offset - at) + f"{count}{simple._type_}"

@@ -229,9 +229,9 @@ class Recorder:
         self.can_log_path = out_dir / "can.log"
         self.db = db
         self.ctx = foxglove.Context()
-        # zstd level 1 on the writing thread: a tenth fewer instructions per engine step than the
-        # default (level 3, a compression thread per CPU), and smaller files for these 128 KB
-        # chunks (docs/benchmarks.md, "SIL engine")
+        # zstd level 1 on the writing thread: against the default (level 3, a compression thread
+        # per CPU) 3 % fewer instructions and about a tenth less CPU time per engine step, and
+        # smaller files for these 128 KB chunks (docs/benchmarks.md, "The sixth pass")
         options = MCAPWriteOptions(chunk_size=chunk_size, compression=MCAPCompression.Zstd, profile="",
                                    compression_level=MCAP_ZSTD_LEVEL, compression_threads=0)
         self.writer = foxglove.open_mcap(str(self.mcap_path), allow_overwrite=True, context=self.ctx,
