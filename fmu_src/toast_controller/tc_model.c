@@ -496,7 +496,7 @@ static float feature_f32(int op, float v)
  * (remainder below 2^-25 of it) and s - 1 is exact where it matters (n <= 24). Every multiply-add
  * is one fused multiply-add and the division is IEEE's, in the scalar function (fmaf), the AVX2
  * loop (the scalar function vectorised) and the AVX-512 one alike: the same bits in every path.
- * Within 2 float32 ulps of tanh (tested on 3.2 million arguments). NaN stays NaN, +-inf gives
+ * Within 3 float32 ulps of tanh (tested on 3.2 million arguments). NaN stays NaN, +-inf gives
  * +-1, -0 stays -0. No branches. */
 #define TANH_SHIFT 12582912.0f       /* 1.5 * 2^23: adding it rounds to an integer */
 #define TANH_LOG2E 0x1.715476p+0f    /* 1 / ln2 */
@@ -585,40 +585,6 @@ __attribute__((target("avx512f"))) static void tanh_avx512(const float *restrict
 }
 #endif
 
-/* The bf16 kernel's tanh, all in float32 (16 lanes per AVX-512 vector, against 8 float64 lanes:
- * its error, a few float32 ulps, is far below the bfloat16 rounding of the next layer's input).
- * tanh|x| = -m / (2 + m) with m = e^z - 1, z = -2|x| in [-18, 0]: z = n ln2 + r (|r| <= ln2 / 2),
- * m = (e^r - 1) 2^n + (2^n - 1) with e^r - 1 a degree-7 Taylor polynomial without its constant
- * (so no cancellation for small |x|: one formula for all), 2^n in the exponent bits.
- * Branch-free: the loop vectorises. NaN stays NaN, +-inf gives +-1, -0 stays -0. */
-static float tanh_f32_of_f32(float x)
-{
-    const float shift = 12582912.0f; /* 1.5 * 2^23: adding it rounds to an integer */
-    const float log2e = 1.44269504f, ln2_hi = 0.693145752f, ln2_lo = 1.42860677e-6f;
-    float ax = fabsf(x), z, kf, r, q, scale, em1, t;
-    uint32_t ki, bits;
-    ax = ax > 9.0f ? 9.0f : ax; /* tanh(9) rounds to 1 */
-    z = -2.0f * ax;
-    kf = z * log2e + shift;
-    memcpy(&ki, &kf, sizeof ki);
-    kf -= shift;
-    r = (z - kf * ln2_hi) - kf * ln2_lo;
-    q = r * (1.0f + r * (1.0f / 2 + r * (1.0f / 6 + r * (1.0f / 24 + r * (1.0f / 120 + r * (1.0f / 720 +
-        r * (1.0f / 5040)))))));
-    bits = (ki - 0x4B400000u + 127u) << 23; /* n = ki's low bits - 2^22 (-26 <= n <= 0) */
-    memcpy(&scale, &bits, sizeof scale);
-    em1 = q * scale + (scale - 1.0f);
-    t = -em1 / (2.0f + em1);
-    t = x != x ? x : t;
-    return copysignf(t, x);
-}
-
-static void tanh_f32_loop(const float *restrict in, float *restrict out, size_t n)
-{
-    size_t i;
-    for (i = 0; i < n; ++i) out[i] = tanh_f32_of_f32(in[i]);
-}
-
 #if TC_HAVE_AVX2_KERNEL
 /* The bf16 kernel's tanh in AVX-512 intrinsics, 16 lanes, shortened to what a bfloat16 input
  * needs: x clamped to [-5.5, 5.5], then x P(x^2) / Q(x^2) with P quadratic and Q cubic in x^2
@@ -668,9 +634,12 @@ __attribute__((target("avx512f"))) static void tanh_f32_avx512(const float *rest
 #endif
 
 /* the bf16 kernel's tanh over `rows` rows of n values `stride` floats apart: AVX-512 where the
- * CPU has it (the bf16 kernel needs it anyway), else the portable formula */
+ * CPU has it (the bf16 and int8 kernels need it anyway), else the float32 path's tanh32 (within
+ * 3 ulps: more than a bfloat16 input needs; only tc_tanh_f32_bf16 gets there, as both kernels are
+ * refused without AVX-512) */
 static void tanh_bf16(const float *in, float *out, size_t n, int rows, size_t stride)
 {
+    size_t i;
     int r;
 #if TC_HAVE_AVX2_KERNEL
     if (__builtin_cpu_supports("avx512f")) {
@@ -678,7 +647,8 @@ static void tanh_bf16(const float *in, float *out, size_t n, int rows, size_t st
         return;
     }
 #endif
-    for (r = 0; r < rows; ++r) tanh_f32_loop(in + (size_t)r * stride, out + (size_t)r * stride, n);
+    for (r = 0; r < rows; ++r, in += stride, out += stride)
+        for (i = 0; i < n; ++i) out[i] = tanh32(in[i]);
 }
 
 void tc_tanh_f32_bf16(const float *in, float *out, size_t n)
