@@ -140,18 +140,21 @@ class _Internals(C.Structure):
                 ("riccati_fallback", C.c_int32), ("riccati_fallback_count", C.c_int32)]
 
 
-def _struct_layout(cls: type[C.Structure], counts: dict[str, int]) -> struct.Struct:
+def _struct_layout(cls: type[C.Structure], counts: dict[str, int]) -> tuple[struct.Struct, tuple[tuple[str, Any], ...]]:
     """A struct.Struct that unpacks, in one call, the first ``counts[name]`` values of each array
-    field of ``cls`` (all of a scalar field) into one flat tuple: a ctypes attribute read per field
-    cost several times that."""
-    fmt, at = "=", 0
+    field of ``cls`` (all of a scalar field) into one flat tuple, and each field's place in that
+    tuple (an index for a scalar, a slice for an array): a ctypes attribute read per field cost
+    several times that."""
+    fmt, at, values, parts = "=", 0, 0, []
     for name, ctype in cls._fields_:
         offset = getattr(cls, name).offset
         simple = ctype._type_ if hasattr(ctype, "_length_") else ctype  # a simple type's _type_ is its struct code
-        count = counts.get(name, 1)
-        fmt += "x" * (offset - at) + f"{count}{simple._type_}"
-        at = offset + count * C.sizeof(simple)
-    return struct.Struct(fmt + "x" * (C.sizeof(cls) - at))
+        count = counts.get(name)
+        fmt += "x" * (offset - at) + f"{count or 1}{simple._type_}"
+        at = offset + (count or 1) * C.sizeof(simple)
+        parts.append((name, values if count is None else slice(values, values + count)))
+        values += count or 1
+    return struct.Struct(fmt + "x" * (C.sizeof(cls) - at)), tuple(parts)
 
 
 def _stale() -> bool:
@@ -488,13 +491,7 @@ class NativeController:
         n, m = model.n, model.m
         counts = {"x0_star": n, "u0_star": m, "x1_star": n, "K": n * m, "reference": n, "error": n,
                   "feedback_term": m, "u": m}
-        self._internals_struct = _struct_layout(_Internals, counts)
-        parts, at = [], 0  # each key's index (a scalar) or slice (an array) in the unpacked tuple
-        for name, _ in _Internals._fields_:
-            count = counts.get(name)
-            parts.append((name, at if count is None else slice(at, at + count)))
-            at += 1 if count is None else count
-        self._internals_parts = tuple(parts)
+        self._internals_struct, self._internals_parts = _struct_layout(_Internals, counts)
         self.num_samples, self.horizon = int(config.smppi.num_samples), int(config.smppi.horizon)
         dtype = getattr(config, "dtype", "float32")
         if dtype not in PRECISIONS:
