@@ -15,7 +15,10 @@ Rows (same process, same machine; best of `repeats` runs):
   network every 100 ms, TOAST feedback every 10 ms);
 - TOAST pendulum, first run: the first of those repeats on its own. It is the process's first TOAST
   run, so it also pays whatever torch loads lazily on the first call inside the loop, as every
-  `toast run` does (the best-of row hides that).
+  `toast run` does (the best-of row hides that);
+- TOAST pendulum, native: the same scenario with the C unit (`toast run ... --native`, the
+  library's default kernel and threads), best of the repeats and the first of them: the figure of
+  issue #11's 20x goal, beside the torch unit's in the same command.
 The per-step split (microseconds per 10 ms step) comes from the engine's own timers: FMU (set
 inputs, doStep, get outputs), CAN (encode, E2E, send, receive, supervision, fallback), controller
 (the unit's step), recorder (frames, signals, truth, internals, scene, can.log).
@@ -145,6 +148,11 @@ def run(quick: bool = False) -> dict:
     toast_runs = _runs(1 if quick else 2, toast_s, controller="toast")
     rows += [_row("TOAST pendulum swing-up, random wind", max(toast_runs, key=lambda s: s["real_time_factor"])),
              _row("TOAST pendulum, first run of the process (as `toast run`)", toast_runs[0])]
+    native_runs = _runs(1 if quick else 2, toast_s, controller="toast",
+                        overrides={"controller": {"implementation": "native"}})
+    rows += [_row("TOAST pendulum, native C unit (as `toast run --native`)",
+                  max(native_runs, key=lambda s: s["real_time_factor"])),
+             _row("TOAST pendulum, native, its first run", native_runs[0])]
     compared = []  # (ref, its row or why none)
     for ref, baseline in baselines:
         if isinstance(baseline, list):
@@ -155,7 +163,7 @@ def run(quick: bool = False) -> dict:
             compared.append((ref, baseline))
     base_row = compared[0][1] if compared and isinstance(compared[0][1], dict) else None
     ref = compared[0][0] if compared else "none"
-    direct, toast = rows[-3], rows[-2:]
+    direct, toast, native = rows[-5], rows[-4:-2], rows[-2:]
     table = []
     for r in rows:
         sp = r["split"]
@@ -167,7 +175,10 @@ def run(quick: bool = False) -> dict:
         "rows": table,
         "notes": ["x real time = simulated seconds per wall second (best of the repeats; the engine-alone rows: "
                   "the repeat best by CPU); x real time (CPU) = per second of the running process's CPU time (robust "
-                  "to other jobs on the machine); goals: engine alone >= 200x, TOAST pendulum >= 20x on two cores",
+                  "to other jobs on the machine); goals: engine alone >= 200x, TOAST pendulum >= 20x on two cores "
+                  "(the native rows, as `toast run pendulum_swingup_random_wind --native`)",
+                  f"TOAST pendulum, native / torch unit (same command): {native[0]['rtf'] / toast[0]['rtf']:.2f}x "
+                  "real time (best runs)",
                   *[(f"engine alone vs baseline {r} (same command, same machine): "
                      f"{rows[0]['rtf_cpu'] / b['rtf_cpu']:.2f}x by CPU time") if isinstance(b, dict) else
                     f"baseline {r}: {b}" for r, b in compared],
@@ -190,5 +201,10 @@ def run(quick: bool = False) -> dict:
         "engine_direct_rtf": direct["rtf"],
         "toast_pendulum_rtf": toast[0]["rtf"],
         "toast_pendulum_success": toast[0]["success"],
+        "toast_pendulum_native_rtf": native[0]["rtf"],
+        "toast_pendulum_native_rtf_cpu": native[0]["rtf_cpu"],
+        "toast_pendulum_native_first_run_rtf": native[1]["rtf"],
+        "toast_pendulum_native_success": native[0]["success"],
+        "toast_pendulum_native_vs_torch": round(native[0]["rtf"] / toast[0]["rtf"], 2),
         "split_us": {r["label"]: r["split"] for r in rows},
     }
