@@ -129,6 +129,12 @@ def _best(label: str, repeats: int, duration: float, by_cpu: bool = False, **kw)
     return _row(label, max(_runs(repeats, duration, **kw), key=_cpu_factor if by_cpu else lambda s: s["real_time_factor"]))
 
 
+def _best_and_first(best: str, first: str, runs: list[dict]) -> list[dict]:
+    """The best of the runs by wall-clock factor, and the first of them on its own (the process's
+    first run of its kind, which pays the lazy loading the best-of row hides)."""
+    return [_row(best, max(runs, key=lambda s: s["real_time_factor"])), _row(first, runs[0])]
+
+
 def run(quick: bool = False) -> dict:
     from scenarios.math_threads import limit_math_threads
 
@@ -139,31 +145,23 @@ def run(quick: bool = False) -> dict:
     const = CONST
     at_start = machine()
     baselines = [_baseline_runs(repeats, engine_s, ref) for ref in baseline_refs()]
-    rows = [
-        _best("engine alone (constant controller, CAN + full recording)", repeats, engine_s, by_cpu=True,
-              controller="constant", overrides=const),
-        _best("engine, direct coupling (no CAN), full recording", repeats, engine_s, controller="constant",
-              overrides={**const, "can": {"coupling": "direct"}}),
-    ]
-    toast_runs = _runs(1 if quick else 2, toast_s, controller="toast")
-    rows += [_row("TOAST pendulum swing-up, random wind", max(toast_runs, key=lambda s: s["real_time_factor"])),
-             _row("TOAST pendulum, first run of the process (as `toast run`)", toast_runs[0])]
-    native_runs = _runs(1 if quick else 2, toast_s, controller="toast",
-                        overrides={"controller": {"implementation": "native"}})
-    rows += [_row("TOAST pendulum, native C unit (as `toast run --native`)",
-                  max(native_runs, key=lambda s: s["real_time_factor"])),
-             _row("TOAST pendulum, native, its first run", native_runs[0])]
-    compared = []  # (ref, its row or why none)
-    for ref, baseline in baselines:
-        if isinstance(baseline, list):
-            row = _row(f"engine alone, baseline {ref}", max(baseline, key=_cpu_factor))
-            rows.insert(1 + sum(1 for _, r in compared if isinstance(r, dict)), row)
-            compared.append((ref, row))
-        else:
-            compared.append((ref, baseline))
+    engine = _best("engine alone (constant controller, CAN + full recording)", repeats, engine_s, by_cpu=True,
+                   controller="constant", overrides=const)
+    direct = _best("engine, direct coupling (no CAN), full recording", repeats, engine_s, controller="constant",
+                   overrides={**const, "can": {"coupling": "direct"}})
+    toast = _best_and_first("TOAST pendulum swing-up, random wind",
+                            "TOAST pendulum, first run of the process (as `toast run`)",
+                            _runs(1 if quick else 2, toast_s, controller="toast"))
+    native = _best_and_first("TOAST pendulum, native C unit (as `toast run --native`)",
+                             "TOAST pendulum, native, its first run",
+                             _runs(1 if quick else 2, toast_s, controller="toast",
+                                   overrides={"controller": {"implementation": "native"}}))
+    # (ref, its row or why none)
+    compared = [(ref, _row(f"engine alone, baseline {ref}", max(baseline, key=_cpu_factor))
+                 if isinstance(baseline, list) else baseline) for ref, baseline in baselines]
     base_row = compared[0][1] if compared and isinstance(compared[0][1], dict) else None
     ref = compared[0][0] if compared else "none"
-    direct, toast, native = rows[-5], rows[-4:-2], rows[-2:]
+    rows = [engine, *(row for _, row in compared if isinstance(row, dict)), direct, *toast, *native]
     table = []
     for r in rows:
         sp = r["split"]
@@ -180,21 +178,21 @@ def run(quick: bool = False) -> dict:
                   f"TOAST pendulum, native / torch unit (same command): {native[0]['rtf'] / toast[0]['rtf']:.2f}x "
                   "real time (best runs)",
                   *[(f"engine alone vs baseline {r} (same command, same machine): "
-                     f"{rows[0]['rtf_cpu'] / b['rtf_cpu']:.2f}x by CPU time") if isinstance(b, dict) else
+                     f"{engine['rtf_cpu'] / b['rtf_cpu']:.2f}x by CPU time") if isinstance(b, dict) else
                     f"baseline {r}: {b}" for r, b in compared],
                   "baselines: TOAST_BENCH_SIL_BASELINE=REF[,REF...] (none: no baseline)",
                   "split from the engine's timers; the remainder of a step (loop, wind, metrics arrays) is not listed",
                   f"math library threads: {threads}"],
-        "engine_alone_rtf": rows[0]["rtf"],
-        "engine_alone_rtf_cpu": rows[0]["rtf_cpu"],
+        "engine_alone_rtf": engine["rtf"],
+        "engine_alone_rtf_cpu": engine["rtf_cpu"],
         "engine_alone_baseline": ref if base_row is not None else (compared[0][1] if compared else "none"),
         "engine_alone_baseline_rtf_cpu": base_row["rtf_cpu"] if base_row else None,
-        "engine_alone_speedup_cpu": round(rows[0]["rtf_cpu"] / base_row["rtf_cpu"], 2) if base_row else None,
+        "engine_alone_speedup_cpu": round(engine["rtf_cpu"] / base_row["rtf_cpu"], 2) if base_row else None,
         # every baseline of this run: its CPU-time factor and ours divided by it (same command, same machine)
         "engine_alone_baselines": [
-            {"ref": r, "rtf_cpu": b["rtf_cpu"], "speedup_cpu": round(rows[0]["rtf_cpu"] / b["rtf_cpu"], 2),
+            {"ref": r, "rtf_cpu": b["rtf_cpu"], "speedup_cpu": round(engine["rtf_cpu"] / b["rtf_cpu"], 2),
              "split_us": b["split"]} if isinstance(b, dict) else {"ref": r, "error": b} for r, b in compared],
-        "engine_alone_us_per_step_cpu": round(1e6 / rows[0]["rtf_cpu"] * 0.01, 1),
+        "engine_alone_us_per_step_cpu": round(1e6 / engine["rtf_cpu"] * 0.01, 1),
         "machine": {**at_start, "load_average_at_end": machine()["load_average"]},
         "toast_pendulum_rtf_cpu": toast[0]["rtf_cpu"],
         "toast_pendulum_first_run_rtf_cpu": toast[1]["rtf_cpu"],
