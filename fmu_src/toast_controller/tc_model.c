@@ -633,30 +633,6 @@ __attribute__((target("avx512f"))) static void tanh_f32_avx512(const float *rest
 }
 #endif
 
-/* the bf16 kernel's tanh over `rows` rows of n values `stride` floats apart: AVX-512 where the
- * CPU has it (the bf16 and int8 kernels need it anyway), else the float32 path's tanh32 (within
- * 3 ulps: more than a bfloat16 input needs; only tc_tanh_f32_bf16 gets there, as both kernels are
- * refused without AVX-512) */
-static void tanh_bf16(const float *in, float *out, size_t n, int rows, size_t stride)
-{
-    size_t i;
-    int r;
-#if TC_HAVE_AVX2_KERNEL
-    if (__builtin_cpu_supports("avx512f")) {
-        tanh_f32_avx512(in, out, n, rows, stride);
-        return;
-    }
-#endif
-    for (r = 0; r < rows; ++r, in += stride, out += stride)
-        for (i = 0; i < n; ++i) out[i] = tanh32(in[i]);
-}
-
-void tc_tanh_f32_bf16(const float *in, float *out, size_t n)
-{
-    if (in == NULL || out == NULL || in == out) return;
-    tanh_bf16(in, out, n, 1, 0);
-}
-
 /* tanh32 over `rows` rows of n values `stride` floats apart, with the widest vectors
  * `kernel` allows (the same bits); one dispatch per layer of a block, not per row */
 static void tanh_fast(const float *in, float *out, size_t n, int rows, size_t stride, int kernel)
@@ -682,6 +658,27 @@ void tc_tanh_f32(const float *in, float *out, size_t n)
 {
     if (in == NULL || out == NULL) return;
     tanh_fast(in, out, n, 1, 0, TC_KERNEL_AVX512);
+}
+
+/* the bf16 kernel's tanh over `rows` rows of n values `stride` floats apart: AVX-512 where the
+ * CPU has it (the bf16 and int8 kernels need it anyway), else the float32 path's tanh (tanh32,
+ * within 3 ulps: more than a bfloat16 input needs; only tc_tanh_f32_bf16 gets there, as both
+ * kernels are refused without AVX-512); `in` and `out` do not overlap */
+static void tanh_bf16(const float *in, float *out, size_t n, int rows, size_t stride)
+{
+#if TC_HAVE_AVX2_KERNEL
+    if (__builtin_cpu_supports("avx512f")) {
+        tanh_f32_avx512(in, out, n, rows, stride);
+        return;
+    }
+#endif
+    tanh_fast(in, out, n, rows, stride, TC_KERNEL_AVX512);
+}
+
+void tc_tanh_f32_bf16(const float *in, float *out, size_t n)
+{
+    if (in == NULL || out == NULL || in == out) return;
+    tanh_bf16(in, out, n, 1, 0);
 }
 
 /* dst = tanh(src) over `rows` rows of n values `stride` floats apart, the two not overlapping */
