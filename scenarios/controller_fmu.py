@@ -230,4 +230,5 @@ def controller_fmu_factory(fmu_path: Path) -> Callable[[Any, str, int], Controll
                                  f"{have} s, the scenario needs {want} s")
         return fmu
 
+    build.implementation = "fmu"  # type: ignore[attr-defined]  # summary.json's "implementation"
     return build

@@ -225,6 +225,14 @@ class Engine:
         self.plot = plot  # plot.png (a sweep's runs without run folders skip it: about 1 s each)
         self.scenario = with_controller(scenario, self.kind)  # checked for that kind (scenario_file)
         self.controller_factory = controller_factory or build_controller  # e.g. scenarios.controller_fmu
+        # what runs the controller, for summary.json and the recording's metadata: the SMPPI kinds'
+        # [controller] implementation ("native" C or "python" torch), a factory's own word
+        # (controller_fmu_factory: "fmu"), "python" for the constant and PD units
+        if controller_factory is not None:
+            self.implementation = str(getattr(controller_factory, "implementation", "external"))
+        else:
+            self.implementation = (self.scenario.controller.implementation if self.kind in SMPPI_CONTROLLERS
+                                   else "python")
         self.overrides = overrides or {}
         self.seed = scenario.seed if seed is None else seed
         self.out_dir = Path(out_dir)
@@ -521,7 +529,8 @@ class Engine:
     def _metadata(self, steps: int, scene_every: int) -> dict[str, dict[str, str]]:
         sc = self.scenario
         return {
-            "run": {"scenario": sc.name, "scenario_file": sc.path.name, "controller": self.kind, "seed": str(self.seed),
+            "run": {"scenario": sc.name, "scenario_file": sc.path.name, "controller": self.kind,
+                    "implementation": self.implementation, "seed": str(self.seed),
                     "plant": sc.plant.model, "fmi_version": str(sc.plant.fmi_version), "task": sc.task,
                     "step_s": repr(sc.step), "steps": str(steps), "duration_s": repr(sc.duration),
                     "scene_every_steps": str(scene_every), "coupling": sc.can.coupling,
@@ -573,6 +582,7 @@ class Engine:
             "scenario": sc.name,
             "scenario_file": str(sc.path),
             "controller": self.kind,
+            "implementation": self.implementation,
             "seed": self.seed,
             "plant": sc.plant.model,
             "task": sc.task,

@@ -56,6 +56,7 @@ class NodeOptions:
     fmu: Path | None = None  # plant only: this FMU instead of the plant description's (no build)
     rx_wait_s: float = 0.006  # a step waits for its input frames until period start + this
     native: bool = False  # controller only: the C controller (scenario key controller.implementation = "native")
+    python: bool = False  # controller only: the torch reference unit (controller.implementation = "python")
 
 
 class _Stop:
@@ -100,12 +101,16 @@ class Node:
             raise UsageError("--fmu: only the plant node runs an FMU")
         if options.light is not None and options.role != "controller":
             raise UsageError("--light: only the controller node has a light mode")
-        if options.native and (options.role != "controller" or options.light is not None):
-            raise UsageError("--native: only the controller node without --light runs the native controller")
+        for flag in ("native", "python"):
+            if getattr(options, flag) and (options.role != "controller" or options.light is not None):
+                raise UsageError(f"--{flag}: only the controller node without --light chooses the implementation")
+        if options.native and options.python:
+            raise UsageError("--native and --python: choose one")
         self.o = options
         # only a controller node running the scenario's own controller needs its table checked (torch)
         runs_controller = options.role == "controller" and options.light is None
-        overrides = {"controller": {"implementation": "native"}} if options.native else None
+        implementation = "native" if options.native else "python" if options.python else None
+        overrides = {"controller": {"implementation": implementation}} if implementation else None
         self.sc = scenario_file.load(options.scenario, db, check_controller=runs_controller, overrides=overrides)
         self.db = db or self.sc.db or can_database.load()
         self.h = self.sc.step

@@ -59,7 +59,7 @@ class ControllerSection:
     parameters: dict[str, Any] = field(default_factory=dict)  # ControllerConfig fields (+ smppi table)
     value: tuple[float, ...] = ()  # constant: the command
     kp: tuple[float, ...] = ()  # pd: u = -kp . e - kd . e_dot (per state: gains on the state error)
-    implementation: str = "python"  # SMPPI kinds: "python" (toast_controller.unit) or "native" (the C library)
+    implementation: str = "native"  # SMPPI kinds: "native" (the C library, the default where the plant has a native cost) or "python" (toast_controller.unit, the torch reference)
     native_kernel: str = "avx512"  # [controller.native] kernel: the C rollouts' GEMM (bf16, int8: opt-in, lower precision)
     native_threads: int | str = "auto"  # [controller.native] threads: the C rollouts' worker threads (or "auto")
 
@@ -362,7 +362,11 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
     controller_parameters = {k: cparams.get(k, "any") for k in list(cparams.data)}
     value = ct.get("value", "floats", ())
     kp = ct.get("kp", "floats", ())
-    implementation = ct.get("implementation", "str", "python")
+    implementation = ct.get("implementation", "str", None)
+    if implementation is None:  # the C controller wherever it can run this plant, else the torch unit
+        from toast_controller.native import native_supported
+
+        implementation = "native" if native_supported(profile) else "python"
     if implementation not in IMPLEMENTATIONS:
         raise ct.error("implementation", f"unknown implementation {implementation!r} (known: "
                                          f"{', '.join(IMPLEMENTATIONS)})")

@@ -312,9 +312,14 @@ def test_cli_export_controller_native_writes_both_versions(tmp_path: Path, capsy
     assert read_model_description(str(out)).fmiVersion == "3.0"
     assert read_model_description(str(tmp_path / "ctl_fmi2.fmu")).fmiVersion == "2.0"
     assert "needs no Python" in capsys.readouterr().out
-    assert main(["fmus", "export-controller", "--fmi-version", "2", "--plant", "pendulum",
+    assert main(["fmus", "export-controller", "--python", "--fmi-version", "2", "--plant", "pendulum",
                  "--model", MODELS["pendulum"], "--out", str(tmp_path / "x.fmu")]) == 2
-    assert "needs --native" in capsys.readouterr().err
+    assert "the pythonfmu3 FMU (--python) is FMI 3.0 only" in capsys.readouterr().err
+    # the native FMU is the default: no flag writes it
+    assert main(["fmus", "export-controller", "--fmi-version", "2", "--plant", "pendulum",
+                 "--model", MODELS["pendulum"], "--out", str(tmp_path / "d.fmu")]) == 0
+    assert read_model_description(str(tmp_path / "d.fmu")).fmiVersion == "2.0"
+    assert "native C controller" in capsys.readouterr().out
     assert main(["fmus", "export-controller", "--native", "--plant", "pendulum",
                  "--model", MODELS["cartpole"], "--out", str(tmp_path / "y.fmu")]) == 2
     assert not (tmp_path / "y.fmu").exists()

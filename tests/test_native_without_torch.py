@@ -103,6 +103,58 @@ def test_an_unwritable_cache_without_the_model_falls_back_to_the_run_folder(tmp_
     assert path.read_bytes() == write_weights(MODEL, tmp_path / "fresh.bin").read_bytes()
 
 
+@pytest.mark.parametrize("scenario, extra, status", [
+    ("pendulum_swingup_random_wind", [], 0),  # the README's first run, whole, plot included: a success
+    # cut short, so no success (exit 1), but the whole command with its checks and plot
+    ("cartpole_swingup_random_wind", ["--duration", "0.5", "--set", "pass.final_window=0.5"], 1),
+    ("vehicle_lap_uniform", ["--duration", "0.5", "--set", "pass.final_window=0.5"], 1),
+])
+def test_toast_run_by_default_runs_c_and_imports_no_torch(tmp_path: Path, scenario: str, extra: list[str],
+                                                          status: int) -> None:
+    """`toast run S` without flags, as a user runs it: the C controller (summary.json says so) and
+    the whole command, scenario checks and plot included, never imports torch (python -X importtime
+    lists every module a process imports)."""
+    import json
+
+    from scenarios import scenario_file
+    from toast_controller.native import model_weights
+
+    model_weights(scenario_file.load(scenario).controller.model, tmp_path)  # the cache, as install.sh fills it
+    out = subprocess.run([sys.executable, "-X", "importtime", "-m", "scenarios.cli", "run", scenario,
+                          "--quiet", "--out", str(tmp_path / "run"), *extra],
+                         cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert out.returncode == status, out.stderr[-3000:]
+    imported = {line.split("|")[-1].strip() for line in out.stderr.splitlines() if line.startswith("import time:")}
+    assert "scenarios.engine" in imported and "toast_controller.native" in imported
+    assert not {m for m in imported if m == "torch" or m.startswith("torch.")}
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["implementation"] == "native" and summary["controller"] == "toast"
+    assert (tmp_path / "run" / "plot.png").is_file()
+
+
+def test_python_flag_runs_the_torch_unit(tmp_path: Path) -> None:
+    """`--python` picks the torch reference unit, and the summary says so."""
+    import json
+
+    from scenarios.cli import main
+
+    assert main(["run", "pendulum_swingup_random_wind", "--python", "--duration", "0.3", "--quiet",
+                 "--set", "pass.final_window=0.3", "--out", str(tmp_path / "run")]) == 1  # too short to succeed
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["implementation"] == "python"
+    assert main(["run", "pendulum_swingup_random_wind", "--python", "--native", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_a_plant_without_a_native_cost_defaults_to_the_torch_unit() -> None:
+    """The default is the C controller only where the plant's cost exists in C."""
+    import dataclasses
+
+    from plant_models.registry import plant
+    from toast_controller.native import native_supported
+
+    assert all(native_supported(plant(p)) for p in ("pendulum", "cartpole", "vehicle"))
+    assert not native_supported(dataclasses.replace(plant("pendulum"), running_cost="mymodule:my_cost"))
+
+
 def test_toast_run_native_imports_no_torch(tmp_path: Path) -> None:
     """`toast run S --native` as a user runs it: the whole command, plot included, never imports
     torch (python -X importtime lists every module a process imports)."""

@@ -1,4 +1,4 @@
-"""`toast fmus export-controller --plant vehicle`: the vehicle controller as an FMI 3.0 FMU.
+"""`toast fmus export-controller --python --plant vehicle`: the vehicle controller as a pythonfmu3 FMI 3.0 FMU.
 
 Protects: the export that used to be refused now writes an FMU that passes fmpy's validate_fmu,
 carries the vehicle model file and the track cost map, has the Vehicle FMU's output names as
@@ -38,7 +38,7 @@ K_TEST = 128
 def vehicle_fmu(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("fmu") / "VehicleController.fmu"
     with redirect_stdout(io.StringIO()):
-        rc = cli.main(["fmus", "export-controller", "--model", str(MODEL), "--plant", "vehicle", "--out", str(out)])
+        rc = cli.main(["fmus", "export-controller", "--python", "--model", str(MODEL), "--plant", "vehicle", "--out", str(out)])
     assert rc == 0
     return out
 

@@ -67,6 +67,17 @@ def auto_threads(num_samples: int) -> int:
     return max(1, min(cores, 64, -(-int(num_samples) // SAMPLES_PER_THREAD)))
 
 
+# the running-cost factories whose cost the C library has (the plant descriptions' running_cost)
+NATIVE_COSTS = ("toast_controller.costs:pendulum_cost", "toast_controller.costs:cartpole_cost",
+                "toast_controller.costs:vehicle_cost")
+
+
+def native_supported(plant: Any) -> bool:
+    """Whether the C controller can run ``plant`` (a PlantSpec): its cost and initial action exist in
+    C. Decides the default of ``[controller] implementation`` without loading the library or torch."""
+    return plant.running_cost in NATIVE_COSTS and plant.initial_action in INITIAL_ACTIONS
+
+
 def kernel_available(kernel: str) -> bool:
     """Whether this CPU runs ``kernel`` itself (the float32 ones otherwise fall back to a narrower
     one with the same bits; bf16 and int8 are refused)."""

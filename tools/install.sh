@@ -38,3 +38,7 @@ $PY -m pip install -q --disable-pip-version-check -e ".[test,bench]"
 
 echo "install.sh: toast fmus build"
 $PY -m scenarios.cli fmus build
+# the default controller is the C one: its library and the shipped models' record files now, so a
+# first run imports no torch (toast_controller/export/native_weights.py, the record cache)
+echo "install.sh: toast fmus prepare-native"
+$PY -m scenarios.cli fmus prepare-native >/dev/null

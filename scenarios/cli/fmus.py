@@ -15,7 +15,10 @@ from scenarios.errors import UsageError
 # (action, module that implements it, one-line help). "" = this module's build_* functions.
 ACTIONS: tuple[tuple[str, str, str], ...] = (
     ("build", "", "build the plant FMUs (FMI 3.0 and FMI 2.0) with CMake"),
-    ("export-controller", "scenarios.cli.fmus_export", "export the controller unit as an FMI 3.0 FMU (--native: C, FMI 3.0 / 2.0)"),
+    ("export-controller", "scenarios.cli.fmus_export",
+     "export the controller as an FMU (the C controller, FMI 3.0 / 2.0; --python: the torch unit, FMI 3.0)"),
+    ("prepare-native", "scenarios.cli.fmus_native",
+     "build the C controller's library and the shipped models' record files (no torch at run time)"),
 )
 
 

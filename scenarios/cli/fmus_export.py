@@ -1,6 +1,6 @@
-"""`toast fmus export-controller`: the controller unit as an FMI 3.0 co-simulation FMU (pythonfmu3),
-or with `--native` the C controller as an FMI 3.0 and/or FMI 2.0 co-simulation FMU that needs no
-Python (toast_controller/export/native_fmu.py).
+"""`toast fmus export-controller`: the C controller as an FMI 3.0 and/or FMI 2.0 co-simulation FMU
+that needs no Python (toast_controller/export/native_fmu.py; the default), or with `--python` the
+torch reference unit as an FMI 3.0 co-simulation FMU (pythonfmu3).
 
 Called by scenarios/cli/fmus.py, which owns the `fmus` sub-command; this module only adds the
 `export-controller` action.
@@ -25,10 +25,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="JSON object of ControllerConfig fields (smppi: nested object) that set the "
                              "FMU's parameter start values")
     parser.add_argument("--native", action="store_true",
-                        help="the native C controller (fmu_src/toast_controller): no Python, numpy or torch "
-                             "on the importing machine; same variables as the pythonfmu3 FMU")
+                        help="the native C controller (fmu_src/toast_controller), the default: no Python, numpy "
+                             "or torch on the importing machine; same variables as the pythonfmu3 FMU")
+    parser.add_argument("--python", action="store_true",
+                        help="the torch reference unit as a pythonfmu3 FMU (FMI 3.0 only; the importing machine "
+                             "needs CPython 3.11 with numpy, scipy and torch)")
     parser.add_argument("--fmi-version", choices=("3", "2", "both"), default="3",
-                        help="with --native: FMI version of the FMU written to --out; 'both' writes FMI 3 to "
+                        help="FMI version of the native FMU written to --out; 'both' writes FMI 3 to "
                              "--out and FMI 2 beside it as <stem>_fmi2.fmu (default: %(default)s)")
 
 
@@ -44,10 +47,12 @@ def main(args: argparse.Namespace) -> int:
             config = config_from_json(args.config.read_text(), default_config(args.plant))
         except (ValueError, TypeError) as exc:
             raise UsageError(f"{args.config}: {exc}") from None
-    if args.native:
+    if args.native and args.python:
+        raise UsageError("--native and --python: choose one")
+    if not args.python:
         return _native(args, config)
     if args.fmi_version != "3":
-        raise UsageError("--fmi-version 2 / both needs --native (the pythonfmu3 FMU is FMI 3.0 only)")
+        raise UsageError("--fmi-version 2 / both: the pythonfmu3 FMU (--python) is FMI 3.0 only")
     try:
         out = build_controller_fmu(args.model, args.plant, args.out, config=config, target=args.target)
     except ExportError as exc:

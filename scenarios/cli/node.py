@@ -46,7 +46,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             p.add_argument("--light", type=Path, default=None,
                            help="playback file: fixed-gain feedback on a recorded feed-forward (no torch)")
             p.add_argument("--native", action="store_true",
-                           help="the native C controller (as the scenario key controller.implementation = \"native\")")
+                           help="the native C controller (the default where the plant has a native cost; as the "
+                                "scenario key controller.implementation = \"native\")")
+            p.add_argument("--python", action="store_true",
+                           help="the torch reference unit instead (as controller.implementation = \"python\")")
     p = sub.add_parser("record-light", help="record a light-mode playback file from an in-process run")
     _common(p)
     p.add_argument("--out", type=Path, required=True, help="playback JSON file to write")
@@ -72,6 +75,7 @@ def main(args: argparse.Namespace) -> int:
                           out_dir=args.out, duration=args.duration, seed=args.seed,
                           controller=getattr(args, "controller", None), light=getattr(args, "light", None),
                           fmu=getattr(args, "fmu", None), native=getattr(args, "native", False),
+                          python=getattr(args, "python", False),
                           rx_wait_s=args.rx_wait)
     summary = run_node(options)
     return 1 if summary["error"] else 0

@@ -31,10 +31,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="drive this controller FMU (toast fmus export-controller) through fmpy instead of the "
                         "in-process controller")
     p.add_argument("--native", action="store_true",
-                   help="run the SMPPI controller kinds in C (toast_controller/native.py, no torch once the model's "
-                        "record file is cached; the rollouts on one thread per 500 samples, at most one per core: "
-                        "[controller.native] threads, TOAST_NATIVE_THREADS): the same as --set "
-                        "'controller.implementation=\"native\"'")
+                   help="the SMPPI controller kinds in C (the default wherever the plant has a native cost; "
+                        "toast_controller/native.py, no torch once the model's record file is cached; the "
+                        "rollouts on one thread per 500 samples, at most one per core: [controller.native] "
+                        "threads, TOAST_NATIVE_THREADS): the same as --set 'controller.implementation=\"native\"'")
+    p.add_argument("--python", action="store_true",
+                   help="the SMPPI controller kinds as the torch reference unit (toast_controller/unit.py) "
+                        "instead of C: the same as --set 'controller.implementation=\"python\"'")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="set",
                    help="override any scenario key, dotted path and a TOML value, repeatable; e.g. "
                         "--set controller.parameters.smppi.num_samples=1000 --set race.laps=3")
@@ -74,10 +77,13 @@ def main(args: argparse.Namespace) -> int:
         overrides["duration"] = args.duration
     for item in args.set:
         _set(overrides, item)
-    if args.native:
+    if args.native and args.python:
+        raise UsageError("--native and --python: choose one")
+    if args.native or args.python:
         if args.controller_fmu is not None:
-            raise UsageError("--native and --controller-fmu: choose one (the FMU carries its own implementation)")
-        overrides.setdefault("controller", {})["implementation"] = "native"
+            raise UsageError(f"--{'native' if args.native else 'python'} and --controller-fmu: choose one "
+                             "(the FMU carries its own implementation)")
+        overrides.setdefault("controller", {})["implementation"] = "native" if args.native else "python"
     can = {k: v for k, v in (("interface", args.interface), ("channel", args.channel)) if v is not None}
     if args.realtime:
         can["realtime"] = True

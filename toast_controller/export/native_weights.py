@@ -28,6 +28,7 @@ import hashlib
 import os
 import re
 import struct
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -150,7 +151,7 @@ def write_cost_map(track: Any, out: str | Path) -> Path:
     return out
 
 
-def cached_weights(model_file: str | Path, cache_dir: str | Path) -> Path:
+def cached_weights(model_file: str | Path, cache_dir: str | Path, announce: bool = True) -> Path:
     """The record file of ``model_file`` in ``cache_dir``, written (with torch) only when no file
     for the same content and format is there. The name carries the content's SHA-256, so an edited
     or retrained model never meets a stale record file; the write goes through a temporary name, so
@@ -165,6 +166,9 @@ def cached_weights(model_file: str | Path, cache_dir: str | Path) -> Path:
     out = Path(cache_dir) / f"{model_file.stem}-{digest[:20]}-v{FORMAT_VERSION}.bin"
     if out.is_file():
         return out
+    if announce:  # a first use: the C path's one torch import, said once (`toast fmus prepare-native` avoids it)
+        print(f"toast: writing the C controller's record file of {model_file.name} into {Path(cache_dir)} "
+              "(first use of this model; loads torch once)", file=sys.stderr, flush=True)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     write_weights(model_file, tmp)
     os.replace(tmp, out)
