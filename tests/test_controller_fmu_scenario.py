@@ -29,8 +29,10 @@ def controller_fmu(tmp_path_factory) -> Path:
 
 
 def test_fmu_to_fmu_over_can_matches_in_process_controller(controller_fmu, tmp_path):
+    # the pythonfmu3 FMU carries the torch unit: compared with the in-process torch unit
     over = {"duration": 2.0, "pass": {"final_window": 1.0}}
-    ref = run_scenario(SCENARIO, seed=11, out_dir=tmp_path / "in_process", overrides=over)
+    ref = run_scenario(SCENARIO, seed=11, out_dir=tmp_path / "in_process",
+                       overrides={**over, "controller": {"implementation": "python"}})
     fmu = run_scenario(SCENARIO, seed=11, out_dir=tmp_path / "fmu", overrides=over,
                        controller_factory=controller_fmu_factory(controller_fmu))
     assert fmu.summary["can"]["coupling"] == "can" and fmu.summary["can"]["frames"] == ref.summary["can"]["frames"] > 0

@@ -226,6 +226,11 @@ def test_vehicle_float64_commands_equal_python_float64() -> None:
         assert np.abs(np.subtract(inn["K"], ip["K"])).max() < 2e-6 * np.abs(ip["K"]).max()
         assert math.isclose(inn["mpc_cost_min"], ip["mpc_cost_min"], rel_tol=1e-7)
         assert math.isclose(inn["mpc_effective_samples"], ip["mpc_effective_samples"], rel_tol=1e-6)
+        # the plan the scene draws: the C unit's rollout start (state and past pairs) and nominal
+        # sequence rolled out as the torch unit does (the history, H = 4, is what can go wrong)
+        plan_n, plan_py = nat.planned_states(), py.planned_states()
+        assert plan_n.shape == plan_py.shape == (s.horizon, 6)
+        np.testing.assert_allclose(plan_n, plan_py, rtol=0, atol=1e-6 * (1 + np.abs(plan_py).max()))
 
 
 def test_precision_switch_threads_and_refusals() -> None:

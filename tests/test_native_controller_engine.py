@@ -142,7 +142,8 @@ def test_the_native_table_picks_the_kernel_and_threads_and_refuses_bad_values() 
             scenario_file.load(SCENARIO, check_controller=True,
                                overrides={"controller": {"implementation": "native", "native": native}})
     with pytest.raises(UsageError, match=r"controller.native.kernel: only for implementation = \"native\""):
-        scenario_file.load(SCENARIO, check_controller=True, overrides={"controller": {"native": {"kernel": "avx2"}}})
+        scenario_file.load(SCENARIO, check_controller=True,
+                           overrides={"controller": {"implementation": "python", "native": {"kernel": "avx2"}}})
 
 
 def test_parameters_dtype_float64_runs_the_native_controller_in_float64() -> None:

@@ -227,6 +227,7 @@ def library() -> C.CDLL:
         "tc_model_rollout_f64": (I, [VP, I, P(D), P(D), P(D)]),
         "tc_controller_internals": (None, [VP, P(_Internals)]), "tc_controller_error": (C.c_char_p, [VP]),
         "tc_controller_sequences": (None, [VP, P(D), P(D)]),
+        "tc_controller_plan_rollout_start": (I, [VP, P(D), I]),
         "tc_controller_set_sequences": (I, [VP, P(D), P(D)]),
         "tc_controller_plan_due": (I, [VP, D]), "tc_controller_plan_start": (I, [VP, D, P(D)]),
         "tc_controller_plan_compute": (I, [VP]), "tc_controller_plan_commit": (I, [VP]),
@@ -626,6 +627,21 @@ class NativeController:
         U, A = np.zeros((self.horizon, self.m)), np.zeros((self.horizon, self.m))
         self._lib.tc_controller_sequences(self._ptr, _dp(U), _dp(A))
         return U, A
+
+    def planned_states(self) -> np.ndarray:
+        """The states ``[T, n]`` the last MPC command expects, as ControllerUnit.planned_states: its
+        nominal action sequence rolled out through the model (in the controller's precision) from
+        the rollout start it planned from. For displays (the scene's plan); not used for control."""
+        x = np.zeros(self.model.rollout_dim)
+        if self._lib.tc_controller_plan_rollout_start(self._ptr, _dp(x), x.size) != 0:
+            return np.zeros((0, self.n))
+        _, actions = self.sequences()
+        out = []
+        for a in actions:
+            x = (self.model.rollout_f64(x, a) if self.precision == "float64" else
+                 self.model.rollout(x, a).astype(np.float64))[0]
+            out.append(x[: self.n].copy())
+        return np.array(out)
 
 
 def model_weights(model_path: str | Path, fallback_dir: str | Path) -> Path:

@@ -201,6 +201,10 @@ TC_API const char *tc_controller_error(const TcController *c);
 /* The nominal sequences U, A [T][m] of the last command (in float32 precision float32 values as
  * doubles). */
 TC_API void tc_controller_sequences(const TcController *c, double *U, double *A);
+/* The rollout start of the committed plan (the state it planned from and the past pairs, the
+ * model's rollout_dim values): with the last command's A, the states the plan expects (for
+ * displays). 0, or -1 without a committed plan or with len below rollout_dim. */
+TC_API int tc_controller_plan_rollout_start(const TcController *c, double *x, int len);
 /* Overwrite the nominal sequences U, A [T][m] (rounded to float32 in float32 precision): the
  * equality test starts each command from the Python controller's sequences, so rounding
  * differences do not accumulate. */

@@ -23,6 +23,7 @@ typedef struct {
     double t0, x0_star[TC_MAX_N], u0_star[TC_MAX_M], x1_star[TC_MAX_N], K[TC_MAX_M * TC_MAX_N];
     double cost_min, cost_mean, ess; /* SMPPI's statistics of this command */
     char error[TC_ERR_LEN];          /* the Riccati fallback's message, when fallback */
+    double rollout_x[TC_MAX_N + 15 * (TC_MAX_N + TC_MAX_M)]; /* the rollout start it planned from */
 } TcPlan;
 
 struct TcController {
@@ -574,6 +575,7 @@ int tc_controller_plan_compute(TcController *c)
         return -1;
     tc_smppi_command(&c->smppi, c->pending_x, u0);
     plan_period(c, &c->pending, c->pending.t0, c->pending_x, u0);
+    memcpy(c->pending.rollout_x, c->pending_x, sizeof c->pending.rollout_x);
     c->pending.cost_min = c->smppi.cost_min;
     c->pending.cost_mean = c->smppi.cost_mean;
     c->pending.ess = c->smppi.ess;
@@ -734,6 +736,15 @@ void tc_controller_internals(const TcController *c, TcInternals *o)
     o->mpc_effective_samples = c->has_plan ? c->plan.ess : NAN;
     o->riccati_fallback = c->has_plan && c->plan.fallback;
     o->riccati_fallback_count = c->fallback_count;
+}
+
+int tc_controller_plan_rollout_start(const TcController *c, double *x, int len)
+{
+    const int dim = c == NULL ? 0 : c->n + (c->H > 1 ? (c->H - 1) * (c->n + c->m) : 0);
+    if (c == NULL || x == NULL || !c->has_plan || len < dim)
+        return -1;
+    memcpy(x, c->plan.rollout_x, sizeof(double) * (size_t)dim);
+    return 0;
 }
 
 void tc_controller_sequences(const TcController *c, double *U, double *A)

@@ -157,8 +157,17 @@ class ToastController(Fmi3Slave):
         self._out["riccati_fallback_count"] = float(internals["riccati_fallback_count"])
 
     def _build_unit(self):
-        if str(self._resources) not in sys.path:
-            sys.path.insert(0, str(self._resources))
-        from toast_controller.export.runtime import build_unit
+        # the FMU's copy of the package, unless the host has imported one already; the path entry is
+        # taken out again at once, so the host's later imports and the processes it spawns (which
+        # inherit sys.path: a sweep's Dask workers) never pick up a folder the FMU deletes on unload
+        entry = str(self._resources)
+        added = entry not in sys.path
+        if added:
+            sys.path.insert(0, entry)
+        try:
+            from toast_controller.export.runtime import build_unit
+        finally:
+            if added and entry in sys.path:
+                sys.path.remove(entry)
 
         return build_unit(self._spec, dict(self._par), self._resources / self._spec["model_file"])
