@@ -145,3 +145,51 @@ def test_the_merged_protocol_report_draws_fig6_per_plant_from_the_kept_runs(tmp_
             im.verify()
     text = (tmp_path / "report.md").read_text()
     assert text.count("![Fig. 6](fig6_tracking_error_") == 2
+
+
+def _report_cli(table: Path, out: Path, capsys) -> tuple[int, str]:
+    from scenarios.cli import main
+
+    rc = main(["report", "sweep", str(table), "--out", str(out)])
+    return rc, capsys.readouterr().err
+
+
+def test_a_truncated_results_table_is_one_line_naming_the_line(tmp_path, capsys):
+    """A results.csv cut short mid-row (a sweep killed while writing it) is refused in one line
+    naming the line, exit 2 (it was a TypeError traceback from a row with missing cells)."""
+    raw = (DATA / "results.csv").read_text()
+    lines = raw.splitlines(keepends=True)
+    cut = tmp_path / "results.csv"
+    cut.write_text("".join(lines[:5]) + lines[5][: len(lines[5]) // 2])
+    rc, err = _report_cli(cut, tmp_path / "r", capsys)
+    assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert f"{cut}: line 6: " in err and "truncated" in err
+    assert not (tmp_path / "r" / "report.md").exists()
+
+
+@pytest.mark.parametrize("column, value, problem", [
+    ("state_cost_mean", "fast", "'fast' is not a number"),
+    ("steady.derivative_action_rms", "[0.1, oops]", "is not an array of numbers"),
+    ("success", "maybe", "'maybe' is not true / false"),
+])
+def test_text_in_a_numeric_column_is_refused_naming_column_and_line(tmp_path, capsys, column, value, problem):
+    """Text where the report reads a number was averaged silently as NaN: now it is named."""
+    with open(DATA / "results.csv", newline="") as f:
+        reader = csv.DictReader(f)
+        rows, columns = list(reader), list(reader.fieldnames or [])
+    assert column in columns
+    rows[2][column] = value
+    bad = tmp_path / "results.csv"
+    with open(bad, "w", newline="") as f:
+        w = csv.DictWriter(f, columns)
+        w.writeheader()
+        w.writerows(rows)
+    rc, err = _report_cli(bad, tmp_path / "r", capsys)
+    assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert f"{bad}: line 4: column {column}: " in err and problem in err
+    rows[2][column] = ""  # an empty cell (a failed case has no figures) is accepted
+    with open(bad, "w", newline="") as f:
+        w = csv.DictWriter(f, columns)
+        w.writeheader()
+        w.writerows(rows)
+    assert sweep_report.load_table(bad).rows[2][column] == ""

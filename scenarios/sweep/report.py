@@ -48,14 +48,29 @@ def load_table(path: Path) -> SweepTable:
         raise UsageError(f"{path}: no such results table (toast sweep writes DIR/results.csv)")
     try:
         with open(path, newline="", encoding="utf-8") as f:
-            reader = csv.DictReader(f)
-            rows = list(reader)
-            columns = list(reader.fieldnames or [])
+            reader = csv.reader(f)
+            columns = next(reader, [])
+            lines = [(reader.line_num, cells) for cells in reader]
     except (UnicodeDecodeError, csv.Error) as exc:
         raise UsageError(f"{path}: not a results table: {exc}") from None
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot read it: {exc.strerror or exc}") from None
     missing = [c for c in ("case_id", "scenario", "controller", "seed", "status") if c not in columns]
     if missing:
         raise UsageError(f"{path}: not a toast sweep results table (no column {missing[0]!r})")
+    rows = []
+    for line, cells in lines:
+        if not cells:  # a blank line (csv gives an empty row)
+            continue
+        if len(cells) != len(columns):  # a row cut short (a table truncated mid-write) or run together
+            raise UsageError(f"{path}: line {line}: {len(cells)} cells, the header has {len(columns)} "
+                             f"(a truncated or damaged table)")
+        row = dict(zip(columns, cells))
+        for column, kind in READ_AS.items():
+            problem = _cell_problem(row.get(column, ""), kind)
+            if problem:
+                raise UsageError(f"{path}: line {line}: column {column}: {problem}")
+        rows.append(row)
     info: dict[str, Any] = {}
     meta = path.parent / "sweep.json"
     if meta.is_file():
@@ -89,6 +104,37 @@ def merge_tables(tables: list[SweepTable]) -> SweepTable:
             "merged": [dict(t.info, table=str(t.path)) for t in tables]}
     return SweepTable(tables[0].path, labels + [c for c in rest if c not in labels],
                       [r for t in tables for r in t.rows], info)
+
+
+# the columns the report reads as values, and as what: a number (or nan / inf), an array of numbers
+# (JSON), a flag (true / false); every one may be empty (a failed case has no figures). load_table
+# refuses any other text in them, so a damaged table is named, never averaged as NaN or a traceback.
+READ_AS = {COST: "number", "steady.state_cost_mean": "number", "derivative_action_mean": "number",
+           "gain.mpc_periods": "number", CHATTER: "array",
+           **{f"gain.{k}": "array" for k in ("min", "max", "p05", "p95", "abs_min", "abs_max", "abs_p05", "abs_p95")},
+           "success": "flag", "steady.held": "flag"}
+
+
+def _cell_problem(v: str, kind: str) -> str:
+    """Why the cell ``v`` is not a ``kind`` (READ_AS), or "" when it is one or empty."""
+    if v == "":
+        return ""
+    shown = v if len(v) <= 40 else v[:40] + "..."
+    if kind == "flag":
+        return "" if v in ("true", "false") else f"{shown!r} is not true / false"
+    if kind == "number":
+        try:
+            float(v)
+        except ValueError:
+            return f"{shown!r} is not a number"
+        return ""
+    try:
+        arr = json.loads(v, parse_constant=float)  # NaN, Infinity as json.dumps writes them
+    except (ValueError, RecursionError):
+        arr = None
+    if not (isinstance(arr, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in arr)):
+        return f"{shown!r} is not an array of numbers"
+    return ""
 
 
 def _number(v: str | None) -> float:
