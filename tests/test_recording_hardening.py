@@ -312,3 +312,51 @@ def test_a_clean_run_has_an_events_channel_with_a_start_event(clean_run):
     assert clean_run.summary["events"] == {} and clean_run.events == []  # the start event is not counted
     report = mcap_tools.check(clean_run.mcap)
     assert report.ok and report.counts["/events"] == 1, report.problems
+
+
+# -- unreadable and damaged inputs: one line, exit 2 (issue 25 item 8) -----------------------------
+def _mpc_recording(path: Path, n: int = 400) -> None:
+    """An MCAP file with a TOAST controller's /controller/internals rows (an MPC period every 5th)."""
+    import json
+
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=4096, compression=CompressionType.ZSTD)
+        w.start(profile="", library="test")
+        sid = w.register_schema("toast.ControllerInternals", "jsonschema", b"{}")
+        cid = w.register_channel("/controller/internals", "json", sid)
+        for k in range(n):
+            row = {"command": [0.1], "mode": 0, "u": [0.1 * (k % 7)], "mpc_updated": k % 5 == 0,
+                   "x0_star": [0.01 * k, 0.0], "u0_star": [0.1], "x1_star": [0.01 * k, 0.1], "K": [1.0, 2.0]}
+            w.add_message(cid, k * 10_000_000, json.dumps(row).encode(), k * 10_000_000)
+        w.finish()
+
+
+@pytest.mark.parametrize("damage", ["not_mcap", "truncated", "empty"])
+def test_linearisation_of_a_damaged_file_is_one_line(tmp_path, damage):
+    """`toast mcap linearisation` read the file with the mcap reader: a traceback (struct.error,
+    RecordLengthLimitExceeded) where `check` and `recover` name the problem in one line."""
+    good = tmp_path / "good.mcap"
+    _mpc_recording(good)
+    assert mcap_tools.mpc_periods(good).t.shape == (80,)
+    bad = tmp_path / "bad.mcap"
+    raw = good.read_bytes()
+    bad.write_bytes({"not_mcap": b"hello, not a recording\n" * 50, "truncated": raw[: len(raw) // 2],
+                     "empty": b""}[damage])
+    model = REPO / "scenarios" / "library" / "models" / "vehicle_mlp.pt"
+    proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "mcap", "linearisation", str(bad), "--model",
+                           str(model)], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stderr.startswith(f"toast mcap: error: {bad}: ") and proc.stderr.count("\n") == 1, proc.stderr
+    assert ("not an MCAP file" if damage != "truncated" else "toast mcap recover") in proc.stderr
+
+
+@pytest.mark.parametrize("action", ["check", "recover", "linearisation"])
+def test_a_file_that_cannot_be_read_is_one_line(tmp_path, action):
+    """/proc/self/mem is a regular file whose first bytes cannot be read (EIO): `check` gave an
+    OSError traceback."""
+    extra = {"recover": ["-o", str(tmp_path / "out.mcap")], "linearisation": ["--model", "m.pt"]}.get(action, [])
+    proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "mcap", action, "/proc/self/mem", *extra], cwd=REPO,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stderr == "toast mcap: error: /proc/self/mem: cannot read it: Input/output error\n", proc.stderr
+    assert not (tmp_path / "out.mcap").exists()

@@ -39,6 +39,11 @@ def main(args: argparse.Namespace) -> int:
 
     if not args.file.is_file():
         raise UsageError(f"{args.file}: no such file")
+    try:  # a file that exists but cannot be read (no permission, /proc/self/mem) is named here, once
+        with open(args.file, "rb") as f:
+            f.read(len(mcap_tools.MAGIC))
+    except OSError as exc:
+        raise UsageError(f"{args.file}: cannot read it: {exc.strerror or exc}") from None
     if args.action == "linearisation":
         return _linearisation(args)
     if args.action == "check":

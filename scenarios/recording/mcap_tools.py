@@ -122,7 +122,11 @@ def _walk(path: Path, problems: list[str]) -> Iterator[_Item]:
     whole chunk was read. A file without the MCAP magic yields nothing ("not an MCAP file")."""
     with open(path, "rb") as f:
         size = os.fstat(f.fileno()).st_size
-        head = f.read(len(MAGIC))
+        try:
+            head = f.read(len(MAGIC))
+        except OSError as exc:  # a file that cannot be read at all (/proc/self/mem: EIO)
+            problems.append(f"cannot read it: {exc.strerror or exc}")
+            return
         if head != MAGIC:
             problems.append("not an MCAP file (no MCAP magic at its start)")
             return
@@ -424,27 +428,46 @@ def mpc_periods(path: Path) -> MpcPeriods:
 
     A reset (a vehicle put back on the start line) starts a new episode: the periods of every
     episode are returned in order; ``t`` tells them apart."""
-    import json
-
-    from mcap.reader import make_reader
-
     rows: list[dict] = []
     sums: list[np.ndarray] = []
     counts: list[int] = []
-    with open(path, "rb") as f:
-        for _, _, msg in make_reader(f).iter_messages(topics=["/controller/internals"]):
-            v = json.loads(msg.data)
-            if "mpc_updated" not in v:
-                raise ValueError(f"{path}: /controller/internals has no MPC fields (controller without SMPPI?)")
-            if v["mpc_updated"]:
-                rows.append({"t": msg.log_time / 1e9, **{k: v[k] for k in ("x0_star", "u0_star", "x1_star", "K")}})
-                sums.append(np.zeros(len(v["u"])))
-                counts.append(0)
-            if rows and v.get("u") is not None and all(isinstance(q, (int, float)) for q in v["u"]):
-                sums[-1] += np.asarray(v["u"], dtype=float)
-                counts[-1] += 1
+    problems: list[str] = []
+    topics: dict[int, str] = {}
+    # streamed by _walk (CRCs validated, one chunk in memory), so a file that is not MCAP, is cut
+    # short or damaged is named in one line, as `toast mcap check` names it, not a reader's traceback
+    for item in _walk(Path(path), problems):
+        rec = item.record
+        if isinstance(rec, Channel):
+            topics[rec.id] = rec.topic
+        elif isinstance(rec, DataEnd):
+            break
+        elif isinstance(rec, Message) and topics.get(rec.channel_id) == "/controller/internals":
+            try:
+                v = json.loads(rec.data)
+            except ValueError as exc:
+                raise ValueError(f"/controller/internals at {rec.log_time / 1e9:.3f} s: not JSON ({exc})") from None
+            if not isinstance(v, dict) or "mpc_updated" not in v:
+                raise ValueError("/controller/internals has no MPC fields (controller without SMPPI?)")
+            try:
+                if v["mpc_updated"]:
+                    rows.append({"t": rec.log_time / 1e9, **{k: v[k] for k in ("x0_star", "u0_star", "x1_star", "K")}})
+                    sums.append(np.zeros(len(v["u"])))
+                    counts.append(0)
+                if rows and v.get("u") is not None and all(isinstance(q, (int, float)) for q in v["u"]):
+                    sums[-1] += np.asarray(v["u"], dtype=float)
+                    counts[-1] += 1
+            except (ValueError, KeyError, TypeError) as exc:
+                raise ValueError(f"/controller/internals at {rec.log_time / 1e9:.3f} s: not a TOAST controller's "
+                                 f"row ({type(exc).__name__}: {exc})") from None
+    if problems:  # a damaged MCAP file can be recovered; a file that is not one cannot
+        hint = "" if problems[0].startswith(("not an MCAP file", "cannot read it")) else \
+            " (`toast mcap check` tells more; `toast mcap recover` writes a readable copy)"
+        raise ValueError(problems[0] + hint)
     if not rows:
-        raise ValueError(f"{path}: no MPC periods recorded")
-    arr = lambda k: np.asarray([r[k] for r in rows], dtype=float)  # noqa: E731
-    applied = np.asarray([s / max(c, 1) for s, c in zip(sums, counts)])
-    return MpcPeriods(arr("t"), arr("x0_star"), arr("u0_star"), arr("x1_star"), applied, arr("K"))
+        raise ValueError("no MPC periods recorded")
+    try:
+        arr = lambda k: np.asarray([r[k] for r in rows], dtype=float)  # noqa: E731
+        applied = np.asarray([s / max(c, 1) for s, c in zip(sums, counts)])
+        return MpcPeriods(arr("t"), arr("x0_star"), arr("u0_star"), arr("x1_star"), applied, arr("K"))
+    except (ValueError, TypeError) as exc:  # rows of different lengths or non-numbers
+        raise ValueError(f"/controller/internals: the MPC rows do not form arrays ({exc})") from None
