@@ -9,7 +9,11 @@ without a protobuf package) and reports, for the node that receives the faulty f
 - recovery: the supervision's `recovered` and the fallback's `normal` after the fault's end
   (delay from the end), and what the receiver needed (the `recovered` event's detail).
 
-    python3 -m tools.fault_matrix              # the markdown table of docs/engine.md
+A second table puts two faults on one sender at once (OVERLAPPING: a delay running into a
+silence, a drop inside a counter freeze, two freezes back to back and with a one-frame gap),
+measured the same way over the union of their windows.
+
+    python3 -m tools.fault_matrix              # the markdown tables of docs/engine.md
     python3 -m tools.fault_matrix --json m.json
 """
 from __future__ import annotations
@@ -27,13 +31,22 @@ START, END, DURATION = 1.0, 1.5, 2.5
 SENDERS = {"plant": ("PendulumState", "controller", ("theta_dot", 300.0)),
            "controller": ("PendulumCmd", "plant", ("u", 15.0))}
 KINDS = ("drop", "delay", "corrupt_crc", "freeze_counter", "override", "silence")
+#: two faults on one sender at once: (name, [(kind, start, end, extra keys)]); each is run on both senders
+OVERLAPPING = (
+    ("delay 300 ms + silence", [("delay", 1.0, 1.5, {"delay": 0.3}), ("silence", 1.2, 2.0, {})]),
+    ("freeze_counter + drop", [("freeze_counter", 1.0, 1.5, {}), ("drop", 1.25, 1.75, {})]),
+    ("freeze_counter, freeze_counter back to back", [("freeze_counter", 1.0, 1.25, {}),
+                                                     ("freeze_counter", 1.25, 1.5, {})]),
+    ("freeze_counter, 1 frame, freeze_counter", [("freeze_counter", 1.0, 1.25, {}),
+                                                 ("freeze_counter", 1.26, 1.5, {})]),
+)
 DETECTION = ("crc_error", "counter_repeat", "counter_jump", "counter_wrong_sequence", "out_of_range",
              "deadline_miss", "timeout")
 
 
-def fault(kind: str, sender: str) -> dict:
+def fault(kind: str, sender: str, start: float = START, end: float = END, **extra: float) -> dict:
     message, _, (signal, value) = SENDERS[sender]
-    f: dict = {"kind": kind, "start": START, "end": END}
+    f: dict = {"kind": kind, "start": start, "end": end}
     if kind == "silence":
         f["sender"] = sender
     else:
@@ -42,6 +55,7 @@ def fault(kind: str, sender: str) -> dict:
         f["delay"] = 0.03
     if kind == "override":
         f.update(signal=signal, value=value)
+    f.update(extra)
     return f
 
 
@@ -98,8 +112,10 @@ def recorded_events(mcap: Path) -> list[dict]:
     return events
 
 
-def measure(events: list[dict], receiver: str) -> dict:
-    """Detection, reaction and recovery of the receiving node (module docstring)."""
+def measure(events: list[dict], receiver: str, start: float = START, end: float = END) -> dict:
+    """Detection, reaction and recovery of the receiving node (module docstring) for faults acting
+    over [start, end)."""
+    START, END = start, end  # noqa: N806 (the module's window unless the case has its own)
     mine = [e for e in events if e["node"] == receiver]
     ms = lambda t, t0: round((t - t0) * 1000)  # noqa: E731
     det = next((e for e in mine if e["kind"] in DETECTION and e["t"] >= START - 1e-9), None)
@@ -132,12 +148,31 @@ def run_case(kind: str, sender: str, out_dir: Path) -> dict:
             **measure(recorded_events(out_dir / "run.mcap"), receiver)}
 
 
+def run_overlapping(name: str, parts: list[tuple[str, float, float, dict]], sender: str, out_dir: Path) -> dict:
+    """One OVERLAPPING case: its faults on `sender`, measured over the union of their windows."""
+    from scenarios.engine import run_scenario
+
+    faults = [fault(kind, sender, start, end, **extra) for kind, start, end, extra in parts]
+    start, end = min(p[1] for p in parts), max(p[2] for p in parts)
+    run_scenario(SCENARIO, controller="pd", out_dir=out_dir, overrides={
+        "duration": DURATION, "controller": {"kp": [5.0, 1.0]}, "faults": faults})
+    message, receiver, _ = SENDERS[sender]
+    windows = " + ".join(f"`{k}`" + (f" {x['delay'] * 1000:g} ms" if "delay" in x else "") + f" [{a:g}, {b:g})"
+                         for k, a, b, x in parts)
+    return {"kind": name, "faults": windows, "start": start, "end": end, "sender": sender, "message": message,
+            "receiver": receiver, **measure(recorded_events(out_dir / "run.mcap"), receiver, start, end)}
+
+
 def matrix() -> list[dict]:
+    """The single faults' rows, then the overlapping ones' (``faults`` names their windows)."""
     rows = []
     with tempfile.TemporaryDirectory(prefix="toast_fault_matrix_") as tmp:
         for kind in KINDS:
             for sender in SENDERS:
                 rows.append(run_case(kind, sender, Path(tmp) / f"{kind}_{sender}"))
+        for i, (name, parts) in enumerate(OVERLAPPING):
+            for sender in SENDERS:
+                rows.append(run_overlapping(name, parts, sender, Path(tmp) / f"overlap{i}_{sender}"))
     return rows
 
 
@@ -146,7 +181,17 @@ def _ms(v: int | None, sign: str = "+") -> str:
 
 
 def markdown(rows: list[dict]) -> str:
-    lines = ["| fault | sender (message) -> receiver | detection (first event, after start) | events seen | "
+    """The single faults' table; the overlapping faults' table after it (first column: the faults
+    and their windows, times after the first start and the last end)."""
+    single = [r for r in rows if "faults" not in r]
+    overlapping = [r for r in rows if "faults" in r]
+    tables = ([_table(single, "fault")] if single else []) + \
+        ([_table(overlapping, "faults (windows, s)")] if overlapping else [])
+    return "\n\n".join(tables)
+
+
+def _table(rows: list[dict], first: str) -> str:
+    lines = [f"| {first} | sender (message) -> receiver | detection (first event, after start) | events seen | "
              "timeouts | reaction (after start) | recovery (after end) | recovery condition |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
@@ -161,7 +206,7 @@ def markdown(rows: list[dict]) -> str:
                     else "no mode change") + (f", `recovered` {_ms(r['recovered_after_end_ms'])}"
                                               if r["recovered_after_end_ms"] is not None else "")
         cond = r["recovered_detail"] or ("first valid frame" if r["normal_after_end_ms"] is not None else "-")
-        lines.append(f"| `{r['kind']}` | {r['sender']} ({r['message']}) -> {r['receiver']} | {det} | "
+        lines.append(f"| {r.get('faults') or '`' + r['kind'] + '`'} | {r['sender']} ({r['message']}) -> {r['receiver']} | {det} | "
                      f"{', '.join(r['detected_kinds']) or '-'} | {r['timeouts']} | {reaction} | {recovery} | {cond} |")
     return "\n".join(lines)
 
@@ -175,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
 
     limit_math_threads()
     rows = matrix()
-    print(f"{SCENARIO} [pd], {DURATION:g} s, each fault in [{START:g}, {END:g}) s, default [supervision]\n")
+    print(f"{SCENARIO} [pd], {DURATION:g} s, each single fault in [{START:g}, {END:g}) s, default [supervision]\n")
     print(markdown(rows))
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1) + "\n")

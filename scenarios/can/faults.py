@@ -6,7 +6,8 @@ Kinds (each active in a window [start, end) of simulated time; end defaults to t
   frames may overtake them after the window, as through an overloaded gateway);
 - corrupt_crc: byte 0 of each frame is inverted, so the profile 2 CRC fails;
 - freeze_counter: the alive counter stops advancing (the CRC is still right);
-- silence: a whole sender node (`sender` = plant or controller) transmits nothing;
+- silence: a whole sender node (`sender` = plant or controller) transmits nothing, the frames an
+  earlier `delay` still holds back included (they are discarded when the silence starts);
 - override: `signal` of `message` is sent as `value` (may be outside its DBC range).
 Random draws come from the run's seeded numpy Generator, so a faulty run is reproducible.
 """
@@ -69,6 +70,11 @@ class FaultInjector:
             if on:
                 active.append(f)
         self._active = active
+        if self._delayed and any(f.kind == "silence" for f in active):
+            # a silent node puts nothing on the bus: the frames an earlier `delay` holds back go
+            # with it (sent during the silence they made the receiver "recover" from a silent
+            # sender; sent after it they would be stale)
+            self._delayed.clear()
 
     def overrides(self, message: str) -> dict[str, float]:
         return {f.signal: f.value for f in self._active if f.kind == "override" and f.message == message}
