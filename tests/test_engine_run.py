@@ -146,9 +146,12 @@ def test_cut_recording_is_recovered_with_every_complete_chunk(clean_run, tmp_pat
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     report = mcap_tools.check(out)
-    assert report.has_summary and sum(report.counts.values()) == expected
+    assert report.ok, report.problems  # whole steps only: the per-step topics agree with `recovery` steps
+    # every complete chunk's messages, less those of a step the cut ended inside (recover leaves them out)
+    left_out = int(report.metadata["recovery"]["left_out_messages"])
+    assert 0 <= left_out <= 2 and report.has_summary and sum(report.counts.values()) == expected - left_out
     with open(out, "rb") as f:
-        assert sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages()) == expected
+        assert sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages()) == expected - left_out
     assert "toast.dbc" in report.attachments
 
 

@@ -262,8 +262,10 @@ def check(path: Path) -> CheckReport:
                                 f"{sum(per_channel.values())}")
         except Exception as exc:
             problems.append(f"summary: indexed read failed: {type(exc).__name__}: {exc}")
-    # the steps actually run (run_end, written at close) over the planned ones (run, written at the start)
-    run = {**report.metadata.get("run", {}), **report.metadata.get("run_end", {})}
+    # the steps actually run (run_end, written at close) over the planned ones (run, written at the
+    # start); in a recovered file the whole steps it holds (recovery, written by recover)
+    recovered = {k: v for k, v in report.metadata.get("recovery", {}).items() if k == "steps"}
+    run = {**report.metadata.get("run", {}), **report.metadata.get("run_end", {}), **recovered}
     if "steps" in run and not problems:
         steps = int(run["steps"])
         for name in PER_STEP_TOPICS:
@@ -353,15 +355,33 @@ def _summary_problems(path: Path, footer: _Item, summary: list[_Item], schemas: 
             groups[-1].group_length += i.length
         else:
             groups.append(SummaryOffset(group_opcode=i.opcode, group_start=i.offset, group_length=i.length))
-    if offsets and [i.record for i in offsets] != groups:
+    if offsets and _nonempty_offsets([i.record for i in offsets], start) != groups:
         out.append("summary: the summary offsets disagree with the summary's record groups")
+    return out
+
+
+def _nonempty_offsets(offsets: list[SummaryOffset], summary_start: int) -> list[SummaryOffset]:
+    """The summary offsets without the empty groups the mcap library's writer states for a kind of
+    record the file has none of (a recovered run killed before its first chunk: no chunk index),
+    each at the end of the group before it, where its records would have been. An empty group
+    anywhere else is kept, so it disagrees with the groups found."""
+    out, end = [], summary_start
+    for o in offsets:
+        if o.group_length == 0 and o.group_start == end:
+            continue
+        out.append(o)
+        end = o.group_start + o.group_length
     return out
 
 
 def recover(src: Path, dst: Path, chunk_size: int = 131072) -> CheckReport:
     """Write every complete chunk of `src` (and the records before them) into a finished `dst`,
     streaming: one chunk of `src` is in memory at a time (the writer holds one chunk of `dst`).
-    Raises NotMcapError when `src` is not an MCAP file (nothing is written)."""
+    A chunk that filled up can end inside a step (its /plant/truth written, its
+    /controller/internals in the lost chunk): the messages from there on are left out, so `dst`
+    holds whole steps only, and its ``recovery`` metadata says how many (``steps``; `check` counts
+    the per-step topics against it). So `check` passes on every file recover writes, a run killed
+    at any moment included. Raises NotMcapError when `src` is not an MCAP file (nothing is written)."""
     src, dst = Path(src), Path(dst)
     if src.resolve() == dst.resolve():
         raise ValueError(f"{dst}: recover needs a different output file than its input")
@@ -374,6 +394,8 @@ def recover(src: Path, dst: Path, chunk_size: int = 131072) -> CheckReport:
         writer.start(profile="", library="toast-sil recorder (recovered)")
         schema_ids: dict[int, int] = {}
         channel_ids: dict[int, int] = {}
+        steps = _WholeSteps(writer)
+        run_steps = False  # a run recording (its `run` metadata plans a number of steps)
         for item in _walk(src, problems):
             rec = item.record
             if isinstance(rec, Schema) and rec.id not in schema_ids:
@@ -381,21 +403,67 @@ def recover(src: Path, dst: Path, chunk_size: int = 131072) -> CheckReport:
             elif isinstance(rec, Channel) and rec.id not in channel_ids:
                 channel_ids[rec.id] = writer.register_channel(rec.topic, rec.message_encoding,
                                                               schema_ids.get(rec.schema_id, 0), dict(rec.metadata))
+                steps.channel(rec.topic, channel_ids[rec.id])
             elif isinstance(rec, Message):
                 if rec.channel_id in channel_ids:
-                    writer.add_message(channel_ids[rec.channel_id], rec.log_time, rec.data, rec.publish_time,
-                                       rec.sequence)
+                    steps.add(channel_ids[rec.channel_id], rec)
             elif isinstance(rec, Attachment):
                 writer.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
             elif isinstance(rec, Metadata):
                 writer.add_metadata(rec.name, dict(rec.metadata))
+                run_steps = run_steps or (rec.name == "run" and "steps" in rec.metadata)
             elif isinstance(rec, DataEnd):
                 break  # the summary of a finished input is rebuilt by the writer
-        writer.add_metadata("recovery", {"source": src.name, "stopped_at": problems[0] if problems else "end of file"})
+        left_out = steps.end()
+        info = {"source": src.name, "stopped_at": problems[0] if problems else "end of file"}
+        if run_steps or steps.counts != [0, 0] or left_out:
+            info.update(steps=str(steps.counts[0]), left_out_messages=str(left_out))
+        writer.add_metadata("recovery", info)
         writer.finish()
-    report = check(dst)
-    report.problems = [p for p in report.problems if not p.endswith("steps")]  # a cut run has fewer steps
-    return report
+    return check(dst)
+
+
+class _WholeSteps:
+    """recover's messages to the writer, held back from a step's first per-step message
+    (PER_STEP_TOPICS) until its last: the messages still held at the end belong to a step the cut
+    ended inside and are left out. A file whose per-step topics drift more than one message apart
+    (not a one-message-per-step recording) is written as it is, nothing held."""
+
+    def __init__(self, writer: Writer):
+        self.writer = writer
+        self.per_step: dict[int, int] = {}  # output channel id -> index in PER_STEP_TOPICS
+        self.counts = [0, 0]  # per-step messages written
+        self._seen = [0, 0]
+        self._held: list[tuple[int, Message]] = []
+        self._whole = True
+
+    def channel(self, topic: str, channel_id: int) -> None:
+        if topic in PER_STEP_TOPICS:
+            self.per_step[channel_id] = PER_STEP_TOPICS.index(topic)
+
+    def add(self, channel_id: int, rec: Message) -> None:
+        i = self.per_step.get(channel_id)
+        if i is not None:
+            self._seen[i] += 1
+        self._held.append((channel_id, rec))
+        apart = abs(self._seen[0] - self._seen[1])
+        if apart == 0 or apart > 1 or not self._whole:
+            self._whole = self._whole and apart <= 1
+            self._write()
+
+    def _write(self) -> None:
+        for channel_id, rec in self._held:
+            self.writer.add_message(channel_id, rec.log_time, rec.data, rec.publish_time, rec.sequence)
+            i = self.per_step.get(channel_id)
+            if i is not None:
+                self.counts[i] += 1
+        self._held.clear()
+
+    def end(self) -> int:
+        """The number of messages left out (those of the step the file ends inside)."""
+        n = len(self._held)
+        self._held.clear()
+        return n
 
 
 def describe(report: CheckReport) -> str:
