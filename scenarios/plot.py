@@ -2,7 +2,12 @@
 race adds the top-down track (friction zones coloured by mu) with the driven path, one colour per lap."""
 from __future__ import annotations
 
+import contextlib
+import logging
+import sys
+import warnings
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -12,6 +17,40 @@ from plant_models.registry import PlantSpec
 
 
 def plot_run(result, profile: PlantSpec, path: Path, title: str = "", race=None) -> None:
+    """The figure into `path`. What matplotlib warns about meanwhile (its log: an unwritable config
+    folder; Python warnings: a degenerate axis) is one stderr line, not a block of them."""
+    with _one_line_of_warnings(Path(path).name):
+        _plot_run(result, profile, path, title, race)
+
+
+@contextlib.contextmanager
+def _one_line_of_warnings(what: str) -> Iterator[None]:
+    """The warnings and matplotlib log records of the block, printed as one line at its end."""
+    seen: list[str] = []
+
+    class _Collect(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            seen.append(record.getMessage())
+
+    log = logging.getLogger("matplotlib")
+    handler, propagate = _Collect(logging.WARNING), log.propagate
+    log.addHandler(handler)
+    log.propagate = False
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("default")
+            yield
+        seen.extend(str(w.message) for w in caught)
+    finally:
+        log.removeHandler(handler)
+        log.propagate = propagate
+        if seen:
+            first = " ".join(seen[0].split())
+            more = f" (and {len(seen) - 1} more)" if len(seen) > 1 else ""
+            print(f"{what}: matplotlib warned: {first}{more}", file=sys.stderr)
+
+
+def _plot_run(result, profile: PlantSpec, path: Path, title: str = "", race=None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")

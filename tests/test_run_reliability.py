@@ -7,14 +7,22 @@ leaves the previous run's outputs in --out."""
 from __future__ import annotations
 
 import json
+import os
+import random
+import signal
+import subprocess
+import sys
 import textwrap
+import time
 from pathlib import Path
 
 import can
 import pytest
+from mcap.reader import make_reader
 
 from scenarios.can import database as can_database
 from scenarios.can.checks import CanRecording
+from scenarios.recording import mcap_tools
 from scenarios.recording.recorder import CAN_LOG_ORIGIN
 
 PD = """
@@ -61,3 +69,25 @@ def test_silence_also_stops_the_frames_a_delay_holds_back(tmp_path, pd_file):
     normals = [e.t for e in r.events_of("normal", node="controller")]
     assert not [t for t in normals if 1.2 <= t < 2.0], normals
     assert any(t >= 2.0 for t in normals)  # and it recovers once the plant talks again
+
+
+@pytest.mark.parametrize("interface", ["pcan", "kvaser", "udp_multicast"])
+def test_a_can_interface_that_cannot_open_is_one_stderr_line(tmp_path, pd_file, interface):
+    """python-can logs warnings when an interface module is imported ("Kvaser canlib is
+    unavailable.", "uptime library not available ...") and when a half-made bus is collected
+    ("UdpMulticastBus was not properly shut down"): each was a second stderr line."""
+    proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "run", str(pd_file), "--out", str(tmp_path / "o"),
+                           "--quiet", "--interface", interface], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.count("\n") == 1 and f"cannot open CAN bus {interface}:" in proc.stderr, proc.stderr
+
+
+def test_matplotlib_warnings_are_one_stderr_line(tmp_path, pd_file):
+    """An unwritable matplotlib config folder made it log two warnings (two more lines after the
+    run's output); now one line says what matplotlib warned about."""
+    env = {**os.environ, "MPLCONFIGDIR": "/proc/no-such-folder"}
+    proc = subprocess.run([sys.executable, "-m", "scenarios.cli", "run", str(pd_file), "--out", str(tmp_path / "o"),
+                           "--quiet", "--duration", "0.5", "--set", "pass.final_window=0.2"], cwd=REPO,
+                          capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode in (0, 1) and (tmp_path / "o" / "plot.png").stat().st_size > 0, proc.stderr
+    assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("plot.png: matplotlib warned: "), proc.stderr

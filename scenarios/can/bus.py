@@ -16,10 +16,14 @@ received ``is_rx`` True, whatever the interface (can.log's T and R).
 """
 from __future__ import annotations
 
+import contextlib
+import gc
 import itertools
+import logging
 import os
 import time
 from dataclasses import dataclass
+from typing import Iterator
 
 import can
 
@@ -58,13 +62,19 @@ class BusNode:
         if interface not in INTERFACES:
             raise CanBusError(f"unknown CAN interface {interface!r} (python-can knows {', '.join(INTERFACES)})")
         extra = {"preserve_timestamps": True} if interface in SIMULATED else {}
-        try:
-            if interface == sim_bus.INTERFACE:  # also where the entry point is not installed yet
-                self.bus: can.BusABC = sim_bus.SimBus(channel=channel, receive_own_messages=False, **extra)
-            else:
-                self.bus = can.Bus(interface=interface, channel=channel, receive_own_messages=False, **extra)
-        except (OSError, can.CanError, ImportError, ValueError, TypeError) as exc:
-            raise CanBusError(f"cannot open CAN bus {interface}:{channel}: {exc}") from exc
+        problem = ""
+        with _python_can_log_kept():
+            try:
+                if interface == sim_bus.INTERFACE:  # also where the entry point is not installed yet
+                    self.bus: can.BusABC = sim_bus.SimBus(channel=channel, receive_own_messages=False, **extra)
+                else:
+                    self.bus = can.Bus(interface=interface, channel=channel, receive_own_messages=False, **extra)
+            except (OSError, can.CanError, ImportError, ValueError, TypeError) as exc:
+                problem = f"cannot open CAN bus {interface}:{channel}: {exc}"
+            if problem:  # the half-made bus goes now, its "was not properly shut down" into the kept log
+                gc.collect()
+        if problem:
+            raise CanBusError(problem)
         self.interface = interface
         self._wall = interface not in SIMULATED
         self._sim = isinstance(self.bus, sim_bus.SimBus)
@@ -125,6 +135,31 @@ class BusNode:
 
     def close(self) -> None:
         self.bus.shutdown()
+
+
+@contextlib.contextmanager
+def _python_can_log_kept() -> Iterator[None]:
+    """python-can's log records while a bus opens are kept from stderr: its interface modules log
+    warnings when imported ("Kvaser canlib is unavailable.", "uptime library not available") and a
+    bus that failed half-way logs "was not properly shut down" when collected, each a second line
+    beside the one-line error (CanBusError says what failed); the engine stamps simulated time, so
+    a driver's timestamp warning does not concern it. They go to the debug level of the
+    ``scenarios.can.bus`` logger instead."""
+    log = logging.getLogger("can")
+    mine = logging.getLogger(__name__)
+
+    class _Keep(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            mine.debug("python-can: %s", record.getMessage())
+
+    handler, propagate = _Keep(), log.propagate
+    log.addHandler(handler)
+    log.propagate = False
+    try:
+        yield
+    finally:
+        log.removeHandler(handler)
+        log.propagate = propagate
 
 
 def _received(msgs: list[can.Message]) -> list[can.Message]:
