@@ -237,6 +237,7 @@ class Engine:
         self.timing = {"fmu": 0.0, "can": 0.0, "controller": 0.0, "recorder": 0.0}
         self._race_over = False  # a departure with reset_on_departure = false ends the run
         self._truth: tuple[JsonRow | None] | None = None  # the /plant/truth row format (_truth_row)
+        self._folder: RunFolder | None = None  # the run's folder while run() holds it
         spec, task = self.scenario.plant_spec, self.scenario.task
         # the trace's reference where the controller reports none: the task's target posture
         self._fixed_reference = (spec.target(task) if self.kind not in SMPPI_CONTROLLERS and spec.has_target(task)
@@ -244,10 +245,15 @@ class Engine:
 
     # -- run -------------------------------------------------------------------------------
     def run(self) -> RunResult:
-        """The run, holding its folder (``RunFolder``: made, locked against a second run, cleared of
-        an earlier run's outputs) from before anything is unpacked until summary.json is written."""
-        with RunFolder(self.out_dir):
-            return self._run()
+        """The run, holding its folder (``RunFolder``: made, locked against a second run; the
+        recording staged there until the loop starts, when it replaces an earlier run's outputs)
+        from before anything is unpacked until summary.json is written."""
+        with RunFolder(self.out_dir) as folder:
+            self._folder = folder
+            try:
+                return self._run()
+            finally:
+                self._folder = None
 
     def _run(self) -> RunResult:
         sc, spec, h, steps = self.scenario, self.scenario.plant_spec, self.scenario.step, self.scenario.steps
@@ -279,6 +285,7 @@ class Engine:
                 plant.setup(0.0, sc.duration)
                 ctrl.setup(0.0, sc.duration)
                 pbar = self._progress_bar()
+                self._start_outputs()  # the run starts stepping: its files replace an earlier run's
                 with frozen_heap():  # the collector leaves the pre-run heap alone (scenarios/heap.py)
                     realtime = sc.can.realtime
                     for k in range(steps):
@@ -321,6 +328,7 @@ class Engine:
                     plant.terminate()
                 ctrl.terminate()
         trace.commit()  # the rows since the last block
+        self._start_outputs()  # a unit that failed in its setup: its recording and summary say why
         return self._finish(trace, k_done, time.perf_counter() - wall0, time.process_time() - cpu0, cycles, error)
 
     # -- the parts of a run ------------------------------------------------------------------
@@ -329,12 +337,19 @@ class Engine:
             return Path(self.fmu_path)
         return self.scenario.plant_spec.fmu(self.scenario.plant.fmi_version)
 
+    def _start_outputs(self) -> None:
+        """The staged recording into the run folder, the earlier run's outputs removed (RunFolder.start)."""
+        if self._folder is not None:
+            self._folder.start()
+
     def _open_recorder(self, steps: int, scene_every: int) -> Recorder:
-        """The run's recording; a folder that takes no file (a full disk, a quota) is the run
+        """The run's recording, in the run folder's staging folder (moved into the folder when the
+        run starts stepping); a folder that takes no file (a full disk, a quota) is the run
         folder's problem, reported as such."""
         sc = self.scenario
         try:
-            return Recorder(self.out_dir, self.db, chunk_size=sc.recorder.chunk_size,
+            where = self._folder.staging if self._folder is not None else self.out_dir
+            return Recorder(where, self.db, chunk_size=sc.recorder.chunk_size,
                             metadata=self._metadata(steps, scene_every),
                             attachments=[(self.db.path.name, "text/x-dbc", self.db.text.encode()),
                                          (sc.path.name, "application/toml", sc.text.encode())])

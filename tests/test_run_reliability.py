@@ -71,6 +71,24 @@ def test_silence_also_stops_the_frames_a_delay_holds_back(tmp_path, pd_file):
     assert any(t >= 2.0 for t in normals)  # and it recovers once the plant talks again
 
 
+# -- a run that never started stepping keeps the previous run's outputs; one line on stderr ---------
+def test_a_failed_bus_open_keeps_the_previous_runs_outputs(tmp_path, pd_file, capsys):
+    """Before: the earlier run's four files were deleted when the lock was taken, and a run whose
+    bus could not be opened left a one-message run.mcap and an empty can.log in their place."""
+    from scenarios.cli import main
+    from scenarios.engine import run_scenario
+
+    out = tmp_path / "out"
+    run_scenario(pd_file, out_dir=out, overrides={"duration": 0.5, "pass": {"final_window": 0.2}})
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert set(before) == {"run.mcap", "can.log", "summary.json", "plot.png"}
+    capsys.readouterr()
+    assert main(["run", str(pd_file), "--out", str(out), "--quiet", "--interface", "kvaser"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot open CAN bus kvaser:" in err, err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # nothing staged is left either
+
+
 @pytest.mark.parametrize("interface", ["pcan", "kvaser", "udp_multicast"])
 def test_a_can_interface_that_cannot_open_is_one_stderr_line(tmp_path, pd_file, interface):
     """python-can logs warnings when an interface module is imported ("Kvaser canlib is
