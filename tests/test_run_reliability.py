@@ -71,6 +71,106 @@ def test_silence_also_stops_the_frames_a_delay_holds_back(tmp_path, pd_file):
     assert any(t >= 2.0 for t in normals)  # and it recovers once the plant talks again
 
 
+# -- a run killed at any moment: recover gives a file that passes check ------------------------------
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _start_run(pd_file: Path, out: Path, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "scenarios.cli", "run", str(pd_file), "--out", str(out), "--quiet",
+                             "--duration", "600", *extra], cwd=REPO, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for(paths, proc: subprocess.Popen, timeout: float = 120.0) -> Path:
+    """The first of the paths (a callable giving candidates) to exist while the run is alive."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = [p for p in paths() if p.exists()]
+        if found:
+            return found[0]
+        assert proc.poll() is None, f"the run ended early: {proc.stderr.read() if proc.stderr else ''}"
+        time.sleep(0.002)
+    raise AssertionError("the run wrote no recording")
+
+
+def _kill_recover_check(pd_file: Path, tmp_path: Path, i: int, delay: float, before_start: bool) -> dict:
+    out = tmp_path / "out"  # one folder for all: each run also clears the staging folder a killed one left
+    proc = _start_run(pd_file, out)
+    try:
+        if before_start:  # the recording exists in the staging folder, the loop has not started
+            target = _wait_for(lambda: list(out.glob(".run-staging-*/run.mcap")), proc)
+        else:
+            target = _wait_for(lambda: [out / "run.mcap"], proc)
+        time.sleep(delay)
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+    if not target.exists():  # killed while the staged recording was being moved into the folder
+        target = out / "run.mcap"
+    recovered = tmp_path / f"recovered_{i}.mcap"
+    report = mcap_tools.recover(target, recovered)
+    again = mcap_tools.check(recovered)  # what `toast mcap check` reports on it
+    assert report.ok and again.ok, (i, delay, before_start, again.problems)
+    steps = int(again.metadata["recovery"]["steps"])
+    assert again.counts.get("/plant/truth", 0) == again.counts.get("/controller/internals", 0) == steps
+    with open(recovered, "rb") as f:
+        times = [m.log_time for _, _, m in make_reader(f, validate_crcs=True).iter_messages(topics=["/plant/truth"])]
+    assert times == [k * 10_000_000 for k in range(steps)]  # whole steps, contiguous from t = 0
+    return {"delay": delay, "before_start": before_start, "steps": steps, "chunks": again.chunks}
+
+
+def _kill_points(seed: int, n: int) -> list[tuple[float, bool]]:
+    """Seeded kill points: one in the set-up (before the loop), one at the loop's start (before the
+    first chunk: the case that wrote zero-length summary-offset groups), the rest at random times."""
+    rng = random.Random(seed)
+    return [(0.0, True), (0.0, False)] + [(round(rng.uniform(0.0, 1.5), 3), False) for _ in range(n - 2)]
+
+
+def test_a_run_killed_at_any_moment_recovers_into_a_file_that_passes_check(tmp_path, pd_file):
+    results = [_kill_recover_check(pd_file, tmp_path, i, d, b) for i, (d, b) in enumerate(_kill_points(25, 4))]
+    assert results[1]["chunks"] == 0 or results[1]["steps"] < 200  # the loop had barely started
+    assert max(r["steps"] for r in results) > 200  # and some kills came after several chunks
+    # the CLI on one of them: recover, then check, both exit 0
+    out = tmp_path / "cli.mcap"
+    rec = subprocess.run([sys.executable, "-m", "scenarios.cli", "mcap", "recover", str(tmp_path / "recovered_1.mcap"),
+                          "-o", str(out)], cwd=REPO, capture_output=True, text=True, timeout=120)
+    chk = subprocess.run([sys.executable, "-m", "scenarios.cli", "mcap", "check", str(out)], cwd=REPO,
+                         capture_output=True, text=True, timeout=120)
+    assert rec.returncode == 0 and chk.returncode == 0 and " OK " in chk.stdout, rec.stdout + chk.stdout
+
+
+@pytest.mark.slow
+def test_a_run_killed_at_many_moments_recovers_into_files_that_pass_check(tmp_path, pd_file):
+    for i, (d, b) in enumerate(_kill_points(2025, 20)):
+        _kill_recover_check(pd_file, tmp_path, i, d, b)
+
+
+def test_a_recording_cut_before_its_first_chunk_recovers_into_a_file_that_passes_check(tmp_path):
+    """What a run killed before its first chunk leaves: the header, the attachments and the `run`
+    metadata. Its recovered copy has no chunk index, and the mcap writer states an empty
+    summary-offset group for it: `check` called that a disagreement ("the summary offsets disagree
+    with the summary's record groups") and counted 0 messages against the planned steps."""
+    from mcap.writer import CompressionType, Writer
+
+    full = tmp_path / "full.mcap"
+    with open(full, "wb") as f:
+        w = Writer(f, chunk_size=8192, compression=CompressionType.ZSTD)
+        w.start(profile="", library="test")
+        w.add_attachment(0, 0, "pd.toml", "application/toml", b"name = 'x'\n")
+        w.add_metadata("run", {"scenario": "x", "steps": "250"})
+        sid = w.register_schema("toast.PlantTruth", "jsonschema", b"{}")
+        cid = w.register_channel("/plant/truth", "json", sid)
+        head = f.tell()
+        w.add_message(cid, 0, b"{}", 0)
+        w.finish()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(full.read_bytes()[:head])
+    report = mcap_tools.recover(cut, tmp_path / "recovered.mcap")
+    assert report.ok and report.chunks == 0 and report.counts == {}, report.problems
+    assert report.metadata["recovery"]["steps"] == "0" and report.attachments == ["pd.toml"]
+    assert mcap_tools.check(tmp_path / "recovered.mcap").ok
+
+
 # -- a run that never started stepping keeps the previous run's outputs; one line on stderr ---------
 def test_a_failed_bus_open_keeps_the_previous_runs_outputs(tmp_path, pd_file, capsys):
     """Before: the earlier run's four files were deleted when the lock was taken, and a run whose
