@@ -12,7 +12,8 @@ One step k at simulated time t = k * h (never accumulated):
   6. the plant FMU does its step [t, t + h].
 With `coupling = "direct"` steps 2-4 copy values without CAN (the reference for quantisation).
 A unit failure (FMI error, NaN) ends the run: it is recorded as an event, the recording is closed
-cleanly, and the summary says what failed where and when.
+cleanly, and the summary says what failed where and when. SIGINT / SIGTERM end it the same way
+after a whole step (scenarios/stop_signals.py; RunInterrupted).
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ import functools
 import json
 import math
 import platform
+import signal
 import subprocess
 import time
 from dataclasses import dataclass, field
@@ -46,6 +48,7 @@ from scenarios.recording.run_folder import RunFolder, RunFolderError
 from scenarios.recording.scene import make_scene
 from scenarios.controller_section import SMPPI_CONTROLLERS, controller_config
 from scenarios.scenario_file import Scenario, with_controller
+from scenarios.stop_signals import StopSignals
 from scenarios.sides import ControllerSide, Link, PlantSide, RunSeeds, Sides, controller_io, set_wind, wire
 from scenarios.units import (ConstantController, ControllerAdapter, FmuUnit, PDController, UnitError, scenario_key,
                              scenario_plant)
@@ -82,6 +85,19 @@ class RunResult:
 
 class EngineError(RuntimeError):
     """The run could not complete (unit failure); the recording and summary were still written."""
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM stopped the run after a whole step; the recording is finished (its
+    ``run_end`` steps = the steps recorded), ``/events`` and summary.json say so. ``signum``: the
+    signal; ``toast run`` exits with 128 + signum (130, 143), as a shell reports a killed command.
+    A KeyboardInterrupt, not an EngineError: what called the run stops too (a test session, a
+    script's loop of runs), as it did when SIGINT raised KeyboardInterrupt inside the step."""
+
+    def __init__(self, message: str, signum: int, started: bool = True):
+        super().__init__(message)
+        self.signum = signum
+        self.started = started  # False: stopped in its set-up, the run folder left as it was
 
 
 @functools.lru_cache(maxsize=1)
@@ -238,6 +254,7 @@ class Engine:
         self._race_over = False  # a departure with reset_on_departure = false ends the run
         self._truth: tuple[JsonRow | None] | None = None  # the /plant/truth row format (_truth_row)
         self._folder: RunFolder | None = None  # the run's folder while run() holds it
+        self._stop: StopSignals | None = None  # SIGINT / SIGTERM seen while run() holds them
         spec, task = self.scenario.plant_spec, self.scenario.task
         # the trace's reference where the controller reports none: the task's target posture
         self._fixed_reference = (spec.target(task) if self.kind not in SMPPI_CONTROLLERS and spec.has_target(task)
@@ -248,12 +265,14 @@ class Engine:
         """The run, holding its folder (``RunFolder``: made, locked against a second run; the
         recording staged there until the loop starts, when it replaces an earlier run's outputs)
         from before anything is unpacked until summary.json is written."""
-        with RunFolder(self.out_dir) as folder:
-            self._folder = folder
+        last_words = (f"{{signal}} again: the run stopped at once, inside a step ({self.out_dir / 'run.mcap'} is "
+                      f"not finished: `toast mcap recover` it)")
+        with RunFolder(self.out_dir) as folder, StopSignals(last_words) as stop:
+            self._folder, self._stop = folder, stop
             try:
                 return self._run()
             finally:
-                self._folder = None
+                self._folder = self._stop = None
 
     def _run(self) -> RunResult:
         sc, spec, h, steps = self.scenario, self.scenario.plant_spec, self.scenario.step, self.scenario.steps
@@ -263,6 +282,7 @@ class Engine:
         plant: FmuUnit | None = None
         recorder: Recorder | None = None
         error: str | None = None
+        interrupted: tuple[int, str] | None = None  # (signal, message) of a run SIGINT / SIGTERM stopped
         k_done = 0
         pbar = None
         try:  # whatever fails, every part made so far is closed (an unpacked FMU is removed)
@@ -284,11 +304,19 @@ class Engine:
                     self.sides = self._open_sides(links, plant, ctrl, emit, seeds)
                 plant.setup(0.0, sc.duration)
                 ctrl.setup(0.0, sc.duration)
+                stop = self._stop if self._stop is not None else StopSignals()
+                if stop.signum is not None:  # stopped before it started: DIR keeps the earlier run's files
+                    raise RunInterrupted(f"interrupted by {stop.name} before the run started "
+                                         f"({self.out_dir} unchanged)", stop.signum, started=False)
                 pbar = self._progress_bar()
                 self._start_outputs()  # the run starts stepping: its files replace an earlier run's
                 with frozen_heap():  # the collector leaves the pre-run heap alone (scenarios/heap.py)
                     realtime = sc.can.realtime
                     for k in range(steps):
+                        if stop.signum is not None:  # SIGINT / SIGTERM: stop between two whole steps
+                            interrupted = (stop.signum, f"interrupted by {stop.name} at t = {k * h:.3f} s "
+                                                        f"({k} of {steps} steps)")
+                            break
                         t = k * h
                         if realtime:
                             time.sleep(max(0.0, wall0 + t - time.perf_counter()))
@@ -314,6 +342,15 @@ class Engine:
                 self.events.append(ev)
                 if recorder is not None:
                     recorder.event(ev)
+            if interrupted is not None and error is None:  # the event at the time the run stopped
+                ev = Event(round(k_done * h, 9), "interrupted", "engine", "",
+                           f"{signal.Signals(interrupted[0]).name} after {k_done} of {steps} steps")
+                self.events.append(ev)
+                if recorder is not None:
+                    recorder.event(ev)
+                error = interrupted[1]
+            else:
+                interrupted = None
         finally:
             if pbar is not None:
                 pbar.update(round(k_done * h - pbar.n, 6))
@@ -329,7 +366,10 @@ class Engine:
                 ctrl.terminate()
         trace.commit()  # the rows since the last block
         self._start_outputs()  # a unit that failed in its setup: its recording and summary say why
-        return self._finish(trace, k_done, time.perf_counter() - wall0, time.process_time() - cpu0, cycles, error)
+        if self._stop is not None:  # summary.json and the plot are written under the usual handlers
+            self._stop.__exit__()
+        return self._finish(trace, k_done, time.perf_counter() - wall0, time.process_time() - cpu0, cycles, error,
+                            interrupted)
 
     # -- the parts of a run ------------------------------------------------------------------
     def _plant_fmu(self) -> Path:
@@ -477,8 +517,9 @@ class Engine:
         return self._truth[0]
 
     def _finish(self, trace: _Trace, n: int, wall: float, cpu: float, cycles: CycleStats,
-                error: str | None) -> RunResult:
-        """summary.json and plot.png beside the recording; EngineError after them if a unit failed."""
+                error: str | None, interrupted: tuple[int, str] | None = None) -> RunResult:
+        """summary.json and plot.png beside the recording; EngineError after them if a unit failed,
+        RunInterrupted if a signal stopped the run (summary.json's ``interrupted`` names it)."""
         self.cpu_time_s = cpu
         sc = self.scenario
         result = RunResult({}, self.out_dir, self.events, trace.times[:n], trace.states[:n], trace.actions[:n],
@@ -487,12 +528,17 @@ class Engine:
         result.summary = self._summary(result, wall, cycles, names, error,
                                        {"controller": trace.modes[:n], "plant": trace.plant_modes[:n]}, trace.monitors[:n],
                                        trace.gains)
+        if interrupted is not None:
+            result.summary["interrupted"] = {"signal": signal.Signals(interrupted[0]).name,
+                                             "t": round(n * sc.step, 9), "steps": n, "steps_planned": sc.steps}
         (self.out_dir / "summary.json").write_text(json.dumps(result.summary, indent=2, sort_keys=True) + "\n")
         if self.plot:
             from scenarios.plot import plot_run
 
             plot_run(result, sc.plant_spec, self.out_dir / "plot.png",
                      title=f"{sc.name} [{self.kind}], seed {self.seed}", race=self.race)
+        if interrupted is not None:
+            raise RunInterrupted(interrupted[1], interrupted[0])
         if error:
             raise EngineError(error)
         return result

@@ -29,6 +29,7 @@ KINDS: dict[str, int] = {
     "fault_end": INFO,
     "fmi_error": FATAL,
     "run_error": FATAL,
+    "interrupted": WARNING,  # SIGINT / SIGTERM: the run stopped after a whole step (engine.StopSignals)
     "run_start": INFO,  # the recording's first /events message (t = 0), so every run has the channel;
     # written by the recorder only: not in a run's event list nor summary.json's counts
     # vehicle races (scenarios/race.py)

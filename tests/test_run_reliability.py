@@ -171,6 +171,80 @@ def test_a_recording_cut_before_its_first_chunk_recovers_into_a_file_that_passes
     assert mcap_tools.check(tmp_path / "recovered.mcap").ok
 
 
+# -- SIGINT / SIGTERM: the run ends cleanly ---------------------------------------------------------
+@pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_an_interrupted_run_ends_cleanly(tmp_path, pd_file, sig, status):
+    """Before: SIGINT raised KeyboardInterrupt inside a step (a recording one step longer than its
+    run_end: `mcap check` PROBLEMS; no summary.json, no event), SIGTERM ended the process with an
+    unfinished recording."""
+    out = tmp_path / "out"
+    proc = _start_run(pd_file, out)
+    try:
+        _wait_for(lambda: [out / "run.mcap"], proc)
+        time.sleep(0.8)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+    assert proc.returncode == status, err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert err.startswith(f"toast run: interrupted by {sig.name} at t = ") and f"(recording and summary in {out})" in err
+    report = mcap_tools.check(out / "run.mcap")
+    assert report.ok, report.problems  # finished, and its run_end steps = the per-step messages
+    steps = int(report.metadata["run_end"]["steps"])
+    assert 0 < steps < 60000 and report.counts["/plant/truth"] == report.counts["/controller/internals"] == steps
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] == {"signal": sig.name, "t": pytest.approx(steps * 0.01), "steps": steps,
+                                      "steps_planned": 60000}
+    assert summary["success"] is False and summary["events"].get("interrupted") == 1
+    from tools.fault_matrix import recorded_events
+
+    last = recorded_events(out / "run.mcap")[-1]
+    assert last["kind"] == "interrupted" and last["node"] == "engine"
+    assert last["t"] == pytest.approx(steps * 0.01) and last["detail"] == f"{sig.name} after {steps} of 60000 steps"
+    assert (out / "plot.png").is_file() and (out / "can.log").stat().st_size > 0
+
+
+LONG_C_CALL = """
+import hashlib, sys
+from scenarios.stop_signals import StopSignals
+with StopSignals("{signal} again: stopped at once") as stop:
+    print("ready", flush=True)
+    hashlib.pbkdf2_hmac("sha256", b"x", b"salt", int(sys.argv[1]))  # C, the GIL released, no signal checks
+    print("returned", stop.signum, flush=True)
+"""
+
+
+@pytest.mark.parametrize("signals", [1, 2])
+def test_a_second_signal_stops_the_process_inside_a_long_c_call(tmp_path, signals):
+    """Python runs signal handlers only between bytecodes, so inside a C call (a plant FMU's
+    doStep, the native controller) a signal waited for the call's end: with two SIGINTs a step of
+    minutes could not be stopped. The first signal still waits for the step (the run then stops
+    cleanly); the second ends the process at once, exit 130."""
+    script = tmp_path / "long_c_call.py"
+    script.write_text(LONG_C_CALL)
+    iterations = 3_000_000 if signals == 1 else 300_000_000  # about 2 s; minutes
+    proc = subprocess.Popen([sys.executable, str(script), str(iterations)], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        t0 = time.monotonic()
+        for _ in range(signals):
+            time.sleep(0.3)
+            proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+        took = time.monotonic() - t0
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+    if signals == 1:  # noted, the call finished, the code after it runs
+        assert proc.returncode == 0 and out == f"returned {int(signal.SIGINT)}\n" and err == "", (out, err)
+    else:
+        assert proc.returncode == 130 and err == "SIGINT again: stopped at once\n" and out == "", (out, err)
+        assert took < 10.0, f"the second SIGINT took {took:.1f} s to act"
+
+
 # -- a run that never started stepping keeps the previous run's outputs; one line on stderr ---------
 def test_a_failed_bus_open_keeps_the_previous_runs_outputs(tmp_path, pd_file, capsys):
     """Before: the earlier run's four files were deleted when the lock was taken, and a run whose

@@ -3,7 +3,9 @@
 Writes DIR/run.mcap (open it in Foxglove), DIR/can.log (candump), DIR/summary.json and
 DIR/plot.png. SCENARIO is a library name (see --list) or a path to a TOML file.
 Exit status: 0 when the scenario's pass criteria hold, 1 when they do not or a unit failed,
-2 for a bad scenario file or argument.
+2 for a bad scenario file or argument, 130 / 143 for a run that SIGINT / SIGTERM stopped (after a
+whole step: run.mcap finished, an `interrupted` event, summary.json's `interrupted`; a second
+signal ends the process at once).
 """
 from __future__ import annotations
 
@@ -64,7 +66,7 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--seed: must be <= 2**63-1, got {args.seed}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration: must be a finite number > 0, got {args.duration:g}")
-    from scenarios.engine import EngineError, run_scenario
+    from scenarios.engine import EngineError, RunInterrupted, run_scenario
     from scenarios.recording.run_folder import RunFolderError
 
     name = Path(args.scenario).stem
@@ -93,6 +95,9 @@ def main(args: argparse.Namespace) -> int:
                               progress=not args.quiet, overrides=overrides or None, controller_factory=factory)
     except RunFolderError as exc:
         raise UsageError(f"--out {exc}") from None
+    except RunInterrupted as exc:  # SIGINT / SIGTERM: the run ended cleanly after a whole step
+        print(f"toast run: {exc}" + (f" (recording and summary in {out})" if exc.started else ""), file=sys.stderr)
+        return 128 + exc.signum  # 130 / 143, what a shell reports for a command the signal ended
     except EngineError as exc:
         print(f"toast run: run failed: {exc} (recording and summary in {out})", file=sys.stderr)
         return 1
