@@ -75,7 +75,10 @@ class RunFolder:
                 with tempfile.TemporaryFile(dir=path):  # an unnamed file where the system allows: nothing left
                     pass
                 for old in path.glob(STAGING_PREFIX + "*"):  # a killed run's (no run holds the lock now)
-                    shutil.rmtree(old, ignore_errors=True) if old.is_dir() else old.unlink(missing_ok=True)
+                    if old.is_dir():
+                        shutil.rmtree(old, ignore_errors=True)
+                    else:
+                        old.unlink(missing_ok=True)
                 self.staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=path))
             except OSError as exc:
                 raise RunFolderError(path, f"cannot write into it: {problem_of(exc)}") from None
