@@ -108,10 +108,17 @@ def _kill_recover_check(pd_file: Path, tmp_path: Path, i: int, delay: float, bef
     if not target.exists():  # killed while the staged recording was being moved into the folder
         target = out / "run.mcap"
     recovered = tmp_path / f"recovered_{i}.mcap"
+    if target.stat().st_size < len(mcap_tools.MAGIC):  # killed as the file was made: not MCAP yet
+        with pytest.raises(mcap_tools.NotMcapError):
+            mcap_tools.recover(target, recovered)
+        assert not recovered.exists()  # recover writes nothing for it (exit 2)
+        return {"delay": delay, "before_start": before_start, "steps": 0, "chunks": 0}
     report = mcap_tools.recover(target, recovered)
     again = mcap_tools.check(recovered)  # what `toast mcap check` reports on it
     assert report.ok and again.ok, (i, delay, before_start, again.problems)
-    steps = int(again.metadata["recovery"]["steps"])
+    # a file killed before its `run` metadata (in the recorder's set-up) states no steps: it has none
+    recovery = again.metadata["recovery"]
+    steps = int(recovery["steps"] if "run" in again.metadata else recovery.get("steps", 0))
     assert again.counts.get("/plant/truth", 0) == again.counts.get("/controller/internals", 0) == steps
     with open(recovered, "rb") as f:
         times = [m.log_time for _, _, m in make_reader(f, validate_crcs=True).iter_messages(topics=["/plant/truth"])]
