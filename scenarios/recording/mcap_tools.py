@@ -122,7 +122,11 @@ def _walk(path: Path, problems: list[str]) -> Iterator[_Item]:
     whole chunk was read. A file without the MCAP magic yields nothing ("not an MCAP file")."""
     with open(path, "rb") as f:
         size = os.fstat(f.fileno()).st_size
-        head = f.read(len(MAGIC))
+        try:
+            head = f.read(len(MAGIC))
+        except OSError as exc:  # a file that cannot be read at all (/proc/self/mem: EIO)
+            problems.append(f"cannot read it: {exc.strerror or exc}")
+            return
         if head != MAGIC:
             problems.append("not an MCAP file (no MCAP magic at its start)")
             return
@@ -258,8 +262,10 @@ def check(path: Path) -> CheckReport:
                                 f"{sum(per_channel.values())}")
         except Exception as exc:
             problems.append(f"summary: indexed read failed: {type(exc).__name__}: {exc}")
-    # the steps actually run (run_end, written at close) over the planned ones (run, written at the start)
-    run = {**report.metadata.get("run", {}), **report.metadata.get("run_end", {})}
+    # the steps actually run (run_end, written at close) over the planned ones (run, written at the
+    # start); in a recovered file the whole steps it holds (recovery, written by recover)
+    recovered = {k: v for k, v in report.metadata.get("recovery", {}).items() if k == "steps"}
+    run = {**report.metadata.get("run", {}), **report.metadata.get("run_end", {}), **recovered}
     if "steps" in run and not problems:
         steps = int(run["steps"])
         for name in PER_STEP_TOPICS:
@@ -349,15 +355,33 @@ def _summary_problems(path: Path, footer: _Item, summary: list[_Item], schemas: 
             groups[-1].group_length += i.length
         else:
             groups.append(SummaryOffset(group_opcode=i.opcode, group_start=i.offset, group_length=i.length))
-    if offsets and [i.record for i in offsets] != groups:
+    if offsets and _nonempty_offsets([i.record for i in offsets], start) != groups:
         out.append("summary: the summary offsets disagree with the summary's record groups")
+    return out
+
+
+def _nonempty_offsets(offsets: list[SummaryOffset], summary_start: int) -> list[SummaryOffset]:
+    """The summary offsets without the empty groups the mcap library's writer states for a kind of
+    record the file has none of (a recovered run killed before its first chunk: no chunk index),
+    each at the end of the group before it, where its records would have been. An empty group
+    anywhere else is kept, so it disagrees with the groups found."""
+    out, end = [], summary_start
+    for o in offsets:
+        if o.group_length == 0 and o.group_start == end:
+            continue
+        out.append(o)
+        end = o.group_start + o.group_length
     return out
 
 
 def recover(src: Path, dst: Path, chunk_size: int = 131072) -> CheckReport:
     """Write every complete chunk of `src` (and the records before them) into a finished `dst`,
     streaming: one chunk of `src` is in memory at a time (the writer holds one chunk of `dst`).
-    Raises NotMcapError when `src` is not an MCAP file (nothing is written)."""
+    A chunk that filled up can end inside a step (its /plant/truth written, its
+    /controller/internals in the lost chunk): the messages from there on are left out, so `dst`
+    holds whole steps only, and its ``recovery`` metadata says how many (``steps``; `check` counts
+    the per-step topics against it). So `check` passes on every file recover writes, a run killed
+    at any moment included. Raises NotMcapError when `src` is not an MCAP file (nothing is written)."""
     src, dst = Path(src), Path(dst)
     if src.resolve() == dst.resolve():
         raise ValueError(f"{dst}: recover needs a different output file than its input")
@@ -370,6 +394,8 @@ def recover(src: Path, dst: Path, chunk_size: int = 131072) -> CheckReport:
         writer.start(profile="", library="toast-sil recorder (recovered)")
         schema_ids: dict[int, int] = {}
         channel_ids: dict[int, int] = {}
+        steps = _WholeSteps(writer)
+        run_steps = False  # a run recording (its `run` metadata plans a number of steps)
         for item in _walk(src, problems):
             rec = item.record
             if isinstance(rec, Schema) and rec.id not in schema_ids:
@@ -377,21 +403,67 @@ def recover(src: Path, dst: Path, chunk_size: int = 131072) -> CheckReport:
             elif isinstance(rec, Channel) and rec.id not in channel_ids:
                 channel_ids[rec.id] = writer.register_channel(rec.topic, rec.message_encoding,
                                                               schema_ids.get(rec.schema_id, 0), dict(rec.metadata))
+                steps.channel(rec.topic, channel_ids[rec.id])
             elif isinstance(rec, Message):
                 if rec.channel_id in channel_ids:
-                    writer.add_message(channel_ids[rec.channel_id], rec.log_time, rec.data, rec.publish_time,
-                                       rec.sequence)
+                    steps.add(channel_ids[rec.channel_id], rec)
             elif isinstance(rec, Attachment):
                 writer.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
             elif isinstance(rec, Metadata):
                 writer.add_metadata(rec.name, dict(rec.metadata))
+                run_steps = run_steps or (rec.name == "run" and "steps" in rec.metadata)
             elif isinstance(rec, DataEnd):
                 break  # the summary of a finished input is rebuilt by the writer
-        writer.add_metadata("recovery", {"source": src.name, "stopped_at": problems[0] if problems else "end of file"})
+        left_out = steps.end()
+        info = {"source": src.name, "stopped_at": problems[0] if problems else "end of file"}
+        if run_steps or steps.counts != [0, 0] or left_out:
+            info.update(steps=str(steps.counts[0]), left_out_messages=str(left_out))
+        writer.add_metadata("recovery", info)
         writer.finish()
-    report = check(dst)
-    report.problems = [p for p in report.problems if not p.endswith("steps")]  # a cut run has fewer steps
-    return report
+    return check(dst)
+
+
+class _WholeSteps:
+    """recover's messages to the writer, held back from a step's first per-step message
+    (PER_STEP_TOPICS) until its last: the messages still held at the end belong to a step the cut
+    ended inside and are left out. A file whose per-step topics drift more than one message apart
+    (not a one-message-per-step recording) is written as it is, nothing held."""
+
+    def __init__(self, writer: Writer):
+        self.writer = writer
+        self.per_step: dict[int, int] = {}  # output channel id -> index in PER_STEP_TOPICS
+        self.counts = [0, 0]  # per-step messages written
+        self._seen = [0, 0]
+        self._held: list[tuple[int, Message]] = []
+        self._whole = True
+
+    def channel(self, topic: str, channel_id: int) -> None:
+        if topic in PER_STEP_TOPICS:
+            self.per_step[channel_id] = PER_STEP_TOPICS.index(topic)
+
+    def add(self, channel_id: int, rec: Message) -> None:
+        i = self.per_step.get(channel_id)
+        if i is not None:
+            self._seen[i] += 1
+        self._held.append((channel_id, rec))
+        apart = abs(self._seen[0] - self._seen[1])
+        if apart == 0 or apart > 1 or not self._whole:
+            self._whole = self._whole and apart <= 1
+            self._write()
+
+    def _write(self) -> None:
+        for channel_id, rec in self._held:
+            self.writer.add_message(channel_id, rec.log_time, rec.data, rec.publish_time, rec.sequence)
+            i = self.per_step.get(channel_id)
+            if i is not None:
+                self.counts[i] += 1
+        self._held.clear()
+
+    def end(self) -> int:
+        """The number of messages left out (those of the step the file ends inside)."""
+        n = len(self._held)
+        self._held.clear()
+        return n
 
 
 def describe(report: CheckReport) -> str:
@@ -424,27 +496,46 @@ def mpc_periods(path: Path) -> MpcPeriods:
 
     A reset (a vehicle put back on the start line) starts a new episode: the periods of every
     episode are returned in order; ``t`` tells them apart."""
-    import json
-
-    from mcap.reader import make_reader
-
     rows: list[dict] = []
     sums: list[np.ndarray] = []
     counts: list[int] = []
-    with open(path, "rb") as f:
-        for _, _, msg in make_reader(f).iter_messages(topics=["/controller/internals"]):
-            v = json.loads(msg.data)
-            if "mpc_updated" not in v:
-                raise ValueError(f"{path}: /controller/internals has no MPC fields (controller without SMPPI?)")
-            if v["mpc_updated"]:
-                rows.append({"t": msg.log_time / 1e9, **{k: v[k] for k in ("x0_star", "u0_star", "x1_star", "K")}})
-                sums.append(np.zeros(len(v["u"])))
-                counts.append(0)
-            if rows and v.get("u") is not None and all(isinstance(q, (int, float)) for q in v["u"]):
-                sums[-1] += np.asarray(v["u"], dtype=float)
-                counts[-1] += 1
+    problems: list[str] = []
+    topics: dict[int, str] = {}
+    # streamed by _walk (CRCs validated, one chunk in memory), so a file that is not MCAP, is cut
+    # short or damaged is named in one line, as `toast mcap check` names it, not a reader's traceback
+    for item in _walk(Path(path), problems):
+        rec = item.record
+        if isinstance(rec, Channel):
+            topics[rec.id] = rec.topic
+        elif isinstance(rec, DataEnd):
+            break
+        elif isinstance(rec, Message) and topics.get(rec.channel_id) == "/controller/internals":
+            try:
+                v = json.loads(rec.data)
+            except ValueError as exc:
+                raise ValueError(f"/controller/internals at {rec.log_time / 1e9:.3f} s: not JSON ({exc})") from None
+            if not isinstance(v, dict) or "mpc_updated" not in v:
+                raise ValueError("/controller/internals has no MPC fields (controller without SMPPI?)")
+            try:
+                if v["mpc_updated"]:
+                    rows.append({"t": rec.log_time / 1e9, **{k: v[k] for k in ("x0_star", "u0_star", "x1_star", "K")}})
+                    sums.append(np.zeros(len(v["u"])))
+                    counts.append(0)
+                if rows and v.get("u") is not None and all(isinstance(q, (int, float)) for q in v["u"]):
+                    sums[-1] += np.asarray(v["u"], dtype=float)
+                    counts[-1] += 1
+            except (ValueError, KeyError, TypeError) as exc:
+                raise ValueError(f"/controller/internals at {rec.log_time / 1e9:.3f} s: not a TOAST controller's "
+                                 f"row ({type(exc).__name__}: {exc})") from None
+    if problems:  # a damaged MCAP file can be recovered; a file that is not one cannot
+        hint = "" if problems[0].startswith(("not an MCAP file", "cannot read it")) else \
+            " (`toast mcap check` tells more; `toast mcap recover` writes a readable copy)"
+        raise ValueError(problems[0] + hint)
     if not rows:
-        raise ValueError(f"{path}: no MPC periods recorded")
-    arr = lambda k: np.asarray([r[k] for r in rows], dtype=float)  # noqa: E731
-    applied = np.asarray([s / max(c, 1) for s, c in zip(sums, counts)])
-    return MpcPeriods(arr("t"), arr("x0_star"), arr("u0_star"), arr("x1_star"), applied, arr("K"))
+        raise ValueError("no MPC periods recorded")
+    try:
+        arr = lambda k: np.asarray([r[k] for r in rows], dtype=float)  # noqa: E731
+        applied = np.asarray([s / max(c, 1) for s, c in zip(sums, counts)])
+        return MpcPeriods(arr("t"), arr("x0_star"), arr("u0_star"), arr("x1_star"), applied, arr("K"))
+    except (ValueError, TypeError) as exc:  # rows of different lengths or non-numbers
+        raise ValueError(f"/controller/internals: the MPC rows do not form arrays ({exc})") from None
