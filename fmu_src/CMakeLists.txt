@@ -52,6 +52,7 @@ set(TOAST_COMMON_DIR "${CMAKE_CURRENT_SOURCE_DIR}/common")
 set(TOAST_COMMON_SOURCES "${TOAST_COMMON_DIR}/fmu_instance.c")
 set(TOAST_C_FLAGS -Wall -Wextra -Wpedantic -Werror -fvisibility=hidden)
 set(TOAST_HARNESS_SOURCE "${CMAKE_CURRENT_SOURCE_DIR}/harness/fmu_harness.c")
+include("${TOAST_COMMON_DIR}/glibc_compat.cmake")  # toast_portable_glibc: GLIBC_2.17 at most
 add_custom_target(fmus ALL)
 
 # toast_add_fmu(<folder> [SPEC <model.toml>] [SOURCES <c files>...] [INCLUDES <dirs>...]
@@ -119,6 +120,11 @@ function(toast_add_fmu folder)
     target_compile_options(${_lib} PRIVATE ${TOAST_C_FLAGS} ${_arg_OPTIONS})
     target_link_libraries(${_lib} PRIVATE m ${_arg_LIBS})
     target_link_options(${_lib} PRIVATE -Wl,--no-undefined)
+    if("Threads::Threads" IN_LIST _arg_LIBS)
+      toast_portable_glibc(${_lib} THREADS)
+    else()
+      toast_portable_glibc(${_lib})
+    endif()
     set_target_properties(${_lib} PROPERTIES
       OUTPUT_NAME ${_id} PREFIX ""
       LIBRARY_OUTPUT_DIRECTORY "${_stage}/binaries/${_platform}")
@@ -172,7 +178,8 @@ set(TOAST_CONTROLLER_FMU_DIR "" CACHE PATH "generated controller FMU folder (mod
 if(TOAST_CONTROLLER_FMU_DIR)
   set(_tc "${CMAKE_CURRENT_SOURCE_DIR}/toast_controller")
   set(THREADS_PREFER_PTHREAD_FLAG ON)
-  find_package(Threads REQUIRED)  # the rollout's thread pool (tc_pool.c); in libc from glibc 2.34
+  find_package(Threads REQUIRED)  # the rollout's thread pool (tc_pool.c); in libc from glibc 2.34, so
+  # toast_add_fmu links libpthread.so.0 for older ones (glibc_compat.cmake)
   toast_add_fmu(toast_controller/fmu SPEC "${TOAST_CONTROLLER_FMU_DIR}/model.toml"
                 RESOURCES "${TOAST_CONTROLLER_FMU_DIR}/resources" NO_HARNESS
                 SOURCES "${_tc}/tc_format.c" "${_tc}/tc_model.c" "${_tc}/tc_linalg.c" "${_tc}/tc_cost.c"

@@ -29,6 +29,7 @@ import numpy as np
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SOURCE_DIR = REPO_ROOT / "fmu_src" / "toast_controller"
+COMMON_DIR = REPO_ROOT / "fmu_src" / "common"  # glibc_compat.*: the portable symbol versions
 BUILD_DIR = REPO_ROOT / "build" / "native"
 LIBRARY = BUILD_DIR / "libtoast_native.so"
 WEIGHTS_CACHE = BUILD_DIR / "weights"  # one record file per model file content (model_weights)
@@ -161,7 +162,9 @@ def _stale() -> bool:
     if not LIBRARY.is_file():
         return True
     built = LIBRARY.stat().st_mtime
-    return any(p.stat().st_mtime > built for p in SOURCE_DIR.iterdir() if p.suffix in (".c", ".h", ".txt"))
+    sources = [p for p in SOURCE_DIR.iterdir() if p.suffix in (".c", ".h", ".txt")]
+    sources += [COMMON_DIR / "glibc_compat.h", COMMON_DIR / "glibc_compat.cmake"]  # forced into every unit
+    return any(p.stat().st_mtime > built for p in sources)
 
 
 def ensure_library() -> Path:

@@ -31,6 +31,10 @@ set(THREADS_PREFER_PTHREAD_FLAG ON)
 find_package(Threads REQUIRED)
 target_link_libraries(toast_native PRIVATE m Threads::Threads)
 target_link_options(toast_native PRIVATE -Wl,--no-undefined)
+# the same symbol versions as the controller FMU (GLIBC_2.17 at most), so the in-process library
+# and the FMU call the same libm code on any machine
+include("${CMAKE_CURRENT_SOURCE_DIR}/../common/glibc_compat.cmake")
+toast_portable_glibc(toast_native THREADS)
 
 # the driver valgrind runs (tests/test_native_controller.py)
 add_executable(tc_memcheck "${CMAKE_CURRENT_SOURCE_DIR}/tc_memcheck.c")
