@@ -55,6 +55,9 @@ class Variable:
     max: float | None = None
     vr3: int = -1  # FMI 3 value reference (arrays: one VR)
     vr2: list[int] = field(default_factory=list)  # FMI 2 value references (arrays: one per element)
+    # outputs: the inputs it depends on directly (ModelStructure `dependencies`); None: not
+    # declared, so a master must assume every input
+    depends_on: list[str] | None = None
 
     @property
     def count(self) -> int:
@@ -177,7 +180,7 @@ def load_spec(path: Path) -> Spec:
     variables: list[Variable] = []
     names: set[str] = {"time"}
     known_var = {"name", "type", "causality", "variability", "description", "unit", "start",
-                 "dimensions", "positive", "min", "max"}
+                 "dimensions", "positive", "min", "max", "depends_on"}
     for i, rv in enumerate(raw_vars):
         where = f"variable[{i}]"
         if not isinstance(rv, dict):
@@ -245,7 +248,20 @@ def load_spec(path: Path) -> Spec:
                 if vtype == "Float64":
                     start = float(start)
         var.start = start
+        if "depends_on" in rv:
+            deps = rv["depends_on"]
+            if causality != "output":
+                raise _err(path, f"{where}.depends_on", "only outputs declare the inputs they depend on")
+            if not isinstance(deps, list) or not all(isinstance(d, str) for d in deps) or len(set(deps)) != len(deps):
+                raise _err(path, f"{where}.depends_on", f"expected a list of distinct input names, got {deps!r}")
+            var.depends_on = list(deps)
         variables.append(var)
+    inputs = {v.name for v in variables if v.causality == "input"}
+    for var in variables:
+        for dep in var.depends_on or []:
+            if dep not in inputs:
+                raise _err(path, f"variable '{var.name}'.depends_on",
+                           f"{dep!r} is not an input of this model; inputs: {sorted(inputs)}")
 
     # The shared layer's own parameter: the fixed RK4 step inside each communication step.
     if not flags["discrete"]:
@@ -341,15 +357,25 @@ def model_description_fmi3(spec: Spec) -> str:
             out.append(f"    <{v.type}{attrs}/>\n")
     out.append("  </ModelVariables>\n")
     out.append("  <ModelStructure>\n")
+    by_name = {v.name: v for v in spec.variables}
     for v in spec.variables:
         if v.causality == "output":
-            out.append(f'    <Output valueReference="{v.vr3}"/>\n')
+            deps = _dependencies_attrs(sorted(by_name[d].vr3 for d in v.depends_on)) if v.depends_on is not None else ""
+            out.append(f'    <Output valueReference="{v.vr3}"{deps}/>\n')
     for v in spec.variables:  # co-simulation: the calculated outputs
         if v.causality == "output" and v.initial == "calculated":
             out.append(f'    <InitialUnknown valueReference="{v.vr3}"/>\n')
     out.append("  </ModelStructure>\n")
     out.append("</fmiModelDescription>\n")
     return "".join(out)
+
+
+def _dependencies_attrs(knowns: list[int]) -> str:
+    """` dependencies=".." dependenciesKind=".."`: the direct dependencies of an output on these
+    knowns (FMI 3 value references, FMI 2 indices), each "dependent" (no particular structure);
+    an empty list: none (the output is a function of the state alone, no direct feed-through)."""
+    return (f' dependencies="{" ".join(str(k) for k in knowns)}"'
+            f' dependenciesKind="{" ".join("dependent" for _ in knowns)}"')
 
 
 def _fmi2_elements(v: Variable) -> list[tuple[str, int, object]]:
@@ -393,10 +419,15 @@ def model_description_fmi2(spec: Spec) -> str:
             out.append("    </ScalarVariable>\n")
     out.append("  </ModelVariables>\n")
     out.append("  <ModelStructure>\n")
-    outputs = [vr for v in spec.variables if v.causality == "output" for vr in v.vr2]
+    by_name = {v.name: v for v in spec.variables}
+    outputs = [(v, vr) for v in spec.variables if v.causality == "output" for vr in v.vr2]
     if outputs:
         out.append("    <Outputs>\n")
-        out.extend(f'      <Unknown index="{indices[vr]}"/>\n' for vr in outputs)
+        for v, vr in outputs:
+            deps = ""
+            if v.depends_on is not None:  # an array input: each of its elements
+                deps = _dependencies_attrs(sorted(indices[e] for d in v.depends_on for e in by_name[d].vr2))
+            out.append(f'      <Unknown index="{indices[vr]}"{deps}/>\n')
         out.append("    </Outputs>\n")
     calculated = [vr for v in spec.variables if v.causality == "output" and v.initial == "calculated" for vr in v.vr2]
     if calculated:

@@ -47,6 +47,8 @@ def _toml_value(value: Any) -> str:
         return str(value)
     if isinstance(value, float):
         return repr(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     return json.dumps(str(value))  # a TOML basic string
 
 
@@ -70,8 +72,12 @@ def spec_toml(plant: str, config: Any, target: str) -> str:
 
     for s in iface.states:
         var(name=s, causality="input", start=0.0, description=f"measured {s}")
+    # depends_on = []: no output depends directly on an input. The outputs are held values that
+    # only doStep(t, h) writes (from the inputs at t); setting an input and reading an output
+    # without a doStep returns the last step's values (tc_fmu_model.c's model_outputs writes
+    # nothing), so a master sees no algebraic loop through this FMU. docs/integration.md
     for name, what in _outputs(iface):
-        var(name=name, causality="output", variability="discrete", start=0.0, description=what)
+        var(name=name, causality="output", variability="discrete", start=0.0, depends_on=[], description=what)
     for name, kind, what in parameter_names(iface):
         value = params[name]
         if kind == "float":
