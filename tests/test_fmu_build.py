@@ -163,6 +163,12 @@ causality = "local"
     (('causality = "parameter"', 'causality = "param"'), "variable 'k'.causality: 'param' is not one of"),
     (('name = "y"', 'name = "k"'), "variable 'k': duplicate or reserved name"),
     (('identifier = "Tiny"', 'identifier = "Ti ny"'), "model.identifier: must be a C identifier"),
+    (('name = "y"\ncausality = "output"', 'name = "y"\ncausality = "output"\ndepends_on = ["k"]'),
+     "variable 'y'.depends_on: 'k' is not an input of this model; inputs: []"),
+    (('name = "y"\ncausality = "output"', 'name = "y"\ncausality = "output"\ndepends_on = "k"'),
+     "variable 'y'.depends_on: expected a list of distinct input names, got 'k'"),
+    (("positive = true", "positive = true\ndepends_on = []"),
+     "variable 'k'.depends_on: only outputs declare the inputs they depend on"),
 ])
 def test_codegen_rejects_bad_spec(tmp_path: Path, edit: tuple[str, str], expected: str) -> None:
     tomllib.loads(GOOD_SPEC)  # the base spec itself is valid TOML
@@ -207,3 +213,26 @@ def test_toast_fmus_build_command(capsys: pytest.CaptureFixture[str]) -> None:
     assert out == [str(fmu_build.fmu_path("Pendulum", 3)), str(fmu_build.fmu_path("Pendulum", 2))]
     assert main(["fmus", "build", "--model", "Pendel"]) == 2
     assert "--model Pendel: unknown model" in capsys.readouterr().err
+
+
+def test_codegen_writes_dependencies_in_both_versions(tmp_path: Path) -> None:
+    """depends_on -> FMI 3 value references and FMI 2 indices (an array input: each element);
+    no depends_on: no attribute (a master assumes every input); both files pass fmpy's checks."""
+    spec = tmp_path / "model.toml"
+    spec.write_text(GOOD_SPEC.replace('name = "y"\ncausality = "output"',
+                                      'name = "w"\ncausality = "input"\ndimensions = [2]\nstart = [0.0, 0.0]\n'
+                                      '[[variable]]\nname = "y"\ncausality = "output"\ndepends_on = ["w"]\n'
+                                      '[[variable]]\nname = "y2"\ncausality = "output"\ndepends_on = []\n'
+                                      '[[variable]]\nname = "y3"\ncausality = "output"'))
+    gen = fmu_build.FMU_SRC / "codegen" / "fmu_codegen.py"
+    subprocess.run([sys.executable, gen, spec, "--out", tmp_path / "gen"], check=True)
+    for version in (3, 2):
+        folder = tmp_path / "gen" / f"fmi{version}"
+        assert validate_fmu(str(folder)) == []
+        md = read_model_description(str(folder))
+        deps = {o.variable.name: o.dependencies for o in md.outputs}
+        assert [d.name for d in deps["y"]] == (["w"] if version == 3 else ["w[1]", "w[2]"])
+        assert deps["y2"] == [] and deps["y3"] is None
+    xml2 = (tmp_path / "gen" / "fmi2" / "modelDescription.xml").read_text()
+    # FMI 2: 1-based positions in ModelVariables (k, w[1], w[2], y, ...)
+    assert '<Unknown index="4" dependencies="2 3" dependenciesKind="dependent dependent"/>' in xml2
