@@ -141,3 +141,16 @@ def test_compat_header_is_what_binds_the_old_versions(tmp_path: Path) -> None:
         with pytest.raises(AssertionError, match="after GLIBC_2.17"):
             assert_portable(plain, threads=True)
         assert glibc_versions(plain)["pthread_create"] == (2, 34)
+
+
+def test_old_libm_versions_compute_the_same_bits_on_this_glibc(tmp_path: Path) -> None:
+    """Binding the GLIBC_2.2.5 versions changes no result on the build machine: on one glibc the
+    old symbol is the new code behind the SVID error wrapper (tests/data/libm_versions.c; the
+    10^7-argument run is in fmu_src/README.md "Portable binaries")."""
+    exe = tmp_path / "libm_versions"
+    subprocess.run(["cc", "-std=c99", "-O2", "-fno-builtin", str(Path(__file__).parent / "data" / "libm_versions.c"),
+                    "-o", str(exe), "-lm"], check=True)
+    out = subprocess.run([str(exe), "200000"], capture_output=True, text=True, check=True).stdout
+    counts = {name: int(k) for name, k in (line.split() for line in out.splitlines())}
+    assert len(counts) == 12 and {"exp", "log", "pow", "expf", "logf", "powf"} <= set(counts)
+    assert counts == {name: 0 for name in counts}
