@@ -400,7 +400,8 @@ def test_bad_configuration_and_inputs_are_refused_with_a_message(tmp_path) -> No
 
 
 def test_library_links_no_python_or_torch() -> None:
-    """The C library needs only libc and libm on the importing machine."""
+    """The C library needs only libc, libm and libpthread on the importing machine (the symbol
+    versions: tests/test_fmu_portability.py)."""
     import subprocess
 
     from toast_controller.native import ensure_library

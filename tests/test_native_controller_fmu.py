@@ -158,7 +158,9 @@ def test_binary_has_no_python_or_torch(fmus, tmp_path: Path) -> None:
         ldd = subprocess.run(["ldd", str(so)], capture_output=True, text=True, check=True).stdout
         libs = {line.split()[0] for line in ldd.splitlines() if line.strip()}
         assert not [lib for lib in libs if "python" in lib or "torch" in lib or "blas" in lib]
-        assert {lib.split(".so")[0] for lib in libs} <= {"linux-vdso", "libm", "libc", "/lib64/ld-linux-x86-64"}
+        # libpthread: pthread_create@GLIBC_2.2.5 lives there before glibc 2.34 (test_fmu_portability.py)
+        assert {lib.split(".so")[0] for lib in libs} <= {"linux-vdso", "libm", "libc", "libpthread",
+                                                          "/lib64/ld-linux-x86-64"}
         nm = subprocess.run(["nm", "-D", "--defined-only", str(so)], capture_output=True, text=True, check=True).stdout
         exported = {line.split()[-1] for line in nm.splitlines() if line.split()[1] in ("T", "D", "B")}
         assert exported and all(name.startswith(f"fmi{version}") for name in exported), exported
