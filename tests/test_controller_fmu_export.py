@@ -126,6 +126,9 @@ def test_fmu_passes_fmpy_validation_and_carries_the_model(controller_fmu, pendul
     assert {n for n, v in by_name.items() if v.causality == "input"} == {"theta", "theta_dot"}
     outputs = {n for n, v in by_name.items() if v.causality == "output"}
     assert {"u", "feedback_term_u", "gain_norm", "u0_star_u", "reference_theta"} <= outputs
+    # no output depends directly on an input: doStep writes them (ModelStructure, issue 26)
+    assert {o.variable.name for o in md.outputs} == outputs
+    assert all(o.dependencies == [] for o in md.outputs)
     params = {n for n, v in by_name.items() if v.causality == "parameter"}
     assert {"Q_theta", "Q_theta_dot", "R_u", "feedback", "seed", "smppi_num_samples", "smppi_horizon",
             "smppi_temperature", "low_gain_u_theta"} <= params

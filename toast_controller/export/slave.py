@@ -67,6 +67,16 @@ class ToastController(Fmi3Slave):
                                                getter=self._getter(self._par, name),
                                                setter=self._setter(self._par, name)))
 
+    def to_xml(self, model_options=None):
+        """pythonfmu3's modelDescription with every output declaring no direct dependency
+        (dependencies=""): the outputs are held values that only doStep writes, so setting an
+        input shows in no output before the next doStep (docs/integration.md)."""
+        root = super().to_xml({} if model_options is None else model_options)
+        for output in root.iter("Output"):
+            output.set("dependencies", "")
+            output.set("dependenciesKind", "")
+        return root
+
     @staticmethod
     def _getter(store, name):
         return lambda: store[name]
