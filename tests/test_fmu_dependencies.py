@@ -10,7 +10,6 @@ from pathlib import Path
 
 import pytest
 from fmpy import read_model_description
-from fmpy.validation import validate_fmu
 
 from plant_models import ensure_fmu
 from plant_models.fmu_build import spec_variables
@@ -36,12 +35,11 @@ def declared(path: Path) -> dict[str, list[str] | None]:
 @pytest.mark.parametrize("version", VERSIONS)
 @pytest.mark.parametrize("model", sorted(CASES))
 def test_plant_outputs_declare_the_specs_dependencies(model: str, version: int) -> None:
-    path = ensure_fmu(model, version)
-    assert validate_fmu(str(path)) == []  # the XSD and fmpy's own checks
+    path = ensure_fmu(model, version)  # validate_fmu: test_fmu_build.py, test_vehicle_fmu.py
     spec = {v["name"]: v.get("depends_on") for v in spec_variables(model) if v.get("causality") == "output"}
     assert all(deps is not None for deps in spec.values()), f"{model}: an output without depends_on"
     assert declared(path) == {name: sorted(deps) for name, deps in spec.items()}
-    md = read_model_description(str(path))
+    md = read_model_description(str(path))  # validates against the FMI XSD first
     for o in md.outputs:
         assert o.dependenciesKind == ["dependent"] * len(o.dependencies)
 
