@@ -26,8 +26,9 @@ CASES = {
 
 
 def declared(path: Path) -> dict[str, list[str] | None]:
-    """Output name -> the inputs it declares (None: no dependencies attribute)."""
-    md = read_model_description(str(path))
+    """Output name -> the inputs it declares (None: no dependencies attribute), after the XSD and
+    fmpy's model-structure checks (what validate_fmu runs)."""
+    md = read_model_description(str(path), validate_model_structure=True)
     return {o.variable.name: (None if o.dependencies is None else [d.name for d in o.dependencies])
             for o in md.outputs}
 
@@ -39,7 +40,7 @@ def test_plant_outputs_declare_the_specs_dependencies(model: str, version: int) 
     spec = {v["name"]: v.get("depends_on") for v in spec_variables(model) if v.get("causality") == "output"}
     assert all(deps is not None for deps in spec.values()), f"{model}: an output without depends_on"
     assert declared(path) == {name: sorted(deps) for name, deps in spec.items()}
-    md = read_model_description(str(path))  # validates against the FMI XSD first
+    md = read_model_description(str(path))
     for o in md.outputs:
         assert o.dependenciesKind == ["dependent"] * len(o.dependencies)
 
