@@ -616,17 +616,18 @@ class Engine:
 def run_scenario(name_or_path: str | Path, *, controller: str | None = None, seed: int | None = None,
                  out_dir: Path | str = "runs/latest", progress: bool = False, overrides: dict | None = None,
                  controller_factory: Callable[[Scenario, str, int], Any] | None = None,
-                 plot: bool = True) -> RunResult:
+                 plot: bool = True, fmu_path: Path | None = None) -> RunResult:
     """Load a scenario (library name or path), optionally override keys, check it for the
-    controller kind, and run it. Every problem of the user's making is a UsageError naming the key
-    (a bus that cannot be opened included); a unit failing during the run is an EngineError."""
+    controller kind, and run it (``fmu_path``: this plant FMU instead of the built one, e.g. an SSP
+    package's). Every problem of the user's making is a UsageError naming the key (a bus that
+    cannot be opened included); a unit failing during the run is an EngineError."""
     from scenarios import scenario_file
 
     scenario = scenario_file.load(name_or_path, overrides=overrides)
     if controller is not None:
         scenario = scenario_file.with_controller(scenario, controller)
     engine = Engine(scenario, controller=controller, seed=seed, out_dir=out_dir, progress=progress,
-                    overrides=overrides, controller_factory=controller_factory, plot=plot)
+                    overrides=overrides, controller_factory=controller_factory, plot=plot, fmu_path=fmu_path)
     try:
         return engine.run()
     except UnitError as exc:  # only the plant's construction lets one out (a failing run is an EngineError)

@@ -19,6 +19,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("run", "run", "run a SIL scenario and write run.mcap, can.log, summary.json, plot.png"),
     ("sweep", "sweep", "run a scenario sweep on a Dask cluster and write one results table"),
     ("fmus", "fmus", "build the plant FMUs, or export the controller as an FMU"),
+    ("ssp", "ssp", "export a scenario's rig as an SSP package for other FMI tools, or check one"),
     ("train", "train", "train a neural dynamics model (pendulum, cartpole, vehicle)"),
     ("bench", "bench", "run a benchmark and print a table"),
     ("mcap", "mcap", "check or recover an MCAP recording"),

@@ -88,14 +88,20 @@ def main(args: argparse.Namespace) -> int:
         from scenarios.controller_fmu import controller_fmu_factory
 
         factory = controller_fmu_factory(args.controller_fmu)
+    rig = _ssp_rig(args, overrides)  # SCENARIO an .ssp package: its scenario, FMUs and bound values
     try:
-        result = run_scenario(args.scenario, controller=args.controller, seed=args.seed, out_dir=out,
-                              progress=not args.quiet, overrides=overrides or None, controller_factory=factory)
+        result = run_scenario(rig.scenario if rig else args.scenario, controller=args.controller, seed=args.seed,
+                              out_dir=out, progress=not args.quiet, overrides=(rig.overrides if rig else overrides)
+                              or None, controller_factory=rig.controller_factory if rig else factory,
+                              fmu_path=rig.plant_fmu if rig else None)
     except RunFolderError as exc:
         raise UsageError(f"--out {exc}") from None
     except EngineError as exc:
         print(f"toast run: run failed: {exc} (recording and summary in {out})", file=sys.stderr)
         return 1
+    finally:
+        if rig is not None:
+            rig.close()
     s = result.summary
     print(json.dumps({k: s[k] for k in ("scenario", "controller", "seed", "sim_time_s", "real_time_factor",
                                          "state_cost_mean", "derivative_action_mean", "tracking_error_rms",
@@ -111,6 +117,20 @@ def main(args: argparse.Namespace) -> int:
               f"lap times {', '.join(f'{v:.2f}' for v in race['lap_times_s']) or '-'} s; mean corner times {corners}")
     print(f"wrote {out}/run.mcap, can.log, summary.json, plot.png")
     return 0 if s["success"] else 1
+
+
+def _ssp_rig(args: argparse.Namespace, overrides: dict):
+    """An .ssp SCENARIO prepared for the run (scenarios/ssp/rig_run.py), or None for a scenario file."""
+    if not str(args.scenario).endswith(".ssp"):
+        return None
+    from scenarios.errors import UsageError
+    from scenarios.ssp.rig_run import prepare
+
+    for flag, value in (("--controller", args.controller), ("--controller-fmu", args.controller_fmu),
+                        ("--native", args.native or None)):
+        if value is not None:
+            raise UsageError(f"{flag}: an SSP package brings its own controller FMU and its parameters")
+    return prepare(args.scenario, seed=args.seed, overrides=overrides)
 
 
 def _set(overrides: dict, item: str) -> None:
