@@ -195,13 +195,17 @@ def system_structure(sc: Any, plant_fmu: Path, controller_fmu: Path, plant_src: 
 
     pv, cv = _fmu_vars(plant_fmu), _fmu_vars(controller_fmu)
     spec = sc.plant_spec
-    p_in, p_out = plant_io(spec)
+    _, p_out = plant_io(spec)
     c_out = [n for n, v in cv.items() if v.causality == "output"]
 
     def conns(vars_: dict[str, Any], names: list[str], kind: str) -> list[ssd.Connector]:
         return [ssd.Connector(n, kind, _ssc_type(vars_[n])) for n in names]
 
-    plant = ssd.Component(PLANT, plant_src, tuple(conns(pv, list(p_in), "input") + conns(pv, list(p_out), "output")),
+    # inputs: the connected ones only (the actions). fmpy.ssp 0.3.32 wires an input connector that no
+    # connection ends at to the previous input's source (ssd.get_connections keeps start_p from the
+    # last match), so the wind input is left undeclared: foreign masters hold it at its bound value
+    plant = ssd.Component(PLANT, plant_src, tuple(conns(pv, list(spec.actions), "input") +
+                                                  conns(pv, list(p_out), "output")),
                           (f"resources/{PLANT}.ssv",))
     controller = ssd.Component(CONTROLLER, controller_src,
                                tuple(conns(cv, list(spec.states), "input") + conns(cv, c_out, "output")),
