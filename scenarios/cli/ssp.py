@@ -1,5 +1,6 @@
 """Export a scenario as an SSP 1.0 package (`toast ssp export SCENARIO --out RIG.ssp`) or check
-one (`toast ssp check RIG.ssp`).
+one (`toast ssp check RIG.ssp`), or build one FMU from it with FMU Manipulation Toolbox
+(`toast ssp container RIG.ssp --out RIG.fmu`).
 
 The package holds SystemStructure.ssd (plant FMU + native controller FMU, their connections, the
 experiment), the FMUs and .ssv parameter sets under resources/, and the scenario file and DBC
@@ -14,7 +15,7 @@ from pathlib import Path
 
 from scenarios.errors import UsageError
 
-ACTIONS = ("export", "check")
+ACTIONS = ("export", "container", "check")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,6 +42,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="ship this native controller FMU (toast fmus export-controller --native) instead of "
                         "building one")
     p.set_defaults(_ssp_main=export_main)
+    b = sub.add_parser("container", help="build one FMU from an SSP package with FMU Manipulation Toolbox",
+                       description="build one co-simulation FMU (FMI 2.0) from an SSP package with FMU Manipulation "
+                                   "Toolbox: bound values as start values, the plant's outputs exposed; plain "
+                                   "fmpy.simulate_fmu runs it")
+    b.add_argument("ssp", type=Path, help="the .ssp file")
+    b.add_argument("--out", type=Path, required=True, help="the container .fmu to write")
+    b.add_argument("--parallel", action="store_true",
+                   help="step the FMUs in parallel (values one step late, as libcosim); default: sequential, "
+                        "controller then plant, as our engine")
+    b.set_defaults(_ssp_main=container_main)
     c = sub.add_parser("check", help="check an SSP package (archive, SSD, FMUs, connections, parameters)",
                        description="check an SSP package as `toast run` reads it: one line per component")
     c.add_argument("ssp", type=Path, help="the .ssp file")
@@ -73,6 +84,16 @@ def export_main(args: argparse.Namespace) -> int:
     print(f"wrote {result.path} (SSP 1.0, FMI {args.fmi_version}.0, {args.variant}): {comps}; "
           f"{len(result.system.connections)} connections, "
           f"{sum(len(p.values) for p in result.parameter_sets.values())} parameters")
+    return 0
+
+
+def container_main(args: argparse.Namespace) -> int:
+    from scenarios.ssp.archive import open_rig
+    from scenarios.ssp.container import build_container
+
+    with open_rig(args.ssp) as rig:
+        out = build_container(rig, args.out, sequential=not args.parallel)
+    print(f"wrote {out} (FMI 2.0 container, {'parallel' if args.parallel else 'sequential'}; fmpy.simulate_fmu runs it)")
     return 0
 
 

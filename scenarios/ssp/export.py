@@ -35,7 +35,7 @@ RIG_FILE = f"{RIG_DIR}/rig.json"
 RIG_FORMAT = "toast-sil-ssp-rig"
 VARIANTS = ("standard", "toolbox")
 PLANT, CONTROLLER = "plant", "controller"
-_ZIP_TIME = (2026, 1, 1, 0, 0, 0)  # a fixed date in every entry: the same inputs give the same bytes
+_ZIP_TIME = (2026, 1, 1, 0, 0, 0)  # a fixed date in every entry: the members the export writes are reproducible
 
 
 @dataclass(frozen=True)
