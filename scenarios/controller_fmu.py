@@ -128,7 +128,10 @@ class ControllerFmu:
     def _free(self) -> None:
         if self._fmu is not None:
             fmu, self._fmu = self._fmu, None
-            fmu.terminate()
+            try:
+                fmu.terminate()
+            except Exception:  # an instance whose initialisation failed refuses terminate; free it anyway
+                pass
             fmu.freeInstance()
 
     def close(self) -> None:

@@ -14,7 +14,6 @@ import sys
 import zipfile
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from scenarios.ssp import schema, ssd, ssv
@@ -150,6 +149,9 @@ def _malformed(rig: Path, tmp_path: Path) -> dict[str, tuple[Path, str]]:
             b"</ssv:Parameters>", b'<ssv:Parameter name="damping"><ssv:Real value="-1.0"/></ssv:Parameter>'
                                   b"</ssv:Parameters>")}),
             "parameter 'damping' = -1.0 is outside the FMU's range [0.0, inf]"),
+        "refused by the FMU": (_rewrite(rig, tmp_path / "samples.ssp", {"resources/controller.ssv": m[
+            "resources/controller.ssv"].replace(b'<ssv:Integer value="1000"/>', b'<ssv:Integer value="-5"/>')}),
+            "refuses its bound values: controller FMU: parameter smppi_num_samples = -5 is out of range"),
         "unknown parameter": (_rewrite(rig, tmp_path / "unknown.ssp", {"resources/plant.ssv": plant_ssv.replace(
             b'name="theta_dot0"', b'name="omega0"')}), "has no such variable"),
         "not XML": (_rewrite(rig, tmp_path / "xml.ssp", {"SystemStructure.ssd": b"<ssd:Sys"}), "not XML"),
@@ -158,6 +160,7 @@ def _malformed(rig: Path, tmp_path: Path) -> dict[str, tuple[Path, str]]:
 
 def test_malformed_packages_are_one_line_with_exit_2(rig: Path, tmp_path: Path) -> None:
     cases = _malformed(rig, tmp_path)
+    assert _members(rig)["resources/controller.ssv"].count(b'<ssv:Integer value="1000"/>') == 1  # smppi_num_samples
     for what, (path, needle) in cases.items():
         for cmd in (["run", str(path), "--out", str(tmp_path / "out")], ["ssp", "check", str(path)]):
             r = _toast(*cmd)
@@ -179,4 +182,15 @@ def test_check_prints_the_components(rig: Path) -> None:
     r = _toast("ssp", "check", str(rig))
     assert r.returncode == 0, r.stderr
     assert "plant: Pendulum.fmu (FMI 2.0), 3 bound parameters" in r.stdout
-    assert np.isfinite(1.0)
+
+
+def test_fmi3_package_runs_in_our_engine(tmp_path: Path) -> None:
+    """The FMI 3.0 variant (for tools other than libcosim and fmpy.ssp): valid, and `toast run` runs it."""
+    out = export(SCENARIO, tmp_path / "rig3.ssp", fmi_version=3, overrides={**CALM, "duration": 3.0,
+                                                                            "pass": {"final_window": 1.0}})
+    m = _members(out.path)
+    assert schema.problems(m["SystemStructure.ssd"], "ssd") == []
+    assert b'fmiVersion="3.0"' in zipfile.ZipFile(io.BytesIO(m["resources/Pendulum.fmu"])).read("modelDescription.xml")
+    r = _toast("run", str(out.path), "--out", str(tmp_path / "run"), "--quiet")
+    assert r.returncode in (0, 1), r.stderr  # 3 s: mid swing-up, the pass criteria may not hold yet
+    assert json.loads(r.stdout.splitlines()[0])["sim_time_s"] == 3.0

@@ -158,6 +158,11 @@ def _check(path: Path, folder: Path, system: ssd.SystemStructure) -> Rig:
                 _check_parameter(f"{where}: {name}", comp.name, variables[comp.name], pname, value)
             values.update(ps.values)
         parameters[comp.name] = values
+    for comp in system.components:  # the FMU's own checks of the bound values (ranges it keeps in code)
+        problem = trial_initialise(fmus[comp.name], folder / "unpacked" / comp.name, comp.name,
+                                   variables[comp.name], parameters[comp.name])
+        if problem is not None:
+            raise SspError(f"{where}: component {comp.name!r} refuses its bound values: {problem}")
     meta = None
     rig_json = folder / RIG_FILE
     if rig_json.is_file():
@@ -229,3 +234,85 @@ def _bound(raw: Any) -> float | None:
         return float(raw)
     except (TypeError, ValueError):
         return None
+
+
+def trial_initialise(fmu: Path, folder: Path, name: str, variables: dict[str, Any],
+                     values: dict[str, ssv.Value]) -> str | None:
+    """Instantiate the FMU, set the values, initialise it and free it: None when it accepts them,
+    else its first error message (or the failing call). Why: an FMU checks some parameters only
+    in code (the controller FMU's sample count, its feedback kind), at exitInitializationMode."""
+    from fmpy import extract, read_model_description
+
+    md = read_model_description(str(fmu), validate=False)
+    messages: list[str] = []
+    extract(str(fmu), str(folder))
+    kw = dict(guid=md.guid, unzipDirectory=str(folder), modelIdentifier=md.coSimulation.modelIdentifier,
+              instanceName=name)
+    try:
+        if md.fmiVersion.startswith("2"):
+            f, setters = _fmi2_instance(kw, messages)
+        else:
+            f, setters = _fmi3_instance(kw, messages)
+    except Exception as exc:  # an FMU whose binary does not load or instantiate
+        return f"cannot instantiate it: {str(exc).strip() or type(exc).__name__}"
+    try:
+        for pname, value in values.items():
+            setters[_SSV_FOR[variables[pname].type]]([variables[pname].valueReference], value)
+        if md.fmiVersion.startswith("2"):
+            f.setupExperiment(startTime=0.0)
+            f.enterInitializationMode()
+        else:
+            f.enterInitializationMode(startTime=0.0)
+        f.exitInitializationMode()
+        return None
+    except Exception as exc:  # fmpy's FMICallException: the FMU said Error
+        return messages[0] if messages else f"{str(exc).strip() or type(exc).__name__}"
+    finally:
+        try:
+            f.terminate()
+        except Exception:  # an instance that failed to initialise may refuse terminate
+            pass
+        f.freeInstance()
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _setters(f: Any, real: str, integer: str) -> dict[str, Any]:
+    return {"Real": lambda vr, v: getattr(f, real)(vr, [float(v)]),
+            "Integer": lambda vr, v: getattr(f, integer)(vr, [int(v)]),
+            "Boolean": lambda vr, v: f.setBoolean(vr, [bool(v)]),
+            "String": lambda vr, v: f.setString(vr, [str(v)])}
+
+
+def _fmi2_instance(kw: dict[str, Any], messages: list[str]) -> tuple[Any, dict[str, Any]]:
+    from fmpy import calloc, free
+    from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+    from fmpy.logging import addLoggerProxy
+
+    def log(_c: Any, _name: bytes, status: int, _cat: bytes, message: bytes) -> None:
+        if status >= 3:  # fmi2Error, fmi2Fatal
+            messages.append(message.decode("utf-8", "replace").strip())
+
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(log)
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    from ctypes import byref
+
+    addLoggerProxy(byref(cb))
+    f = FMU2Slave(**kw)
+    f._toast_callbacks = cb  # kept alive as long as the instance
+    f.instantiate(callbacks=cb, loggingOn=False)
+    return f, _setters(f, "setReal", "setInteger")
+
+
+def _fmi3_instance(kw: dict[str, Any], messages: list[str]) -> tuple[Any, dict[str, Any]]:
+    from fmpy.fmi3 import FMU3Slave
+
+    def log(_env: Any, status: int, _cat: bytes, message: bytes) -> None:
+        if status >= 3:  # fmi3Error, fmi3Fatal
+            messages.append(message.decode("utf-8", "replace").strip())
+
+    f = FMU3Slave(**kw)
+    f.instantiate(logMessage=log)
+    return f, _setters(f, "setFloat64", "setInt32")
