@@ -241,10 +241,29 @@ def trial_initialise(fmu: Path, folder: Path, name: str, variables: dict[str, An
     """Instantiate the FMU, set the values, initialise it and free it: None when it accepts them,
     else its first error message (or the failing call). Why: an FMU checks some parameters only
     in code (the controller FMU's sample count, its feedback kind), at exitInitializationMode."""
-    from fmpy import extract, read_model_description
+    import contextlib
+    import io
+
+    from fmpy import read_model_description
 
     md = read_model_description(str(fmu), validate=False)
+
     messages: list[str] = []
+    printed = io.StringIO()  # fmpy's FMI 2 logger prints "[ERROR] message"
+    with contextlib.redirect_stdout(printed):
+        problem = _trial(fmu, md, folder, name, variables, values, messages)
+    for line in printed.getvalue().splitlines():
+        if line.startswith(("[ERROR] ", "[FATAL] ")):
+            messages.append(line.split("] ", 1)[1].strip())
+    if problem is None:
+        return None
+    return messages[0] if messages else problem
+
+
+def _trial(fmu: Path, md: Any, folder: Path, name: str, variables: dict[str, Any], values: dict[str, ssv.Value],
+           messages: list[str]) -> str | None:
+    from fmpy import extract
+
     extract(str(fmu), str(folder))
     kw = dict(guid=md.guid, unzipDirectory=str(folder), modelIdentifier=md.coSimulation.modelIdentifier,
               instanceName=name)
@@ -266,7 +285,7 @@ def trial_initialise(fmu: Path, folder: Path, name: str, variables: dict[str, An
         f.exitInitializationMode()
         return None
     except Exception as exc:  # fmpy's FMICallException: the FMU said Error
-        return messages[0] if messages else f"{str(exc).strip() or type(exc).__name__}"
+        return f"{str(exc).strip() or type(exc).__name__}"
     finally:
         try:
             f.terminate()
@@ -284,25 +303,13 @@ def _setters(f: Any, real: str, integer: str) -> dict[str, Any]:
 
 
 def _fmi2_instance(kw: dict[str, Any], messages: list[str]) -> tuple[Any, dict[str, Any]]:
-    from fmpy import calloc, free
-    from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
-    from fmpy.logging import addLoggerProxy
+    """An FMI 2 instance with fmpy's own callbacks (their logger proxy formats the FMU's varargs
+    messages; a second proxied logger would replace fmpy's process-wide one): the messages are
+    printed by fmpy to sys.stdout, which trial_initialise captures."""
+    from fmpy.fmi2 import FMU2Slave
 
-    def log(_c: Any, _name: bytes, status: int, _cat: bytes, message: bytes) -> None:
-        if status >= 3:  # fmi2Error, fmi2Fatal
-            messages.append(message.decode("utf-8", "replace").strip())
-
-    cb = fmi2CallbackFunctions()
-    cb.logger = fmi2CallbackLoggerTYPE(log)
-    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    from ctypes import byref
-
-    addLoggerProxy(byref(cb))
     f = FMU2Slave(**kw)
-    f._toast_callbacks = cb  # kept alive as long as the instance
-    f.instantiate(callbacks=cb, loggingOn=False)
+    f.instantiate(loggingOn=False)
     return f, _setters(f, "setReal", "setInteger")
 
 

@@ -136,7 +136,7 @@ def controller_values(sc: Any, kind: str, seed: int, controller_fmu: Path) -> di
     config = with_plant_defaults(controller_config(sc, kind, RunSeeds.of(seed).controller), sc.plant_spec)
     target = "up" if sc.task == "swing_up" else "down"
     try:
-        params = parameters_from_config(sc.plant_spec, config, target)
+        params = parameters_from_config(sc.plant_spec, config, target, fixed_gain_flip=True)  # native FMU
     except ValueError as exc:
         raise UsageError(f"{sc.path}: controller.parameters: {exc}") from None
     variables = _fmu_vars(controller_fmu)
@@ -186,6 +186,14 @@ def check_controller_fmu(sc: Any, kind: str, path: Path, fmi_version: int) -> No
     if not isinstance(have, (int, float)) or not math.isclose(have, sc.step, rel_tol=1e-9):
         raise UsageError(f"--controller-fmu: {path.name} was exported with dt_feedback = {have} s, the scenario "
                          f"needs {sc.step} s")
+    from scenarios.controller_section import controller_config
+    from scenarios.sides import RunSeeds
+    from toast_controller.export.native_fmu import gain_flip_fields
+
+    want = gain_flip_fields(controller_config(sc, kind, RunSeeds.of(0).controller))
+    got = {k: spec["fixed"].get(k, [] if k == "gain_flip_columns" else None) for k in want}
+    if got != want:
+        raise UsageError(f"--controller-fmu: {path.name} was exported with gain flip {got}, the scenario has {want}")
 
 
 def system_structure(sc: Any, plant_fmu: Path, controller_fmu: Path, plant_src: str, controller_src: str,

@@ -71,8 +71,11 @@ def _diagonal(name: str, value: Any, size: int) -> list[float]:
     raise ValueError(f"controller config: {name} must be diagonal with {size} entries for the FMU, got {value!r}")
 
 
-def parameters_from_config(iface: "PlantSpec", config: Any, target: str) -> dict[str, Any]:
-    """FMU parameter start values from a ControllerConfig (duck-typed: no torch import needed)."""
+def parameters_from_config(iface: "PlantSpec", config: Any, target: str,
+                           fixed_gain_flip: bool = False) -> dict[str, Any]:
+    """FMU parameter start values from a ControllerConfig (duck-typed: no torch import needed).
+    ``fixed_gain_flip``: the FMU carries the cart-pole gain flip as an export-time field (the
+    native FMU's controller.bin), so a config with one is accepted; it is no parameter either way."""
     if target not in TARGETS:
         raise ValueError(f"target must be one of {', '.join(TARGETS)}, got {target!r}")
     s = config.smppi
@@ -87,7 +90,7 @@ def parameters_from_config(iface: "PlantSpec", config: Any, target: str) -> dict
         for i, a in enumerate(iface.actions):
             for j, st in enumerate(iface.states):
                 values[f"{kind}_{a}_{st}"] = 0.0 if K is None else float(K[i][j])
-    if getattr(config, "gain_flip_angle", None) is not None:
+    if getattr(config, "gain_flip_angle", None) is not None and not fixed_gain_flip:
         raise ValueError("controller config: gain_flip_angle is not exposed by the controller FMU")
     if s.noise_mu is not None:
         raise ValueError("controller config: smppi.noise_mu is not exposed by the controller FMU (zero mean only)")
