@@ -88,3 +88,49 @@ def test_container_parallel_equals_the_libcosim_semantics(rig: tuple[Path, int])
     _swung_up(cont, rig[1])
     ref = masters.reference(rig[0], N, sequential=False)
     assert np.abs(cont.states - ref.states).max() <= 1e-9
+
+
+# -- the vehicle (a race lap: no swing-up, the car must keep to the track) ---------------------------
+VEHICLE = {"controller": {"parameters": {"smppi": {"num_samples": 1000}}}}  # K = 1000: ~3.5x real time here
+
+
+@pytest.fixture(scope="module")
+def vehicle_rig(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("ssp") / "vehicle.ssp"
+    export("vehicle_lap_uniform", out, fmi_version=2, overrides=VEHICLE)
+    return out
+
+
+def test_vehicle_rig_in_every_master_equals_its_coupling(vehicle_rig: Path) -> None:
+    """10 s of the lap: our engine, the sequential container and the sequential loop bit for bit;
+    libcosim and the parallel loop to 1e-9; fmpy.ssp and its zero-start loop bit for bit (its
+    controller's first step sees the car at rest at the origin facing +x, and the car nearly stops:
+    a real consequence of fmpy.ssp's zero-initialised connectors, not a failure of the package)."""
+    pytest.importorskip("libcosimpy")
+    pytest.importorskip("fmu_manipulation_toolbox")
+    n = 1000
+    eng = masters.run_engine(vehicle_rig, n)
+    assert eng.states.shape == (n, 6) and abs(eng.x0[0] - 40 / 3.6) < 1e-9  # vx0 = v_ref: bindings arrived
+    assert eng.states[-1, 0] > 10.0  # still at speed, on its way round
+    assert np.abs(masters.run_container(vehicle_rig, n).states - eng.states).max() <= 1e-9
+    assert np.abs(masters.reference(vehicle_rig, n, sequential=True).states - eng.states).max() <= 1e-9
+    lc, par = masters.run_libcosim(vehicle_rig, n), masters.reference(vehicle_rig, n, sequential=False)
+    assert np.abs(lc.states - par.states).max() <= 1e-9 and lc.states[-1, 0] > 10.0
+    fs = masters.run_fmpy_ssp(vehicle_rig, n)
+    ref0 = masters.reference(vehicle_rig, n, sequential=False, zero_start=True, clock="accumulated")
+    assert np.abs(fs.states - ref0.states).max() <= 1e-9
+
+
+@pytest.mark.slow
+def test_vehicle_lap_in_libcosim_and_the_container(vehicle_rig: Path) -> None:
+    """The whole lap (about 95 s): our engine completes it; the sequential container drives the same
+    lap bit for bit; libcosim (one step late) drives its own lap, back at the start line."""
+    eng = masters.run_engine(vehicle_rig, 15000)  # ends with the lap
+    n = eng.states.shape[0]
+    assert 8000 < n < 15000, n
+    start = eng.x0[3:5]
+    assert np.hypot(*(eng.states[-1, 3:5] - start)) < 5.0  # back at the start line
+    assert np.abs(masters.run_container(vehicle_rig, n).states - eng.states).max() <= 1e-9
+    lc = masters.run_libcosim(vehicle_rig, n + 300)
+    d = np.hypot(lc.states[:, 3] - start[0], lc.states[:, 4] - start[1])
+    assert d[n - 300:].min() < 5.0 and lc.states[-1, 0] > 8.0  # it came round to the start line at speed
