@@ -616,14 +616,15 @@ class Engine:
 def run_scenario(name_or_path: str | Path, *, controller: str | None = None, seed: int | None = None,
                  out_dir: Path | str = "runs/latest", progress: bool = False, overrides: dict | None = None,
                  controller_factory: Callable[[Scenario, str, int], Any] | None = None,
-                 plot: bool = True, fmu_path: Path | None = None) -> RunResult:
+                 plot: bool = True, fmu_path: Path | None = None, check_controller: bool = True) -> RunResult:
     """Load a scenario (library name or path), optionally override keys, check it for the
     controller kind, and run it (``fmu_path``: this plant FMU instead of the built one, e.g. an SSP
-    package's). Every problem of the user's making is a UsageError naming the key (a bus that
+    package's; ``check_controller`` False: the controller factory brings its own model, as a foreign
+    package's controller FMU does, so the scenario's controller section is not checked). Every problem of the user's making is a UsageError naming the key (a bus that
     cannot be opened included); a unit failing during the run is an EngineError."""
     from scenarios import scenario_file
 
-    scenario = scenario_file.load(name_or_path, overrides=overrides)
+    scenario = scenario_file.load(name_or_path, overrides=overrides, check_controller=check_controller)
     if controller is not None:
         scenario = scenario_file.with_controller(scenario, controller)
     engine = Engine(scenario, controller=controller, seed=seed, out_dir=out_dir, progress=progress,

@@ -14,6 +14,7 @@ import sys
 import zipfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from scenarios.ssp import schema, ssd, ssv
@@ -194,3 +195,17 @@ def test_fmi3_package_runs_in_our_engine(tmp_path: Path) -> None:
     r = _toast("run", str(out.path), "--out", str(tmp_path / "run"), "--quiet")
     assert r.returncode in (0, 1), r.stderr  # 3 s: mid swing-up, the pass criteria may not hold yet
     assert json.loads(r.stdout.splitlines()[0])["sim_time_s"] == 3.0
+
+
+def test_a_foreign_package_runs_from_its_ssd(rig: Path, tmp_path: Path) -> None:
+    """The package without extra/ (the structure another tool would write): `toast run` writes the
+    scenario from the SSD and the bindings and runs the same closed loop, state for state."""
+    from scenarios.ssp import masters
+
+    foreign = _rewrite(rig, tmp_path / "foreign.ssp", {n: None for n in _members(rig) if n.startswith("extra/")})
+    ours, theirs = masters.run_engine(rig, 300), masters.run_engine(foreign, 300)
+    assert theirs.x0[0] == 3.14159
+    assert np.abs(theirs.states - ours.states).max() == 0.0
+    r = _toast("run", str(foreign), "--out", str(tmp_path / "run"), "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout.splitlines()[0])["success"] is True

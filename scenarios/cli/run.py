@@ -88,12 +88,13 @@ def main(args: argparse.Namespace) -> int:
         from scenarios.controller_fmu import controller_fmu_factory
 
         factory = controller_fmu_factory(args.controller_fmu)
+    kwargs = dict(controller=args.controller, seed=args.seed, out_dir=out, progress=not args.quiet,
+                  overrides=overrides or None, controller_factory=factory)
     rig = _ssp_rig(args, overrides)  # SCENARIO an .ssp package: its scenario, FMUs and bound values
+    if rig is not None:
+        kwargs.update(rig.run_kwargs())
     try:
-        result = run_scenario(rig.scenario if rig else args.scenario, controller=args.controller, seed=args.seed,
-                              out_dir=out, progress=not args.quiet, overrides=(rig.overrides if rig else overrides)
-                              or None, controller_factory=rig.controller_factory if rig else factory,
-                              fmu_path=rig.plant_fmu if rig else None)
+        result = run_scenario(rig.scenario if rig else args.scenario, **kwargs)
     except RunFolderError as exc:
         raise UsageError(f"--out {exc}") from None
     except EngineError as exc:

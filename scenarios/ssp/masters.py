@@ -70,8 +70,7 @@ def run_engine(path: Path, steps: int) -> Trajectory:
     out = Path(tempfile.mkdtemp(prefix="toast_ssp_run_"))
     try:
         t0 = time.perf_counter()
-        res = run_scenario(prep.scenario, out_dir=out, overrides=prep.overrides, progress=False,
-                           controller_factory=prep.controller_factory, fmu_path=prep.plant_fmu, plot=False)
+        res = run_scenario(prep.scenario, out_dir=out, progress=False, plot=False, **prep.run_kwargs())
         wall = time.perf_counter() - t0
     finally:
         prep.close()

@@ -8,10 +8,12 @@ a plant value in the plant's .ssv that differs from what the scenario would set 
 override (``initial.<state>`` for ``<state>0``, else ``plant.parameters.<name>``), a changed wind
 value a ``wind`` override, and the controller FMU gets its .ssv values as they are (``--seed``
 replaces only its ``seed``). The SSD's signal connections mean direct coupling unless the package's
-rig.json says ``can``.
+rig.json says ``can``. A package without rig.json (another tool's) gets a scenario written from
+its SSD (:func:`_prepare_foreign`).
 """
 from __future__ import annotations
 
+import json
 import math
 import re
 from dataclasses import dataclass
@@ -31,6 +33,12 @@ class PreparedRig:
     overrides: dict[str, Any]
     plant_fmu: Path
     controller_factory: Callable[[Any, str, int], Any]
+    foreign: bool = False  # no toast rig data: the scenario was made from the SSD (no model file to check)
+
+    def run_kwargs(self) -> dict[str, Any]:
+        """run_scenario's keyword arguments for the package (the scenario path goes first)."""
+        return {"overrides": self.overrides or None, "controller_factory": self.controller_factory,
+                "fmu_path": self.plant_fmu, "check_controller": not self.foreign}
 
     def close(self) -> None:
         self.rig.close()
@@ -75,10 +83,9 @@ def _prepare(rig: Rig, seed: int | None, user: dict) -> PreparedRig:
     from scenarios.ssp import export as ssp_export
 
     where = rig.path.name
-    if rig.meta is None:
-        raise SspError(f"{where}: no extra/org.toast-sil.rig/rig.json: `toast run` needs the scenario a toast "
-                       "package carries (toast ssp export); run a foreign package in its own tool")
     plant_c, ctrl_c = _components(rig)
+    if rig.meta is None:
+        return _prepare_foreign(rig, plant_c, ctrl_c, seed, user)
     scen = rig.meta.get("scenario")
     if not isinstance(scen, str) or not rig.member(scen).is_file():
         raise SspError(f"{where}: rig.json's scenario {scen!r} is not in the archive's extra/")
@@ -134,6 +141,69 @@ def _prepare(rig: Rig, seed: int | None, user: dict) -> PreparedRig:
 
         params["seed"] = ssp_export.int32(RunSeeds.of(seed).controller)
     return PreparedRig(rig, scenario, overrides, rig.fmus[plant_c], _factory(rig.fmus[ctrl_c], params))
+
+
+def _prepare_foreign(rig: Rig, plant_c: str, ctrl_c: str, seed: int | None, user: dict) -> PreparedRig:
+    """A package without toast rig data (another tool's, or ours with extra/ removed): a scenario
+    written from the SSD -- the plant known by its FMU's model identifier, the task from the
+    controller's ``target``, the duration and step from the experiment, the initial state and
+    parameters from the plant's bound values, direct coupling, no wind source (the wind input at
+    its bound value, as in the foreign masters)."""
+    from fmpy import read_model_description
+
+    from plant_models import registry
+    from scenarios.ssp import export as ssp_export
+
+    where = rig.path.name
+    _check_loop(rig, plant_c, ctrl_c)
+    ident = read_model_description(str(rig.fmus[plant_c]), validate=False).coSimulation.modelIdentifier
+    spec = next((registry.plant(n) for n in registry.plant_names() if registry.plant(n).fmu_model == ident), None)
+    if spec is None:
+        raise SspError(f"{where}: component {plant_c!r} is a {ident} FMU, not one of the testbed's plants "
+                       f"({', '.join(registry.plant(n).fmu_model for n in registry.plant_names())})")
+    ctrl = rig.parameters.get(ctrl_c, {})
+    if "race" in spec.tasks and len(spec.tasks) == 1:
+        raise SspError(f"{where}: a {spec.name} race needs the toast rig data (the track and laps in extra/)")
+    target = ctrl.get("target", "up")
+    task = {"up": "swing_up", "down": "swing_down"}.get(str(target))
+    if task is None or task not in spec.tasks:
+        raise SspError(f"{where}: {ctrl_c} parameter target = {target!r}: up or down")
+    s = rig.system
+    if s.stop_time is None or s.start_time != 0.0:
+        raise SspError(f"{where}: the DefaultExperiment needs startTime 0 and a stopTime (got {s.start_time}, "
+                       f"{s.stop_time})")
+    bound = rig.parameters.get(plant_c, {})
+    states = set(spec.states)
+    initial = {n[:-1]: float(v) for n, v in bound.items() if n.endswith("0") and n[:-1] in states}
+    params = {n: float(v) for n, v in bound.items() if n[:-1] not in states or not n.endswith("0")}
+    wind = float(params.pop(spec.wind_input, 0.0)) if spec.wind_input else 0.0
+    for n in params:
+        if rig.variables[plant_c][n].causality != "parameter":
+            raise SspError(f"{where}: {plant_c} bound value {n!r} is an {rig.variables[plant_c][n].causality}, "
+                           "not a parameter")
+    kind = str(ctrl.get("feedback", "toast"))
+    version = int(rig.fmi_versions[plant_c].split(".")[0])
+
+    def table(values: dict[str, float]) -> str:
+        return "".join(f"{json.dumps(k)} = {float(v)!r}\n" for k, v in values.items())
+
+    text = (f"# written by toast run from {where} (no toast rig data in extra/)\n"
+            f"name = {json.dumps(s.name)}\ndescription = {json.dumps(f'SSP package {where}')}\n"
+            f"task = {json.dumps(task)}\nduration = {float(s.stop_time)!r}\nstep = {float(s.step_size or 0.01)!r}\n"
+            f"seed = 0\n\n[plant]\nmodel = {json.dumps(spec.name)}\nfmi_version = {version}\n\n"
+            f"[plant.parameters]\n{table(params)}\n[initial]\n{table(initial)}\n"
+            f"[controller]\nkind = {json.dumps(kind)}\n\n"
+            f"[wind]\nprofile = {json.dumps('constant' if wind else 'none')}\nmean = {wind!r}\n\n"
+            "[can]\ncoupling = \"direct\"\n")
+    scenario = rig.folder / "scenario_from_ssd.toml"
+    scenario.write_text(text)
+    params_c = dict(ctrl)
+    if seed is not None and "seed" in params_c:
+        from scenarios.sides import RunSeeds
+
+        params_c["seed"] = ssp_export.int32(RunSeeds.of(seed).controller)
+    return PreparedRig(rig, scenario, dict(user), rig.fmus[plant_c], _factory(rig.fmus[ctrl_c], params_c),
+                       foreign=True)
 
 
 def _same(a: Any, b: Any) -> bool:
