@@ -134,3 +134,36 @@ def test_vehicle_lap_in_libcosim_and_the_container(vehicle_rig: Path) -> None:
     lc = masters.run_libcosim(vehicle_rig, n + 300)
     d = np.hypot(lc.states[:, 3] - start[0], lc.states[:, 4] - start[1])
     assert d[n - 300:].min() < 5.0 and lc.states[-1, 0] > 8.0  # it came round to the start line at speed
+
+
+def test_the_toolbox_variant_and_the_toolboxs_own_ssp_import(tmp_path: Path) -> None:
+    """`--variant toolbox` (system-level outputs for the plant's states) is valid SSP 1.0 and FMU
+    Manipulation Toolbox's own SSP reader builds a container exposing them; that reader ignores the
+    ParameterBindings (the pendulum starts at the FMU's start value 0, upright: why `toast ssp
+    container` goes through the toolbox's JSON) and libcosim refuses the variant (docs/integration.md)."""
+    import shutil
+    import zipfile
+
+    import fmpy
+
+    from scenarios.ssp import schema
+
+    pytest.importorskip("fmu_manipulation_toolbox")
+    from fmu_manipulation_toolbox.assembly import Assembly
+
+    out = tmp_path / "rig_tb.ssp"
+    export("pendulum_swingup_random_wind", out, fmi_version=2, variant="toolbox",
+           overrides={"wind": {"profile": "none"}})
+    assert schema.problems(zipfile.ZipFile(out).read("SystemStructure.ssd"), "ssd") == []
+    work = tmp_path / "tb"
+    work.mkdir()
+    shutil.copyfile(out, work / out.name)
+    Assembly(out.name, fmu_directory=work, default_step_size=0.01, default_sequential=True).make_fmu(fmi_version=2)
+    res = fmpy.simulate_fmu(str(work / "rig_tb.fmu"), stop_time=0.1, step_size=0.01, output_interval=0.01)
+    assert {"theta", "theta_dot"} <= set(res.dtype.names)
+    assert res["theta"][0] == 0.0, "the toolbox's SSP import now applies bindings: update docs/integration.md"
+    pytest.importorskip("libcosimpy")
+    from libcosimpy.CosimExecution import CosimExecution
+
+    with pytest.raises(AssertionError):
+        CosimExecution.from_ssp_file(str(out))
