@@ -6,9 +6,10 @@ Protects: in every master the parameters arrived (the pole starts hanging, theta
 the FMU's start value) and the swing-up succeeds (upright at the end); each trajectory equals a
 loop of the same coupling semantics (scenarios/ssp/masters.py): the sequential container and our
 engine bit for bit, the parallel container and the parallel loop bit for bit, fmpy.ssp and its
-loop (parallel, connectors from 0, accumulated time) bit for bit, libcosim and its loop (parallel)
-to 1e-11 over the first 4 s and 1e-5 over the whole 12 s swing-up (rounding-level differences
-from step 3 on, amplified by the unstable swing)."""
+loop (parallel, connectors from 0, accumulated time) bit for bit, libcosim and its loop (parallel,
+libcosim's clock: integer nanoseconds over 1e9, the step as the difference of two such times) bit
+for bit. On the k * h clock libcosim's trajectory differs at the rounding level from step 3 on,
+amplified by the unstable swing to about 1e-6 rad: the controller's interpolation uses t."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -76,9 +77,10 @@ def test_libcosim_equals_its_parallel_loop(rig: tuple[Path, int], engine: master
     pytest.importorskip("libcosimpy")
     lc = masters.run_libcosim(rig[0], N)
     _swung_up(lc, rig[1])
-    ref = masters.reference(rig[0], N, sequential=False)
-    err = np.abs(lc.states - ref.states).max(axis=1)
-    assert err[:400].max() <= 1e-11 and err.max() <= 1e-5, (err[:400].max(), err.max())
+    ref = masters.reference(rig[0], N, sequential=False, clock="nanoseconds")
+    assert np.abs(lc.states - ref.states).max() <= 1e-9
+    grid = masters.reference(rig[0], N, sequential=False)  # the same coupling on the k * h clock
+    assert 0 < np.abs(lc.states - grid.states).max() < 1e-4  # rounding-level differences, amplified
     assert np.abs(lc.states - engine.states).max() > 1e-6  # the one-step-late action shows
 
 
@@ -103,7 +105,7 @@ def vehicle_rig(tmp_path_factory) -> Path:
 
 def test_vehicle_rig_in_every_master_equals_its_coupling(vehicle_rig: Path) -> None:
     """10 s of the lap: our engine, the sequential container and the sequential loop bit for bit;
-    libcosim and the parallel loop to 1e-9; fmpy.ssp and its zero-start loop bit for bit (its
+    libcosim and the parallel loop on its clock bit for bit; fmpy.ssp and its zero-start loop bit for bit (its
     controller's first step sees the car at rest at the origin facing +x, and the car nearly stops:
     a real consequence of fmpy.ssp's zero-initialised connectors, not a failure of the package)."""
     pytest.importorskip("libcosimpy")
@@ -114,7 +116,8 @@ def test_vehicle_rig_in_every_master_equals_its_coupling(vehicle_rig: Path) -> N
     assert eng.states[-1, 0] > 10.0  # still at speed, on its way round
     assert np.abs(masters.run_container(vehicle_rig, n).states - eng.states).max() <= 1e-9
     assert np.abs(masters.reference(vehicle_rig, n, sequential=True).states - eng.states).max() <= 1e-9
-    lc, par = masters.run_libcosim(vehicle_rig, n), masters.reference(vehicle_rig, n, sequential=False)
+    lc = masters.run_libcosim(vehicle_rig, n)
+    par = masters.reference(vehicle_rig, n, sequential=False, clock="nanoseconds")
     assert np.abs(lc.states - par.states).max() <= 1e-9 and lc.states[-1, 0] > 10.0
     fs = masters.run_fmpy_ssp(vehicle_rig, n)
     ref0 = masters.reference(vehicle_rig, n, sequential=False, zero_start=True, clock="accumulated")

@@ -9,7 +9,10 @@ so trajectories can be compared to 1e-9 only with a loop of the same semantics:
   (same step, controller first);
 - ``libcosim`` (fixed-step, every slave stepped, then the connections copied): the plant's step k
   gets the controller's output of step k-1 (one step late; at k = 0 the output the controller had
-  after initialisation, its start value 0), the controller reads x(t_k);
+  after initialisation, its start value 0), the controller reads x(t_k); its clock counts integer
+  nanoseconds, a communication point is ``ns / 1e9`` and the step ``t_{k+1} - t_k`` in double
+  (cosim/time.hpp's to_double_time_point and to_double_duration), which differ from ``k * h`` and
+  ``h`` in the last bits (the controller interpolates in t, so this shows after a few steps);
 - ``fmpy.ssp`` (``simulate_ssp``): as libcosim, but every connector starts at 0.0, so the
   controller's first step reads x = 0 (not the initial state), and time is accumulated (``t +=
   h``), which takes one step more than the stop time over 12 s of 10 ms steps; it applies no
@@ -17,7 +20,7 @@ so trajectories can be compared to 1e-9 only with a loop of the same semantics:
   FMU's start value, which the export made equal) and cannot set a String parameter.
 
 :func:`reference` is a plain fmpy loop of either semantics (``sequential`` or ``parallel``, with
-the connectors starting at the initial values or at zero), the like to compare each master with.
+the connectors starting at the initial values or at zero), and clock (``grid``, ``nanoseconds``, ``accumulated``), the like to compare each master with.
 Every runner returns the plant's states after each step (row k = x(t_{k+1})) and its wall time.
 """
 from __future__ import annotations
@@ -170,8 +173,8 @@ def _time(clock: str, k: int, h: float, t_prev: float) -> float:
     integer nanoseconds over 1e9 (libcosim), or ``t += h`` (fmpy.ssp)."""
     if clock == "grid":
         return k * h
-    if clock == "nanoseconds":
-        return (k * round(h * 1e9)) * 1e-9
+    if clock == "nanoseconds":  # std::chrono: integer ns, duration_cast to double seconds divides by 1e9
+        return (k * int(h * 1e9)) / 1e9
     return t_prev + h if k else 0.0
 
 
@@ -219,7 +222,8 @@ def reference(path: Path, steps: int, *, sequential: bool, zero_start: bool = Fa
             t = 0.0
             for k in range(steps):
                 t = _time(clock, k, h, t)
-                dt = h
+                # libcosim passes the step as to_double(t + h) - to_double(t) (cosim/time.hpp)
+                dt = _time(clock, k + 1, h, t) - t if clock == "nanoseconds" else h
                 if sequential:  # controller first, on the plant's outputs now; then the plant on its action
                     for comp in ("controller", "plant"):
                         for a, b, e, d in links:
