@@ -19,8 +19,10 @@ so trajectories can be compared to 1e-9 only with a loop of the same semantics:
   ParameterBinding (the bound values go in as its ``parameter_set``, String ones left at the
   FMU's start value, which the export made equal) and cannot set a String parameter.
 
-:func:`reference` is a plain fmpy loop of either semantics (``sequential`` or ``parallel``, with
-the connectors starting at the initial values or at zero), and clock (``grid``, ``nanoseconds``, ``accumulated``), the like to compare each master with.
+:func:`reference` is a plain fmpy loop of either coupling (``sequential`` or ``parallel``, the
+connectors starting at the initial values or at zero) on either clock (``grid``, ``nanoseconds``,
+``accumulated``): the like to compare each master with. The toolbox container with ``parallel``
+scheduling is the parallel loop on the grid clock.
 Every runner returns the plant's states after each step (row k = x(t_{k+1})) and its wall time.
 """
 from __future__ import annotations
@@ -45,16 +47,13 @@ class Trajectory:
     states: np.ndarray  # (steps, n): the plant's states after each step
     wall_s: float
     x0: np.ndarray  # the plant's states at t = 0 as the master started it
+    h: float = 0.01  # the step (s)
 
     @property
     def real_time_factor(self) -> float:
-        return float("inf") if self.wall_s <= 0 else self._sim_s / self.wall_s
-
-    @property
-    def _sim_s(self) -> float:
-        return float(self.states.shape[0]) * self.h
-
-    h: float = 0.01
+        """Simulated over wall time."""
+        sim = float(self.states.shape[0]) * self.h
+        return float("inf") if self.wall_s <= 0 else sim / self.wall_s
 
 
 def _plant_states(rig: Rig) -> list[str]:
