@@ -209,3 +209,24 @@ def test_a_foreign_package_runs_from_its_ssd(rig: Path, tmp_path: Path) -> None:
     r = _toast("run", str(foreign), "--out", str(tmp_path / "run"), "--quiet")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout.splitlines()[0])["success"] is True
+
+
+def test_package_with_can_coupling_rebuilds_the_sil_run(tmp_path: Path) -> None:
+    """`--coupling can` with the scenario's own wind: `toast run RIG.ssp` is the SIL run of the
+    scenario with the native controller (same seed, same CAN traffic, same actions to 1e-9)."""
+    from scenarios.engine import run_scenario
+    from scenarios.ssp.rig_run import prepare
+
+    over = {"duration": 2.0, "pass": {"final_window": 1.0}}
+    out = export(SCENARIO, tmp_path / "can.ssp", fmi_version=3, coupling="can", overrides=dict(over)).path
+    prep = prepare(out)
+    try:
+        pkg = run_scenario(prep.scenario, out_dir=tmp_path / "pkg", progress=False, plot=False, **prep.run_kwargs())
+    finally:
+        prep.close()
+    ref = run_scenario(SCENARIO, out_dir=tmp_path / "ref", progress=False, plot=False,
+                       overrides={**over, "controller": {"implementation": "native"}})
+    assert pkg.summary["can"]["coupling"] == "can" and pkg.summary["can"]["frames"] == ref.summary["can"]["frames"] > 0
+    assert np.ptp(ref.wind) > 0.1  # the random wind is there
+    np.testing.assert_allclose(pkg.actions, ref.actions, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(pkg.states, ref.states, rtol=0, atol=1e-9)
