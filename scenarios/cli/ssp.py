@@ -98,9 +98,19 @@ def container_main(args: argparse.Namespace) -> int:
 
 
 def check_main(args: argparse.Namespace) -> int:
+    import posixpath
+
+    from scenarios.ssp import schema
     from scenarios.ssp.archive import open_rig
 
     with open_rig(args.ssp) as rig:
+        problems = schema.problems((rig.folder / "SystemStructure.ssd").read_bytes(), "ssd")
+        for comp in rig.system.components:
+            for b in comp.bindings:
+                data = (rig.folder / posixpath.normpath(b)).read_bytes()
+                problems += [f"{b}: {p}" for p in schema.problems(data, "ssv")]
+        print("SSP 1.0 schema: " + (f"{len(problems)} problems (readable all the same), the first: {problems[0]}"
+                                    if problems else "valid (SystemStructure.ssd and the bound .ssv files)"))
         for comp in rig.system.components:
             print(f"{comp.name}: {Path(comp.source).name} (FMI {rig.fmi_versions[comp.name]}), "
                   f"{len(rig.parameters.get(comp.name, {}))} bound parameters")

@@ -267,6 +267,14 @@ def export(scenario: str | Path, out: Path, *, fmi_version: int = 3, variant: st
                 f"resources/{CONTROLLER}.ssv": ssv.ParameterSet(CONTROLLER,
                                                                 controller_values(sc, kind, run_seed, ctrl_fmu)),
                 "resources/wind.ssv": ssv.ParameterSet("wind", wind_values(sc, run_seed))}
+        from scenarios.ssp import schema
+
+        documents = {"SystemStructure.ssd": (ssd.to_xml(system), "ssd")}
+        documents.update({name: (ssv.to_xml(ps), "ssv") for name, ps in sets.items()})
+        for name, (data, kind) in documents.items():  # what is written is valid SSP 1.0, or no archive
+            problems = schema.problems(data, kind)
+            if problems:
+                raise UsageError(f"{sc.path}: the exported {name} fails the SSP 1.0 schema: {problems[0]}")
         db_path = Path(sc.db.path) if sc.db is not None else None
         if db_path is None:
             from scenarios.can import database as can_database
@@ -287,11 +295,11 @@ def export(scenario: str | Path, out: Path, *, fmi_version: int = 3, variant: st
             def put(name: str, data: bytes) -> None:
                 zf.writestr(zipfile.ZipInfo(name, _ZIP_TIME), data, compress_type=zipfile.ZIP_DEFLATED)
 
-            put("SystemStructure.ssd", ssd.to_xml(system))
+            put("SystemStructure.ssd", documents["SystemStructure.ssd"][0])
             put(plant_src, plant_fmu.read_bytes())
             put(ctrl_src, ctrl_fmu.read_bytes())
-            for name, ps in sets.items():
-                put(name, ssv.to_xml(ps))
+            for name in sets:
+                put(name, documents[name][0])
             put(rig["scenario"], sc.text.encode())
             put(rig["dbc"], db_path.read_bytes())
             if model is not None:  # the trained model (and its record), for `toast run RIG.ssp`'s scenario
