@@ -1,7 +1,8 @@
 """Run a SIL scenario: plant FMU + controller unit over CAN, recorded to DIR.
 
 Writes DIR/run.mcap (open it in Foxglove), DIR/can.log (candump), DIR/summary.json and
-DIR/plot.png. SCENARIO is a library name (see --list) or a path to a TOML file.
+DIR/plot.png. SCENARIO is a library name (see --list), a path to a TOML file, or an SSP package
+(toast ssp export; docs/integration.md section 5).
 Exit status: 0 when the scenario's pass criteria hold, 1 when they do not or a unit failed,
 2 for a bad scenario file or argument.
 """
@@ -10,12 +11,17 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from scenarios.ssp.rig_run import PreparedRig
 
 CONTROLLER_CHOICES = ("none", "low_gain", "high_gain", "toast", "constant", "pd")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", nargs="?", help="library scenario name or path to a .toml file")
+    p.add_argument("scenario", nargs="?",
+                   help="library scenario name, path to a .toml file, or an SSP package RIG.ssp (toast ssp export)")
     p.add_argument("--controller", choices=CONTROLLER_CHOICES,
                    help="override the scenario's controller (feedback kind, or the constant / pd units)")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
@@ -120,7 +126,7 @@ def main(args: argparse.Namespace) -> int:
     return 0 if s["success"] else 1
 
 
-def _ssp_rig(args: argparse.Namespace, overrides: dict):
+def _ssp_rig(args: argparse.Namespace, overrides: dict) -> "PreparedRig | None":
     """An .ssp SCENARIO prepared for the run (scenarios/ssp/rig_run.py), or None for a scenario file."""
     if not str(args.scenario).endswith(".ssp"):
         return None
