@@ -170,3 +170,38 @@ def test_the_toolbox_variant_and_the_toolboxs_own_ssp_import(tmp_path: Path) -> 
 
     with pytest.raises(AssertionError):
         CosimExecution.from_ssp_file(str(out))
+
+
+def test_libcosim_needs_the_literal_ssd_prefix(rig: tuple[Path, int], tmp_path: Path) -> None:
+    """Why the export writes ``ssd:`` (scenarios/ssp/ssd.py): the same SSD under another prefix for
+    the same namespace is valid XML and SSP 1.0 (our reader takes it), and libcosim refuses it;
+    `toast ssp container` and the CLI build a container FMU fmpy runs."""
+    import subprocess
+    import sys
+    import zipfile
+
+    import fmpy
+
+    from scenarios.ssp.archive import open_rig
+
+    pytest.importorskip("libcosimpy")
+    from libcosimpy.CosimExecution import CosimExecution
+
+    renamed = tmp_path / "prefix.ssp"
+    with zipfile.ZipFile(rig[0]) as src, zipfile.ZipFile(renamed, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename == "SystemStructure.ssd":
+                data = data.replace(b"xmlns:ssd=", b"xmlns:s=").replace(b"<ssd:", b"<s:").replace(b"</ssd:", b"</s:")
+            dst.writestr(info, data)
+    with open_rig(renamed) as r:
+        assert [c.name for c in r.system.components] == ["plant", "controller"]
+    with pytest.raises(AssertionError):
+        CosimExecution.from_ssp_file(str(renamed))
+    pytest.importorskip("fmu_manipulation_toolbox")
+    out = tmp_path / "rig.fmu"
+    res = subprocess.run([sys.executable, "-m", "scenarios.cli", "ssp", "container", str(rig[0]), "--out", str(out)],
+                         capture_output=True, text=True, timeout=300, cwd=Path(__file__).resolve().parents[1])
+    assert res.returncode == 0, res.stderr
+    sim = fmpy.simulate_fmu(str(out), stop_time=0.05, step_size=0.01, output_interval=0.01)
+    assert sim["theta"][0] == HANGING  # the bound initial angle, as a start value of the container

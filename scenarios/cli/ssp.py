@@ -93,7 +93,8 @@ def container_main(args: argparse.Namespace) -> int:
 
     with open_rig(args.ssp) as rig:
         out = build_container(rig, args.out, sequential=not args.parallel)
-    print(f"wrote {out} (FMI 2.0 container, {'parallel' if args.parallel else 'sequential'}; fmpy.simulate_fmu runs it)")
+    mode = "parallel" if args.parallel else "sequential"
+    print(f"wrote {out} (FMI 2.0 container, {mode}; fmpy.simulate_fmu runs it)")
     return 0
 
 

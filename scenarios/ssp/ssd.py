@@ -5,7 +5,8 @@ and libcosim's reader matches the literal element names ``ssd:...``, ``ssc:...``
 ``osp:...`` (it does not resolve namespaces), so the file uses exactly those prefixes. The step
 size has no place in SSP 1.0 itself; it goes into the Open Simulation Platform's annotation of the
 DefaultExperiment (``osp:FixedStepAlgorithm baseStepSize``), the one libcosim reads (the rig's own
-data, scenario file and DBC, are under ``extra/``: scenarios/ssp/export.py). :func:`to_xml` writes, :func:`parse` reads (any SSP 1.0 SSD, for ``toast run``).
+data, scenario file and DBC, are under ``extra/``: scenarios/ssp/export.py). :func:`to_xml`
+writes, :func:`parse` reads (any SSP 1.0 SSD, whatever its prefixes, for ``toast run``).
 """
 from __future__ import annotations
 
