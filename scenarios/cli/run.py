@@ -128,7 +128,7 @@ def main(args: argparse.Namespace) -> int:
 
 def _ssp_rig(args: argparse.Namespace, overrides: dict) -> "PreparedRig | None":
     """An .ssp SCENARIO prepared for the run (scenarios/ssp/rig_run.py), or None for a scenario file."""
-    if not str(args.scenario).endswith(".ssp"):
+    if not str(args.scenario).lower().endswith(".ssp"):
         return None
     from scenarios.errors import UsageError
     from scenarios.ssp.rig_run import prepare
