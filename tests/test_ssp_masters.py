@@ -41,8 +41,8 @@ def engine(rig: tuple[Path, int]) -> masters.Trajectory:
 
 def _swung_up(t: masters.Trajectory, angle: int) -> None:
     assert t.states.shape[0] == N, t.master
-    assert abs(t.x0[angle] - HANGING) < 1e-12, t.master  # the bound initial state arrived
-    assert abs(t.states[0, angle] - HANGING) < 1e-3  # still hanging after the first step
+    assert abs(t.x0[angle] - HANGING) < 1e-12, t.master  # the bound initial state (as the master shows it)
+    assert abs(t.states[0, angle] - HANGING) < 1e-3, t.master  # one step on: it started hanging, in every master
     final = t.states[-200:]  # the last 2 s: upright (the angle near 0 mod 2 pi), nearly still
     theta = np.angle(np.exp(1j * final[:, angle]))
     assert np.abs(theta).max() < 0.3 and np.abs(final[:, angle + 1]).max() < 1.5, (t.master, final[-1])

@@ -46,7 +46,8 @@ class Trajectory:
     master: str
     states: np.ndarray  # (steps, n): the plant's states after each step
     wall_s: float
-    x0: np.ndarray  # the plant's states at t = 0 as the master started it
+    x0: np.ndarray  # the states at t = 0: read from the master where it shows them (engine, container,
+    # reference loops), else the bound values (libcosim, fmpy.ssp report only after a step)
     h: float = 0.01  # the step (s)
 
     @property
