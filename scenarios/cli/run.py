@@ -1,7 +1,8 @@
 """Run a SIL scenario: plant FMU + controller unit over CAN, recorded to DIR.
 
 Writes DIR/run.mcap (open it in Foxglove), DIR/can.log (candump), DIR/summary.json and
-DIR/plot.png. SCENARIO is a library name (see --list) or a path to a TOML file.
+DIR/plot.png. SCENARIO is a library name (see --list), a path to a TOML file, or an SSP package
+(toast ssp export; docs/integration.md section 5).
 Exit status: 0 when the scenario's pass criteria hold, 1 when they do not or a unit failed,
 2 for a bad scenario file or argument, 130 / 143 for a run that SIGINT / SIGTERM stopped (after a
 whole step: run.mcap finished, an `interrupted` event, summary.json's `interrupted`; a second
@@ -12,12 +13,17 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from scenarios.ssp.rig_run import PreparedRig
 
 CONTROLLER_CHOICES = ("none", "low_gain", "high_gain", "toast", "constant", "pd")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", nargs="?", help="library scenario name or path to a .toml file")
+    p.add_argument("scenario", nargs="?",
+                   help="library scenario name, path to a .toml file, or an SSP package RIG.ssp (toast ssp export)")
     p.add_argument("--controller", choices=CONTROLLER_CHOICES,
                    help="override the scenario's controller (feedback kind, or the constant / pd units)")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
@@ -96,9 +102,13 @@ def main(args: argparse.Namespace) -> int:
         from scenarios.controller_fmu import controller_fmu_factory
 
         factory = controller_fmu_factory(args.controller_fmu)
+    kwargs = dict(controller=args.controller, seed=args.seed, out_dir=out, progress=not args.quiet,
+                  overrides=overrides or None, controller_factory=factory)
+    rig = _ssp_rig(args, overrides)  # SCENARIO an .ssp package: its scenario, FMUs and bound values
+    if rig is not None:
+        kwargs.update(rig.run_kwargs())
     try:
-        result = run_scenario(args.scenario, controller=args.controller, seed=args.seed, out_dir=out,
-                              progress=not args.quiet, overrides=overrides or None, controller_factory=factory)
+        result = run_scenario(rig.scenario if rig else args.scenario, **kwargs)
     except RunFolderError as exc:
         raise UsageError(f"--out {exc}") from None
     except RunInterrupted as exc:  # SIGINT / SIGTERM: the run ended cleanly after a whole step
@@ -107,6 +117,9 @@ def main(args: argparse.Namespace) -> int:
     except EngineError as exc:
         print(f"toast run: run failed: {exc} (recording and summary in {out})", file=sys.stderr)
         return 1
+    finally:
+        if rig is not None:
+            rig.close()
     s = result.summary
     print(json.dumps({k: s[k] for k in ("scenario", "controller", "seed", "sim_time_s", "real_time_factor",
                                          "state_cost_mean", "derivative_action_mean", "tracking_error_rms",
@@ -122,6 +135,20 @@ def main(args: argparse.Namespace) -> int:
               f"lap times {', '.join(f'{v:.2f}' for v in race['lap_times_s']) or '-'} s; mean corner times {corners}")
     print(f"wrote {out}/run.mcap, can.log, summary.json, plot.png")
     return 0 if s["success"] else 1
+
+
+def _ssp_rig(args: argparse.Namespace, overrides: dict) -> "PreparedRig | None":
+    """An .ssp SCENARIO prepared for the run (scenarios/ssp/rig_run.py), or None for a scenario file."""
+    if not str(args.scenario).lower().endswith(".ssp"):
+        return None
+    from scenarios.errors import UsageError
+    from scenarios.ssp.rig_run import prepare
+
+    for flag, value in (("--controller", args.controller), ("--controller-fmu", args.controller_fmu),
+                        ("--native", args.native or None)):
+        if value is not None:
+            raise UsageError(f"{flag}: an SSP package brings its own controller FMU and its parameters")
+    return prepare(args.scenario, seed=args.seed, overrides=overrides)
 
 
 def _set(overrides: dict, item: str) -> None:
