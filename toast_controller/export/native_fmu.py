@@ -23,6 +23,7 @@ folder). Nothing generated is committed.
 from __future__ import annotations
 
 import ctypes as C
+import fcntl
 import hashlib
 import json
 import shutil
@@ -204,12 +205,18 @@ def build_native_controller_fmus(model: str | Path, plant: str, outs: dict[int, 
             raise ExportError(f"FMI version {version}: 2 or 3")
         if out.suffix != ".fmu":
             raise ExportError(f"--out {out}: the FMU file name must end in .fmu")
-    built = build(prepare(model, plant, config, target, track))
     from fmpy.validation import validate_fmu
 
+    # one export at a time per build folder root: two processes (parallel test workers, a sweep)
+    # exporting the same rig would otherwise write one generated folder and CMake tree together
+    BUILD_ROOT.mkdir(parents=True, exist_ok=True)
+    with open(BUILD_ROOT / ".export.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        built = build(prepare(model, plant, config, target, track))
+        for version, out in paths.items():
+            out.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(built[version], out)
     for version, out in paths.items():
-        out.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(built[version], out)
         problems = validate_fmu(str(out))
         if problems:
             raise ExportError(f"{out}: the built FMU fails validation: {problems}")
