@@ -149,19 +149,33 @@ def run_fmpy_ssp(path: Path, steps: int) -> Trajectory:
     return Trajectory("fmpy.ssp", rows[:steps], wall, x0, h)
 
 
-def run_container(path: Path, steps: int, sequential: bool = True) -> Trajectory:
-    """The toolbox's container FMU (scenarios/ssp/container.py) under plain ``fmpy.simulate_fmu``."""
+def _simulate_container(fmu: str, stop_time: float, h: float, states: list[str]) -> tuple[np.ndarray, float]:
+    """In a child process (run_container): the rows of ``states`` and the wall time of the run."""
     import fmpy
+
+    t0 = time.perf_counter()
+    res = fmpy.simulate_fmu(fmu, stop_time=stop_time, step_size=h, output_interval=h, output=states)
+    wall = time.perf_counter() - t0
+    return np.stack([res[s] for s in states], axis=1), wall
+
+
+def run_container(path: Path, steps: int, sequential: bool = True) -> Trajectory:
+    """The toolbox's container FMU (scenarios/ssp/container.py) under plain ``fmpy.simulate_fmu``.
+
+    The container runs in a fresh child process: it is foreign C that loads our two FMUs again
+    through its own loader and logs through the instantiating process's FMI 2 callbacks, and in a
+    long-lived process that had loaded other FMUs before (a test worker) its instantiate crashed
+    the whole process once; a child's crash is an error here instead."""
+    import concurrent.futures
+    import multiprocessing
 
     from scenarios.ssp.container import build_container
 
     with open_rig(path) as rig, tempfile.TemporaryDirectory(prefix="toast_cont_") as tmp:
         states, h = _plant_states(rig), float(rig.system.step_size or 0.01)
         fmu = build_container(rig, Path(tmp) / "rig.fmu", sequential=sequential)
-        t0 = time.perf_counter()
-        res = fmpy.simulate_fmu(str(fmu), stop_time=steps * h, step_size=h, output_interval=h, output=states)
-        wall = time.perf_counter() - t0
-    rows = np.stack([res[s] for s in states], axis=1)
+        with concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+            rows, wall = pool.submit(_simulate_container, str(fmu), steps * h, h, list(states)).result()
     return Trajectory("container" + ("" if sequential else " (parallel)"), rows[1:steps + 1], wall, rows[0], h)
 
 
