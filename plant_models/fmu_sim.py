@@ -6,8 +6,10 @@ message the FMU sends kept in `messages`. The SIL engine has its own master loop
 """
 from __future__ import annotations
 
+import itertools
 import shutil
 import tempfile
+import weakref
 from ctypes import byref
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
@@ -17,6 +19,49 @@ import numpy as np
 from plant_models.fmu_build import ensure_fmu
 
 InputFn = Callable[[int, float], Mapping[str, float]]
+
+
+# FMI 2 messages. fmpy formats an FMU's printf-style message in C (its logger proxy), and that proxy
+# forwards to ONE Python callback per process, the last one registered, for every FMI 2 FMU (fmpy's
+# default callbacks included). A callback per runner would take every other FMU's messages and,
+# once freed, leave the proxy calling freed memory (a later FMU's first message crashed the
+# process). So one immortal dispatcher is registered once; it hands a message to the runner whose
+# componentEnvironment the FMU passes back, and anything else to fmpy's own printer, as before.
+_RUNNERS: "weakref.WeakValueDictionary[int, FmuRunner]" = weakref.WeakValueDictionary()
+_NEXT_ENV = itertools.count(1)
+_DISPATCH: list = []  # [the ctypes callback], kept alive for the process
+
+
+def _dispatch(env, instance_name, status, category, message) -> None:
+    runner = _RUNNERS.get(int(env or 0))
+    if runner is not None:
+        runner._log2(env, instance_name, status, category, message)
+    else:
+        from fmpy.fmi1 import printLogMessage
+
+        printLogMessage(env, instance_name, status, category, message)
+
+
+def _fmi2_callbacks(runner: "FmuRunner"):
+    from fmpy import calloc, free
+    from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                           fmi2CallbackLoggerTYPE)
+    from fmpy.logging import addLoggerProxy
+
+    env = next(_NEXT_ENV)
+    _RUNNERS[env] = runner
+    cb = fmi2CallbackFunctions()
+    if not _DISPATCH:
+        _DISPATCH.append(fmi2CallbackLoggerTYPE(_dispatch))
+        cb.logger = _DISPATCH[0]
+        addLoggerProxy(byref(cb))  # the proxy now calls the dispatcher; cb.logger is the proxy
+        _DISPATCH.append(cb.logger)
+    else:
+        cb.logger = _DISPATCH[1]
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    cb.componentEnvironment = env
+    return cb
 
 
 class FmuRunner:
@@ -42,20 +87,12 @@ class FmuRunner:
                                  modelIdentifier=ident, instanceName=instance_name)
             self.fmu.instantiate(loggingOn=logging_on, logMessage=self._log3)
         elif fmi_version == 2:
-            from fmpy import calloc, free
-            from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                                   fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
-            from fmpy.logging import addLoggerProxy
+            from fmpy.fmi2 import FMU2Slave
 
             self.fmu = FMU2Slave(guid=self.description.guid, unzipDirectory=self._unzip,
                                  modelIdentifier=ident, instanceName=instance_name)
-            cb = fmi2CallbackFunctions()
-            cb.logger = fmi2CallbackLoggerTYPE(self._log2)
-            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-            addLoggerProxy(byref(cb))  # formats the printf-style message in C
-            self._callbacks = cb
-            self.fmu.instantiate(callbacks=cb, loggingOn=logging_on)
+            self._callbacks = _fmi2_callbacks(self)
+            self.fmu.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
         else:
             raise ValueError(f"fmi_version {fmi_version!r}: expected 3 or 2")
         self._closed = False
