@@ -93,14 +93,27 @@ def _wait_for(paths, proc: subprocess.Popen, timeout: float = 120.0) -> Path:
     raise AssertionError("the run wrote no recording")
 
 
-def _kill_recover_check(pd_file: Path, tmp_path: Path, i: int, delay: float, before_start: bool) -> dict:
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except FileNotFoundError:  # between the staging folder and the output folder
+        return 0
+
+
+def _kill_recover_check(pd_file: Path, tmp_path: Path, i: int, delay: float, before_start: bool,
+                        after_chunk: bool = False) -> dict:
     out = tmp_path / "out"  # one folder for all: each run also clears the staging folder a killed one left
+    (out / "run.mcap").unlink(missing_ok=True)  # the previous point's file is not this run's
     proc = _start_run(pd_file, out)
     try:
         if before_start:  # the recording exists in the staging folder, the loop has not started
             target = _wait_for(lambda: list(out.glob(".run-staging-*/run.mcap")), proc)
         else:
             target = _wait_for(lambda: [out / "run.mcap"], proc)
+            if after_chunk:  # the random points come after the first chunk, however loaded the machine:
+                # the header and schemas are about 7 kB, written at once, and a chunk (1 s) about 17 kB
+                size = _size(target)
+                _wait_for(lambda: [target] if _size(target) > size + 12_000 else [], proc)
         time.sleep(delay)
     finally:
         proc.kill()
@@ -126,17 +139,19 @@ def _kill_recover_check(pd_file: Path, tmp_path: Path, i: int, delay: float, bef
     return {"delay": delay, "before_start": before_start, "steps": steps, "chunks": again.chunks}
 
 
-def _kill_points(seed: int, n: int) -> list[tuple[float, bool]]:
-    """Seeded kill points: one in the set-up (before the loop), one at the loop's start (before the
-    first chunk: the case that wrote zero-length summary-offset groups), the rest at random times."""
+def _kill_points(seed: int, n: int) -> list[tuple[float, bool, bool]]:
+    """Seeded kill points (delay, before_start, after_chunk): one in the set-up (before the loop),
+    one at the loop's start (before the first chunk: the case that wrote zero-length summary-offset
+    groups), the rest at random times after the first chunk was written."""
     rng = random.Random(seed)
-    return [(0.0, True), (0.0, False)] + [(round(rng.uniform(0.0, 1.5), 3), False) for _ in range(n - 2)]
+    return [(0.0, True, False), (0.0, False, False)] + [(round(rng.uniform(0.0, 1.5), 3), False, True)
+                                                        for _ in range(n - 2)]
 
 
 def test_a_run_killed_at_any_moment_recovers_into_a_file_that_passes_check(tmp_path, pd_file):
-    results = [_kill_recover_check(pd_file, tmp_path, i, d, b) for i, (d, b) in enumerate(_kill_points(25, 4))]
+    results = [_kill_recover_check(pd_file, tmp_path, i, d, b, c) for i, (d, b, c) in enumerate(_kill_points(25, 4))]
     assert results[1]["chunks"] == 0 or results[1]["steps"] < 200  # the loop had barely started
-    assert max(r["steps"] for r in results) > 200  # and some kills came after several chunks
+    assert all(r["chunks"] >= 1 and r["steps"] > 0 for r in results[2:])  # the others after whole chunks
     # the CLI on one of them: recover, then check, both exit 0
     out = tmp_path / "cli.mcap"
     rec = subprocess.run([sys.executable, "-m", "scenarios.cli", "mcap", "recover", str(tmp_path / "recovered_1.mcap"),
@@ -148,8 +163,8 @@ def test_a_run_killed_at_any_moment_recovers_into_a_file_that_passes_check(tmp_p
 
 @pytest.mark.slow
 def test_a_run_killed_at_many_moments_recovers_into_files_that_pass_check(tmp_path, pd_file):
-    for i, (d, b) in enumerate(_kill_points(2025, 20)):
-        _kill_recover_check(pd_file, tmp_path, i, d, b)
+    for i, (d, b, c) in enumerate(_kill_points(2025, 20)):
+        _kill_recover_check(pd_file, tmp_path, i, d, b, c)
 
 
 def test_a_recording_cut_before_its_first_chunk_recovers_into_a_file_that_passes_check(tmp_path):
