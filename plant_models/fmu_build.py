@@ -27,6 +27,9 @@ BUILD_DIR = REPO_ROOT / "build"
 CMAKE_BUILD_DIR = BUILD_DIR / "cmake"
 FMU_DIR = BUILD_DIR / "fmus"
 FMI_VERSIONS = (3, 2)
+# The shared layer's lower bound on internal_step (fmu_src/codegen/fmu_codegen.py MIN_INTERNAL_STEP, which the
+# FMU enforces; the generator runs as a script, so the loader's copy is here, tests/test_fmu_build.py compares)
+MIN_INTERNAL_STEP = 1e-6
 PLATFORM_DIRS = {3: "x86_64-linux", 2: "linux64"}
 
 
@@ -79,7 +82,8 @@ def variables_of(spec_path: Path) -> list[dict]:
     spec = _spec_toml(Path(spec_path))
     variables = [dict(v) for v in spec.get("variable", [])]
     variables.append({"name": "internal_step", "causality": "parameter", "unit": "s",
-                      "start": float(spec["model"].get("internal_step", 1e-3)),
+                      "start": float(spec["model"].get("internal_step", 1e-3)), "positive": True,
+                      "min": MIN_INTERNAL_STEP,
                       "description": "fixed RK4 step inside each communication step"})
     return variables
 

@@ -83,6 +83,21 @@ def test_negative_limits_and_drag_rejected(model: str, version: int) -> None:
 
 
 @pytest.mark.parametrize("model,version", ALL_CASES)
+def test_internal_step_below_the_minimum_and_too_many_substeps_rejected(model: str, version: int) -> None:
+    """Defect (issue 25): internal_step = 1e-10 s made one 10 ms step 10^8 RK4 sub-steps (12.5 s in a
+    C call nothing interrupts). The layer's minimum (1e-6 s, modelDescription min) refuses it when set,
+    and a doStep needing more than 10^6 sub-steps is refused before it starts."""
+    with FmuRunner(model, version) as fmu:
+        for value in (1e-10, 1.01e-11, 9.9e-7):
+            _expect_error(fmu, lambda: fmu.set({"internal_step": value}), "'internal_step'", "below the minimum 1e-06")
+        fmu.set({"internal_step": 1e-6})  # the minimum itself is accepted
+        fmu.initialize(MOVING_START[model])
+        fmu.step(0.0, 0.01)  # 10^4 sub-steps
+        _expect_error(fmu, lambda: fmu.step(0.01, 1.5), "needs 1.5e+06 sub-steps", "(limit 1e6)")
+        fmu.step(0.01, 0.01)  # refused before it started: the FMU steps on
+
+
+@pytest.mark.parametrize("model,version", ALL_CASES)
 def test_step_at_wrong_communication_point_rejected(model: str, version: int) -> None:
     with FmuRunner(model, version) as fmu:
         fmu.initialize()

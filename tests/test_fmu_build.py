@@ -207,3 +207,15 @@ def test_toast_fmus_build_command(capsys: pytest.CaptureFixture[str]) -> None:
     assert out == [str(fmu_build.fmu_path("Pendulum", 3)), str(fmu_build.fmu_path("Pendulum", 2))]
     assert main(["fmus", "build", "--model", "Pendel"]) == 2
     assert "--model Pendel: unknown model" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("model,version", CASES + [("Vehicle", 3), ("Vehicle", 2)])
+def test_internal_step_minimum_is_declared_and_mirrored_for_the_loader(model: str, version: int) -> None:
+    """The layer's internal_step minimum (the generator's MIN_INTERNAL_STEP, enforced by the FMU) is in
+    the modelDescription, and the loader's copy (fmu_build.MIN_INTERNAL_STEP, which the scenario
+    loader checks [plant.parameters] internal_step against) is the same number."""
+    md = read_model_description(str(ensure_fmu(model, version)))
+    var = next(v for v in md.modelVariables if v.name == "internal_step")
+    assert float(var.min) == fmu_build.MIN_INTERNAL_STEP == 1e-6
+    spec_var = next(v for v in fmu_build.spec_variables(model) if v["name"] == "internal_step")
+    assert spec_var["min"] == fmu_build.MIN_INTERNAL_STEP and spec_var["positive"] is True

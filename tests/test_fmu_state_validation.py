@@ -79,7 +79,7 @@ CHILD = textwrap.dedent(r"""
 
     params = {"Pendulum": {"theta0": 0.3}, "Cartpole": {"theta0": 0.3}, "Vehicle": {"vx0": 10.0}}[model]
     repair = True
-    if case == "nan_internal_step":
+    if case in ("nan_internal_step", "tiny_internal_step"):
         params = dict(params, internal_step=MARK_D)
     elif case == "nan_state":
         params = dict(params, theta0=MARK_D) if model != "Vehicle" else dict(params, y0=MARK_D * 1e3)
@@ -112,9 +112,10 @@ CHILD = textwrap.dedent(r"""
             t = H
         blob = blob_of(fmu)
         had_crc = has_crc(fmu, blob)
-        if case in ("nan_internal_step", "bad_checksum"):
+        if case in ("nan_internal_step", "tiny_internal_step", "bad_checksum"):
             at = find(blob, struct.pack("<d", MARK_D))
-            struct.pack_into("<d", blob, at, math.nan if case == "nan_internal_step" else 2 * MARK_D)
+            patch = {"nan_internal_step": math.nan, "tiny_internal_step": 1e-10}.get(case, 2 * MARK_D)
+            struct.pack_into("<d", blob, at, patch)
         elif case == "nan_state":
             # marker in the parameter, the initial output and x[]: x[] is the snapshot's last field
             mark = MARK_D if model != "Vehicle" else MARK_D * 1e3
@@ -170,6 +171,15 @@ def test_nan_internal_step_refused(model: str, version: int) -> None:
     """Defect: a NaN internal step (valid checksum) made doStep hang."""
     out = _run_child(model, version, "nan_internal_step")
     _assert_refused(out, "serialized FMU state refused", "'internal_step'", "not finite")
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+@pytest.mark.parametrize("model", MODELS)
+def test_tiny_internal_step_refused(model: str, version: int) -> None:
+    """Defect (issue 25): an internal step of 1e-10 s (valid checksum) made one 10 ms doStep take
+    12.5 s of RK4 (10^8 sub-steps) inside a C call; the layer's minimum (1e-6 s) refuses it."""
+    out = _run_child(model, version, "tiny_internal_step")
+    _assert_refused(out, "serialized FMU state refused", "'internal_step'", "below the minimum")
 
 
 @pytest.mark.parametrize("version", VERSIONS)

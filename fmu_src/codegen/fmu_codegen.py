@@ -34,6 +34,10 @@ GENERATOR = "toast fmu_codegen.py"
 
 # Variables every model gets from the shared layer (it reads them; the spec must not define them).
 LAYER_PARAMETERS = ("internal_step",)
+# internal_step's lower bound (the FMU refuses a smaller one when it is set and when a state is restored):
+# with it a 10 ms step is at most 10^4 RK4 sub-steps, milliseconds; the doStep limit (common/fmu_instance.c,
+# 10^6 sub-steps) bounds a longer step. plant_models/fmu_build.py MIN_INTERNAL_STEP mirrors it for the loader.
+MIN_INTERNAL_STEP = 1e-6
 
 
 class SpecError(Exception):
@@ -144,8 +148,8 @@ def load_spec(path: Path) -> Spec:
     if not isinstance(ident, str) or not NAME_RE.match(ident):
         raise _err(path, "model.identifier", f"must be a C identifier, got {ident!r}")
     internal_step = _number(path, "model.internal_step", model.get("internal_step", 1e-3))
-    if internal_step <= 0:
-        raise _err(path, "model.internal_step", f"must be positive, got {internal_step!r}")
+    if not internal_step >= MIN_INTERNAL_STEP:
+        raise _err(path, "model.internal_step", f"must be >= {MIN_INTERNAL_STEP!r}, got {internal_step!r}")
     flags = {}
     for key, default in (("discrete", False), ("fmu_state", True)):
         flags[key] = model.get(key, default)
@@ -253,7 +257,7 @@ def load_spec(path: Path) -> Spec:
             name="internal_step", type="Float64", causality="parameter", variability="fixed",
             description="fixed RK4 step inside each communication step (the step is split into "
                         "ceil(h / internal_step) equal sub-steps)",
-            unit="s", start=internal_step, positive=True,
+            unit="s", start=internal_step, positive=True, min=MIN_INTERNAL_STEP,
         ))
     # Value references: FMI 3 (time = 0, then spec order); FMI 2 (arrays expanded per element).
     vr2 = 1
