@@ -26,6 +26,20 @@ CONTROLLERS = SMPPI_CONTROLLERS + PYTHON_CONTROLLERS
 # (toast_controller.native, the library under the native controller FMU)
 IMPLEMENTATIONS = ("python", "native")
 ENGINE_OWNED = ("feedback", "seed", "smppi", "dt_feedback")  # set by the engine, not the table
+# SMPPI's sizes (docs/engine.md "Limits"): K and T as the controller FMU takes them (tc_fmu_model.c; the C
+# library's int32 fields and its own 1e7 / 1e4 are far above), and the memory they cost at most
+MAX_NUM_SAMPLES = 1_000_000
+MAX_HORIZON = 1000
+MAX_SMPPI_BYTES = 2 << 30  # smppi_bytes: the rollout buffers and one model call's activations, 2 GiB
+
+
+def smppi_bytes(num_samples: int, horizon: int, n: int, m: int, history: int, widths: int) -> int:
+    """What SMPPI allocates for K samples over T steps, float64 (the larger precision) throughout:
+    per sample and horizon step the noise, the actions (two layouts) and their differences (4 m)
+    and the rolled-out state window ((n + m) x history, an upper bound of the model's input), plus
+    per sample one model call's activations (``widths``: the features, the hidden layers and the
+    predicted outputs, summed). toast_controller/smppi.py and the C library's buffers are these."""
+    return 8 * num_samples * (horizon * (4 * m + (n + m) * history) + widths)
 
 
 def _tuples(v: Any) -> Any:
@@ -54,10 +68,15 @@ def controller_config(sc: "Scenario", kind: str, seed: int) -> Any:
                              f"{', '.join(sorted(known - set(ENGINE_OWNED)))})")
     try:
         smppi = plant_smppi(sc.plant_spec, **{k: _tuples(v) for k, v in smppi_raw.items()})
-        return ControllerConfig(feedback=kind, seed=seed % (2**31), dt_feedback=sc.step, smppi=smppi,
-                                **{k: _tuples(v) for k, v in params.items()})
+        config = ControllerConfig(feedback=kind, seed=seed % (2**31), dt_feedback=sc.step, smppi=smppi,
+                                  **{k: _tuples(v) for k, v in params.items()})
     except (TypeError, ValueError) as exc:
         raise UsageError(f"{where}: {exc}") from None
+    for key, limit in (("num_samples", MAX_NUM_SAMPLES), ("horizon", MAX_HORIZON)):
+        value = getattr(config.smppi, key)
+        if not 1 <= value <= limit:
+            raise UsageError(f"{where}.smppi.{key}: must be 1..{limit}, got {value}")
+    return config
 
 
 def check(sc: "Scenario", kind: str) -> None:
@@ -90,7 +109,13 @@ def check(sc: "Scenario", kind: str) -> None:
                              f"{', '.join(spec.actions)} x states {', '.join(spec.states)}), got {np.asarray(gain).tolist()}")
     if kind == "toast":
         _check_weights(where, config.Q, config.R, spec.n, spec.m)
-    _check_model(sc, config)
+    widths, history = _check_model(sc, config)
+    need = smppi_bytes(config.smppi.num_samples, config.smppi.horizon, len(spec.model_states), spec.m, history,
+                       widths)
+    if need > MAX_SMPPI_BYTES:
+        raise UsageError(f"{where}.parameters.smppi: num_samples = {config.smppi.num_samples} over horizon = "
+                         f"{config.smppi.horizon} needs about {need / 2**30:.1f} GiB, more than "
+                         f"{MAX_SMPPI_BYTES / 2**30:g} GiB (num_samples x horizon too large)")
     if ct.implementation == "native":
         _check_native(where, config, spec, ct.native_kernel)
 
@@ -132,9 +157,11 @@ def _check_weights(where: str, Q: Any, R: Any, n: int, m: int) -> None:
             raise UsageError(f"{where}.parameters.{name}: must be {what} (smallest eigenvalue {low:g})")
 
 
-def _check_model(sc: "Scenario", config: Any) -> None:
+def _check_model(sc: "Scenario", config: Any) -> tuple[int, int]:
     """The model file loads and fits the plant (names, dt = the MPC period, history). The native
-    implementation checks the record file its controller will load (cached: no torch then)."""
+    implementation checks the record file its controller will load (cached: no torch then). The
+    model's layer widths summed (features, hidden, predicted: one call's activations per sample) and
+    its history."""
     import tempfile
 
     from toast_controller.model_expectation import ModelExpectation, ModelFileError, check_expectation
@@ -148,10 +175,12 @@ def _check_model(sc: "Scenario", config: Any) -> None:
             from toast_controller.native import model_weights
 
             with tempfile.TemporaryDirectory(prefix="toast_check_") as tmp:
-                check_expectation(sc.controller.model, weights_spec(model_weights(sc.controller.model, tmp)), expect)
-        else:
-            from toast_controller.model_file import load_model
+                wspec = weights_spec(model_weights(sc.controller.model, tmp))
+            check_expectation(sc.controller.model, wspec, expect)
+            return sum(wspec.widths), wspec.history
+        from toast_controller.model_file import load_model
 
-            load_model(sc.controller.model, expect, dtype=config.torch_dtype)
+        mspec = load_model(sc.controller.model, expect, dtype=config.torch_dtype).spec
+        return len(mspec.features) + sum(mspec.hidden) + len(mspec.predicted), mspec.history
     except (ModelFileError, OSError) as exc:
         raise UsageError(f"{sc.path}: controller.model: {exc}") from None

@@ -7,6 +7,7 @@ documented key by key in docs/engine.md; scenarios/library/ holds worked example
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from importlib.resources import files
 from dataclasses import dataclass, field, fields, replace
@@ -42,6 +43,13 @@ MAX_STEPS = 1_000_000  # duration / step: the run's trace holds a row per step
 MAX_WIND_COMPONENTS = 1024  # random wind: sinusoids summed per step (the library uses 32)
 MAX_CHUNK_SIZE = 64 << 20  # recorder.chunk_size: an MCAP chunk is buffered in memory before it is written
 MAX_SEED = 2**63 - 1  # seeds are recorded and handed to numpy and torch as 64-bit integers
+MIN_INT, MAX_INT = -2**63, 2**64 - 1  # any integer in a file: 64-bit (larger ones overflow a float or a C int later)
+MAX_INT_DIGITS = 4300  # Python's int-string limit: a longer integer cannot even be read (sys.get_int_max_str_digits)
+MAX_TIME_S = MAX_DURATION_S  # every other time and period in a file (fault windows, delays, hold_s, ...)
+MAX_SUBSTEPS = 100_000  # plant RK4 sub-steps per step (step / internal_step): a step must not run for minutes
+# supervision.timeout_cycles: below the E2E profile 2 counter's range (16 values), so that a gap long enough
+# to wrap the counter (16 cycles: counter + 0, a repeat; 17: counter + 1, fresh-looking) times out first
+MAX_TIMEOUT_CYCLES = 15
 
 
 @dataclass(frozen=True)
@@ -197,6 +205,23 @@ def _positive(t: _Table, key: str, v: float) -> float:
     return v
 
 
+def _time(t: _Table, key: str, v: float, low: float = 0.0, high: float = MAX_TIME_S) -> float:
+    """A time in seconds within [low, high] (a time past an hour-long run is a mistake, and one
+    of 1e308 s overflows the step count it is turned into)."""
+    if not low <= v <= high:
+        raise t.error(key, f"must be {low:g} .. {high:g} s, got {v:g}")
+    return v
+
+
+def _period(t: _Table, key: str, v: float, step: float) -> float:
+    """A period the engine counts in steps: a whole number of steps, 1 .. MAX_TIME_S / step of them."""
+    if not step <= v <= MAX_TIME_S:
+        raise t.error(key, f"must be one step ({step:g} s) .. {MAX_TIME_S:g} s, got {v:g}")
+    if abs(v / step - round(v / step)) > 1e-6:
+        raise t.error(key, f"must be a whole number of steps of {step:g} s, got {v:g}")
+    return v
+
+
 def resolve(name_or_path: str | Path) -> Path:
     """A scenario name from the library (with or without .toml) or a path to a TOML file."""
     return resolve_toml(name_or_path, LIBRARY, "scenario", "library", "empty")
@@ -252,10 +277,45 @@ def read(path: Path) -> tuple[str, dict]:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(f"{path}: not valid TOML: {exc}") from None
+    except ValueError:  # Python's int-string limit (a TOML integer of more than 4300 digits)
+        raise UsageError(f"{path}: {long_integer_where(text)}an integer of more than {MAX_INT_DIGITS} digits "
+                         f"(integers in a scenario or sweep file are 64-bit: {MIN_INT} .. {MAX_INT})") from None
     except RecursionError:
         raise UsageError(f"{path}: not valid TOML: arrays or tables nested too deeply "
                          f"(at most {MAX_DEPTH} levels)") from None
     return text, data
+
+
+def long_integer_where(text: str) -> str:
+    """``line N: `` of the first run of digits too long for Python's int-string limit in ``text``
+    ("" when none is found: the parser's own count was of another notation)."""
+    m = re.search(r"[0-9a-fA-F_]{%d,}" % (MAX_INT_DIGITS + 1), text)
+    return f"line {text.count(chr(10), 0, m.start()) + 1}: " if m else ""
+
+
+def digits(value: int) -> int:
+    """How many decimal digits ``abs(value)`` has, without converting it to text (which Python
+    refuses past 4300 digits)."""
+    v = abs(value)
+    d = int((v.bit_length() - 1) * math.log10(2)) + 1 if v else 1
+    return d + 1 if v >= 10**d else d
+
+
+def check_integers(path: Path, data: Any, prefix: str = "") -> None:
+    """Every integer in ``data`` (TOML data, any depth) within 64 bits; UsageError naming the first
+    one's key otherwise. Why: TOML integers have any size (``0x`` + 5000 digits is valid), and one
+    that large cannot be printed in an error (Python's int-string limit), recorded as JSON, turned into
+    a float or handed to C; every integer key has a limit far inside 64 bits anyway."""
+    todo: list[tuple[str, Any]] = [(prefix, data)]
+    while todo:
+        key, value = todo.pop()
+        if isinstance(value, dict):
+            todo.extend((f"{key}{'.' if key else ''}{k}", v) for k, v in reversed(list(value.items())))
+        elif isinstance(value, list):
+            todo.extend((f"{key}[{i}]", v) for i, v in reversed(list(enumerate(value))))
+        elif isinstance(value, int) and not isinstance(value, bool) and not MIN_INT <= value <= MAX_INT:
+            raise UsageError(f"{path}: {key or '(top)'}: an integer of {digits(value)} digits is out of range "
+                             f"(integers are 64-bit: {MIN_INT} .. {MAX_INT})")
 
 
 def _merge(base: dict, over: dict) -> dict:
@@ -291,6 +351,7 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
     process that does not run the scenario's controller, such as a plant node or a light node."""
     if _depth(data) > MAX_DEPTH:
         raise UsageError(f"{path}: arrays or tables nested too deeply (at most {MAX_DEPTH} levels)")
+    check_integers(path, data)
     top = _Table(path, data)
     name = top.get("name", "str", path.stem)
     description = top.get("description", "str", "")
@@ -332,6 +393,7 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
     if round(duration / step) > MAX_STEPS:
         raise top.error("duration", f"{duration:g} s in steps of {step:g} s is {round(duration / step)} steps, "
                                     f"more than {MAX_STEPS}")
+    _check_substeps(params_t if "internal_step" in parameters else top, step, parameters, fmu_vars)
     seed = top.get("seed", "int", 0)
     if seed < 0:
         raise top.error("seed", f"must be >= 0, got {seed}")
@@ -430,8 +492,9 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
 
     sv = top.table("supervision")
     timeout_cycles = sv.get("timeout_cycles", "int", 10)
-    if timeout_cycles < 1:
-        raise sv.error("timeout_cycles", f"must be >= 1, got {timeout_cycles}")
+    if not 1 <= timeout_cycles <= MAX_TIMEOUT_CYCLES:
+        raise sv.error("timeout_cycles", f"must be 1..{MAX_TIMEOUT_CYCLES} (below the 16 values of the E2E "
+                                         f"counter, or a gap of 16 frames would look fresh), got {timeout_cycles}")
     max_delta = sv.get("max_delta_counter", "int", 3)
     if not 1 <= max_delta <= 14:
         raise sv.error("max_delta_counter", f"must be 1..14, got {max_delta}")
@@ -439,8 +502,8 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
     if not 1 <= recovery_frames <= 1000:
         raise sv.error("recovery_frames", f"must be 1..1000, got {recovery_frames}")
     hold_s = sv.get("hold_s", "float", None)
-    if hold_s is not None and hold_s < 0:
-        raise sv.error("hold_s", f"must be >= 0, got {hold_s:g}")
+    if hold_s is not None:
+        _time(sv, "hold_s", hold_s)
     safe = sv.get("safe_action", "floats", None)
     if safe is not None and len(safe) != len(profile.actions):
         raise sv.error("safe_action", f"needs {len(profile.actions)} number(s) ({', '.join(profile.actions)}), got {len(safe)}")
@@ -483,12 +546,8 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
     chunk_size = rt.get("chunk_size", "int", 131072)
     if not 1024 <= chunk_size <= MAX_CHUNK_SIZE:
         raise rt.error("chunk_size", f"must be 1024..{MAX_CHUNK_SIZE} bytes, got {chunk_size}")
-    scene_period = _positive(rt, "scene_period", rt.get("scene_period", "float", 0.05))
-    if abs(scene_period / step - round(scene_period / step)) > 1e-6:
-        raise rt.error("scene_period", f"must be a whole number of steps of {step:g} s, got {scene_period:g}")
-    flush_period = _positive(rt, "flush_period", rt.get("flush_period", "float", 1.0))
-    if abs(flush_period / step - round(flush_period / step)) > 1e-6:
-        raise rt.error("flush_period", f"must be a whole number of steps of {step:g} s, got {flush_period:g}")
+    scene_period = _period(rt, "scene_period", rt.get("scene_period", "float", 0.05), step)
+    flush_period = _period(rt, "flush_period", rt.get("flush_period", "float", 1.0), step)
     rt.finish()
     race = _race(top, task)
     if race is not None and wind.profile != "none":
@@ -553,6 +612,21 @@ def _check_fmu_parameter(t: _Table, key: str, name: str, value: float, fmu_vars:
         raise t.error(key, f"must be >= {var['min']:g}, got {value:g}")
     if "max" in var and value > var["max"]:
         raise t.error(key, f"must be <= {var['max']:g}, got {value:g}")
+
+
+def _check_substeps(t: _Table, step: float, parameters: dict[str, float], fmu_vars: dict[str, dict]) -> None:
+    """The plant's RK4 sub-steps per step (ceil(step / internal_step), the FMU's split) at most
+    MAX_SUBSTEPS: a step runs inside one C call the run cannot interrupt, so it must stay short.
+    ``t``: the [plant.parameters] table when it sets internal_step (the key named), else the top."""
+    var = fmu_vars.get("internal_step")
+    if var is None:
+        return
+    internal = parameters.get("internal_step", var.get("start", 1e-3))
+    substeps = math.ceil(step / internal - 1e-9)
+    if substeps > MAX_SUBSTEPS:
+        key = "internal_step" if "internal_step" in parameters else "step"
+        raise t.error(key, f"a step of {step:g} s in RK4 sub-steps of internal_step = {internal:g} s is {substeps} "
+                           f"sub-steps, more than {MAX_SUBSTEPS} (internal_step >= step / {MAX_SUBSTEPS})")
 
 
 def _check_signals(t: _Table, signals: dict[str, str], profile: PlantSpec, db: CanDatabase) -> None:
@@ -620,7 +694,8 @@ def _fault(t: _Table | None, i: int, path: Path, db: CanDatabase, duration: floa
         raise t.error("end", f"window must satisfy 0 <= start < end, got [{start:g}, {end:g})")
     # a fault acts at the step times k*step (k < steps) inside [start, end) (FaultSpec.active)
     steps = int(round(duration / step))
-    first = max(0, math.ceil((start - 1e-9) / step - 1e-9))
+    # start first compared with the duration: a start of 1e308 s would overflow the step count below
+    first = max(0, math.ceil((start - 1e-9) / step - 1e-9)) if start < duration else steps
     if start >= duration - 1e-9 or first >= steps:
         raise t.error("start", f"{start:g} s is not before the run's last step ({(steps - 1) * step:g} s; duration "
                                f"{duration:g} s): the fault could never act")
@@ -647,7 +722,7 @@ def _fault(t: _Table | None, i: int, path: Path, db: CanDatabase, duration: floa
             raise t.error("rate", f"must be in (0, 1], got {rate:g}")
         kw["rate"] = rate
     if kind == "delay":
-        kw["delay"] = _positive(t, "delay", t.get("delay", "float"))
+        kw["delay"] = _time(t, "delay", _positive(t, "delay", t.get("delay", "float")))
     if kind == "override":
         signal = t.get("signal", "str")
         if signal not in db.by_name[kw["message"]].signals:

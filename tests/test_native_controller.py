@@ -369,6 +369,17 @@ def test_bad_configuration_and_inputs_are_refused_with_a_message(tmp_path) -> No
     object.__setattr__(cfg.smppi, "num_samples", 0)
     with pytest.raises(NativeError, match="num_samples = 0"):
         NativeController(model, cfg, PendulumCost())
+    # issue 25: ctypes kept the low 32 bits of 4294968296 (2**32 + 1000): a controller of 1000 samples
+    # recorded as 4294968296; refused now, not truncated (the C library refuses above 1e7 itself)
+    for name, value in (("num_samples", 2**32 + 1000), ("horizon", 2**32 + 15), ("num_samples", 2**31)):
+        cfg = with_plant_defaults(ControllerConfig(), plant("pendulum"))
+        object.__setattr__(cfg.smppi, name, value)
+        with pytest.raises(NativeError, match=rf"smppi.{name} = {value} does not fit the C controller's int32"):
+            NativeController(model, cfg, PendulumCost())
+    cfg = with_plant_defaults(ControllerConfig(), plant("pendulum"))
+    object.__setattr__(cfg.smppi, "num_samples", 10_000_001)
+    with pytest.raises(NativeError, match="num_samples = 10000001"):  # the C library's own limit
+        NativeController(model, cfg, PendulumCost())
     cfg = with_plant_defaults(ControllerConfig(Q=(1.0, math.nan)), plant("pendulum"))
     with pytest.raises(NativeError, match="Q and R must be finite"):
         NativeController(model, cfg, PendulumCost())

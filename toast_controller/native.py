@@ -451,6 +451,10 @@ def config_struct(config: Any, n: int, m: int, cost: Any, initial_action: str | 
     cfg.initial_action = INITIAL_ACTIONS[initial_action]
     cfg.seed = int(config.seed)
     s = config.smppi
+    for name in ("num_samples", "horizon"):  # ctypes would keep the low 32 bits of a larger one, silently
+        if not 1 <= int(getattr(s, name)) <= 2**31 - 1:
+            raise NativeError(f"smppi.{name} = {int(getattr(s, name))} does not fit the C controller's int32 "
+                              "(1 .. 2**31 - 1): refused, not truncated")
     cfg.smppi.num_samples, cfg.smppi.horizon = int(s.num_samples), int(s.horizon)
     for j in range(m):
         cfg.smppi.action_min[j], cfg.smppi.action_max[j] = float(s.action_min[j]), float(s.action_max[j])

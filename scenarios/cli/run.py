@@ -118,6 +118,7 @@ def _set(overrides: dict, item: str) -> None:
     that is not one is taken as a string)."""
     import tomllib
 
+    from scenarios import scenario_file
     from scenarios.errors import UsageError
 
     key, sep, raw = item.partition("=")
@@ -128,6 +129,9 @@ def _set(overrides: dict, item: str) -> None:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw.strip()
+    except ValueError:  # Python's int-string limit: not a word to take as a string, a number too long
+        raise UsageError(f"--set {key.strip()}: an integer of more than {scenario_file.MAX_INT_DIGITS} digits "
+                         f"(integers are 64-bit: {scenario_file.MIN_INT} .. {scenario_file.MAX_INT})") from None
     except RecursionError:
         raise UsageError(f"--set {key.strip()}: the value nests arrays or tables too deeply") from None
     table = overrides

@@ -91,6 +91,9 @@ def parameters_from_config(iface: "PlantSpec", config: Any, target: str) -> dict
         raise ValueError("controller config: gain_flip_angle is not exposed by the controller FMU")
     if s.noise_mu is not None:
         raise ValueError("controller config: smppi.noise_mu is not exposed by the controller FMU (zero mean only)")
+    for name in ("num_samples", "horizon"):  # Int32 variables: a larger value would be truncated by the importer
+        if not 1 <= int(getattr(s, name)) <= 2**31 - 1:
+            raise ValueError(f"controller config: smppi.{name} = {int(getattr(s, name))} does not fit the FMU's Int32")
     values.update(smppi_num_samples=int(s.num_samples), smppi_horizon=int(s.horizon),
                   smppi_temperature=float(s.temperature), smppi_perturbation_weight=float(s.perturbation_weight),
                   smppi_action_dt=float(s.action_dt), smppi_pure_noise_fraction=float(s.pure_noise_fraction),

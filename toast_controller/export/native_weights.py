@@ -180,12 +180,15 @@ class WeightsSpec:
     action_names: tuple[str, ...]
     dt: float
     history: int
+    widths: tuple[int, ...] = ()  # features, the hidden layers, predicted: one call's activations per sample
 
 
 def weights_spec(path: str | Path) -> WeightsSpec:
     rec = decode_records(Path(path).read_bytes(), str(path))
     try:
         names = [tuple(rec[k].decode("ascii").split(",")) for k in ("state_names", "action_names")]
-        return WeightsSpec(*names, dt=float(rec["dt"][0]), history=int(rec["dims"][2]))
+        dims = [int(d) for d in rec["dims"]]
+        widths = (dims[3], *(int(w) for w in rec["hidden"]), dims[4])
+        return WeightsSpec(*names, dt=float(rec["dt"][0]), history=dims[2], widths=widths)
     except (KeyError, IndexError) as exc:
         raise ValueError(f"{path}: weights record file without {exc}") from None
