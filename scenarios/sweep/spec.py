@@ -84,6 +84,7 @@ def parse(path: Path, data: dict) -> SweepSpec:
     unknown = sorted(set(data) - set(_KEYS))
     if unknown:
         raise err(unknown[0], f"unknown key (known: {', '.join(_KEYS)})")
+    scenario_file.check_integers(path, data)  # 64-bit: a larger one cannot be printed, hashed or run
     name = data.get("name", path.stem)
     description = data.get("description", "")
     if not isinstance(name, str) or not isinstance(description, str):
@@ -98,7 +99,9 @@ def parse(path: Path, data: dict) -> SweepSpec:
         except UsageError as exc:
             raise err("scenarios", str(exc)) from None
         scenarios.append(target)
+    _no_repeats(scenarios, "scenarios", err)
     controllers: list[str | None] = list(_strings(data, "controllers", err)) or [None]
+    _no_repeats(controllers, "controllers", err)
     for c in controllers:
         if c is not None and c not in CONTROLLERS:
             raise err("controllers", f"unknown controller {c!r} (known: {', '.join(CONTROLLERS)})")
@@ -107,8 +110,9 @@ def parse(path: Path, data: dict) -> SweepSpec:
     fixed: dict[str, Any] = {}
     if "duration" in data:
         d = data["duration"]
-        if isinstance(d, bool) or not isinstance(d, (int, float)) or not math.isfinite(d) or d <= 0:
-            raise err("duration", f"must be a number of seconds > 0, got {d!r}")
+        if (isinstance(d, bool) or not isinstance(d, (int, float)) or not math.isfinite(d) or d <= 0
+                or d > scenario_file.MAX_DURATION_S):
+            raise err("duration", f"must be a number of seconds > 0 and <= {scenario_file.MAX_DURATION_S:g}, got {d!r}")
         fixed["duration"] = float(d)
     for key, value in _flatten(_table(data, "set", err)).items():
         _dotted(fixed, key, value, err, "set")
@@ -130,7 +134,8 @@ def parse(path: Path, data: dict) -> SweepSpec:
     for k in grid_keys:
         if not isinstance(grid[k], list) or not grid[k]:
             raise err(f"grid.{k}", "must be a non-empty array of values")
-    points = list(itertools.product(*(grid[k] for k in grid_keys))) if grid_keys else [()]
+        _no_repeats(grid[k], f"grid.{k}", err)
+    n_points = math.prod(len(grid[k]) for k in grid_keys)  # counted, not listed: the product may be huge
 
     starts = _starts(data, err)
     variants = _variants(data, err)
@@ -140,17 +145,19 @@ def parse(path: Path, data: dict) -> SweepSpec:
         raise err("pair_seeds_with_starts", f"must be true or false, got {paired!r}")
     if paired and len(seeds) != len(starts):
         raise err("pair_seeds_with_starts", f"needs as many seeds ({len(seeds)}) as start draws ({len(starts)})")
-    n = len(scenarios) * len(controllers) * len(points) * len(starts) * len(variants) * (1 if paired else len(seeds))
+    n = len(scenarios) * len(controllers) * n_points * len(starts) * len(variants) * (1 if paired else len(seeds))
     if n > MAX_CASES:
         raise err("grid", f"the sweep has {n} cases, more than {MAX_CASES}")
     if n == 0:
         raise err("scenarios", "the sweep has no cases")
     cases: list[Case] = []
-    # start draws outermost: --limit N takes whole start states (every model, wind and controller)
-    combos = [(scen, v, js, point, ctrl, seed)
-              for js, point, v, scen, ctrl, seed in itertools.product(enumerate(starts), points, variants, scenarios,
-                                                                      controllers, seeds)
-              if not paired or seeds[js[0]] == seed]  # paired: start j runs with seed j only
+    seen: dict[str, Case] = {}
+    # start draws outermost: --limit N takes whole start states (every model, wind and controller); the grid's
+    # points are iterated, never listed (itertools.product re-reads its inputs, which are short)
+    combos = ((scen, v, js, point, ctrl, seed)
+              for js, point, v, scen, ctrl, seed in itertools.product(enumerate(starts), itertools.product(
+                  *(grid[k] for k in grid_keys)), variants, scenarios, controllers, seeds)
+              if not paired or seeds[js[0]] == seed)  # paired: start j runs with seed j only
     for scen, (vlabel, vset), (j, start), point, ctrl, seed in combos:
         over: dict[str, Any] = json.loads(json.dumps(fixed))  # a deep copy
         for key, value in _flatten(per_controller.get(ctrl or "", {})).items():
@@ -169,11 +176,38 @@ def parse(path: Path, data: dict) -> SweepSpec:
         for key, value in zip(grid_keys, point):
             _dotted(over, key, value, err, f"grid.{key}")
             labels[key] = value
-        cases.append(Case(len(cases), scen, ctrl, seed, over, labels))
+        case = Case(len(cases), scen, ctrl, seed, over, labels)
+        twin = seen.setdefault(case.case_id, case)
+        if twin is not case:  # the same run twice: one case_id, one run folder, one row for two cases
+            raise err(_duplicate_key(twin, case), f"cases {twin.index} and {case.index} run the same (scenario "
+                                                  f"{scen}, controller {ctrl or '(its own)'}, seed {seed}, the same "
+                                                  f"overrides; case_id {case.case_id}): a value is listed twice")
+        cases.append(case)
     return SweepSpec(path, name, description, tuple(cases))
 
 
+def _duplicate_key(a: Case, b: Case) -> str:
+    """The sweep key behind two cases that run the same (the lists themselves were checked for
+    repeats): the label whose values differ though the overrides agree (two variants with the same
+    set, two start draws alike, a grid value that a variant or start overrides again)."""
+    differ = [k for k in a.labels if a.labels.get(k) != b.labels.get(k)]
+    if not differ:
+        return "grid"
+    k = differ[0]
+    return {"variant": "variants", "start": "start"}.get(k, f"grid.{k}")
+
+
 # -- the tables ---------------------------------------------------------------------------------
+def _no_repeats(values: list, key: str, err) -> None:
+    """A value listed twice would give two cases with one case_id (one run folder, one row)."""
+    seen: set[str] = set()
+    for v in values:
+        text = json.dumps(v, sort_keys=True)  # as the case_id sees it (1 and 1.0 differ there too)
+        if text in seen:
+            raise err(key, f"{text[:80]} is listed twice (two cases would run the same, with one case_id)")
+        seen.add(text)
+
+
 def _strings(data: dict, key: str, err, required: bool = False) -> list[str]:
     value = data.get(key)
     if value is None:

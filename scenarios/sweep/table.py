@@ -11,6 +11,7 @@ import math
 from pathlib import Path
 from typing import Any, Iterable
 
+from scenarios.errors import UsageError
 from scenarios.sweep.spec import Case
 
 FIRST = ("index", "case_id", "scenario", "controller", "seed")  # then the case's labels, then these
@@ -28,9 +29,13 @@ class ResultsTable:
             self._read()
 
     def _read(self) -> None:
-        with open(self.jsonl, encoding="utf-8") as f:
-            for n, line in enumerate(f, 1):
-                line = line.strip()
+        with open(self.jsonl, "rb") as f:
+            for n, raw in enumerate(f, 1):
+                try:  # the rows are written as ASCII JSON: any other byte is damage, not a cut-off last row
+                    line = raw.decode("utf-8").strip()
+                except UnicodeDecodeError as exc:
+                    raise UsageError(f"{self.jsonl}: line {n}: not UTF-8 (byte {raw[exc.start:exc.start + 1]!r}): "
+                                     "the results file is damaged; move it away to run its cases again") from None
                 if not line:
                     continue
                 try:
