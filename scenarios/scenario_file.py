@@ -41,6 +41,8 @@ MAX_DURATION_S = 3600.0  # one hour of simulated time (a 10-lap race is about 10
 MIN_STEP_S = 1e-4  # the feedback step; the FMUs' internal steps are smaller and their own business
 MAX_STEPS = 1_000_000  # duration / step: the run's trace holds a row per step
 MAX_WIND_COMPONENTS = 1024  # random wind: sinusoids summed per step (the library uses 32)
+MAX_WIND_SCALE = 100.0  # [wind] scale, the Dryden series' factor (1 in the library)
+MAX_WIND_SPEED = 100.0  # m/s, [wind] mean, amplitude, std, windspeed_20ft (a category 5 hurricane is about 70)
 MAX_CHUNK_SIZE = 64 << 20  # recorder.chunk_size: an MCAP chunk is buffered in memory before it is written
 MAX_SEED = 2**63 - 1  # seeds are recorded and handed to numpy and torch as 64-bit integers
 MIN_INT, MAX_INT = -2**63, 2**64 - 1  # any integer in a file: 64-bit (larger ones overflow a float or a C int later)
@@ -468,6 +470,15 @@ def parse(path: Path, text: str, data: dict, db: CanDatabase | None = None, *,
         raise wt.error("severity", f"must be 1..7, got {wkw['severity']}")
     if not 1 <= wkw.get("components", 1) <= MAX_WIND_COMPONENTS:
         raise wt.error("components", f"must be 1..{MAX_WIND_COMPONENTS}, got {wkw['components']}")
+    for key in ("mean", "amplitude", "std", "windspeed_20ft"):  # a speed of 1e308 m/s makes the plant's states NaN
+        if key in wkw and not abs(wkw[key]) <= MAX_WIND_SPEED:
+            raise wt.error(key, f"must be within +-{MAX_WIND_SPEED:g} m/s, got {wkw[key]:g}")
+    if not abs(wkw.get("scale", 1.0)) <= MAX_WIND_SCALE:
+        raise wt.error("scale", f"must be within +-{MAX_WIND_SCALE:g}, got {wkw['scale']:g}")
+    nyquist = 0.5 / step  # the wind is sampled once a step: a faster one aliases (and sin(2 pi 1e308 t) is NaN)
+    for key, value in (("frequency", wkw.get("frequency", 0.0)), ("band", wkw.get("band", (0.0, 0.0))[1])):
+        if not abs(value) <= nyquist:
+            raise wt.error(key, f"must be within +-{nyquist:g} Hz (half the step rate), got {value:g}")
     wind = WindConfig(**wkw)
 
     # -- CAN ----------------------------------------------------------------------------------

@@ -330,7 +330,9 @@ def test_non_finite_plant_output_stops_the_run_at_its_time(tmp_path, pd_file):
     from scenarios.engine import run_scenario
 
     with pytest.raises(EngineError, match=r"plant: .* at t = "):
-        run_scenario(pd_file, out_dir=tmp_path / "nan", overrides={"wind": {"profile": "constant", "mean": 1e200}})
+        # a pole of 1e-300 kg in a 100 m/s wind (the loader's limit; a wind of 1e200 m/s is refused at load now)
+        run_scenario(pd_file, out_dir=tmp_path / "nan", overrides={"wind": {"profile": "constant", "mean": 100.0},
+                                                                   "plant": {"parameters": {"m": 1e-300}}})
     summary = json.loads((tmp_path / "nan" / "summary.json").read_text())
     assert summary["success"] is False and summary["error"]
     assert mcap_tools.check(tmp_path / "nan" / "run.mcap").has_summary

@@ -74,6 +74,13 @@ def pd_file(tmp_path: Path) -> Path:
     ('faults=[{kind="delay",message="PendulumState",delay=1e308}]', "faults[0].delay", "must be 0 .. 3600 s"),
     (f"supervision.timeout_cycles={DIGITS_400}", "supervision.timeout_cycles", "an integer of 400 digits is out of range"),
     ("supervision.hold_s=1e308", "supervision.hold_s", "must be 0 .. 3600 s"),
+    # not crashes but runs that failed at their first step on a NaN plant state (exit 1): refused at load now
+    ("wind.amplitude=1e308", "wind.amplitude", "must be within +-100 m/s"),
+    ("wind.mean=-1e308", "wind.mean", "must be within +-100 m/s"),
+    ("wind.frequency=1e308", "wind.frequency", "must be within +-50 Hz (half the step rate)"),
+    ('wind={profile="random",std=1.0,band=[0.1,1e308]}', "wind.band", "must be within +-50 Hz"),
+    ('wind={profile="dryden",scale=1e308}', "wind.scale", "must be within +-100"),
+    ('wind={profile="dryden",windspeed_20ft=1e308}', "wind.windspeed_20ft", "must be within +-100 m/s"),
 ])
 def test_values_that_crashed_the_run_are_refused_at_load(capsys, tmp_path, pd_file, setting, key, problem):
     line = refused(capsys, [str(pd_file), "--set", setting], tmp_path / "o")
