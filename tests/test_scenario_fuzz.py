@@ -1,6 +1,9 @@
 """Fuzzing the scenario loader (issue 13): random bytes, random TOML-ish text and mutations of the
 shipped library files go through ``scenario_file.load`` and ``scenario_file.parse``; the only
-exception allowed out is the validation error (UsageError, one line).
+exception allowed out is the validation error (UsageError, one line). Issue 25 added ``--set``
+values and sweep files with numbers of every magnitude (1e-300 .. 1e308, subnormals, 4000-5000
+digit and hex integers), where an accepted scenario must also be runnable as the engine derives
+it (periods in whole steps, fault windows, sub-steps, the supervision timeout, JSON overrides).
 
 Bounded and reproducible for CI: hypothesis derandomized (the same examples on every run), a fixed
 number of examples per test and a per-example deadline; about 15 s in all on one core.
@@ -160,3 +163,133 @@ def mutated_library_data(draw) -> dict:
 @given(data=mutated_library_data())
 def test_parse_on_mutated_library_data(data):
     _parse_data(data)
+
+
+# -- numbers of every magnitude through `--set` and through sweep files (issue 25) ------------------
+# Values that passed the loader crashed the run later (scene_period = 1e-300, a fault starting at 1e308,
+# timeout_cycles of 400 digits) and integers past Python's int-string limit (4300 digits) escaped as
+# ValueError. Each example: KEY=VALUE as `toast run --set` reads it, then the loader; or a sweep file
+# whose numbers are drawn the same way. The only exception allowed out is the one-line UsageError.
+FAST = settings(FUZZ, deadline=None)
+_EDGE_FLOATS = [1e-300, -1e-300, 5e-324, 2.2250738585072014e-308, 1e308, -1e308, 1.7976931348623157e308, 0.0, -0.0,
+                1e-9, 1e-6, 0.01, 3600.0, 3600.0000001, 1e20, 4294968296.0]
+_EDGE_INTS = [0, -1, 1, 15, 16, 20, 1000, 1001, 10**6, 10**6 + 1, 10**9, 2**31, 2**32 + 1000, 2**63 - 1, 2**63,
+              2**64, -2**63 - 1]
+
+
+def _float_text(x: float) -> str:
+    return repr(x)  # Python's repr is TOML too: 1e-300, 1e+308, inf, -inf, nan, 5e-324
+
+
+_NUMBER_TEXT = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True).map(_float_text),
+    st.sampled_from(_EDGE_FLOATS).map(_float_text),
+    st.builds(lambda m, e: _float_text(m * 10.0 ** e), st.floats(-9.99, 9.99), st.integers(-308, 308)),
+    st.sampled_from(_EDGE_INTS).map(str),
+    st.integers(-2**70, 2**70).map(str),
+    st.integers(4000, 5000).map(lambda n: "9" * n),  # past the int-string limit from 4301 digits on
+    st.integers(300, 5000).map(lambda n: "0x" + "f" * n),  # hex: read whatever its size
+    st.integers(1, 500).map(lambda n: "-" + "1" * n),
+)
+_SET_VALUE = st.one_of(_NUMBER_TEXT, st.lists(_NUMBER_TEXT, min_size=1, max_size=3).map(lambda v: f"[{', '.join(v)}]"))
+_SET_KEYS = [".".join((*where, key)) for where, key in _KNOWN_KEYS if where != ("race",)] + [
+    "plant.parameters.internal_step", "plant.parameters.m", "initial.theta", "supervision.timeout_cycles",
+    "recorder.scene_period", "recorder.flush_period", "wind.frequency", "wind.components"]
+_SMPPI_KEYS = ["controller.parameters.smppi.num_samples", "controller.parameters.smppi.horizon",
+               "controller.parameters.smppi.temperature", "controller.parameters.dt_mpc"]
+_FAULT_TEXT = st.builds(lambda kind, f, v: f'[{{kind="{kind}",message="PendulumState",{f}={v}}}]',
+                        st.sampled_from(["drop", "delay", "freeze_counter"]), st.sampled_from(["start", "end", "delay"]),
+                        _NUMBER_TEXT)
+
+
+def _set_and_load(path: Path, items: list[str]) -> None:
+    """What `toast run PATH --set ITEM...` does before it runs: the --set parsing, then the loader."""
+    from scenarios.cli.run import _set
+
+    overrides: dict = {}
+    try:
+        for item in items:
+            _set(overrides, item)
+        sc = scenario_file.load(path, overrides=overrides)
+    except UsageError as exc:
+        assert str(exc).isprintable() and "\n" not in str(exc), str(exc)
+        return
+    _runnable(sc, overrides)
+
+
+def _runnable(sc: scenario_file.Scenario, overrides: dict) -> None:
+    """What the run derives from an accepted scenario can be derived: the periods in whole steps (the
+    engine divides by them), fault windows inside the run, a step's RK4 sub-steps bounded, the
+    supervision timeout inside the E2E counter's range, the overrides recordable as JSON, SMPPI's K."""
+    import json
+    import math
+
+    h = sc.step
+    for period in (sc.recorder.scene_period, sc.recorder.flush_period):
+        assert 1 <= int(round(period / h)) <= scenario_file.MAX_TIME_S / h + 1, period
+    for f in sc.faults:
+        assert 0 <= f.start < sc.duration and f.end > f.start and 0 <= f.delay <= scenario_file.MAX_TIME_S, f
+        math.ceil(f.start / h)  # no overflow
+    internal = sc.plant.parameters.get("internal_step", 1e-3)
+    assert math.ceil(h / internal - 1e-9) <= scenario_file.MAX_SUBSTEPS
+    assert 1 <= sc.supervision.timeout_cycles <= 15
+    assert float(sc.supervision.timeout_cycles) * 0.01 < 1.0
+    json.dumps(overrides)  # the run records them as metadata
+    smppi = sc.controller.parameters.get("smppi", {})
+    for key, limit in (("num_samples", 10**6), ("horizon", 1000)):
+        if isinstance(smppi, dict) and key in smppi:
+            assert 1 <= smppi[key] <= limit
+
+
+@pytest.fixture(scope="module")
+def pd_file(tmp_path_factory) -> Path:
+    p = tmp_path_factory.mktemp("fuzz_set") / "pd.toml"
+    p.write_text('task = "swing_up"\nduration = 0.5\n[plant]\nmodel = "pendulum"\n[controller]\nkind = "pd"\n'
+                 'kp = [20.0, 4.0]\n[wind]\nprofile = "sinusoidal"\namplitude = 2.0\n[pass]\nfinal_window = 0.2\n')
+    return p
+
+
+@settings(FAST, max_examples=250 * SCALE)
+@given(items=st.lists(st.one_of(st.tuples(st.sampled_from(_SET_KEYS), _SET_VALUE).map(lambda kv: "=".join(kv)),
+                                _FAULT_TEXT.map(lambda f: f"faults={f}")), min_size=1, max_size=3))
+def test_set_values_of_every_magnitude(pd_file, items):
+    _set_and_load(pd_file, items)
+
+
+@settings(FAST, max_examples=40 * SCALE)
+@given(key=st.sampled_from(_SMPPI_KEYS), value=_NUMBER_TEXT)
+def test_smppi_set_values_of_every_magnitude(key, value):
+    _set_and_load(scenario_file.resolve("pendulum_swingup_random_wind"), [f"{key}={value}"])
+
+
+@st.composite
+def sweep_file_text(draw) -> str:
+    """A sweep file over the library's pd-free pendulum scenario whose numbers are drawn from every magnitude."""
+    num = _NUMBER_TEXT
+    lines = ['scenarios = ["pendulum_swingup_sine_wind"]']
+    if draw(st.booleans()):
+        lines.append(f"seeds = [{', '.join(draw(st.lists(num, min_size=1, max_size=3)))}]")
+    elif draw(st.booleans()):
+        lines.append(f"seeds = {{start = {draw(num)}, count = {draw(num)}}}")
+    if draw(st.booleans()):
+        lines.append(f"duration = {draw(num)}")
+    if draw(st.booleans()):
+        lines.append("[grid]")
+        for key in draw(st.lists(st.sampled_from(_SET_KEYS), min_size=1, max_size=3, unique=True)):
+            lines.append(f'"{key}" = [{", ".join(draw(st.lists(num, min_size=1, max_size=4)))}]')
+    if draw(st.booleans()):
+        lines += ["[start]", f"count = {draw(num)}", f"seed = {draw(num)}", f"theta = [{draw(num)}, {draw(num)}]"]
+    return "\n".join(lines) + "\n"
+
+
+@settings(FAST, max_examples=200 * SCALE)
+@given(text=sweep_file_text())
+def test_sweep_files_with_numbers_of_every_magnitude(tmp, text):
+    from scenarios.sweep import spec as sweep_spec
+
+    path = tmp / "sweep_fuzz.toml"
+    path.write_text(text)
+    try:
+        sweep_spec.load(path)
+    except UsageError as exc:
+        assert str(exc).isprintable() and str(exc).startswith(f"{path}: "), str(exc)
