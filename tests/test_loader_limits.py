@@ -163,7 +163,7 @@ def test_timeout_cycles_beyond_the_counter_range_is_refused(capsys, tmp_path, pd
     assert f"{pd_file}: supervision.timeout_cycles: must be 1..15" in line, line
 
 
-@pytest.mark.parametrize("dropped", [15, 16, 17])
+@pytest.mark.parametrize("dropped", [14, 15, 16, 17])
 def test_at_the_largest_timeout_a_counter_wrapping_gap_times_out(capsys, tmp_path, pd_file, dropped):
     """With timeout_cycles = 20, dropping 16 frames made the next frame look like counter + 1: used
     at once, no event. At the limit (15) every gap that can wrap the 4-bit counter times out first."""
