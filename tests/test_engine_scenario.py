@@ -87,7 +87,7 @@ def test_good_file_parses_with_defaults(tmp_path):
     (('amplitude = 2.0', 'amplitude = 2.0\n[[faults]]\nkind = "drop"\nmessage = "NoSuchFrame"'), "faults[0].message", "no message"),
     (('amplitude = 2.0', 'amplitude = 2.0\n[[faults]]\nkind = "drop"\nmessage = "PendulumState"\nstart = 1.0\nend = 0.5'), "faults[0].end", "window"),
     (('amplitude = 2.0', 'amplitude = 2.0\n[can.signals]\n"controller.theta" = "PendulumState.nope"'), 'can.signals.controller.theta', "no signal"),
-    (('amplitude = 2.0', 'amplitude = 2.0\n[supervision]\ntimeout_cycles = 0'), "supervision.timeout_cycles", "must be >= 1"),
+    (('amplitude = 2.0', 'amplitude = 2.0\n[supervision]\ntimeout_cycles = 0'), "supervision.timeout_cycles", "must be 1..15"),
     (('amplitude = 2.0', 'amplitude = 2.0\n[supervision]\nrecovery_frames = 0'), "supervision.recovery_frames", "must be 1..1000"),
     (('duration = 2.0', 'duration = 2.005'), "duration", "whole number of steps"),
 ])
