@@ -82,7 +82,7 @@ def test_a_sweep_on_a_local_cluster_gives_one_row_per_case_and_resumes(spec_file
         assert r["supervision.timeout_cycles"] == str(case.labels["supervision.timeout_cycles"])
         assert float(r["initial.theta"]) == case.overrides["initial"]["theta"]
         if r["supervision.timeout_cycles"] == "0":
-            assert r["status"] == "refused" and "supervision.timeout_cycles: must be >= 1" in r["error"]
+            assert r["status"] == "refused" and "supervision.timeout_cycles: must be 1..15" in r["error"]
             assert r["steps"] == ""
         else:
             assert r["status"] == "ok" and r["error"] == "" and r["steps"] == "50"
