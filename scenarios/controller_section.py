@@ -26,10 +26,8 @@ CONTROLLERS = SMPPI_CONTROLLERS + PYTHON_CONTROLLERS
 # (toast_controller.native, the library under the native controller FMU)
 IMPLEMENTATIONS = ("python", "native")
 ENGINE_OWNED = ("feedback", "seed", "smppi", "dt_feedback")  # set by the engine, not the table
-# SMPPI's sizes (docs/engine.md "Limits"): K and T as the controller FMU takes them (tc_fmu_model.c; the C
-# library's int32 fields and its own 1e7 / 1e4 are far above), and the memory they cost at most
-MAX_NUM_SAMPLES = 1_000_000
-MAX_HORIZON = 1000
+# SMPPI's sizes (docs/engine.md "Limits"): K and T as SMPPIConfig and the controller FMU take them
+# (toast_controller.config MAX_NUM_SAMPLES, MAX_HORIZON), and the memory they cost at most
 MAX_SMPPI_BYTES = 2 << 30  # smppi_bytes: the rollout buffers and one model call's activations, 2 GiB
 
 
@@ -50,7 +48,7 @@ def controller_config(sc: "Scenario", kind: str, seed: int) -> Any:
     """The ControllerConfig of an SMPPI-family ``kind``: the table's fields over the plant's
     SMPPI settings (single fields override, so a partial table never inherits another plant's
     bounds); the feedback period is the scenario's step. UsageError naming the key otherwise."""
-    from toast_controller.config import ControllerConfig, SMPPIConfig, plant_smppi
+    from toast_controller.config import MAX_HORIZON, MAX_NUM_SAMPLES, ControllerConfig, SMPPIConfig, plant_smppi
 
     params = dict(sc.controller.parameters)
     where = f"{sc.path}: controller.parameters"
@@ -66,16 +64,16 @@ def controller_config(sc: "Scenario", kind: str, seed: int) -> Any:
         if k not in known or k in ENGINE_OWNED:
             raise UsageError(f"{where}.{k}: unknown or engine-owned key (known: "
                              f"{', '.join(sorted(known - set(ENGINE_OWNED)))})")
+    for key, limit in (("num_samples", MAX_NUM_SAMPLES), ("horizon", MAX_HORIZON)):  # named by their key
+        value = smppi_raw.get(key)
+        if isinstance(value, int) and not isinstance(value, bool) and not 1 <= value <= limit:
+            raise UsageError(f"{where}.smppi.{key}: must be 1..{limit}, got {value}")
     try:
         smppi = plant_smppi(sc.plant_spec, **{k: _tuples(v) for k, v in smppi_raw.items()})
         config = ControllerConfig(feedback=kind, seed=seed % (2**31), dt_feedback=sc.step, smppi=smppi,
                                   **{k: _tuples(v) for k, v in params.items()})
     except (TypeError, ValueError) as exc:
         raise UsageError(f"{where}: {exc}") from None
-    for key, limit in (("num_samples", MAX_NUM_SAMPLES), ("horizon", MAX_HORIZON)):
-        value = getattr(config.smppi, key)
-        if not 1 <= value <= limit:
-            raise UsageError(f"{where}.smppi.{key}: must be 1..{limit}, got {value}")
     return config
 
 

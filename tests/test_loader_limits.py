@@ -198,3 +198,15 @@ def test_the_limits_themselves_are_accepted(pd_file):
     sc = scenario_file.load(pd_file, overrides=over)
     assert sc.supervision.timeout_cycles == scenario_file.MAX_TIMEOUT_CYCLES == 15
     assert sc.recorder.scene_period == 0.01 and sc.plant.parameters["internal_step"] == 1e-6
+
+
+def test_smppi_config_itself_refuses_counts_past_the_limits():
+    """Every path to SMPPI (the loader, the Python controller FMU's parameters, a script) meets the limit
+    in SMPPIConfig, before torch or C sizes a buffer from it."""
+    from toast_controller.config import MAX_HORIZON, MAX_NUM_SAMPLES, SMPPIConfig
+
+    assert SMPPIConfig(num_samples=MAX_NUM_SAMPLES, horizon=MAX_HORIZON).num_samples == 10**6
+    with pytest.raises(ValueError, match="SMPPIConfig.num_samples must be at most 1000000, got 4294968296"):
+        SMPPIConfig(num_samples=4294968296)
+    with pytest.raises(ValueError, match="SMPPIConfig.horizon must be at most 1000, got 1001"):
+        SMPPIConfig(horizon=1001)

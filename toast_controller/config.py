@@ -23,6 +23,10 @@ Matrix = tuple[tuple[float, ...], ...]
 
 #: The feedback kinds of the paper's comparison (toast_controller.feedback implements them).
 FEEDBACK_KINDS = ("none", "low_gain", "high_gain", "toast")
+# SMPPI's K and T at most (the controller FMUs' limits; the C library's int32 fields and its own 1e7 / 1e4 are
+# far above): a larger count is refused here, before torch or C allocates T x m x K buffers for it
+MAX_NUM_SAMPLES = 1_000_000
+MAX_HORIZON = 1000
 
 
 @dataclass(frozen=True)
@@ -60,10 +64,12 @@ class SMPPIConfig:
     shift_nominal: bool = True  # shift U and A by one step before each command but the first
 
     def __post_init__(self) -> None:
-        for name in ("num_samples", "horizon"):
+        for name, limit in (("num_samples", MAX_NUM_SAMPLES), ("horizon", MAX_HORIZON)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"SMPPIConfig.{name} must be an integer >= 1, got {v!r}")
+            if v > limit:
+                raise ValueError(f"SMPPIConfig.{name} must be at most {limit}, got {v}")
         for name in ("temperature", "action_dt"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
