@@ -31,6 +31,13 @@ from plant_models.track import GateTimer, Track, ZoneTable, build_race_track, pr
 DIRECTIONS = {"clockwise": -1, "counterclockwise": 1}
 
 
+# [race] limits (docs/engine.md "Limits"): a run ends at its duration anyway, but a count or a speed of 1e308
+# is a mistake, and a speed that large makes the vehicle's states and the MPC's cost overflow
+MAX_LAPS = 1000
+MAX_SPEED_KMH = 400.0  # v_ref_kmh, and start_speed in m/s
+MAX_DEPARTURE_OFFSET = 100.0  # m from the centreline
+
+
 @dataclass(frozen=True)
 class RaceConfig:
     """The ``[race]`` table of a vehicle scenario."""
@@ -46,14 +53,18 @@ class RaceConfig:
     def __post_init__(self) -> None:
         if self.direction not in DIRECTIONS:
             raise ValueError(f"direction must be one of {', '.join(DIRECTIONS)}, got {self.direction!r}")
-        if isinstance(self.laps, bool) or not isinstance(self.laps, int) or self.laps < 1:
-            raise ValueError(f"laps must be an integer >= 1, got {self.laps!r}")
-        if not (math.isfinite(self.v_ref_kmh) and self.v_ref_kmh > 0):
-            raise ValueError(f"v_ref_kmh must be a positive number, got {self.v_ref_kmh!r}")
-        if self.start_speed is not None and not (math.isfinite(self.start_speed) and self.start_speed >= 0):
-            raise ValueError(f"start_speed must be >= 0 m/s, got {self.start_speed!r}")
-        if self.departure_offset is not None and not (math.isfinite(self.departure_offset) and self.departure_offset > 0):
-            raise ValueError(f"departure_offset must be a positive number of metres, got {self.departure_offset!r}")
+        if isinstance(self.laps, bool) or not isinstance(self.laps, int) or not 1 <= self.laps <= MAX_LAPS:
+            raise ValueError(f"laps must be an integer 1..{MAX_LAPS}, got {self.laps!r}")
+        if not (math.isfinite(self.v_ref_kmh) and 0 < self.v_ref_kmh <= MAX_SPEED_KMH):
+            raise ValueError(f"v_ref_kmh must be a positive number, at most {MAX_SPEED_KMH:g} km/h, got {self.v_ref_kmh!r}")
+        if self.start_speed is not None and not (math.isfinite(self.start_speed)
+                                                 and 0 <= self.start_speed <= MAX_SPEED_KMH / 3.6):
+            raise ValueError(f"start_speed must be >= 0 m/s, at most {MAX_SPEED_KMH / 3.6:.4g} m/s "
+                             f"({MAX_SPEED_KMH:g} km/h), got {self.start_speed!r}")
+        if self.departure_offset is not None and not (math.isfinite(self.departure_offset)
+                                                      and 0 < self.departure_offset <= MAX_DEPARTURE_OFFSET):
+            raise ValueError(f"departure_offset must be a positive number of metres, at most {MAX_DEPARTURE_OFFSET:g}, "
+                             f"got {self.departure_offset!r}")
         preset_zones(self.preset)  # raises ValueError naming the preset
 
     @property

@@ -210,3 +210,15 @@ def test_smppi_config_itself_refuses_counts_past_the_limits():
         SMPPIConfig(num_samples=4294968296)
     with pytest.raises(ValueError, match="SMPPIConfig.horizon must be at most 1000, got 1001"):
         SMPPIConfig(horizon=1001)
+
+
+@pytest.mark.parametrize("key, value, problem", [
+    ("laps", 2**63 - 1, "laps must be an integer 1..1000"),
+    ("v_ref_kmh", 1e308, "at most 400 km/h"),
+    ("start_speed", 1e308, "at most 111.1 m/s"),
+    ("departure_offset", 1e308, "at most 100"),
+])
+def test_race_counts_and_speeds_have_limits(capsys, tmp_path, key, value, problem):
+    """Accepted before: a lap count of 2**63 - 1, a reference speed of 1e308 km/h."""
+    line = refused(capsys, ["vehicle_race_evaluation", "--set", f"race.{key}={value!r}"], tmp_path / "o")
+    assert f": race.{key}: " in line and problem in line, line
