@@ -353,8 +353,9 @@ FmuStatus fmu_do_step(FmuInstance *inst, const char *func, double t, double h)
 #else
     n_real = ceil(h / inst->s.v.internal_step - 1e-9);
     if (n_real < 1.0) n_real = 1.0;
-    /* at most 1e6 sub-steps (about 0.1 to 1 s of RK4): a step the master cannot interrupt stays short;
-       also NaN, an internal_step that is not a positive number (set and restore refuse one) */
+    /* at most 1e6 sub-steps (0.4 s of RK4 for the pendulum, 9.5 s for the vehicle): a step the master cannot
+       interrupt stays bounded; also NaN, an internal_step that is not a positive number (set and restore
+       refuse one) */
     if (!(n_real <= 1e6)) {
         fmu_log(inst, FMU_ERROR, "%s: communicationStepSize %s needs %.3g sub-steps of "
                 "internal_step %s (limit 1e6)", func, num(h).s, n_real, num(inst->s.v.internal_step).s);
