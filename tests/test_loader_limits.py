@@ -222,3 +222,11 @@ def test_race_counts_and_speeds_have_limits(capsys, tmp_path, key, value, proble
     """Accepted before: a lap count of 2**63 - 1, a reference speed of 1e308 km/h."""
     line = refused(capsys, ["vehicle_race_evaluation", "--set", f"race.{key}={value!r}"], tmp_path / "o")
     assert f": race.{key}: " in line and problem in line, line
+
+
+def test_dt_mpc_of_1e308_is_one_line(capsys, tmp_path):
+    """Found by the extended fuzz: dt_mpc = 1e308 overflowed ControllerConfig's dt_mpc / dt_feedback
+    ratio (OverflowError traceback)."""
+    line = refused(capsys, [SMPPI, "--duration", "0.2", "--set", "pass.final_window=0.1",
+                            "--set", "controller.parameters.dt_mpc=1e308"], tmp_path / "o")
+    assert ": controller.parameters: ControllerConfig.dt_mpc must be a positive number of seconds, at most 3600" in line

@@ -256,7 +256,7 @@ def test_set_values_of_every_magnitude(pd_file, items):
     _set_and_load(pd_file, items)
 
 
-@settings(FAST, max_examples=40 * SCALE)
+@settings(FAST, max_examples=120 * SCALE)
 @given(key=st.sampled_from(_SMPPI_KEYS), value=_NUMBER_TEXT)
 def test_smppi_set_values_of_every_magnitude(key, value):
     _set_and_load(scenario_file.resolve("pendulum_swingup_random_wind"), [f"{key}={value}"])

@@ -26,6 +26,7 @@ FEEDBACK_KINDS = ("none", "low_gain", "high_gain", "toast")
 # SMPPI's K and T at most (the controller FMUs' limits; the C library's int32 fields and its own 1e7 / 1e4 are
 # far above): a larger count is refused here, before torch or C allocates T x m x K buffers for it
 MAX_NUM_SAMPLES = 1_000_000
+MAX_PERIOD_S = 3600.0  # dt_mpc, dt_feedback: an hour (a scenario's longest run); 1e308 overflowed their ratio
 MAX_HORIZON = 1000
 
 
@@ -172,9 +173,10 @@ class ControllerConfig:
             raise ValueError(f"ControllerConfig.feedback must be one of {', '.join(FEEDBACK_KINDS)}, got {self.feedback!r}")
         for name in ("dt_mpc", "dt_feedback"):
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ValueError(f"ControllerConfig.{name} must be a positive number of seconds, got {v!r}")
-        ratio = self.dt_mpc / self.dt_feedback
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0 or v > MAX_PERIOD_S:
+                raise ValueError(f"ControllerConfig.{name} must be a positive number of seconds, at most "
+                                 f"{MAX_PERIOD_S:g}, got {v!r}")
+        ratio = self.dt_mpc / self.dt_feedback  # finite: both in (0, MAX_PERIOD_S], dt_feedback a scenario's step
         if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
             raise ValueError(f"ControllerConfig: dt_mpc ({self.dt_mpc} s) must be an integer multiple of "
                              f"dt_feedback ({self.dt_feedback} s)")
