@@ -236,3 +236,15 @@ def test_codegen_writes_dependencies_in_both_versions(tmp_path: Path) -> None:
     xml2 = (tmp_path / "gen" / "fmi2" / "modelDescription.xml").read_text()
     # FMI 2: 1-based positions in ModelVariables (k, w[1], w[2], y, ...)
     assert '<Unknown index="4" dependencies="2 3" dependenciesKind="dependent dependent"/>' in xml2
+
+
+@pytest.mark.parametrize("model,version", CASES + [("Vehicle", 3), ("Vehicle", 2)])
+def test_internal_step_minimum_is_declared_and_mirrored_for_the_loader(model: str, version: int) -> None:
+    """The layer's internal_step minimum (the generator's MIN_INTERNAL_STEP, enforced by the FMU) is in
+    the modelDescription, and the loader's copy (fmu_build.MIN_INTERNAL_STEP, which the scenario
+    loader checks [plant.parameters] internal_step against) is the same number."""
+    md = read_model_description(str(ensure_fmu(model, version)))
+    var = next(v for v in md.modelVariables if v.name == "internal_step")
+    assert float(var.min) == fmu_build.MIN_INTERNAL_STEP == 1e-6
+    spec_var = next(v for v in fmu_build.spec_variables(model) if v["name"] == "internal_step")
+    assert spec_var["min"] == fmu_build.MIN_INTERNAL_STEP and spec_var["positive"] is True
