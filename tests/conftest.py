@@ -14,7 +14,15 @@ from pathlib import Path
 
 import pytest
 
+import toast_controller  # noqa: F401
+
 pytest_plugins = ["scenarios.pytest_plugin"]
+
+# toast_controller is imported here, from this checkout, before any test runs: a pythonfmu3
+# controller FMU loaded in-process imports the package from its own resources folder when the
+# process has none yet (what a foreign host needs), and a test worker whose first such test came
+# before any other import kept that copy, which the FMU deletes when it is unloaded (a later sweep
+# in the same worker wrote its record files into the deleted folder and failed)
 
 # the VM sessions, longest first (tests/test_vcan_vm.py runs the kernel-vcan tests in the guest)
 FIRST = ("test_vcan_vm.py", "test_vcan_nodes.py")
