@@ -10,6 +10,7 @@ emulated guest) come first, so they start at once on their own workers instead o
 from __future__ import annotations
 
 import re
+import sys
 from pathlib import Path
 
 import pytest
@@ -45,3 +46,14 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.xdist_group(group))
     # a stable sort: the VM sessions first, everything else in collection order
     items.sort(key=lambda item: FIRST.index(item.path.name) if item.path.name in FIRST else len(FIRST))
+
+
+@pytest.fixture(autouse=True)
+def _sys_path_restored():
+    """sys.path as it was before the test: pythonfmu3 puts an FMU's resources folder on it when it
+    loads the FMU in-process, and processes spawned later (a sweep's Dask workers) inherit the path
+    and imported toast_controller from a folder that was deleted with that FMU."""
+    saved = list(sys.path)
+    yield
+    sys.path[:] = saved
+
